@@ -1,0 +1,34 @@
+"""The `agentpkg` console script: one typer app; each command lives in its own module here."""
+from __future__ import annotations
+
+import typer
+
+from client.cli.errors import run_app
+
+app = typer.Typer(
+    name="agentpkg",
+    help="Package, publish, install and inspect reinforcement-learning agents.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# Command modules register themselves on `app` when imported (one verb per file).
+COMMANDS = [
+    "pack", "verify", "info", "publish", "install", "search", "list", "yank", "login",
+    "token", "serve", "gc",
+]
+
+
+def _register() -> None:
+    import importlib
+    import importlib.util
+
+    for name in COMMANDS:
+        if importlib.util.find_spec(f"client.cli.{name}") is not None:
+            importlib.import_module(f"client.cli.{name}")
+
+
+def main() -> None:
+    _register()
+    run_app(app)

@@ -1,0 +1,140 @@
+"""The error hierarchy shared by every agentpkg part.
+
+One root, `AgentpkgError`, and narrow subclasses. Each carries a stable machine-readable `code`
+(used by the REST API) and an HTTP `status`; the server maps errors to responses in one place and
+the client turns them back into these same types in one place. Messages say what was wrong, where,
+and how to fix it: they are shown to users as they are, without a traceback.
+"""
+from __future__ import annotations
+
+import difflib
+from typing import Iterable
+
+
+class AgentpkgError(Exception):
+    """Root of every user-facing error."""
+
+    code = "error"
+    status = 400
+
+    def __init__(self, message: str, *, hint: str | None = None, problems: list[str] | None = None):
+        super().__init__(message)
+        self.message = message
+        self.hint = hint
+        self.problems = list(problems or [])
+
+    def __str__(self) -> str:
+        text = self.message
+        if self.problems:
+            text += "\n" + "\n".join(f"  - {p}" for p in self.problems)
+        if self.hint:
+            text += f"\n{self.hint}"
+        return text
+
+    def to_dict(self) -> dict:
+        return {"code": self.code, "message": self.message, "hint": self.hint, "problems": self.problems}
+
+
+class ConfigError(AgentpkgError):
+    code = "config_error"
+
+
+class ManifestError(AgentpkgError):
+    """An `agent.toml` (or stack file) that does not parse or does not validate."""
+
+    code = "invalid_manifest"
+    status = 422
+
+
+class StackError(ManifestError):
+    code = "invalid_stack"
+
+
+class InterfaceMismatch(AgentpkgError):
+    """Wired ports, embodiments or rates that do not fit together."""
+
+    code = "interface_mismatch"
+    status = 422
+
+
+class ArchiveError(AgentpkgError):
+    """An archive that is malformed or unsafe to read (traversal, links, oversize, pickles...)."""
+
+    code = "invalid_archive"
+    status = 422
+
+
+class IntegrityError(AgentpkgError):
+    """Bytes whose sha256 does not match what was promised."""
+
+    code = "integrity_error"
+    status = 422
+
+
+class VerificationError(AgentpkgError):
+    """A package that fails `verify`: `problems` lists every check that failed."""
+
+    code = "verification_failed"
+    status = 422
+
+
+class NotFound(AgentpkgError):
+    code = "not_found"
+    status = 404
+
+
+class Unauthorized(AgentpkgError):
+    code = "unauthorized"
+    status = 401
+
+
+class Forbidden(AgentpkgError):
+    code = "forbidden"
+    status = 403
+
+
+class Conflict(AgentpkgError):
+    """An immutable thing would be changed (name@version already published with other bytes)."""
+
+    code = "conflict"
+    status = 409
+
+
+class BreakingChange(AgentpkgError):
+    """A new version changes an interface incompatibly without a major-version bump."""
+
+    code = "breaking_change"
+    status = 409
+
+
+class PayloadTooLarge(AgentpkgError):
+    code = "payload_too_large"
+    status = 413
+
+
+class RegistryUnavailable(AgentpkgError):
+    code = "registry_unavailable"
+    status = 503
+
+
+class RuntimeFailure(AgentpkgError):
+    """Something went wrong while running a stack (a node died, a transport failed)."""
+
+    code = "runtime_failure"
+    status = 500
+
+
+ERRORS_BY_CODE: dict[str, type[AgentpkgError]] = {
+    cls.code: cls
+    for cls in [
+        AgentpkgError, ConfigError, ManifestError, StackError, InterfaceMismatch, ArchiveError,
+        IntegrityError, VerificationError, NotFound, Unauthorized, Forbidden, Conflict,
+        BreakingChange, PayloadTooLarge, RegistryUnavailable, RuntimeFailure,
+    ]
+}
+
+
+def did_you_mean(word: str, candidates: Iterable[str]) -> str:
+    """` (did you mean 'x'?)` for the closest candidate, or an empty string."""
+    matches = difflib.get_close_matches(word, list(candidates), n=1, cutoff=0.6)
+    return f" (did you mean '{matches[0]}'?)" if matches else ""

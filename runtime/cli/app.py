@@ -1,0 +1,31 @@
+"""The `runtime` console script: one typer app; each command lives in its own module here."""
+from __future__ import annotations
+
+import typer
+
+from client.cli.errors import run_app
+
+app = typer.Typer(
+    name="runtime",
+    help="Check, lock and run stacks of agents and logic nodes; evaluate reach agents.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# Command modules register themselves on `app` when imported (one verb per file).
+COMMANDS = ["reach", "check", "lock", "run", "node"]
+
+
+def _register() -> None:
+    import importlib
+    import importlib.util
+
+    for name in COMMANDS:
+        if importlib.util.find_spec(f"runtime.cli.{name}") is not None:
+            importlib.import_module(f"runtime.cli.{name}")
+
+
+def main() -> None:
+    _register()
+    run_app(app)
