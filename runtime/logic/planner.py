@@ -1,0 +1,157 @@
+"""Exact breadth-first planner for the grid world, and `PlannerPolicy`, a logic node with its ports.
+
+The planner enumerates every valid world state up to cube identity (5,580 of them: which cells
+hold resting cubes, where the EE is, whether it holds a cube), steps each one through every action
+with `runtime.worlds.grid.transition` (the same rules the env uses), then runs one backward BFS per
+goal column. That gives the exact number of steps to success from any state, hence the shortest
+plan from any start in microseconds. It is the test oracle of the env, the yardstick of plan
+quality, and can stand in for the learned high level (`PlannerPolicy.act(obs) -> action`).
+
+By default plans never release a cube in the air: the env penalises it and a dropped cube may
+topple in the physics world. `GridPlanner(allow_air_release=True)` plans with the unrestricted
+rules. Cubes are interchangeable for success, so forgetting their identity loses nothing, and the
+canonical state is exactly what the observation shows.
+
+Imports only numpy and runtime.worlds.grid.
+"""
+from __future__ import annotations
+
+import itertools
+from functools import lru_cache
+
+import numpy as np
+
+from runtime.worlds import grid
+
+Key = tuple[tuple[grid.Cell, ...], grid.Cell, bool]  # (resting cube cells sorted, ee, holding)
+GOALS: list[tuple[int, int]] = [(r, c) for r in range(grid.SIZE) for c in range(grid.SIZE)]
+
+
+def canonical(state: grid.GridState) -> Key:
+    """The state up to cube identity: what the observation shows."""
+    return (tuple(sorted(state.resting())), state.ee, state.held != -1)
+
+
+def state_of(key: Key, goal: tuple[int, int]) -> grid.GridState:
+    """A GridState for a canonical key; the held cube, if any, gets the last index."""
+    resting, ee, holding = key
+    cubes = tuple(resting) + ((ee,) if holding else ())
+    return grid.GridState(cubes=cubes, ee=ee, held=len(resting) if holding else -1, goal=goal)  # type: ignore[arg-type]
+
+
+def decode_observation(obs: np.ndarray) -> tuple[Key, tuple[int, int]]:
+    """Infer (canonical state, goal) from a (3,3,3,3) observation.
+
+    Two cubes in the cubes channel means the third is held at the EE's cell (the env leaves the held
+    cube out of that channel); three means the EE is empty.
+    """
+    obs = np.asarray(obs)
+    if obs.shape != (3, grid.SIZE, grid.SIZE, grid.SIZE):
+        raise ValueError(f"observation must have shape (3, 3, 3, 3), got {obs.shape}")
+    cubes = tuple(sorted(tuple(int(x) for x in cell) for cell in np.argwhere(obs[0] > 0.5)))
+    ee_cells = np.argwhere(obs[1] > 0.5)
+    goal_cells = {tuple(int(x) for x in cell[:2]) for cell in np.argwhere(obs[2] > 0.5)}
+    if len(ee_cells) != 1 or len(goal_cells) != 1 or len(cubes) not in (2, 3):
+        raise ValueError(
+            f"observation is not a grid-world state: {len(cubes)} cubes, {len(ee_cells)} EE cells, "
+            f"{len(goal_cells)} goal columns (need 2 or 3, 1 and 1)"
+        )
+    ee = tuple(int(x) for x in ee_cells[0])
+    return (cubes, ee, len(cubes) == 2), goal_cells.pop()  # type: ignore[return-value]
+
+
+def _columns(n_cubes: int) -> list[tuple[grid.Cell, ...]]:
+    """Every way to stack n cubes into contiguous columns of height <= 3, as sorted cells."""
+    layouts = []
+    for heights in itertools.product(range(grid.SIZE + 1), repeat=grid.SIZE * grid.SIZE):
+        if sum(heights) == n_cubes:
+            cells = [(col // 3, col % 3, h) for col, height in enumerate(heights) for h in range(height)]
+            layouts.append(tuple(sorted(cells)))
+    return layouts
+
+
+class GridPlanner:
+    """Distance-to-success tables over all grid-world states, one per goal column."""
+
+    def __init__(self, allow_air_release: bool = False):
+        self.allow_air_release = allow_air_release
+        cells = [(r, c, h) for r in range(3) for c in range(3) for h in range(3)]
+        keys: list[Key] = [(layout, ee, False) for layout in _columns(3) for ee in cells]
+        keys += [(layout, ee, True) for layout in _columns(2) for ee in cells if ee not in layout]
+        self.keys = keys
+        self.index = {key: i for i, key in enumerate(keys)}
+        n = len(keys)
+        # Transitions do not depend on the goal (only rewards do), so one table serves all goals.
+        self.next = np.zeros((n, grid.N_ACTIONS), dtype=np.int64)
+        self.air = np.zeros((n, grid.N_ACTIONS), dtype=bool)
+        for i, key in enumerate(keys):
+            state = state_of(key, (0, 0))
+            for a in range(grid.N_ACTIONS):
+                nxt, _, _, info = grid.transition(state, a)
+                self.next[i, a] = self.index[canonical(nxt)]
+                self.air[i, a] = info["event"] == "air_release"
+        # Resting cubes per column and success, per goal: the pieces of the reward.
+        self.in_tower = np.zeros((n, len(GOALS)), dtype=np.int64)
+        self.success = np.zeros((n, len(GOALS)), dtype=bool)
+        for i, (resting, _, holding) in enumerate(keys):
+            for g, goal in enumerate(GOALS):
+                self.in_tower[i, g] = sum(1 for cell in resting if cell[:2] == goal)
+                self.success[i, g] = not holding and self.in_tower[i, g] == 3
+        self.allowed = np.ones_like(self.air) if allow_air_release else ~self.air
+        self.dist = np.stack([self._bfs(g) for g in range(len(GOALS))])  # (goals, states)
+
+    def _bfs(self, g: int) -> np.ndarray:
+        """Steps to success for every state (backward BFS over allowed edges); -1 if unreachable."""
+        dist = np.full(len(self.keys), -1, dtype=np.int64)
+        dist[self.success[:, g]] = 0
+        k = 0
+        while True:
+            reach = ((dist[self.next] == k) & self.allowed).any(axis=1) & (dist == -1)
+            if not reach.any():
+                return dist
+            k += 1
+            dist[reach] = k
+
+    def distance(self, state: grid.GridState) -> int:
+        """Length of the shortest plan from `state` (0 at success)."""
+        return int(self.dist[GOALS.index(state.goal), self.index[canonical(state)]])
+
+    def best_action(self, key: Key, goal: tuple[int, int]) -> int:
+        """The lowest-index action on a shortest plan from this state."""
+        g, i = GOALS.index(goal), self.index[key]
+        d = self.dist[g, i]
+        if d <= 0:
+            return grid.STAY  # at success nothing is left to do; d < 0 cannot happen (all reach it)
+        for a in range(grid.N_ACTIONS):
+            if self.allowed[i, a] and self.dist[g, self.next[i, a]] == d - 1:
+                return a
+        raise AssertionError("BFS tables are inconsistent")  # cannot happen: d came from a successor
+
+    def plan(self, state: grid.GridState) -> list[int]:
+        """The shortest action sequence from `state` to success."""
+        actions = []
+        while not grid.is_success(state):
+            a = self.best_action(canonical(state), state.goal)
+            actions.append(a)
+            state, _, _, _ = grid.transition(state, a)
+        return actions
+
+
+@lru_cache(maxsize=2)
+def shared_planner(allow_air_release: bool = False) -> GridPlanner:
+    """One planner per process: building the tables takes about a second."""
+    return GridPlanner(allow_air_release)
+
+
+class PlannerPolicy:
+    """Logic node with the learned high level's ports: occupancy obs (3,3,3,3) -> action index.
+
+    Works from the observation alone (see `decode_observation`), so it can replace the DQN in a stack.
+    """
+
+    def __init__(self, allow_air_release: bool = False):
+        self.planner = shared_planner(allow_air_release)
+
+    def act(self, observation: np.ndarray) -> int:
+        key, goal = decode_observation(observation)
+        return self.planner.best_action(key, goal)

@@ -1,0 +1,1 @@
+"""Worlds the runtime can run a stack in: the discrete grid world of the high level."""

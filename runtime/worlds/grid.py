@@ -1,0 +1,229 @@
+"""The discrete 3x3x3 cube-stacking world of the high level, shared by training, planner and runtime.
+
+The rules live in one pure function, `transition(state, action)`, so the Gymnasium env, the
+breadth-first planner (`runtime.logic.planner`) and the runtime's physics stack all use the same
+rules. The env only adds the observation, the 50-step truncation and start-state sampling.
+
+Cells are `(r, c, h)` with r, c, h in {0, 1, 2}; h = 0 is the table. The observation is float32
+`[channel, r, c, h]` with channels cubes, end_effector, goal. The cubes channel LEAVES OUT the held
+cube: a held cube shows only as the end-effector, which keeps "holding at a cell" and "just
+released there" apart (DESIGN.md). The card `agents/high_stacking/README.md` documents the rules.
+
+Imports only numpy and gymnasium.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+Cell = tuple[int, int, int]
+
+SIZE = 3
+N_CUBES = 3
+HOME: Cell = (1, 1, 2)
+MAX_STEPS = 50
+CHANNELS = ("cubes", "end_effector", "goal")
+
+GRASP = 0
+RELEASE = 1
+N_ACTIONS = 29
+MOVES: tuple[tuple[int, int, int], ...] = tuple(itertools.product((-1, 0, 1), repeat=3))
+STAY = 2 + 9 * 1 + 3 * 1 + 1  # == 15, the (0, 0, 0) move
+
+# Rewards. Sparse: a small step cost so shorter plans score higher; a bonus whenever a cube comes to
+# rest in the goal tower and the same amount back when one is lifted out of it (a potential, so
+# picking a cube up and putting it back cannot farm bonuses); a penalty for letting a cube fall; a
+# success bonus that dominates everything else.
+STEP_COST = -0.05
+PLACE_BONUS = 1.0
+AIR_PENALTY = -1.0
+SUCCESS_BONUS = 10.0
+
+
+def move_index(dr: int, dc: int, dh: int) -> int:
+    """Action index of the move by (dr, dc, dh), each in {-1, 0, 1}."""
+    return 2 + 9 * (dr + 1) + 3 * (dc + 1) + (dh + 1)
+
+
+def action_labels() -> list[str]:
+    """The 29 action names, index order: grasp, release, move(dr,dc,dh)..."""
+    return ["grasp", "release"] + [f"move({dr},{dc},{dh})" for dr, dc, dh in MOVES]
+
+
+@dataclass(frozen=True)
+class GridState:
+    """A full world state. `cubes[i]` is cube i's cell; a held cube's cell is the EE's cell."""
+
+    cubes: tuple[Cell, Cell, Cell]
+    ee: Cell
+    held: int  # index of the held cube, -1 when the EE is empty
+    goal: tuple[int, int]
+
+    def resting(self) -> list[Cell]:
+        """Cells of the cubes that are not held (what the cubes channel shows)."""
+        return [cell for i, cell in enumerate(self.cubes) if i != self.held]
+
+
+def _inside(cell: Cell) -> bool:
+    return all(0 <= x < SIZE for x in cell)
+
+
+def goal_cells(goal: tuple[int, int]) -> list[Cell]:
+    """The three cells of the target tower."""
+    return [(goal[0], goal[1], h) for h in range(SIZE)]
+
+
+def _in_tower(state: GridState) -> int:
+    """Number of resting cubes in the goal column: the potential behind the placement bonus."""
+    return sum(1 for cell in state.resting() if cell[:2] == state.goal)
+
+
+def is_success(state: GridState) -> bool:
+    """All three cubes fill the goal tower and the EE holds none."""
+    return state.held == -1 and sorted(state.cubes) == goal_cells(state.goal)
+
+
+def transition(state: GridState, action: int) -> tuple[GridState, float, bool, dict[str, Any]]:
+    """Apply one action: returns (next state, reward, terminated, info).
+
+    info["event"] is one of "grasp", "release", "air_release", "move", "noop"; a no-op still pays
+    the step cost and returns the same state.
+    """
+    if not 0 <= int(action) < N_ACTIONS:
+        raise ValueError(f"action {action!r} is outside 0..{N_ACTIONS - 1}")
+    action = int(action)
+    cubes = list(state.cubes)
+    ee, held, event = state.ee, state.held, "noop"
+    reward = STEP_COST
+    if action == GRASP:
+        if held == -1:
+            above = (ee[0], ee[1], ee[2] + 1)
+            for i, cell in enumerate(cubes):
+                if cell == ee and above not in cubes:
+                    held, event = i, "grasp"
+                    break
+    elif action == RELEASE:
+        if held != -1:
+            others = [cell for i, cell in enumerate(cubes) if i != held]
+            # Stacks are contiguous, so the lowest free cell of a column is its cube count.
+            floor = sum(1 for cell in others if cell[:2] == ee[:2])
+            cubes[held] = (ee[0], ee[1], floor)
+            event = "air_release" if floor < ee[2] else "release"
+            if event == "air_release":
+                reward += AIR_PENALTY
+            held = -1
+    else:
+        dr, dc, dh = MOVES[action - 2]
+        target = (ee[0] + dr, ee[1] + dc, ee[2] + dh)
+        if _inside(target):
+            if held == -1:
+                ee, event = target, "move"
+            elif not any(cell == target for i, cell in enumerate(cubes) if i != held):
+                ee, event = target, "move"
+                cubes[held] = target
+    nxt = GridState(cubes=tuple(cubes), ee=ee, held=held, goal=state.goal)  # type: ignore[arg-type]
+    placed = _in_tower(nxt) - _in_tower(state)
+    reward += PLACE_BONUS * placed
+    terminated = is_success(nxt)
+    if terminated:
+        reward += SUCCESS_BONUS
+    return nxt, reward, terminated, {"event": event, "placed": placed, "success": terminated}
+
+
+def build_observation(
+    cubes: list[Cell] | tuple[Cell, ...], ee: Cell, held: int, goal: tuple[int, int]
+) -> np.ndarray:
+    """The float32 (3, 3, 3, 3) observation `[channel, r, c, h]`; the held cube is left out."""
+    obs = np.zeros((3, SIZE, SIZE, SIZE), dtype=np.float32)
+    for i, cell in enumerate(cubes):
+        if i != held:
+            obs[(0, *cell)] = 1.0
+    obs[(1, *ee)] = 1.0
+    for cell in goal_cells(goal):
+        obs[(2, *cell)] = 1.0
+    return obs
+
+
+def observation_of(state: GridState) -> np.ndarray:
+    return build_observation(state.cubes, state.ee, state.held, state.goal)
+
+
+def standard_starts() -> list[dict[str, Any]]:
+    """The 84 x 9 = 756 standard starts: three distinct table cells, a goal column, EE at home.
+
+    Each entry is a `reset(options=...)` dict, in a fixed order (cube triples, then goals).
+    """
+    table = [(r, c) for r in range(SIZE) for c in range(SIZE)]
+    return [
+        {"cubes": [list(a) for a in triple], "goal": list(goal), "ee": list(HOME)}
+        for triple in itertools.combinations(table, N_CUBES)
+        for goal in table
+    ]
+
+
+def _cell(value: Any, what: str) -> Cell:
+    cell = tuple(int(x) for x in value)
+    if len(cell) == 2:
+        cell = (*cell, 0)
+    if len(cell) != 3 or not _inside(cell):  # type: ignore[arg-type]
+        raise ValueError(f"{what} {list(value)!r} is not a cell of the 3x3x3 grid")
+    return cell  # type: ignore[return-value]
+
+
+def state_from_options(options: dict[str, Any]) -> GridState:
+    """Validate a `reset(options=...)` start: cubes [[r,c] or [r,c,h]] x3, goal [gr,gc], ee [r,c,h]."""
+    if "cubes" not in options or "goal" not in options:
+        raise ValueError("a start needs 'cubes' (three [r, c] or [r, c, h] cells) and 'goal' ([gr, gc])")
+    cubes = tuple(_cell(c, "cube") for c in options["cubes"])
+    if len(cubes) != N_CUBES or len(set(cubes)) != N_CUBES:
+        raise ValueError(f"a start needs three cubes in distinct cells, got {options['cubes']!r}")
+    for cell in cubes:
+        if cell[2] > 0 and (cell[0], cell[1], cell[2] - 1) not in cubes:
+            raise ValueError(f"cube at {list(cell)} floats: a cube above the table must rest on another")
+    goal = tuple(int(x) for x in options["goal"])
+    if len(goal) != 2 or not all(0 <= x < SIZE for x in goal):
+        raise ValueError(f"goal {options['goal']!r} is not a table cell [gr, gc]")
+    ee = _cell(options.get("ee", HOME), "ee")
+    return GridState(cubes=cubes, ee=ee, held=-1, goal=goal)  # type: ignore[arg-type]
+
+
+class GridStackEnv(gym.Env):
+    """Gymnasium env over `transition`: obs float32 (3,3,3,3), 29 discrete actions, 50-step limit.
+
+    `reset()` samples one of the 756 standard starts; `reset(options={...})` replays an exact start
+    (see `state_from_options`). info carries the event of the step and the full state.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, max_steps: int = MAX_STEPS):
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(3, SIZE, SIZE, SIZE), dtype=np.float32)
+        self.action_space = spaces.Discrete(N_ACTIONS)
+        self.max_steps = max_steps
+        self._starts = standard_starts()
+        self.state: GridState | None = None
+        self.steps = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if options:
+            self.state = state_from_options(options)
+        else:
+            start = self._starts[int(self.np_random.integers(len(self._starts)))]
+            self.state = state_from_options(start)
+        self.steps = 0
+        return observation_of(self.state), {"state": self.state}
+
+    def step(self, action):
+        if self.state is None:
+            raise RuntimeError("call reset() before step()")
+        self.state, reward, terminated, info = transition(self.state, int(action))
+        self.steps += 1
+        truncated = not terminated and self.steps >= self.max_steps
+        info["state"] = self.state
+        return observation_of(self.state), float(reward), terminated, truncated, info
