@@ -1,0 +1,24 @@
+"""`agentpkg verify PATH`: every package check on a folder or archive, every problem listed."""
+from __future__ import annotations
+
+import typer
+
+from client.cli.app import app
+from client.cli.output import console, print_json
+from client.package import verify_path
+
+
+@app.command()
+def verify(
+    path: str = typer.Argument(..., help="an agent folder or an .agent archive"),
+    json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
+) -> None:
+    """Check the manifest, digests and the ONNX graph against the declared ports."""
+    package, verified = verify_path(path)
+    m = verified.manifest
+    if json_out:
+        print_json({"ok": True, "name": m.name, "version": m.version, "sha256": package.archive_sha256,
+                    "files": sorted(package.files)})
+        return
+    console.print(f"[green]ok[/green] {m.name} {m.version}: manifest valid, {len(package.files)} files"
+                  f"{', digests match' if package.archive_sha256 else ''}, ONNX graph matches the ports and runs")

@@ -1,0 +1,277 @@
+"""The agent manifest (`agent.toml`) as a pydantic model, with loading and writing.
+
+The manifest declares what an agent is (name, semver version, level), how to run its policy (the
+ONNX file, which ports feed which ONNX inputs, how the output becomes the action), its typed ports,
+its control rate, the robot it is bound to, and the facts of its training and evaluation. Training
+scripts write the last two; nobody types them by hand.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+from pydantic import Field, field_validator, model_validator
+
+from manifests.base import StrictModel, validate_or_raise
+from manifests.errors import ManifestError, did_you_mean
+from manifests.ports import Port
+from manifests.semver import NAME_RE, parse_version
+
+MANIFEST_FILE = "agent.toml"
+
+
+class Rate(StrictModel):
+    """The control rate the agent was trained for."""
+
+    hz: float = Field(gt=0)
+    tolerance: float = Field(default=0.05, ge=0, lt=1, description="allowed relative deviation")
+    mode: Literal["periodic", "event"] = "periodic"
+
+    def accepts(self, hz: float) -> bool:
+        return abs(hz - self.hz) <= self.tolerance * self.hz + 1e-9
+
+
+class Embodiment(StrictModel):
+    """The robot a low-level agent drives."""
+
+    robot: str
+    joints: list[str]
+    dof: int = Field(gt=0)
+
+    @model_validator(mode="after")
+    def _dof_matches(self) -> "Embodiment":
+        if len(self.joints) != self.dof:
+            raise ValueError(f"dof = {self.dof} but {len(self.joints)} joints are listed")
+        return self
+
+
+class PolicyInput(StrictModel):
+    """One ONNX input, fed by one port or by several ports concatenated (flattened) in order."""
+
+    name: str
+    ports: list[str] = Field(min_length=1)
+    mean: list[float] | None = None
+    std: list[float] | None = None
+
+    @model_validator(mode="after")
+    def _normalisation_pairs(self) -> "PolicyInput":
+        if (self.mean is None) != (self.std is None):
+            raise ValueError("give both mean and std, or neither")
+        if self.std is not None and any(s <= 0 for s in self.std):
+            raise ValueError("std values must be positive")
+        return self
+
+
+TRANSFORMS = ("argmax", "identity", "clip", "tanh")
+
+
+class Policy(StrictModel):
+    file: str
+    format: Literal["onnx"] = "onnx"
+    inputs: list[PolicyInput] = Field(min_length=1)
+    output: str
+    action: str
+    transform: str = "identity"
+    scale: list[float] | None = None
+
+    @field_validator("transform")
+    @classmethod
+    def _known_transform(cls, value: str) -> str:
+        if value not in TRANSFORMS:
+            raise ValueError(f"unknown transform '{value}'{did_you_mean(value, TRANSFORMS)}; known: {', '.join(TRANSFORMS)}")
+        return value
+
+    @field_validator("file")
+    @classmethod
+    def _onnx_file(cls, value: str) -> str:
+        if not value.endswith(".onnx"):
+            raise ValueError(
+                f"policy file '{value}' is not an .onnx file: agents ship ONNX policies only "
+                "(export with torch.onnx.export); pickled models are never loaded"
+            )
+        return value
+
+
+class Training(StrictModel):
+    algorithm: str
+    library: str
+    library_version: str
+    config: str = "default"
+    steps: int = Field(ge=0)
+    wall_time_s: float = Field(ge=0)
+    hardware: str
+    seed: int | None = None
+    hyperparameters: dict[str, Any] = Field(default_factory=dict)
+    versions: dict[str, str] = Field(default_factory=dict)
+    notes: str = ""
+
+
+class Evaluation(StrictModel):
+    metric: str
+    value: float
+    episodes: int = Field(ge=0)
+    where: str
+    details: dict[str, Any] = Field(default_factory=dict)
+
+
+class AgentManifest(StrictModel):
+    name: str
+    version: str
+    level: Literal["high", "low"]
+    description: str
+    license: str
+    authors: list[str] = Field(min_length=1)
+    tags: list[str] = Field(default_factory=list)
+    files: list[str] = Field(default_factory=list, description="files packed besides agent.toml and the policy")
+    rate: Rate
+    policy: Policy
+    ports: list[Port] = Field(min_length=1)
+    embodiment: Embodiment | None = None
+    training: Training | None = None
+    evaluation: list[Evaluation] = Field(default_factory=list)
+
+    @field_validator("name")
+    @classmethod
+    def _valid_name(cls, value: str) -> str:
+        if not NAME_RE.match(value):
+            raise ValueError(
+                f"'{value}' is not a valid name: use lowercase letters, digits and underscores, starting with a letter"
+            )
+        return value
+
+    @field_validator("version")
+    @classmethod
+    def _valid_version(cls, value: str) -> str:
+        try:
+            parse_version(value)
+        except ManifestError:
+            raise ValueError(f"'{value}' is not a semantic version: use MAJOR.MINOR.PATCH, e.g. 1.0.0") from None
+        return value
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "AgentManifest":
+        problems = []
+        names = [p.name for p in self.ports]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            problems.append(f"ports: names repeat: {', '.join(duplicates)}")
+        by_name = {p.name: p for p in self.ports}
+        for i, policy_input in enumerate(self.policy.inputs):
+            for port in policy_input.ports:
+                if port not in by_name:
+                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): no port named '{port}'{did_you_mean(port, by_name)}")
+                elif by_name[port].role == "action":
+                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): port '{port}' is an action, not an input")
+            if policy_input.mean is not None:
+                size = sum(by_name[p].size for p in policy_input.ports if p in by_name)
+                if len(policy_input.mean) != size or len(policy_input.std or []) != size:
+                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): mean/std need {size} values")
+        action = by_name.get(self.policy.action)
+        if action is None:
+            problems.append(f"policy.action: no port named '{self.policy.action}'{did_you_mean(self.policy.action, by_name)}")
+        elif action.role != "action":
+            problems.append(f"policy.action: port '{action.name}' has role '{action.role}', not 'action'")
+        else:
+            if (self.policy.transform == "argmax") != (action.type == "discrete_action"):
+                problems.append(
+                    f"policy.transform: '{self.policy.transform}' does not fit a {action.type} action "
+                    "(use argmax for discrete_action, identity/clip/tanh for continuous actions)"
+                )
+            if self.policy.scale is not None and len(self.policy.scale) != action.size:
+                problems.append(f"policy.scale: {len(self.policy.scale)} values for an action of size {action.size}")
+        fed = {p for i in self.policy.inputs for p in i.ports}
+        for port in self.ports:
+            if port.role != "action" and port.name not in fed:
+                problems.append(f"ports ({port.name}): an input port that feeds no policy input")
+        if sum(p.role == "action" for p in self.ports) != 1:
+            problems.append("ports: declare exactly one action port")
+        if self.level == "low" and self.embodiment is None:
+            problems.append("embodiment: a low-level agent must declare the robot it drives ([embodiment])")
+        if self.embodiment is not None:
+            for port in self.ports:
+                if port.joints is not None and port.joints != self.embodiment.joints:
+                    problems.append(
+                        f"ports ({port.name}): joints {port.joints} differ from embodiment.joints {self.embodiment.joints}"
+                    )
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    # Convenience views -------------------------------------------------------------------------
+    def port(self, name: str) -> Port:
+        for port in self.ports:
+            if port.name == name:
+                return port
+        raise KeyError(name)
+
+    @property
+    def action_port(self) -> Port:
+        return self.port(self.policy.action)
+
+    @property
+    def input_ports(self) -> list[Port]:
+        return [p for p in self.ports if p.role != "action"]
+
+    def packed_files(self) -> list[str]:
+        """Every file an archive of this agent holds, in a stable order."""
+        return sorted({MANIFEST_FILE, self.policy.file, *self.files})
+
+    def to_toml(self) -> str:
+        data = self.model_dump(mode="json", exclude_none=True)
+        return tomli_w.dumps(_drop_empty(data))
+
+
+def _drop_empty(data: Any) -> Any:
+    """TOML has no null; empty tables and lists of defaults only add noise."""
+    if isinstance(data, dict):
+        return {k: _drop_empty(v) for k, v in data.items() if v not in ({}, "", None) or k in ("description",)}
+    if isinstance(data, list):
+        return [_drop_empty(v) for v in data]
+    return data
+
+
+def parse_manifest(text: str, source: str = MANIFEST_FILE) -> AgentManifest:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ManifestError(f"{source}: not valid TOML: {error}", hint="Fix the TOML syntax and try again.") from None
+    return validate_or_raise(AgentManifest, data, source, "agent manifest")
+
+
+def load_manifest(path: str | os.PathLike) -> AgentManifest:
+    """Reads `agent.toml` (or a folder holding one) with clear errors."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / MANIFEST_FILE
+    if not path.is_file():
+        raise ManifestError(
+            f"{path}: no such manifest",
+            hint=f"An agent folder holds an {MANIFEST_FILE}; see docs/manifest.md for its fields.",
+        )
+    return parse_manifest(path.read_text(encoding="utf-8"), str(path))
+
+
+def dump_manifest(manifest: AgentManifest, path: str | os.PathLike) -> None:
+    """Writes the manifest atomically (temp file in the same folder, fsync, rename)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / MANIFEST_FILE
+    write_atomic(path, manifest.to_toml().encode())
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,197 @@
+"""Running an agent's ONNX policy as its manifest declares, and checking the graph against it.
+
+`OnnxPolicy` turns port values into ONNX inputs (ports concatenated and normalised as the
+manifest says), runs onnxruntime, and turns the output into the action (argmax, clip, tanh,
+scale). `check_onnx_graph` compares the graph's real inputs and outputs (names, shapes with their
+batch dimension, dtypes) with the declared ports and runs the model on inputs sampled inside the
+declared ranges. No torch is needed on this path.
+"""
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+from onnx import external_data_helper
+
+from manifests.errors import did_you_mean
+from manifests.manifest import AgentManifest, PolicyInput
+
+_ONNX_DTYPES = {
+    onnx.TensorProto.FLOAT: "float32", onnx.TensorProto.DOUBLE: "float64",
+    onnx.TensorProto.INT64: "int64", onnx.TensorProto.INT32: "int32", onnx.TensorProto.BOOL: "bool",
+}
+
+
+def session_from_bytes(model_bytes: bytes) -> ort.InferenceSession:
+    options = ort.SessionOptions()
+    # One thread: a single-sample policy is latency-bound, and the other core runs the simulation.
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    return ort.InferenceSession(model_bytes, sess_options=options, providers=["CPUExecutionProvider"])
+
+
+def input_layout(manifest: AgentManifest, policy_input: PolicyInput) -> tuple[list[int], str]:
+    """The shape without batch and the dtype this ONNX input must have."""
+    ports = [manifest.port(p) for p in policy_input.ports]
+    if len(ports) == 1:
+        return list(ports[0].shape), ports[0].dtype
+    return [sum(p.size for p in ports)], ports[0].dtype
+
+
+def output_layout(manifest: AgentManifest) -> list[int]:
+    action = manifest.action_port
+    return [action.n] if manifest.policy.transform == "argmax" else list(action.shape)
+
+
+class OnnxPolicy:
+    """An agent's policy: `act({port: value}) -> action` for one sample, `act_batch` for many."""
+
+    def __init__(self, manifest: AgentManifest, model_bytes: bytes):
+        self.manifest = manifest
+        self.session = session_from_bytes(model_bytes)
+        self._inputs = [
+            (i, input_layout(manifest, i), _as_arrays(i)) for i in manifest.policy.inputs
+        ]
+        scale = manifest.policy.scale
+        self._scale = None if scale is None else np.asarray(scale, dtype=np.float32)
+        self._output = manifest.policy.output
+
+    def feeds(self, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The ONNX inputs for a batch of port values (concatenated, reshaped, normalised)."""
+        feeds = {}
+        for policy_input, (shape, dtype), (mean, std) in self._inputs:
+            parts = [np.asarray(values[p]) for p in policy_input.ports]
+            batch = parts[0].shape[0]
+            x = parts[0] if len(parts) == 1 else np.concatenate([p.reshape(batch, -1) for p in parts], axis=1)
+            x = x.astype(dtype, copy=False).reshape(batch, *shape)
+            if mean is not None:
+                x = (x - mean) / std
+            feeds[policy_input.name] = x
+        return feeds
+
+    def raw_batch(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        """The ONNX output before the action transform (q-values, or the unscaled action)."""
+        return self.session.run([self._output], self.feeds(values))[0]
+
+    def act_batch(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        return self._transform(self.raw_batch(values))
+
+    def act(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        batched = {k: np.asarray(v)[None] for k, v in values.items()}
+        return self.act_batch(batched)[0]
+
+    def _transform(self, out: np.ndarray) -> np.ndarray:
+        transform = self.manifest.policy.transform
+        if transform == "argmax":
+            return out.argmax(axis=-1).astype(np.int64)[:, None]
+        if transform == "clip":
+            out = np.clip(out, -1.0, 1.0)
+        elif transform == "tanh":
+            out = np.tanh(out)
+        if self._scale is not None:
+            out = out * self._scale
+        return out
+
+
+def _as_arrays(policy_input: PolicyInput):
+    if policy_input.mean is None:
+        return None, None
+    return np.asarray(policy_input.mean, dtype=np.float32), np.asarray(policy_input.std, dtype=np.float32)
+
+
+def _dims(value_info) -> list[int | str]:
+    dims = []
+    for d in value_info.type.tensor_type.shape.dim:
+        dims.append(d.dim_value if d.HasField("dim_value") else (d.dim_param or "?"))
+    return dims
+
+
+def _show(dims: list) -> str:
+    return "[" + ", ".join(str(d) for d in dims) + "]"
+
+
+def check_onnx_graph(manifest: AgentManifest, model_bytes: bytes, source: str) -> list[str]:
+    """Every disagreement between the ONNX graph and the manifest, as messages; [] if none."""
+    where = f"{source}: {manifest.policy.file}"
+    try:
+        model = onnx.load_model_from_string(model_bytes)
+    except Exception as error:  # onnx raises DecodeError and friends; any of them means unreadable
+        return [f"{where}: not a readable ONNX model ({type(error).__name__})"]
+    problems = []
+    if any(external_data_helper.uses_external_data(t) for t in external_data_helper._get_all_tensors(model)):
+        return [f"{where}: the model keeps tensors in external data files; refused "
+                "(export with all weights inside the .onnx file)"]
+    try:
+        onnx.checker.check_model(model)
+    except onnx.checker.ValidationError as error:
+        problems.append(f"{where}: the ONNX checker refuses the model: {str(error).splitlines()[0]}")
+    initializers = {i.name for i in model.graph.initializer}
+    graph_inputs = {i.name: i for i in model.graph.input if i.name not in initializers}
+    graph_outputs = {o.name: o for o in model.graph.output}
+    declared = {i.name for i in manifest.policy.inputs}
+    for policy_input in manifest.policy.inputs:
+        info = graph_inputs.get(policy_input.name)
+        if info is None:
+            problems.append(f"{where}: the manifest feeds ONNX input '{policy_input.name}', which the graph does not "
+                            f"have{did_you_mean(policy_input.name, graph_inputs)} (graph inputs: {', '.join(graph_inputs)})")
+            continue
+        shape, dtype = input_layout(manifest, policy_input)
+        problems += _compare_tensor(where, f"input '{policy_input.name}'", info, shape, dtype,
+                                    f"ports {', '.join(policy_input.ports)}")
+    for name in sorted(set(graph_inputs) - declared):
+        problems.append(f"{where}: the graph has input '{name}' that no manifest policy input feeds")
+    info = graph_outputs.get(manifest.policy.output)
+    if info is None:
+        problems.append(f"{where}: no ONNX output named '{manifest.policy.output}'"
+                        f"{did_you_mean(manifest.policy.output, graph_outputs)} (graph outputs: {', '.join(graph_outputs)})")
+    else:
+        problems += _compare_tensor(where, f"output '{manifest.policy.output}'", info, output_layout(manifest),
+                                    "float32", f"action port {manifest.policy.action} ({manifest.policy.transform})")
+    if not problems:
+        problems += _run_sampled(manifest, model_bytes, where)
+    return problems
+
+
+def _compare_tensor(where: str, what: str, info, shape: list[int], dtype: str, declared_by: str) -> list[str]:
+    problems = []
+    dims = _dims(info)
+    expected = ["B", *shape]
+    got_dtype = _ONNX_DTYPES.get(info.type.tensor_type.elem_type, f"onnx type {info.type.tensor_type.elem_type}")
+    if got_dtype != dtype:
+        problems.append(f"{where}: {what} has dtype {got_dtype}, but {declared_by} declare {dtype}")
+    if len(dims) != len(expected) or [d for d in dims[1:]] != shape:
+        problems.append(f"{where}: {what} has shape {_show(dims)}, but {declared_by} declare {_show(expected)} "
+                        "(batch first)")
+    elif isinstance(dims[0], int) and dims[0] != 0:
+        problems.append(f"{where}: {what} has a fixed batch size {dims[0]}; export it with a dynamic batch axis "
+                        "(dynamic_axes={'<name>': {0: 'batch'}})")
+    return problems
+
+
+def sample_inputs(manifest: AgentManifest, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Values for every input port, drawn inside its declared range ([-1, 1] if it declares none)."""
+    values = {}
+    for port in manifest.input_ports:
+        if port.type in ("occupancy_grid", "flag"):
+            x = rng.integers(0, 2, size=(batch, port.size)).astype(np.float64)
+        else:
+            bounds = port.bounds()
+            low, high = bounds if bounds is not None else (np.full(port.size, -1.0), np.full(port.size, 1.0))
+            x = rng.uniform(low, high, size=(batch, port.size))
+        values[port.name] = x.reshape(batch, *port.shape).astype(port.dtype)
+    return values
+
+
+def _run_sampled(manifest: AgentManifest, model_bytes: bytes, where: str, batch: int = 8) -> list[str]:
+    try:
+        policy = OnnxPolicy(manifest, model_bytes)
+        raw = policy.raw_batch(sample_inputs(manifest, batch, np.random.default_rng(0)))
+    except Exception as error:  # onnxruntime's errors carry no useful type; its message is the diagnosis
+        return [f"{where}: onnxruntime could not run the model on sampled inputs: {str(error).splitlines()[0]}"]
+    expected = (batch, *output_layout(manifest))
+    if raw.shape != expected:
+        return [f"{where}: on a batch of {batch} the model returned shape {list(raw.shape)}, expected {list(expected)}"]
+    if not np.all(np.isfinite(raw)):
+        return [f"{where}: the model returned NaN or infinite values on inputs inside the declared ranges"]
+    return []
+

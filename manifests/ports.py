@@ -1,0 +1,219 @@
+"""Port types, units and the port-compatibility rules.
+
+A port is typed like a ROS message: a type from the small standard library below, a shape, a
+dtype, a unit, a frame and a value range (and for joint ports the ordered joint names). Wiring an
+output port to an input port is allowed only when they agree on all of these; `port_differences`
+lists every disagreement with a message that names both ends.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from pydantic import field_validator, model_validator
+
+from manifests.base import StrictModel
+from manifests.errors import did_you_mean
+
+# unit -> physical dimension. SI names are preferred; a few common non-SI units are known so that a
+# mismatch can be named ("unit differs: m vs mm") instead of failing as "unknown".
+UNITS: dict[str, str] = {
+    "m": "length", "mm": "length", "cm": "length",
+    "rad": "angle", "deg": "angle",
+    "rad/s": "angular_velocity", "deg/s": "angular_velocity",
+    "m/s": "velocity",
+    "s": "time", "ms": "time",
+    "N": "force", "Nm": "torque", "kg": "mass",
+    "1": "dimensionless",
+}
+
+DTYPES = ("float32", "float64", "int32", "int64", "bool")
+
+ROLES = ("observation", "goal", "action")
+
+
+@dataclass(frozen=True)
+class PortType:
+    """What a port type fixes: its dimension, allowed shapes and the fields it needs."""
+
+    name: str
+    dimension: str | None  # None: any unit
+    shape: tuple[int, ...] | None  # None: the port declares it
+    description: str
+    needs_joints: bool = False
+    needs_n: bool = False
+    dtypes: tuple[str, ...] = ("float32", "float64")
+
+
+PORT_TYPES: dict[str, PortType] = {
+    t.name: t
+    for t in [
+        PortType("occupancy_grid", "dimensionless", None,
+                 "boolean 3x3x3 grids, one per channel, indexed [channel, r, c, h]"),
+        PortType("discrete_action", "dimensionless", (1,),
+                 "one integer in [0, n) with named actions", needs_n=True, dtypes=("int64", "int32")),
+        PortType("position3d", "length", (3,), "a 3D point (x, y, z) in `frame`"),
+        PortType("direction3d", "dimensionless", (3,), "a unit vector in `frame`"),
+        PortType("quaternion", "dimensionless", (4,), "an orientation (x, y, z, w) in `frame`"),
+        PortType("joint_positions", "angle", None, "positions of the named joints", needs_joints=True),
+        PortType("joint_velocities", "angular_velocity", None,
+                 "velocities (or velocity targets) of the named joints", needs_joints=True),
+        PortType("gripper_command", "dimensionless", (1,), "0 = open, 1 = closed"),
+        PortType("duration", "time", (1,), "a time span, e.g. the time since the last observation"),
+        PortType("flag", "dimensionless", (1,), "a boolean as 0 / 1", dtypes=("float32", "float64", "bool")),
+        PortType("scalar", None, (1,), "one number with a unit"),
+        PortType("vector", None, None, "a vector with a unit"),
+    ]
+}
+
+Bound = float | list[float]
+
+
+class Port(StrictModel):
+    """One input or output of an agent or a node."""
+
+    name: str
+    role: Literal["observation", "goal", "action"] = "observation"
+    type: str
+    shape: list[int]
+    dtype: str = "float32"
+    unit: str = "1"
+    frame: str | None = None
+    range: tuple[Bound, Bound] | None = None
+    joints: list[str] | None = None
+    n: int | None = None
+    labels: list[str] | None = None
+    channels: list[str] | None = None
+    description: str = ""
+
+    @field_validator("type")
+    @classmethod
+    def _known_type(cls, value: str) -> str:
+        if value not in PORT_TYPES:
+            raise ValueError(
+                f"unknown port type '{value}'{did_you_mean(value, PORT_TYPES)}; "
+                f"known types: {', '.join(PORT_TYPES)}"
+            )
+        return value
+
+    @field_validator("unit")
+    @classmethod
+    def _known_unit(cls, value: str) -> str:
+        if value not in UNITS:
+            raise ValueError(f"unknown unit '{value}'{did_you_mean(value, UNITS)}; known units: {', '.join(UNITS)}")
+        return value
+
+    @field_validator("dtype")
+    @classmethod
+    def _known_dtype(cls, value: str) -> str:
+        if value not in DTYPES:
+            raise ValueError(f"unknown dtype '{value}'{did_you_mean(value, DTYPES)}; known: {', '.join(DTYPES)}")
+        return value
+
+    @field_validator("shape")
+    @classmethod
+    def _positive_shape(cls, value: list[int]) -> list[int]:
+        if not value or any(d <= 0 for d in value):
+            raise ValueError(f"shape must be a non-empty list of positive sizes, got {value}")
+        return value
+
+    @model_validator(mode="after")
+    def _fits_its_type(self) -> "Port":
+        kind = PORT_TYPES[self.type]
+        if kind.dimension is not None and UNITS[self.unit] != kind.dimension:
+            units = [u for u, d in UNITS.items() if d == kind.dimension]
+            raise ValueError(
+                f"unit '{self.unit}' is a {UNITS[self.unit]}, but a {self.type} port needs a "
+                f"{kind.dimension} ({', '.join(units)})"
+            )
+        if kind.shape is not None and tuple(self.shape) != kind.shape:
+            raise ValueError(f"a {self.type} port has shape {list(kind.shape)}, not {self.shape}")
+        if self.dtype not in kind.dtypes:
+            raise ValueError(f"a {self.type} port has dtype {' or '.join(kind.dtypes)}, not {self.dtype}")
+        if self.type == "occupancy_grid" and self.shape[-3:] != [3, 3, 3]:
+            raise ValueError(f"an occupancy_grid port ends in [3, 3, 3] (r, c, h), not {self.shape}")
+        if self.channels is not None and self.type == "occupancy_grid" and len(self.shape) == 4 \
+                and len(self.channels) != self.shape[0]:
+            raise ValueError(f"{len(self.channels)} channel names for {self.shape[0]} channels")
+        if kind.needs_joints:
+            if not self.joints:
+                raise ValueError(f"a {self.type} port must list its joints in order (joints = [...])")
+            if self.shape != [len(self.joints)]:
+                raise ValueError(f"shape {self.shape} does not match its {len(self.joints)} joints")
+            if len(set(self.joints)) != len(self.joints):
+                raise ValueError("joint names repeat")
+        if kind.needs_n:
+            if not self.n or self.n < 1:
+                raise ValueError(f"a {self.type} port needs n (the number of actions) >= 1")
+            if self.labels is not None and len(self.labels) != self.n:
+                raise ValueError(f"{len(self.labels)} labels for n = {self.n} actions")
+        if self.range is not None:
+            low, high = (np.broadcast_to(np.asarray(b, dtype=float), (self.size,)) if _fits(b, self.size)
+                         else None for b in self.range)
+            if low is None or high is None:
+                raise ValueError(f"range bounds must be numbers or lists of {self.size} numbers")
+            if np.any(low > high):
+                raise ValueError(f"range low {self.range[0]} is above high {self.range[1]}")
+        return self
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(low, high) as flat float arrays of `size`, or None when the port declares no range."""
+        if self.range is None:
+            return None
+        low, high = (np.broadcast_to(np.asarray(b, dtype=float), (self.size,)).copy() for b in self.range)
+        return low, high
+
+    def summary(self) -> str:
+        """`position3d [3] float32 m @ base_link`: the short form used in messages."""
+        shape = "x".join(str(d) for d in self.shape)
+        frame = f" @ {self.frame}" if self.frame else ""
+        return f"{self.type} [{shape}] {self.dtype} {self.unit}{frame}"
+
+
+def _fits(bound: Bound, size: int) -> bool:
+    return not isinstance(bound, list) or len(bound) == size
+
+
+def port_differences(dst: Port, src: Port, dst_name: str | None = None, src_name: str | None = None) -> list[str]:
+    """Every way `src` (an output) does not fit `dst` (the input it is wired to).
+
+    Messages read `low.goal (position3d [3] float32 m @ base_link) <- middle.target (...): unit
+    differs: m vs mm`. An empty list means the wire is sound.
+    """
+    head = f"{dst_name or dst.name} ({dst.summary()}) <- {src_name or src.name} ({src.summary()})"
+    diffs: list[str] = []
+    for field in ("type", "shape", "dtype", "unit", "frame"):
+        want, got = getattr(dst, field), getattr(src, field)
+        if want != got:
+            diffs.append(f"{field} differs: {_show(want)} vs {_show(got)}")
+    if dst.joints != src.joints and (dst.joints or src.joints):
+        if dst.joints and src.joints and sorted(dst.joints) == sorted(src.joints):
+            diffs.append(f"joint order differs: {dst.joints} vs {src.joints}")
+        else:
+            diffs.append(f"joint names differ: {dst.joints} vs {src.joints}")
+    if dst.n != src.n:
+        diffs.append(f"number of actions differs: {dst.n} vs {src.n}")
+    dst_bounds, src_bounds = dst.bounds(), src.bounds()
+    if dst_bounds is not None and src_bounds is not None and dst.size == src.size:
+        if np.any(src_bounds[0] < dst_bounds[0] - 1e-9) or np.any(src_bounds[1] > dst_bounds[1] + 1e-9):
+            diffs.append(
+                f"range differs: the output may produce {_show_range(src_bounds)}, "
+                f"outside the accepted {_show_range(dst_bounds)}"
+            )
+    return [f"{head}: {d}" for d in diffs]
+
+
+def _show(value: object) -> str:
+    return "none" if value is None else str(value)
+
+
+def _show_range(bounds: tuple[np.ndarray, np.ndarray]) -> str:
+    low, high = bounds
+    if np.all(low == low[0]) and np.all(high == high[0]):
+        return f"[{low[0]:g}, {high[0]:g}]"
+    return "[" + ", ".join(f"{lo:g}..{hi:g}" for lo, hi in zip(low, high)) + "]"

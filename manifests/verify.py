@@ -1,0 +1,50 @@
+"""`verify`: every check a package must pass, on its files in memory, listing every problem.
+
+The client runs it before packing and publishing; the registry runs it again on every upload
+(never trust the client). Both call `verify_files`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from manifests.archive import check_file_kind
+from manifests.errors import AgentpkgError, ManifestError, VerificationError
+from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
+from manifests.onnx_policy import check_onnx_graph
+
+
+@dataclass
+class VerifiedPackage:
+    manifest: AgentManifest
+    files: dict[str, bytes]
+
+
+def verify_files(files: dict[str, bytes], source: str) -> VerifiedPackage:
+    """Checks a package's files; raises VerificationError listing every problem found."""
+    if MANIFEST_FILE not in files:
+        raise VerificationError(f"{source}: no {MANIFEST_FILE}", hint="Every agent package starts with its manifest.")
+    try:
+        manifest = parse_manifest(files[MANIFEST_FILE].decode("utf-8", errors="replace"), f"{source}/{MANIFEST_FILE}")
+    except ManifestError as error:
+        raise VerificationError(error.message, problems=error.problems, hint=error.hint) from None
+    problems = []
+    for name in manifest.packed_files():
+        if name not in files:
+            problems.append(f"{source}: '{name}' is declared in {MANIFEST_FILE} but missing")
+        else:
+            try:
+                check_file_kind(name, source)
+            except AgentpkgError as error:
+                problems.append(f"{error.message}. {error.hint or ''}".strip())
+    extra = sorted(set(files) - set(manifest.packed_files()))
+    for name in extra:
+        problems.append(f"{source}: '{name}' is not declared in {MANIFEST_FILE} (add it to `files`)")
+    if manifest.policy.file in files:
+        problems += check_onnx_graph(manifest, files[manifest.policy.file], source)
+    if problems:
+        raise VerificationError(
+            f"{source}: {manifest.name} {manifest.version} failed verification ({len(problems)} problem"
+            f"{'s' if len(problems) != 1 else ''}):",
+            problems=problems,
+        )
+    return VerifiedPackage(manifest=manifest, files=files)
