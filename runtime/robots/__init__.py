@@ -1,0 +1,9 @@
+"""Robot models and kinematics shared by the runtime, the training simulation and the IK module.
+
+`get_robot(name)` returns a `RobotModel` (URDF, joints, limits, TCP, gripper, ready pose, base
+placement, workspace); `runtime.robots.sim` drives one in PyBullet; `runtime.robots.kinematics`
+computes batched FK from the same URDF. numpy and pybullet only: no torch on this path.
+"""
+from runtime.robots.models import RobotModel, Workspace, get_robot, robot_names
+
+__all__ = ["RobotModel", "Workspace", "get_robot", "robot_names"]
