@@ -1,0 +1,338 @@
+"""Train the high-level stacking agent (SB3 DQN on the grid world), export it, write its manifest.
+
+    python -m agents.high_stacking.train                   # the default config -> agents/high_stacking/
+    python -m agents.high_stacking.train --config seed --steps 50000 --out /tmp/seed
+    python -m agents.high_stacking.train --steps 300 --out /tmp/smoke   # smoke run
+
+Two configs, hyperparameters in one dataclass (CleanRL style):
+- `seed`: the seed paper's Table 2 exactly (flat MLP on the raw grids, 199 gradient steps per
+  update); about 10 env-steps/s here, so run it with `--steps` and read the projected time.
+- `default` (ours): the end-effector-centred Q-network (agents/high_stacking/network.py), warm
+  started by regression onto the exact optimal Q-values that value iteration computes over the
+  grid world's 5,580 states x 9 goals with the planner's transition tables, then fine-tuned online
+  by SB3 DQN on the env. The card says what each part contributes.
+
+Everything the manifest and the card state is measured here; nothing is typed by hand.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+torch.set_num_threads(1)  # 2 shared cores: a second thread makes every forward pass stall (MEASURED.md)
+
+import gymnasium  # noqa: E402
+import stable_baselines3  # noqa: E402
+from stable_baselines3 import DQN  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+
+from agents.high_stacking.evaluate import evaluate, onnx_q_function  # noqa: E402
+from agents.high_stacking.network import EECentredExtractor, export_onnx  # noqa: E402
+from agents.high_stacking import card  # noqa: E402
+from runtime.logic.planner import GOALS, shared_planner  # noqa: E402
+from runtime.worlds import grid  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+
+
+@dataclass
+class Config:
+    name: str = "default"
+    total_timesteps: int = 20_000
+    learning_rate: float = 1e-4
+    buffer_size: int = 50_000
+    learning_starts: int = 1_000
+    batch_size: int = 128
+    gamma: float = 0.9
+    train_freq: int = 4
+    gradient_steps: int = 1
+    target_update_interval: int = 1_000
+    exploration_fraction: float = 0.1
+    exploration_initial_eps: float = 0.2
+    exploration_final_eps: float = 0.05
+    net_arch: list[int] = field(default_factory=lambda: [256, 256])
+    ee_centred: bool = True
+    # Supervised warm start onto exact Q* (0 epochs = none).
+    warm_start_epochs: int = 60
+    warm_start_lr: float = 1e-3
+    warm_start_batch: int = 512
+    eval_every: int = 5_000
+    seed: int = 0
+
+
+CONFIGS = {
+    # Ours: the fastest setting found that solves all 756 starts (see the card).
+    "default": Config(),
+    # The seed's Table 2; everything it does not list stays at SB3's defaults.
+    "seed": Config(
+        name="seed",
+        total_timesteps=500_000,
+        learning_rate=8e-4,
+        buffer_size=1_000_000,
+        learning_starts=1_000,
+        batch_size=128,
+        gamma=0.82,
+        train_freq=4,
+        gradient_steps=199,
+        target_update_interval=30,
+        exploration_fraction=0.0258,
+        exploration_initial_eps=1.0,
+        exploration_final_eps=0.067,
+        net_arch=[64, 64],
+        ee_centred=False,
+        warm_start_epochs=0,
+        eval_every=5_000,
+    ),
+}
+
+
+def optimal_q(gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact Q*(s, a) by value iteration over every (state, goal) with the env's rewards.
+
+    Returns (observations [N,3,3,3,3], q [N,29]) for every non-terminal state and goal.
+    """
+    planner = shared_planner()
+    nxt, air = planner.next, planner.air
+    obs_list, q_list = [], []
+    for g, goal in enumerate(GOALS):
+        tower, success = planner.in_tower[:, g], planner.success[:, g]
+        done = success[nxt]
+        reward = (
+            grid.STEP_COST
+            + grid.AIR_PENALTY * air
+            + grid.PLACE_BONUS * (tower[nxt] - tower[:, None])
+            + grid.SUCCESS_BONUS * done
+        )
+        value = np.zeros(len(planner.keys))
+        for _ in range(400):  # gamma^400 is far below float precision for gamma <= 0.95
+            q = reward + gamma * np.where(done, 0.0, value[nxt])
+            value = q.max(axis=1)
+        for i in np.flatnonzero(~success):
+            resting, ee, holding = planner.keys[i]
+            obs_list.append(grid.build_observation(resting, ee, -1, goal))
+            q_list.append(q[i])
+    return np.stack(obs_list).astype(np.float32), np.stack(q_list).astype(np.float32)
+
+
+def warm_start(model: DQN, cfg: Config) -> list[float]:
+    """Regress the Q-network onto Q*; copy it into the target network. Returns the epoch losses."""
+    obs, target = optimal_q(cfg.gamma)
+    obs_t, target_t = torch.as_tensor(obs), torch.as_tensor(target)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    optimizer = torch.optim.Adam(model.q_net.parameters(), lr=cfg.warm_start_lr)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=cfg.warm_start_epochs)
+    losses = []
+    model.q_net.train()
+    for _ in range(cfg.warm_start_epochs):
+        order = torch.randperm(len(obs_t), generator=generator)
+        total = 0.0
+        for start in range(0, len(order), cfg.warm_start_batch):
+            batch = order[start : start + cfg.warm_start_batch]
+            loss = torch.nn.functional.mse_loss(model.q_net(obs_t[batch]), target_t[batch])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += loss.item() * len(batch)
+        schedule.step()
+        losses.append(total / len(order))
+    model.q_net_target.load_state_dict(model.q_net.state_dict())
+    return losses
+
+
+def torch_q_function(model: DQN):
+    def q_fn(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return model.q_net(torch.as_tensor(obs)).numpy()
+
+    return q_fn
+
+
+class Progress(BaseCallback):
+    """Evaluates on all 756 starts every `every` steps, logs throughput, stops at a wall-time limit."""
+
+    def __init__(self, every: int, time_limit_s: float | None, start_time: float):
+        super().__init__()
+        self.every, self.time_limit_s, self.start_time = every, time_limit_s, start_time
+        self.curve: list[dict] = []
+        self.stopped_early = False
+
+    def _on_step(self) -> bool:
+        n = self.num_timesteps
+        if n % 1000 == 0:
+            elapsed = time.perf_counter() - self.start_time
+            print(f"[train] {n} steps  {elapsed:.1f} s  {n / max(elapsed, 1e-9):.1f} steps/s", flush=True)
+        if n % self.every == 0:
+            self.record(n, self.model)
+        if self.time_limit_s is not None and time.perf_counter() - self.start_time > self.time_limit_s:
+            self.stopped_early = True
+            print(f"[train] wall-time limit {self.time_limit_s} s reached at {n} steps", flush=True)
+            return False
+        return True
+
+    def record(self, n: int, model: DQN) -> None:
+        result = evaluate(torch_q_function(model))
+        point = {"steps": n, "wall_s": time.perf_counter() - self.start_time,
+                 "success_rate": result["success_rate"], "plan_length_ratio": result.get("plan_length_ratio")}
+        self.curve.append(point)
+        print(f"[eval] {point}", flush=True)
+
+
+def hardware() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    gpu = "CUDA GPU" if torch.cuda.is_available() else "no GPU"
+    return f"{os.cpu_count()} vCPU ({model}), {gpu}, torch threads 1"
+
+
+def plot_curve(path: Path, curve: list[dict], losses: list[float], cfg: Config) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2 if losses else 1, figsize=(10 if losses else 5, 3.6), squeeze=False)
+    ax = axes[0][0]
+    if curve:
+        ax.plot([p["steps"] for p in curve], [p["success_rate"] for p in curve], marker="o")
+    ax.set(xlabel="DQN env steps (0 = after warm start)", ylabel="greedy success, 756 starts",
+           ylim=(-0.05, 1.05), title=f"config '{cfg.name}'")
+    ax.grid(alpha=0.3)
+    if losses:
+        ax = axes[0][1]
+        ax.semilogy(range(1, len(losses) + 1), losses)
+        ax.set(xlabel="warm-start epoch", ylabel="MSE to Q*", title="supervised warm start")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    env = grid.GridStackEnv()
+    policy_kwargs: dict = {"net_arch": cfg.net_arch}
+    if cfg.ee_centred:
+        policy_kwargs["features_extractor_class"] = EECentredExtractor
+    model = DQN(
+        "MlpPolicy", env, learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
+        learning_starts=cfg.learning_starts, batch_size=cfg.batch_size, gamma=cfg.gamma,
+        train_freq=cfg.train_freq, gradient_steps=cfg.gradient_steps,
+        target_update_interval=cfg.target_update_interval, exploration_fraction=cfg.exploration_fraction,
+        exploration_initial_eps=cfg.exploration_initial_eps, exploration_final_eps=cfg.exploration_final_eps,
+        policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=0,
+    )
+    losses = warm_start(model, cfg) if cfg.warm_start_epochs else []
+    warm_s = time.perf_counter() - start
+    progress = Progress(cfg.eval_every, time_limit_s, start)
+    progress.record(0, model)
+    if cfg.total_timesteps:
+        model.learn(total_timesteps=cfg.total_timesteps, callback=progress)
+    steps = int(model.num_timesteps)
+    wall = time.perf_counter() - start  # training only: warm start + DQN, before export and final eval
+    dqn_s = wall - warm_s
+
+    policy = out / "policy.onnx"
+    export_onnx(model.q_net, policy)
+    result = evaluate(onnx_q_function(str(policy)))  # what ships is judged through onnxruntime
+    metrics = {
+        "config": asdict(cfg), "steps": steps, "wall_time_s": wall, "warm_start_s": warm_s,
+        "dqn_s": dqn_s, "env_steps_per_s": steps / dqn_s if dqn_s > 0 else None,
+        "stopped_at_time_limit": progress.stopped_early, "warm_start_losses": losses,
+        "curve": progress.curve, "evaluation": result,
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    plot_curve(out / "training_curve.png", progress.curve, losses, cfg)
+    write_manifest(out, cfg, metrics)
+    card.write(out / "README.md", metrics)
+    return metrics
+
+
+def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
+    from manifests.manifest import AgentManifest, dump_manifest
+
+    result = metrics["evaluation"]
+    hyper = {k: v for k, v in asdict(cfg).items() if k not in ("name", "seed")}
+    where = "grid world (runtime.worlds.grid), all 756 standard starts, greedy argmax via onnxruntime, 50-step limit"
+    evaluation = [{"metric": "success_rate", "value": result["success_rate"], "episodes": result["episodes"],
+                   "where": where, "details": {"events": result["events"], "actions": result["actions"]}}]
+    if "plan_length_ratio" in result:
+        evaluation.append({
+            "metric": "plan_length_ratio", "value": result["plan_length_ratio"], "episodes": result["solved"],
+            "where": where + "; summed episode lengths over summed shortest-plan lengths "
+                             "(runtime.logic.planner, no releases in the air), solved starts only",
+            "details": {"worst_ratio": result["worst_ratio"], "optimal_plans": result["optimal_plans"],
+                        "mean_length": result["mean_length"], "mean_optimal_length": result["mean_optimal_length"]},
+        })
+    data = {
+        "name": "high_stacking", "version": "1.0.0", "level": "high",
+        "description": "High-level cube stacking on the 3x3x3 grid world: picks grasp, release or one "
+                       "of 27 end-effector moves to build a three-cube tower at the goal column.",
+        "license": "Apache-2.0", "authors": ["agentpkg"], "tags": ["stacking", "dqn", "grid"],
+        "files": ["README.md", "metrics.json", "training_curve.png"],
+        "rate": {"hz": 2.0, "tolerance": 0.5, "mode": "event"},
+        "policy": {"file": "policy.onnx", "format": "onnx", "output": "q", "action": "action",
+                   "transform": "argmax", "inputs": [{"name": "obs", "ports": ["occupancy"]}]},
+        "ports": [
+            {"name": "occupancy", "role": "observation", "type": "occupancy_grid", "shape": [3, 3, 3, 3],
+             "dtype": "float32", "unit": "1", "frame": "grid", "range": [0.0, 1.0],
+             "channels": list(grid.CHANNELS),
+             "description": "Boolean grids [channel, r, c, h], h = 0 the table: resting cubes (the held "
+                            "cube is left out and shows only as the end-effector), the end-effector cell, "
+                            "the three cells of the goal tower."},
+            {"name": "action", "role": "action", "type": "discrete_action", "shape": [1], "dtype": "int64",
+             "unit": "1", "n": grid.N_ACTIONS, "labels": grid.action_labels(),
+             "description": "0 grasp, 1 release, 2 + 9(dr+1) + 3(dc+1) + (dh+1) move by (dr, dc, dh)."},
+        ],
+        "training": {
+            "algorithm": "DQN", "library": "stable-baselines3", "library_version": stable_baselines3.__version__,
+            "config": cfg.name, "steps": metrics["steps"], "wall_time_s": round(metrics["wall_time_s"], 2),
+            "hardware": hardware(), "seed": cfg.seed, "hyperparameters": hyper,
+            "versions": {"torch": torch.__version__, "gymnasium": gymnasium.__version__,
+                         "numpy": np.__version__, "python": platform.python_version()},
+            "notes": (f"warm start {metrics['warm_start_s']:.1f} s, DQN {metrics['dqn_s']:.1f} s"
+                      + (", stopped at the wall-time limit" if metrics["stopped_at_time_limit"] else "")),
+        },
+        "evaluation": evaluation,
+    }
+    dump_manifest(AgentManifest.model_validate(data), out / "agent.toml")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", choices=sorted(CONFIGS), default="default")
+    parser.add_argument("--steps", type=int, help="DQN env steps (overrides the config)")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--warm-start-epochs", type=int, help="override the config's warm start epochs")
+    parser.add_argument("--time-limit-s", type=float, help="stop DQN training after this much wall time")
+    parser.add_argument("--out", type=Path, default=HERE, help="folder for policy, manifest, card, curve")
+    args = parser.parse_args(argv)
+    cfg = CONFIGS[args.config]
+    if args.steps is not None:
+        cfg = replace(cfg, total_timesteps=args.steps, eval_every=min(cfg.eval_every, max(args.steps, 1)))
+    if args.seed is not None:
+        cfg = replace(cfg, seed=args.seed)
+    if args.warm_start_epochs is not None:
+        cfg = replace(cfg, warm_start_epochs=args.warm_start_epochs)
+    metrics = train(cfg, args.out, args.time_limit_s)
+    result = metrics["evaluation"]
+    print(f"[done] {metrics['steps']} steps in {metrics['wall_time_s']:.1f} s; success {result['success_rate']:.4f}, "
+          f"plan length ratio {result.get('plan_length_ratio')}; wrote {args.out}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
