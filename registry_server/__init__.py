@@ -1,0 +1,13 @@
+"""The agentpkg registry service: storage and the REST API.
+
+- `config`   where a registry keeps its data (`RegistryConfig`: database URL, blob folder, limits);
+- `db`       the metadata tables (SQLAlchemy; SQLite by default, any SQLAlchemy URL works);
+- `blobs`    the content-addressed archive store (`blobs/<sha256>`, written atomically);
+- `auth`     tokens (random, stored as sha256 hashes) and their scopes;
+- `service`  `RegistryService`: publish, resolve, download, search, yank, tokens, gc. Everything
+             the registry guarantees is enforced here, once, for both ways in;
+- `api`      the FastAPI app over the service (`create_app`), errors mapped in one place;
+- `serve`    running the app under uvicorn (`agentpkg serve`).
+
+Imports `manifests` only; the client imports this package for the embedded registry.
+"""

@@ -1,0 +1,274 @@
+"""`RegistryService`: every rule the registry keeps, in one layer that both ways in call.
+
+The embedded client calls it in-process; the FastAPI app calls it per request. Methods take and
+return plain JSON-shaped dicts, so the two ways in give identical answers by construction.
+
+Rules kept here: uploads are size-limited and re-verified from scratch (`verify_files`); published
+versions are immutable (identical bytes: no-op, other bytes: `Conflict`); interfaces follow semver
+(`manifests.compat.breaking_changes` against the neighbours on the same compatibility line);
+yanked versions resolve only when pinned exactly; writes need a scope; the blob is durable before
+its row is committed, and the `(name, version)` unique constraint settles concurrent publishes.
+"""
+from __future__ import annotations
+
+import os
+from datetime import datetime, timezone
+from pathlib import Path
+
+import semantic_version
+from sqlalchemy import exc as sa_exc
+from sqlalchemy import func, select
+
+from manifests.archive import Limits, read_archive
+from manifests.compat import breaking_changes, compatibility_line
+from manifests.errors import AgentpkgError, BreakingChange, Conflict, NotFound, PayloadTooLarge, Unauthorized, \
+    did_you_mean
+from manifests.manifest import AgentManifest, parse_manifest
+from manifests.semver import Requirement, check_name, parse_version
+from manifests.verify import verify_files
+from registry_server.auth import LOCAL, Principal, check_scope, hash_token, new_token
+from registry_server.blobs import BlobStore
+from registry_server.config import RegistryConfig
+from registry_server.db import PortRow, TokenRow, VersionRow, open_database
+from registry_server.search import SearchQuery, search
+
+
+def summary(row: VersionRow) -> dict:
+    return {
+        "name": row.name, "version": row.version, "sha256": row.sha256, "size": row.size,
+        "level": row.level, "robot": row.robot, "description": row.description,
+        "published_at": _iso(row.published_at), "yanked": row.yanked, "yank_reason": row.yank_reason,
+    }
+
+
+def _iso(moment: datetime) -> str:
+    if moment.tzinfo is None:  # SQLite drops the zone; we only ever store UTC
+        moment = moment.replace(tzinfo=timezone.utc)
+    return moment.isoformat(timespec="seconds")
+
+
+class RegistryService:
+    def __init__(self, config: RegistryConfig):
+        self.config = config
+        config.data_dir.mkdir(parents=True, exist_ok=True)
+        self.engine, self.sessions = open_database(config.url)
+        self.blobs = BlobStore(config.blobs)
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    # Reading -----------------------------------------------------------------------------------
+    def health(self) -> dict:
+        with self.sessions() as session:
+            count = session.scalar(select(func.count(VersionRow.id)))
+        return {"status": "ok", "versions": count}
+
+    def search(self, **filters) -> list[dict]:
+        with self.sessions() as session:
+            return search(session, SearchQuery(**filters))
+
+    def agent(self, name: str) -> dict:
+        with self.sessions() as session:
+            rows = self._rows(session, name)
+        versions = [summary(r) for r in rows]
+        latest = Requirement(name).best([r.version for r in rows if not r.yanked])
+        return {"name": name, "latest": latest, "versions": versions}
+
+    def version(self, name: str, version: str) -> dict:
+        with self.sessions() as session:
+            row = self._row(session, name, version)
+            return {**summary(row), "manifest": row.manifest_toml}
+
+    def resolve(self, requirement: str) -> dict:
+        """The highest non-yanked version matching `requirement`; an exact pin may be yanked."""
+        wanted = Requirement.parse(requirement)
+        with self.sessions() as session:
+            rows = {r.version: r for r in self._rows(session, wanted.name)}
+        exact = wanted.exact
+        if exact is not None and exact in rows:
+            return summary(rows[exact])
+        best = wanted.best([v for v, r in rows.items() if not r.yanked])
+        if best is None:
+            yanked = sorted((v for v, r in rows.items() if r.yanked and wanted.matches(v)), key=semantic_version.Version)
+            note = f"; matching but yanked: {', '.join(yanked)} (pin one exactly to use it)" if yanked else ""
+            raise NotFound(f"no version of {wanted.name} matches '{wanted.spec_text}' "
+                           f"(published: {', '.join(self._sorted(rows))}){note}")
+        return summary(rows[best])
+
+    def archive(self, name: str, version: str) -> dict:
+        """Where a version's archive lies: `{sha256, size, path}` (the path is for local reads)."""
+        found = self.version(name, version)
+        return {"sha256": found["sha256"], "size": self.blobs.size(found["sha256"]),
+                "path": str(self.blobs.path(found["sha256"]))}
+
+    # Publishing --------------------------------------------------------------------------------
+    def publish(self, data: bytes, principal: Principal = LOCAL) -> dict:
+        limit = self.config.max_upload_bytes
+        if len(data) > limit:
+            raise too_large(len(data), limit)
+        contents = read_archive(data, Limits(max_archive_bytes=limit), source="upload")
+        manifest = verify_files(contents.files, "upload").manifest
+        principal.require("publish", manifest.name)
+        with self.sessions() as session:
+            existing = self._find(session, manifest.name, manifest.version)
+            if existing is not None:
+                return self._same_or_conflict(existing, contents.sha256)
+            self._check_semver(session, manifest)
+        # the blob is durable before the row exists: a crash in between leaves an orphan for gc,
+        # never a version without its archive
+        self.blobs.put(data)
+        row = self._new_row(manifest, contents.sha256, len(data), principal)
+        with self.sessions() as session:
+            try:
+                session.add(row)
+                session.commit()
+            except sa_exc.IntegrityError:  # a concurrent publish of the same version won
+                session.rollback()
+                return self._same_or_conflict(self._find(session, manifest.name, manifest.version), contents.sha256)
+        return {**summary(row), "created": True}
+
+    def _new_row(self, manifest: AgentManifest, sha256: str, size: int, principal: Principal) -> VersionRow:
+        return VersionRow(
+            name=manifest.name, version=manifest.version, sha256=sha256, size=size, level=manifest.level,
+            robot=manifest.embodiment.robot if manifest.embodiment else None, description=manifest.description,
+            manifest_toml=manifest.to_toml(), published_by=principal.label,
+            ports=[PortRow(name=p.name, role=p.role, type=p.type) for p in manifest.ports],
+        )
+
+    def _same_or_conflict(self, existing: VersionRow, sha256: str) -> dict:
+        if existing.sha256 == sha256:
+            return {**summary(existing), "created": False}
+        raise Conflict(f"{existing.name} {existing.version} is already published with other content "
+                       f"(sha256 {existing.sha256[:12]}..., this upload {sha256[:12]}...); published versions "
+                       "are immutable",
+                       hint=f"Bump the version in agent.toml (e.g. to {_next_patch(existing.version)}) and publish again.")
+
+    def _check_semver(self, session, manifest: AgentManifest) -> None:
+        new = parse_version(manifest.version)
+        line = compatibility_line(manifest.version)
+        same_line = sorted((semantic_version.Version(r.version), r) for r in self._rows(session, manifest.name, missing_ok=True)
+                           if not r.yanked and compatibility_line(r.version) == line)
+        before = [r for v, r in same_line if v < new]
+        after = [r for v, r in same_line if v > new]
+        pairs = ([(parse_manifest(before[-1].manifest_toml), manifest)] if before else []) + \
+                ([(manifest, parse_manifest(after[0].manifest_toml))] if after else [])
+        for old, newer in pairs:
+            changes = breaking_changes(old, newer)
+            if changes:
+                bump = f"{new.major + 1}.0.0" if new.major else f"0.{new.minor + 1}.0"
+                raise BreakingChange(
+                    f"{manifest.name} {newer.version} changes the interface of {old.version} incompatibly, "
+                    "without a major-version bump:", problems=changes,
+                    hint=f"Publish it as {bump} (a new major version), or keep the interfaces of {old.version}.")
+
+    # Yanking -----------------------------------------------------------------------------------
+    def yank(self, name: str, version: str, reason: str | None, principal: Principal = LOCAL,
+             undo: bool = False) -> dict:
+        principal.require("yank", name)
+        if not undo and not (reason or "").strip():
+            raise AgentpkgError(f"yank {name} {version}: give a reason (--reason) so users know why")
+        with self.sessions() as session:
+            row = self._row(session, name, version)
+            row.yanked, row.yank_reason = (False, None) if undo else (True, reason.strip())
+            session.commit()
+            return summary(row)
+
+    # Tokens ------------------------------------------------------------------------------------
+    def authenticate(self, token: str | None) -> Principal | None:
+        if not token:
+            return None
+        with self.sessions() as session:
+            row = session.scalar(select(TokenRow).where(TokenRow.hash == hash_token(token)))
+        if row is None or row.revoked_at is not None:
+            raise Unauthorized(f"the token {token[:8]}... is {'revoked' if row else 'not known to this registry'}",
+                               hint="Ask a registry admin for a new token and run `agentpkg login URL` again.")
+        return Principal(token_id=row.id, scopes=tuple(row.scopes.split()))
+
+    def create_token(self, scopes: list[str], description: str = "", principal: Principal = LOCAL) -> dict:
+        principal.require_admin("create tokens")
+        if not scopes:
+            raise AgentpkgError("a token needs at least one scope", hint="e.g. --scope publish:low_reach_*")
+        token = new_token()
+        row = TokenRow(hash=hash_token(token), scopes=" ".join(check_scope(s) for s in scopes), description=description)
+        with self.sessions() as session:
+            session.add(row)
+            session.commit()
+            return {**_token_dict(row), "token": token}
+
+    def list_tokens(self, principal: Principal = LOCAL) -> list[dict]:
+        principal.require_admin("list tokens")
+        with self.sessions() as session:
+            return [_token_dict(r) for r in session.scalars(select(TokenRow).order_by(TokenRow.id))]
+
+    def revoke_token(self, token_id: int, principal: Principal = LOCAL) -> dict:
+        principal.require_admin("revoke tokens")
+        with self.sessions() as session:
+            row = session.get(TokenRow, token_id)
+            if row is None:
+                raise NotFound(f"no token with id {token_id}", hint="`agentpkg token list` shows them.")
+            row.revoked_at = row.revoked_at or datetime.now(timezone.utc)
+            session.commit()
+            return _token_dict(row)
+
+    def bootstrap_admin(self) -> Path | None:
+        """On a registry with no tokens: creates an admin token, writes it 0600, returns the file."""
+        with self.sessions() as session:
+            if session.scalar(select(func.count(TokenRow.id))):
+                return None
+        created = self.create_token(["admin"], "first admin token (agentpkg serve)")
+        path = self.config.admin_token_file
+        path.unlink(missing_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as handle:
+            handle.write(created["token"] + "\n")
+        return path
+
+    # Maintenance -------------------------------------------------------------------------------
+    def gc(self, principal: Principal = LOCAL, grace_s: float | None = None) -> dict:
+        """Removes orphaned blobs (no version row) and stale temp files."""
+        principal.require_admin("collect garbage")
+        with self.sessions() as session:
+            referenced = set(session.scalars(select(VersionRow.sha256)))
+        grace = self.config.gc_grace_s if grace_s is None else grace_s
+        return {"removed": self.blobs.collect(referenced, grace)}
+
+    # Lookups -----------------------------------------------------------------------------------
+    def _rows(self, session, name: str, missing_ok: bool = False) -> list[VersionRow]:
+        check_name(name, "agent name")
+        rows = list(session.scalars(select(VersionRow).where(VersionRow.name == name)))
+        if not rows and not missing_ok:
+            names = session.scalars(select(VersionRow.name).distinct())
+            raise NotFound(f"no agent named '{name}' in the registry{did_you_mean(name, names)}",
+                           hint="`agentpkg search` lists the agents there are.")
+        return rows
+
+    def _find(self, session, name: str, version: str) -> VersionRow | None:
+        return session.scalar(select(VersionRow).where(VersionRow.name == name, VersionRow.version == version))
+
+    def _row(self, session, name: str, version: str) -> VersionRow:
+        row = self._find(session, name, version)
+        if row is None:
+            versions = [r.version for r in self._rows(session, name)]
+            raise NotFound(f"{name} has no version {version}{did_you_mean(version, versions)} "
+                           f"(published: {', '.join(self._sorted(versions))})")
+        return row
+
+    @staticmethod
+    def _sorted(versions) -> list[str]:
+        return sorted(versions, key=semantic_version.Version)
+
+
+def _token_dict(row: TokenRow) -> dict:
+    return {"id": row.id, "scopes": row.scopes.split(), "description": row.description,
+            "created_at": _iso(row.created_at), "revoked": row.revoked_at is not None}
+
+
+def _next_patch(version: str) -> str:
+    parsed = semantic_version.Version(version)
+    return str(parsed.next_patch())
+
+
+def too_large(size: int, limit: int) -> PayloadTooLarge:
+    return PayloadTooLarge(f"the upload is {size:,} bytes, over this registry's limit of {limit:,} bytes",
+                           hint="Keep packages small (ONNX policies, a card, curves), or ask the registry "
+                                "admin to raise the limit (`agentpkg serve --max-upload-mb`).")
