@@ -61,12 +61,13 @@ def _location(loc: tuple, data: Any) -> str:
     return "".join(parts)
 
 
-def validate_or_raise(model: type[BaseModel], data: Any, source: str, what: str) -> Any:
+def validate_or_raise(model: type[BaseModel], data: Any, source: str, what: str,
+                      error_type: type[ManifestError] = ManifestError) -> Any:
     try:
         return model.model_validate(data)
     except ValidationError as error:
         problems = format_validation_error(error, data)
-        raise ManifestError(
+        raise error_type(
             f"{source}: invalid {what} ({len(problems)} problem{'s' if len(problems) != 1 else ''}):",
             problems=problems,
             hint=f"Fix the fields above in {source} and try again.",
