@@ -1,0 +1,71 @@
+"""The `agent.toml` of a reach agent, built from a training run's facts (never typed by hand)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from runtime.robots.models import RobotModel
+from runtime.robots.reach_policy import ACTION_PORT, INPUT_PORTS, RATE_HZ, reach_ports
+
+PHYSICS_WHERE = "pybullet 240 Hz physics, random goals in the stacking region"
+SIM_WHERE = "training simulation, random goals"
+
+
+def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] | None = None) -> dict:
+    name = f"low_reach_{robot.name}"
+    sim = facts["sim_eval"]
+    evals = [
+        {"metric": "within_5mm", "value": sim["within_5mm"], "episodes": sim["episodes"], "where": SIM_WHERE},
+        {"metric": "within_10mm", "value": sim["within_10mm"], "episodes": sim["episodes"], "where": SIM_WHERE},
+    ]
+    evals += [e for e in (evaluation or []) if e["where"] != SIM_WHERE]
+    return {
+        "name": name,
+        "version": "1.0.0",
+        "level": "low",
+        "description": (
+            f"PPO reach agent for the {robot.name}: joint velocity targets that bring the TCP "
+            f"({robot.tcp_link}) to a 3D goal in base_link with the gripper pointing down, and hold it there."
+        ),
+        "license": "Apache-2.0",
+        "authors": ["agentpkg"],
+        "tags": ["reach", "ppo", robot.name],
+        "files": ["README.md", "metrics.json", "training_curve.png"],
+        "rate": {"hz": RATE_HZ, "tolerance": 0.05, "mode": "periodic"},
+        "embodiment": {"robot": robot.name, "joints": list(robot.arm_joints), "dof": robot.dof},
+        "policy": {
+            "file": "policy.onnx", "format": "onnx", "output": "action", "action": ACTION_PORT,
+            "transform": "identity", "inputs": [{"name": "obs", "ports": list(INPUT_PORTS)}],
+        },
+        "ports": reach_ports(robot),
+        "training": {
+            "algorithm": "PPO", "library": "stable-baselines3",
+            "library_version": facts["versions"]["stable-baselines3"], "config": facts["config"],
+            "steps": facts["steps"], "wall_time_s": facts["wall_time_s"], "hardware": facts["hardware"],
+            "seed": facts["seed"], "versions": facts["versions"], "hyperparameters": facts["hyperparameters"],
+        },
+        "evaluation": evals,
+    }
+
+
+def write_reach_manifest(folder: Path, robot: RobotModel, facts: dict) -> None:
+    """Writes `folder/agent.toml`, keeping physics evaluations already recorded there."""
+    from manifests.manifest import AgentManifest, dump_manifest, load_manifest
+
+    path = Path(folder) / "agent.toml"
+    previous = []
+    if path.exists():
+        previous = [e.model_dump(mode="json") for e in load_manifest(path).evaluation]
+    data = reach_manifest_dict(robot, facts, previous)
+    dump_manifest(AgentManifest.model_validate(data), path)
+
+
+def record_evaluation(folder: Path, entries: list[dict]) -> None:
+    """Replaces the manifest's evaluation entries that share a `where` and metric with `entries`."""
+    from manifests.manifest import Evaluation, dump_manifest, load_manifest
+
+    path = Path(folder) / "agent.toml"
+    manifest = load_manifest(path)
+    keys = {(e["metric"], e["where"]) for e in entries}
+    kept = [e for e in manifest.evaluation if (e.metric, e.where) not in keys]
+    manifest.evaluation = kept + [Evaluation.model_validate(e) for e in entries]
+    dump_manifest(manifest, path)

@@ -1,0 +1,124 @@
+"""The reach node interface: observation layout, port specs and `ReachPolicy` (ONNX, no torch).
+
+A reach node (the PPO agents and the IK module alike) takes one observation dict per tick,
+with the keys of `OBSERVATION_PORTS` plus the `goal`, and returns joint velocity targets in
+rad/s. The ONNX policies take the ports concatenated in this order as one float32 vector `obs`;
+everything else (derived features, normalisation, clipping to [-1, 1] and the scaling by the
+velocity limits) is folded into the graph, so the manifest's transform is `identity`.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from manifests.errors import ManifestError, NotFound
+from runtime.robots.models import RobotModel
+
+OBSERVATION_PORTS = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
+INPUT_PORTS = OBSERVATION_PORTS + ("goal",)
+ACTION_PORT = "joint_velocity_targets"
+RATE_HZ = 40.0  # physics 240 Hz / controlFrequencyInv 6
+TCP_RANGE = ([-1.5, -1.5, -0.5], [1.5, 1.5, 1.5])
+
+
+def port_sizes(dof: int) -> dict[str, int]:
+    return {"joint_positions": dof, "joint_velocities": dof, "tcp_position": 3, "tcp_z_axis": 3, "dt": 1, "goal": 3}
+
+
+def obs_size(dof: int) -> int:
+    return sum(port_sizes(dof).values())
+
+
+def observation_vector(observation: dict[str, np.ndarray], dof: int) -> np.ndarray:
+    """The ports concatenated in manifest order, float32 [n]; a missing or mis-sized key is a clear error."""
+    parts = []
+    for name, size in port_sizes(dof).items():
+        if name not in observation:
+            raise KeyError(f"reach observation lacks '{name}' (needs {', '.join(INPUT_PORTS)})")
+        value = np.asarray(observation[name], dtype=np.float32).reshape(-1)
+        if value.size != size:
+            raise ValueError(f"reach observation '{name}' has {value.size} values, expected {size}")
+        parts.append(value)
+    return np.concatenate(parts)
+
+
+def _list(a) -> list[float]:
+    return [round(float(v), 6) for v in a]
+
+
+def goal_port(model: RobotModel) -> dict:
+    low, high = model.workspace.goal_box()
+    return {"name": "goal", "role": "goal", "type": "position3d", "shape": [3], "dtype": "float32",
+            "unit": "m", "frame": "base_link", "range": [_list(low), _list(high)]}
+
+
+def action_port(model: RobotModel) -> dict:
+    v = model.velocity_limits
+    return {"name": ACTION_PORT, "role": "action", "type": "joint_velocities", "shape": [model.dof],
+            "dtype": "float32", "unit": "rad/s", "joints": list(model.arm_joints), "range": [_list(-v), _list(v)]}
+
+
+def reach_ports(model: RobotModel) -> list[dict]:
+    """Every port of a reach node for `model`, as manifest `[[ports]]` tables (inputs, then the action)."""
+    joints = list(model.arm_joints)
+    v = model.velocity_limits
+    return [
+        {"name": "joint_positions", "role": "observation", "type": "joint_positions", "shape": [model.dof],
+         "dtype": "float32", "unit": "rad", "joints": joints, "range": [_list(model.lower), _list(model.upper)]},
+        {"name": "joint_velocities", "role": "observation", "type": "joint_velocities", "shape": [model.dof],
+         "dtype": "float32", "unit": "rad/s", "joints": joints, "range": [_list(-v), _list(v)]},
+        {"name": "tcp_position", "role": "observation", "type": "position3d", "shape": [3], "dtype": "float32",
+         "unit": "m", "frame": "base_link", "range": [list(TCP_RANGE[0]), list(TCP_RANGE[1])]},
+        {"name": "tcp_z_axis", "role": "observation", "type": "direction3d", "shape": [3], "dtype": "float32",
+         "unit": "1", "frame": "base_link", "range": [-1.0, 1.0]},
+        {"name": "dt", "role": "observation", "type": "duration", "shape": [1], "dtype": "float32",
+         "unit": "s", "range": [0.0, 0.2]},
+        goal_port(model),
+        action_port(model),
+    ]
+
+
+class ReachPolicy:
+    """An exported reach agent run with onnxruntime: `act(observation) -> joint velocity targets (rad/s)`."""
+
+    def __init__(self, onnx_path: str | Path, model: RobotModel, output: str = "action",
+                 transform: str = "identity", scale: list[float] | None = None):
+        import onnxruntime as ort
+
+        path = Path(onnx_path)
+        if not path.is_file():
+            raise NotFound(f"No policy file at {path}.", hint="Point at an agent folder or archive that holds its policy.")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1  # a single small MLP: threads only add latency on shared cores
+        options.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        self.input_name = self.session.get_inputs()[0].name
+        self.output = output
+        self.model = model
+        self.transform = transform
+        self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)
+        width = self.session.get_inputs()[0].shape[-1]
+        if isinstance(width, int) and width != obs_size(model.dof):
+            raise ManifestError(
+                f"{path}: the policy takes {width} inputs, but a reach observation for {model.name} has "
+                f"{obs_size(model.dof)} ({', '.join(INPUT_PORTS)})."
+            )
+
+    @classmethod
+    def from_manifest(cls, folder: str | Path, manifest, model: RobotModel) -> "ReachPolicy":
+        policy = manifest.policy
+        return cls(Path(folder) / policy.file, model, output=policy.output, transform=policy.transform, scale=policy.scale)
+
+    def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        out = self.session.run([self.output], {self.input_name: np.asarray(obs, dtype=np.float32)})[0]
+        if self.transform == "clip":
+            out = np.clip(out, -1.0, 1.0)
+        elif self.transform == "tanh":
+            out = np.tanh(out)
+        if self.scale is not None and self.transform in ("clip", "tanh"):
+            out = out * self.scale
+        return out
+
+    def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        return self.act_batch(observation_vector(observation, self.model.dof)[None])[0]

@@ -1,0 +1,116 @@
+"""A small PyBullet wrapper for one arm: load it at its base placement, reset, command joint
+velocities, read the reach observation, open and close the gripper.
+
+Used by the reach evaluation and by the runtime's world. The caller owns the PyBullet client (or
+lets the wrapper open a private DIRECT one) and decides when to step; `step` advances physics at
+240 Hz and keeps the simulated clock, so `observe()` reports the real time since the last
+observation.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from runtime.robots.models import RobotModel
+
+PHYSICS_HZ = 240.0
+
+
+class RobotSim:
+    def __init__(self, model: RobotModel, client: int | None = None, table: bool = True, gravity: float = -9.81):
+        self.model = model
+        self.owns_client = client is None
+        self.client = p.connect(p.DIRECT) if client is None else client
+        c = self.client
+        if self.owns_client:
+            p.setGravity(0, 0, gravity, physicsClientId=c)
+            p.setTimeStep(1.0 / PHYSICS_HZ, physicsClientId=c)
+            if table:
+                # The table top is the plane z = 0 of base_link (see models.py).
+                p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
+                self.table = p.loadURDF("plane.urdf", model.base_position, physicsClientId=c)
+        self.body = p.loadURDF(str(model.urdf), model.base_position, model.base_orientation, useFixedBase=True,
+                               flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        joints, links = {}, {}
+        for j in range(p.getNumJoints(self.body, physicsClientId=c)):
+            info = p.getJointInfo(self.body, j, physicsClientId=c)
+            joints[info[1].decode()] = j
+            links[info[12].decode()] = j
+        self.arm = [joints[n] for n in model.arm_joints]
+        self.fingers = [joints[n] for n in model.finger_joints]
+        self.tcp_index = links[model.tcp_link]
+        # Not getBasePositionAndOrientation: PyBullet reports the base's centre of mass there.
+        self._inv_base = p.invertTransform(model.base_position, model.base_orientation)
+        self.time = 0.0
+        self._last_obs_time = 0.0
+        self.reset(model.ready)
+
+    def close(self) -> None:
+        if self.owns_client and p.isConnected(self.client):
+            p.disconnect(self.client)
+
+    def reset(self, q: np.ndarray, gripper_open: bool = True) -> None:
+        """Teleports the arm to q (at rest) and holds it there with zero velocity targets."""
+        for j, value in zip(self.arm, q):
+            p.resetJointState(self.body, j, float(value), 0.0, physicsClientId=self.client)
+        width = self.model.finger_open if gripper_open else self.model.finger_closed
+        for j in self.fingers:
+            p.resetJointState(self.body, j, width, 0.0, physicsClientId=self.client)
+        self.set_gripper(gripper_open)
+        self.set_joint_velocity_targets(np.zeros(self.model.dof))
+        self._last_obs_time = self.time
+
+    def set_joint_velocity_targets(self, velocities: np.ndarray) -> None:
+        """Velocity control clipped to the velocity limits, with the joints' rated torques as the motor force."""
+        v = np.clip(np.asarray(velocities, dtype=np.float64), -self.model.velocity_limits, self.model.velocity_limits)
+        p.setJointMotorControlArray(self.body, self.arm, p.VELOCITY_CONTROL, targetVelocities=v.tolist(),
+                                    forces=self.model.effort_limits.tolist(), physicsClientId=self.client)
+
+    def set_gripper(self, open_: bool) -> None:
+        """Both fingers position-controlled (PyBullet ignores <mimic>, so each is commanded)."""
+        target = self.model.finger_open if open_ else self.model.finger_closed
+        p.setJointMotorControlArray(self.body, self.fingers, p.POSITION_CONTROL, targetPositions=[target] * len(self.fingers),
+                                    forces=[self.model.finger_force] * len(self.fingers), physicsClientId=self.client)
+
+    def open_gripper(self) -> None:
+        self.set_gripper(True)
+
+    def close_gripper(self) -> None:
+        self.set_gripper(False)
+
+    def gripper_width(self) -> float:
+        """Distance between the pads (m), from the finger joint positions."""
+        q = [s[0] for s in p.getJointStates(self.body, self.fingers, physicsClientId=self.client)]
+        m = self.model
+        per = (m.gripper_width_open - m.gripper_width_closed) / (m.finger_open - m.finger_closed)
+        return float(m.gripper_width_closed + per * (sum(q) - 2 * m.finger_closed) / 2)
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=self.client)
+        self.time += n / PHYSICS_HZ
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        states = p.getJointStates(self.body, self.arm, physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """TCP position and rotation matrix in base_link."""
+        state = p.getLinkState(self.body, self.tcp_index, computeForwardKinematics=True, physicsClientId=self.client)
+        pos, orn = p.multiplyTransforms(*self._inv_base, state[4], state[5])
+        return np.array(pos), np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+
+    def observe(self) -> dict[str, np.ndarray]:
+        """The reach observation (without the goal): float32 arrays keyed by port name."""
+        q, qd = self.joint_state()
+        pos, rot = self.tcp_pose()
+        dt = self.time - self._last_obs_time
+        self._last_obs_time = self.time
+        return {
+            "joint_positions": q.astype(np.float32),
+            "joint_velocities": qd.astype(np.float32),
+            "tcp_position": pos.astype(np.float32),
+            "tcp_z_axis": rot[:, 2].astype(np.float32),
+            "dt": np.array([dt], dtype=np.float32),
+        }
