@@ -1,0 +1,25 @@
+"""`agentpkg gc`: remove orphaned blobs and temp files left by killed publishes and downloads."""
+from __future__ import annotations
+
+import typer
+
+from client import cache
+from client.cli.app import app
+from client.cli.output import console, print_json
+from client.registry import open_registry
+from client.settings import get_settings
+
+
+@app.command()
+def gc(
+    grace: float = typer.Option(3600.0, "--grace", help="leave files younger than this many seconds"),
+    json_out: bool = typer.Option(False, "--json", help="print what was removed as JSON"),
+) -> None:
+    """Collect garbage in the registry (admin, for a served one) and in the download cache."""
+    with open_registry() as registry:
+        removed = registry.backend.gc(grace)["removed"]
+    cached = cache.clean(get_settings().cache_dir, grace)
+    if json_out:
+        print_json({"registry": removed, "cache": cached})
+        return
+    console.print(f"removed {len(removed)} file(s) from the registry and {len(cached)} from the cache")

@@ -1,0 +1,27 @@
+"""`agentpkg publish DIR|FILE`: verify, pack in memory, and upload to the registry."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from client.cli.app import app
+from client.cli.output import console, print_json
+from client.registry import open_registry
+
+
+@app.command()
+def publish(
+    source: Path = typer.Argument(..., help="an agent folder (holding agent.toml) or an .agent archive"),
+    json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
+) -> None:
+    """Publish an agent version (verified here and again by the registry)."""
+    with open_registry() as registry:
+        result = registry.publish(source)
+        where = registry.location
+    if json_out:
+        print_json({**result.__dict__, "registry": where})
+        return
+    verb = "published" if result.created else "already published (identical bytes, nothing to do):"
+    console.print(f"{verb} {result.name} {result.version} to {where}")
+    console.print(f"size {result.size:,} bytes  sha256 {result.sha256}")

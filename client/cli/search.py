@@ -1,0 +1,36 @@
+"""`agentpkg search [TEXT] [--level] [--robot] [--goal] [--action] [--observation]`: find agents."""
+from __future__ import annotations
+
+import typer
+from rich.table import Table
+
+from client.cli.app import app
+from client.cli.output import console, print_json
+from client.registry import open_registry
+
+
+@app.command()
+def search(
+    text: str | None = typer.Argument(None, help="text in the name or description"),
+    level: str | None = typer.Option(None, "--level", help="high or low"),
+    robot: str | None = typer.Option(None, "--robot", help="the embodiment's robot, e.g. ur5e"),
+    goal: str | None = typer.Option(None, "--goal", help="a goal port of this type, e.g. position3d"),
+    action: str | None = typer.Option(None, "--action", help="an action port of this type, e.g. joint_velocities"),
+    observation: str | None = typer.Option(None, "--observation", help="an observation port of this type"),
+    json_out: bool = typer.Option(False, "--json", help="print the hits as JSON"),
+) -> None:
+    """Search the registry by name, level, robot and port types."""
+    with open_registry() as registry:
+        hits = registry.search(text, level=level, robot=robot, goal=goal, action=action, observation=observation)
+    if json_out:
+        print_json(hits)
+        return
+    if not hits:
+        console.print("no agents match")
+        return
+    table = Table()
+    for column in ("name", "version", "level", "robot", "description"):
+        table.add_column(column)
+    for hit in hits:
+        table.add_row(hit["name"], hit["version"], hit["level"], hit["robot"] or "", hit["description"])
+    console.print(table)

@@ -1,0 +1,40 @@
+"""`agentpkg serve [--host] [--port] [--data DIR]`: the registry as a REST service (uvicorn)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from client.cli.app import app
+from client.settings import get_settings
+from registry_server.config import DEFAULT_MAX_UPLOAD, RegistryConfig
+from registry_server.serve import Started, serve as run_server
+
+
+@app.command()
+def serve(
+    host: str = typer.Option("127.0.0.1", "--host", help="address to listen on"),
+    port: int = typer.Option(8000, "--port", help="port to listen on"),
+    data: Path | None = typer.Option(None, "--data", help="registry folder (default: the embedded registry's)"),
+    database_url: str | None = typer.Option(None, "--database-url",
+                                            help="SQLAlchemy URL, e.g. postgresql+psycopg://... (default: DATA/registry.db)"),
+    blobs: Path | None = typer.Option(None, "--blobs", help="blob folder (default: DATA/blobs); share it between workers"),
+    max_upload_mb: float = typer.Option(DEFAULT_MAX_UPLOAD / 2**20, "--max-upload-mb", help="largest accepted upload"),
+) -> None:
+    """Serve a registry folder over HTTP (API under /api/v1, docs at /docs)."""
+    settings = get_settings()
+    if data is None:
+        data = settings.home / "registry" if settings.registry_is_remote else Path(settings.registry)
+    config = RegistryConfig.for_folder(data, database_url=database_url, blob_dir=blobs,
+                                       max_upload_bytes=int(max_upload_mb * 2**20))
+
+    def announce(started: Started) -> None:
+        # plain prints, flushed: whoever started the server (a script, a test) reads these lines
+        print(f"registry data: {config.data_dir} (database {config.url.split('@')[-1]}, blobs {config.blobs})")
+        if started.collected:
+            print(f"collected {len(started.collected)} orphaned blob(s) / temp file(s)")
+        if started.admin_token_file:
+            print(f"created the first admin token: {started.admin_token_file} (mode 0600)")
+        print(f"serving on http://{host}:{port}  (API /api/v1, docs /docs)", flush=True)
+
+    run_server(config, host, port, announce)

@@ -1,0 +1,33 @@
+"""`agentpkg yank NAME@VERSION --reason TEXT [--undo]`: hide a version from version ranges."""
+from __future__ import annotations
+
+import typer
+
+from client.cli.app import app
+from client.cli.output import console, print_json
+from client.registry import open_registry
+from manifests.errors import AgentpkgError
+from manifests.semver import Requirement
+
+
+@app.command()
+def yank(
+    ref: str = typer.Argument(..., help="NAME@VERSION (exact)"),
+    reason: str | None = typer.Option(None, "--reason", help="why (shown to users who pin it)"),
+    undo: bool = typer.Option(False, "--undo", help="unyank: let version ranges pick it again"),
+    json_out: bool = typer.Option(False, "--json", help="print the version as JSON"),
+) -> None:
+    """Yank a version: exact pins still install it, ranges never pick it."""
+    wanted = Requirement.parse(ref)
+    if wanted.exact is None:
+        raise AgentpkgError(f"yank takes NAME@VERSION with an exact version, not '{ref}'",
+                            hint="e.g. agentpkg yank low_reach_ur5e@1.2.0 --reason 'wrong joint limits'")
+    with open_registry() as registry:
+        found = registry.yank(wanted.name, wanted.exact, reason, undo)
+    if json_out:
+        print_json(found)
+        return
+    if undo:
+        console.print(f"unyanked {found['name']} {found['version']}")
+    else:
+        console.print(f"yanked {found['name']} {found['version']}: {found['yank_reason']}")

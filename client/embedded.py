@@ -1,0 +1,69 @@
+"""The embedded registry (the default): `RegistryService` on a local folder, called in-process.
+
+`AGENTPKG_REGISTRY` (or `$AGENTPKG_HOME/registry`) is the folder; it has the same layout that
+`agentpkg serve --data` serves. The folder is the local user's own, so calls act with the `LOCAL`
+principal and need no token. Method names and return values match `client.remote.RemoteBackend`.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import BinaryIO
+
+from registry_server.config import RegistryConfig
+from registry_server.service import RegistryService
+from client.remote import Progress
+
+
+class EmbeddedBackend:
+    def __init__(self, folder: str | Path, config: RegistryConfig | None = None):
+        self.url = str(folder)
+        self.service = RegistryService(config or RegistryConfig.for_folder(folder))
+
+    def close(self) -> None:
+        self.service.close()
+
+    def health(self) -> dict:
+        return self.service.health()
+
+    def publish(self, data: bytes) -> dict:
+        return self.service.publish(data)
+
+    def resolve(self, requirement: str) -> dict:
+        return self.service.resolve(requirement)
+
+    def agent(self, name: str) -> dict:
+        return self.service.agent(name)
+
+    def version(self, name: str, version: str) -> dict:
+        return self.service.version(name, version)
+
+    def search(self, **filters) -> list[dict]:
+        return self.service.search(**filters)
+
+    def yank(self, name: str, version: str, reason: str | None, undo: bool = False) -> dict:
+        return self.service.yank(name, version, reason, undo=undo)
+
+    def whoami(self) -> dict:
+        return {"token_id": None, "scopes": ["admin"]}
+
+    def create_token(self, scopes: list[str], description: str = "") -> dict:
+        return self.service.create_token(scopes, description)
+
+    def list_tokens(self) -> list[dict]:
+        return self.service.list_tokens()
+
+    def revoke_token(self, token_id: int) -> dict:
+        return self.service.revoke_token(token_id)
+
+    def gc(self, grace_s: float | None = None) -> dict:
+        return self.service.gc(grace_s=grace_s)
+
+    def download(self, name: str, version: str, sink: BinaryIO, progress: Progress | None = None) -> int:
+        found = self.service.archive(name, version)
+        received = 0
+        for chunk in self.service.blobs.chunks(found["sha256"]):
+            sink.write(chunk)
+            received += len(chunk)
+            if progress:
+                progress(received, found["size"])
+        return received
