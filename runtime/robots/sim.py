@@ -39,6 +39,7 @@ class RobotSim:
             links[info[12].decode()] = j
         self.arm = [joints[n] for n in model.arm_joints]
         self.fingers = [joints[n] for n in model.finger_joints]
+        self.link_index = links
         self.tcp_index = links[model.tcp_link]
         # Not getBasePositionAndOrientation: PyBullet reports the base's centre of mass there.
         self._inv_base = p.invertTransform(model.base_position, model.base_orientation)
@@ -97,7 +98,11 @@ class RobotSim:
 
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """TCP position and rotation matrix in base_link."""
-        state = p.getLinkState(self.body, self.tcp_index, computeForwardKinematics=True, physicsClientId=self.client)
+        return self.link_pose(self.model.tcp_link)
+
+    def link_pose(self, link: str) -> tuple[np.ndarray, np.ndarray]:
+        """A link frame's position and rotation matrix in base_link."""
+        state = p.getLinkState(self.body, self.link_index[link], computeForwardKinematics=True, physicsClientId=self.client)
         pos, orn = p.multiplyTransforms(*self._inv_base, state[4], state[5])
         return np.array(pos), np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
 
