@@ -1,0 +1,147 @@
+"""`runtime check`: every check a stack must pass before anything moves, as small named functions.
+
+Each check takes the built stack and returns a list of problems (strings naming the node, port
+and what differs); `check_all` collects them all, like Gymnasium's env_checker, so a user sees
+every problem at once.
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+
+from client.package import verify_path
+from manifests.archive import pack_files, sha256_hex
+from manifests.errors import AgentpkgError, did_you_mean
+from manifests.ports import port_differences
+from manifests.stack import WORLD
+from runtime.graph import BuiltStack
+
+
+def _port(built: BuiltStack, node: str, port: str, direction: str) -> tuple[object, str | None]:
+    ports = getattr(built.node(node), direction)
+    if port in ports:
+        return ports[port], None
+    kind = "output" if direction == "outputs" else "input"
+    return None, (f"{node} has no {kind} port '{port}'{did_you_mean(port, ports)} "
+                  f"({kind}s: {', '.join(ports) or 'none'})")
+
+
+def check_wiring(built: BuiltStack) -> list[str]:
+    """Every wire joins an existing output to an existing input; every input is wired exactly once."""
+    problems, sources = [], defaultdict(list)
+    for i, wire in enumerate(built.stack.wires):
+        (sn, sp), (dn, dp) = wire.src, wire.dst
+        for (node, port, direction) in ((sn, sp, "outputs"), (dn, dp, "inputs")):
+            _, problem = _port(built, node, port, direction)
+            if problem:
+                problems.append(f"wires[{i}] ({wire.from_} -> {wire.to}): {problem}")
+        sources[(dn, dp)].append(wire.from_)
+    for name, node in built.all_nodes().items():
+        for port in node.inputs:
+            wired = sources.get((name, port), [])
+            if not wired:
+                problems.append(f"{name}.{port} ({node.inputs[port].summary()}) is not wired: add a wire "
+                                f"to = \"{name}.{port}\"")
+            elif len(wired) > 1:
+                problems.append(f"{name}.{port} is wired {len(wired)} times (from {', '.join(wired)}); "
+                                "an input takes exactly one wire")
+    return problems
+
+
+def check_port_types(built: BuiltStack) -> list[str]:
+    """Wired ports agree in type, shape, dtype, unit, frame, range, joint names and order."""
+    problems = []
+    for wire in built.stack.wires:
+        src, _ = _port(built, *wire.src, "outputs")
+        dst, _ = _port(built, *wire.dst, "inputs")
+        if src is not None and dst is not None:
+            problems += port_differences(dst, src, wire.to, wire.from_)
+    return problems
+
+
+def check_embodiment(built: BuiltStack) -> list[str]:
+    """An agent bound to a robot drives only that robot (a 7-joint Panda agent cannot drive a UR5e)."""
+    problems = []
+    robot = built.stack.world.robot
+    for name, agent in built.agents.items():
+        body = agent.manifest.embodiment
+        if body is None:
+            continue
+        if robot is None:
+            problems.append(f"{name} ({agent.name} {agent.version}) drives a {body.robot}, but the world "
+                            f"'{built.stack.world.kind}' has no robot")
+        elif body.robot != robot:
+            joints = getattr(built.world, "arm_joints", None)
+            theirs = f" ({len(joints)} joints)" if joints else ""
+            problems.append(
+                f"{name} ({agent.name} {agent.version}) is bound to {body.robot} ({body.dof} joints: "
+                f"{', '.join(body.joints)}), but the world's robot is {robot}{theirs}: use a low-level agent "
+                f"built for {robot}"
+            )
+    return problems
+
+
+def check_rates(built: BuiltStack) -> list[str]:
+    """Node rates match their agents' trained rates; the physics rate is a whole multiple of each."""
+    problems = []
+    physics = built.stack.world.physics_hz
+    for name, spec in built.stack.nodes.items():
+        agent = built.agents.get(name)
+        if agent is not None:
+            rate = agent.manifest.rate
+            if rate.mode == "periodic":
+                if spec.rate_hz is None:
+                    problems.append(f"{name}: {agent.name} runs periodically at {rate.hz:g} Hz; set rate_hz")
+                elif not rate.accepts(spec.rate_hz):
+                    problems.append(
+                        f"{name}: rate_hz = {spec.rate_hz:g} but {agent.name} {agent.version} was trained at "
+                        f"{rate.hz:g} Hz (± {rate.tolerance:.0%}): set rate_hz = {rate.hz:g}")
+            elif spec.trigger is None:
+                problems.append(f"{name}: {agent.name} is event-driven; set trigger = \"node.port\"")
+        if spec.rate_hz is not None:
+            ratio = physics / spec.rate_hz
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                problems.append(f"{name}: rate_hz = {spec.rate_hz:g} does not divide the physics rate "
+                                f"{physics:g} Hz (physics / rate = {ratio:.3g}, must be a whole number)")
+    return problems
+
+
+def check_triggers(built: BuiltStack) -> list[str]:
+    problems = []
+    for name, spec in built.stack.nodes.items():
+        if spec.trigger:
+            node, _, port = spec.trigger.partition(".")
+            found, problem = _port(built, node, port, "outputs")
+            if problem:
+                problems.append(f"nodes.{name}.trigger: {problem}")
+            elif found.type != "flag":
+                problems.append(f"nodes.{name}.trigger: {spec.trigger} is a {found.type}, not a flag")
+    return problems
+
+
+def check_archives(built: BuiltStack) -> list[str]:
+    """Installed agents still pass verify (ONNX graph vs. manifest) and match their archive digest.
+
+    Archives are reproducible, so packing the installed files again must give the locked sha256:
+    any file changed on disk since the install changes it.
+    """
+    problems = []
+    for name, agent in built.agents.items():
+        try:
+            package, _ = verify_path(agent.path)
+        except AgentpkgError as error:
+            problems.append(f"{name} ({agent.name} {agent.version} at {agent.path}): {error.message} "
+                            + "; ".join(error.problems))
+            continue
+        digest = sha256_hex(pack_files(package.files))
+        if digest != agent.sha256:
+            problems.append(f"{name} ({agent.name} {agent.version} at {agent.path}): installed files do not match "
+                            f"the archive sha256 {agent.sha256[:12]}... (they give {digest[:12]}...): they were "
+                            f"changed after install; reinstall with `agentpkg install {agent.name}@{agent.version}`")
+    return problems
+
+
+CHECKS = [check_wiring, check_port_types, check_embodiment, check_rates, check_triggers, check_archives]
+
+
+def check_all(built: BuiltStack) -> list[str]:
+    return [problem for check in CHECKS for problem in check(built)]

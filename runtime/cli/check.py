@@ -1,0 +1,26 @@
+"""`runtime check stack.toml`: every check before anything moves; every problem printed at once."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from client.cli.output import console, print_json
+from runtime import session
+from runtime.cli.app import app
+
+
+@app.command()
+def check(
+    stack: Path = typer.Argument(..., help="the stack file"),
+    json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
+) -> None:
+    """Check wiring, port types, embodiment, rates and the installed agents."""
+    loaded = session.load(stack)
+    session.check(loaded)
+    if json_out:
+        print_json({"ok": True, "stack": loaded.stack.name, "lock": loaded.lock, "used_lock": loaded.used_lock})
+        return
+    nodes = ", ".join(f"{n} ({a.name} {a.version})" for n, a in loaded.agents.items())
+    console.print(f"[green]ok[/green] {loaded.stack.name}: {len(loaded.stack.wires)} wires, "
+                  f"{len(loaded.built.nodes) + 1} nodes fit together{'; agents: ' + nodes if nodes else ''}")

@@ -1,0 +1,28 @@
+"""`runtime lock stack.toml`: resolve and install every agent, write `stack.lock` beside the stack."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from client.cli.output import console, print_json
+from manifests.stack import load_stack
+from runtime.cli.app import app
+from runtime.lock import lock_summary, resolve_agents, write_lock
+
+
+@app.command()
+def lock(
+    stack: Path = typer.Argument(..., help="the stack file"),
+    json_out: bool = typer.Option(False, "--json", help="print the lock as JSON"),
+) -> None:
+    """Pin the exact version and sha256 of every agent the stack uses."""
+    parsed, text = load_stack(stack)
+    agents, _ = resolve_agents(parsed, text, stack, use_lock=False)
+    path = write_lock(stack, text, agents)
+    if json_out:
+        print_json({"lock_file": str(path), "agents": lock_summary(agents)})
+        return
+    for node, agent in agents.items():
+        console.print(f"{node}: {agent.name} {agent.version}  sha256 {agent.sha256[:16]}...")
+    console.print(f"wrote {path}")

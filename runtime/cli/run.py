@@ -1,0 +1,69 @@
+"""`runtime run stack.toml`: check, then run episodes with a progress display and a summary."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from client.cli.output import console, print_json
+from manifests.errors import ConfigError
+from runtime import session
+from runtime.cli.app import app
+from runtime.gif import GifRecorder
+from runtime.report import build_report, summary_table, write_report
+from runtime.scheduler import Scheduler
+from runtime.trials import episodes, random_trials, trials_from_file
+
+
+def run_loaded(loaded: session.LoadedStack, trials, seed: int, realtime: bool = False,
+               gif: Path | None = None, show_progress: bool = True) -> dict:
+    scheduler = Scheduler(loaded.built, realtime=realtime)
+    recorder = GifRecorder(loaded.built.world) if gif else None
+    results = []
+    try:
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TextColumn("{task.fields[last]}"), TimeElapsedColumn(), console=console,
+                      disable=not show_progress, transient=False) as progress:
+            task = progress.add_task(loaded.stack.name, total=len(trials), last="")
+            for episode in episodes(trials, seed):
+                result = scheduler.run_episode(episode, recorder.on_tick if recorder else None)
+                results.append(result)
+                progress.update(task, advance=1, last="success" if result.success else (result.failure or "")[:60])
+    finally:
+        loaded.built.close()
+    report = build_report(loaded.stack.name, loaded.lock, results)
+    if recorder and gif:
+        report["gif"] = {"path": str(gif), "frames": recorder.save(gif)}
+    return report
+
+
+@app.command()
+def run(
+    stack: Path = typer.Argument(..., help="the stack file"),
+    trials_file: Path | None = typer.Option(None, "--trials", help="TOML with [[trial]] cubes / goal tables"),
+    n_episodes: int | None = typer.Option(None, "--episodes", help="draw N random starts instead"),
+    seed: int = typer.Option(0, "--seed", help="seed for random starts and noise"),
+    report_file: Path | None = typer.Option(None, "--report", help="write the JSON report here"),
+    gif: Path | None = typer.Option(None, "--gif", help="write an animated GIF of the episodes"),
+    gui: bool = typer.Option(False, "--gui", help="show the PyBullet GUI"),
+    realtime: bool = typer.Option(False, "--realtime", help="pace the simulation to the wall clock"),
+    json_out: bool = typer.Option(False, "--json", help="print the report as JSON"),
+) -> None:
+    """Run the stack's episodes (checks first; nothing moves if a check fails)."""
+    if trials_file and n_episodes:
+        raise ConfigError("give --trials FILE or --episodes N, not both")
+    trials = trials_from_file(trials_file) if trials_file else random_trials(n_episodes or 3, seed)
+    loaded = session.load(stack, gui=gui)
+    session.check(loaded)
+    report = run_loaded(loaded, trials, seed, realtime=realtime, gif=gif, show_progress=not json_out)
+    if report_file:
+        write_report(report, report_file)
+    if json_out:
+        print_json(report)
+        return
+    console.print(summary_table(report))
+    if report_file:
+        console.print(f"report: {report_file}")
+    if gif:
+        console.print(f"gif: {gif} ({report['gif']['frames']} frames)")

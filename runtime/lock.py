@@ -1,0 +1,80 @@
+"""Resolving a stack's agents through the client, and the lock file that pins them.
+
+`runtime lock stack.toml` resolves every agent requirement (embedded registry by default, or
+`AGENTPKG_REGISTRY`), installs what is missing and writes `stack.lock` beside the stack: exact
+versions and archive sha256, plus the digest of the stack text. `runtime run` and `check` use the
+lock when it is current (same stack text), install exactly the locked versions, and refuse an
+archive whose digest differs from the lock.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import tomli_w
+import tomllib
+
+from client.registry import open_registry
+from manifests.archive import sha256_hex
+from manifests.base import validate_or_raise
+from manifests.errors import IntegrityError, StackError
+from manifests.manifest import write_atomic
+from manifests.stack import LockedAgent, LockFile, StackFile
+from runtime.nodes.agent_node import ResolvedAgent
+
+
+def lock_path(stack_path: Path) -> Path:
+    return Path(stack_path).with_suffix(".lock")
+
+
+def read_lock(path: Path) -> LockFile | None:
+    if not path.is_file():
+        return None
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as error:
+        raise StackError(f"{path}: not valid TOML: {error}", hint="Delete it and run `runtime lock` again.") from None
+    return validate_or_raise(LockFile, data, str(path), "lock file", StackError)
+
+
+def lock_is_current(lock: LockFile | None, stack: StackFile, text: str) -> bool:
+    if lock is None or lock.stack_sha256 != sha256_hex(text.encode()):
+        return False
+    wanted = {name: spec.agent for name, spec in stack.agent_nodes().items()}
+    return wanted == {name: entry.requirement for name, entry in lock.agents.items()}
+
+
+def resolve_agents(stack: StackFile, text: str, stack_path: Path, *, use_lock: bool = True,
+                   progress=None) -> tuple[dict[str, ResolvedAgent], bool]:
+    """Every agent node's installed agent; True as the second value when the lock was used."""
+    lock = read_lock(lock_path(stack_path)) if use_lock else None
+    locked = lock_is_current(lock, stack, text)
+    agents = {}
+    with open_registry() as registry:
+        for name, spec in stack.agent_nodes().items():
+            requirement = f"{spec.requirement.name}@{lock.agents[name].version}" if locked else spec.agent
+            installed = registry.install(requirement, progress) if progress else registry.install(requirement)
+            if locked and installed.sha256 != lock.agents[name].sha256:
+                raise IntegrityError(
+                    f"{name}: {installed.name} {installed.version} has sha256 {installed.sha256[:12]}..., but "
+                    f"{lock_path(stack_path)} pins {lock.agents[name].sha256[:12]}...",
+                    hint="The registry holds different bytes than when the stack was locked. Check where "
+                         "AGENTPKG_REGISTRY points; run `runtime lock` again only if you trust the new bytes.",
+                )
+            agents[name] = ResolvedAgent(requirement=spec.agent, name=installed.name, version=installed.version,
+                                         sha256=installed.sha256, path=Path(installed.path))
+    return agents, locked
+
+
+def write_lock(stack_path: Path, text: str, agents: dict[str, ResolvedAgent]) -> Path:
+    lock = LockFile(stack_sha256=sha256_hex(text.encode()),
+                    agents={n: LockedAgent(requirement=a.requirement, version=a.version, sha256=a.sha256)
+                            for n, a in agents.items()})
+    path = lock_path(stack_path)
+    header = "# Written by `runtime lock`: exact agent versions and archive digests. Do not edit.\n"
+    write_atomic(path, (header + tomli_w.dumps(lock.model_dump())).encode())
+    return path
+
+
+def lock_summary(agents: dict[str, ResolvedAgent]) -> dict[str, dict]:
+    """The report's `lock` field: {agent name: {version, sha256}}."""
+    return {a.name: {"version": a.version, "sha256": a.sha256} for a in agents.values()}

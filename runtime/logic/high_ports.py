@@ -1,0 +1,18 @@
+"""The high level's ports, shared by the grid world, perception, the planner node and the DQN agent.
+
+`occupancy` (3 boolean 3x3x3 grids: cubes without the held one, end-effector, goal) in; `action`
+(one of 29: grasp, release, 27 moves) out. `step_done` is the flag that triggers a decision.
+"""
+from __future__ import annotations
+
+from manifests.ports import Port
+from runtime.worlds.grid import CHANNELS, N_ACTIONS, action_labels
+
+OCCUPANCY = Port(name="occupancy", role="observation", type="occupancy_grid", shape=[3, 3, 3, 3], dtype="float32",
+                 unit="1", frame="grid", range=(0.0, 1.0), channels=list(CHANNELS),
+                 description="[channel, r, c, h]; the held cube shows only as the end-effector")
+ACTION = Port(name="action", role="action", type="discrete_action", shape=[1], dtype="int64", unit="1",
+              n=N_ACTIONS, labels=action_labels(), range=(0.0, float(N_ACTIONS - 1)),
+              description="0 grasp, 1 release, 2 + 9(dr+1) + 3(dc+1) + (dh+1) moves")
+STEP_DONE = Port(name="step_done", role="observation", type="flag", shape=[1], dtype="float32", unit="1",
+                 range=(0.0, 1.0), description="1 when the last abstract step has been carried out")

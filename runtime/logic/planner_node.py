@@ -1,0 +1,29 @@
+"""The breadth-first planner as a high-level logic node, with the DQN agent's ports.
+
+It stands in for the learned high level the way the IK module stands in for the reach agent:
+`logic = "planner"` in a stack, with no other change.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from runtime.logic.high_ports import ACTION, OCCUPANCY
+from runtime.logic.planner import PlannerPolicy
+from runtime.nodes.base import Node, NodeContext
+
+
+class PlannerNode(Node):
+    def __init__(self, context: NodeContext):
+        super().__init__(context)
+        self.inputs = {"occupancy": OCCUPANCY}
+        self.outputs = {"action": ACTION}
+        self._policy: PlannerPolicy | None = None
+
+    def step(self, t, inputs, new):
+        if self._policy is None:  # building the tables takes about a second: not at `check` time
+            self._policy = PlannerPolicy(bool(self.context.params.get("allow_air_release", False)))
+        return {"action": np.array([self._policy.act(inputs["occupancy"])], dtype=np.int64)}
+
+
+def make(context: NodeContext) -> PlannerNode:
+    return PlannerNode(context)

@@ -1,0 +1,168 @@
+"""The deterministic multi-rate scheduler: runs a built stack's nodes in one process on simulated time.
+
+One tick is one world step (1 / physics_hz s). At every tick, in stack-file order, each node that
+is due steps on the latest values of its wired inputs: a periodic node every physics_hz / rate_hz
+ticks, an event-driven node when its trigger output carries a new truthy message (and the world is
+not verifying completion). Then the world steps. Messages are latched values with sequence numbers,
+so a node sees which inputs are new. A node is first stepped once each of its inputs has a value.
+
+Every published value is checked against its port: a NaN or out-of-range output ends the episode
+with a reason naming the node and port. So do a node's `EpisodeFailure` and the world's verdict.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from manifests.ports import Port
+from manifests.stack import WORLD
+from runtime.graph import BuiltStack
+from runtime.nodes.base import Episode, EpisodeFailure, Node
+
+Key = tuple[str, str]  # (node, port)
+
+
+@dataclass
+class EpisodeResult:
+    index: int
+    trial: dict
+    success: bool
+    high_steps: int
+    sim_time_s: float
+    wall_time_s: float
+    failure: str | None
+
+    def to_dict(self) -> dict:
+        return {"index": self.index, "trial": self.trial, "success": self.success, "high_steps": self.high_steps,
+                "sim_time_s": round(self.sim_time_s, 4), "wall_time_s": round(self.wall_time_s, 4),
+                "failure": self.failure}
+
+
+@dataclass
+class _Slot:
+    """One node as the scheduler sees it: its wiring and when it is due."""
+
+    name: str
+    node: Node
+    wires: list[tuple[str, Key]]  # (input port, source)
+    period: int | None  # ticks between steps for periodic nodes
+    trigger: Key | None
+    seen: dict[Key, int] = field(default_factory=dict)
+    steps: int = 0
+
+
+class Bus:
+    """Latest value and sequence number per output port."""
+
+    def __init__(self):
+        self.values: dict[Key, np.ndarray] = {}
+        self.seq: dict[Key, int] = {}
+
+    def publish(self, node: str, outputs: dict[str, np.ndarray], ports: dict[str, Port]) -> None:
+        for port, value in outputs.items():
+            self.values[(node, port)] = check_value(node, port, value, ports[port])
+            self.seq[(node, port)] = self.seq.get((node, port), 0) + 1
+
+
+def check_value(node: str, name: str, value, port: Port) -> np.ndarray:
+    array = np.asarray(value)
+    if array.size != port.size:
+        raise EpisodeFailure(f"{node}.{name} published {array.size} values, its port declares {port.size}")
+    if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
+        raise EpisodeFailure(f"{node}.{name} published NaN or infinite values: {np.round(array.ravel(), 4).tolist()}")
+    bounds = port.bounds()
+    if bounds is not None:
+        flat = array.reshape(-1).astype(float)
+        low, high = bounds
+        slack = 1e-6 * np.maximum(1.0, np.abs(high - low))
+        if np.any(flat < low - slack) or np.any(flat > high + slack):
+            bad = int(np.argmax((flat < low - slack) | (flat > high + slack)))
+            raise EpisodeFailure(f"{node}.{name} published {flat[bad]:.4g} at index {bad}, outside its range "
+                                 f"[{low[bad]:.4g}, {high[bad]:.4g}]")
+    return array
+
+
+class Scheduler:
+    def __init__(self, built: BuiltStack, realtime: bool = False):
+        self.built = built
+        self.realtime = realtime
+        physics = built.stack.world.physics_hz
+        wires_to: dict[str, list[tuple[str, Key]]] = {}
+        for wire in built.stack.wires:
+            wires_to.setdefault(wire.dst[0], []).append((wire.dst[1], wire.src))
+        self.slots = []
+        for name, node in built.nodes.items():
+            spec = built.stack.nodes[name]
+            period = round(physics / spec.rate_hz) if spec.rate_hz and not spec.trigger else None
+            trigger = tuple(spec.trigger.split(".", 1)) if spec.trigger else None
+            self.slots.append(_Slot(name, node, wires_to.get(name, []), period, trigger))
+        self.world_slot = _Slot(WORLD, built.world, wires_to.get(WORLD, []), 1, None)
+        self.decision_nodes = [s.name for s in self.slots if s.trigger]
+
+    def _inputs(self, bus: Bus, slot: _Slot, partial: bool = False) -> tuple[dict, frozenset[str]] | None:
+        """The node's inputs and which are new; None until every input has a value (unless partial)."""
+        if not partial and any(source not in bus.values for _, source in slot.wires):
+            return None
+        inputs, new = {}, set()
+        for port, source in slot.wires:
+            if source not in bus.values:
+                continue
+            inputs[port] = bus.values[source]
+            if bus.seq[source] != slot.seen.get(source):
+                new.add(port)
+                slot.seen[source] = bus.seq[source]
+        return inputs, frozenset(new)
+
+    def _due(self, bus: Bus, slot: _Slot, tick: int) -> bool:
+        if slot.trigger is None:
+            return tick % slot.period == 0
+        seq = bus.seq.get(slot.trigger)
+        if seq is None or seq == slot.seen.get(("trigger",) + slot.trigger):
+            return False
+        if self.built.world.completing():
+            return False
+        slot.seen[("trigger",) + slot.trigger] = seq
+        return bool(np.asarray(bus.values[slot.trigger]).reshape(-1)[0])
+
+    def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
+        bus = Bus()
+        world = self.built.world
+        hz = world.tick_hz
+        start = time.perf_counter()
+        tick, failure, success = 0, None, False
+        for slot in [self.world_slot, *self.slots]:
+            slot.seen, slot.steps = {}, 0
+        try:
+            bus.publish(WORLD, world.reset(episode), world.outputs)
+            for slot in self.slots:
+                bus.publish(slot.name, slot.node.reset(episode), slot.node.outputs)
+            while True:
+                t = tick / hz
+                for slot in self.slots:
+                    if self._due(bus, slot, tick):
+                        ready = self._inputs(bus, slot)
+                        if ready is not None:
+                            bus.publish(slot.name, slot.node.step(t, *ready), slot.node.outputs)
+                            slot.steps += 1
+                # the world steps from the first tick, on whatever commands exist yet
+                bus.publish(WORLD, world.step(t, *self._inputs(bus, self.world_slot, partial=True)), world.outputs)
+                tick += 1
+                if on_tick is not None:
+                    on_tick(tick)
+                if self.realtime:
+                    ahead = tick / hz - (time.perf_counter() - start)
+                    if ahead > 0:
+                        time.sleep(ahead)
+                verdict = world.status()
+                if verdict is not None:
+                    success, failure = verdict
+                    break
+        except EpisodeFailure as error:
+            failure = error.reason
+        decisions = sum(s.steps for s in self.slots if s.trigger)
+        return EpisodeResult(index=episode.index, trial=episode.trial.to_dict(), success=bool(success and not failure),
+                             high_steps=decisions, sim_time_s=tick / hz, wall_time_s=time.perf_counter() - start,
+                             failure=failure)
