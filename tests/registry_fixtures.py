@@ -1,0 +1,165 @@
+"""Fixtures for the registry tests: one registry per test, embedded or behind a real uvicorn server.
+
+`registry_env` is parametrized over "embedded" and "http", so a test written once runs both ways
+in. It points AGENTPKG_REGISTRY at the registry (and, for http, AGENTPKG_TOKEN at an admin token)
+and offers helpers to build agents and run the real CLI.
+"""
+from __future__ import annotations
+
+import http.server
+import socket
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import pytest
+from typer.testing import CliRunner
+
+from client.cli import app as cli_app
+from client.registry import Registry, open_registry
+from registry_server.config import RegistryConfig
+from registry_server.serve import ThreadedServer
+from registry_server.service import RegistryService
+from tests.factory import manifest_dict, write_agent
+
+cli_app._register()
+RUNNER = CliRunner()
+
+
+@dataclass
+class RegistryEnv:
+    mode: str
+    data_dir: Path
+    tmp: Path
+    service: RegistryService  # the server's own service (for admin set-up and checking state)
+    monkeypatch: pytest.MonkeyPatch
+    url: str | None = None
+    admin_token: str | None = None
+    _count: list = field(default_factory=lambda: [0])
+
+    @property
+    def location(self) -> str:
+        return self.url or str(self.data_dir)
+
+    def agent(self, name: str = "reach_test", version: str = "1.0.0", *, onnx: bytes | None = None,
+              readme: str | None = None, **overrides) -> Path:
+        """A fresh agent folder; `readme` changes the bytes without changing the interface."""
+        self._count[0] += 1
+        folder = self.tmp / "agents" / f"{name}-{version}-{self._count[0]}"
+        extra = {"README.md": readme.encode()} if readme is not None else None
+        return write_agent(folder, manifest_dict(name=name, version=version, **overrides), onnx, extra)
+
+    def open(self) -> Registry:
+        return open_registry()
+
+    def use_token(self, token: str | None) -> None:
+        if token is None:
+            self.monkeypatch.delenv("AGENTPKG_TOKEN", raising=False)
+        else:
+            self.monkeypatch.setenv("AGENTPKG_TOKEN", token)
+
+    def token(self, *scopes: str) -> str:
+        return self.service.create_token(list(scopes), "test")["token"]
+
+    def cli(self, *args: str):
+        return RUNNER.invoke(cli_app.app, [str(a) for a in args])
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _make_env(mode: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, **config) -> tuple[RegistryEnv, object]:
+    data = tmp_path / "registry_data"
+    service = RegistryService(RegistryConfig.for_folder(data, **config))
+    env = RegistryEnv(mode=mode, data_dir=data, tmp=tmp_path, service=service, monkeypatch=monkeypatch)
+    server = None
+    if mode == "http":
+        server = ThreadedServer(service).__enter__()
+        env.url = server.url
+        env.admin_token = env.token("admin")
+        monkeypatch.setenv("AGENTPKG_REGISTRY", env.url)
+        monkeypatch.setenv("AGENTPKG_TOKEN", env.admin_token)
+    else:
+        monkeypatch.setenv("AGENTPKG_REGISTRY", str(data))
+    return env, server
+
+
+@pytest.fixture(params=["embedded", "http"])
+def registry_env(request, tmp_path, monkeypatch):
+    env, server = _make_env(request.param, tmp_path, monkeypatch)
+    yield env
+    if server:
+        server.__exit__(None, None, None)
+    env.service.close()
+
+
+@pytest.fixture
+def http_env(tmp_path, monkeypatch):
+    env, server = _make_env("http", tmp_path, monkeypatch)
+    env.server = server
+    yield env
+    server.__exit__(None, None, None)
+    env.service.close()
+
+
+@pytest.fixture(params=["embedded", "http"])
+def small_limit_env(request, tmp_path, monkeypatch):
+    """A registry that accepts uploads of at most 4 KiB."""
+    env, server = _make_env(request.param, tmp_path, monkeypatch, max_upload_bytes=4096)
+    yield env
+    if server:
+        server.__exit__(None, None, None)
+    env.service.close()
+
+
+class TruncatingProxy:
+    """A plain HTTP proxy to the real server that cuts archive downloads short `cut_times` times.
+
+    It sends the server's full Content-Length and then only half the body, like a connection that
+    dropped mid-download.
+    """
+
+    def __init__(self, upstream: str, cut_times: int):
+        self.upstream = upstream
+        self.remaining = cut_times
+        proxy = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def log_message(self, *_args):
+                pass
+
+            def do_GET(self):
+                upstream = httpx.get(proxy.upstream + self.path, headers={"Authorization": self.headers.get(
+                    "Authorization", "")})
+                body = upstream.content
+                cut = self.path.endswith("/archive") and proxy.remaining > 0
+                if cut:
+                    proxy.remaining -= 1
+                self.send_response(upstream.status_code)
+                for key in ("content-type", "etag"):
+                    if key in upstream.headers:
+                        self.send_header(key, upstream.headers[key])
+                self.send_header("Content-Length", str(len(body)))
+                self.send_header("Connection", "close")
+                self.end_headers()
+                self.wfile.write(body[: len(body) // 2] if cut else body)
+                self.close_connection = True
+
+        self.httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}"
+
+    def __enter__(self) -> "TruncatingProxy":
+        self.thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
