@@ -8,9 +8,31 @@ observation.
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
-import pybullet as p
-import pybullet_data
+
+
+def _import_pybullet_quietly():
+    """pybullet prints its build time on stdout at import, which would corrupt JSON written there."""
+    import sys
+
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            import pybullet
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    return pybullet
+
+
+p = _import_pybullet_quietly()
+import pybullet_data  # noqa: E402
 
 from runtime.robots.models import RobotModel
 

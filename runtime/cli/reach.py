@@ -1,0 +1,103 @@
+"""`runtime reach`: evaluate a low-level reach node (an agent or the IK module) in PyBullet physics.
+
+    runtime reach --robot ur5e --low agents/low_reach_ur5e --episodes 200 --report ur5e.json
+    runtime reach --robot panda --low ik
+
+AGENT is an agent folder, an `.agent` archive or the name of an installed agent (the highest
+installed version). The report is JSON: robot, low, episodes, within_5mm, within_10mm (fractions
+of goals within that distance at the end of the episode), median_time_s (first time within 5 mm,
+over the reached goals) and failures (goal and final distance of each miss).
+"""
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from manifests.errors import AgentpkgError, InterfaceMismatch, NotFound
+from runtime.cli.app import app
+
+
+def _installed_folder(name: str) -> Path:
+    try:
+        from client.store import list_installed
+    except ImportError:  # the client's store is optional for this command
+        list_installed = None
+    found = [a for a in list_installed() if a.name == name] if list_installed else []
+    if not found:
+        raise NotFound(
+            f"--low '{name}' is not an agent folder, an .agent archive or 'ik', and no agent of that name is installed.",
+            hint=f"Install it first (`agentpkg install {name}`), or give the path to its folder or archive.",
+        )
+    import semantic_version
+
+    return Path(max(found, key=lambda a: semantic_version.Version(a.version)).path)
+
+
+def load_reach_node(low: str, robot: str, workdir: Path):
+    """The node `--low` names, checked against `--robot`: (node, label)."""
+    from runtime.robots import get_robot
+
+    model = get_robot(robot)
+    if low == "ik":
+        from runtime.logic.ik import IKController
+
+        return IKController(model), "ik"
+    from client.package import extract_files, load_package
+    from manifests.manifest import load_manifest
+    from runtime.robots.reach_policy import ReachPolicy
+
+    path = Path(low)
+    if path.is_dir():
+        folder = path
+    elif path.is_file():
+        folder = extract_files(load_package(path).files, workdir / "agent")
+    else:
+        folder = _installed_folder(low)
+    manifest = load_manifest(folder / "agent.toml")
+    if manifest.level != "low" or manifest.embodiment is None:
+        raise InterfaceMismatch(f"--low {low}: '{manifest.name}' is a {manifest.level}-level agent without an embodiment, not a reach agent.")
+    if manifest.embodiment.robot != model.name:
+        raise InterfaceMismatch(
+            f"--low {low}: '{manifest.name}' drives a {manifest.embodiment.robot} "
+            f"({manifest.embodiment.dof} joints), but --robot is {model.name} ({model.dof} joints).",
+            hint=f"Use --robot {manifest.embodiment.robot}, or a reach agent built for the {model.name}.",
+        )
+    if list(manifest.embodiment.joints) != list(model.arm_joints):
+        raise InterfaceMismatch(
+            f"--low {low}: joints {manifest.embodiment.joints} differ from the {model.name} model's {list(model.arm_joints)}."
+        )
+    return ReachPolicy.from_manifest(folder, manifest, model), f"{manifest.name}@{manifest.version}"
+
+
+@app.command()
+def reach(
+    robot: str = typer.Option(..., "--robot", help="panda | ur5e"),
+    low: str = typer.Option(..., "--low", help="an agent folder, .agent archive, installed agent name, or 'ik'"),
+    episodes: int = typer.Option(200, "--episodes", help="random goals in the stacking region"),
+    seed: int = typer.Option(0, "--seed"),
+    report: Optional[Path] = typer.Option(None, "--report", help="write the JSON report here (default: print it)"),
+) -> None:
+    """Run a reach node on random goals in PyBullet and report how many it reaches within 5 / 10 mm."""
+    from runtime.robots import get_robot
+    from runtime.robots.reach_eval import evaluate_reach
+
+    if episodes < 1:
+        raise AgentpkgError(f"--episodes must be at least 1, not {episodes}.")
+    model = get_robot(robot)
+    with tempfile.TemporaryDirectory(prefix="runtime-reach-") as tmp:
+        node, label = load_reach_node(low, robot, Path(tmp))
+        result = evaluate_reach(node, model, episodes=episodes, seed=seed)
+    result = {"robot": model.name, "low": label, **{k: v for k, v in result.items() if k != "robot"}}
+    text = json.dumps(result, indent=1)
+    if report is not None:
+        report.parent.mkdir(parents=True, exist_ok=True)
+        report.write_text(text + "\n")
+        median = "n/a" if result["median_time_s"] is None else f"{result['median_time_s']:.3f} s"
+        typer.echo(f"{label} on {model.name}: {episodes} goals, within 5 mm {result['within_5mm']:.3f}, "
+                   f"within 10 mm {result['within_10mm']:.3f}, median time {median}; report: {report}")
+    else:
+        typer.echo(text)
