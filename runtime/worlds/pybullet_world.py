@@ -1,0 +1,274 @@
+"""The physics world: PyBullet with a table, three 5 cm cubes and a Panda or a UR5e.
+
+One PyBullet client per world, opened at the first `reset` (building the node only declares its
+ports, which `runtime check` reads). Each `step` is one physics tick at `physics_hz`; the robot
+state is read and published only every physics_hz / sensor_hz ticks, because reading it at
+240 Hz would cost more than the physics (the benchmark wants the full stack within 1.25x of bare
+stepping). `status()` judges the episode: success once the tower stands in the goal column, the
+gripper has let go and everything has been still for `settle_s`; failure when a cube falls off
+the table or the time runs out. docs/physics.md describes the scene and the grasp.
+"""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pybullet as p
+
+from manifests.ports import Port
+from manifests.stack import WorkspaceSpec
+from runtime.nodes.base import Episode, NodeContext, WorldNode
+from runtime.robots.ik_solver import solve_ik
+from runtime.robots.models import RobotModel, get_robot
+from runtime.robots.reach_policy import action_port, reach_ports
+from runtime.robots.sim import RobotSim
+from runtime.worlds import scene
+
+DEFAULTS = {
+    "sensor_hz": 40.0,
+    "cube_mass": 0.0,  # 0: from the size and a hardwood density (87.5 g for 5 cm)
+    "cube_friction": scene.CUBE_FRICTION,
+    "cube_jitter_m": 0.0,  # uniform xy offset of each cube from its cell centre, seeded per episode
+    "time_limit_s": 120.0,
+    "settle_s": 1.0,
+    "grasp_assist": True,
+    "state_noise": 0.0,  # Gaussian std added to joint positions (rad) and velocities (rad/s)
+    "xy_tolerance_m": 0.015,
+    "z_tolerance_m": 0.010,
+    "still_speed_m_s": 0.01,
+    "frame_width": 320,
+    "frame_height": 240,
+}
+ROBOT_STATE = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
+OPEN_CLOSURE = 0.2  # measured closure below which the gripper counts as open for the success test
+
+
+def gripper_port() -> dict:
+    return {"name": "gripper", "type": "gripper_command", "shape": [1], "dtype": "float32", "unit": "1",
+            "range": [0.0, 1.0], "description": "0 = open, 1 = closed; >= 0.5 closes"}
+
+
+def cube_positions_port() -> dict:
+    return {"name": "cube_positions", "type": "vector", "shape": [3, 3], "dtype": "float32", "unit": "m",
+            "frame": "base_link", "range": [-2.0, 2.0],
+            "description": "cube centres, one row per cube (0, 1, 2), columns x, y, z"}
+
+
+def gripper_state_port() -> dict:
+    return {**gripper_port(), "name": "gripper_state",
+            "description": "measured closure from the finger joints: 0 open .. 1 fully closed"}
+
+
+@functools.lru_cache(maxsize=None)
+def home_configuration(robot: str, home: tuple[float, float, float]) -> tuple[float, ...]:
+    """Gripper-down joints with the TCP at travel height above the home cell, from the ready pose.
+
+    The ready poses of models.py put the TCP elsewhere (the Panda's at x = 0.31 m); starting above
+    the home cell lets the middle level's first move be a plain descent.
+    """
+    model = get_robot(robot)
+    q, err, _ = solve_ik(model, np.array(home), model.ready, iterations=200, tol=1e-6)
+    if err > 1e-3:  # unreachable home: fall back to the ready pose rather than a bad one
+        return tuple(float(v) for v in model.ready)
+    return tuple(float(v) for v in q)
+
+
+class PyBulletWorld(WorldNode):
+    def __init__(self, context: NodeContext):
+        super().__init__(context)
+        if not context.robot:
+            raise ValueError("a PyBullet world needs a robot ('panda' or 'ur5e')")
+        self.model: RobotModel = get_robot(context.robot)
+        self.workspace = context.workspace or WorkspaceSpec()
+        self.params = scene.params_with_defaults(context.name, context.params, DEFAULTS)
+        self.every = max(1, int(round(context.physics_hz / self.params["sensor_hz"])))
+        self.dt = self.every / context.physics_hz
+        ports = {d["name"]: d for d in reach_ports(self.model)}
+        self.outputs = {n: Port(**ports[n]) for n in ROBOT_STATE}
+        self.outputs["cube_positions"] = Port(**cube_positions_port())
+        self.outputs["gripper_state"] = Port(**gripper_state_port())
+        self.inputs = {"joint_velocity_targets": Port(**action_port(self.model)), "gripper": Port(**gripper_port())}
+        self.client: int | None = None
+        self.sim: RobotSim | None = None
+        self.episode: Episode | None = None
+        self._status = None
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    def _build(self) -> None:
+        """(Re)creates the scene from scratch, so every episode starts from the same solver state."""
+        c = self.client
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setTimeStep(1.0 / self.context.physics_hz, physicsClientId=c)
+        frames = scene.Frames(self.model.base_position, self.model.base_orientation)
+        self.frames = frames
+        self.table = scene.build_table(c, frames)
+        size = self.workspace.cube_size
+        mass = self.params["cube_mass"] or scene.cube_mass(size)
+        self.cubes = scene.build_cubes(c, size, mass, self.params["cube_friction"])
+        self.sim = RobotSim(self.model, client=c)
+        for j in self.sim.fingers:
+            p.changeDynamics(self.sim.body, j, lateralFriction=scene.FINGER_FRICTION, physicsClientId=c)
+        self._camera = scene.camera_matrices(self.params["frame_width"], self.params["frame_height"], frames)
+
+    def reset(self, episode: Episode) -> dict[str, np.ndarray]:
+        if self.client is None:
+            self.client = p.connect(p.GUI if self.context.gui else p.DIRECT)
+        self._build()
+        self.episode = episode
+        self.rng = np.random.default_rng(episode.seed)
+        jitter = self.params["cube_jitter_m"]
+        for body, (r, c) in zip(self.cubes, episode.trial.cubes):
+            x, y, z = self.workspace.cell_position(r, c, 0)
+            dx, dy = self.rng.uniform(-jitter, jitter, 2) if jitter else (0.0, 0.0)
+            p.resetBasePositionAndOrientation(body, self.frames.to_world((x + dx, y + dy, z)), self.frames.base[1],
+                                              physicsClientId=self.client)
+        x, y, _ = self.workspace.cell_position(1, 1, 2)
+        home = home_configuration(self.model.name, (x, y, self.workspace.travel_height))
+        self.sim.reset(np.array(home), gripper_open=True)
+        self.ticks = 0
+        self.closed = False
+        self.grasp = None  # (cube index, constraint id) while the assist holds a cube
+        self._ok_since = None
+        self._status = None
+        return self._publish()
+
+    def close(self) -> None:
+        if self.client is not None and p.isConnected(self.client):
+            p.disconnect(self.client)
+        self.client = None
+
+    # ---- the tick --------------------------------------------------------------------------
+    def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
+        if "joint_velocity_targets" in new:
+            self.sim.set_joint_velocity_targets(inputs["joint_velocity_targets"])
+        if "gripper" in new:
+            closed = bool(inputs["gripper"][0] >= 0.5)
+            if closed != self.closed:
+                self.closed = closed
+                self.sim.set_gripper(not closed)
+                if not closed:
+                    self._let_go()
+        p.stepSimulation(physicsClientId=self.client)
+        self.ticks += 1
+        if self.ticks % self.every:
+            return {}
+        return self._publish()
+
+    @property
+    def time(self) -> float:
+        return self.ticks / self.context.physics_hz
+
+    def _publish(self) -> dict[str, np.ndarray]:
+        c, body = self.client, self.sim.body
+        states = p.getJointStates(body, self.sim.arm + self.sim.fingers, physicsClientId=c)
+        dof = self.model.dof
+        q = np.array([s[0] for s in states[:dof]])
+        qd = np.array([s[1] for s in states[:dof]])
+        noise = self.params["state_noise"]
+        if noise:
+            q = q + self.rng.normal(0.0, noise, dof)
+            qd = qd + self.rng.normal(0.0, noise, dof)
+        fingers = np.array([s[0] for s in states[dof:]])
+        m = self.model
+        closure = np.clip((m.finger_open - fingers.mean()) / (m.finger_open - m.finger_closed), 0.0, 1.0)
+        tcp, rot = self.sim.tcp_pose()
+        cubes = np.array([self.frames.to_base(p.getBasePositionAndOrientation(b, physicsClientId=c)[0])
+                          for b in self.cubes])
+        self._update_grasp()
+        if self._status is None:
+            self._status = self._judge(cubes, float(closure))
+        return {
+            "joint_positions": q.astype(np.float32),
+            "joint_velocities": qd.astype(np.float32),
+            "tcp_position": tcp.astype(np.float32),
+            "tcp_z_axis": rot[:, 2].astype(np.float32),
+            "dt": np.array([self.dt], dtype=np.float32),
+            "cube_positions": cubes.astype(np.float32),
+            "gripper_state": np.array([closure], dtype=np.float32),
+        }
+
+    # ---- grasp assist ----------------------------------------------------------------------
+    def _touching(self, cube: int) -> bool:
+        """Whether both fingers are in contact with `cube` now."""
+        body, c = self.sim.body, self.client
+        return all(p.getContactPoints(body, self.cubes[cube], linkIndexA=f, physicsClientId=c) for f in self.sim.fingers)
+
+    def _update_grasp(self) -> None:
+        """Engages a fixed constraint on a cube pinched by both fingers while the gripper is closed;
+        drops it as soon as either finger loses contact. Friction does the grasp; the constraint
+        only stops the slow slip that PyBullet's soft contacts let a held cube have."""
+        if not self.params["grasp_assist"]:
+            return
+        if self.grasp is not None:
+            if not self.closed or not self._touching(self.grasp[0]):
+                self._let_go()
+            return
+        if not self.closed:
+            return
+        for i in range(len(self.cubes)):
+            if self._touching(i):
+                c, body = self.client, self.sim.body
+                tcp = p.getLinkState(body, self.sim.tcp_index, computeForwardKinematics=True, physicsClientId=c)
+                cube_pos, cube_orn = p.getBasePositionAndOrientation(self.cubes[i], physicsClientId=c)
+                inv = p.invertTransform(tcp[4], tcp[5])
+                rel_pos, rel_orn = p.multiplyTransforms(*inv, cube_pos, cube_orn)
+                cid = p.createConstraint(body, self.sim.tcp_index, self.cubes[i], -1, p.JOINT_FIXED, [0, 0, 0],
+                                         rel_pos, [0, 0, 0], rel_orn, physicsClientId=c)
+                # About what the pads' friction could hold: it keeps the cube, it cannot lift the table.
+                p.changeConstraint(cid, maxForce=2 * self.model.finger_force, physicsClientId=c)
+                self.grasp = (i, cid)
+                return
+
+    def _let_go(self) -> None:
+        if self.grasp is not None:
+            p.removeConstraint(self.grasp[1], physicsClientId=self.client)
+            self.grasp = None
+
+    @property
+    def holding(self) -> int | None:
+        """The cube the assist holds, if any (None without the assist)."""
+        return None if self.grasp is None else self.grasp[0]
+
+    # ---- judging ---------------------------------------------------------------------------
+    def status(self) -> tuple[bool, str | None] | None:
+        return self._status
+
+    def _judge(self, cubes: np.ndarray, closure: float) -> tuple[bool, str | None] | None:
+        for i, xyz in enumerate(cubes):
+            if scene.fell_off(xyz):
+                return False, f"cube {i} fell off the table"
+        if self._tower_done(cubes, closure):
+            if self._ok_since is None:
+                self._ok_since = self.time
+            if self.time - self._ok_since >= self.params["settle_s"] - 1e-9:
+                return True, None
+        else:
+            self._ok_since = None
+        limit = self.params["time_limit_s"]
+        if self.time >= limit - 1e-9:
+            return False, f"episode time limit {limit:g} s"
+        return None
+
+    def _tower_done(self, cubes: np.ndarray, closure: float) -> bool:
+        ws, P = self.workspace, self.params
+        gx, gy, _ = ws.cell_position(*self.episode.trial.goal, 0)
+        if np.any(np.hypot(cubes[:, 0] - gx, cubes[:, 1] - gy) > P["xy_tolerance_m"]):
+            return False
+        levels = (np.arange(3) + 0.5) * ws.cube_size
+        if np.any(np.abs(np.sort(cubes[:, 2]) - levels) > P["z_tolerance_m"]):
+            return False
+        if self.closed or self.grasp is not None or closure > OPEN_CLOSURE:
+            return False
+        speeds = [np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self.client)[0]) for b in self.cubes]
+        return max(speeds) < P["still_speed_m_s"]
+
+    def frame(self) -> np.ndarray | None:
+        if self.client is None:
+            return None
+        return scene.render(self.client, self.params["frame_width"], self.params["frame_height"], *self._camera,
+                            gui=self.context.gui)
+
+
+def make(context: NodeContext) -> PyBulletWorld:
+    return PyBulletWorld(context)
