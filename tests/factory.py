@@ -100,3 +100,40 @@ def onnx_with_external_data(in_dim: int = 5, out_dim: int = 2) -> bytes:
     entry.key, entry.value = "location", "weights.bin"
     tensor.ClearField("raw_data")
     return model.SerializeToString()
+
+
+def high_onnx(seed: int = 0) -> bytes:
+    """obs [B, 3, 3, 3, 3] -> flatten -> linear -> q [B, 29]: a (bad) high-level policy of the right shape."""
+    rng = np.random.default_rng(seed)
+    w = numpy_helper.from_array(rng.normal(size=(81, 29)).astype(np.float32), "w")
+    shape = numpy_helper.from_array(np.array([-1, 81], dtype=np.int64), "shape")
+    graph = helper.make_graph(
+        [helper.make_node("Reshape", ["obs", "shape"], ["flat"]), helper.make_node("MatMul", ["flat", "w"], ["q"])],
+        "high",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", 3, 3, 3, 3])],
+        [helper.make_tensor_value_info("q", TensorProto.FLOAT, ["batch", 29])],
+        [w, shape],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    return model.SerializeToString()
+
+
+def high_manifest_dict(**overrides) -> dict:
+    from runtime.logic.high_ports import ACTION, OCCUPANCY
+
+    data = {
+        "name": "high_test", "version": "1.0.0", "level": "high", "description": "A tiny high level for tests.",
+        "license": "MIT", "authors": ["tests"], "files": ["README.md"],
+        "rate": {"hz": 1.0, "tolerance": 0.5, "mode": "event"},
+        "policy": {"file": "policy.onnx", "output": "q", "action": "action", "transform": "argmax",
+                   "inputs": [{"name": "obs", "ports": ["occupancy"]}]},
+        "ports": [OCCUPANCY.model_dump(mode="json", exclude_none=True),
+                  ACTION.model_dump(mode="json", exclude_none=True)],
+    }
+    data.update(overrides)
+    return data
+
+
+def write_high_agent(folder: Path, manifest: dict | None = None) -> Path:
+    return write_agent(folder, manifest or high_manifest_dict(), high_onnx())
