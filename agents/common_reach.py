@@ -42,13 +42,13 @@ class PPOConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     learning_rate: float = 5e-4
-    kl_target: float = 0.008  # KL-adaptive learning rate, as rl_games' "adaptive" schedule
+    kl_target: float = 0.016  # KL-adaptive learning rate, as rl_games' "adaptive" schedule
     lr_bounds: tuple[float, float] = (1e-6, 1e-2)
     clip_range: float = 0.2
     ent_coef: float = 0.0
     vf_coef: float = 1.0
     max_grad_norm: float = 1.0
-    log_std_init: float = -1.0
+    log_std_init: float = -2.0
     net_arch: tuple[int, ...] = (128, 128, 128)
     activation: str = "elu"
     total_steps: int = 5_000_000
@@ -96,6 +96,7 @@ class ReachVecEnv(VecEnv):
         self.gamma = gamma
         self.value_fn = None
         dim = len(norm.mean)
+        self.render_mode = None
         super().__init__(n_envs, spaces.Box(-np.inf, np.inf, (dim,), np.float32),
                          spaces.Box(-1.0, 1.0, (model.dof,), np.float32))
         self._actions = np.zeros((n_envs, model.dof), np.float32)
@@ -254,6 +255,15 @@ def export_onnx(model: PPO, norm: ReachFeatures, robot: RobotModel, path: Path) 
                       dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}}, opset_version=17, dynamo=False)
 
 
+def onnx_parity(model: PPO, norm: ReachFeatures, onnx_policy, robot: RobotModel, task: ReachTask, seed: int = 0,
+                n: int = 2048) -> float:
+    """max |ONNX - SB3 deterministic predict| in rad/s over states of the training simulation."""
+    sim = BatchedReachSim(robot, n, task, seed=seed + 99)
+    raw = sim.observe()
+    sb3, _ = model.predict(norm(raw), deterministic=True)
+    return float(np.abs(onnx_policy.act_batch(raw) - sb3 * robot.velocity_limits).max())
+
+
 # -- evaluation in the training simulation ---------------------------------------------------------
 
 
@@ -265,6 +275,8 @@ def evaluate_in_sim(act_batch, robot: RobotModel, task: ReachTask, episodes: int
     for _ in range(task.episode_steps):
         obs, _, terminated, truncated, info = sim.step(act_batch(obs) / robot.velocity_limits)
         idx = info["done_idx"]
+        if not len(idx):
+            continue
         fresh = idx[np.isnan(final[idx])]
         final[fresh] = info["final_distance"][np.isin(idx, fresh)]
     return {"within_5mm": float(np.mean(final < 0.005)), "within_10mm": float(np.mean(final < 0.010)),
@@ -299,12 +311,16 @@ def train(robot_name: str, cfg: PPOConfig, out: Path, seed: int = 0, log=print) 
     from runtime.robots.reach_policy import ReachPolicy
 
     onnx_policy = ReachPolicy(out / "policy.onnx", robot)
+    parity = onnx_parity(model, norm, onnx_policy, robot, cfg.task, seed)
+    if parity > 1e-5:
+        raise RuntimeError(f"exported policy differs from SB3's predict by {parity:.2e} rad/s (> 1e-5)")
     sim_eval = evaluate_in_sim(onnx_policy.act_batch, robot, cfg.task, seed=seed + 1000)
     log(f"{robot_name}: training simulation, {sim_eval['episodes']} episodes: within 5 mm {sim_eval['within_5mm']:.4f}")
     facts = {
         "robot": robot_name, "config": cfg.name, "seed": seed, "steps": int(model.num_timesteps),
         "wall_time_s": round(wall, 1), "hardware": hardware(), "versions": versions(),
-        "hyperparameters": hyperparameters(cfg), "sim_eval": sim_eval, "curve": callback.curve,
+        "hyperparameters": hyperparameters(cfg), "sim_eval": sim_eval, "onnx_parity_max_abs": parity,
+        "curve": callback.curve,
     }
     (out / "metrics.json").write_text(json.dumps(facts, indent=1) + "\n")
     plot_curve(callback.curve, out / "training_curve.png", f"{robot_name} ({cfg.name})")

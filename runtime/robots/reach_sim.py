@@ -17,12 +17,13 @@ the same arithmetic is folded into the exported ONNX graph.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from runtime.robots.ik_solver import solve_ik
-from runtime.robots.models import RobotModel
+from runtime.robots.models import RobotModel, get_robot
 from runtime.robots.reach_policy import RATE_HZ, obs_size
 
 FINE_SCALE = 0.01  # m: the saturated error feature tanh(err / FINE_SCALE) resolves millimetres
@@ -30,9 +31,9 @@ FINE_SCALE = 0.01  # m: the saturated error feature tanh(err / FINE_SCALE) resol
 
 @dataclass
 class Randomization:
-    tau: tuple[float, float] = (0.005, 0.05)  # s, joint velocity response time constant
+    tau: tuple[float, float] = (0.0, 0.03)  # s, joint velocity response time constant
     vmax_scale: tuple[float, float] = (0.85, 1.0)  # of the nominal velocity limit
-    delay_substeps: tuple[int, int] = (0, 6)  # inclusive range; 6 = one full policy period
+    delay_substeps: tuple[int, int] = (0, 3)  # inclusive range; 6 = one full policy period
     period_jitter: float = 0.1  # relative, uniform
     noise_q: float = 0.001  # rad
     noise_qd: float = 0.01  # rad/s
@@ -68,12 +69,18 @@ class ReachTask:
     randomization: Randomization = field(default_factory=Randomization)
 
 
-def start_library(model: RobotModel, n: int, rng: np.random.Generator, margin: float, z_margin: float) -> np.ndarray:
-    """Gripper-down configurations at random points of the goal box (IK from the ready pose)."""
+@functools.lru_cache(maxsize=8)
+def start_library(robot: str, n: int, seed: int, margin: float, z_margin: float) -> np.ndarray:
+    """Gripper-down configurations at random points of the goal box (IK from the ready pose).
+
+    Cached: every simulation of a robot draws its starts from the same library."""
+    model = get_robot(robot)
     low, high = model.workspace.goal_box(margin, z_margin)
-    points = rng.uniform(low, high, (n, 3))
+    points = np.random.default_rng(seed).uniform(low, high, (n, 3))
     q, err, axis_err = solve_ik(model, points, iterations=150)
-    return q[(err < 1e-3) & (axis_err < 1e-3)]
+    q = q[(err < 1e-3) & (axis_err < 1e-3)]
+    q.setflags(write=False)
+    return q
 
 
 class BatchedReachSim:
@@ -87,7 +94,7 @@ class BatchedReachSim:
         self.obs_dim = obs_size(self.dof)
         self.period = 1.0 / RATE_HZ
         self.goal_low, self.goal_high = model.workspace.goal_box(self.task.goal_margin, self.task.goal_z_margin)
-        self.library = start_library(model, 8192, np.random.default_rng(seed + 1), self.task.goal_margin, self.task.goal_z_margin)
+        self.library = start_library(model.name, 8192, 1, self.task.goal_margin, self.task.goal_z_margin)
         d = self.dof
         self.q = np.zeros((n, d)); self.qd = np.zeros((n, d)); self.goal = np.zeros((n, 3))
         self.target = np.zeros((n, d)); self.t = np.zeros(n, dtype=np.int64)
