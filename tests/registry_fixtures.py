@@ -74,7 +74,10 @@ def free_port() -> int:
 
 def _make_env(mode: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, **config) -> tuple[RegistryEnv, object]:
     data = tmp_path / "registry_data"
-    service = RegistryService(RegistryConfig.for_folder(data, **config))
+    if config:  # written to the folder's registry.toml, so the embedded client obeys it too
+        data.mkdir(parents=True)
+        (data / "registry.toml").write_text("".join(f"{k} = {v!r}\n" for k, v in config.items()))
+    service = RegistryService(RegistryConfig.for_folder(data))
     env = RegistryEnv(mode=mode, data_dir=data, tmp=tmp_path, service=service, monkeypatch=monkeypatch)
     server = None
     if mode == "http":

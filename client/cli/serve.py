@@ -19,14 +19,16 @@ def serve(
     database_url: str | None = typer.Option(None, "--database-url",
                                             help="SQLAlchemy URL, e.g. postgresql+psycopg://... (default: DATA/registry.db)"),
     blobs: Path | None = typer.Option(None, "--blobs", help="blob folder (default: DATA/blobs); share it between workers"),
-    max_upload_mb: float = typer.Option(DEFAULT_MAX_UPLOAD / 2**20, "--max-upload-mb", help="largest accepted upload"),
+    max_upload_mb: float | None = typer.Option(None, "--max-upload-mb",
+                                               help=f"largest accepted upload (default {DEFAULT_MAX_UPLOAD // 2**20}, "
+                                                    "or max_upload_bytes in DATA/registry.toml)"),
 ) -> None:
     """Serve a registry folder over HTTP (API under /api/v1, docs at /docs)."""
     settings = get_settings()
     if data is None:
         data = settings.home / "registry" if settings.registry_is_remote else Path(settings.registry)
     config = RegistryConfig.for_folder(data, database_url=database_url, blob_dir=blobs,
-                                       max_upload_bytes=int(max_upload_mb * 2**20))
+                                       max_upload_bytes=int(max_upload_mb * 2**20) if max_upload_mb else None)
 
     def announce(started: Started) -> None:
         # plain prints, flushed: whoever started the server (a script, a test) reads these lines
