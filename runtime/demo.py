@@ -1,0 +1,54 @@
+"""`make demo`: publish the shipped agents to the embedded registry, then stack cubes with the Panda.
+
+Publishing is idempotent (identical bytes are a no-op), so a second `make demo` only runs the
+stack. The report and GIF go to `out/`; the command prints where they are.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from client.cli.errors import run_app
+from client.cli.output import console
+from client.registry import open_registry
+from runtime import session
+from runtime.cli.run import run_loaded
+from runtime.report import summary_table, write_report
+from runtime.trials import trials_from_file
+
+ROOT = Path(__file__).resolve().parent.parent
+AGENTS = ["high_stacking", "low_reach_panda", "low_reach_ur5e"]
+STACK = ROOT / "examples" / "panda_stack.toml"
+TRIALS = ROOT / "examples" / "demo_trials.toml"
+OUT = ROOT / "out"
+
+
+def publish_shipped_agents() -> None:
+    with open_registry() as registry:
+        console.print(f"registry: {registry.location} (embedded)")
+        for name in AGENTS:
+            result = registry.publish(ROOT / "agents" / name)
+            state = "published" if result.created else "already published"
+            console.print(f"  {state}: {result.name} {result.version}  sha256 {result.sha256[:16]}...")
+
+
+def demo(*_args, **_kwargs) -> None:
+    publish_shipped_agents()
+    loaded = session.load(STACK)
+    session.check(loaded)
+    console.print(f"check: {STACK.relative_to(ROOT)} fits together; running {TRIALS.relative_to(ROOT)}")
+    OUT.mkdir(exist_ok=True)
+    report = run_loaded(loaded, trials_from_file(TRIALS), seed=0, gif=OUT / "demo.gif")
+    write_report(report, OUT / "demo_report.json")
+    console.print(summary_table(report))
+    console.print(f"report: {OUT / 'demo_report.json'}")
+    console.print(f"gif:    {OUT / 'demo.gif'} ({report.get('gif', {}).get('frames', 0)} frames)")
+
+
+def main() -> None:
+    run_app(lambda standalone_mode=False: demo())
+
+
+if __name__ == "__main__":
+    main()
+    sys.exit(0)
