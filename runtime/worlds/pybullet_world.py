@@ -40,7 +40,7 @@ DEFAULTS = {
     "frame_height": 240,
 }
 ROBOT_STATE = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
-OPEN_CLOSURE = 0.2  # measured closure below which the gripper counts as open for the success test
+OPEN_CLOSURE = 0.1  # measured closure below which the gripper counts as open for the success test
 
 
 def gripper_port() -> dict:
@@ -109,6 +109,11 @@ class PyBulletWorld(WorldNode):
         self.sim = RobotSim(self.model, client=c)
         for j in self.sim.fingers:
             p.changeDynamics(self.sim.body, j, lateralFriction=scene.FINGER_FRICTION, physicsClientId=c)
+        # Both grippers are mechanically coupled (PyBullet ignores <mimic>): without the gear the two
+        # force-limited finger motors let a held cube slide sideways between them under inertia.
+        gear = p.createConstraint(self.sim.body, self.sim.fingers[0], self.sim.body, self.sim.fingers[1], p.JOINT_GEAR,
+                                  [1, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=5 * self.model.finger_force, physicsClientId=c)
         self._camera = scene.camera_matrices(self.params["frame_width"], self.params["frame_height"], frames)
 
     def reset(self, episode: Episode) -> dict[str, np.ndarray]:

@@ -1,0 +1,90 @@
+"""Perception: cube poses, TCP and gripper -> the high level's occupancy grids.
+
+A camera-like node: it sees the cube centres with Gaussian noise (`noise_m`, seeded per episode),
+rounds each to the nearest grid cell, and builds the observation with the grid world's own
+`build_observation`, so the physics stack shows the high level exactly what training did. The
+held-cube convention follows the grid world: a cube the gripper holds (gripper closed past
+`closed_threshold` and the cube centre within `held_radius_m` of the TCP) is left out of the
+cubes grid and shows only as the end-effector, whose cell comes from the TCP.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from manifests.ports import Port
+from manifests.stack import WorkspaceSpec
+from runtime.nodes.base import Episode, Node, NodeContext
+from runtime.robots.models import get_robot
+from runtime.robots.reach_policy import reach_ports
+from runtime.worlds import grid
+from runtime.worlds.pybullet_world import cube_positions_port, gripper_state_port
+from runtime.worlds.scene import params_with_defaults
+
+DEFAULTS = {
+    "noise_m": 0.002,  # a good depth camera over a table; cells are 50 mm apart
+    "closed_threshold": 0.1,  # measured closure: ~0 open; a 5 cm cube stops the fingers at 0.24 (Panda)
+    "held_radius_m": 0.03,
+}
+
+
+def occupancy_port() -> dict:
+    return {"name": "occupancy", "type": "occupancy_grid", "shape": [3, 3, 3, 3], "dtype": "float32", "unit": "1",
+            "frame": "grid", "range": [0.0, 1.0], "channels": list(grid.CHANNELS),
+            "description": "[channel, r, c, h]; the held cube shows only as the end-effector"}
+
+
+def nearest_cell(xyz, workspace: WorkspaceSpec) -> grid.Cell:
+    """The grid cell whose centre is nearest to a point (base_link), clipped into the grid."""
+    x, y, z = (float(v) for v in xyz)
+    r = round((x - workspace.center[0]) / workspace.pitch) + 1
+    c = round((y - workspace.center[1]) / workspace.pitch) + 1
+    h = round(z / workspace.cube_size - 0.5)
+    return tuple(int(min(max(v, 0), grid.SIZE - 1)) for v in (r, c, h))  # type: ignore[return-value]
+
+
+def held_cube(cubes: np.ndarray, tcp: np.ndarray, closure: float, closed_threshold: float, radius: float) -> int:
+    """Index of the cube the gripper holds, or -1: gripper closed and the nearest cube at the TCP."""
+    if closure < closed_threshold:
+        return -1
+    distances = np.linalg.norm(cubes - tcp, axis=1)
+    nearest = int(np.argmin(distances))
+    return nearest if distances[nearest] <= radius else -1
+
+
+class Perception(Node):
+    def __init__(self, context: NodeContext):
+        super().__init__(context)
+        self.params = params_with_defaults(context.name, context.params, DEFAULTS)
+        self.workspace = context.workspace or WorkspaceSpec()
+        tcp = next(d for d in reach_ports(get_robot(context.robot or "panda")) if d["name"] == "tcp_position")
+        self.inputs = {"cube_positions": Port(**cube_positions_port()), "tcp_position": Port(**tcp),
+                       "gripper_state": Port(**gripper_state_port())}
+        self.outputs = {"occupancy": Port(**occupancy_port())}
+        self.goal: tuple[int, int] | None = None
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, episode: Episode) -> dict[str, np.ndarray]:
+        self.goal = tuple(episode.trial.goal)
+        # Its own stream, apart from the world's noise that uses the same episode seed.
+        self.rng = np.random.default_rng([episode.seed, 0x7E5C])
+        return {}
+
+    def observe(self, cubes: np.ndarray, tcp: np.ndarray, closure: float) -> np.ndarray:
+        P = self.params
+        cubes = np.asarray(cubes, dtype=float).reshape(-1, 3)
+        if P["noise_m"]:
+            cubes = cubes + self.rng.normal(0.0, P["noise_m"], cubes.shape)
+        tcp = np.asarray(tcp, dtype=float)
+        held = held_cube(cubes, tcp, closure, P["closed_threshold"], P["held_radius_m"])
+        cells = [nearest_cell(xyz, self.workspace) for xyz in cubes]
+        return grid.build_observation(cells, nearest_cell(tcp, self.workspace), held, self.goal)
+
+    def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
+        if "cube_positions" not in inputs or "tcp_position" not in inputs:
+            return {}  # nothing seen yet
+        closure = float(np.asarray(inputs.get("gripper_state", [0.0])).reshape(-1)[0])
+        return {"occupancy": self.observe(inputs["cube_positions"], inputs["tcp_position"], closure)}
+
+
+def make(context: NodeContext) -> Perception:
+    return Perception(context)

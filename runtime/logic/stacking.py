@@ -1,0 +1,166 @@
+"""The stacking middle level: abstract grid actions -> TCP waypoints and gripper commands.
+
+On each new `action` (one of the grid world's 29) the node applies the grid rules
+(`runtime.worlds.grid.transition`) to its own belief of the grid state, seeded at reset from the
+trial, and turns the resulting change into a safe sequence: a move with a horizontal component
+lifts to `travel_height`, traverses and descends; a vertical move goes straight; a grasp settles
+at the cube, closes and waits; a release settles, opens, waits and lifts a little so the fingers
+clear. An action that is a no-op under the grid rules (a move out of the grid, a held cube into
+an occupied cell, a grasp with nothing graspable, a release with nothing held) moves nothing and
+finishes at once. Each finished step publishes `step_done` (1) once: the high level is
+event-driven on it. A waypoint the low level does not reach within `reach_timeout_s` ends the
+episode with `EpisodeFailure`.
+
+Heights: the TCP of both grippers sits between the finger pads (models.py), so grasping the cube
+at level h puts the TCP at the cube centre (+ `grasp_offset_m`), and a held cube hangs centred on
+the TCP; moves while holding aim `carry_offset_m` higher so the held cube is set down onto, not
+pushed into, the one below.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from manifests.errors import ConfigError
+from manifests.ports import Port
+from manifests.stack import WorkspaceSpec
+from runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
+from runtime.robots.models import get_robot
+from runtime.robots.reach_policy import goal_port, reach_ports
+from runtime.worlds import grid
+from runtime.worlds.pybullet_world import gripper_port
+from runtime.worlds.scene import params_with_defaults
+
+DEFAULTS = {
+    "reach_tolerance_m": 0.01,  # final waypoint of a step (where the gripper acts)
+    "via_tolerance_m": 0.02,  # lift and traverse waypoints: only clearance matters there
+    "reach_timeout_s": 4.0,
+    "settle_s": 0.3,  # dwell at the cube before closing or opening, so the arm has stopped
+    "grasp_wait_s": 0.6,
+    "release_wait_s": 0.4,
+    "grasp_offset_m": 0.0,
+    "carry_offset_m": 0.005,
+    "release_lift_m": 0.02,  # < cube_size / 2, so the TCP still reads as the same cell
+}
+
+
+def action_port() -> dict:
+    return {"name": "action", "type": "discrete_action", "shape": [1], "dtype": "int64", "unit": "1",
+            "n": grid.N_ACTIONS, "labels": grid.action_labels()}
+
+
+def _coord(v: float) -> str:
+    """0.52 -> '0.52', 0.1 -> '0.10', 0.125 -> '0.125': 2 or 3 decimals, as people write targets."""
+    s = f"{v:.3f}"
+    return s[:-1] if s.endswith("0") else s
+
+
+def format_point(xyz) -> str:
+    return "(" + ", ".join(_coord(float(v)) for v in xyz) + ")"
+
+
+class StackingMiddle(Node):
+    def __init__(self, context: NodeContext):
+        super().__init__(context)
+        self.params = params_with_defaults(context.name, context.params, DEFAULTS)
+        self.workspace = context.workspace or WorkspaceSpec()
+        if self.params["release_lift_m"] >= self.workspace.cube_size / 2:
+            raise ConfigError(f"{context.name}.params.release_lift_m must stay below half a cube "
+                              f"({self.workspace.cube_size / 2:g} m), or the TCP reads as the cell above")
+        tcp = next(d for d in reach_ports(get_robot(context.robot or "panda")) if d["name"] == "tcp_position")
+        self.inputs = {"action": Port(**action_port()), "tcp_position": Port(**tcp)}
+        target = {**goal_port(get_robot(context.robot or "panda")), "role": "observation",
+                  "name": "target", "range": self.target_range()}
+        self.outputs = {"target": Port(**target), "gripper": Port(**gripper_port()),
+                        "step_done": Port(name="step_done", type="flag", shape=[1], dtype="float32",
+                                          range=(0.0, 1.0), description="1 once each finished abstract step")}
+        self.ops: deque = deque()
+        self.belief: grid.GridState | None = None
+
+    def target_range(self) -> list[list[float]]:
+        """The box every waypoint lies in: the cell centres, from the lowest grasp to travel height."""
+        ws, P = self.workspace, self.params
+        lo = np.array(ws.cell_position(0, 0, 0)) + [0, 0, min(P["grasp_offset_m"], P["carry_offset_m"])]
+        top = ws.cell_position(2, 2, grid.SIZE - 1)[2] + max(P["grasp_offset_m"], P["carry_offset_m"]) + P["release_lift_m"]
+        hi = np.array([*ws.cell_position(2, 2, 0)[:2], max(ws.travel_height, top)])
+        return [[round(float(v), 6) for v in lo], [round(float(v), 6) for v in hi]]
+
+    # ---- geometry --------------------------------------------------------------------------
+    def pose(self, cell: grid.Cell, holding: bool) -> np.ndarray:
+        offset = self.params["carry_offset_m"] if holding else self.params["grasp_offset_m"]
+        return np.array(self.workspace.cell_position(*cell)) + [0.0, 0.0, offset]
+
+    def _move_ops(self, src: np.ndarray, dst: np.ndarray) -> list[tuple]:
+        via = self.params["via_tolerance_m"]
+        if np.allclose(src[:2], dst[:2]):
+            return [("goto", dst, self.params["reach_tolerance_m"])]
+        high = self.workspace.travel_height
+        return [("goto", np.array([*src[:2], high]), via), ("goto", np.array([*dst[:2], high]), via),
+                ("goto", dst, self.params["reach_tolerance_m"])]
+
+    def _plan(self, action: int) -> list[tuple]:
+        """The ops for one grid action, applied to the belief (empty for a grid no-op)."""
+        state = self.belief
+        nxt, _, _, info = grid.transition(state, action)
+        self.belief = nxt
+        event, P = info["event"], self.params
+        here = self.pose(state.ee, state.held != -1)
+        if event == "grasp":
+            return [("goto", here, P["reach_tolerance_m"]), ("wait", P["settle_s"]), ("gripper", 1.0),
+                    ("wait", P["grasp_wait_s"])]
+        if event in ("release", "air_release"):
+            lift = here + [0.0, 0.0, P["release_lift_m"]]
+            return [("goto", here, P["reach_tolerance_m"]), ("wait", P["settle_s"]), ("gripper", 0.0),
+                    ("wait", P["release_wait_s"]), ("goto", lift, P["reach_tolerance_m"])]
+        if event == "move":
+            return self._move_ops(self.last_target, self.pose(nxt.ee, nxt.held != -1))
+        return []
+
+    # ---- node interface --------------------------------------------------------------------
+    def reset(self, episode: Episode) -> dict[str, np.ndarray]:
+        trial = episode.trial
+        self.belief = grid.GridState(cubes=tuple((r, c, 0) for r, c in trial.cubes), ee=grid.HOME, held=-1,
+                                     goal=tuple(trial.goal))
+        home = self.pose(grid.HOME, False)
+        self.ops = deque([("goto", home, self.params["reach_tolerance_m"]), ("done",)])
+        self.last_target = home
+        self.gripper = 0.0
+        self._started: float | None = None
+        return {"target": home.astype(np.float32), "gripper": np.array([0.0], dtype=np.float32)}
+
+    def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        if "action" in new:
+            # A new decision replaces whatever is left of the last one (the high level should wait for
+            # step_done, but a replan must not leave stale waypoints behind).
+            self.ops = deque([*self._plan(int(np.asarray(inputs["action"]).reshape(-1)[0])), ("done",)])
+            self._started = None
+        tcp = inputs.get("tcp_position")
+        while self.ops:
+            op = self.ops[0]
+            if self._started is None:
+                self._started = t
+                if op[0] == "goto":
+                    self.last_target = op[1]
+                    out["target"] = op[1].astype(np.float32)
+                elif op[0] == "gripper":
+                    self.gripper = op[1]
+                    out["gripper"] = np.array([op[1]], dtype=np.float32)
+            if op[0] == "goto":
+                if tcp is None or np.linalg.norm(np.asarray(tcp, dtype=float) - op[1]) > op[2]:
+                    timeout = self.params["reach_timeout_s"]
+                    if t - self._started > timeout + 1e-9:
+                        raise EpisodeFailure(f"low level did not reach {format_point(op[1])} within {timeout:.1f} s")
+                    return out
+            elif op[0] == "wait" and t - self._started < op[1] - 1e-9:
+                return out
+            elif op[0] == "done":
+                out["step_done"] = np.array([1.0], dtype=np.float32)
+            self.ops.popleft()
+            self._started = None
+        return out
+
+
+def make(context: NodeContext) -> StackingMiddle:
+    return StackingMiddle(context)
