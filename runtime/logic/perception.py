@@ -13,6 +13,7 @@ import numpy as np
 
 from manifests.ports import Port
 from manifests.stack import WorkspaceSpec
+from runtime.logic.high_ports import OCCUPANCY
 from runtime.nodes.base import Episode, Node, NodeContext
 from runtime.robots.models import get_robot
 from runtime.robots.reach_policy import reach_ports
@@ -25,12 +26,6 @@ DEFAULTS = {
     "closed_threshold": 0.1,  # measured closure: ~0 open; a 5 cm cube stops the fingers at 0.24 (Panda)
     "held_radius_m": 0.03,
 }
-
-
-def occupancy_port() -> dict:
-    return {"name": "occupancy", "type": "occupancy_grid", "shape": [3, 3, 3, 3], "dtype": "float32", "unit": "1",
-            "frame": "grid", "range": [0.0, 1.0], "channels": list(grid.CHANNELS),
-            "description": "[channel, r, c, h]; the held cube shows only as the end-effector"}
 
 
 def nearest_cell(xyz, workspace: WorkspaceSpec) -> grid.Cell:
@@ -59,7 +54,7 @@ class Perception(Node):
         tcp = next(d for d in reach_ports(get_robot(context.robot or "panda")) if d["name"] == "tcp_position")
         self.inputs = {"cube_positions": Port(**cube_positions_port()), "tcp_position": Port(**tcp),
                        "gripper_state": Port(**gripper_state_port())}
-        self.outputs = {"occupancy": Port(**occupancy_port())}
+        self.outputs = {"occupancy": OCCUPANCY}
         self.goal: tuple[int, int] | None = None
         self.rng = np.random.default_rng(0)
 

@@ -25,6 +25,7 @@ import numpy as np
 from manifests.errors import ConfigError
 from manifests.ports import Port
 from manifests.stack import WorkspaceSpec
+from runtime.logic.high_ports import ACTION, STEP_DONE
 from runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
 from runtime.robots.models import get_robot
 from runtime.robots.reach_policy import goal_port, reach_ports
@@ -43,11 +44,6 @@ DEFAULTS = {
     "carry_offset_m": 0.005,
     "release_lift_m": 0.02,  # < cube_size / 2, so the TCP still reads as the same cell
 }
-
-
-def action_port() -> dict:
-    return {"name": "action", "type": "discrete_action", "shape": [1], "dtype": "int64", "unit": "1",
-            "n": grid.N_ACTIONS, "labels": grid.action_labels()}
 
 
 def _coord(v: float) -> str:
@@ -69,12 +65,10 @@ class StackingMiddle(Node):
             raise ConfigError(f"{context.name}.params.release_lift_m must stay below half a cube "
                               f"({self.workspace.cube_size / 2:g} m), or the TCP reads as the cell above")
         tcp = next(d for d in reach_ports(get_robot(context.robot or "panda")) if d["name"] == "tcp_position")
-        self.inputs = {"action": Port(**action_port()), "tcp_position": Port(**tcp)}
+        self.inputs = {"action": ACTION.model_copy(update={"role": "observation"}), "tcp_position": Port(**tcp)}
         target = {**goal_port(get_robot(context.robot or "panda")), "role": "observation",
                   "name": "target", "range": self.target_range()}
-        self.outputs = {"target": Port(**target), "gripper": Port(**gripper_port()),
-                        "step_done": Port(name="step_done", type="flag", shape=[1], dtype="float32",
-                                          range=(0.0, 1.0), description="1 once each finished abstract step")}
+        self.outputs = {"target": Port(**target), "gripper": Port(**gripper_port()), "step_done": STEP_DONE}
         self.ops: deque = deque()
         self.belief: grid.GridState | None = None
 
