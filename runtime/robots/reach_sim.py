@@ -100,6 +100,7 @@ class BatchedReachSim:
         self.target = np.zeros((n, d)); self.t = np.zeros(n, dtype=np.int64)
         self.tau = np.zeros((n, d)); self.vmax = np.zeros((n, d)); self.delay = np.zeros(n, dtype=np.int64)
         self.dt_obs = np.full(n, self.period)
+        self._fk, self._stale = None, np.zeros(0, dtype=np.int64)
         self.reset_envs(np.arange(n))
         if stagger:  # spread episode phases so that each rollout mixes early and late steps
             self.t[:] = self.rng.integers(0, self.task.episode_steps, n)
@@ -135,6 +136,7 @@ class BatchedReachSim:
         self.goal[idx] = self.rng.uniform(self.goal_low, self.goal_high, (k, 3))
         self.t[idx] = 0
         self.dt_obs[idx] = self.period
+        self._stale = np.union1d(self._stale, idx)
 
     # -- dynamics ----------------------------------------------------------------------------
     def _integrate(self, target: np.ndarray) -> None:
@@ -151,11 +153,19 @@ class BatchedReachSim:
             self.qd = np.where(clipped != q, 0.0, self.qd)
             self.q = clipped
         self.target = target
+        self._fk = None
         self.dt_obs = period
 
     def tcp(self) -> tuple[np.ndarray, np.ndarray]:
-        pos, rot = self.model.fk(self.q)
-        return pos, rot[:, :, 2]
+        """TCP position and tool z axis [N, 3] each; FK runs once per state change (it is most of a step)."""
+        if self._fk is None:
+            pos, rot = self.model.fk(self.q)
+            self._fk = (pos, rot[:, :, 2])
+        elif len(self._stale):
+            pos, rot = self.model.fk(self.q[self._stale])
+            self._fk[0][self._stale], self._fk[1][self._stale] = pos, rot[:, :, 2]
+        self._stale = np.zeros(0, dtype=np.int64)
+        return self._fk
 
     def observe(self) -> np.ndarray:
         """Raw port vector [N, n] as a sensor would report it (noisy)."""

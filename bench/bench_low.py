@@ -1,0 +1,106 @@
+"""Low level: training-sim throughput, reach-node action latency, reach-agent training wall time.
+
+Batched (1024-env) kinematic sim vs the same FK and dynamics one env at a time; ONNX `ReachPolicy`
+vs SB3 `predict` and vs the IK node for one observation; the shipped agents' training wall time
+(read from their manifests) against the 5-minute goal.
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.common import Result, median, time_calls
+
+AGENTS = Path(__file__).resolve().parent.parent / "agents"
+
+
+def _env_throughput(robot_name: str) -> Result:
+    from runtime.robots import get_robot
+    from runtime.robots.reach_sim import BatchedReachSim, ReachTask
+
+    robot = get_robot(robot_name)
+    batched = BatchedReachSim(robot, 1024, ReachTask())
+    single = BatchedReachSim(robot, 1, ReachTask())
+    a_batch = np.zeros((1024, robot.dof))
+    a_one = np.zeros((1, robot.dof))
+
+    def step_batched():
+        batched.step(a_batch)
+
+    def step_one_at_a_time():  # 64 envs' worth of single-env steps, scaled below
+        for _ in range(64):
+            single.step(a_one)
+
+    batched_rate = 1024 / median(time_calls(step_batched, 15))
+    single_rate = 64 / median(time_calls(step_one_at_a_time, 5, warmup=1))
+    return Result(f"reach sim {robot_name}: env steps/s, 1024 envs", batched_rate, "steps/s",
+                  single_rate, "one env at a time", batched_rate / single_rate)
+
+
+def _latency(robot_name: str) -> list[Result]:
+    import torch
+
+    from agents.common_reach import PPOConfig, ReachVecEnv, export_onnx, make_model
+    from runtime.logic.ik import IKController
+    from runtime.robots import get_robot
+    from runtime.robots.reach_policy import ReachPolicy
+    from runtime.robots.reach_sim import BatchedReachSim, ReachFeatures
+    from runtime.robots.sim import RobotSim
+
+    torch.set_num_threads(1)
+    robot = get_robot(robot_name)
+    cfg = PPOConfig.default()
+    norm = ReachFeatures.fit(robot, cfg.task, n=256, steps=4)
+    model = make_model(cfg, ReachVecEnv(robot, 64, cfg.task, norm), seed=0)
+    raw = BatchedReachSim(robot, 1, cfg.task).observe()
+    features = norm(raw)
+    with tempfile.TemporaryDirectory() as tmp:
+        export_onnx(model, norm, robot, Path(tmp) / "policy.onnx")
+        policy = ReachPolicy(Path(tmp) / "policy.onnx", robot)
+        sim = RobotSim(robot, table=False)
+        obs = sim.observe()
+        obs["goal"] = robot.workspace.cell_position(1, 1, 1).astype(np.float32)
+        onnx_s = median(time_calls(lambda: policy.act(obs), 300))
+        sb3_s = median(time_calls(lambda: model.predict(features, deterministic=True), 300))
+        ik = IKController(robot)
+
+        def ik_new_goal():  # a fresh goal every call: the full IK solve, no warm solution
+            ik.reset()
+            ik.act(obs)
+
+        ik_s = median(time_calls(ik_new_goal, 30))
+        ik_hold_s = median(time_calls(lambda: ik.act(obs), 300))
+        sim.close()
+    return [
+        Result(f"reach node {robot_name}: ONNX act latency", onnx_s * 1e6, "us", sb3_s * 1e6, "SB3 predict", onnx_s / sb3_s),
+        Result(f"reach node {robot_name}: IK act, new goal", ik_s * 1e6, "us", onnx_s * 1e6, "ONNX act", ik_s / onnx_s),
+        Result(f"reach node {robot_name}: IK act, same goal", ik_hold_s * 1e6, "us", onnx_s * 1e6, "ONNX act", ik_hold_s / onnx_s),
+    ]
+
+
+def _training_time(robot_name: str) -> Result | None:
+    from manifests.manifest import load_manifest
+
+    path = AGENTS / f"low_reach_{robot_name}" / "agent.toml"
+    if not path.is_file():
+        return None
+    training = load_manifest(path).training
+    return Result(f"low_reach_{robot_name}: training wall time", training.wall_time_s, "s", 300.0, "5-minute goal",
+                  training.wall_time_s / 300.0, goal="<= 1.0x", note=f"{training.steps} steps, {training.hardware}")
+
+
+def run() -> list[Result]:
+    start = time.perf_counter()
+    results: list[Result] = []
+    for robot_name in ("panda", "ur5e"):
+        results.append(_env_throughput(robot_name))
+        results.extend(_latency(robot_name))
+        training = _training_time(robot_name)
+        if training is not None:
+            results.append(training)
+    elapsed = time.perf_counter() - start
+    results.append(Result("bench_low total", elapsed, "s", 60.0, "1-minute budget", elapsed / 60.0))
+    return results

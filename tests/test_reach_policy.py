@@ -1,0 +1,85 @@
+"""The shipped reach agents in PyBullet physics, and the `runtime reach` command."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from manifests.manifest import load_manifest
+from runtime.cli.app import _register, app
+from runtime.robots import get_robot
+from runtime.robots.reach_eval import evaluate_reach
+from runtime.robots.reach_policy import ReachPolicy, reach_ports
+
+AGENTS = Path(__file__).resolve().parent.parent / "agents"
+FIXED_GOALS = {  # cell centres on the table and mid-stack, a corner at lift height
+    name: np.array([get_robot(name).workspace.cell_position(i, j, k) for i, j, k in
+                    [(1, 1, 0), (0, 0, 0), (2, 2, 1), (0, 2, 2), (2, 0, 0)]]) + [0, 0, 0]
+    for name in ("panda", "ur5e")
+}
+_register()
+runner = CliRunner()
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5e"])
+def test_shipped_policy_reaches_fixed_goals_in_pybullet(name):
+    folder = AGENTS / f"low_reach_{name}"
+    manifest = load_manifest(folder / "agent.toml")
+    model = get_robot(name)
+    policy = ReachPolicy.from_manifest(folder, manifest, model)
+    report = evaluate_reach(policy, model, goals=FIXED_GOALS[name])
+    assert report["within_5mm"] == 1.0, report["failures"]
+    assert report["max_tilt_deg"] < 5.0
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5e"])
+def test_shipped_manifest_declares_the_reach_ports_and_physics_results(name):
+    manifest = load_manifest(AGENTS / f"low_reach_{name}" / "agent.toml")
+    model = get_robot(name)
+    assert [p.model_dump(mode="json", exclude_none=True) for p in manifest.ports] == reach_ports(model)
+    physics = {e.metric: e.value for e in manifest.evaluation if "pybullet" in e.where}
+    assert physics["within_5mm"] >= 0.95 and physics["within_10mm"] >= physics["within_5mm"]
+
+
+def test_reach_cli_writes_the_report_fields(tmp_path):
+    report = tmp_path / "r.json"
+    result = runner.invoke(app, ["reach", "--robot", "ur5e", "--low", str(AGENTS / "low_reach_ur5e"),
+                                 "--episodes", "2", "--seed", "3", "--report", str(report)])
+    assert result.exit_code == 0, result.output
+    data = json.loads(report.read_text())
+    assert {"robot", "low", "episodes", "within_5mm", "within_10mm", "median_time_s", "failures"} <= set(data)
+    assert data["robot"] == "ur5e" and data["low"] == "low_reach_ur5e@1.0.0" and data["episodes"] == 2
+    assert 0.0 <= data["within_5mm"] <= data["within_10mm"] <= 1.0
+    assert "within 5 mm" in result.output
+
+
+def test_reach_cli_runs_a_packed_archive(tmp_path):
+    from client.package import pack_folder
+
+    archive = pack_folder(AGENTS / "low_reach_panda", tmp_path).path
+    result = runner.invoke(app, ["reach", "--robot", "panda", "--low", str(archive), "--episodes", "1"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["low"] == "low_reach_panda@1.0.0"
+
+
+def test_reach_cli_bad_robot_is_a_clear_message():
+    result = runner.invoke(app, ["reach", "--robot", "ur10", "--low", "ik", "--episodes", "1"])
+    assert result.exit_code != 0
+    assert "Unknown robot 'ur10'" in str(result.exception) and "panda, ur5e" in str(result.exception)
+
+
+def test_reach_cli_refuses_an_agent_for_the_other_robot():
+    result = runner.invoke(app, ["reach", "--robot", "panda", "--low", str(AGENTS / "low_reach_ur5e"), "--episodes", "1"])
+    message = str(result.exception)
+    assert result.exit_code != 0
+    assert "drives a ur5e (6 joints)" in message and "--robot is panda (7 joints)" in message
+
+
+def test_reach_cli_unknown_agent_name_says_not_installed(tmp_path, monkeypatch):
+    monkeypatch.setenv("AGENTPKG_HOME", str(tmp_path))
+    result = runner.invoke(app, ["reach", "--robot", "ur5e", "--low", "low_reach_nothing", "--episodes", "1"])
+    assert result.exit_code != 0
+    assert "no agent of that name is installed" in str(result.exception)
