@@ -174,15 +174,15 @@ class PyBulletWorld(WorldNode):
         if noise:
             q = q + self.rng.normal(0.0, noise, dof)
             qd = qd + self.rng.normal(0.0, noise, dof)
-        fingers = np.array([s[0] for s in states[dof:]])
         m = self.model
-        closure = np.clip((m.finger_open - fingers.mean()) / (m.finger_open - m.finger_closed), 0.0, 1.0)
+        mean = sum(s[0] for s in states[dof:]) / len(self.sim.fingers)
+        closure = min(1.0, max(0.0, (m.finger_open - mean) / (m.finger_open - m.finger_closed)))
         tcp, rot = self.sim.tcp_pose()
         cubes = np.array([self.frames.to_base(p.getBasePositionAndOrientation(b, physicsClientId=c)[0])
                           for b in self.cubes])
         self._update_grasp()
         if self._status is None:
-            self._status = self._judge(cubes, float(closure))
+            self._status = self._judge(cubes, closure)
         return {
             "joint_positions": q.astype(np.float32),
             "joint_velocities": qd.astype(np.float32),
