@@ -298,7 +298,7 @@ def train(robot_name: str, cfg: PPOConfig, out: Path, seed: int = 0, log=print) 
     env = ReachVecEnv(robot, cfg.n_envs, cfg.task, norm, seed=seed, gamma=cfg.gamma)
     model = make_model(cfg, env, seed)
     callback = TrainingCallback(cfg)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     chunk = max(cfg.n_envs * cfg.n_steps, min(cfg.total_steps, 500_000))
     while model.num_timesteps < cfg.total_steps:
         model.learn(min(chunk, cfg.total_steps - model.num_timesteps), callback=callback, reset_num_timesteps=False)
@@ -306,7 +306,7 @@ def train(robot_name: str, cfg: PPOConfig, out: Path, seed: int = 0, log=print) 
             c = callback.curve[-1]
             log(f"{robot_name}: {c['steps']:>9} steps {c['wall_s']:6.1f} s  within_5mm {c['within_5mm']:.3f}  "
                 f"return {c['return']:8.2f}  lr {c['lr']:.2e}")
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     export_onnx(model, norm, robot, out / "policy.onnx")
 
     from runtime.robots.reach_policy import ReachPolicy
@@ -319,12 +319,12 @@ def train(robot_name: str, cfg: PPOConfig, out: Path, seed: int = 0, log=print) 
     log(f"{robot_name}: training simulation, {sim_eval['episodes']} episodes: within 5 mm {sim_eval['within_5mm']:.4f}")
     facts = {
         "robot": robot_name, "config": cfg.name, "seed": seed, "steps": int(model.num_timesteps),
-        "wall_time_s": round(wall, 1), "hardware": hardware(), "versions": versions(),
+        "wall_time_s": round(wall, 1), "cpu_time_s": round(cpu, 1), "hardware": hardware(), "versions": versions(),
         "hyperparameters": hyperparameters(cfg), "sim_eval": sim_eval, "onnx_parity_max_abs": parity,
         "curve": callback.curve,
     }
     (out / "metrics.json").write_text(json.dumps(facts, indent=1) + "\n")
-    plot_curve(callback.curve, out / "training_curve.png", f"{robot_name} ({cfg.name})")
+    plot_curve(callback.curve, out / "training_curve.png", f"{robot_name} ({cfg.name})", sim_eval["within_5mm"])
     from runtime.robots.reach_manifest import write_reach_manifest
 
     write_reach_manifest(out, robot, facts)
@@ -353,24 +353,32 @@ def versions() -> dict[str, str]:
             "stable-baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__}
 
 
-def plot_curve(curve: list[dict], path: Path, title: str) -> None:
+def plot_curve(curve: list[dict], path: Path, title: str, final: float | None = None) -> None:
+    """Success of the (stochastic) training episodes and return over steps; `final` marks the
+    deterministic evaluation of the exported policy."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=90)
+    lines = []
     if curve:
         steps = [c["steps"] for c in curve]
-        ax.plot(steps, [c["within_5mm"] for c in curve], label="episodes ending within 5 mm")
+        lines += ax.plot(steps, [c["within_5mm"] for c in curve], label="training episodes ending within 5 mm")
+        if final is not None:
+            lines += ax.plot([steps[-1]], [final], "*", color="tab:green", markersize=12,
+                             label=f"exported policy, deterministic: {final:.3f}")
         ax2 = ax.twinx()
-        ax2.plot(steps, [c["return"] for c in curve], color="tab:orange", alpha=0.6, label="return")
+        lines += ax2.plot(steps, [c["return"] for c in curve], color="tab:orange", alpha=0.6, label="episode return")
         ax2.set_ylabel("episode return")
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("fraction")
+    ax.set_ylabel("fraction within 5 mm")
     ax.set_ylim(0, 1.02)
     ax.set_title(title)
     ax.grid(alpha=0.3)
+    if lines:
+        ax.legend(lines, [l.get_label() for l in lines], loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, metadata={"Software": None})
     plt.close(fig)

@@ -6,6 +6,7 @@ import pytest
 from typer.testing import CliRunner
 
 from manifests.manifest import load_manifest
+from manifests.ports import Port
 from runtime.cli.app import _register, app
 from runtime.logic.ik import IKController, ik_goal_and_action_ports, ik_ports
 from runtime.robots import get_robot
@@ -18,10 +19,11 @@ _register()
 @pytest.mark.parametrize("name", ["panda", "ur5e"])
 def test_ik_node_has_the_agents_ports(name):
     manifest = load_manifest(AGENTS / f"low_reach_{name}" / "agent.toml")
-    agent_ports = {p.name: p.model_dump(mode="json", exclude_none=True) for p in manifest.ports}
+    agent_ports = {p.name: p for p in manifest.ports}
     goal, action = ik_goal_and_action_ports(name)
-    assert agent_ports["goal"] == goal and agent_ports[manifest.policy.action] == action
-    assert [p["name"] for p in ik_ports(name)] == list(agent_ports)
+    assert agent_ports["goal"] == Port.model_validate(goal)
+    assert agent_ports[manifest.policy.action] == Port.model_validate(action)
+    assert [Port.model_validate(p) for p in ik_ports(name)] == manifest.ports
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5e"])

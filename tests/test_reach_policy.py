@@ -9,6 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from manifests.manifest import load_manifest
+from manifests.ports import Port
 from runtime.cli.app import _register, app
 from runtime.robots import get_robot
 from runtime.robots.reach_eval import evaluate_reach
@@ -39,7 +40,7 @@ def test_shipped_policy_reaches_fixed_goals_in_pybullet(name):
 def test_shipped_manifest_declares_the_reach_ports_and_physics_results(name):
     manifest = load_manifest(AGENTS / f"low_reach_{name}" / "agent.toml")
     model = get_robot(name)
-    assert [p.model_dump(mode="json", exclude_none=True) for p in manifest.ports] == reach_ports(model)
+    assert manifest.ports == [Port.model_validate(p) for p in reach_ports(model)]
     physics = {e.metric: e.value for e in manifest.evaluation if "pybullet" in e.where}
     assert physics["within_5mm"] >= 0.95 and physics["within_10mm"] >= physics["within_5mm"]
 
@@ -83,3 +84,25 @@ def test_reach_cli_unknown_agent_name_says_not_installed(tmp_path, monkeypatch):
     result = runner.invoke(app, ["reach", "--robot", "ur5e", "--low", "low_reach_nothing", "--episodes", "1"])
     assert result.exit_code != 0
     assert "no agent of that name is installed" in str(result.exception)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5e"])
+def test_shipped_policy_holds_the_goal_long_after_reaching_it(name):
+    from runtime.robots.sim import RobotSim
+
+    folder = AGENTS / f"low_reach_{name}"
+    model = get_robot(name)
+    policy = ReachPolicy.from_manifest(folder, load_manifest(folder / "agent.toml"), model)
+    sim = RobotSim(model)
+    goal = model.workspace.cell_position(2, 0, 1).astype(np.float32)
+    distances = []
+    try:
+        for _ in range(200):  # 5 s at 40 Hz, 2.5x the training episode
+            obs = sim.observe()
+            obs["goal"] = goal
+            distances.append(np.linalg.norm(obs["tcp_position"] - goal))
+            sim.set_joint_velocity_targets(policy.act(obs))
+            sim.step(6)
+    finally:
+        sim.close()
+    assert max(distances[60:]) < 0.005, max(distances[60:])

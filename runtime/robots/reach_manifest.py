@@ -42,6 +42,8 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
             "library_version": facts["versions"]["stable-baselines3"], "config": facts["config"],
             "steps": facts["steps"], "wall_time_s": facts["wall_time_s"], "hardware": facts["hardware"],
             "seed": facts["seed"], "versions": facts["versions"], "hyperparameters": facts["hyperparameters"],
+            "notes": (f"process CPU time {facts['cpu_time_s']} s over {facts['wall_time_s']} s wall "
+                      "(the 2 cores were shared with other jobs)") if "cpu_time_s" in facts else "",
         },
         "evaluation": evals,
     }
