@@ -38,7 +38,7 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from agents.high_stacking.evaluate import evaluate, onnx_q_function  # noqa: E402
 from agents.high_stacking.network import EECentredExtractor, export_onnx  # noqa: E402
 from agents.high_stacking import card  # noqa: E402
-from runtime.logic.planner import GOALS, shared_planner  # noqa: E402
+from runtime.logic.planner import GOALS, canonical, shared_planner  # noqa: E402
 from runtime.worlds import grid  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -47,8 +47,8 @@ HERE = Path(__file__).resolve().parent
 @dataclass
 class Config:
     name: str = "default"
-    total_timesteps: int = 20_000
-    learning_rate: float = 1e-4
+    total_timesteps: int = 5_000
+    learning_rate: float = 5e-5
     buffer_size: int = 50_000
     learning_starts: int = 1_000
     batch_size: int = 128
@@ -62,10 +62,13 @@ class Config:
     net_arch: list[int] = field(default_factory=lambda: [256, 256])
     ee_centred: bool = True
     # Supervised warm start onto exact Q* (0 epochs = none).
-    warm_start_epochs: int = 60
-    warm_start_lr: float = 1e-3
-    warm_start_batch: int = 512
-    eval_every: int = 5_000
+    warm_start_epochs: int = 30
+    warm_start_everywhere: bool = True
+    warm_start_lr: float = 2e-3
+    warm_start_batch: int = 256
+    warm_start_margin: float = 0.05
+    warm_start_margin_weight: float = 3.0
+    eval_every: int = 1_000
     seed: int = 0
 
 
@@ -95,15 +98,12 @@ CONFIGS = {
 }
 
 
-def optimal_q(gamma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact Q*(s, a) by value iteration over every (state, goal) with the env's rewards.
-
-    Returns (observations [N,3,3,3,3], q [N,29]) for every non-terminal state and goal.
-    """
+def optimal_q(gamma: float) -> np.ndarray:
+    """Exact Q*[goal, state, action] by value iteration over the planner's tables with the env's rewards."""
     planner = shared_planner()
     nxt, air = planner.next, planner.air
-    obs_list, q_list = [], []
-    for g, goal in enumerate(GOALS):
+    q_all = np.zeros((len(GOALS), len(planner.keys), grid.N_ACTIONS))
+    for g in range(len(GOALS)):
         tower, success = planner.in_tower[:, g], planner.success[:, g]
         done = success[nxt]
         reward = (
@@ -113,20 +113,57 @@ def optimal_q(gamma: float) -> tuple[np.ndarray, np.ndarray]:
             + grid.SUCCESS_BONUS * done
         )
         value = np.zeros(len(planner.keys))
-        for _ in range(400):  # gamma^400 is far below float precision for gamma <= 0.95
+        while True:
             q = reward + gamma * np.where(done, 0.0, value[nxt])
-            value = q.max(axis=1)
-        for i in np.flatnonzero(~success):
-            resting, ee, holding = planner.keys[i]
-            obs_list.append(grid.build_observation(resting, ee, -1, goal))
-            q_list.append(q[i])
-    return np.stack(obs_list).astype(np.float32), np.stack(q_list).astype(np.float32)
+            new = q.max(axis=1)
+            if np.abs(new - value).max() < 1e-9:
+                break
+            value = new
+        q_all[g] = q
+    return q_all
+
+
+def warm_start_data(gamma: float, everywhere: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(observations, Q* rows) of every state that some optimal policy visits from the 756 starts,
+    then (if `everywhere`) of every non-terminal state and goal once more.
+
+    Greedy rollouts stay on this set as long as the argmax is right on it, so this is where the
+    fit must be exact (11,201 states), which is why they come twice when `everywhere`.
+    """
+    planner = shared_planner()
+    q_all = optimal_q(gamma)
+    frontier = {(GOALS.index(tuple(s["goal"])), planner.index[canonical(grid.state_from_options(s))])
+                for s in grid.standard_starts()}
+    seen: set[tuple[int, int]] = set()
+    while frontier:
+        seen |= frontier
+        step = set()
+        for g, i in frontier:
+            q = q_all[g, i]
+            for a in np.flatnonzero(q >= q.max() - 1e-6):
+                j = int(planner.next[i, a])
+                if not planner.success[j, g] and (g, j) not in seen:
+                    step.add((g, j))
+        frontier = step
+    pairs = sorted(seen)
+    if everywhere:
+        # Bootstrapped DQN targets read Q at states off that set too; unfitted values there
+        # (first tried) let the DQN phase pull suboptimal actions above optimal ones.
+        pairs += [(g, i) for g in range(len(GOALS)) for i in range(len(planner.keys)) if not planner.success[i, g]]
+    obs = np.stack([grid.build_observation(planner.keys[i][0], planner.keys[i][1], -1, GOALS[g]) for g, i in pairs])
+    return obs.astype(np.float32), np.stack([q_all[g, i] for g, i in pairs]).astype(np.float32)
 
 
 def warm_start(model: DQN, cfg: Config) -> list[float]:
-    """Regress the Q-network onto Q*; copy it into the target network. Returns the epoch losses."""
-    obs, target = optimal_q(cfg.gamma)
+    """Fit the Q-network to Q* on the optimal-visit set; copy it into the target network.
+
+    Loss: MSE to Q* plus a large-margin term (as in DQfD): every non-optimal action must score at
+    least `warm_start_margin` below the best optimal one, because MSE alone left the argmax wrong
+    on rare but decisive states (grasps). Returns the epoch losses.
+    """
+    obs, target = warm_start_data(cfg.gamma, cfg.warm_start_everywhere)
     obs_t, target_t = torch.as_tensor(obs), torch.as_tensor(target)
+    optimal = target_t >= target_t.max(dim=1, keepdim=True).values - 1e-6
     generator = torch.Generator().manual_seed(cfg.seed)
     optimizer = torch.optim.Adam(model.q_net.parameters(), lr=cfg.warm_start_lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=cfg.warm_start_epochs)
@@ -137,7 +174,11 @@ def warm_start(model: DQN, cfg: Config) -> list[float]:
         total = 0.0
         for start in range(0, len(order), cfg.warm_start_batch):
             batch = order[start : start + cfg.warm_start_batch]
-            loss = torch.nn.functional.mse_loss(model.q_net(obs_t[batch]), target_t[batch])
+            q, best = model.q_net(obs_t[batch]), optimal[batch]
+            worst_gap = (torch.where(best, -1e9, q).max(dim=1).values + cfg.warm_start_margin
+                         - torch.where(best, q, -1e9).max(dim=1).values)
+            loss = (torch.nn.functional.mse_loss(q, target_t[batch])
+                    + cfg.warm_start_margin_weight * torch.relu(worst_gap).mean())
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -157,13 +198,20 @@ def torch_q_function(model: DQN):
 
 
 class Progress(BaseCallback):
-    """Evaluates on all 756 starts every `every` steps, logs throughput, stops at a wall-time limit."""
+    """Evaluates on all 756 starts every `every` steps, keeps the best weights, logs throughput,
+    stops at a wall-time limit.
+
+    Keeping the best-evaluated weights (like SB3's EvalCallback best model) matters here: online
+    DQN updates after the warm start measurably lowered success (bootstrapped targets and
+    function approximation move near-tied actions), so the shipped net is the best checkpoint.
+    """
 
     def __init__(self, every: int, time_limit_s: float | None, start_time: float):
         super().__init__()
         self.every, self.time_limit_s, self.start_time = every, time_limit_s, start_time
         self.curve: list[dict] = []
         self.stopped_early = False
+        self.best: tuple[tuple[float, float], int, dict] | None = None
 
     def _on_step(self) -> bool:
         n = self.num_timesteps
@@ -184,6 +232,10 @@ class Progress(BaseCallback):
                  "success_rate": result["success_rate"], "plan_length_ratio": result.get("plan_length_ratio")}
         self.curve.append(point)
         print(f"[eval] {point}", flush=True)
+        score = (result["success_rate"], -(result.get("plan_length_ratio") or float("inf")))
+        if self.best is None or score > self.best[0]:
+            weights = {k: v.detach().clone() for k, v in model.q_net.state_dict().items()}
+            self.best = (score, n, weights)
 
 
 def hardware() -> str:
@@ -244,13 +296,18 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
     steps = int(model.num_timesteps)
     wall = time.perf_counter() - start  # training only: warm start + DQN, before export and final eval
     dqn_s = wall - warm_s
+    if progress.n_calls and progress.curve[-1]["steps"] != steps:
+        progress.record(steps, model)  # the final weights compete too
+    assert progress.best is not None
+    _, best_step, weights = progress.best
+    model.q_net.load_state_dict(weights)
 
     policy = out / "policy.onnx"
     export_onnx(model.q_net, policy)
     result = evaluate(onnx_q_function(str(policy)))  # what ships is judged through onnxruntime
     metrics = {
         "config": asdict(cfg), "steps": steps, "wall_time_s": wall, "warm_start_s": warm_s,
-        "dqn_s": dqn_s, "env_steps_per_s": steps / dqn_s if dqn_s > 0 else None,
+        "dqn_s": dqn_s, "selected_step": best_step, "env_steps_per_s": steps / dqn_s if dqn_s > 0 else None,
         "stopped_at_time_limit": progress.stopped_early, "warm_start_losses": losses,
         "curve": progress.curve, "evaluation": result,
     }
@@ -303,7 +360,8 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
             "hardware": hardware(), "seed": cfg.seed, "hyperparameters": hyper,
             "versions": {"torch": torch.__version__, "gymnasium": gymnasium.__version__,
                          "numpy": np.__version__, "python": platform.python_version()},
-            "notes": (f"warm start {metrics['warm_start_s']:.1f} s, DQN {metrics['dqn_s']:.1f} s"
+            "notes": (f"warm start {metrics['warm_start_s']:.1f} s, DQN {metrics['dqn_s']:.1f} s; shipped weights: "
+                      f"best greedy evaluation, at DQN step {metrics['selected_step']}"
                       + (", stopped at the wall-time limit" if metrics["stopped_at_time_limit"] else "")),
         },
         "evaluation": evaluation,

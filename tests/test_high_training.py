@@ -1,0 +1,62 @@
+"""A tiny real training run of high_stacking: it writes a valid manifest, and its ONNX matches torch."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from agents.high_stacking import train
+from agents.high_stacking.evaluate import onnx_q_function
+from manifests.manifest import load_manifest
+from runtime.logic.planner import shared_planner, state_of
+from runtime.worlds import grid
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("high_smoke")
+    cfg = train.Config(name="smoke", total_timesteps=300, learning_starts=100, eval_every=300,
+                       warm_start_epochs=1, warm_start_everywhere=False)
+    metrics = train.train(cfg, out)
+    return out, metrics
+
+
+def test_smoke_run_writes_a_valid_manifest_and_its_files(smoke):
+    out, metrics = smoke
+    manifest = load_manifest(out)
+    assert manifest.name == "high_stacking" and manifest.level == "high"
+    assert manifest.training.steps == metrics["steps"] == 300
+    assert manifest.training.config == "smoke" and manifest.training.library == "stable-baselines3"
+    assert manifest.policy.transform == "argmax" and manifest.action_port.n == 29
+    assert {e.metric for e in manifest.evaluation} >= {"success_rate"}
+    assert manifest.evaluation[0].episodes == 756
+    for name in manifest.packed_files():
+        assert (out / name).is_file(), name
+
+
+def test_exported_onnx_matches_the_torch_network(smoke, tmp_path):
+    cfg = train.Config(name="parity", total_timesteps=0, warm_start_epochs=0)
+    model = train.DQN("MlpPolicy", grid.GridStackEnv(), policy_kwargs={
+        "net_arch": [32], "features_extractor_class": train.EECentredExtractor}, seed=1, device="cpu")
+    del cfg
+    path = tmp_path / "parity.onnx"
+    train.export_onnx(model.q_net, path)
+    planner = shared_planner()
+    rng = np.random.default_rng(0)
+    picks = rng.choice(len(planner.keys), size=1200, replace=False)
+    obs = np.stack([grid.observation_of(state_of(planner.keys[i], (int(i) % 3, int(i) // 3 % 3))) for i in picks])
+    starts = np.stack([grid.observation_of(grid.state_from_options(s)) for s in grid.standard_starts()])
+    onnx_q = onnx_q_function(str(path))
+    with torch.no_grad():
+        for batch in (obs, starts):
+            expected = model.q_net(torch.as_tensor(batch)).numpy()
+            got = onnx_q(batch)
+            assert got.shape == (len(batch), 29) and got.dtype == np.float32
+            assert np.abs(got - expected).max() <= 1e-5
+    assert (np.argmax(onnx_q(starts), axis=1) == np.argmax(expected, axis=1)).all()
+
+
+def test_cli_rejects_an_unknown_config(capsys):
+    with pytest.raises(SystemExit):
+        train.main(["--config", "nope"])
+    assert "invalid choice: 'nope'" in capsys.readouterr().err
