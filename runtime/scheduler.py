@@ -2,9 +2,11 @@
 
 One tick is one world step (1 / physics_hz s). At every tick, in stack-file order, each node that
 is due steps on the latest values of its wired inputs: a periodic node every physics_hz / rate_hz
-ticks, an event-driven node when its trigger output carries a new truthy message (and the world is
-not verifying completion). Then the world steps. Messages are latched values with sequence numbers,
-so a node sees which inputs are new. A node is first stepped once each of its inputs has a value.
+ticks, an event-driven node once its trigger output has carried a new truthy message AND each of
+its inputs has been published since (a decision is taken on observations made after the step it
+follows, never on a stale grid), and not while the world is verifying completion. Then the world steps. Messages are latched values with sequence numbers,
+so a node sees which inputs are new. Inputs that have had no message yet are absent from a node's
+`inputs`: each node decides what it can do without them (an agent waits for all of its inputs).
 
 Every published value is checked against its port: a NaN or out-of-range output ends the episode
 with a reason naming the node and port. So do a node's `EpisodeFailure` and the world's verdict.
@@ -52,6 +54,7 @@ class _Slot:
     trigger: Key | None
     seen: dict[Key, int] = field(default_factory=dict)
     steps: int = 0
+    armed_at: int | None = None  # event-driven: tick of the trigger message not yet acted on
 
 
 class Bus:
@@ -60,11 +63,14 @@ class Bus:
     def __init__(self):
         self.values: dict[Key, np.ndarray] = {}
         self.seq: dict[Key, int] = {}
+        self.tick: dict[Key, int] = {}  # when each value was published
+        self.now = 0
 
     def publish(self, node: str, outputs: dict[str, np.ndarray], ports: dict[str, Port]) -> None:
         for port, value in outputs.items():
             self.values[(node, port)] = check_value(node, port, value, ports[port])
             self.seq[(node, port)] = self.seq.get((node, port), 0) + 1
+            self.tick[(node, port)] = self.now
 
 
 def check_value(node: str, name: str, value, port: Port) -> np.ndarray:
@@ -102,10 +108,8 @@ class Scheduler:
         self.world_slot = _Slot(WORLD, built.world, wires_to.get(WORLD, []), 1, None)
         self.decision_nodes = [s.name for s in self.slots if s.trigger]
 
-    def _inputs(self, bus: Bus, slot: _Slot, partial: bool = False) -> tuple[dict, frozenset[str]] | None:
-        """The node's inputs and which are new; None until every input has a value (unless partial)."""
-        if not partial and any(source not in bus.values for _, source in slot.wires):
-            return None
+    def _inputs(self, bus: Bus, slot: _Slot) -> tuple[dict, frozenset[str]]:
+        """The node's inputs that have a value, and which of them are new since its last step."""
         inputs, new = {}, set()
         for port, source in slot.wires:
             if source not in bus.values:
@@ -120,12 +124,16 @@ class Scheduler:
         if slot.trigger is None:
             return tick % slot.period == 0
         seq = bus.seq.get(slot.trigger)
-        if seq is None or seq == slot.seen.get(("trigger",) + slot.trigger):
+        if seq is not None and seq != slot.seen.get(("trigger",) + slot.trigger):
+            slot.seen[("trigger",) + slot.trigger] = seq
+            if bool(np.asarray(bus.values[slot.trigger]).reshape(-1)[0]):
+                slot.armed_at = bus.tick[slot.trigger]
+        if slot.armed_at is None or self.built.world.completing():
             return False
-        if self.built.world.completing():
-            return False
-        slot.seen[("trigger",) + slot.trigger] = seq
-        return bool(np.asarray(bus.values[slot.trigger]).reshape(-1)[0])
+        if any(bus.tick.get(source, -1) < slot.armed_at for _, source in slot.wires):
+            return False  # wait for observations made after the trigger
+        slot.armed_at = None
+        return True
 
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
         bus = Bus()
@@ -134,21 +142,19 @@ class Scheduler:
         start = time.perf_counter()
         tick, failure, success = 0, None, False
         for slot in [self.world_slot, *self.slots]:
-            slot.seen, slot.steps = {}, 0
+            slot.seen, slot.steps, slot.armed_at = {}, 0, None
         try:
             bus.publish(WORLD, world.reset(episode), world.outputs)
             for slot in self.slots:
                 bus.publish(slot.name, slot.node.reset(episode), slot.node.outputs)
             while True:
                 t = tick / hz
+                bus.now = tick
                 for slot in self.slots:
                     if self._due(bus, slot, tick):
-                        ready = self._inputs(bus, slot)
-                        if ready is not None:
-                            bus.publish(slot.name, slot.node.step(t, *ready), slot.node.outputs)
-                            slot.steps += 1
-                # the world steps from the first tick, on whatever commands exist yet
-                bus.publish(WORLD, world.step(t, *self._inputs(bus, self.world_slot, partial=True)), world.outputs)
+                        bus.publish(slot.name, slot.node.step(t, *self._inputs(bus, slot)), slot.node.outputs)
+                        slot.steps += 1
+                bus.publish(WORLD, world.step(t, *self._inputs(bus, self.world_slot)), world.outputs)
                 tick += 1
                 if on_tick is not None:
                     on_tick(tick)

@@ -28,6 +28,8 @@ class IKNode(Node):
         return {}
 
     def step(self, t, inputs, new):
+        if len(inputs) < len(self.inputs):
+            return {}  # no goal or state yet
         return {self.action.name: self.controller.act(inputs)}
 
 

@@ -49,5 +49,7 @@ class AgentNode(Node):
         return self._policy
 
     def step(self, t, inputs, new):
+        if len(inputs) < len(self.inputs):
+            return {}  # a policy needs every observation; the first messages are still on their way
         action = self.policy.act({name: inputs[name] for name in self.inputs})
         return {self.action.name: np.asarray(action, dtype=self.action.dtype).reshape(self.action.shape)}

@@ -1,8 +1,9 @@
 """The node interface every part of a stack implements: worlds, perception, logic and agents.
 
 A node declares typed input and output ports (`manifests.ports.Port`) and has an explicit step:
-`step(t, inputs, new) -> outputs`. `inputs` holds the latest value on every wired input, `new` the
-names of inputs that received a message since the node's last step, and the returned dict holds
+`step(t, inputs, new) -> outputs`. `inputs` holds the latest value on every wired input that has
+had a message (an input nobody has published to yet is absent), `new` the names of inputs that
+received a message since the node's last step, and the returned dict holds
 only the outputs the node publishes now (a message each). A node knows nothing of the transport:
 the in-process scheduler and the one-process-per-node transport run the same classes.
 

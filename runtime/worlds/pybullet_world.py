@@ -92,6 +92,7 @@ class PyBulletWorld(WorldNode):
         self.sim: RobotSim | None = None
         self.episode: Episode | None = None
         self._status = None
+        self._in_place = False
 
     # ---- lifecycle -------------------------------------------------------------------------
     def _build(self) -> None:
@@ -135,6 +136,7 @@ class PyBulletWorld(WorldNode):
         self.closed = False
         self.grasp = None  # (cube index, constraint id) while the assist holds a cube
         self._ok_since = None
+        self._in_place = False
         self._status = None
         return self._publish()
 
@@ -255,18 +257,27 @@ class PyBulletWorld(WorldNode):
             return False, f"episode time limit {limit:g} s"
         return None
 
-    def _tower_done(self, cubes: np.ndarray, closure: float) -> bool:
+    def completing(self) -> bool:
+        """The tower stands in the goal column and the gripper was told to let go: no more decisions
+        while the settle time runs (the episode ends here in the grid world too)."""
+        return self._status is None and self._in_place is True and not self.closed
+
+    def _tower_in_place(self, cubes: np.ndarray) -> bool:
         ws, P = self.workspace, self.params
         gx, gy, _ = ws.cell_position(*self.episode.trial.goal, 0)
         if np.any(np.hypot(cubes[:, 0] - gx, cubes[:, 1] - gy) > P["xy_tolerance_m"]):
             return False
         levels = (np.arange(3) + 0.5) * ws.cube_size
-        if np.any(np.abs(np.sort(cubes[:, 2]) - levels) > P["z_tolerance_m"]):
+        return not np.any(np.abs(np.sort(cubes[:, 2]) - levels) > P["z_tolerance_m"])
+
+    def _tower_done(self, cubes: np.ndarray, closure: float) -> bool:
+        self._in_place = self._tower_in_place(cubes)
+        if not self._in_place:
             return False
         if self.closed or self.grasp is not None or closure > OPEN_CLOSURE:
             return False
         speeds = [np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self.client)[0]) for b in self.cubes]
-        return max(speeds) < P["still_speed_m_s"]
+        return max(speeds) < self.params["still_speed_m_s"]
 
     def frame(self) -> np.ndarray | None:
         if self.client is None:
