@@ -164,7 +164,8 @@ def test_moves_lift_traverse_and_descend_and_vertical_moves_go_straight():
     log = follow(StackingMiddle(context("middle")), [mv(-1, -1, -1), mv(0, 0, -1)])
     assert log[0] == [(0.5, 0.0, 0.125)]  # the reset's move to the home cell
     travel = WS.travel_height
-    assert log[1] == [(0.5, 0.0, travel), (0.4, -0.1, travel), (0.4, -0.1, 0.075)]
+    # Lift, traverse, stop one cube above the destination, descend.
+    assert log[1] == [(0.5, 0.0, travel), (0.4, -0.1, travel), (0.4, -0.1, 0.125), (0.4, -0.1, 0.075)]
     assert log[2] == [(0.4, -0.1, 0.025)]
 
 

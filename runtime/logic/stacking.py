@@ -89,9 +89,15 @@ class StackingMiddle(Node):
         via = self.params["via_tolerance_m"]
         if np.allclose(src[:2], dst[:2]):
             return [("goto", dst, self.params["reach_tolerance_m"])]
-        high = self.workspace.travel_height
-        return [("goto", np.array([*src[:2], high]), via), ("goto", np.array([*dst[:2], high]), via),
-                ("goto", dst, self.params["reach_tolerance_m"])]
+        high, tol = self.workspace.travel_height, self.params["reach_tolerance_m"]
+        ops = [("goto", np.array([*src[:2], high]), via), ("goto", np.array([*dst[:2], high]), tol)]
+        # A reach node moves roughly straight in joint space, not in Cartesian space: over a long
+        # descent the fingers would wander sideways into the cube they straddle. Stop square above
+        # the cell first, one cube higher (that cell is free: stacks are contiguous).
+        approach = dst + [0.0, 0.0, self.workspace.cube_size]
+        if approach[2] < high - tol:
+            ops.append(("goto", approach, tol))
+        return [*ops, ("goto", dst, tol)]
 
     def _plan(self, action: int) -> list[tuple]:
         """The ops for one grid action, applied to the belief (empty for a grid no-op)."""
