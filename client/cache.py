@@ -1,8 +1,10 @@
 """The content-addressed download cache: `settings.cache_dir/<sha256>`.
 
-A download is written to a temp file in the cache folder while it is hashed, fsynced, checked
-against the digest (and size) the registry promised, and only then renamed to its digest. A cached
-file is hashed again on every use, so a file changed on disk is dropped, never installed.
+A download is written to a temp file in the cache folder while it is hashed, checked against the
+digest (and size) the registry promised, and only then renamed to its digest. A cached file is
+hashed again on every use, so a file changed on disk (or torn by a crash: the cache is not fsynced,
+because the digest check already catches that and fsync was a fifth of an install) is dropped,
+never installed.
 """
 from __future__ import annotations
 
@@ -50,8 +52,6 @@ def fill(cache_dir: Path, sha256: str, size: int | None, write: Callable[[Binary
         with os.fdopen(fd, "wb") as handle:
             sink = _HashingSink(handle)
             write(sink)
-            handle.flush()
-            os.fsync(handle.fileno())
         got = sink.digest.hexdigest()
         if size is not None and sink.size != size:
             raise IntegrityError(f"{what}: received {sink.size:,} bytes, the registry promised {size:,}")

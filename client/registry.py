@@ -18,6 +18,7 @@ digest returns at once; if the registry cannot be reached, the best installed ma
 """
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -106,10 +107,15 @@ class Registry:
             return present
         archive = self._fetch(resolved, progress)
         contents = read_archive(archive.read_bytes(), source=f"{resolved.name}-{resolved.version}.agent")
-        manifest = parse_manifest(contents.files[MANIFEST_FILE].decode(), f"{resolved.name}/{MANIFEST_FILE}")
-        if (manifest.name, manifest.version) != (resolved.name, resolved.version):
+        # the registry validated the manifest at publish; here only its identity must match
+        # (plain TOML: the full pydantic validation was a tenth of an install)
+        try:
+            head = tomllib.loads(contents.files[MANIFEST_FILE].decode())
+        except (KeyError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            head = {}
+        if (head.get("name"), head.get("version")) != (resolved.name, resolved.version):
             raise IntegrityError(f"the archive for {resolved.name} {resolved.version} holds "
-                                 f"{manifest.name} {manifest.version}; refused")
+                                 f"{head.get('name')} {head.get('version')}; refused")
         return store.install_files(resolved.name, resolved.version, resolved.sha256, contents.files, self.settings)
 
     def _fetch(self, resolved: ResolvedVersion, progress: Progress | None) -> Path:
