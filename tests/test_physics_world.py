@@ -169,3 +169,21 @@ def test_an_unknown_parameter_is_a_clear_error():
         world(sensor_hx=40)
     assert "world.params.sensor_hx: unknown parameter" in str(error.value)
     assert "sensor_hz" in str(error.value)
+
+
+def test_grasp_assist_holds_only_a_cube_pinched_by_both_fingers_and_lets_go_on_open(panda):
+    panda.reset(Episode(0, TRIAL, seed=0))
+    close, open_ = {"gripper": np.array([1.0], dtype=np.float32)}, {"gripper": np.array([0.0], dtype=np.float32)}
+    run(panda, 120, close, frozenset({"gripper"}))
+    assert panda.holding is None  # closed on nothing
+    assert [o for o in run(panda, 6) if o][-1]["gripper_state"][0] > 0.9
+    run(panda, 120, open_, frozenset({"gripper"}))
+    tcp, _ = panda.sim.tcp_pose()
+    p.resetBasePositionAndOrientation(panda.cubes[1], tcp.tolist(), [0, 0, 0, 1], physicsClientId=panda.client)
+    state = [o for o in run(panda, 120, close, frozenset({"gripper"})) if o][-1]
+    assert panda.holding == 1
+    assert 0.2 < state["gripper_state"][0] < 0.5  # stopped by the 5 cm cube
+    np.testing.assert_allclose(state["cube_positions"][1], state["tcp_position"], atol=0.005)  # held in the air
+    state = [o for o in run(panda, 120, open_, frozenset({"gripper"})) if o][-1]
+    assert panda.holding is None and p.getNumConstraints(physicsClientId=panda.client) == 1  # only the finger gear
+    assert state["cube_positions"][1][2] < 0.2  # dropped
