@@ -57,38 +57,55 @@ class _Slot:
     armed_at: int | None = None  # event-driven: tick of the trigger message not yet acted on
 
 
-class Bus:
-    """Latest value and sequence number per output port."""
+class PortCheck:
+    """A port's size and bounds, computed once: checking every message must stay cheap."""
 
-    def __init__(self):
+    def __init__(self, port: Port):
+        self.size = port.size
+        bounds = port.bounds()
+        if bounds is None:
+            self.low = self.high = None
+        else:
+            self.low, self.high = bounds
+            slack = 1e-6 * np.maximum(1.0, np.abs(self.high - self.low))
+            self.low, self.high = self.low - slack, self.high + slack
+
+
+class Bus:
+    """Latest value, sequence number and publishing tick per output port."""
+
+    def __init__(self, checks: dict[Key, PortCheck]):
+        self.checks = checks
         self.values: dict[Key, np.ndarray] = {}
         self.seq: dict[Key, int] = {}
-        self.tick: dict[Key, int] = {}  # when each value was published
+        self.tick: dict[Key, int] = {}
         self.now = 0
 
-    def publish(self, node: str, outputs: dict[str, np.ndarray], ports: dict[str, Port]) -> None:
+    def publish(self, node: str, outputs: dict[str, np.ndarray]) -> None:
         for port, value in outputs.items():
-            self.values[(node, port)] = check_value(node, port, value, ports[port])
-            self.seq[(node, port)] = self.seq.get((node, port), 0) + 1
-            self.tick[(node, port)] = self.now
+            key = (node, port)
+            self.values[key] = check_value(node, port, value, self.checks[key])
+            self.seq[key] = self.seq.get(key, 0) + 1
+            self.tick[key] = self.now
 
 
-def check_value(node: str, name: str, value, port: Port) -> np.ndarray:
-    array = np.asarray(value)
-    if array.size != port.size:
-        raise EpisodeFailure(f"{node}.{name} published {array.size} values, its port declares {port.size}")
-    if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
-        raise EpisodeFailure(f"{node}.{name} published NaN or infinite values: {np.round(array.ravel(), 4).tolist()}")
-    bounds = port.bounds()
-    if bounds is not None:
-        flat = array.reshape(-1).astype(float)
-        low, high = bounds
-        slack = 1e-6 * np.maximum(1.0, np.abs(high - low))
-        if np.any(flat < low - slack) or np.any(flat > high + slack):
-            bad = int(np.argmax((flat < low - slack) | (flat > high + slack)))
-            raise EpisodeFailure(f"{node}.{name} published {flat[bad]:.4g} at index {bad}, outside its range "
-                                 f"[{low[bad]:.4g}, {high[bad]:.4g}]")
-    return array
+def check_value(node: str, name: str, value, check: PortCheck) -> np.ndarray:
+    """The value as an array, or EpisodeFailure naming the node and port when it breaks its port."""
+    array = value if isinstance(value, np.ndarray) else np.asarray(value)
+    if array.size != check.size:
+        raise EpisodeFailure(f"{node}.{name} published {array.size} values, its port declares {check.size}")
+    flat = array.reshape(-1)
+    if check.low is not None:
+        # one pass: NaN compares False, so it fails the range test too and is told apart below
+        if ((flat >= check.low) & (flat <= check.high)).all():
+            return array
+    elif array.dtype.kind != "f" or np.isfinite(flat).all():
+        return array
+    if array.dtype.kind == "f" and not np.isfinite(flat).all():
+        raise EpisodeFailure(f"{node}.{name} published NaN or infinite values: {np.round(flat, 4).tolist()}")
+    bad = int(np.argmax((flat < check.low) | (flat > check.high)))
+    raise EpisodeFailure(f"{node}.{name} published {float(flat[bad]):.4g} at index {bad}, outside its range "
+                         f"[{check.low[bad]:.4g}, {check.high[bad]:.4g}]")
 
 
 class Scheduler:
@@ -106,7 +123,8 @@ class Scheduler:
             trigger = tuple(spec.trigger.split(".", 1)) if spec.trigger else None
             self.slots.append(_Slot(name, node, wires_to.get(name, []), period, trigger))
         self.world_slot = _Slot(WORLD, built.world, wires_to.get(WORLD, []), 1, None)
-        self.decision_nodes = [s.name for s in self.slots if s.trigger]
+        self.checks = {(name, port): PortCheck(spec) for name, node in built.all_nodes().items()
+                       for port, spec in node.outputs.items()}
 
     def _inputs(self, bus: Bus, slot: _Slot) -> tuple[dict, frozenset[str]]:
         """The node's inputs that have a value, and which of them are new since its last step."""
@@ -136,7 +154,7 @@ class Scheduler:
         return True
 
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
-        bus = Bus()
+        bus = Bus(self.checks)
         world = self.built.world
         hz = world.tick_hz
         start = time.perf_counter()
@@ -144,17 +162,17 @@ class Scheduler:
         for slot in [self.world_slot, *self.slots]:
             slot.seen, slot.steps, slot.armed_at = {}, 0, None
         try:
-            bus.publish(WORLD, world.reset(episode), world.outputs)
+            bus.publish(WORLD, world.reset(episode))
             for slot in self.slots:
-                bus.publish(slot.name, slot.node.reset(episode), slot.node.outputs)
+                bus.publish(slot.name, slot.node.reset(episode))
             while True:
                 t = tick / hz
                 bus.now = tick
                 for slot in self.slots:
                     if self._due(bus, slot, tick):
-                        bus.publish(slot.name, slot.node.step(t, *self._inputs(bus, slot)), slot.node.outputs)
+                        bus.publish(slot.name, slot.node.step(t, *self._inputs(bus, slot)))
                         slot.steps += 1
-                bus.publish(WORLD, world.step(t, *self._inputs(bus, self.world_slot)), world.outputs)
+                bus.publish(WORLD, world.step(t, *self._inputs(bus, self.world_slot)))
                 tick += 1
                 if on_tick is not None:
                     on_tick(tick)
