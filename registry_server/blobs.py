@@ -1,20 +1,19 @@
 """The content-addressed archive store: `blobs/<sha256>`, never half-written.
 
-A blob is written to `.tmp-*` in the same folder, fsynced and renamed to its digest, so a reader
+A blob is written to a hidden `.tmp` file in the same folder, fsynced and renamed to its digest, so a reader
 sees either nothing or the whole file. Blobs are never modified; a blob with no version row
 (a publish killed between the rename and the commit) is an orphan that `collect` removes.
 """
 from __future__ import annotations
 
 import hashlib
-import os
 import re
-import tempfile
 import time
 from pathlib import Path
 from typing import Iterator
 
 from manifests.errors import IntegrityError, NotFound
+from manifests.manifest import write_atomic
 
 SHA_RE = re.compile(r"^[0-9a-f]{64}$")
 TMP_PREFIX = ".tmp-"
@@ -40,16 +39,7 @@ class BlobStore:
         target = self.path(sha)
         if target.is_file() and target.stat().st_size == len(data):
             return sha
-        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=TMP_PREFIX)
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                handle.write(data)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomic(target, data)  # `.<sha>.*.tmp` beside it, fsync, rename
         return sha
 
     def size(self, sha256: str) -> int:
@@ -80,7 +70,12 @@ class BlobStore:
         cutoff = time.time() - grace_s
         for path in self.folder.iterdir():
             orphan = SHA_RE.match(path.name) and path.name not in referenced
-            if (orphan or path.name.startswith(TMP_PREFIX)) and path.stat().st_mtime <= cutoff:
+            if (orphan or _is_temp(path.name)) and path.stat().st_mtime <= cutoff:
                 path.unlink(missing_ok=True)
                 removed.append(path.name)
         return sorted(removed)
+
+
+def _is_temp(name: str) -> bool:
+    """Temp files of `write_atomic` (`.<name>.*.tmp`) and of older writers (`.tmp-*`)."""
+    return name.startswith(TMP_PREFIX) or (name.startswith(".") and name.endswith(".tmp"))

@@ -4,7 +4,7 @@ Layout of a registry folder (the embedded registry and `agentpkg serve --data DI
 
     DIR/registry.db        SQLite metadata (agents, versions, port facets, tokens)
     DIR/blobs/<sha256>     archives, content-addressed
-    DIR/blobs/.tmp-*       uploads being written (collected by gc when stale)
+    DIR/blobs/.*.tmp       blobs being written (collected by gc when stale)
     DIR/admin-token        the first admin token, mode 0600 (written by the first `serve`)
     DIR/registry.toml      optional settings of this registry, read by both ways in:
                            max_upload_bytes, gc_grace_s, database_url, blob_dir
