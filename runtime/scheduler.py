@@ -20,9 +20,9 @@ from typing import Callable
 import numpy as np
 
 from manifests.ports import Port
-from manifests.stack import WORLD
+from manifests.stack import WORLD, StackFile
 from runtime.graph import BuiltStack
-from runtime.nodes.base import Episode, EpisodeFailure, Node
+from runtime.nodes.base import Episode, EpisodeFailure
 
 Key = tuple[str, str]  # (node, port)
 
@@ -48,7 +48,6 @@ class _Slot:
     """One node as the scheduler sees it: its wiring and when it is due."""
 
     name: str
-    node: Node
     wires: list[tuple[str, Key]]  # (input port, source)
     period: int | None  # ticks between steps for periodic nodes
     trigger: Key | None
@@ -88,6 +87,9 @@ class Bus:
             self.seq[key] = self.seq.get(key, 0) + 1
             self.tick[key] = self.now
 
+    def truthy(self, key: Key) -> bool:
+        return bool(np.asarray(self.values[key]).reshape(-1)[0])
+
 
 def check_value(node: str, name: str, value, check: PortCheck) -> np.ndarray:
     """The value as an array, or EpisodeFailure naming the node and port when it breaks its port."""
@@ -108,50 +110,79 @@ def check_value(node: str, name: str, value, check: PortCheck) -> np.ndarray:
                          f"[{check.low[bad]:.4g}, {check.high[bad]:.4g}]")
 
 
-class Scheduler:
-    def __init__(self, built: BuiltStack, realtime: bool = False):
-        self.built = built
-        self.realtime = realtime
-        physics = built.stack.world.physics_hz
+class TickPlan:
+    """When each node is due and which of its inputs are new: the logic every transport shares.
+
+    It reads a bus's `seq` and `tick` (per output port) and `truthy(key)` for triggers, never the
+    values, so the same plan drives the in-process `Scheduler` (a `Bus` of values) and the
+    one-process-per-node coordinator (`runtime.transport.coordinator`), which sees only what its
+    nodes acknowledge.
+    """
+
+    def __init__(self, stack: StackFile):
+        physics = stack.world.physics_hz
         wires_to: dict[str, list[tuple[str, Key]]] = {}
-        for wire in built.stack.wires:
+        for wire in stack.wires:
             wires_to.setdefault(wire.dst[0], []).append((wire.dst[1], wire.src))
-        self.slots = []
-        for name, node in built.nodes.items():
-            spec = built.stack.nodes[name]
+        self.slots: list[_Slot] = []
+        for name, spec in stack.nodes.items():
             period = round(physics / spec.rate_hz) if spec.rate_hz and not spec.trigger else None
             trigger = tuple(spec.trigger.split(".", 1)) if spec.trigger else None
-            self.slots.append(_Slot(name, node, wires_to.get(name, []), period, trigger))
-        self.world_slot = _Slot(WORLD, built.world, wires_to.get(WORLD, []), 1, None)
-        self.checks = {(name, port): PortCheck(spec) for name, node in built.all_nodes().items()
-                       for port, spec in node.outputs.items()}
+            self.slots.append(_Slot(name, wires_to.get(name, []), period, trigger))
+        self.world_slot = _Slot(WORLD, wires_to.get(WORLD, []), 1, None)
 
-    def _inputs(self, bus: Bus, slot: _Slot) -> tuple[dict, frozenset[str]]:
-        """The node's inputs that have a value, and which of them are new since its last step."""
-        inputs, new = {}, set()
+    def reset(self) -> None:
+        for slot in [self.world_slot, *self.slots]:
+            slot.seen, slot.steps, slot.armed_at = {}, 0, None
+
+    @staticmethod
+    def take_new(bus, slot: _Slot) -> tuple[list[tuple[str, Key]], frozenset[str]]:
+        """The wires that carry a value, and which input ports are new since the last step (marked seen)."""
+        present, new = [], set()
         for port, source in slot.wires:
-            if source not in bus.values:
+            seq = bus.seq.get(source)
+            if seq is None:
                 continue
-            inputs[port] = bus.values[source]
-            if bus.seq[source] != slot.seen.get(source):
+            present.append((port, source))
+            if seq != slot.seen.get(source):
                 new.add(port)
-                slot.seen[source] = bus.seq[source]
-        return inputs, frozenset(new)
+                slot.seen[source] = seq
+        return present, frozenset(new)
 
-    def _due(self, bus: Bus, slot: _Slot, tick: int) -> bool:
+    @staticmethod
+    def due(bus, slot: _Slot, tick: int, completing: Callable[[], bool]) -> bool:
         if slot.trigger is None:
             return tick % slot.period == 0
         seq = bus.seq.get(slot.trigger)
         if seq is not None and seq != slot.seen.get(("trigger",) + slot.trigger):
             slot.seen[("trigger",) + slot.trigger] = seq
-            if bool(np.asarray(bus.values[slot.trigger]).reshape(-1)[0]):
+            if bus.truthy(slot.trigger):
                 slot.armed_at = bus.tick[slot.trigger]
-        if slot.armed_at is None or self.built.world.completing():
+        if slot.armed_at is None or completing():
             return False
         if any(bus.tick.get(source, -1) < slot.armed_at for _, source in slot.wires):
             return False  # wait for observations made after the trigger
         slot.armed_at = None
         return True
+
+
+class Scheduler:
+    def __init__(self, built: BuiltStack, realtime: bool = False):
+        self.built = built
+        self.realtime = realtime
+        self.plan = TickPlan(built.stack)
+        self.slots = self.plan.slots
+        self.world_slot = self.plan.world_slot
+        self.checks = {(name, port): PortCheck(spec) for name, node in built.all_nodes().items()
+                       for port, spec in node.outputs.items()}
+
+    def _inputs(self, bus: Bus, slot: _Slot) -> tuple[dict, frozenset[str]]:
+        """The node's inputs that have a value, and which of them are new since its last step."""
+        present, new = self.plan.take_new(bus, slot)
+        return {port: bus.values[source] for port, source in present}, new
+
+    def _due(self, bus: Bus, slot: _Slot, tick: int) -> bool:
+        return self.plan.due(bus, slot, tick, self.built.world.completing)
 
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
         bus = Bus(self.checks)
@@ -159,18 +190,18 @@ class Scheduler:
         hz = world.tick_hz
         start = time.perf_counter()
         tick, failure, success = 0, None, False
-        for slot in [self.world_slot, *self.slots]:
-            slot.seen, slot.steps, slot.armed_at = {}, 0, None
+        nodes = self.built.nodes
+        self.plan.reset()
         try:
             bus.publish(WORLD, world.reset(episode))
             for slot in self.slots:
-                bus.publish(slot.name, slot.node.reset(episode))
+                bus.publish(slot.name, nodes[slot.name].reset(episode))
             while True:
                 t = tick / hz
                 bus.now = tick
                 for slot in self.slots:
                     if self._due(bus, slot, tick):
-                        bus.publish(slot.name, slot.node.step(t, *self._inputs(bus, slot)))
+                        bus.publish(slot.name, nodes[slot.name].step(t, *self._inputs(bus, slot)))
                         slot.steps += 1
                 bus.publish(WORLD, world.step(t, *self._inputs(bus, self.world_slot)))
                 tick += 1
