@@ -1,0 +1,106 @@
+"""Full physics episodes through the runtime: both robots, the RL and the IK low levels, bad actions.
+
+Real PyBullet (DIRECT), real onnxruntime, the shipped agents published to this test's embedded
+registry. One fixed trial each keeps the suite short; `make bench` and `runtime run` do more.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from client.registry import open_registry
+from manifests.errors import InterfaceMismatch
+from manifests.stack import load_stack
+from runtime import session
+from runtime.graph import build_stack
+from runtime.nodes.agent_node import ResolvedAgent
+from runtime.robots.models import get_robot
+from runtime.robots.reach_policy import reach_ports
+from runtime.scheduler import Scheduler
+from runtime.trials import episodes, trials_from_file
+from tests.factory import mlp_onnx, write_agent
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+TRIAL = trials_from_file(EXAMPLES / "demo_trials.toml")[:1]
+
+
+@pytest.fixture
+def shipped_agents():
+    with open_registry() as registry:
+        for name in ("high_stacking", "low_reach_panda", "low_reach_ur5e"):
+            registry.publish(ROOT / "agents" / name)
+
+
+def run_one(stack_name: str):
+    loaded = session.load(EXAMPLES / f"{stack_name}.toml")
+    session.check(loaded)
+    try:
+        return Scheduler(loaded.built).run_episode(episodes(TRIAL, seed=0)[0])
+    finally:
+        loaded.built.close()
+
+
+@pytest.mark.parametrize("stack_name", ["panda_stack", "ur5e_stack", "panda_ik_stack", "ur5e_ik_stack"])
+def test_physics_stack_builds_the_tower(shipped_agents, stack_name):
+    result = run_one(stack_name)
+    assert result.success, result.failure
+    assert result.failure is None and result.high_steps >= 10 and result.sim_time_s > 1.0
+
+
+def test_swapping_robots_changes_only_robot_low_level_and_workspace():
+    panda, _ = load_stack(EXAMPLES / "panda_stack.toml")
+    ur5e, _ = load_stack(EXAMPLES / "ur5e_stack.toml")
+    assert panda.nodes["high"] == ur5e.nodes["high"] and panda.nodes["middle"] == ur5e.nodes["middle"]
+    assert panda.wires == ur5e.wires and panda.nodes["perception"] == ur5e.nodes["perception"]
+    assert (panda.world.robot, ur5e.world.robot) == ("panda", "ur5e")
+
+
+def test_panda_agent_cannot_drive_the_ur5e(shipped_agents, tmp_path):
+    text = (EXAMPLES / "ur5e_stack.toml").read_text().replace("low_reach_ur5e@^1", "low_reach_panda@^1")
+    path = tmp_path / "wrong_robot.toml"
+    path.write_text(text)
+    with pytest.raises(InterfaceMismatch) as caught:
+        session.check(session.load(path))
+    message = str(caught.value)
+    assert "low (low_reach_panda 1.0.0) is bound to panda (7 joints" in message
+    assert "but the world's robot is ur5e" in message
+    # the wires say it too: 7 joint velocities cannot feed a 6-joint arm
+    assert "world.joint_velocity_targets" in message and "shape differs: [6] vs [7]" in message
+
+
+def test_workspace_beyond_the_reach_agents_goals_is_refused(shipped_agents, tmp_path):
+    text = (EXAMPLES / "panda_stack.toml").read_text().replace("center = [0.5, 0.0]", "center = [0.9, 0.0]")
+    path = tmp_path / "far.toml"
+    path.write_text(text)
+    with pytest.raises(InterfaceMismatch, match=r"low.goal .* <- middle.target .*: range differs"):
+        session.check(session.load(path))
+
+
+def test_low_level_nan_ends_the_episode_cleanly(shipped_agents, tmp_path):
+    """A policy that outputs NaN in the loop (built around `runtime check`) ends its episode with a reason."""
+    model = get_robot("panda")
+    ports = reach_ports(model)
+    manifest = {
+        "name": "nan_reach", "version": "1.0.0", "level": "low", "description": "outputs NaN", "license": "MIT",
+        "authors": ["tests"], "files": ["README.md"], "rate": {"hz": 40.0},
+        "embodiment": {"robot": "panda", "joints": list(model.arm_joints), "dof": 7},
+        "policy": {"file": "policy.onnx", "output": "action", "action": "joint_velocity_targets",
+                   "inputs": [{"name": "obs", "ports": [p["name"] for p in ports[:-1]]}]},
+        "ports": ports,
+    }
+    folder = write_agent(tmp_path / "nan_reach", manifest, mlp_onnx(int(sum(np.prod(p["shape"]) for p in ports[:-1])), 7,
+                                                                      nan=True))
+    stack, _ = load_stack(EXAMPLES / "panda_stack.toml")
+    loaded = session.load(EXAMPLES / "panda_stack.toml")
+    agents = {**loaded.agents, "low": ResolvedAgent("nan_reach@^1", "nan_reach", "1.0.0", "0" * 64, folder)}
+    built = build_stack(stack, agents)
+    try:
+        scheduler = Scheduler(built)
+        results = [scheduler.run_episode(e) for e in episodes(TRIAL * 2, seed=0)]
+    finally:
+        built.close()
+    assert [r.success for r in results] == [False, False]  # the second episode ran too
+    assert results[0].failure.startswith("low.joint_velocity_targets published NaN or infinite values")
