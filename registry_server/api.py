@@ -7,7 +7,7 @@ that back into the same exception type (`client.remote.raise_for_status`).
 Uploads are the raw archive bytes (`application/octet-stream`) read as a stream, so an upload over
 the size limit is refused as soon as it passes the limit, before it is buffered whole.
 """
-from __future__ import annotations
+# no `from __future__ import annotations`: FastAPI must see the Depends() closures below as objects
 
 from typing import Annotated
 
@@ -73,7 +73,7 @@ def create_app(service: RegistryService) -> FastAPI:
     def resolve(requirement: str) -> dict:
         return service.resolve(requirement)
 
-    @app.get(f"{API}/agents/{{name}}/versions/{{version}}/archive")
+    @app.api_route(f"{API}/agents/{{name}}/versions/{{version}}/archive", methods=["GET", "HEAD"])
     def archive(name: str, version: str) -> StreamingResponse:
         found = service.archive(name, version)
         headers = {"ETag": f'"{found["sha256"]}"', "Content-Length": str(found["size"]),
