@@ -1,7 +1,6 @@
 """pack + verify of a ~1 MB agent vs. plain tarfile writing and reading the same files."""
 from __future__ import annotations
 
-import io
 import tarfile
 import tempfile
 from pathlib import Path

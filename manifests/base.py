@@ -29,6 +29,13 @@ class StrictModel(BaseModel):
         return data
 
 
+def one_of(value: str, options, what: str) -> str:
+    """`value` if it is one of `options`; otherwise a ValueError with a suggestion and the list."""
+    if value not in options:
+        raise ValueError(f"unknown {what} '{value}'{did_you_mean(value, options)}; known: {', '.join(options)}")
+    return value
+
+
 def format_validation_error(error: ValidationError, data: Any) -> list[str]:
     """One line per problem: `where: what`, naming list items by their `name` when they have one."""
     lines = []

@@ -16,7 +16,7 @@ from typing import Any, Literal
 import tomli_w
 from pydantic import Field, field_validator, model_validator
 
-from manifests.base import StrictModel, validate_or_raise
+from manifests.base import StrictModel, one_of, validate_or_raise
 from manifests.errors import ManifestError, did_you_mean
 from manifests.ports import Port
 from manifests.semver import NAME_RE, parse_version
@@ -81,9 +81,7 @@ class Policy(StrictModel):
     @field_validator("transform")
     @classmethod
     def _known_transform(cls, value: str) -> str:
-        if value not in TRANSFORMS:
-            raise ValueError(f"unknown transform '{value}'{did_you_mean(value, TRANSFORMS)}; known: {', '.join(TRANSFORMS)}")
-        return value
+        return one_of(value, TRANSFORMS, "transform")
 
     @field_validator("file")
     @classmethod

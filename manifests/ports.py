@@ -13,8 +13,7 @@ from typing import Literal
 import numpy as np
 from pydantic import field_validator, model_validator
 
-from manifests.base import StrictModel
-from manifests.errors import did_you_mean
+from manifests.base import StrictModel, one_of
 
 # unit -> physical dimension. SI names are preferred; a few common non-SI units are known so that a
 # mismatch can be named ("unit differs: m vs mm") instead of failing as "unknown".
@@ -90,26 +89,17 @@ class Port(StrictModel):
     @field_validator("type")
     @classmethod
     def _known_type(cls, value: str) -> str:
-        if value not in PORT_TYPES:
-            raise ValueError(
-                f"unknown port type '{value}'{did_you_mean(value, PORT_TYPES)}; "
-                f"known types: {', '.join(PORT_TYPES)}"
-            )
-        return value
+        return one_of(value, PORT_TYPES, "port type")
 
     @field_validator("unit")
     @classmethod
     def _known_unit(cls, value: str) -> str:
-        if value not in UNITS:
-            raise ValueError(f"unknown unit '{value}'{did_you_mean(value, UNITS)}; known units: {', '.join(UNITS)}")
-        return value
+        return one_of(value, UNITS, "unit")
 
     @field_validator("dtype")
     @classmethod
     def _known_dtype(cls, value: str) -> str:
-        if value not in DTYPES:
-            raise ValueError(f"unknown dtype '{value}'{did_you_mean(value, DTYPES)}; known: {', '.join(DTYPES)}")
-        return value
+        return one_of(value, DTYPES, "dtype")
 
     @field_validator("shape")
     @classmethod

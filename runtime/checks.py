@@ -12,7 +12,6 @@ from client.package import verify_path
 from manifests.archive import pack_files, sha256_hex
 from manifests.errors import AgentpkgError, did_you_mean
 from manifests.ports import port_differences
-from manifests.stack import WORLD
 from runtime.graph import BuiltStack
 
 

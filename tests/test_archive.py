@@ -10,7 +10,6 @@ import pytest
 from client.package import extract_files, pack_folder, read_archive_file
 from manifests.archive import INDEX_FILE, Limits, build_index, pack_files, read_archive
 from manifests.errors import ArchiveError, IntegrityError, PayloadTooLarge
-from tests.factory import write_agent
 
 
 def raw_tar(members: list[tuple[tarfile.TarInfo, bytes | None]]) -> bytes:

@@ -14,7 +14,7 @@ from runtime.cli.app import _register, app
 from runtime.lock import lock_path, read_lock
 from runtime.trials import random_trials, trials_from_file
 from tests.factory import high_manifest_dict, write_high_agent
-from tests.test_runtime_checks import GRID_STACK, stack, write_stack
+from tests.test_runtime_checks import stack, write_stack
 
 _register()
 runner = CliRunner()

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.errors import run_app
+from client.cli.errors import import_commands, run_app
 
 app = typer.Typer(
     name="agentpkg",
@@ -21,12 +21,7 @@ COMMANDS = [
 
 
 def _register() -> None:
-    import importlib
-    import importlib.util
-
-    for name in COMMANDS:
-        if importlib.util.find_spec(f"client.cli.{name}") is not None:
-            importlib.import_module(f"client.cli.{name}")
+    import_commands("client.cli", COMMANDS)
 
 
 def main() -> None:

@@ -21,6 +21,16 @@ def report_error(error: AgentpkgError) -> None:
     err_console.print(f"[bold red]error:[/bold red] {escape(str(error))}")
 
 
+def import_commands(package: str, names: list[str]) -> None:
+    """Imports `package.<name>` for each command module that exists; each registers itself on the app."""
+    import importlib
+    import importlib.util
+
+    for name in names:
+        if importlib.util.find_spec(f"{package}.{name}") is not None:
+            importlib.import_module(f"{package}.{name}")
+
+
 def run_app(app: Callable[..., object]) -> None:
     """Runs a typer app; user errors become one paragraph and exit status 1."""
     try:

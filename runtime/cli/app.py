@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.errors import run_app
+from client.cli.errors import import_commands, run_app
 
 app = typer.Typer(
     name="runtime",
@@ -18,12 +18,7 @@ COMMANDS = ["reach", "check", "lock", "run", "node"]
 
 
 def _register() -> None:
-    import importlib
-    import importlib.util
-
-    for name in COMMANDS:
-        if importlib.util.find_spec(f"runtime.cli.{name}") is not None:
-            importlib.import_module(f"runtime.cli.{name}")
+    import_commands("runtime.cli", COMMANDS)
 
 
 def main() -> None:
