@@ -18,6 +18,7 @@ import io
 import json
 import posixpath
 import tarfile
+import zlib
 from dataclasses import dataclass, field
 
 from manifests.errors import ArchiveError, IntegrityError, PayloadTooLarge
@@ -43,6 +44,7 @@ class Limits:
 
 
 DEFAULT_LIMITS = Limits()
+_TAR_OVERHEAD = 1024 * 1024  # headers and padding around the members
 
 
 def sha256_hex(data: bytes) -> str:
@@ -122,7 +124,16 @@ def read_archive(data: bytes, limits: Limits = DEFAULT_LIMITS, source: str = "ar
     files: dict[str, bytes] = {}
     total = 0
     try:
-        with tarfile.open(fileobj=io.BytesIO(data), mode="r|gz") as tar:
+        # One-shot inflate (about twice as fast as tarfile's streaming reads), capped so a gzip
+        # bomb stops at the unpacked-size limit instead of filling memory.
+        inflater = zlib.decompressobj(wbits=31)
+        raw = inflater.decompress(data, limits.max_total_bytes + _TAR_OVERHEAD)
+        if inflater.unconsumed_tail:
+            raise PayloadTooLarge(f"{source}: unpacked size over the limit of {limits.max_total_bytes} bytes")
+        if not inflater.eof:
+            raise ArchiveError(f"{source}: not a readable agent archive (the gzip stream is truncated)",
+                               hint="The file may be truncated; download or pack it again.")
+        with tarfile.open(fileobj=io.BytesIO(raw), mode="r:") as tar:
             for count, member in enumerate(tar, start=1):
                 if count > limits.max_members:
                     raise ArchiveError(f"{source}: more than {limits.max_members} members; refused")
@@ -146,7 +157,7 @@ def read_archive(data: bytes, limits: Limits = DEFAULT_LIMITS, source: str = "ar
                     raise PayloadTooLarge(f"{source}: unpacked size over the limit of {limits.max_total_bytes} bytes")
                 handle = tar.extractfile(member)
                 files[name] = handle.read() if handle else b""
-    except (tarfile.TarError, EOFError, gzip.BadGzipFile, OSError, ValueError) as error:
+    except (tarfile.TarError, EOFError, zlib.error, OSError, ValueError) as error:
         raise ArchiveError(f"{source}: not a readable agent archive ({error})",
                            hint="The file may be truncated or not an .agent archive; pack it again.") from None
     if INDEX_FILE not in files:
