@@ -108,6 +108,12 @@ class ReachPolicy:
     @classmethod
     def from_manifest(cls, folder: str | Path, manifest, model: RobotModel) -> "ReachPolicy":
         policy = manifest.policy
+        ports = [p for i in policy.inputs for p in i.ports]
+        if len(policy.inputs) != 1 or ports != list(INPUT_PORTS):
+            raise ManifestError(
+                f"{manifest.name}: a reach policy takes one input with the ports {list(INPUT_PORTS)} in this order; "
+                f"its manifest declares {[(i.name, i.ports) for i in policy.inputs]}."
+            )
         return cls(Path(folder) / policy.file, model, output=policy.output, transform=policy.transform, scale=policy.scale)
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
