@@ -25,8 +25,8 @@ PICK_AND_PLACE = [mv(-1, -1, -1), mv(0, 0, -1), grid.GRASP, mv(0, 0, 1), mv(1, 1
                   grid.RELEASE, mv(0, 0, 1)]
 
 
-def context(name, robot="panda", **params):
-    return NodeContext(name=name, robot=robot, workspace=WS, rate_hz=40.0, params=params)
+def context(name, robot="panda", workspace=WS, **params):
+    return NodeContext(name=name, robot=robot, workspace=workspace, rate_hz=40.0, params=params)
 
 
 @pytest.fixture(scope="module")
@@ -36,14 +36,14 @@ def planner():
     return GridPlanner()
 
 
-def drive(robot, actions, world_params=None, seconds=40.0, until_status=False, trial=TRIAL):
+def drive(robot, actions, world_params=None, seconds=40.0, until_status=False, trial=TRIAL, workspace=WS):
     """A minimal in-process scheduler: the world at 240 Hz, middle, perception and IK at 40 Hz.
 
     Returns the world and, for each finished step, (belief, perception grid, state) at step_done.
     It stops after the last step, or with `until_status` once the world has judged the episode."""
-    world = PyBulletWorld(context("world", robot, **(world_params or {})))
-    middle, perception, low = StackingMiddle(context("middle", robot)), Perception(context("perception", robot)), \
-        IKNode(context("low", robot))
+    world = PyBulletWorld(context("world", robot, workspace, **(world_params or {})))
+    middle, perception = StackingMiddle(context("middle", robot, workspace)), Perception(context("perception", robot, workspace))
+    low = IKNode(context("low", robot, workspace))
     episode = Episode(0, trial, seed=1)
     latest = {**world.reset(episode), **middle.reset(episode)}
     perception.reset(episode)
@@ -108,11 +108,18 @@ def test_pick_and_place_stacks_one_cube_on_another(robot, assist):
         world.close()
 
 
-@pytest.mark.parametrize("robot", ["panda", "ur5e"])
-def test_the_planners_plan_builds_the_tower_and_the_world_calls_it_success(robot, planner):
-    trial = Trial(cubes=((0, 0), (2, 2), (0, 2)), goal=(1, 1))
+@pytest.mark.parametrize("robot,pitch,cubes,goal", [
+    ("panda", 0.1, ((0, 0), (2, 2), (0, 2)), (1, 1)),
+    ("ur5e", 0.1, ((0, 0), (2, 2), (0, 2)), (1, 1)),
+    # Level-0 work beside a two-cube tower along the fingers' axis: the Panda hand (21 cm across)
+    # hits the tower at a 10 cm pitch; 14 cm clears it (docs/physics.md).
+    ("panda", 0.14, ((0, 0), (0, 1), (0, 2)), (0, 2)),
+])
+def test_the_planners_plan_builds_the_tower_and_the_world_calls_it_success(robot, pitch, cubes, goal, planner):
+    trial = Trial(cubes=cubes, goal=goal)
     plan = planner.plan(grid.state_from_options(trial.to_dict()))
-    world, steps = drive(robot, plan, seconds=80.0, until_status=True, trial=trial)
+    world, steps = drive(robot, plan, seconds=80.0, until_status=True, trial=trial,
+                         workspace=WorkspaceSpec(pitch=pitch))
     try:
         assert world.status() == (True, None), world.status()
         assert len(steps) == len(plan) + 1
