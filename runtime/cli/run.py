@@ -1,13 +1,15 @@
 """`runtime run stack.toml`: check, then run episodes with a progress display and a summary."""
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from client.cli.errors import err_console
 from client.cli.output import console, print_json
-from manifests.errors import ConfigError
+from manifests.errors import ConfigError, did_you_mean
 from runtime import session
 from runtime.cli.app import app
 from runtime.gif import GifRecorder
@@ -15,10 +17,34 @@ from runtime.report import build_report, summary_table, write_report
 from runtime.scheduler import Scheduler
 from runtime.trials import episodes, random_trials, trials_from_file
 
+TRANSPORTS = ("inprocess", "zenoh")
+
 
 def run_loaded(loaded: session.LoadedStack, trials, seed: int, realtime: bool = False,
-               gif: Path | None = None, show_progress: bool = True) -> dict:
-    scheduler = Scheduler(loaded.built, realtime=realtime)
+               gif: Path | None = None, show_progress: bool = True, transport: str = "inprocess",
+               listen: str | None = None, external: tuple[str, ...] = ()) -> dict:
+    if transport not in TRANSPORTS:
+        raise ConfigError(f"unknown transport '{transport}'{did_you_mean(transport, TRANSPORTS)}; "
+                          f"known: {', '.join(TRANSPORTS)}")
+    if transport == "zenoh" and gif:
+        raise ConfigError("--gif needs the world in this process: run it with --transport inprocess")
+    with contextlib.ExitStack() as transport_scope:
+        if transport == "zenoh":
+            from runtime.transport.coordinator import zenoh_coordinator
+
+            scheduler = transport_scope.enter_context(zenoh_coordinator(
+                loaded, realtime=realtime, listen=listen, external=external,
+                gui=loaded.built.world.context.gui, say=err_console.print))
+        else:
+            scheduler = Scheduler(loaded.built, realtime=realtime)
+        report = _run_episodes(loaded, scheduler, trials, seed, gif, show_progress)
+        if transport == "zenoh":
+            report["transport"] = scheduler.transport_report()
+    return report
+
+
+def _run_episodes(loaded: session.LoadedStack, scheduler, trials, seed: int, gif: Path | None,
+                  show_progress: bool) -> dict:
     recorder = GifRecorder(loaded.built.world) if gif else None
     results = []
     try:
@@ -48,6 +74,10 @@ def run(
     gif: Path | None = typer.Option(None, "--gif", help="write an animated GIF of the episodes"),
     gui: bool = typer.Option(False, "--gui", help="show the PyBullet GUI"),
     realtime: bool = typer.Option(False, "--realtime", help="pace the simulation to the wall clock"),
+    transport: str = typer.Option("inprocess", "--transport", help="inprocess, or zenoh: every node its own process"),
+    listen: str | None = typer.Option(None, "--listen", help="zenoh: listen here, e.g. tcp/0.0.0.0:7447 "
+                                                                "(default: a free loopback port)"),
+    external: list[str] = typer.Option([], "--external", help="zenoh: a node started by hand (`runtime node`)"),
     json_out: bool = typer.Option(False, "--json", help="print the report as JSON"),
 ) -> None:
     """Run the stack's episodes (checks first; nothing moves if a check fails)."""
@@ -56,7 +86,8 @@ def run(
     trials = trials_from_file(trials_file) if trials_file else random_trials(n_episodes or 3, seed)
     loaded = session.load(stack, gui=gui)
     session.check(loaded)
-    report = run_loaded(loaded, trials, seed, realtime=realtime, gif=gif, show_progress=not json_out)
+    report = run_loaded(loaded, trials, seed, realtime=realtime, gif=gif, show_progress=not json_out,
+                        transport=transport, listen=listen, external=tuple(external))
     if report_file:
         write_report(report, report_file)
     if json_out:

@@ -10,6 +10,8 @@ within about a second; the robot is then sent zero velocity and every child is s
 """
 from __future__ import annotations
 
+import atexit
+import contextlib
 import os
 import queue
 import signal
@@ -20,7 +22,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import zenoh
 
@@ -305,3 +307,23 @@ class Coordinator:
                     pass
         if self.session is not None and not self.session.is_closed():
             self.session.close()
+
+
+@contextlib.contextmanager
+def zenoh_coordinator(loaded: LoadedStack, **options) -> Iterator[Coordinator]:
+    """A started coordinator; on leaving (an error, Ctrl-C, SIGTERM or exit) no child is left behind."""
+    coordinator = Coordinator(loaded, **options)
+
+    def terminate(signum, frame):
+        raise KeyboardInterrupt  # unwinds through the `finally` below, like Ctrl-C
+
+    previous = signal.signal(signal.SIGTERM, terminate) if threading.current_thread() is threading.main_thread() else None
+    atexit.register(coordinator.close)
+    try:
+        coordinator.start()
+        yield coordinator
+    finally:
+        coordinator.close()
+        atexit.unregister(coordinator.close)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
