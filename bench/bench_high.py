@@ -44,7 +44,7 @@ def _env_rate() -> Result:
                   "bare transition", env_rate / bare_rate, note="observation building is the wrapper's cost")
 
 
-def _latency() -> Result:
+def _latency() -> list[Result]:
     import torch
 
     torch.set_num_threads(1)
@@ -64,8 +64,29 @@ def _latency() -> Result:
     model = DQN("MlpPolicy", grid.GridStackEnv(), device="cpu", learning_starts=10**9,
                 policy_kwargs={"net_arch": list(hyper["net_arch"]), "features_extractor_class": EECentredExtractor})
     sb3_s = median(time_calls(lambda: model.predict(obs, deterministic=True), repeat=2000, warmup=50))
-    return Result("greedy decision latency onnxruntime", onnx_s * 1e6, "us", sb3_s * 1e6, "SB3 predict",
-                  onnx_s / sb3_s, goal="<= 0.1x", note="single sample, one thread, argmax included")
+    # A runtime node owns its input buffer, so IO binding (no per-call input copy) is the fair figure
+    # for a node; the plain session.run line is what a one-off caller gets.
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    session = ort.InferenceSession(str(AGENT / manifest.policy.file), options, providers=["CPUExecutionProvider"])
+    binding = session.io_binding()
+    binding.bind_cpu_input("obs", batch)
+    binding.bind_output("q")
+
+    def bound() -> int:
+        session.run_with_iobinding(binding)
+        return int(np.argmax(binding.copy_outputs_to_cpu()[0][0]))
+
+    bound_s = median(time_calls(bound, repeat=2000, warmup=50))
+    note = "single sample, one thread, argmax included"
+    return [
+        Result("greedy decision latency onnxruntime run", onnx_s * 1e6, "us", sb3_s * 1e6, "SB3 predict",
+               onnx_s / sb3_s, goal="<= 0.1x", note=note),
+        Result("greedy decision latency onnxruntime IO binding", bound_s * 1e6, "us", sb3_s * 1e6, "SB3 predict",
+               bound_s / sb3_s, goal="<= 0.1x", note=note),
+    ]
 
 
 def _training_time() -> Result:
@@ -79,4 +100,4 @@ def _training_time() -> Result:
 
 
 def run() -> list[Result]:
-    return [_env_rate(), _latency(), _training_time()]
+    return [_env_rate(), *_latency(), _training_time()]

@@ -7,7 +7,10 @@ import numpy as np
 import onnx
 import pytest
 
+from typer.testing import CliRunner
+
 from agents.high_stacking.evaluate import evaluate, onnx_q_function
+from client.cli.app import _register, app
 from manifests.manifest import load_manifest
 from runtime.worlds import grid
 
@@ -46,3 +49,10 @@ def test_shipped_manifest_figures_come_from_the_training_run():
     success = next(e for e in manifest.evaluation if e.metric == "success_rate")
     assert success.value == pytest.approx(metrics["evaluation"]["success_rate"])
     assert manifest.training.steps == metrics["steps"]
+
+
+def test_shipped_package_passes_agentpkg_verify():
+    _register()
+    result = CliRunner().invoke(app, ["verify", str(AGENT)])
+    assert result.exit_code == 0, result.output
+    assert "ok high_stacking" in result.output

@@ -34,11 +34,9 @@ def test_smoke_run_writes_a_valid_manifest_and_its_files(smoke):
         assert (out / name).is_file(), name
 
 
-def test_exported_onnx_matches_the_torch_network(smoke, tmp_path):
-    cfg = train.Config(name="parity", total_timesteps=0, warm_start_epochs=0)
+def test_exported_onnx_matches_the_torch_network(tmp_path):
     model = train.DQN("MlpPolicy", grid.GridStackEnv(), policy_kwargs={
         "net_arch": [32], "features_extractor_class": train.EECentredExtractor}, seed=1, device="cpu")
-    del cfg
     path = tmp_path / "parity.onnx"
     train.export_onnx(model.q_net, path)
     planner = shared_planner()

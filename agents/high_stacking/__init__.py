@@ -1,0 +1,1 @@
+"""high_stacking: the high-level cube-stacking DQN agent (training, network, evaluation, card)."""

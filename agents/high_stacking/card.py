@@ -4,6 +4,7 @@ figures always come from the run that produced the shipped policy.
 """
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -64,16 +65,25 @@ starts are {opt_min}–{opt_max} steps, {opt_mean:.2f} on average.
    in a 5×5×5 window around the EE, an inside-the-grid mask, and a holding flag (two cubes visible).
    Then an MLP {net_arch} → 29. MEASURED.md found this view, not the algorithm settings, to be the
    lever; the ONNX still takes the raw observation.
-2. **Supervised warm start** ({epochs} epochs, {warm_s:.1f} s): the grid world is small and its rules
-   are known, so value iteration over the planner's transition tables gives the exact optimal
-   Q-values Q*(s, a) (γ = {gamma}) for every non-terminal state and goal (50,220 of them); the
-   Q-network is regressed onto them (MSE) and copied into the target network. **This step is
-   where the competence comes from**: it is model-based, using the known rules, not learning from
-   reward by trial and error.
-3. **SB3 DQN fine-tuning** ({dqn_steps} env steps, {dqn_s:.1f} s): ordinary online DQN on the env
-   (standard random starts, ε from {eps0} to {eps1}), which keeps the Q-values consistent with sampled
-   TD targets. The shipped agent is an SB3 DQN Q-network; without step 2, DQN with these settings
-   learns far more slowly (see MEASURED.md).
+2. **Supervised warm start** ({epochs} epochs, {warm_s:.1f} s, {samples} samples): the grid world is
+   small and its rules are known, so value iteration over the planner's transition tables gives the
+   exact optimal Q-values Q*(s, a) (γ = {gamma}, the env's rewards) for every state and goal. The
+   SB3 DQN's Q-network is regressed onto them: MSE over every non-terminal (state, goal), with the
+   states that an optimal policy visits from the 756 starts counted twice, plus a DQfD-style
+   large-margin term (every non-optimal action at least {margin} below the best optimal one),
+   because MSE alone left the argmax wrong on rare, decisive states such as grasps (first try: 0%
+   success). The target network is then set to the result. **This step is where the competence
+   comes from**: it is model-based supervised learning from the known rules (the same knowledge the
+   planner uses), not learning from reward by trial and error.
+3. **SB3 DQN online phase** ({dqn_steps} env steps, {dqn_s:.1f} s, lr {lr}, ε {eps0} → {eps1},
+   greedy evaluation on all 756 starts every {eval_every} steps). Honest result: online TD updates
+   did not improve on the warm start, they lowered greedy success (see the curve and the table below;
+   bootstrapped targets and function approximation move near-tied actions). As SB3's EvalCallback
+   does, training keeps the best-evaluated weights, and those ship: **the weights from DQN step
+   {selected}** (step 0 = the warm start itself).
+
+Without the warm start, DQN with ordinary settings and the seed's settings learns far more slowly
+here (MEASURED.md; the seed run below).
 
 The seed's Table 2 (`--config seed`: flat MLP on raw grids, 199 gradient steps per update) is kept
 for reference; see "Seed config" below.
@@ -100,14 +110,75 @@ def _results(metrics: dict) -> str:
     lines += [
         f"| training steps (DQN env steps) | {metrics['steps']} |",
         f"| training wall time | {metrics['wall_time_s']:.1f} s (warm start {metrics['warm_start_s']:.1f} s, DQN {metrics['dqn_s']:.1f} s) |",
+        f"| training CPU time (this process) | {metrics.get('cpu_s', float('nan')):.1f} s |",
     ]
+    curve = metrics.get("curve") or []
+    if curve:
+        lines += ["", "Greedy success during the DQN phase (steps: success): "
+                  + ", ".join(f"{p['steps']}: {p['success_rate']:.3f}" for p in curve) + "."]
     events = ", ".join(f"{k} {v}" for k, v in r["events"].items())
     lines += ["", f"Events over all greedy episodes: {events}.", "",
               "Actions chosen: " + ", ".join(f"{k} {v}" for k, v in r["actions"].items()) + "."]
     seed = metrics.get("seed_run")
     if seed:
-        lines += ["", "## Seed config", "", seed]
+        lines += ["", "## Seed config (`--config seed`, the seed's Table 2)", "", (
+            f"Run with `--steps {seed['requested_steps']}`: {seed['steps']} env steps in {seed['dqn_s']:.0f} s"
+            + (" (stopped at its wall-time limit)" if seed["stopped_at_time_limit"] else "")
+            + f", {seed['steps_per_s_learning']:.1f} env-steps/s once learning started (199 gradient steps "
+            f"of batch 128 per 4 env steps), on {seed['hardware']}, while other training runs shared the "
+            f"two cores. Projected full 500,000 steps: {seed['projected_full_s'] / 3600:.1f} h, against the "
+            f"seed's reported 2 h on CPU. Greedy success on the 756 starts at the end: "
+            f"{seed['success_rate']:.3f}.")]
     return "\n".join(lines)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def write_json(path: Path, data: dict) -> None:
+    _atomic_write(path, json.dumps(data, indent=2) + "\n")
+
+
+def seed_summary(run: Path) -> dict:
+    """Facts of a `--config seed` run folder, for the card: throughput and projected full time."""
+    m = json.loads((run / "metrics.json").read_text(encoding="utf-8"))
+    cfg = m["config"]
+    # Throughput once learning started: the first evaluation point at or after learning_starts.
+    first = next((p for p in m["curve"] if p["steps"] >= cfg["learning_starts"]), None)
+    if first is None or m["steps"] <= first["steps"]:
+        raise ValueError(f"{run}: the seed run has too few steps past learning_starts to measure throughput")
+    rate = (m["steps"] - first["steps"]) / (m["dqn_s"] + m["warm_start_s"] - first["wall_s"])
+    from manifests.manifest import load_manifest
+
+    return {
+        "requested_steps": cfg["total_timesteps"], "steps": m["steps"], "dqn_s": m["dqn_s"],
+        "stopped_at_time_limit": m["stopped_at_time_limit"], "steps_per_s_learning": rate,
+        "projected_full_s": first["wall_s"] + (500_000 - first["steps"]) / rate,
+        "success_rate": m["evaluation"]["success_rate"], "hardware": load_manifest(run).training.hardware,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m agents.high_stacking.card [--seed-run DIR]`: re-render README.md from metrics.json."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--agent", type=Path, default=Path(__file__).resolve().parent)
+    parser.add_argument("--seed-run", type=Path, help="a --config seed output folder to summarise")
+    args = parser.parse_args(argv)
+    metrics = json.loads((args.agent / "metrics.json").read_text(encoding="utf-8"))
+    if args.seed_run:
+        metrics["seed_run"] = seed_summary(args.seed_run)
+        write_json(args.agent / "metrics.json", metrics)
+    write(args.agent / "README.md", metrics)
+    return 0
 
 
 def write(path: Path, metrics: dict) -> None:
@@ -121,12 +192,15 @@ def write(path: Path, metrics: dict) -> None:
         neg_place=-grid.PLACE_BONUS, air=grid.AIR_PENALTY, success=grid.SUCCESS_BONUS, home=grid.HOME,
         opt_min=min(lengths), opt_max=max(lengths), opt_mean=sum(lengths) / len(lengths),
         net_arch=cfg["net_arch"], epochs=cfg["warm_start_epochs"], warm_s=metrics["warm_start_s"],
-        gamma=cfg["gamma"], dqn_steps=metrics["steps"], dqn_s=metrics["dqn_s"],
+        gamma=cfg["gamma"], dqn_steps=metrics["steps"], dqn_s=metrics["dqn_s"], lr=cfg["learning_rate"],
         eps0=cfg["exploration_initial_eps"], eps1=cfg["exploration_final_eps"], results=_results(metrics),
+        samples=metrics.get("warm_start_samples", 0), margin=cfg.get("warm_start_margin"),
+        eval_every=cfg["eval_every"], selected=metrics.get("selected_step", metrics["steps"]),
     )
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".README.")
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    _atomic_write(path, text)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

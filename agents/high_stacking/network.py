@@ -18,13 +18,12 @@ from torch import nn
 
 CELLS = [(r, c, h) for r in range(3) for c in range(3) for h in range(3)]
 OFFSETS = list(itertools.product(range(-2, 3), repeat=3))  # 5x5x5 window around the EE
-OUTSIDE = 27  # index of the zero slot appended to the 27 flattened cells
 
 
 def _window_tables() -> tuple[np.ndarray, np.ndarray]:
-    """For each EE cell p and window offset o: the flat cell index seen there (or OUTSIDE) and
+    """For each EE cell p and window offset o: the flat cell index seen there (0 when outside) and
     whether it is inside the grid."""
-    index = np.full((27, len(OFFSETS)), OUTSIDE, dtype=np.int64)
+    index = np.zeros((27, len(OFFSETS)), dtype=np.int64)
     inside = np.zeros((27, len(OFFSETS)), dtype=np.float32)
     for p, (r, c, h) in enumerate(CELLS):
         for o, (dr, dc, dh) in enumerate(OFFSETS):
@@ -49,14 +48,16 @@ class EECentredExtractor(BaseFeaturesExtractor):
         self.register_buffer("inside", torch.as_tensor(inside), persistent=False)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        flat = obs.reshape(obs.shape[0], 3, 27)
-        padded = torch.cat([flat, torch.zeros_like(flat[:, :, :1])], dim=2)
+        # Constant shapes and no padding (outside cells read cell 0, then the mask zeroes them):
+        # every dynamic-shape op becomes extra ONNX nodes, and at batch 1 node overhead is most
+        # of the decision latency.
+        flat = obs.reshape(-1, 3, 27)
         ee = torch.argmax(flat[:, 1, :], dim=1)  # (B,)
-        window = self.index[ee]  # (B, 125)
-        cubes = torch.gather(padded[:, 0, :], 1, window)
-        goal = torch.gather(padded[:, 2, :], 1, window)
+        window, inside = self.index[ee], self.inside[ee]  # (B, 125) each
+        cubes = torch.gather(flat[:, 0, :], 1, window) * inside
+        goal = torch.gather(flat[:, 2, :], 1, window) * inside
         holding = (3.0 - flat[:, 0, :].sum(dim=1, keepdim=True)).clamp(0.0, 1.0)
-        return torch.cat([cubes, goal, self.inside[ee], holding], dim=1)
+        return torch.cat([cubes, goal, inside, holding], dim=1)
 
 
 class QOnly(nn.Module):

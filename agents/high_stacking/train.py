@@ -154,12 +154,12 @@ def warm_start_data(gamma: float, everywhere: bool) -> tuple[np.ndarray, np.ndar
     return obs.astype(np.float32), np.stack([q_all[g, i] for g, i in pairs]).astype(np.float32)
 
 
-def warm_start(model: DQN, cfg: Config) -> list[float]:
+def warm_start(model: DQN, cfg: Config) -> tuple[list[float], int]:
     """Fit the Q-network to Q* on the optimal-visit set; copy it into the target network.
 
     Loss: MSE to Q* plus a large-margin term (as in DQfD): every non-optimal action must score at
     least `warm_start_margin` below the best optimal one, because MSE alone left the argmax wrong
-    on rare but decisive states (grasps). Returns the epoch losses.
+    on rare but decisive states (grasps). Returns the epoch losses and the number of samples.
     """
     obs, target = warm_start_data(cfg.gamma, cfg.warm_start_everywhere)
     obs_t, target_t = torch.as_tensor(obs), torch.as_tensor(target)
@@ -186,7 +186,7 @@ def warm_start(model: DQN, cfg: Config) -> list[float]:
         schedule.step()
         losses.append(total / len(order))
     model.q_net_target.load_state_dict(model.q_net.state_dict())
-    return losses
+    return losses, len(obs)
 
 
 def torch_q_function(model: DQN):
@@ -274,7 +274,7 @@ def plot_curve(path: Path, curve: list[dict], losses: list[float], cfg: Config) 
 
 def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     env = grid.GridStackEnv()
     policy_kwargs: dict = {"net_arch": cfg.net_arch}
     if cfg.ee_centred:
@@ -287,7 +287,7 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
         exploration_initial_eps=cfg.exploration_initial_eps, exploration_final_eps=cfg.exploration_final_eps,
         policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=0,
     )
-    losses = warm_start(model, cfg) if cfg.warm_start_epochs else []
+    losses, samples = warm_start(model, cfg) if cfg.warm_start_epochs else ([], 0)
     warm_s = time.perf_counter() - start
     progress = Progress(cfg.eval_every, time_limit_s, start)
     progress.record(0, model)
@@ -296,6 +296,8 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
     steps = int(model.num_timesteps)
     wall = time.perf_counter() - start  # training only: warm start + DQN, before export and final eval
     dqn_s = wall - warm_s
+    # CPU seconds of this process: wall time on shared cores depends on the neighbours' load.
+    cpu_s = time.process_time() - cpu_start
     if progress.n_calls and progress.curve[-1]["steps"] != steps:
         progress.record(steps, model)  # the final weights compete too
     assert progress.best is not None
@@ -307,11 +309,17 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
     result = evaluate(onnx_q_function(str(policy)))  # what ships is judged through onnxruntime
     metrics = {
         "config": asdict(cfg), "steps": steps, "wall_time_s": wall, "warm_start_s": warm_s,
-        "dqn_s": dqn_s, "selected_step": best_step, "env_steps_per_s": steps / dqn_s if dqn_s > 0 else None,
+        "dqn_s": dqn_s, "cpu_s": cpu_s, "selected_step": best_step, "env_steps_per_s": steps / dqn_s if dqn_s > 0 else None,
         "stopped_at_time_limit": progress.stopped_early, "warm_start_losses": losses,
+        "warm_start_samples": samples,
         "curve": progress.curve, "evaluation": result,
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    previous = out / "metrics.json"
+    if previous.is_file():  # keep the seed run's summary that `card --seed-run` recorded
+        seed_run = json.loads(previous.read_text(encoding="utf-8")).get("seed_run")
+        if seed_run:
+            metrics["seed_run"] = seed_run
+    card.write_json(previous, metrics)
     plot_curve(out / "training_curve.png", progress.curve, losses, cfg)
     write_manifest(out, cfg, metrics)
     card.write(out / "README.md", metrics)
@@ -360,7 +368,8 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
             "hardware": hardware(), "seed": cfg.seed, "hyperparameters": hyper,
             "versions": {"torch": torch.__version__, "gymnasium": gymnasium.__version__,
                          "numpy": np.__version__, "python": platform.python_version()},
-            "notes": (f"warm start {metrics['warm_start_s']:.1f} s, DQN {metrics['dqn_s']:.1f} s; shipped weights: "
+            "notes": (f"warm start {metrics['warm_start_s']:.1f} s, DQN {metrics['dqn_s']:.1f} s, "
+                      f"{metrics['cpu_s']:.1f} CPU s (shared 2-core machine); shipped weights: "
                       f"best greedy evaluation, at DQN step {metrics['selected_step']}"
                       + (", stopped at the wall-time limit" if metrics["stopped_at_time_limit"] else "")),
         },
