@@ -58,3 +58,11 @@ def test_cli_rejects_an_unknown_config(capsys):
     with pytest.raises(SystemExit):
         train.main(["--config", "nope"])
     assert "invalid choice: 'nope'" in capsys.readouterr().err
+
+
+def test_seed_summary_refuses_a_run_too_short_to_measure_throughput(smoke):
+    from agents.high_stacking import card
+
+    out, _ = smoke
+    with pytest.raises(ValueError, match="too few steps past learning_starts"):
+        card.seed_summary(out)

@@ -72,15 +72,13 @@ starts are {opt_min}–{opt_max} steps, {opt_mean:.2f} on average.
    states that an optimal policy visits from the 756 starts counted twice, plus a DQfD-style
    large-margin term (every non-optimal action at least {margin} below the best optimal one),
    because MSE alone left the argmax wrong on rare, decisive states such as grasps (first try: 0%
-   success). The target network is then set to the result. **This step is where the competence
+   success in a development trial). The target network is then set to the result. **This step is where the competence
    comes from**: it is model-based supervised learning from the known rules (the same knowledge the
    planner uses), not learning from reward by trial and error.
 3. **SB3 DQN online phase** ({dqn_steps} env steps, {dqn_s:.1f} s, lr {lr}, ε {eps0} → {eps1},
-   greedy evaluation on all 756 starts every {eval_every} steps). Honest result: online TD updates
-   did not improve on the warm start, they lowered greedy success (see the curve and the table below;
-   bootstrapped targets and function approximation move near-tied actions). As SB3's EvalCallback
-   does, training keeps the best-evaluated weights, and those ship: **the weights from DQN step
-   {selected}** (step 0 = the warm start itself).
+   greedy evaluation on all 756 starts every {eval_every} steps): greedy success {phase}. As SB3's
+   EvalCallback does, training keeps the best-evaluated weights, and those ship: **the weights from
+   DQN step {selected}** (step 0 = the warm start itself).{phase_note}
 
 Without the warm start, DQN with ordinary settings and the seed's settings learns far more slowly
 here (MEASURED.md; the seed run below).
@@ -92,6 +90,21 @@ for reference; see "Seed config" below.
 
 {results}
 """
+
+
+def _phase(metrics: dict) -> dict:
+    """How the DQN phase went, in words generated from the curve (never typed by hand)."""
+    curve = metrics.get("curve") or []
+    if len(curve) < 2:
+        return {"phase": "was not evaluated", "phase_note": ""}
+    first, last = curve[0]["success_rate"], curve[-1]["success_rate"]
+    low = min(p["success_rate"] for p in curve[1:])
+    phase = f"{first:.3f} after the warm start, lowest {low:.3f} during the phase, {last:.3f} at its end"
+    note = ""
+    if low < first:
+        note = ("\n   Online TD updates did not improve on the warm start here: bootstrapped targets and "
+                "function approximation moved near-tied actions past each other (see the curve).")
+    return {"phase": phase, "phase_note": note}
 
 
 def _results(metrics: dict) -> str:
@@ -196,6 +209,7 @@ def write(path: Path, metrics: dict) -> None:
         eps0=cfg["exploration_initial_eps"], eps1=cfg["exploration_final_eps"], results=_results(metrics),
         samples=metrics.get("warm_start_samples", 0), margin=cfg.get("warm_start_margin"),
         eval_every=cfg["eval_every"], selected=metrics.get("selected_step", metrics["steps"]),
+        **_phase(metrics),
     )
     _atomic_write(path, text)
 
