@@ -187,3 +187,10 @@ def test_grasp_assist_holds_only_a_cube_pinched_by_both_fingers_and_lets_go_on_o
     state = [o for o in run(panda, 120, open_, frozenset({"gripper"})) if o][-1]
     assert panda.holding is None and p.getNumConstraints(physicsClientId=panda.client) == 1  # only the finger gear
     assert state["cube_positions"][1][2] < 0.2  # dropped
+
+
+def test_a_world_without_a_robot_or_with_a_zero_sensor_rate_is_refused():
+    with pytest.raises(ConfigError, match="needs a robot"):
+        PyBulletWorld(NodeContext(name="world"))
+    with pytest.raises(ConfigError, match=r"world.params.sensor_hz must be in \(0, physics_hz = 240\], not 0"):
+        world(sensor_hz=0)

@@ -49,7 +49,7 @@ DEFAULTS = {
 def _coord(v: float) -> str:
     """0.52 -> '0.52', 0.1 -> '0.10', 0.125 -> '0.125': 2 or 3 decimals, as people write targets."""
     s = f"{v:.3f}"
-    return s[:-1] if s.endswith("0") else s
+    return s.removesuffix("0")
 
 
 def format_point(xyz) -> str:

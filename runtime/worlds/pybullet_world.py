@@ -15,6 +15,7 @@ import functools
 import numpy as np
 import pybullet as p
 
+from manifests.errors import ConfigError
 from manifests.ports import Port
 from manifests.stack import WorkspaceSpec
 from runtime.nodes.base import Episode, NodeContext, WorldNode
@@ -59,7 +60,7 @@ def gripper_state_port() -> dict:
             "description": "measured closure from the finger joints: 0 open .. 1 fully closed"}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def home_configuration(robot: str, home: tuple[float, float, float]) -> tuple[float, ...]:
     """Gripper-down joints with the TCP at travel height above the home cell, from the ready pose.
 
@@ -77,11 +78,14 @@ class PyBulletWorld(WorldNode):
     def __init__(self, context: NodeContext):
         super().__init__(context)
         if not context.robot:
-            raise ValueError("a PyBullet world needs a robot ('panda' or 'ur5e')")
+            raise ConfigError(f"{context.name}: a PyBullet world needs a robot (robot = \"panda\" or \"ur5e\")")
         self.model: RobotModel = get_robot(context.robot)
         self.workspace = context.workspace or WorkspaceSpec()
         self.params = scene.params_with_defaults(context.name, context.params, DEFAULTS)
-        self.every = max(1, int(round(context.physics_hz / self.params["sensor_hz"])))
+        if not 0 < self.params["sensor_hz"] <= context.physics_hz:
+            raise ConfigError(f"{context.name}.params.sensor_hz must be in (0, physics_hz = {context.physics_hz:g}], "
+                              f"not {self.params['sensor_hz']}")
+        self.every = max(1, round(context.physics_hz / self.params["sensor_hz"]))
         self.dt = self.every / context.physics_hz
         ports = {d["name"]: d for d in reach_ports(self.model)}
         self.outputs = {n: Port(**ports[n]) for n in ROBOT_STATE}
