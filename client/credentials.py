@@ -6,7 +6,6 @@ the file.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from client.settings import Settings
@@ -35,6 +34,5 @@ def save_token(settings: Settings, url: str, token: str) -> Path:
     data = _load(path)
     data.setdefault("tokens", {})[_key(url)] = token
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, json.dumps(data, indent=2, sort_keys=True).encode())
-    os.chmod(path, 0o600)
+    write_atomic(path, json.dumps(data, indent=2, sort_keys=True).encode(), mode=0o600)
     return path

@@ -232,6 +232,12 @@ def _drop_empty(data: Any) -> Any:
     return data
 
 
+def _umask() -> int:
+    current = os.umask(0)
+    os.umask(current)
+    return current
+
+
 def parse_manifest(text: str, source: str = MANIFEST_FILE) -> AgentManifest:
     try:
         data = tomllib.loads(text)
@@ -261,10 +267,16 @@ def dump_manifest(manifest: AgentManifest, path: str | os.PathLike) -> None:
     write_atomic(path, manifest.to_toml().encode())
 
 
-def write_atomic(path: Path, data: bytes) -> None:
+def write_atomic(path: Path, data: bytes, mode: int | None = None) -> None:
+    """Writes `data` to `path` whole or not at all: temp file beside it, fsync, rename.
+
+    `mode` defaults to 0o666 less the umask, as `open` would give; secrets pass 0o600, which the
+    temp file has from its creation, so the secret is never readable by others.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, mode if mode is not None else 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()

@@ -144,3 +144,15 @@ def test_gzip_header_has_no_timestamp():
     data = pack_files({"README.md": b"x"})
     assert data[4:8] == b"\x00\x00\x00\x00"
     assert gzip.decompress(data)  # still a valid gzip stream
+
+
+def test_packed_archive_is_readable_by_others_like_any_file(agent_dir, tmp_path):
+    result = pack_folder(agent_dir, tmp_path)
+    assert result.path.stat().st_mode & 0o044 == 0o044  # mkstemp's 0600 must not leak into outputs
+
+
+def test_secrets_are_written_owner_only(tmp_path):
+    from manifests.manifest import write_atomic
+
+    write_atomic(tmp_path / "token", b"secret", mode=0o600)
+    assert (tmp_path / "token").stat().st_mode & 0o777 == 0o600
