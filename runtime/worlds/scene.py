@@ -26,7 +26,7 @@ CUBE_FRICTION = 0.65
 CUBE_SPINNING_FRICTION = 0.001  # a touch of torsional friction keeps resting cubes from creeping
 CUBE_COLORS = ((0.85, 0.2, 0.2, 1.0), (0.2, 0.7, 0.25, 1.0), (0.2, 0.35, 0.85, 1.0))
 
-CAMERA = {"target": (0.5, 0.0, 0.08), "distance": 1.0, "yaw": 50.0, "pitch": -30.0, "fov": 50.0}
+CAMERA = {"target": (0.35, 0.0, 0.2), "distance": 1.45, "yaw": 60.0, "pitch": -25.0, "fov": 50.0}
 
 
 def params_with_defaults(node: str, given: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
