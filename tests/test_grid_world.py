@@ -145,3 +145,9 @@ def test_episode_truncates_after_50_steps():
     for i in range(50):
         _, _, terminated, truncated, _ = env.step(STAY)
         assert not terminated and truncated == (i == 49)
+
+
+def test_transition_rejects_an_action_outside_0_to_28():
+    s = state([(0, 0, 0), (0, 1, 0), (0, 2, 0)], ee=(1, 1, 2))
+    with pytest.raises(ValueError, match="outside 0..28"):
+        transition(s, 29)
