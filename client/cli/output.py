@@ -5,6 +5,7 @@ import json
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from manifests.manifest import AgentManifest
@@ -17,22 +18,29 @@ def print_json(data: Any) -> None:
     print(json.dumps(data, indent=2, sort_keys=True, default=str))
 
 
-def ports_table(manifest: AgentManifest) -> Table:
-    table = Table(title="ports", show_lines=False)
-    for column in ("role", "name", "type", "shape", "dtype", "unit", "frame", "range"):
-        table.add_column(column)
+ROLE_SHORT = {"observation": "obs", "goal": "goal", "action": "action"}
+
+
+def _range_text(port) -> str:
+    bounds = port.bounds()
+    if bounds is None:
+        return ""
+    low, high = bounds
+    if len(set(low)) == 1 and len(set(high)) == 1:
+        return f"[{low[0]:.4g}, {high[0]:.4g}]"
+    return "[" + ", ".join(f"{lo:.3g}..{hi:.3g}" for lo, hi in zip(low, high)) + "]"
+
+
+def port_lines(manifest: AgentManifest) -> list[str]:
+    """One line per port: `obs    goal   position3d [3] float32 m @ base_link  range ...` (fits 80 columns)."""
+    width = max(len(p.name) for p in manifest.ports)
+    lines = []
     for port in manifest.ports:
-        bounds = port.bounds()
-        if bounds is None:
-            shown = ""
-        elif len(set(bounds[0])) == 1 and len(set(bounds[1])) == 1:
-            shown = f"[{bounds[0][0]:g}, {bounds[1][0]:g}]"
-        else:
-            shown = "per element"
         extra = f" n={port.n}" if port.n else ""
-        table.add_row(port.role, port.name, port.type + extra, str(port.shape), port.dtype, port.unit,
-                      port.frame or "", shown)
-    return table
+        bounds = _range_text(port)
+        lines.append(f"  {ROLE_SHORT[port.role]:<6} {port.name:<{width}}  {port.summary()}{extra}"
+                     + (f"  range {bounds}" if bounds else ""))
+    return lines
 
 
 def print_manifest_summary(manifest: AgentManifest, digest: str | None = None, extra: dict | None = None) -> None:
@@ -48,7 +56,9 @@ def print_manifest_summary(manifest: AgentManifest, digest: str | None = None, e
         console.print(f"embodiment: {e.robot}, {e.dof} DOF: {', '.join(e.joints)}")
     console.print(f"policy: {manifest.policy.file} ({manifest.policy.format}), output '{manifest.policy.output}' "
                   f"-> {manifest.policy.action} via {manifest.policy.transform}")
-    console.print(ports_table(manifest))
+    console.print("ports:")
+    for line in port_lines(manifest):
+        console.print(escape(line), soft_wrap=True)
     if manifest.training:
         t = manifest.training
         console.print(f"training: {t.algorithm} ({t.library} {t.library_version}), config {t.config}, "
