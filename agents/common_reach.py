@@ -52,7 +52,7 @@ class PPOConfig:
     log_std_init: float = -2.0
     net_arch: tuple[int, ...] = (128, 128, 128)
     activation: str = "elu"
-    total_steps: int = 3_500_000
+    total_steps: int = 4_000_000
     task: ReachTask = field(default_factory=ReachTask)
 
     @classmethod
@@ -259,11 +259,12 @@ def export_onnx(model: PPO, norm: ReachFeatures, robot: RobotModel, path: Path) 
 
 def onnx_parity(model: PPO, norm: ReachFeatures, onnx_policy, robot: RobotModel, task: ReachTask, seed: int = 0,
                 n: int = 2048) -> float:
-    """max |ONNX - SB3 deterministic predict| in rad/s over states of the training simulation."""
+    """max |ONNX - SB3 deterministic predict| over states of the training simulation, in units of
+    SB3's normalised action (a fraction of each joint's velocity limit)."""
     sim = BatchedReachSim(robot, n, task, seed=seed + 99)
     raw = sim.observe()
     sb3, _ = model.predict(norm(raw), deterministic=True)
-    return float(np.abs(onnx_policy.act_batch(raw) - sb3 * robot.velocity_limits).max())
+    return float(np.abs(onnx_policy.act_batch(raw) / robot.velocity_limits - sb3).max())
 
 
 # -- evaluation in the training simulation ---------------------------------------------------------
@@ -315,7 +316,7 @@ def train(robot_name: str, cfg: PPOConfig, out: Path, seed: int = 0, log=print) 
     onnx_policy = ReachPolicy(out / "policy.onnx", robot)
     parity = onnx_parity(model, norm, onnx_policy, robot, cfg.task, seed)
     if parity > 1e-5:
-        raise RuntimeError(f"exported policy differs from SB3's predict by {parity:.2e} rad/s (> 1e-5)")
+        raise RuntimeError(f"exported policy differs from SB3's predict by {parity:.2e} of the velocity limit (> 1e-5)")
     sim_eval = evaluate_in_sim(onnx_policy.act_batch, robot, cfg.task, seed=seed + 1000)
     log(f"{robot_name}: training simulation, {sim_eval['episodes']} episodes: within 5 mm {sim_eval['within_5mm']:.4f}")
     facts = {

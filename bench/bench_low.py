@@ -53,6 +53,7 @@ def _latency(robot_name: str) -> list[Result]:
     torch.set_num_threads(1)
     robot = get_robot(robot_name)
     cfg = PPOConfig.default()
+    cfg.batch_size = 2048  # = 64 envs * n_steps: only the network matters here
     norm = ReachFeatures.fit(robot, cfg.task, n=256, steps=4)
     model = make_model(cfg, ReachVecEnv(robot, 64, cfg.task, norm), seed=0)
     raw = BatchedReachSim(robot, 1, cfg.task).observe()

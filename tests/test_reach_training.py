@@ -45,11 +45,12 @@ def test_smoke_run_writes_a_valid_manifest_with_measured_facts(tmp_path):
 def test_onnx_export_matches_sb3_deterministic_predict(tmp_path, robot_name):
     robot = get_robot(robot_name)
     cfg = PPOConfig.default()
+    cfg.batch_size = 2048  # = n_envs * n_steps below
     norm = ReachFeatures.fit(robot, cfg.task, n=256, steps=4)
     env = ReachVecEnv(robot, 64, cfg.task, norm)
     model = make_model(cfg, env, seed=0)
     with torch.no_grad():  # push outputs past [-1, 1] so the folded clipping is exercised too
-        model.policy.action_net.weight.mul_(30.0)
+        model.policy.action_net.weight.mul_(100.0)
     export_onnx(model, norm, robot, tmp_path / "policy.onnx")
     policy = ReachPolicy(tmp_path / "policy.onnx", robot)
     assert onnx_parity(model, norm, policy, robot, cfg.task, n=512) <= 1e-5

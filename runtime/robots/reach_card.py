@@ -81,7 +81,7 @@ goals uniform in the stacking region, each episode starting where the last one e
 {evals}
 
 Time to reach is the first time within 5 mm. ONNX vs SB3 deterministic predict: max |diff|
-{metrics['onnx_parity_max_abs']:.2e} rad/s.
+{metrics['onnx_parity_max_abs']:.2e} (normalised action units, i.e. fractions of the velocity limits).
 
 ## Training
 

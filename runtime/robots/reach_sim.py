@@ -32,6 +32,7 @@ FINE_SCALE = 0.01  # m: the saturated error feature tanh(err / FINE_SCALE) resol
 @dataclass
 class Randomization:
     tau: tuple[float, float] = (0.0, 0.03)  # s, joint velocity response time constant
+    tau_zero: float = 0.25  # fraction of envs with an instant response (PyBullet's motors are nearly so)
     vmax_scale: tuple[float, float] = (0.85, 1.0)  # of the nominal velocity limit
     delay_substeps: tuple[int, int] = (0, 3)  # inclusive range; 6 = one full policy period
     period_jitter: float = 0.1  # relative, uniform
@@ -43,7 +44,7 @@ class Randomization:
 
     @classmethod
     def none(cls) -> "Randomization":
-        return cls(tau=(0.0, 0.0), vmax_scale=(1.0, 1.0), delay_substeps=(0, 0), period_jitter=0.0,
+        return cls(tau=(0.0, 0.0), tau_zero=1.0, vmax_scale=(1.0, 1.0), delay_substeps=(0, 0), period_jitter=0.0,
                    noise_q=0.0, noise_qd=0.0, noise_tcp=0.0, noise_z=0.0, noise_dt=0.0)
 
 
@@ -109,7 +110,7 @@ class BatchedReachSim:
     def sample_parameters(self, k: int) -> dict[str, np.ndarray]:
         r, d, rng = self.task.randomization, self.dof, self.rng
         return {
-            "tau": rng.uniform(*r.tau, (k, d)),
+            "tau": np.where(rng.random((k, 1)) < r.tau_zero, 0.0, rng.uniform(*r.tau, (k, d))),
             "vmax": self.model.velocity_limits * rng.uniform(*r.vmax_scale, (k, d)),
             "delay": rng.integers(r.delay_substeps[0], r.delay_substeps[1] + 1, k),
         }
