@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from runtime.robots import get_robot
 from runtime.robots.models import RobotModel
 from runtime.robots.reach_card import write_card
-from runtime.robots.reach_sim import FINE_SCALE, BatchedReachSim, Randomization, ReachFeatures, ReachTask
+from runtime.robots.reach_sim import FINE_SCALE, BatchedReachSim, ReachFeatures, ReachTask
 
 # -- configuration ---------------------------------------------------------------------------------
 

@@ -106,3 +106,17 @@ def test_shipped_policy_holds_the_goal_long_after_reaching_it(name):
     finally:
         sim.close()
     assert max(distances[60:]) < 0.005, max(distances[60:])
+
+
+def test_reach_cli_finds_an_installed_agent_by_name(tmp_path, monkeypatch):
+    from client.package import load_package, pack_folder
+    from client.store import install_files
+
+    monkeypatch.setenv("AGENTPKG_HOME", str(tmp_path / "home"))
+    packed = pack_folder(AGENTS / "low_reach_panda", tmp_path)
+    install_files("low_reach_panda", "1.0.0", packed.sha256, load_package(packed.path).files)
+    result = runner.invoke(app, ["reach", "--robot", "panda", "--low", "low_reach_panda", "--episodes", "1"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["low"] == "low_reach_panda@1.0.0"
+    missing = runner.invoke(app, ["reach", "--robot", "panda", "--low", "low_reach_panda@2.0.0", "--episodes", "1"])
+    assert "version 2.0.0 of low_reach_panda is not installed (installed: 1.0.0)" in str(missing.exception)

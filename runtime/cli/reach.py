@@ -3,8 +3,8 @@
     runtime reach --robot ur5e --low agents/low_reach_ur5e --episodes 200 --report ur5e.json
     runtime reach --robot panda --low ik
 
-AGENT is an agent folder, an `.agent` archive or the name of an installed agent (the highest
-installed version). The report is JSON: robot, low, episodes, within_5mm, within_10mm (fractions
+AGENT is an agent folder, an `.agent` archive, or an installed agent's `name` (the highest
+installed version) or `name@version`. The report is JSON: robot, low, episodes, within_5mm, within_10mm (fractions
 of goals within that distance at the end of the episode), median_time_s (first time within 5 mm,
 over the reached goals) and failures (goal and final distance of each miss).
 """
@@ -21,20 +21,28 @@ from manifests.errors import AgentpkgError, InterfaceMismatch, NotFound
 from runtime.cli.app import app
 
 
-def _installed_folder(name: str) -> Path:
-    try:
-        from client.store import list_installed
-    except ImportError:  # the client's store is optional for this command
-        list_installed = None
-    found = [a for a in list_installed() if a.name == name] if list_installed else []
+def _installed_folder(spec: str) -> Path:
+    """`name` (highest installed version) or `name@version` in the client's local store."""
+    from client.store import installed_path, list_installed
+
+    name, _, version = spec.partition("@")
+    if version:
+        path = installed_path(name, version)
+        if path is None:
+            others = sorted(a.version for a in list_installed() if a.name == name)
+            raise NotFound(
+                f"--low '{spec}': version {version} of {name} is not installed"
+                + (f" (installed: {', '.join(others)})." if others else "."),
+                hint=f"Install it first (`agentpkg install {name}@{version}`).",
+            )
+        return path
+    found = [a for a in list_installed() if a.name == name]
     if not found:
         raise NotFound(
-            f"--low '{name}' is not an agent folder, an .agent archive or 'ik', and no agent of that name is installed.",
+            f"--low '{spec}' is not an agent folder, an .agent archive or 'ik', and no agent of that name is installed.",
             hint=f"Install it first (`agentpkg install {name}`), or give the path to its folder or archive.",
         )
-    import semantic_version
-
-    return Path(max(found, key=lambda a: semantic_version.Version(a.version)).path)
+    return found[-1].path  # list_installed sorts by version
 
 
 def load_reach_node(low: str, robot: str, workdir: Path):
