@@ -125,6 +125,10 @@ def _results(metrics: dict) -> str:
         f"| training wall time | {metrics['wall_time_s']:.1f} s (warm start {metrics['warm_start_s']:.1f} s, DQN {metrics['dqn_s']:.1f} s) |",
         f"| training CPU time (this process) | {metrics.get('cpu_s', float('nan')):.1f} s |",
     ]
+    parity = metrics.get("onnx_parity")
+    if parity:
+        lines.append(f"| ONNX vs torch, max abs Δq over {parity['states']} states | {parity['max_abs_dq']:.1e} "
+                     f"(same greedy action on all 756 starts: {parity['same_greedy_on_756_starts']}) |")
     curve = metrics.get("curve") or []
     if curve:
         lines += ["", "Greedy success during the DQN phase (steps: success): "

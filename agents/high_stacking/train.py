@@ -238,6 +238,19 @@ class Progress(BaseCallback):
             self.best = (score, n, weights)
 
 
+def onnx_parity(model: DQN, policy: str, tolerance: float = 1e-5) -> dict:
+    """Exported ONNX vs the torch Q-network on every state and goal, and greedy actions on the starts."""
+    planner = shared_planner()
+    states = np.stack([grid.build_observation(k[0], k[1], -1, goal) for goal in GOALS for k in planner.keys])
+    starts = np.stack([grid.observation_of(grid.state_from_options(s)) for s in grid.standard_starts()])
+    onnx_q, torch_q = onnx_q_function(policy), torch_q_function(model)
+    max_dq = max(float(np.abs(onnx_q(b) - torch_q(b)).max()) for b in (states, starts))
+    same = bool((onnx_q(starts).argmax(axis=1) == torch_q(starts).argmax(axis=1)).all())
+    if max_dq > tolerance or not same:
+        raise RuntimeError(f"ONNX export differs from the torch network: max |dq| {max_dq:.2e}, same greedy {same}")
+    return {"states": len(states) + len(starts), "max_abs_dq": max_dq, "same_greedy_on_756_starts": same}
+
+
 def hardware() -> str:
     model = platform.processor() or platform.machine()
     try:
@@ -306,12 +319,13 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
 
     policy = out / "policy.onnx"
     export_onnx(model.q_net, policy)
+    parity = onnx_parity(model, str(policy))
     result = evaluate(onnx_q_function(str(policy)))  # what ships is judged through onnxruntime
     metrics = {
         "config": asdict(cfg), "steps": steps, "wall_time_s": wall, "warm_start_s": warm_s,
         "dqn_s": dqn_s, "cpu_s": cpu_s, "selected_step": best_step, "env_steps_per_s": steps / dqn_s if dqn_s > 0 else None,
         "stopped_at_time_limit": progress.stopped_early, "warm_start_losses": losses,
-        "warm_start_samples": samples,
+        "warm_start_samples": samples, "onnx_parity": parity,
         "curve": progress.curve, "evaluation": result,
     }
     previous = out / "metrics.json"
