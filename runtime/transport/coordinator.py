@@ -282,6 +282,9 @@ class Coordinator:
     def close(self) -> None:
         """Asks every node to quit, then makes sure: SIGTERM, SIGKILL to the process group."""
         self._watching = False
+        failed = self.children.get(self.failed or "")
+        if failed is not None and failed.poll() is None:
+            failed.kill()  # a hung node would not answer `quit`: do not wait for it
         if self.session is not None and not self.session.is_closed():
             for name in self.names:
                 self.ctl[name].put(wire.encode_control({"op": "quit"}))
