@@ -22,6 +22,14 @@ middle level turns that step into motion and reports when it is done (`rate.mode
 - trained by `python -m agents.high_stacking.train` (config `{config}`); facts in `agent.toml`,
   the full evaluation in `metrics.json`, the curve in `training_curve.png`.
 
+## Commands
+
+    python -m agents.high_stacking.train                 # default config: trains, exports, writes this folder
+    agentpkg verify agents/high_stacking                 # manifest, files, ONNX graph vs ports
+    python -m agents.high_stacking.train --config seed --steps 50000 --time-limit-s 3300 --out /tmp/seed_run
+    python -m agents.high_stacking.card --seed-run /tmp/seed_run   # adds that run's summary to this card
+    python -m bench high                                 # step rate, decision latency, training time
+
 ## The world (`runtime/worlds/grid.py`) — other parts rely on it, keep it stable
 
 - Cells `(r, c, h)`, r, c, h ∈ {{0,1,2}}; h = 0 is the table. Three cubes, one per cell; a cube above
@@ -52,7 +60,7 @@ middle level turns that step into motion and reports when it is done (`rate.mode
 
 ## The reference planner (`runtime/logic/planner.py`)
 
-Breadth-first search over the same rules on all 5,580 states (up to cube identity) and 9 goals gives
+Breadth-first search over the same rules on all {n_states:,} states (up to cube identity) and 9 goals gives
 the shortest plan from any state. By default plans never release in the air (on the 756 standard
 starts an air release never shortens the optimum anyway). `PlannerPolicy.act(obs)` uses the
 observation alone and can stand in for this agent in a stack. Shortest plans from the standard
@@ -207,7 +215,7 @@ def write(path: Path, metrics: dict) -> None:
     text = TEMPLATE.format(
         config=cfg["name"], max_steps=grid.MAX_STEPS, step=grid.STEP_COST, place=grid.PLACE_BONUS,
         neg_place=-grid.PLACE_BONUS, air=grid.AIR_PENALTY, success=grid.SUCCESS_BONUS, home=grid.HOME,
-        opt_min=min(lengths), opt_max=max(lengths), opt_mean=sum(lengths) / len(lengths),
+        n_states=len(planner.keys), opt_min=min(lengths), opt_max=max(lengths), opt_mean=sum(lengths) / len(lengths),
         net_arch=cfg["net_arch"], epochs=cfg["warm_start_epochs"], warm_s=metrics["warm_start_s"],
         gamma=cfg["gamma"], dqn_steps=metrics["steps"], dqn_s=metrics["dqn_s"], lr=cfg["learning_rate"],
         eps0=cfg["exploration_initial_eps"], eps1=cfg["exploration_final_eps"], results=_results(metrics),
