@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -107,7 +109,17 @@ def test_a_header_mismatch_between_two_nodes_stops_the_run_with_the_check_messag
     rogue.nodes["high"].outputs["action"] = rogue.nodes["high"].outputs["action"].model_copy(update={"dtype": "int32"})
     opened = {}
 
-    def play_high() -> None:  # connects once the coordinator's router is up
+    def play_high() -> None:
+        # Open only once the coordinator's router listens: two zenoh.open calls racing in one
+        # process (one of them retrying a connect forever) can deadlock under load.
+        host, port = endpoint.removeprefix("tcp/").split(":")
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection((host, int(port)), timeout=0.5).close()
+                break
+            except OSError:
+                time.sleep(0.05)
         opened["session"] = open_session(connect=[endpoint])
         opened["process"] = NodeProcess(rogue, "high", opened["session"], loaded.lock)
         opened["process"].serve()
