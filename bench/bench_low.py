@@ -82,15 +82,24 @@ def _latency(robot_name: str) -> list[Result]:
     ]
 
 
-def _training_time(robot_name: str) -> Result | None:
+def _training_time(robot_name: str) -> list[Result]:
+    """Wall time from the manifest; process CPU time from metrics.json (the cores are shared, so
+    the CPU time says what the run itself cost)."""
+    import json
+
     from manifests.manifest import load_manifest
 
-    path = AGENTS / f"low_reach_{robot_name}" / "agent.toml"
-    if not path.is_file():
-        return None
-    training = load_manifest(path).training
-    return Result(f"low_reach_{robot_name}: training wall time", training.wall_time_s, "s", 300.0, "5-minute goal",
-                  training.wall_time_s / 300.0, goal="<= 1.0x", note=f"{training.steps} steps, {training.hardware}")
+    folder = AGENTS / f"low_reach_{robot_name}"
+    if not (folder / "agent.toml").is_file():
+        return []
+    training = load_manifest(folder / "agent.toml").training
+    results = [Result(f"low_reach_{robot_name}: training wall time", training.wall_time_s, "s", 300.0, "5-minute goal",
+                      training.wall_time_s / 300.0, goal="<= 1.0x", note=f"{training.steps} steps, {training.hardware}")]
+    cpu = json.loads((folder / "metrics.json").read_text()).get("cpu_time_s")
+    if cpu is not None:
+        results.append(Result(f"low_reach_{robot_name}: training process CPU time", cpu, "s", 300.0, "5-minute goal",
+                              cpu / 300.0, goal="<= 1.0x"))
+    return results
 
 
 def run() -> list[Result]:
@@ -99,9 +108,7 @@ def run() -> list[Result]:
     for robot_name in ("panda", "ur5e"):
         results.append(_env_throughput(robot_name))
         results.extend(_latency(robot_name))
-        training = _training_time(robot_name)
-        if training is not None:
-            results.append(training)
+        results.extend(_training_time(robot_name))
     elapsed = time.perf_counter() - start
     results.append(Result("bench_low total", elapsed, "s", 60.0, "1-minute budget", elapsed / 60.0))
     return results
