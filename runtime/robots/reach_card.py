@@ -88,6 +88,7 @@ Time to reach is the first time within 5 mm. ONNX vs SB3 deterministic predict: 
 `python -m agents.{m.name}.train` (`--config seed` for the seed's Table 3). Config `{t.config}`:
 {t.algorithm} ({t.library} {t.library_version}), {t.steps:,} environment steps in {t.wall_time_s:.0f} s
 on {t.hardware}; seed {t.seed}; {', '.join(f'{k} {v}' for k, v in t.versions.items())}.
+{('Note: ' + t.notes + '.') if t.notes else ''}
 
 The training simulation is the arm's URDF kinematics in numpy, batched over {hp['n_envs']} envs, no
 physics engine: at 40 Hz each joint velocity follows its target with a first-order response over
