@@ -120,3 +120,19 @@ def test_reach_cli_finds_an_installed_agent_by_name(tmp_path, monkeypatch):
     assert json.loads(result.output)["low"] == "low_reach_panda@1.0.0"
     missing = runner.invoke(app, ["reach", "--robot", "panda", "--low", "low_reach_panda@2.0.0", "--episodes", "1"])
     assert "version 2.0.0 of low_reach_panda is not installed (installed: 1.0.0)" in str(missing.exception)
+
+
+def test_the_runtime_path_never_imports_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from runtime.robots import get_robot\n"
+            "from runtime.robots.reach_policy import ReachPolicy\n"
+            "from runtime.robots.reach_eval import evaluate_reach\n"
+            "import runtime.cli.reach, runtime.logic.ik\n"
+            f"m = get_robot('ur5e'); p = ReachPolicy(r'{AGENTS / 'low_reach_ur5e' / 'policy.onnx'}', m)\n"
+            "evaluate_reach(p, m, episodes=1, episode_s=0.1)\n"
+            "print('torch' in sys.modules, 'stable_baselines3' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "False False"
