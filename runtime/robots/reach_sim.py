@@ -85,7 +85,10 @@ def start_library(robot: str, n: int, seed: int, margin: float, z_margin: float)
 
 
 class BatchedReachSim:
-    """N reach episodes stepped together; `step` auto-resets finished envs (like an SB3 VecEnv)."""
+    """N reach episodes stepped together; `step` auto-resets finished envs (like an SB3 VecEnv).
+
+    Change the arm state only through `reset_envs` and `step`: the TCP pose is cached between them.
+    """
 
     def __init__(self, model: RobotModel, n: int, task: ReachTask | None = None, seed: int = 0, stagger: bool = True):
         self.model, self.n = model, n
