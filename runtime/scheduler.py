@@ -149,6 +149,20 @@ class TickPlan:
                 slot.seen[source] = seq
         return present, frozenset(new)
 
+    def quiet_ticks(self, tick: int, limit: int = 240) -> int:
+        """How many world steps from `tick` on may run back to back, because no other node can
+        become due before `tick + n`: the next periodic step, an armed decision, or a trigger the
+        world itself publishes ends the run of quiet ticks. Lets a remote world take them in one
+        command; the result is the same as stepping tick by tick."""
+        n = limit
+        for slot in self.slots:
+            if slot.trigger is not None:
+                if slot.armed_at is not None or slot.trigger[0] == WORLD:
+                    return 1
+            else:
+                n = min(n, slot.period - tick % slot.period)
+        return max(1, n)
+
     @staticmethod
     def due(bus, slot: _Slot, tick: int, completing: Callable[[], bool]) -> bool:
         if slot.trigger is None:

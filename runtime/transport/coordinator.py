@@ -50,9 +50,9 @@ class SeqBus:
         self.now = 0
 
     def update(self, node: str, published: dict) -> None:
-        for port, (seq, truthy) in published.items():
-            key = (node, port)
-            self.seq[key], self.tick[key], self.flags[key] = seq, self.now, truthy
+        for port, (seq, truthy, *offset) in published.items():
+            key = (node, port)  # a batch of world ticks says how many ticks in each port was last published
+            self.seq[key], self.tick[key], self.flags[key] = seq, self.now + (offset[0] if offset else 0), truthy
 
     def truthy(self, key: Key) -> bool:
         return self.flags[key]
@@ -241,12 +241,16 @@ class Coordinator:
                     if plan.due(bus, slot, tick, lambda: completing):
                         bus.update(slot.name, self._step(bus, slot, tick, t, budget)["published"])
                         slot.steps += 1
-                reply = self._step(bus, plan.world_slot, tick, t, budget)
+                # Quiet ticks (no other node due) go to the world as one command: a round trip per
+                # physics tick would dominate the run; results are identical either way.
+                count = 1 if self.realtime else plan.quiet_ticks(tick)
+                reply = self._step(bus, plan.world_slot, tick, t, budget, count=count)
                 bus.update(WORLD, reply["published"])
                 completing = reply["completing"]
-                tick += 1
-                if on_tick is not None:
-                    on_tick(tick)
+                for _ in range(reply.get("ticks", 1)):
+                    tick += 1
+                    if on_tick is not None:
+                        on_tick(tick)
                 if self.realtime:
                     ahead = tick / hz - (time.perf_counter() - start)
                     if ahead > 0:
@@ -261,12 +265,14 @@ class Coordinator:
                              high_steps=decisions, sim_time_s=tick / hz, wall_time_s=time.perf_counter() - start,
                              failure=failure)
 
-    def _step(self, bus: SeqBus, slot, tick: int, t: float, budget: float | None) -> dict:
+    def _step(self, bus: SeqBus, slot, tick: int, t: float, budget: float | None, count: int = 1) -> dict:
         present, new = self.plan.take_new(bus, slot)
         inputs = [[port, src[0], src[1], bus.seq[src]] for port, src in present]
         if slot.name == WORLD:
             self.world_inputs = inputs
         message = {"op": "step", "tick": tick, "t": t, "inputs": inputs, "new": sorted(new)}
+        if count > 1:
+            message.update(count=count, hz=self.loaded.built.world.tick_hz)
         if budget is not None:
             message["budget_us"] = budget
         return self._call(slot.name, message)

@@ -166,6 +166,8 @@ class NodeProcess:
             return self._world_state({"op": "done", "published": self._publish(outputs, 0.0)}, judged=False)
         if op == "step":
             self._wait_inputs(msg["inputs"], msg.get("budget_us"))
+            if msg.get("count", 1) > 1:
+                return self._step_world_ticks(msg)
             outputs = self.node.step(msg["t"], self._inputs(msg["inputs"]), frozenset(msg["new"]))
             return self._world_state({"op": "done", "published": self._publish(outputs, msg["t"])}, judged=True)
         if op == "stop":
@@ -175,6 +177,21 @@ class NodeProcess:
         if op == "stats":
             return {"op": "stats", "wires": {k: s.summary() for k, s in self.stats.items()}}
         return {"op": "error", "error": f"unknown command '{op}'"}
+
+    def _step_world_ticks(self, msg: dict) -> dict:
+        """Quiet ticks in a row (the coordinator knows no other node is due): step until the count
+        is done or the episode ends, on the same inputs, exactly as tick-by-tick commands would."""
+        inputs, new, published = self._inputs(msg["inputs"]), frozenset(msg["new"]), {}
+        reply = {}
+        for offset in range(msg["count"]):
+            t = (msg["tick"] + offset) / msg["hz"]  # the same float the in-process scheduler computes
+            for port, (seq, truthy) in self._publish(self.node.step(t, inputs, new), t).items():
+                published[port] = [seq, truthy, offset]
+            new = frozenset()
+            reply = self._world_state({"op": "done", "published": published, "ticks": offset + 1}, judged=True)
+            if reply.get("status") is not None:
+                break
+        return reply
 
     def _stop_robot(self, msg: dict) -> bool:
         """A world steps once with zero on its velocity inputs, so the robot holds still."""
