@@ -81,16 +81,20 @@ class OnnxPolicy:
         return self.act_batch(batched)[0]
 
     def _transform(self, out: np.ndarray) -> np.ndarray:
-        transform = self.manifest.policy.transform
-        if transform == "argmax":
-            return out.argmax(axis=-1).astype(np.int64)[:, None]
-        if transform == "clip":
-            out = np.clip(out, -1.0, 1.0)
-        elif transform == "tanh":
-            out = np.tanh(out)
-        if self._scale is not None:
-            out = out * self._scale
-        return out
+        return apply_transform(out, self.manifest.policy.transform, self._scale)
+
+
+def apply_transform(out: np.ndarray, transform: str, scale: np.ndarray | None) -> np.ndarray:
+    """A batch of raw policy outputs -> actions, as the manifest's `policy.transform` and `scale` say."""
+    if transform == "argmax":
+        return out.argmax(axis=-1).astype(np.int64)[:, None]
+    if transform == "clip":
+        out = np.clip(out, -1.0, 1.0)
+    elif transform == "tanh":
+        out = np.tanh(out)
+    if scale is not None:
+        out = out * scale
+    return out
 
 
 def _as_arrays(policy_input: PolicyInput):

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from manifests.errors import ManifestError, NotFound
+from manifests.onnx_policy import apply_transform, session_from_bytes
 from runtime.robots.models import RobotModel
 
 OBSERVATION_PORTS = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
@@ -84,15 +85,10 @@ class ReachPolicy:
 
     def __init__(self, onnx_path: str | Path, model: RobotModel, output: str = "action",
                  transform: str = "identity", scale: list[float] | None = None):
-        import onnxruntime as ort
-
         path = Path(onnx_path)
         if not path.is_file():
             raise NotFound(f"No policy file at {path}.", hint="Point at an agent folder or archive that holds its policy.")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = 1  # a single small MLP: threads only add latency on shared cores
-        options.inter_op_num_threads = 1
-        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        self.session = session_from_bytes(path.read_bytes())
         self.input_name = self.session.get_inputs()[0].name
         self.output = output
         self.model = model
@@ -118,13 +114,7 @@ class ReachPolicy:
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
         out = self.session.run([self.output], {self.input_name: np.asarray(obs, dtype=np.float32)})[0]
-        if self.transform == "clip":
-            out = np.clip(out, -1.0, 1.0)
-        elif self.transform == "tanh":
-            out = np.tanh(out)
-        if self.scale is not None and self.transform in ("clip", "tanh"):
-            out = out * self.scale
-        return out
+        return apply_transform(out, self.transform, self.scale)
 
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         return self.act_batch(observation_vector(observation, self.model.dof)[None])[0]
