@@ -1,7 +1,7 @@
 """Full-stack cost per simulated second vs. the same PyBullet world stepped with no nodes; real-time factors.
 
 Two baselines, both measured in the same run on the same world and episode:
-- the world alone, replaying the commands the nodes sent (same physics, same contacts, same state
+- the world alone, replaying the commands the nodes sent (same reset, physics, contacts and state
   publishing; no nodes, no scheduler): the ratio is what the stack adds (goal <= 1.25x);
 - bare `stepSimulation` of the reset scene for the same number of steps (the robot stands still, so
   there are fewer contacts to solve): shown for reference.
@@ -23,6 +23,7 @@ from runtime.trials import episodes, trials_from_file
 ROOT = Path(__file__).resolve().parent.parent
 STACKS = ["panda_stack", "ur5e_stack", "panda_ik_stack", "ur5e_ik_stack"]
 AGENTS = ["high_stacking", "low_reach_panda", "low_reach_ur5e"]
+REPEATS = 5
 
 
 class _Recorder:
@@ -37,9 +38,10 @@ class _Recorder:
         return self._step(t, inputs, new)
 
     def replay(self, episode) -> float:
+        """Seconds for the world alone: reset (as the episode's wall time includes it), then every step."""
         self.world.step = self._step
-        self.world.reset(episode)
         start = time.perf_counter()
+        self.world.reset(episode)
         for t, inputs, new in self.calls:
             self._step(t, inputs, new)
         return time.perf_counter() - start
@@ -69,10 +71,14 @@ def run() -> list[Result]:
             episode = episodes(trial, seed=0)[0]
             scheduler = Scheduler(loaded.built)
             scheduler.run_episode(episode)  # warm-up: sessions, planner tables, IK caches
-            recorder = _Recorder(loaded.built.world)
-            result = scheduler.run_episode(episode)
-            replay = recorder.replay(episode)
-            bare = _bare_stepping(loaded.built.world, episode, len(recorder.calls))
+            runs = []
+            for _ in range(REPEATS):  # interleaved, so the stack and its baseline share the machine's load
+                recorder = _Recorder(loaded.built.world)
+                result = scheduler.run_episode(episode)
+                runs.append((result.wall_time_s / recorder.replay(episode), result, recorder.calls))
+            _, result, calls = sorted(runs, key=lambda r: r[0])[len(runs) // 2]  # the median ratio
+            replay = result.wall_time_s / sorted(runs, key=lambda r: r[0])[len(runs) // 2][0]
+            bare = _bare_stepping(loaded.built.world, episode, len(calls))
             loaded.built.close()
             sim = result.sim_time_s
             outcome = "success" if result.success else result.failure

@@ -77,8 +77,15 @@ class OnnxPolicy:
         return self._transform(self.raw_batch(values))
 
     def act(self, values: dict[str, np.ndarray]) -> np.ndarray:
-        batched = {k: np.asarray(v)[None] for k, v in values.items()}
-        return self.act_batch(batched)[0]
+        """One sample: the runtime's hot path (a reach policy runs at 40 Hz), so no batch dicts."""
+        feeds = {}
+        for policy_input, (shape, dtype), (mean, std) in self._inputs:
+            ports = policy_input.ports
+            x = (np.asarray(values[ports[0]], dtype=dtype) if len(ports) == 1
+                 else np.concatenate([np.asarray(values[p], dtype=dtype).reshape(-1) for p in ports]))
+            x = x.reshape(1, *shape)
+            feeds[policy_input.name] = x if mean is None else (x - mean) / std
+        return self._transform(self.session.run([self._output], feeds)[0])[0]
 
     def _transform(self, out: np.ndarray) -> np.ndarray:
         return apply_transform(out, self.manifest.policy.transform, self._scale)

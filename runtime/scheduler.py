@@ -25,6 +25,7 @@ from runtime.graph import BuiltStack
 from runtime.nodes.base import Episode, EpisodeFailure
 
 Key = tuple[str, str]  # (node, port)
+_NOTHING_NEW: frozenset[str] = frozenset()
 
 
 @dataclass
@@ -210,25 +211,32 @@ class Scheduler:
             bus.publish(WORLD, world.reset(episode))
             for slot in self.slots:
                 bus.publish(slot.name, nodes[slot.name].reset(episode))
-            while True:
+            verdict = None
+            while verdict is None:
                 t = tick / hz
                 bus.now = tick
                 for slot in self.slots:
                     if self._due(bus, slot, tick):
                         bus.publish(slot.name, nodes[slot.name].step(t, *self._inputs(bus, slot)))
                         slot.steps += 1
-                bus.publish(WORLD, world.step(t, *self._inputs(bus, self.world_slot)))
-                tick += 1
-                if on_tick is not None:
-                    on_tick(tick)
-                if self.realtime:
-                    ahead = tick / hz - (time.perf_counter() - start)
-                    if ahead > 0:
-                        time.sleep(ahead)
-                verdict = world.status()
-                if verdict is not None:
-                    success, failure = verdict
-                    break
+                # Until another node is due, only the world steps, on the same inputs: skipping the
+                # due checks of those quiet ticks keeps the scheduler's cost per tick near zero.
+                inputs, new = self._inputs(bus, self.world_slot)
+                for _ in range(self.plan.quiet_ticks(tick)):
+                    bus.now = tick
+                    bus.publish(WORLD, world.step(tick / hz, inputs, new))
+                    new = _NOTHING_NEW
+                    tick += 1
+                    if on_tick is not None:
+                        on_tick(tick)
+                    if self.realtime:
+                        ahead = tick / hz - (time.perf_counter() - start)
+                        if ahead > 0:
+                            time.sleep(ahead)
+                    verdict = world.status()
+                    if verdict is not None:
+                        success, failure = verdict
+                        break
         except EpisodeFailure as error:
             failure = error.reason
         decisions = sum(s.steps for s in self.slots if s.trigger)
