@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import pybullet as p
+from runtime.robots.sim import p  # imported without its build-time banner on stdout
 
 from bench.common import Result
 from runtime import session

@@ -69,8 +69,8 @@ def check_embodiment(built: BuiltStack) -> list[str]:
             problems.append(f"{name} ({agent.name} {agent.version}) drives a {body.robot}, but the world "
                             f"'{built.stack.world.kind}' has no robot")
         elif body.robot != robot:
-            joints = getattr(built.world, "arm_joints", None)
-            theirs = f" ({len(joints)} joints)" if joints else ""
+            joints = next((p.joints for p in built.world.inputs.values() if p.joints), None)
+            theirs = f" ({len(joints)} joints: {', '.join(joints)})" if joints else ""
             problems.append(
                 f"{name} ({agent.name} {agent.version}) is bound to {body.robot} ({body.dof} joints: "
                 f"{', '.join(body.joints)}), but the world's robot is {robot}{theirs}: use a low-level agent "

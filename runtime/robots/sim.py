@@ -8,30 +8,37 @@ observation.
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 
 import numpy as np
 
 
-def _import_pybullet_quietly():
-    """pybullet prints its build time on stdout at import, which would corrupt JSON written there."""
-    import sys
-
-    if "pybullet" in sys.modules:
-        return sys.modules["pybullet"]
-    sys.stdout.flush()
-    saved = os.dup(1)
+@contextlib.contextmanager
+def _banner_silenced():
+    """pybullet's C code writes its build-time banner to the process's stderr at import: it would
+    be noise in every command's output, so the descriptor is pointed at /dev/null meanwhile."""
+    sys.stderr.flush()
+    saved = os.dup(2)
     try:
         with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
-            import pybullet
+            os.dup2(devnull.fileno(), 2)
+            yield
     finally:
-        os.dup2(saved, 1)
+        os.dup2(saved, 2)
         os.close(saved)
-    return pybullet
 
 
-p = _import_pybullet_quietly()
+with _banner_silenced():
+    import pybullet as p
+
+
+def connect(mode: int | None = None) -> int:
+    """A new PyBullet client (DIRECT by default)."""
+    return p.connect(p.DIRECT if mode is None else mode)
+
+
 import pybullet_data  # noqa: E402
 
 from runtime.robots.models import RobotModel
@@ -43,7 +50,7 @@ class RobotSim:
     def __init__(self, model: RobotModel, client: int | None = None, table: bool = True, gravity: float = -9.81):
         self.model = model
         self.owns_client = client is None
-        self.client = p.connect(p.DIRECT) if client is None else client
+        self.client = connect() if client is None else client
         c = self.client
         if self.owns_client:
             p.setGravity(0, 0, gravity, physicsClientId=c)

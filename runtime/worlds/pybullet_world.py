@@ -13,7 +13,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-import pybullet as p
+from runtime.robots.sim import connect, p  # pybullet without its build-time banner on stdout
 
 from manifests.errors import ConfigError
 from manifests.ports import Port
@@ -123,7 +123,7 @@ class PyBulletWorld(WorldNode):
 
     def reset(self, episode: Episode) -> dict[str, np.ndarray]:
         if self.client is None:
-            self.client = p.connect(p.GUI if self.context.gui else p.DIRECT)
+            self.client = connect(p.GUI if self.context.gui else p.DIRECT)
         self._build()
         self.episode = episode
         self.rng = np.random.default_rng(episode.seed)

@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import pybullet as p
+from runtime.robots.sim import p  # imported without its build-time banner on stdout
 
 from manifests.errors import ConfigError, did_you_mean
 
