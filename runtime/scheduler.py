@@ -111,6 +111,13 @@ def check_value(node: str, name: str, value, check: PortCheck) -> np.ndarray:
                          f"[{check.low[bad]:.4g}, {check.high[bad]:.4g}]")
 
 
+def pace(start: float, tick: int, hz: float) -> None:
+    """`--realtime`: wait until the wall clock since `start` has caught up with simulated time."""
+    ahead = tick / hz - (time.perf_counter() - start)
+    if ahead > 0:
+        time.sleep(ahead)
+
+
 class TickPlan:
     """When each node is due and which of its inputs are new: the logic every transport shares.
 
@@ -230,9 +237,7 @@ class Scheduler:
                     if on_tick is not None:
                         on_tick(tick)
                     if self.realtime:
-                        ahead = tick / hz - (time.perf_counter() - start)
-                        if ahead > 0:
-                            time.sleep(ahead)
+                        pace(start, tick, hz)
                     verdict = world.status()
                     if verdict is not None:
                         success, failure = verdict

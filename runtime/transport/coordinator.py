@@ -29,7 +29,7 @@ import zenoh
 from manifests.errors import ConfigError, RuntimeFailure
 from manifests.stack import WORLD
 from runtime.nodes.base import Episode, EpisodeFailure
-from runtime.scheduler import EpisodeResult, Key, TickPlan
+from runtime.scheduler import EpisodeResult, Key, TickPlan, pace
 from runtime.session import LoadedStack
 from runtime.transport import wire
 from runtime.transport.zenoh_session import free_loopback_endpoint, open_session
@@ -252,9 +252,7 @@ class Coordinator:
                     if on_tick is not None:
                         on_tick(tick)
                 if self.realtime:
-                    ahead = tick / hz - (time.perf_counter() - start)
-                    if ahead > 0:
-                        time.sleep(ahead)
+                    pace(start, tick, hz)
                 if reply["status"] is not None:
                     success, failure = reply["status"]
                     break
