@@ -95,3 +95,14 @@ def test_lock_with_a_different_digest_is_refused(tmp_path):
     lock_path(path).write_text(text.replace(sha, "0" * 64))
     with pytest.raises(IntegrityError, match=r"pins 000000000000"):
         session.load(path)
+
+
+def test_realtime_paces_simulated_time_to_the_wall_clock(tmp_path):
+    """Not a speed test: with --realtime a run can never be faster than the time it simulates."""
+    text = open("examples/grid_planner_stack.toml").read().replace("physics_hz = 1.0", "physics_hz = 40.0")
+    path = tmp_path / "grid40.toml"
+    path.write_text(text)
+    result = runner.invoke(app, ["run", str(path), "--episodes", "1", "--realtime", "--json"])
+    assert result.exit_code == 0, result.output
+    episode = json.loads(result.output)["episodes"][0]
+    assert episode["success"] and episode["wall_time_s"] >= episode["sim_time_s"]
