@@ -51,6 +51,15 @@ def test_shipped_manifest_figures_come_from_the_training_run():
     assert manifest.training.steps == metrics["steps"]
 
 
+def test_shipped_weights_are_the_ones_after_the_dqn_phase():
+    import json
+
+    metrics = json.loads((AGENT / "metrics.json").read_text())
+    assert metrics["steps"] > 0 and metrics["dqn_updates"] > 0 and metrics["config"]["demo_margin_weight"] > 0
+    assert metrics["shipped_step"] == metrics["steps"] == metrics["curve"][-1]["steps"]
+    assert metrics["curve"][-1]["success_rate"] == metrics["evaluation"]["success_rate"] == 1.0
+
+
 def test_shipped_package_passes_agentpkg_verify():
     _register()
     result = CliRunner().invoke(app, ["verify", str(AGENT)])

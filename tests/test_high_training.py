@@ -34,6 +34,23 @@ def test_smoke_run_writes_a_valid_manifest_and_its_files(smoke):
         assert (out / name).is_file(), name
 
 
+def test_smoke_run_trains_with_dqfd_and_ships_the_final_weights(smoke):
+    _, metrics = smoke
+    assert metrics["demo_transitions"] == sum(
+        train.shared_planner().distance(grid.state_from_options(s)) for s in grid.standard_starts())
+    assert metrics["dqn_updates"] > 0 and metrics["shipped_step"] == metrics["steps"]
+    assert metrics["curve"][-1]["steps"] == metrics["steps"]
+    assert metrics["plain_dqn_control"]["curve"][-1]["steps"] == metrics["steps"]
+
+
+def test_dqfd_margin_loss_is_zero_only_when_optimal_actions_lead_by_the_margin():
+    optimal = torch.tensor([[True, False, True], [False, True, False]])
+    ok = torch.tensor([[1.0, 0.9, 0.5], [0.0, 1.0, 0.95]])
+    assert train.margin_loss(ok, optimal, 0.05).item() == pytest.approx(0.0)
+    bad = torch.tensor([[1.0, 1.2, 0.5], [0.0, 1.0, 0.95]])
+    assert train.margin_loss(bad, optimal, 0.05).item() == pytest.approx((1.2 + 0.05 - 1.0) / 2)
+
+
 def test_exported_onnx_matches_the_torch_network(tmp_path):
     model = train.DQN("MlpPolicy", grid.GridStackEnv(), policy_kwargs={
         "net_arch": [32], "features_extractor_class": train.EECentredExtractor}, seed=1, device="cpu")

@@ -83,10 +83,17 @@ starts are {opt_min}–{opt_max} steps, {opt_mean:.2f} on average.
    success in a development trial). The target network is then set to the result. **This step is where the competence
    comes from**: it is model-based supervised learning from the known rules (the same knowledge the
    planner uses), not learning from reward by trial and error.
-3. **SB3 DQN online phase** ({dqn_steps} env steps, {dqn_s:.1f} s, lr {lr}, ε {eps0} → {eps1},
-   greedy evaluation on all 756 starts every {eval_every} steps): greedy success {phase}. As SB3's
-   EvalCallback does, training keeps the best-evaluated weights, and those ship: **the weights from
-   DQN step {selected}** (step 0 = the warm start itself).{phase_note}
+3. **SB3 DQN online phase with DQfD's margin loss** ({dqn_steps} env steps, {updates} gradient
+   steps, {dqn_s:.1f} s, lr {lr}, ε {eps0} → {eps1}, target update every {target_update} steps,
+   greedy evaluation on all 756 starts every {eval_every} steps). `train.DQfD` subclasses SB3's
+   `DQN` and keeps its replay buffer, target network, Huber TD loss, gradient clipping and
+   optimiser; its `train()` adds, as DQfD does (Hester et al. 2018), {demo_weight} × the large-margin
+   loss (margin {demo_margin}) on a batch of {demo_batch} demonstration states per gradient step,
+   and the replay buffer is pre-filled with {demo_transitions} demonstration transitions (one
+   optimal episode per standard start, never overwritten); both come from the exact optimal
+   policy of step 2's value iteration, and building them took {demo_s:.1f} s of the DQN phase's
+   time. SB3 learns from step {learning_starts}. Greedy success {phase}. **The shipped weights are the ones after the
+   last DQN update** (no checkpoint selection).{phase_note}
 
 Without the warm start, DQN with ordinary settings and the seed's settings learns far more slowly
 here (MEASURED.md; the seed run below).
@@ -108,10 +115,26 @@ def _phase(metrics: dict) -> dict:
     first, last = curve[0]["success_rate"], curve[-1]["success_rate"]
     low = min(p["success_rate"] for p in curve[1:])
     phase = f"{first:.3f} after the warm start, lowest {low:.3f} during the phase, {last:.3f} at its end"
-    note = ""
-    if low < first:
-        note = ("\n   Online TD updates did not improve on the warm start here: bootstrapped targets and "
-                "function approximation moved near-tied actions past each other (see the curve).")
+    if last > first:
+        note = (f"\n   What the phase contributes: it raised greedy success from {first:.3f} to {last:.3f}.")
+    elif low < first:
+        note = ("\n   What the phase contributes: nothing measurable; online updates lowered success "
+                "on the way (see the curve).")
+    else:
+        note = ("\n   What the phase contributes: it does not make the policy better than the warm start "
+                "(already optimal on every start); it shows that the warm-started competence survives "
+                "genuine online SB3 TD updates once the demonstration loss is part of them.")
+    control = (metrics.get("plain_dqn_control") or {}).get("curve")
+    if control:
+        c_low, c_last = min(p["success_rate"] for p in control), control[-1]["success_rate"]
+        note += ("\n   Control, measured in the same run and not shipped: plain SB3 DQN (no demonstrations, "
+                 f"same settings, same warm-started weights) went {control[0]['success_rate']:.3f} → lowest "
+                 f"{c_low:.3f} → {c_last:.3f} at step {control[-1]['steps']} ("
+                 + ", ".join(f"{p['steps']}: {p['success_rate']:.3f}" for p in control) + "). "
+                 "A likely cause: TD targets pull the non-optimal actions that the warm start's margin "
+                 "pushed below Q* back up, and the action gaps are small (a wasted step costs "
+                 f"{-grid.STEP_COST:g} + {1 - metrics['config']['gamma']:.2g}·V(s)), so near-tied actions "
+                 "cross; the margin loss keeps them apart.")
     return {"phase": phase, "phase_note": note}
 
 
@@ -129,7 +152,7 @@ def _results(metrics: dict) -> str:
             f"| mean episode length (optimum) | {r['mean_length']:.2f} ({r['mean_optimal_length']:.2f}) |",
         ]
     lines += [
-        f"| training steps (DQN env steps) | {metrics['steps']} |",
+        f"| training steps (DQN env steps; gradient steps) | {metrics['steps']}; {metrics.get('dqn_updates', 'n/a')} |",
         f"| training wall time | {metrics['wall_time_s']:.1f} s (warm start {metrics['warm_start_s']:.1f} s, DQN {metrics['dqn_s']:.1f} s) |",
         f"| training CPU time (this process) | {metrics.get('cpu_s', float('nan')):.1f} s |",
     ]
@@ -220,7 +243,11 @@ def write(path: Path, metrics: dict) -> None:
         gamma=cfg["gamma"], dqn_steps=metrics["steps"], dqn_s=metrics["dqn_s"], lr=cfg["learning_rate"],
         eps0=cfg["exploration_initial_eps"], eps1=cfg["exploration_final_eps"], results=_results(metrics),
         samples=metrics.get("warm_start_samples", 0), margin=cfg.get("warm_start_margin"),
-        eval_every=cfg["eval_every"], selected=metrics.get("selected_step", metrics["steps"]),
+        eval_every=cfg["eval_every"], updates=metrics.get("dqn_updates", 0),
+        target_update=cfg["target_update_interval"], demo_weight=cfg.get("demo_margin_weight", 0.0),
+        demo_margin=cfg.get("demo_margin"), demo_batch=cfg.get("demo_batch"),
+        demo_transitions=metrics.get("demo_transitions", 0), demo_s=metrics.get("demo_s", 0.0),
+        learning_starts=cfg["learning_starts"],
         **_phase(metrics),
     )
     _atomic_write(path, text)

@@ -9,8 +9,11 @@ Two configs, hyperparameters in one dataclass (CleanRL style):
   update); about 10 env-steps/s here, so run it with `--steps` and read the projected time.
 - `default` (ours): the end-effector-centred Q-network (agents/high_stacking/network.py), warm
   started by regression onto the exact optimal Q-values that value iteration computes over the
-  grid world's 5,580 states x 9 goals with the planner's transition tables, then fine-tuned online
-  by SB3 DQN on the env. The card says what each part contributes.
+  grid world's 5,580 states x 9 goals with the planner's transition tables, then trained online
+  by SB3 DQN on the env with DQfD's large-margin loss on demonstrations from that optimal policy
+  added to SB3's TD loss (class `DQfD`); the weights after the last DQN update ship. A plain SB3
+  DQN control run from the same warm start is measured for the card. The card says what each part
+  contributes.
 
 Everything the manifest and the card state is measured here; nothing is typed by hand.
 """
@@ -68,6 +71,15 @@ class Config:
     warm_start_batch: int = 256
     warm_start_margin: float = 0.05
     warm_start_margin_weight: float = 3.0
+    # DQfD (Hester et al. 2018) during the DQN phase: each SB3 gradient step adds
+    # demo_margin_weight x the large-margin loss on a batch of demonstration states to SB3's TD
+    # loss, and the replay buffer is pre-filled with the demonstration transitions (kept for good:
+    # buffer_size > their number + total_timesteps). 0 = plain SB3 DQN.
+    demo_margin_weight: float = 3.0
+    demo_margin: float = 0.1
+    demo_batch: int = 128
+    # Control run for the card: plain SB3 DQN (no demonstrations) from the same warm start.
+    plain_dqn_control: bool = True
     eval_every: int = 1_000
     seed: int = 0
 
@@ -93,6 +105,7 @@ CONFIGS = {
         net_arch=[64, 64],
         ee_centred=False,
         warm_start_epochs=0,
+        demo_margin_weight=0.0,
         eval_every=5_000,
     ),
 }
@@ -123,15 +136,9 @@ def optimal_q(gamma: float) -> np.ndarray:
     return q_all
 
 
-def warm_start_data(gamma: float, everywhere: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(observations, Q* rows) of every state that some optimal policy visits from the 756 starts,
-    then (if `everywhere`) of every non-terminal state and goal once more.
-
-    Greedy rollouts stay on this set as long as the argmax is right on it, so this is where the
-    fit must be exact (11,201 states), which is why they come twice when `everywhere`.
-    """
+def optimal_visits(q_all: np.ndarray) -> list[tuple[int, int]]:
+    """(goal, state) pairs that some optimal policy visits from the 756 starts (11,201)."""
     planner = shared_planner()
-    q_all = optimal_q(gamma)
     frontier = {(GOALS.index(tuple(s["goal"])), planner.index[canonical(grid.state_from_options(s))])
                 for s in grid.standard_starts()}
     seen: set[tuple[int, int]] = set()
@@ -145,7 +152,19 @@ def warm_start_data(gamma: float, everywhere: bool) -> tuple[np.ndarray, np.ndar
                 if not planner.success[j, g] and (g, j) not in seen:
                     step.add((g, j))
         frontier = step
-    pairs = sorted(seen)
+    return sorted(seen)
+
+
+def warm_start_data(gamma: float, everywhere: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(observations, Q* rows) of every state that some optimal policy visits from the 756 starts,
+    then (if `everywhere`) of every non-terminal state and goal once more.
+
+    Greedy rollouts stay on this set as long as the argmax is right on it, so this is where the
+    fit must be exact (11,201 states), which is why they come twice when `everywhere`.
+    """
+    planner = shared_planner()
+    q_all = optimal_q(gamma)
+    pairs = optimal_visits(q_all)
     if everywhere:
         # Bootstrapped DQN targets read Q at states off that set too; unfitted values there
         # (first tried) let the DQN phase pull suboptimal actions above optimal ones.
@@ -174,11 +193,9 @@ def warm_start(model: DQN, cfg: Config) -> tuple[list[float], int]:
         total = 0.0
         for start in range(0, len(order), cfg.warm_start_batch):
             batch = order[start : start + cfg.warm_start_batch]
-            q, best = model.q_net(obs_t[batch]), optimal[batch]
-            worst_gap = (torch.where(best, -1e9, q).max(dim=1).values + cfg.warm_start_margin
-                         - torch.where(best, q, -1e9).max(dim=1).values)
+            q = model.q_net(obs_t[batch])
             loss = (torch.nn.functional.mse_loss(q, target_t[batch])
-                    + cfg.warm_start_margin_weight * torch.relu(worst_gap).mean())
+                    + cfg.warm_start_margin_weight * margin_loss(q, optimal[batch], cfg.warm_start_margin))
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -187,6 +204,86 @@ def warm_start(model: DQN, cfg: Config) -> tuple[list[float], int]:
         losses.append(total / len(order))
     model.q_net_target.load_state_dict(model.q_net.state_dict())
     return losses, len(obs)
+
+
+def margin_loss(q: torch.Tensor, optimal: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQfD's large-margin loss, max_a [Q(s,a) + l(a)] - max_{a optimal} Q(s,a), with l = margin on
+    non-optimal actions and 0 on optimal ones (several actions can be optimal), hinged at 0."""
+    worst_gap = (torch.where(optimal, -1e9, q).max(dim=1).values + margin
+                 - torch.where(optimal, q, -1e9).max(dim=1).values)
+    return torch.relu(worst_gap).mean()
+
+
+def demonstrations(gamma: float) -> tuple[dict, list[tuple]]:
+    """Demonstrations from the exact optimal policy (Q*, value iteration over the planner's tables).
+
+    Returns the supervised set, observations and optimal-action masks of every (state, goal) an
+    optimal policy visits from the 756 starts, and the transitions (obs, next_obs, action, reward,
+    done) of one optimal episode per start, for the replay buffer.
+    """
+    planner = shared_planner()
+    q_all = optimal_q(gamma)
+    pairs = optimal_visits(q_all)
+    obs = np.stack([grid.build_observation(planner.keys[i][0], planner.keys[i][1], -1, GOALS[g]) for g, i in pairs])
+    q = np.stack([q_all[g, i] for g, i in pairs])
+    supervised = {"obs": torch.as_tensor(obs.astype(np.float32)),
+                  "optimal": torch.as_tensor(q >= q.max(axis=1, keepdims=True) - 1e-6)}
+    transitions = []
+    for start in grid.standard_starts():
+        state, g, done = grid.state_from_options(start), GOALS.index(tuple(start["goal"])), False
+        while not done:
+            action = int(np.argmax(q_all[g, planner.index[canonical(state)]]))
+            nxt, reward, done, _ = grid.transition(state, action)
+            transitions.append((grid.observation_of(state), grid.observation_of(nxt), action, reward, done))
+            state = nxt
+    return supervised, transitions
+
+
+class DQfD(DQN):
+    """SB3 DQN whose `train()` is SB3's (same replay sampling, target network, Huber TD loss,
+    gradient clipping, optimiser) plus DQfD's supervised large-margin loss on a batch of
+    demonstration states (Hester et al. 2018, J(Q) = J_DQ + lambda_2 J_E). Call `add_demonstrations`
+    before `learn()`."""
+
+    demo: dict | None = None
+
+    def add_demonstrations(self, supervised: dict, transitions: list[tuple], weight: float, margin: float,
+                           batch: int) -> None:
+        self.demo = {**supervised, "weight": weight, "margin": margin, "batch": batch,
+                     "generator": torch.Generator().manual_seed(self.seed or 0)}
+        for obs, next_obs, action, reward, done in transitions:  # pre-fill, as DQfD does
+            self.replay_buffer.add(obs[None], next_obs[None], np.array([[action]]), np.array([reward]),
+                                   np.array([done]), [{}])
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        td_losses, demo_losses = [], []
+        for _ in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+            with torch.no_grad():
+                next_q_values = self.q_net_target(replay_data.next_observations).max(dim=1).values.reshape(-1, 1)
+                target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+            current_q_values = torch.gather(self.q_net(replay_data.observations), dim=1,
+                                            index=replay_data.actions.long())
+            loss = torch.nn.functional.smooth_l1_loss(current_q_values, target_q_values)
+            td_losses.append(loss.item())
+            if self.demo is not None and self.demo["weight"] > 0:
+                pick = torch.randint(len(self.demo["obs"]), (self.demo["batch"],), generator=self.demo["generator"])
+                demo_loss = margin_loss(self.q_net(self.demo["obs"][pick]), self.demo["optimal"][pick],
+                                        self.demo["margin"])
+                demo_losses.append(demo_loss.item())
+                loss = loss + self.demo["weight"] * demo_loss
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/loss", np.mean(td_losses))
+        if demo_losses:
+            self.logger.record("train/demo_margin_loss", np.mean(demo_losses))
 
 
 def torch_q_function(model: DQN):
@@ -198,20 +295,14 @@ def torch_q_function(model: DQN):
 
 
 class Progress(BaseCallback):
-    """Evaluates on all 756 starts every `every` steps, keeps the best weights, logs throughput,
-    stops at a wall-time limit.
-
-    Keeping the best-evaluated weights (like SB3's EvalCallback best model) matters here: online
-    DQN updates after the warm start measurably lowered success (bootstrapped targets and
-    function approximation move near-tied actions), so the shipped net is the best checkpoint.
-    """
+    """Evaluates on all 756 starts every `every` steps (the curve), logs throughput, stops at a
+    wall-time limit. It selects nothing: the weights after the last update ship."""
 
     def __init__(self, every: int, time_limit_s: float | None, start_time: float):
         super().__init__()
         self.every, self.time_limit_s, self.start_time = every, time_limit_s, start_time
         self.curve: list[dict] = []
         self.stopped_early = False
-        self.best: tuple[tuple[float, float], int, dict] | None = None
 
     def _on_step(self) -> bool:
         n = self.num_timesteps
@@ -232,10 +323,6 @@ class Progress(BaseCallback):
                  "success_rate": result["success_rate"], "plan_length_ratio": result.get("plan_length_ratio")}
         self.curve.append(point)
         print(f"[eval] {point}", flush=True)
-        score = (result["success_rate"], -(result.get("plan_length_ratio") or float("inf")))
-        if self.best is None or score > self.best[0]:
-            weights = {k: v.detach().clone() for k, v in model.q_net.state_dict().items()}
-            self.best = (score, n, weights)
 
 
 def onnx_parity(model: DQN, policy: str, tolerance: float = 1e-5) -> dict:
@@ -262,7 +349,8 @@ def hardware() -> str:
     return f"{os.cpu_count()} vCPU ({model}), {gpu}, torch threads 1"
 
 
-def plot_curve(path: Path, curve: list[dict], losses: list[float], cfg: Config) -> None:
+def plot_curve(path: Path, curve: list[dict], losses: list[float], cfg: Config,
+               control: list[dict] | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -271,7 +359,12 @@ def plot_curve(path: Path, curve: list[dict], losses: list[float], cfg: Config) 
     fig, axes = plt.subplots(1, 2 if losses else 1, figsize=(10 if losses else 5, 3.6), squeeze=False)
     ax = axes[0][0]
     if curve:
-        ax.plot([p["steps"] for p in curve], [p["success_rate"] for p in curve], marker="o")
+        ax.plot([p["steps"] for p in curve], [p["success_rate"] for p in curve], marker="o",
+                label="shipped: SB3 DQN + DQfD margin loss")
+    if control:
+        ax.plot([p["steps"] for p in control], [p["success_rate"] for p in control], marker="x",
+                linestyle="--", label="control: plain SB3 DQN")
+        ax.legend(loc="lower left", fontsize=8)
     ax.set(xlabel="DQN env steps (0 = after warm start)", ylabel="greedy success, 756 starts",
            ylim=(-0.05, 1.05), title=f"config '{cfg.name}'")
     ax.grid(alpha=0.3)
@@ -285,14 +378,8 @@ def plot_curve(path: Path, curve: list[dict], losses: list[float], cfg: Config) 
     plt.close(fig)
 
 
-def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
-    start, cpu_start = time.perf_counter(), time.process_time()
-    env = grid.GridStackEnv()
-    policy_kwargs: dict = {"net_arch": cfg.net_arch}
-    if cfg.ee_centred:
-        policy_kwargs["features_extractor_class"] = EECentredExtractor
-    model = DQN(
+def make_model(cls: type[DQN], cfg: Config, env: gymnasium.Env, policy_kwargs: dict) -> DQN:
+    return cls(
         "MlpPolicy", env, learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
         learning_starts=cfg.learning_starts, batch_size=cfg.batch_size, gamma=cfg.gamma,
         train_freq=cfg.train_freq, gradient_steps=cfg.gradient_steps,
@@ -300,8 +387,40 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
         exploration_initial_eps=cfg.exploration_initial_eps, exploration_final_eps=cfg.exploration_final_eps,
         policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=0,
     )
+
+
+def plain_dqn_control(cfg: Config, env: gymnasium.Env, policy_kwargs: dict, warm: dict) -> dict:
+    """The same DQN phase with plain SB3 DQN (no demonstrations), from the same warm-started
+    weights: what the demonstration loss changes. Not shipped."""
+    model = make_model(DQN, cfg, env, policy_kwargs)
+    model.q_net.load_state_dict(warm)
+    model.q_net_target.load_state_dict(warm)
+    progress = Progress(cfg.eval_every, None, time.perf_counter())
+    progress.record(0, model)
+    model.learn(total_timesteps=cfg.total_timesteps, callback=progress)
+    if progress.curve[-1]["steps"] == model.num_timesteps:
+        progress.curve.pop()
+    progress.record(int(model.num_timesteps), model)
+    return {"curve": progress.curve}
+
+
+def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    start, cpu_start = time.perf_counter(), time.process_time()
+    env = grid.GridStackEnv()
+    policy_kwargs: dict = {"net_arch": cfg.net_arch}
+    if cfg.ee_centred:
+        policy_kwargs["features_extractor_class"] = EECentredExtractor
+    model = make_model(DQfD, cfg, env, policy_kwargs)
     losses, samples = warm_start(model, cfg) if cfg.warm_start_epochs else ([], 0)
+    warm = {k: v.detach().clone() for k, v in model.q_net.state_dict().items()} if cfg.warm_start_epochs else None
     warm_s = time.perf_counter() - start
+    demo_transitions = 0
+    if cfg.demo_margin_weight > 0:
+        supervised, transitions = demonstrations(cfg.gamma)
+        model.add_demonstrations(supervised, transitions, cfg.demo_margin_weight, cfg.demo_margin, cfg.demo_batch)
+        demo_transitions = len(transitions)
+    demo_s = time.perf_counter() - start - warm_s
     progress = Progress(cfg.eval_every, time_limit_s, start)
     progress.record(0, model)
     if cfg.total_timesteps:
@@ -311,11 +430,11 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
     dqn_s = wall - warm_s
     # CPU seconds of this process: wall time on shared cores depends on the neighbours' load.
     cpu_s = time.process_time() - cpu_start
-    if progress.n_calls and progress.curve[-1]["steps"] != steps:
-        progress.record(steps, model)  # the final weights compete too
-    assert progress.best is not None
-    _, best_step, weights = progress.best
-    model.q_net.load_state_dict(weights)
+    if progress.curve[-1]["steps"] == steps:
+        progress.curve.pop()  # evaluated before the last train() call; evaluate the final weights
+    progress.record(steps, model)
+    control = plain_dqn_control(cfg, env, policy_kwargs, warm) if warm is not None and cfg.plain_dqn_control else None
+    # What ships is the network after the last DQN update (no checkpoint selection).
 
     policy = out / "policy.onnx"
     export_onnx(model.q_net, policy)
@@ -323,10 +442,11 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
     result = evaluate(onnx_q_function(str(policy)))  # what ships is judged through onnxruntime
     metrics = {
         "config": asdict(cfg), "steps": steps, "wall_time_s": wall, "warm_start_s": warm_s,
-        "dqn_s": dqn_s, "cpu_s": cpu_s, "selected_step": best_step, "env_steps_per_s": steps / dqn_s if dqn_s > 0 else None,
+        "dqn_s": dqn_s, "cpu_s": cpu_s, "shipped_step": steps, "demo_transitions": demo_transitions, "demo_s": demo_s,
+        "dqn_updates": int(model._n_updates), "env_steps_per_s": steps / dqn_s if dqn_s > 0 else None,
         "stopped_at_time_limit": progress.stopped_early, "warm_start_losses": losses,
         "warm_start_samples": samples, "onnx_parity": parity,
-        "curve": progress.curve, "evaluation": result,
+        "curve": progress.curve, "plain_dqn_control": control, "evaluation": result,
     }
     previous = out / "metrics.json"
     if previous.is_file():  # keep the seed run's summary that `card --seed-run` recorded
@@ -334,7 +454,7 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
         if seed_run:
             metrics["seed_run"] = seed_run
     card.write_json(previous, metrics)
-    plot_curve(out / "training_curve.png", progress.curve, losses, cfg)
+    plot_curve(out / "training_curve.png", progress.curve, losses, cfg, control and control["curve"])
     write_manifest(out, cfg, metrics)
     card.write(out / "README.md", metrics)
     return metrics
@@ -383,8 +503,10 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
             "versions": {"torch": torch.__version__, "gymnasium": gymnasium.__version__,
                          "numpy": np.__version__, "python": platform.python_version()},
             "notes": (f"warm start {metrics['warm_start_s']:.1f} s, DQN {metrics['dqn_s']:.1f} s, "
-                      f"{metrics['cpu_s']:.1f} CPU s (shared 2-core machine); shipped weights: "
-                      f"best greedy evaluation, at DQN step {metrics['selected_step']}"
+                      f"{metrics['cpu_s']:.1f} CPU s (shared 2-core machine); DQN phase: SB3 DQN "
+                      f"with DQfD's large-margin loss (weight {cfg.demo_margin_weight}), "
+                      f"{metrics['dqn_updates']} gradient steps; shipped weights: after the last DQN "
+                      f"update (step {metrics['shipped_step']})"
                       + (", stopped at the wall-time limit" if metrics["stopped_at_time_limit"] else "")),
         },
         "evaluation": evaluation,
