@@ -5,6 +5,9 @@ import pytest
 
 from tests.factory import write_agent
 
+# registry_env (embedded and http), http_env, small_limit_env: real registries for any test module
+pytest_plugins = ["tests.registry_fixtures"]
+
 
 @pytest.fixture(autouse=True)
 def isolated_home(tmp_path, monkeypatch):

@@ -9,7 +9,6 @@ import pytest
 
 from client.registry import open_registry
 from manifests.errors import Forbidden, Unauthorized
-from tests.registry_fixtures import http_env  # noqa: F401  (fixture)
 
 
 def test_publishing_without_a_token_is_unauthorized(http_env):

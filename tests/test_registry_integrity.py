@@ -12,7 +12,7 @@ from client.registry import open_registry
 from client.store import installed_path
 from manifests.errors import Conflict, IntegrityError, PayloadTooLarge
 from registry_server.service import RegistryService
-from tests.registry_fixtures import TruncatingProxy, http_env, registry_env, small_limit_env  # noqa: F401
+from tests.registry_fixtures import TruncatingProxy
 
 
 def test_upload_over_the_size_limit_is_refused(small_limit_env):

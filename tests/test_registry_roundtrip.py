@@ -8,8 +8,7 @@ import pytest
 
 from client.store import installed_path, list_installed
 from manifests.errors import BreakingChange, Conflict, IntegrityError, NotFound
-from tests.factory import JOINTS, manifest_dict, mlp_onnx
-from tests.registry_fixtures import registry_env  # noqa: F401  (fixture)
+from tests.factory import manifest_dict, mlp_onnx
 
 
 def test_publish_search_install_info_round_trip(registry_env):
