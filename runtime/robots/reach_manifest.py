@@ -10,6 +10,15 @@ PHYSICS_WHERE = "pybullet 240 Hz physics, random goals in the stacking region"
 SIM_WHERE = "training simulation, random goals"
 
 
+def _time_note(facts: dict) -> str:
+    """CPU vs wall time, so a reader can tell a slow run from a busy machine."""
+    if "cpu_time_s" not in facts:
+        return ""
+    cpu, wall = facts["cpu_time_s"], facts["wall_time_s"]
+    busy = " (the cores were shared with other jobs)" if cpu < 0.9 * wall else ""
+    return f"process CPU time {cpu} s over {wall} s wall{busy}"
+
+
 def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] | None = None) -> dict:
     name = f"low_reach_{robot.name}"
     sim = facts["sim_eval"]
@@ -42,8 +51,7 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
             "library_version": facts["versions"]["stable-baselines3"], "config": facts["config"],
             "steps": facts["steps"], "wall_time_s": facts["wall_time_s"], "hardware": facts["hardware"],
             "seed": facts["seed"], "versions": facts["versions"], "hyperparameters": facts["hyperparameters"],
-            "notes": (f"process CPU time {facts['cpu_time_s']} s over {facts['wall_time_s']} s wall "
-                      "(the 2 cores were shared with other jobs)") if "cpu_time_s" in facts else "",
+            "notes": _time_note(facts),
         },
         "evaluation": evals,
     }
