@@ -38,6 +38,14 @@ class EpisodeResult:
     wall_time_s: float
     failure: str | None
 
+    @classmethod
+    def finished(cls, episode: Episode, slots: list, success: bool, failure: str | None, sim_time_s: float,
+                 start: float) -> "EpisodeResult":
+        """The result of an episode that began at perf_counter `start`; decisions are the event-driven steps."""
+        return cls(index=episode.index, trial=episode.trial.to_dict(), success=bool(success and not failure),
+                   high_steps=sum(s.steps for s in slots if s.trigger), sim_time_s=sim_time_s,
+                   wall_time_s=time.perf_counter() - start, failure=failure)
+
     def to_dict(self) -> dict:
         return {"index": self.index, "trial": self.trial, "success": self.success, "high_steps": self.high_steps,
                 "sim_time_s": round(self.sim_time_s, 4), "wall_time_s": round(self.wall_time_s, 4),
@@ -244,7 +252,4 @@ class Scheduler:
                         break
         except EpisodeFailure as error:
             failure = error.reason
-        decisions = sum(s.steps for s in self.slots if s.trigger)
-        return EpisodeResult(index=episode.index, trial=episode.trial.to_dict(), success=bool(success and not failure),
-                             high_steps=decisions, sim_time_s=tick / hz, wall_time_s=time.perf_counter() - start,
-                             failure=failure)
+        return EpisodeResult.finished(episode, self.slots, success, failure, tick / hz, start)

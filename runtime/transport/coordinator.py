@@ -258,10 +258,7 @@ class Coordinator:
                     break
         except EpisodeFailure as error:
             failure = error.reason
-        decisions = sum(s.steps for s in plan.slots if s.trigger)
-        return EpisodeResult(index=episode.index, trial=episode.trial.to_dict(), success=bool(success and not failure),
-                             high_steps=decisions, sim_time_s=tick / hz, wall_time_s=time.perf_counter() - start,
-                             failure=failure)
+        return EpisodeResult.finished(episode, plan.slots, success, failure, tick / hz, start)
 
     def _step(self, bus: SeqBus, slot, tick: int, t: float, budget: float | None, count: int = 1) -> dict:
         present, new = self.plan.take_new(bus, slot)
