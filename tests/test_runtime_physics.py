@@ -104,3 +104,23 @@ def test_low_level_nan_ends_the_episode_cleanly(shipped_agents, tmp_path):
         built.close()
     assert [r.success for r in results] == [False, False]  # the second episode ran too
     assert results[0].failure.startswith("low.joint_velocity_targets published NaN or infinite values")
+
+
+def test_run_writes_report_and_an_animated_gif(tmp_path):
+    from PIL import Image
+    from typer.testing import CliRunner
+
+    from runtime.cli.app import _register, app
+
+    _register()
+    gif, report = tmp_path / "run.gif", tmp_path / "run.json"
+    trials = tmp_path / "one.toml"
+    trials.write_text("[[trial]]\ncubes = [[0, 0], [1, 0], [2, 1]]\ngoal = [1, 1]\n")
+    stack = (EXAMPLES / "panda_ik_stack.toml").read_text().replace('agent = "high_stacking@^1"', 'logic = "planner"')
+    (tmp_path / "stack.toml").write_text(stack)
+    result = CliRunner().invoke(app, ["run", str(tmp_path / "stack.toml"), "--trials", str(trials),
+                                      "--report", str(report), "--gif", str(gif)])
+    assert result.exit_code == 0, result.output
+    with Image.open(gif) as image:
+        assert image.format == "GIF" and image.n_frames > 10 and image.size == (320, 240)
+    assert '"success": true' in report.read_text()
