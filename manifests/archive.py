@@ -12,6 +12,7 @@ on bytes in memory; putting files on disk is the client's job.
 """
 from __future__ import annotations
 
+import functools
 import gzip
 import hashlib
 import io
@@ -19,7 +20,7 @@ import json
 import posixpath
 import tarfile
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from manifests.errors import ArchiveError, IntegrityError, PayloadTooLarge
 
@@ -86,9 +87,16 @@ def check_file_kind(name: str, where: str) -> None:
 class ArchiveContents:
     files: dict[str, bytes]
     index: dict
-    sha256: str
-    size: int
-    problems: list[str] = field(default_factory=list)
+    data: bytes  # the archive itself
+
+    @property
+    def size(self) -> int:
+        return len(self.data)
+
+    @functools.cached_property
+    def sha256(self) -> str:
+        # hashed on first use only: an install has checked the digest already while downloading
+        return sha256_hex(self.data)
 
 
 def build_index(files: dict[str, bytes]) -> bytes:
@@ -181,4 +189,4 @@ def read_archive(data: bytes, limits: Limits = DEFAULT_LIMITS, source: str = "ar
     if problems:
         raise IntegrityError(f"{source}: the archive's contents do not match its index:", problems=problems,
                              hint="Do not use this archive; get it again from its source or pack it again.")
-    return ArchiveContents(files=files, index=index, sha256=sha256_hex(data), size=len(data))
+    return ArchiveContents(files=files, index=index, data=data)

@@ -33,9 +33,8 @@ class BlobStore:
     def exists(self, sha256: str) -> bool:
         return self.path(sha256).is_file()
 
-    def put(self, data: bytes) -> str:
-        """Stores `data` under its sha256 (a no-op when present) and returns the digest."""
-        sha = hashlib.sha256(data).hexdigest()
+    def put(self, data: bytes, sha: str) -> str:
+        """Stores `data` under its sha256 `sha`, which the caller has computed (a no-op when present)."""
         target = self.path(sha)
         if target.is_file() and target.stat().st_size == len(data):
             return sha

@@ -116,7 +116,7 @@ class RegistryService:
             self._check_semver(session, manifest)
         # the blob is durable before the row exists: a crash in between leaves an orphan for gc,
         # never a version without its archive
-        self.blobs.put(data)
+        self.blobs.put(data, contents.sha256)
         row = self._new_row(manifest, contents.sha256, len(data), principal)
         with self.sessions() as session:
             try:
