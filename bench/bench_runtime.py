@@ -76,8 +76,8 @@ def run() -> list[Result]:
                 recorder = _Recorder(loaded.built.world)
                 result = scheduler.run_episode(episode)
                 runs.append((result.wall_time_s / recorder.replay(episode), result, recorder.calls))
-            _, result, calls = sorted(runs, key=lambda r: r[0])[len(runs) // 2]  # the median ratio
-            replay = result.wall_time_s / sorted(runs, key=lambda r: r[0])[len(runs) // 2][0]
+            ratio, result, calls = sorted(runs, key=lambda r: r[0])[len(runs) // 2]  # the median ratio
+            replay = result.wall_time_s / ratio
             bare = _bare_stepping(loaded.built.world, episode, len(calls))
             loaded.built.close()
             sim = result.sim_time_s
