@@ -10,6 +10,15 @@ so a node sees which inputs are new. Inputs that have had no message yet are abs
 
 Every published value is checked against its port: a NaN or out-of-range output ends the episode
 with a reason naming the node and port. So do a node's `EpisodeFailure` and the world's verdict.
+
+Hook points (for perturbations: latency, dropped messages):
+- publishing: `Bus.publish` stores a node's outputs (checked) as the latest value per (node, port);
+- per-wire delivery: `Scheduler._inputs` is the ONE place a node's inputs are read off the bus
+  (`TickPlan.take_new` decides which are new); a delayed or dropped wire is a different value /
+  `new` set returned there;
+- the world's inputs are read once per run of quiet ticks in `run_episode` (the `inputs, new =
+  self._inputs(bus, self.world_slot)` line): a message delayed to arrive mid-run must end the run,
+  i.e. `TickPlan.quiet_ticks` must return at most the ticks until its arrival.
 """
 from __future__ import annotations
 
