@@ -242,17 +242,40 @@ class LockFile(StrictModel):
 
 
 class TrialSpec(StrictModel):
+    """One trial: three cubes on distinct table cells and the goal, either `goal_cells` (three [r, c, h]
+    cells forming a stable arrangement: a tower, a column of two plus one, or three on the table) or
+    the tower shorthand `goal = [r, c]`. The same check as `runtime.worlds.grid.goal_from_cells`
+    (manifests import nothing of the runtime)."""
+
     cubes: list[tuple[int, int]] = Field(min_length=3, max_length=3)
-    goal: tuple[int, int]
+    goal: tuple[int, int] | None = None
+    goal_cells: list[tuple[int, int, int]] | None = Field(default=None, min_length=3, max_length=3)
 
     @model_validator(mode="after")
     def _on_the_table(self) -> "TrialSpec":
         cells = [tuple(c) for c in self.cubes]
-        for cell in [*cells, tuple(self.goal)]:
+        for cell in [*cells, *([tuple(self.goal)] if self.goal is not None else [])]:
             if not all(0 <= v <= 2 for v in cell):
                 raise ValueError(f"cell {list(cell)} is outside the 3x3 table (r and c in 0..2)")
         if len(set(cells)) != 3:
             raise ValueError(f"cubes {self.cubes} must be on three distinct cells")
+        if (self.goal is None) == (self.goal_cells is None):
+            raise ValueError("a trial needs exactly one of goal_cells = [[r, c, h], [r, c, h], [r, c, h]] "
+                             "or goal = [r, c] (a tower)")
+        if self.goal_cells is not None:
+            goal = [tuple(c) for c in self.goal_cells]
+            for cell in goal:
+                if not all(0 <= v <= 2 for v in cell):
+                    raise ValueError(f"goal cell {list(cell)} is outside the 3x3x3 grid (r, c and h in 0..2)")
+            if len(set(goal)) != 3:
+                raise ValueError(f"goal_cells {[list(c) for c in goal]} must be three distinct cells")
+            for r, c, h in goal:
+                if h > 0 and (r, c, h - 1) not in goal:
+                    raise ValueError(f"goal cell {[r, c, h]} floats: a goal cell above the table needs a goal "
+                                     "cell right under it (a tower, a column of two plus one, or three on the table)")
+            if sorted(goal) == sorted((r, c, 0) for r, c in cells):
+                raise ValueError(f"goal_cells {[list(c) for c in goal]} are where the cubes start: "
+                                 "the trial would be solved before it begins")
         return self
 
 

@@ -1,8 +1,8 @@
 """The run report (a fixed JSON format that scripts rely on) and the summary table.
 
     {"stack": ..., "lock": {name: {"version", "sha256"}},
-     "episodes": [{"index", "trial": {"cubes", "goal"}, "success", "high_steps", "sim_time_s",
-                   "wall_time_s", "failure"}],
+     "episodes": [{"index", "trial": {"cubes", "goal_cells", "shape", "goal" (towers only)}, "success",
+                   "high_steps", "sim_time_s", "wall_time_s", "failure"}],
      "summary": {"episodes", "successes", "success_rate", "sim_time_s", "wall_time_s",
                  "real_time_factor"}}
 """
@@ -48,10 +48,11 @@ def summary_table(report: dict) -> Table:
     table = Table(title=safe_text(f"{report['stack']}: {report['summary']['successes']}/"
                                   f"{report['summary']['episodes']} stacked, real-time factor "
                                   f"{report['summary']['real_time_factor']}"))
-    for column in ("#", "cubes", "goal", "result", "high steps", "sim s", "wall s"):
+    for column in ("#", "cubes", "goal cells", "shape", "result", "high steps", "sim s", "wall s"):
         table.add_column(column)
     for e in report["episodes"]:
         result = "[green]success[/green]" if e["success"] else f"[red]{safe_text(e['failure'])}[/red]"
-        table.add_row(str(e["index"]), str(e["trial"]["cubes"]), str(e["trial"]["goal"]), result,
+        table.add_row(str(e["index"]), str(e["trial"]["cubes"]), str(e["trial"]["goal_cells"]),
+                      str(e["trial"]["shape"]), result,
                       str(e["high_steps"]), f"{e['sim_time_s']:.1f}", f"{e['wall_time_s']:.2f}")
     return table

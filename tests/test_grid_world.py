@@ -10,7 +10,7 @@ from runtime.worlds.grid import GRASP, RELEASE, STAY, GridState, move_index, tra
 
 
 def state(cubes, ee, held=-1, goal=(2, 2)) -> GridState:
-    return GridState(cubes=tuple(cubes), ee=ee, held=held, goal=goal)
+    return GridState(cubes=tuple(cubes), ee=ee, held=held, goal_cells=grid.goal_of(goal))
 
 
 def test_env_passes_gymnasium_check_env():
@@ -132,6 +132,15 @@ def test_reset_replays_an_explicit_start():
         ({"cubes": [[0, 0], [1, 1], [3, 2]], "goal": [0, 0]}, "not a cell"),
         ({"cubes": [[0, 0], [1, 1], [2, 2]], "goal": [0, 5]}, "not a table cell"),
         ({"goal": [0, 0]}, "needs 'cubes'"),
+        ({"cubes": [[0, 0], [1, 1], [2, 2]], "goal": [0, 0], "goal_cells": [[0, 0, 0], [0, 1, 0], [0, 2, 0]]},
+         "disagree"),
+        ({"cubes": [[0, 0], [1, 1], [2, 2]], "goal_cells": [[0, 0, 0], [0, 0, 0], [0, 2, 0]]}, "repeat a cell"),
+        ({"cubes": [[0, 0], [1, 1], [2, 2]], "goal_cells": [[0, 0, 0], [0, 1, 1], [0, 2, 0]]},
+         r"goal cell \[0, 1, 1\] floats"),
+        ({"cubes": [[0, 0], [1, 1], [2, 2]], "goal_cells": [[0, 0, 0], [0, 3, 0], [0, 2, 0]]},
+         r"goal cell \[0, 3, 0\] is not a cell"),
+        ({"cubes": [[0, 0], [1, 1], [2, 2]], "goal_cells": [[0, 0, 0], [0, 2, 0]]}, "must be three"),
+        ({"cubes": [[0, 0], [1, 1], [2, 2]], "goal_cells": "abc"}, "must be three"),
     ],
 )
 def test_reset_rejects_invalid_starts_with_a_clear_message(options, message):

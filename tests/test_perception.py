@@ -40,7 +40,7 @@ def test_the_grid_equals_the_grid_worlds_observation_along_random_play():
     held_seen = 0
     for episode in range(6):
         obs, info = env.reset(seed=episode)
-        node.reset(Episode(episode, Trial(cubes=(), goal=info["state"].goal), seed=episode))
+        node.reset(Episode(episode, Trial(cubes=(), goal_cells=info["state"].goal_cells), seed=episode))
         for _ in range(60):
             seen = node.step(0.0, physical(info["state"], rng), frozenset())["occupancy"]
             np.testing.assert_array_equal(seen, obs)

@@ -41,7 +41,8 @@ def test_planner_stack_solves_its_trials_and_writes_the_report(tmp_path):
     assert set(data["summary"]) == SUMMARY_KEYS and data["summary"]["success_rate"] == 1.0
     first = data["episodes"][0]
     assert set(first) == EPISODE_KEYS
-    assert first["trial"] == {"cubes": [[0, 0], [1, 0], [2, 1]], "goal": [1, 1]}
+    assert first["trial"] == {"cubes": [[0, 0], [1, 0], [2, 1]], "goal": [1, 1],
+                              "goal_cells": [[1, 1, 0], [1, 1, 1], [1, 1, 2]], "shape": "tower"}
     assert first["success"] is True and first["failure"] is None and first["high_steps"] > 0
 
 
@@ -53,7 +54,7 @@ def test_a_failing_agent_ends_with_a_reason(tmp_path):
     failed = sum(not e["success"] for e in data["episodes"])
     assert result.exit_code == (1 if failed else 0), result.output
     assert data["lock"] == {"high_test": {"version": "1.0.0", "sha256": data["lock"]["high_test"]["sha256"]}}
-    assert all(e["failure"] == "episode step limit 50 reached without stacking the tower"
+    assert all(e["failure"] == "episode step limit 50 reached without filling the goal cells"
                for e in data["episodes"] if not e["success"])
 
 

@@ -41,7 +41,7 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from agents.high_stacking.evaluate import evaluate, onnx_q_function  # noqa: E402
 from agents.high_stacking.network import EECentredExtractor, export_onnx  # noqa: E402
 from agents.high_stacking import card  # noqa: E402
-from runtime.logic.planner import GOALS, canonical, shared_planner  # noqa: E402
+from runtime.logic.planner import TOWERS as GOALS, canonical, shared_planner  # noqa: E402  (the 9 tower goals)
 from runtime.worlds import grid  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -117,7 +117,7 @@ def optimal_q(gamma: float) -> np.ndarray:
     nxt, air = planner.next, planner.air
     q_all = np.zeros((len(GOALS), len(planner.keys), grid.N_ACTIONS))
     for g in range(len(GOALS)):
-        tower, success = planner.in_tower[:, g], planner.success[:, g]
+        tower, success = planner.in_goal[:, g], planner.success[:, g]
         done = success[nxt]
         reward = (
             grid.STEP_COST

@@ -53,11 +53,11 @@ class Perception(Node):
         self.inputs = {"cube_positions": Port(**cube_positions_port()), "tcp_position": Port(**tcp_position_port()),
                        "gripper_state": Port(**gripper_state_port())}
         self.outputs = {"occupancy": OCCUPANCY}
-        self.goal: tuple[int, int] | None = None
+        self.goal_cells: grid.Goal | None = None
         self.rng = np.random.default_rng(0)
 
     def reset(self, episode: Episode) -> dict[str, np.ndarray]:
-        self.goal = tuple(episode.trial.goal)
+        self.goal_cells = episode.trial.goal_cells
         # Its own stream, apart from the world's noise that uses the same episode seed.
         self.rng = np.random.default_rng([episode.seed, 0x7E5C])
         return {}
@@ -70,7 +70,7 @@ class Perception(Node):
         tcp = np.asarray(tcp, dtype=float)
         held = held_cube(cubes, tcp, closure, P["closed_threshold"], P["held_radius_m"])
         cells = [nearest_cell(xyz, self.workspace) for xyz in cubes]
-        return grid.build_observation(cells, nearest_cell(tcp, self.workspace), held, self.goal)
+        return grid.build_observation(cells, nearest_cell(tcp, self.workspace), held, self.goal_cells)
 
     def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
         if "cube_positions" not in inputs or "tcp_position" not in inputs:

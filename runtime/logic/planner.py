@@ -3,8 +3,9 @@
 The planner enumerates every valid world state up to cube identity (5,580 of them: which cells
 hold resting cubes, where the EE is, whether it holds a cube), steps each one through every action
 with `runtime.worlds.grid.transition` (the same rules the env uses), then runs one backward BFS per
-goal column. That gives the exact number of steps to success from any state, hence the shortest
-plan from any start in microseconds. It is the test oracle of the env, the yardstick of plan
+goal: the 165 goals of the arrange task (`grid.arrange_goals()`; the first 9 are the towers). The
+transition table does not depend on the goal, so it is built once. That gives the exact number of
+steps to success from any state, hence the shortest plan from any start in microseconds. It is the test oracle of the env, the yardstick of plan
 quality, and can stand in for the learned high level (`PlannerPolicy.act(obs) -> action`).
 
 By default plans never release a cube in the air: the env penalises it and a dropped cube may
@@ -24,7 +25,10 @@ import numpy as np
 from runtime.worlds import grid
 
 Key = tuple[tuple[grid.Cell, ...], grid.Cell, bool]  # (resting cube cells sorted, ee, holding)
-GOALS: list[tuple[int, int]] = [(r, c) for r in range(grid.SIZE) for c in range(grid.SIZE)]
+GOALS: list[grid.Goal] = grid.arrange_goals()
+GOAL_INDEX = {goal: g for g, goal in enumerate(GOALS)}
+# The tower goals by table cell (gr, gc), in the same order as GOALS[:9]: TOWERS[g] is GOALS[g]'s column.
+TOWERS: list[tuple[int, int]] = list(grid.TABLE)
 
 
 def canonical(state: grid.GridState) -> Key:
@@ -32,15 +36,16 @@ def canonical(state: grid.GridState) -> Key:
     return (tuple(sorted(state.resting())), state.ee, state.held != -1)
 
 
-def state_of(key: Key, goal: tuple[int, int]) -> grid.GridState:
+def state_of(key: Key, goal: grid.Goal) -> grid.GridState:
     """A GridState for a canonical key; the held cube, if any, gets the last index."""
     resting, ee, holding = key
     cubes = tuple(resting) + ((ee,) if holding else ())
-    return grid.GridState(cubes=cubes, ee=ee, held=len(resting) if holding else -1, goal=goal)  # type: ignore[arg-type]
+    return grid.GridState(cubes=cubes, ee=ee, held=len(resting) if holding else -1,  # type: ignore[arg-type]
+                          goal_cells=grid.goal_of(goal))
 
 
-def decode_observation(obs: np.ndarray) -> tuple[Key, tuple[int, int]]:
-    """Infer (canonical state, goal) from a (3,3,3,3) observation.
+def decode_observation(obs: np.ndarray) -> tuple[Key, grid.Goal]:
+    """Infer (canonical state, goal cells) from a (3,3,3,3) observation.
 
     Two cubes in the cubes channel means the third is held at the EE's cell (the env leaves the held
     cube out of that channel); three means the EE is empty.
@@ -50,14 +55,15 @@ def decode_observation(obs: np.ndarray) -> tuple[Key, tuple[int, int]]:
         raise ValueError(f"observation must have shape (3, 3, 3, 3), got {obs.shape}")
     cubes = tuple(sorted(tuple(int(x) for x in cell) for cell in np.argwhere(obs[0] > 0.5)))
     ee_cells = np.argwhere(obs[1] > 0.5)
-    goal_cells = {tuple(int(x) for x in cell[:2]) for cell in np.argwhere(obs[2] > 0.5)}
-    if len(ee_cells) != 1 or len(goal_cells) != 1 or len(cubes) not in (2, 3):
+    goal = tuple(sorted(tuple(int(x) for x in cell) for cell in np.argwhere(obs[2] > 0.5)))
+    if len(ee_cells) != 1 or goal not in GOAL_INDEX or len(cubes) not in (2, 3):
         raise ValueError(
             f"observation is not a grid-world state: {len(cubes)} cubes, {len(ee_cells)} EE cells, "
-            f"{len(goal_cells)} goal columns (need 2 or 3, 1 and 1)"
+            f"goal cells {[list(c) for c in goal]} (need 2 or 3 cubes, 1 EE cell and three goal cells "
+            "forming a stable arrangement)"
         )
     ee = tuple(int(x) for x in ee_cells[0])
-    return (cubes, ee, len(cubes) == 2), goal_cells.pop()  # type: ignore[return-value]
+    return (cubes, ee, len(cubes) == 2), goal  # type: ignore[return-value]
 
 
 def _columns(n_cubes: int) -> list[tuple[grid.Cell, ...]]:
@@ -71,7 +77,7 @@ def _columns(n_cubes: int) -> list[tuple[grid.Cell, ...]]:
 
 
 class GridPlanner:
-    """Distance-to-success tables over all grid-world states, one per goal column."""
+    """Distance-to-success tables over all grid-world states, one per goal (`GOALS`, 165)."""
 
     def __init__(self, allow_air_release: bool = False):
         self.allow_air_release = allow_air_release
@@ -85,18 +91,22 @@ class GridPlanner:
         self.next = np.zeros((n, grid.N_ACTIONS), dtype=np.int64)
         self.air = np.zeros((n, grid.N_ACTIONS), dtype=bool)
         for i, key in enumerate(keys):
-            state = state_of(key, (0, 0))
+            state = state_of(key, GOALS[0])
             for a in range(grid.N_ACTIONS):
                 nxt, _, _, info = grid.transition(state, a)
                 self.next[i, a] = self.index[canonical(nxt)]
                 self.air[i, a] = info["event"] == "air_release"
-        # Resting cubes per column and success, per goal: the pieces of the reward.
-        self.in_tower = np.zeros((n, len(GOALS)), dtype=np.int64)
-        self.success = np.zeros((n, len(GOALS)), dtype=bool)
-        for i, (resting, _, holding) in enumerate(keys):
-            for g, goal in enumerate(GOALS):
-                self.in_tower[i, g] = sum(1 for cell in resting if cell[:2] == goal)
-                self.success[i, g] = not holding and self.in_tower[i, g] == 3
+        # Resting cubes in goal cells and success, per goal: the pieces of the reward.
+        cell_index = {cell: j for j, cell in enumerate(cells)}
+        occupied = np.zeros((n, len(cells)), dtype=np.int64)
+        for i, (resting, _, _) in enumerate(keys):
+            occupied[i, [cell_index[cell] for cell in resting]] = 1
+        goal_mask = np.zeros((len(cells), len(GOALS)), dtype=np.int64)
+        for g, goal in enumerate(GOALS):
+            goal_mask[[cell_index[cell] for cell in goal], g] = 1
+        self.in_goal = occupied @ goal_mask  # (states, goals)
+        holding = np.array([key[2] for key in keys])
+        self.success = (self.in_goal == 3) & ~holding[:, None]
         self.allowed = np.ones_like(self.air) if allow_air_release else ~self.air
         self.dist = np.stack([self._bfs(g) for g in range(len(GOALS))])  # (goals, states)
 
@@ -114,11 +124,11 @@ class GridPlanner:
 
     def distance(self, state: grid.GridState) -> int:
         """Length of the shortest plan from `state` (0 at success)."""
-        return int(self.dist[GOALS.index(state.goal), self.index[canonical(state)]])
+        return int(self.dist[GOAL_INDEX[state.goal_cells], self.index[canonical(state)]])
 
-    def best_action(self, key: Key, goal: tuple[int, int]) -> int:
-        """The lowest-index action on a shortest plan from this state."""
-        g, i = GOALS.index(goal), self.index[key]
+    def best_action(self, key: Key, goal: grid.Goal) -> int:
+        """The lowest-index action on a shortest plan from this state (goal: cells or a tower's (gr, gc))."""
+        g, i = GOAL_INDEX[grid.goal_of(goal)], self.index[key]
         d = self.dist[g, i]
         if d <= 0:
             return grid.STAY  # at success nothing is left to do; d < 0 cannot happen (all reach it)
@@ -131,7 +141,7 @@ class GridPlanner:
         """The shortest action sequence from `state` to success."""
         actions = []
         while not grid.is_success(state):
-            a = self.best_action(canonical(state), state.goal)
+            a = self.best_action(canonical(state), state.goal_cells)
             actions.append(a)
             state, _, _, _ = grid.transition(state, a)
         return actions

@@ -120,7 +120,7 @@ class StackingMiddle(Node):
     def reset(self, episode: Episode) -> dict[str, np.ndarray]:
         trial = episode.trial
         self.belief = grid.GridState(cubes=tuple((r, c, 0) for r, c in trial.cubes), ee=grid.HOME, held=-1,
-                                     goal=tuple(trial.goal))
+                                     goal_cells=trial.goal_cells)
         home = self.pose(grid.HOME, False)
         self.ops = deque([("goto", home, self.params["reach_tolerance_m"]), ("done",)])
         self.last_target = home

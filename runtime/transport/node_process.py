@@ -161,7 +161,7 @@ class NodeProcess:
         op = msg["op"]
         if op == "reset":
             self.episode, self.seq, self.arrived_for = msg["index"], {}, {}
-            trial = Trial(cubes=tuple(tuple(c) for c in msg["trial"]["cubes"]), goal=tuple(msg["trial"]["goal"]))
+            trial = Trial.from_dict(msg["trial"])
             outputs = self.node.reset(Episode(index=msg["index"], trial=trial, seed=msg["seed"]))
             return self._world_state({"op": "done", "published": self._publish(outputs, 0.0)}, judged=False)
         if op == "step":

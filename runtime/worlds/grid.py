@@ -1,13 +1,18 @@
-"""The discrete 3x3x3 cube-stacking world of the high level, shared by training, planner and runtime.
+"""The discrete 3x3x3 cube world of the high level, shared by training, planner and runtime.
 
-The rules live in one pure function, `transition(state, action)`, so the Gymnasium env, the
+The rules live in one pure function, `transition(state, action)`, so the Gymnasium envs, the
 breadth-first planner (`runtime.logic.planner`) and the runtime's physics stack all use the same
-rules. The env only adds the observation, the 50-step truncation and start-state sampling.
+rules. The envs only add the observation, the 50-step truncation and start-state sampling.
 
 Cells are `(r, c, h)` with r, c, h in {0, 1, 2}; h = 0 is the table. The observation is float32
 `[channel, r, c, h]` with channels cubes, end_effector, goal. The cubes channel LEAVES OUT the held
 cube: a held cube shows only as the end-effector, which keeps "holding at a cell" and "just
 released there" apart (DESIGN.md). The card `agents/high_stacking/README.md` documents the rules.
+
+A goal is a sorted triple of cells the cubes must fill, any stable arrangement (every cube above
+the table rests on a cube): a tower (9 goals), a column of two plus one cube on the table (72) or
+three cubes on the table (84), 165 in all (`arrange_goals()`). The tower task (`standard_starts()`,
+`GridStackEnv`) is the special case of the arrange task (`arrange_starts()`, `GridArrangeEnv`).
 
 Imports only numpy and gymnasium.
 """
@@ -15,6 +20,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import gymnasium as gym
@@ -22,12 +28,14 @@ import numpy as np
 from gymnasium import spaces
 
 Cell = tuple[int, int, int]
+Goal = tuple[Cell, Cell, Cell]  # sorted
 
 SIZE = 3
 N_CUBES = 3
 HOME: Cell = (1, 1, 2)
 MAX_STEPS = 50
 CHANNELS = ("cubes", "end_effector", "goal")
+SHAPES = ("tower", "column", "table")
 
 GRASP = 0
 RELEASE = 1
@@ -36,13 +44,15 @@ MOVES: tuple[tuple[int, int, int], ...] = tuple(itertools.product((-1, 0, 1), re
 STAY = 2 + 9 * 1 + 3 * 1 + 1  # == 15, the (0, 0, 0) move
 
 # Rewards. Sparse: a small step cost so shorter plans score higher; a bonus whenever a cube comes to
-# rest in the goal tower and the same amount back when one is lifted out of it (a potential, so
+# rest in a goal cell and the same amount back when one is lifted out of it (a potential, so
 # picking a cube up and putting it back cannot farm bonuses); a penalty for letting a cube fall; a
 # success bonus that dominates everything else.
 STEP_COST = -0.05
 PLACE_BONUS = 1.0
 AIR_PENALTY = -1.0
 SUCCESS_BONUS = 10.0
+
+TABLE: list[tuple[int, int]] = [(r, c) for r in range(SIZE) for c in range(SIZE)]
 
 
 def move_index(dr: int, dc: int, dh: int) -> int:
@@ -62,7 +72,7 @@ class GridState:
     cubes: tuple[Cell, Cell, Cell]
     ee: Cell
     held: int  # index of the held cube, -1 when the EE is empty
-    goal: tuple[int, int]
+    goal_cells: Goal  # the sorted cells the cubes must fill
 
     def resting(self) -> list[Cell]:
         """Cells of the cubes that are not held (what the cubes channel shows)."""
@@ -73,19 +83,74 @@ def _inside(cell: Cell) -> bool:
     return all(0 <= x < SIZE for x in cell)
 
 
-def goal_cells(goal: tuple[int, int]) -> list[Cell]:
-    """The three cells of the target tower."""
-    return [(goal[0], goal[1], h) for h in range(SIZE)]
+def tower_cells(goal: tuple[int, int]) -> Goal:
+    """The three cells of the tower on table cell (gr, gc)."""
+    return tuple((int(goal[0]), int(goal[1]), h) for h in range(SIZE))  # type: ignore[return-value]
 
 
-def _in_tower(state: GridState) -> int:
-    """Number of resting cubes in the goal column: the potential behind the placement bonus."""
-    return sum(1 for cell in state.resting() if cell[:2] == state.goal)
+def is_stable(cells) -> bool:
+    """Every cell above the table has a cell of the set right under it."""
+    return all(cell[2] == 0 or (cell[0], cell[1], cell[2] - 1) in cells for cell in cells)
+
+
+def goal_shape(cells) -> str:
+    """"tower", "column" (two stacked plus one on the table) or "table" (three on the table)."""
+    top = max(int(cell[2]) for cell in cells)
+    return SHAPES[2 - top]
+
+
+@lru_cache(maxsize=1)
+def _goals() -> tuple[Goal, ...]:
+    towers = [tower_cells(t) for t in TABLE]
+    columns = [tuple(sorted([(*col, 0), (*col, 1), (*other, 0)])) for col in TABLE for other in TABLE if other != col]
+    tables = [tuple((*t, 0) for t in triple) for triple in itertools.combinations(TABLE, N_CUBES)]
+    return tuple(towers + columns + tables)  # type: ignore[arg-type]
+
+
+def arrange_goals() -> list[Goal]:
+    """The 165 stable goals, fixed order: 9 towers, 72 column-of-two-plus-one, 84 three-on-table."""
+    return list(_goals())
+
+
+def goal_from_cells(value: Any) -> Goal:
+    """Validate goal cells [[r,c,h] x3]: three distinct in-grid cells forming a stable arrangement."""
+    try:
+        cells = [tuple(int(x) for x in cell) for cell in value]
+    except (TypeError, ValueError):
+        raise ValueError(f"goal_cells {value!r} must be three [r, c, h] cells") from None
+    if len(cells) != N_CUBES or any(len(cell) != 3 for cell in cells):
+        raise ValueError(f"goal_cells {value!r} must be three [r, c, h] cells")
+    for cell in cells:
+        if not _inside(cell):  # type: ignore[arg-type]
+            raise ValueError(f"goal cell {list(cell)} is not a cell of the 3x3x3 grid (r, c, h in 0..2)")
+    if len(set(cells)) != N_CUBES:
+        raise ValueError(f"goal_cells {value!r} repeat a cell: the three goal cells must be distinct")
+    for cell in cells:
+        if cell[2] > 0 and (cell[0], cell[1], cell[2] - 1) not in cells:
+            raise ValueError(f"goal cell {list(cell)} floats: a goal cell above the table needs a goal "
+                             "cell right under it (a tower, a column of two plus one, or three on the table)")
+    return tuple(sorted(cells))  # type: ignore[return-value]
+
+
+def goal_of(goal: Any) -> Goal:
+    """Goal cells from either form: a tower's table cell (gr, gc) or three [r, c, h] cells."""
+    items = list(goal)
+    if len(items) == 2 and all(np.ndim(x) == 0 for x in items):
+        return tower_cells(tuple(int(x) for x in items))  # type: ignore[arg-type]
+    return goal_from_cells(items)
+
+
+def _in_goal(state: GridState) -> int:
+    """Number of resting cubes in goal cells: the potential behind the placement bonus.
+
+    For a tower this is the number of resting cubes in the goal column (cubes stack contiguously).
+    """
+    return sum(1 for cell in state.resting() if cell in state.goal_cells)
 
 
 def is_success(state: GridState) -> bool:
-    """All three cubes fill the goal tower and the EE holds none."""
-    return state.held == -1 and sorted(state.cubes) == goal_cells(state.goal)
+    """The resting cubes fill the goal cells and the EE holds none."""
+    return state.held == -1 and tuple(sorted(state.cubes)) == state.goal_cells
 
 
 def transition(state: GridState, action: int) -> tuple[GridState, float, bool, dict[str, Any]]:
@@ -126,8 +191,8 @@ def transition(state: GridState, action: int) -> tuple[GridState, float, bool, d
             elif not any(cell == target for i, cell in enumerate(cubes) if i != held):
                 ee, event = target, "move"
                 cubes[held] = target
-    nxt = GridState(cubes=tuple(cubes), ee=ee, held=held, goal=state.goal)  # type: ignore[arg-type]
-    placed = _in_tower(nxt) - _in_tower(state)
+    nxt = GridState(cubes=tuple(cubes), ee=ee, held=held, goal_cells=state.goal_cells)  # type: ignore[arg-type]
+    placed = _in_goal(nxt) - _in_goal(state)
     reward += PLACE_BONUS * placed
     terminated = is_success(nxt)
     if terminated:
@@ -135,35 +200,51 @@ def transition(state: GridState, action: int) -> tuple[GridState, float, bool, d
     return nxt, reward, terminated, {"event": event, "placed": placed, "success": terminated}
 
 
-def build_observation(
-    cubes: list[Cell] | tuple[Cell, ...], ee: Cell, held: int, goal: tuple[int, int]
-) -> np.ndarray:
-    """The float32 (3, 3, 3, 3) observation `[channel, r, c, h]`; the held cube is left out."""
+def build_observation(cubes: list[Cell] | tuple[Cell, ...], ee: Cell, held: int, goal: Any) -> np.ndarray:
+    """The float32 (3, 3, 3, 3) observation `[channel, r, c, h]`; the held cube is left out.
+
+    `goal` is the goal cells, or a tower's table cell (gr, gc) as shorthand.
+    """
     obs = np.zeros((3, SIZE, SIZE, SIZE), dtype=np.float32)
     for i, cell in enumerate(cubes):
         if i != held:
             obs[(0, *cell)] = 1.0
     obs[(1, *ee)] = 1.0
-    for cell in goal_cells(goal):
+    for cell in goal_of(goal):
         obs[(2, *cell)] = 1.0
     return obs
 
 
 def observation_of(state: GridState) -> np.ndarray:
-    return build_observation(state.cubes, state.ee, state.held, state.goal)
+    return build_observation(state.cubes, state.ee, state.held, state.goal_cells)
 
 
 def standard_starts() -> list[dict[str, Any]]:
-    """The 84 x 9 = 756 standard starts: three distinct table cells, a goal column, EE at home.
+    """The 84 x 9 = 756 tower starts: three distinct table cells, a goal column, EE at home.
 
     Each entry is a `reset(options=...)` dict, in a fixed order (cube triples, then goals).
     """
-    table = [(r, c) for r in range(SIZE) for c in range(SIZE)]
     return [
         {"cubes": [list(a) for a in triple], "goal": list(goal), "ee": list(HOME)}
-        for triple in itertools.combinations(table, N_CUBES)
-        for goal in table
+        for triple in itertools.combinations(TABLE, N_CUBES)
+        for goal in TABLE
     ]
+
+
+def arrange_starts() -> list[dict[str, Any]]:
+    """The 13,776 arrange starts: 84 table placements x 165 goals, less the 84 already solved.
+
+    Each entry is a `reset(options=...)` dict (`cubes`, `goal_cells`, `ee` at home), fixed order
+    (cube triples, then goals in `arrange_goals()` order).
+    """
+    starts = []
+    for triple in itertools.combinations(TABLE, N_CUBES):
+        placed = tuple((*t, 0) for t in triple)
+        for goal in _goals():
+            if goal != placed:
+                starts.append({"cubes": [list(a) for a in triple], "goal_cells": [list(c) for c in goal],
+                               "ee": list(HOME)})
+    return starts
 
 
 def _cell(value: Any, what: str) -> Cell:
@@ -176,36 +257,49 @@ def _cell(value: Any, what: str) -> Cell:
 
 
 def state_from_options(options: dict[str, Any]) -> GridState:
-    """Validate a `reset(options=...)` start: cubes [[r,c] or [r,c,h]] x3, goal [gr,gc], ee [r,c,h]."""
-    if "cubes" not in options or "goal" not in options:
-        raise ValueError("a start needs 'cubes' (three [r, c] or [r, c, h] cells) and 'goal' ([gr, gc])")
+    """Validate a `reset(options=...)` start: cubes [[r,c] or [r,c,h]] x3, goal_cells [[r,c,h]] x3
+    or the tower shorthand goal [gr,gc], ee [r,c,h]."""
+    has_cells, has_goal = options.get("goal_cells") is not None, options.get("goal") is not None
+    if "cubes" not in options or not (has_cells or has_goal):
+        raise ValueError("a start needs 'cubes' (three [r, c] or [r, c, h] cells) and 'goal_cells' "
+                         "(three [r, c, h] cells) or 'goal' ([gr, gc], a tower)")
     cubes = tuple(_cell(c, "cube") for c in options["cubes"])
     if len(cubes) != N_CUBES or len(set(cubes)) != N_CUBES:
         raise ValueError(f"a start needs three cubes in distinct cells, got {options['cubes']!r}")
     for cell in cubes:
         if cell[2] > 0 and (cell[0], cell[1], cell[2] - 1) not in cubes:
             raise ValueError(f"cube at {list(cell)} floats: a cube above the table must rest on another")
-    goal = tuple(int(x) for x in options["goal"])
-    if len(goal) != 2 or not all(0 <= x < SIZE for x in goal):
-        raise ValueError(f"goal {options['goal']!r} is not a table cell [gr, gc]")
+    if has_goal:
+        column = tuple(int(x) for x in options["goal"])
+        if len(column) != 2 or not all(0 <= x < SIZE for x in column):
+            raise ValueError(f"goal {options['goal']!r} is not a table cell [gr, gc]")
+        goal = tower_cells(column)  # type: ignore[arg-type]
+    if has_cells:
+        cells = goal_from_cells(options["goal_cells"])
+        if has_goal and cells != goal:  # both given (a report's trial): they must agree
+            raise ValueError(f"goal {options['goal']!r} and goal_cells {options['goal_cells']!r} disagree")
+        goal = cells
     ee = _cell(options.get("ee", HOME), "ee")
-    return GridState(cubes=cubes, ee=ee, held=-1, goal=goal)  # type: ignore[arg-type]
+    return GridState(cubes=cubes, ee=ee, held=-1, goal_cells=goal)  # type: ignore[arg-type]
 
 
 class GridStackEnv(gym.Env):
     """Gymnasium env over `transition`: obs float32 (3,3,3,3), 29 discrete actions, 50-step limit.
 
-    `reset()` samples one of the 756 standard starts; `reset(options={...})` replays an exact start
-    (see `state_from_options`). info carries the event of the step and the full state.
+    `reset()` samples one of the standard starts: the 756 tower starts (`starts="tower"`, the
+    default) or the 13,776 arrange starts (`starts="arrange"`); `reset(options={...})` replays an
+    exact start (see `state_from_options`). info carries the event of the step and the full state.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, max_steps: int = MAX_STEPS):
+    def __init__(self, max_steps: int = MAX_STEPS, starts: str = "tower"):
+        if starts not in ("tower", "arrange"):
+            raise ValueError(f"starts {starts!r} is not 'tower' or 'arrange'")
         self.observation_space = spaces.Box(0.0, 1.0, shape=(3, SIZE, SIZE, SIZE), dtype=np.float32)
         self.action_space = spaces.Discrete(N_ACTIONS)
         self.max_steps = max_steps
-        self._starts = standard_starts()
+        self._starts = standard_starts() if starts == "tower" else arrange_starts()
         self.state: GridState | None = None
         self.steps = 0
 
@@ -227,3 +321,10 @@ class GridStackEnv(gym.Env):
         truncated = not terminated and self.steps >= self.max_steps
         info["state"] = self.state
         return observation_of(self.state), float(reward), terminated, truncated, info
+
+
+class GridArrangeEnv(GridStackEnv):
+    """The arrange task: `GridStackEnv` whose `reset()` draws from the 13,776 `arrange_starts()`."""
+
+    def __init__(self, max_steps: int = MAX_STEPS):
+        super().__init__(max_steps=max_steps, starts="arrange")

@@ -24,8 +24,9 @@ class GridWorld(WorldNode):
         self.actions = 0
 
     def reset(self, episode: Episode):
-        self.state = grid.state_from_options({"cubes": [list(c) for c in episode.trial.cubes],
-                                              "goal": list(episode.trial.goal)})
+        trial = episode.trial
+        self.state = grid.state_from_options({"cubes": [list(c) for c in trial.cubes],
+                                              "goal_cells": [list(c) for c in trial.goal_cells]})
         self.actions = 0
         return {"occupancy": grid.observation_of(self.state), "step_done": _DONE}
 
@@ -40,7 +41,7 @@ class GridWorld(WorldNode):
         if grid.is_success(self.state):
             return True, None
         if self.actions >= self.max_steps:
-            return False, f"episode step limit {self.max_steps} reached without stacking the tower"
+            return False, f"episode step limit {self.max_steps} reached without filling the goal cells"
         return None
 
 

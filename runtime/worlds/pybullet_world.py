@@ -4,13 +4,14 @@ One PyBullet client per world, opened at the first `reset` (building the node on
 ports, which `runtime check` reads). Each `step` is one physics tick at `physics_hz`; the robot
 state is read and published only every physics_hz / sensor_hz ticks, because reading it at
 240 Hz would cost more than the physics (the benchmark wants the full stack within 1.25x of bare
-stepping). `status()` judges the episode: success once the tower stands in the goal column, the
+stepping). `status()` judges the episode: success once a cube sits in every goal cell, the
 gripper has let go and everything has been still for `settle_s`; failure when a cube falls off
 the table or the time runs out. docs/physics.md describes the scene and the grasp.
 """
 from __future__ import annotations
 
 import functools
+import itertools
 
 import numpy as np
 from runtime.robots.sim import connect, p  # pybullet without its build-time banner on stdout
@@ -42,6 +43,7 @@ DEFAULTS = {
 }
 ROBOT_STATE = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
 OPEN_CLOSURE = 0.1  # measured closure below which the gripper counts as open for the success test
+_MATCHINGS = tuple(itertools.permutations(range(3)))  # goal cell i holds cube perm[i]
 
 
 def gripper_port() -> dict:
@@ -270,17 +272,19 @@ class PyBulletWorld(WorldNode):
         return None
 
     def completing(self) -> bool:
-        """The tower stands in the goal column and the gripper was told to let go: no more decisions
+        """The cubes fill the goal cells and the gripper was told to let go: no more decisions
         while the settle time runs (the episode ends here in the grid world too)."""
         return self._status is None and self._in_place is True and not self.closed
 
     def _tower_in_place(self, cubes: np.ndarray) -> bool:
+        """Every goal cell holds its own cube within xy_tolerance_m horizontally and z_tolerance_m
+        vertically of its centre (one cube per cell, whatever the tolerances; for a tower this is the
+        old column check)."""
         ws, P = self.workspace, self.params
-        gx, gy, _ = ws.cell_position(*self.episode.trial.goal, 0)
-        if np.any(np.hypot(cubes[:, 0] - gx, cubes[:, 1] - gy) > P["xy_tolerance_m"]):
-            return False
-        levels = (np.arange(3) + 0.5) * ws.cube_size
-        return not np.any(np.abs(np.sort(cubes[:, 2]) - levels) > P["z_tolerance_m"])
+        centres = np.array([ws.cell_position(*cell) for cell in self.episode.trial.goal_cells])
+        d = cubes[None, :, :] - centres[:, None, :]  # (goal cells, cubes, xyz)
+        near = (np.hypot(d[..., 0], d[..., 1]) <= P["xy_tolerance_m"]) & (np.abs(d[..., 2]) <= P["z_tolerance_m"])
+        return any(near[0, a] and near[1, b] and near[2, c] for a, b, c in _MATCHINGS)
 
     def _tower_done(self, cubes: np.ndarray, closure: float) -> bool:
         self._in_place = self._tower_in_place(cubes)
