@@ -108,19 +108,29 @@ class GridPlanner:
         holding = np.array([key[2] for key in keys])
         self.success = (self.in_goal == 3) & ~holding[:, None]
         self.allowed = np.ones_like(self.air) if allow_air_release else ~self.air
-        self.dist = np.stack([self._bfs(g) for g in range(len(GOALS))])  # (goals, states)
+        self.dist = self._bfs()  # (goals, states)
 
-    def _bfs(self, g: int) -> np.ndarray:
-        """Steps to success for every state (backward BFS over allowed edges); -1 if unreachable."""
-        dist = np.full(len(self.keys), -1, dtype=np.int64)
-        dist[self.success[:, g]] = 0
+    def _bfs(self) -> np.ndarray:
+        """Steps to success for every goal and state (backward BFS over allowed edges); -1 if unreachable.
+
+        All 165 searches run at once, one bit per goal: a state joins layer k + 1 of a goal when some
+        allowed action leads into that goal's layer k. One pass per layer is ~29 gathers of
+        (states, 21 bytes): 0.28 s here where 165 separate searches took 2.0 s.
+        """
+        n, n_goals = len(self.keys), len(GOALS)
+        dist = np.where(self.success.T, 0, -1).astype(np.int64)
+        reached = np.packbits(self.success, axis=1)  # (states, bytes): bit g set once goal g's distance is known
+        frontier = reached.copy()
+        successor = np.where(self.allowed, self.next, n)  # a forbidden edge leads to an all-zero row
         k = 0
         while True:
-            reach = ((dist[self.next] == k) & self.allowed).any(axis=1) & (dist == -1)
-            if not reach.any():
+            padded = np.vstack([frontier, np.zeros((1, frontier.shape[1]), dtype=np.uint8)])
+            frontier = np.bitwise_or.reduce(padded[successor], axis=1) & ~reached
+            if not frontier.any():
                 return dist
             k += 1
-            dist[reach] = k
+            dist[np.unpackbits(frontier, axis=1, count=n_goals).astype(bool).T] = k
+            reached |= frontier
 
     def distance(self, state: grid.GridState) -> int:
         """Length of the shortest plan from `state` (0 at success)."""
@@ -147,9 +157,28 @@ class GridPlanner:
         return actions
 
 
+def optimum_summary(starts: list[dict], allow_air_release: bool = False) -> dict:
+    """Shortest-plan lengths over a list of starts (`reset(options=...)` dicts, e.g.
+    `grid.arrange_starts()` or `grid.standard_starts()`): count, total, mean, min, max, overall and
+    per goal shape. Cards and docs quote it so nobody copies these numbers by hand."""
+    planner = shared_planner(allow_air_release)
+    lengths: dict[str, list[int]] = {}
+    for start in starts:
+        state = grid.state_from_options(start)
+        lengths.setdefault(grid.goal_shape(state.goal_cells), []).append(planner.distance(state))
+
+    def stats(values: list[int]) -> dict:
+        return {"starts": len(values), "total": int(sum(values)), "mean": round(sum(values) / len(values), 3),
+                "min": int(min(values)), "max": int(max(values))}
+
+    every = [d for values in lengths.values() for d in values]
+    return {**stats(every), "by_shape": {shape: stats(lengths[shape]) for shape in grid.SHAPES if shape in lengths}}
+
+
 @lru_cache(maxsize=2)
 def shared_planner(allow_air_release: bool = False) -> GridPlanner:
-    """One planner per process: building the tables takes about a second."""
+    """One planner per process: building the tables takes 1-3 s (mostly stepping every state through
+    every action; the 165 searches take a fraction of a second)."""
     return GridPlanner(allow_air_release)
 
 

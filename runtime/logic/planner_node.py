@@ -20,7 +20,7 @@ class PlannerNode(Node):
         self._policy: PlannerPolicy | None = None
 
     def step(self, t, inputs, new):
-        if self._policy is None:  # building the tables takes about a second: not at `check` time
+        if self._policy is None:  # building the tables takes 1-3 s: not at `check` time
             self._policy = PlannerPolicy(bool(self.context.params.get("allow_air_release", False)))
         return {"action": np.array([self._policy.act(inputs["occupancy"])], dtype=np.int64)}
 
