@@ -24,11 +24,12 @@ import semantic_version
 from pydantic import ValidationError
 
 from client.answers import VersionAnswer
-from client.package import extract_files
 from client.settings import Settings, get_settings
 from manifests.errors import AgentpkgError, ArchiveError
-from manifests.manifest import write_atomic
 from manifests.semver import Requirement
+
+# client.package and manifests.manifest (the manifest models, numpy) are imported where a file is
+# written: `agentpkg list` reads markers only and should start fast (tests/test_cli_startup.py)
 
 MARKER = ".agentpkg-installed.json"
 MAX_MARKER_BYTES = 64 * 1024
@@ -132,6 +133,8 @@ def note_yank_state(agent: InstalledAgent, found: VersionAnswer) -> InstalledAge
     known = (agent.yanked, agent.yank_reason, tuple(agent.signatures))
     if known == (found.yanked, found.yank_reason, tuple(found.signatures)) or agent.sha256 != found.sha256:
         return agent
+    from manifests.manifest import write_atomic
+
     write_atomic(agent.path / MARKER, _marker(found))
     return InstalledAgent(agent.name, agent.version, agent.sha256, agent.path, found.yanked, found.yank_reason,
                           tuple(found.signatures))
@@ -152,6 +155,8 @@ def install_files(name: str, version: str, sha256: str, files: dict[str, bytes],
     def replaceable(existing: Path) -> bool:
         present = _read(existing)
         return present is not None and (present.name, present.version) == (found.name, found.version)
+
+    from client.package import extract_files
 
     extract_files({**files, MARKER: _marker(found)}, target, replaceable)
     return InstalledAgent(found.name, found.version, found.sha256, target, found.yanked, found.yank_reason,

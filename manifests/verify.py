@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from manifests.archive import check_file_kind
 from manifests.errors import AgentpkgError, ManifestError, VerificationError
 from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
-from manifests.onnx_policy import inspect_onnx_graph
 
 
 @dataclass
@@ -45,6 +44,10 @@ def verify_files(files: dict[str, bytes], source: str) -> VerifiedPackage:
         problems.append(f"{source}: '{name}' is not declared in {MANIFEST_FILE} (add it to `files`)")
     warnings = []
     if manifest.policy.file in files:
+        # onnx (with ml_dtypes) and onnxruntime take ~1 s to import: loaded when a graph is checked,
+        # not by every module that imports this one (the CLI's start-up)
+        from manifests.onnx_policy import inspect_onnx_graph
+
         report = inspect_onnx_graph(manifest, files[manifest.policy.file], source)
         problems += report.problems
         warnings = report.warnings

@@ -1,6 +1,8 @@
 """The `agentpkg` console script: one typer app; each command lives in its own module here."""
 from __future__ import annotations
 
+import sys
+
 from client.cli.errors import import_commands, new_app, run_app
 
 app = new_app("agentpkg", "Package, publish, install and inspect reinforcement-learning agents.")
@@ -12,10 +14,11 @@ COMMANDS = [
 ]
 
 
-def _register() -> None:
-    import_commands("client.cli", COMMANDS)
+def _register(argv: list[str] | None = None) -> None:
+    """All commands; with `argv`, only the one it runs (see `import_commands`)."""
+    import_commands("client.cli", COMMANDS, argv)
 
 
 def main() -> None:
-    _register()
+    _register(sys.argv[1:])
     run_app(app)

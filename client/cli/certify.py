@@ -8,17 +8,17 @@ from __future__ import annotations
 
 import time
 
+from typing import TYPE_CHECKING
+
 import typer
 
-from client.answers import CertifyJobAnswer, VersionDetail, parse_answer
-from client.certificates import certificate_view
 from client.cli.app import app
 from client.cli.options import RegistryOption
 from client.cli.output import console, print_certificate, print_json
-from client.registry import open_registry
 from manifests.errors import AgentpkgError, ConfigError, InvalidAnswer
-from manifests.manifest import parse_manifest
-from manifests.semver import Requirement
+
+if TYPE_CHECKING:
+    from client.answers import CertifyJobAnswer
 
 POLL_S = 1.0
 MAX_WAIT_S = 24 * 3600.0
@@ -32,6 +32,12 @@ def certify(
     registry: RegistryOption = None,
 ) -> None:
     """Certify a version: the registry runs its claimed evaluations itself (admin)."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from client.answers import CertifyJobAnswer, parse_answer
+    from client.registry import open_registry
+    from manifests.semver import Requirement
+
     wanted = Requirement.parse(ref)
     if wanted.exact is None:
         raise AgentpkgError(f"certify takes NAME@VERSION with an exact version, not '{ref}'",
@@ -65,6 +71,10 @@ def certify(
 
 def _wait_for(opened, name: str, version: str, job: CertifyJobAnswer, wait: float):
     """The checked certificate the job produced; polls a served registry for up to `wait` seconds."""
+    from client.answers import VersionDetail, parse_answer
+    from client.certificates import certificate_view
+    from manifests.manifest import parse_manifest
+
     detail = parse_answer(VersionDetail, opened.backend.version(name, version), f"{name} {version}", opened.location)
     if (detail.name, detail.version, detail.sha256) != (name, version, job.sha256):
         raise InvalidAnswer(f"the registry at {opened.location} describes {name} {version} differently in two "

@@ -7,14 +7,12 @@ from __future__ import annotations
 
 import importlib
 import sys
-from importlib.metadata import PackageNotFoundError, version as dist_version
 from typing import Callable
 
 import typer
 from rich.console import Console
 
 from client.cli.output import safe_text
-from client.settings import debug_enabled
 from manifests.errors import AgentpkgError
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -23,21 +21,39 @@ DISTRIBUTION = "agentpkg"
 HELP_OPTIONS = ["-h", "--help"]
 
 
+def debug_enabled() -> bool:
+    # pydantic-settings is imported only when there is an error to report: `--help` and `--version`
+    # never read the settings
+    from client.settings import debug_enabled as enabled
+
+    return enabled()
+
+
 def report_error(error: AgentpkgError) -> None:
     # an error message can echo package or server text (a description, a name): shown as text
     err_console.print(f"[bold red]error:[/bold red] {safe_text(str(error), multiline=True)}")
 
 
-def import_commands(package: str, names: list[str]) -> None:
-    """Imports `package.<name>` for each command module that exists; each registers itself on the app."""
+def import_commands(package: str, names: list[str], argv: list[str] | None = None) -> None:
+    """Imports `package.<name>` for each command module that exists; each registers itself on the app.
+
+    With `argv` (the command line after the program name) naming one of the commands first, only
+    that command's module is imported: typer builds every registered command's parameters when it
+    runs, so a start-up (`agentpkg list`) pays for the commands it runs, not for all of them.
+    Anything else (`--help`, no command, a misspelt one for click's did-you-mean) imports them all.
+    """
     import importlib.util
 
+    if argv and argv[0] in names:
+        names = [argv[0]]
     for name in names:
         if importlib.util.find_spec(f"{package}.{name}") is not None:
             importlib.import_module(f"{package}.{name}")
 
 
 def package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version as dist_version  # only for --version
+
     try:
         return dist_version(DISTRIBUTION)
     except PackageNotFoundError:  # running from a source tree that was never installed

@@ -4,15 +4,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from client.agent import load
 from client.cli.app import app
 from client.cli.errors import err_console
 from client.cli.options import OfflineOption, RegistryOption
 from client.cli.output import console, print_json, safe_text
-from client.evaluate import MAX_EPISODES, environment_of, evaluate, write_evaluation
 from manifests.errors import ConfigError
+
+# client.evaluate's limit, for the help text; not imported from there because client.evaluate
+# loads onnxruntime and gymnasium (tests/test_cli_startup.py checks that the two agree)
+MAX_EPISODES = 100_000
 
 
 @app.command("eval")
@@ -28,6 +29,13 @@ def eval_(
     offline: OfflineOption = False,
 ) -> None:
     """Evaluate an agent's packaged policy (never a training-library model) in a Gymnasium environment."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies would make every one of them slow to start
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from client.agent import load
+    from client.evaluate import environment_of, evaluate, write_evaluation
+
     folder = Path(agent)
     if write and not folder.is_dir():
         raise ConfigError(f"--write records the result in an agent folder's agent.toml, and '{agent}' is not a "

@@ -18,9 +18,11 @@ from rich.markup import escape
 from client.cli.app import app
 from client.cli.errors import err_console
 from client.cli.output import console, print_json
-from client.export import export_sb3, export_torch
-from client.export.parity import MAX_SAMPLES
 from manifests.errors import ConfigError
+
+# client.export.parity's limit, for the help text; not imported from there because it loads numpy
+# and gymnasium (tests/test_cli_startup.py checks that the two agree)
+MAX_SAMPLES = 100_000
 
 
 @app.command()
@@ -41,6 +43,10 @@ def export(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """Export a trained model to ONNX with its manifest and card, checked against the model."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (torch, onnx, stable-baselines3) would make every one of them slow to start
+    from client.export import export_sb3, export_torch
+
     if torchscript and vecnormalize is not None:
         raise ConfigError("--vecnormalize is for Stable-Baselines3 models; fold a TorchScript model's "
                           "normalisation into the model itself")

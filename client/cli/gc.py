@@ -3,11 +3,9 @@ from __future__ import annotations
 
 import typer
 
-from client import cache
 from client.cli.app import app
 from client.cli.options import RegistryOption
 from client.cli.output import console, print_json
-from client.registry import open_registry
 
 
 @app.command()
@@ -17,6 +15,11 @@ def gc(
     registry: RegistryOption = None,
 ) -> None:
     """Collect garbage in the registry (admin, for a served one) and in the download cache."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from client import cache
+    from client.registry import open_registry
+
     with open_registry(registry=registry) as opened:
         removed = opened.gc(grace)["removed"]
         where = opened.location

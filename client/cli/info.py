@@ -8,11 +8,14 @@ import typer
 from client.cli.app import app
 from client.cli.options import RegistryOption
 from client.cli.output import print_certificate, print_json, print_manifest_summary
-from client.package import load_package
-from manifests.manifest import MANIFEST_FILE, parse_manifest
 
 
 def _local_info(path: str) -> tuple:
+    # imported here: reading a package loads the manifest models, which every other command's
+    # start-up (this module is imported for `--help`) would otherwise pay for
+    from client.package import load_package
+    from manifests.manifest import MANIFEST_FILE, parse_manifest
+
     package = load_package(path)
     manifest = parse_manifest(package.files[MANIFEST_FILE].decode(), f"{package.source}/{MANIFEST_FILE}")
     return manifest, package.archive_sha256, {}

@@ -14,14 +14,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from gymnasium import spaces as gym_spaces
 
 from client.cli.app import app
 from client.cli.output import console, print_json
-from client.export.scaffold import agent_name, card_text, default_author, manifest_text
-from client.spaces import SPACE_GRAMMAR, env_facts, env_version, parse_space, ports_for_spaces
 from manifests.errors import ConfigError, ManifestError
-from manifests.manifest import MANIFEST_FILE, write_atomic
+
+# gymnasium, the space rules and the manifest models are imported inside the functions below, not
+# here: `--help` and every other command import this module, and they would slow each start-up.
+# client.spaces.SPACE_GRAMMAR for the help text (tests/test_cli_startup.py checks that they agree)
+SPACE_GRAMMAR = ("box:SHAPE[:LOW,HIGH] (SHAPE = 3 or 2x3; e.g. box:3, box:1:-2,2), discrete:N, "
+                 "multibinary:N, multidiscrete:N1,N2")
 
 DEFAULT_RATE_HZ = 10.0
 CARD_FILE = "README.md"
@@ -32,6 +34,10 @@ TYPE_TODO = "TODO: or a specific type (position3d, joint_velocities, ...): see d
 
 def _observation_space(specs: list[str]) -> object:
     """One `--observation SPACE`, or several `--observation NAME=SPACE` making a Dict."""
+    from gymnasium import spaces as gym_spaces
+
+    from client.spaces import parse_space
+
     named = [s.partition("=") for s in specs]
     if len(specs) == 1 and not named[0][1]:
         return parse_space(specs[0])
@@ -48,6 +54,10 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
                    action_range: str | None, name: str | None, level: str, rate: float | None,
                    robot: str | None, joints: str | None) -> tuple[str, object]:
     """(agent.toml text, manifest) for `init`; nothing is written here."""
+    from client.export.scaffold import agent_name, default_author, manifest_text
+    from client.spaces import env_facts, env_version, parse_space, ports_for_spaces
+    from manifests.manifest import MANIFEST_FILE
+
     explicit = bool(observation) or action is not None
     if explicit and not (observation and action):
         raise ManifestError("give both --observation and --action (or --env alone to read them from the environment)",
@@ -124,6 +134,8 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
 
 
 def card_skeleton(manifest) -> str:
+    from client.export.scaffold import card_text
+
     env = manifest.environment
     return card_text(manifest, sections={
         "What it does": "TODO: the task, what the agent was trained for, how well it does it.",
@@ -152,6 +164,8 @@ def init(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """Start an agent folder: agent.toml with ports from the spaces, and a card skeleton."""
+    from manifests.manifest import MANIFEST_FILE, write_atomic
+
     if level not in ("low", "high"):
         raise ConfigError(f"--level {level}: choose low or high")
     if rate is not None and not rate > 0:

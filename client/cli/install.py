@@ -2,13 +2,11 @@
 from __future__ import annotations
 
 import typer
-from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TransferSpeedColumn
 
 from client.cli.app import app
 from client.cli.errors import err_console
 from client.cli.options import OfflineOption, RegistryOption, RequireSignedOption
 from client.cli.output import console, print_json, safe_text
-from client.registry import open_registry
 
 
 @app.command()
@@ -20,6 +18,12 @@ def install(
     require_signed: RequireSignedOption = False,
 ) -> None:
     """Install agents into the local store (the highest non-yanked version that matches)."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TransferSpeedColumn
+
+    from client.registry import open_registry
+
     done = []
     progress = Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(), TransferSpeedColumn(),
                         console=err_console, transient=True,

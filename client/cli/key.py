@@ -18,19 +18,41 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from client import keys
 from client.cli.app import app
 from client.cli.options import RegistryOption
 from client.cli.output import console, print_json, safe_text
-from client.registry import open_registry
-from client.settings import get_settings
-from client.trust import load_trust, revoke_key, trust_key, untrust_key
 
 key_app = typer.Typer(help="Signing keys: yours (generate, register, sign) and those you trust (trust, revoke).",
                       no_args_is_help=True)
 app.add_typer(key_app, name="key")
 
 JsonOption = typer.Option(False, "--json", help="print the result as JSON")
+
+
+# The keys, trust-file and registry modules are imported when a key command runs, not with this
+# module: `agentpkg --help` imports every command module, and they would slow every start-up.
+def _settings(registry: str | None = None):
+    from client.settings import get_settings
+
+    return get_settings(registry)
+
+
+def _registry(registry: str | None):
+    from client.registry import open_registry
+
+    return open_registry(registry=registry)
+
+
+def _keys():
+    from client import keys
+
+    return keys
+
+
+def _trust():
+    from client import trust
+
+    return trust
 
 
 def _say(text: str) -> None:
@@ -41,7 +63,7 @@ def _say(text: str) -> None:
 def generate(force: bool = typer.Option(False, "--force", help="replace an existing key (it is kept retired)"),
              json_out: bool = JsonOption) -> None:
     """Create your ed25519 signing key (private key 0600 under $AGENTPKG_HOME/keys/)."""
-    made = keys.generate(get_settings(), force=force)
+    made = _keys().generate(_settings(), force=force)
     if json_out:
         print_json({"path": str(made.path), "public_key": made.public_key, "key_id": made.key_id,
                     "retired": str(made.retired) if made.retired else None})
@@ -57,7 +79,7 @@ def generate(force: bool = typer.Option(False, "--force", help="replace an exist
 @key_app.command("show")
 def show(json_out: bool = JsonOption) -> None:
     """Print your public key and key id."""
-    found = keys.show(get_settings())
+    found = _keys().show(_settings())
     if json_out:
         print_json({"path": str(found.path), "public_key": found.public_key, "key_id": found.key_id})
         return
@@ -69,8 +91,8 @@ def show(json_out: bool = JsonOption) -> None:
 def register(description: str = typer.Option("", "--description", help="whose key this is"),
              json_out: bool = JsonOption, registry: RegistryOption = None) -> None:
     """Register your public key with the registry (for the token you use), so it accepts your signatures."""
-    found = keys.show(get_settings(registry))
-    with open_registry(registry=registry) as opened:
+    found = _keys().show(_settings(registry))
+    with _registry(registry) as opened:
         stored = opened.register_key(found.public_key, description)
         where = opened.location
     if json_out:
@@ -82,7 +104,7 @@ def register(description: str = typer.Option("", "--description", help="whose ke
 @key_app.command("registered")
 def registered(json_out: bool = JsonOption, registry: RegistryOption = None) -> None:
     """List the keys registered on the registry (yours; an admin sees every key)."""
-    with open_registry(registry=registry) as opened:
+    with _registry(registry) as opened:
         found = opened.list_keys()
         where = opened.location
     if json_out:
@@ -101,7 +123,7 @@ def registered(json_out: bool = JsonOption, registry: RegistryOption = None) -> 
 def unregister(key_id: str = typer.Argument(..., help="the key's id (`agentpkg key registered`)"),
                json_out: bool = JsonOption, registry: RegistryOption = None) -> None:
     """Revoke a key on the registry: it signs nothing new there (what it signed stays, for clients to judge)."""
-    with open_registry(registry=registry) as opened:
+    with _registry(registry) as opened:
         revoked = opened.revoke_key(key_id)
         where = opened.location
     if json_out:
@@ -114,7 +136,7 @@ def unregister(key_id: str = typer.Argument(..., help="the key's id (`agentpkg k
 def sign(source: Path = typer.Argument(..., help="the agent folder or .agent archive that was published"),
          json_out: bool = JsonOption, registry: RegistryOption = None) -> None:
     """Sign a version already published with these exact bytes (e.g. with a new key after a rotation)."""
-    with open_registry(registry=registry) as opened:
+    with _registry(registry) as opened:
         result = opened.sign(source)
         where = opened.location
     if json_out:
@@ -128,8 +150,8 @@ def trust(public_key: str = typer.Argument(..., help="ed25519:... (as `agentpkg 
           prefix: list[str] = typer.Option(..., "--prefix", help="names it may sign: a name, 'low_reach_*' or '*'"),
           note: str = typer.Option("", "--note", help="whose key this is"), json_out: bool = JsonOption) -> None:
     """Trust a public key to sign agents whose names match the prefixes (trusted-keys.toml)."""
-    path = get_settings().trusted_keys_file
-    entry = trust_key(path, public_key, prefix, note)
+    path = _settings().trusted_keys_file
+    entry = _trust().trust_key(path, public_key, prefix, note)
     if json_out:
         print_json({**entry.model_dump(), "trust_file": str(path)})
         return
@@ -139,8 +161,8 @@ def trust(public_key: str = typer.Argument(..., help="ed25519:... (as `agentpkg 
 @key_app.command("untrust")
 def untrust(key: str = typer.Argument(..., help="a key id or public key"), json_out: bool = JsonOption) -> None:
     """Remove a key from the trust file."""
-    path = get_settings().trusted_keys_file
-    entry = untrust_key(path, key)
+    path = _settings().trusted_keys_file
+    entry = _trust().untrust_key(path, key)
     if json_out:
         print_json({**entry.model_dump(), "trust_file": str(path)})
         return
@@ -151,8 +173,8 @@ def untrust(key: str = typer.Argument(..., help="a key id or public key"), json_
 def revoke(key: str = typer.Argument(..., help="a key id or public key"),
            note: str = typer.Option("", "--note", help="why"), json_out: bool = JsonOption) -> None:
     """Mark a key revoked in the trust file: packages signed only by it are no longer signed."""
-    path = get_settings().trusted_keys_file
-    entry = revoke_key(path, key, note)
+    path = _settings().trusted_keys_file
+    entry = _trust().revoke_key(path, key, note)
     if json_out:
         print_json({**entry.model_dump(), "trust_file": str(path)})
         return
@@ -162,8 +184,8 @@ def revoke(key: str = typer.Argument(..., help="a key id or public key"),
 @key_app.command("list")
 def list_trusted(json_out: bool = JsonOption) -> None:
     """List the keys in the trust file."""
-    path = get_settings().trusted_keys_file
-    found = load_trust(path).keys
+    path = _settings().trusted_keys_file
+    found = _trust().load_trust(path).keys
     if json_out:
         print_json([k.model_dump() for k in found])
         return

@@ -6,12 +6,15 @@ from rich.table import Table
 
 from client.cli.app import app
 from client.cli.output import console, print_json, safe_text
-from client.store import list_installed
 
 
 @app.command(name="list")
 def list_command(json_out: bool = typer.Option(False, "--json", help="print the installed agents as JSON")) -> None:
     """List installed agents."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from client.store import list_installed
+
     agents = list_installed()
     if json_out:
         print_json([a.to_dict() for a in agents])

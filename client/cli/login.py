@@ -6,10 +6,6 @@ import typer
 
 from client.cli.app import app
 from client.cli.output import console, print_json
-from client.credentials import save_token
-from client.registry import Registry
-from client.remote import RemoteBackend
-from client.settings import get_settings
 from manifests.errors import ConfigError
 
 
@@ -20,6 +16,13 @@ def login(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """Save a registry token and make that registry the default (AGENTPKG_TOKEN still wins)."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from client.credentials import save_token
+    from client.registry import Registry
+    from client.remote import RemoteBackend
+    from client.settings import get_settings
+
     if not url.startswith(("http://", "https://")):
         raise ConfigError(f"login: '{url}' is not an http(s):// URL",
                           hint="A local (embedded) registry needs no login; use --registry DIR to pick one.")

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import json
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from manifests.manifest import AgentManifest
+if TYPE_CHECKING:  # only for annotations: importing the manifest models costs every command start-up
+    from manifests.manifest import AgentManifest
 
 console = Console(highlight=False, emoji=False)
 

@@ -7,7 +7,6 @@ import typer
 
 from client.cli.app import app
 from client.cli.output import console, print_json
-from client.package import pack_folder
 
 
 @app.command()
@@ -17,6 +16,10 @@ def pack(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """Verify an agent folder and write its archive (same files, same bytes)."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from client.package import pack_folder
+
     result = pack_folder(folder, output)
     if json_out:
         print_json({"path": str(result.path), "name": result.manifest.name, "version": result.manifest.version,

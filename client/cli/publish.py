@@ -8,7 +8,6 @@ import typer
 from client.cli.app import app
 from client.cli.options import RegistryOption
 from client.cli.output import console, print_json
-from client.registry import open_registry
 
 
 @app.command()
@@ -19,6 +18,10 @@ def publish(
     registry: RegistryOption = None,
 ) -> None:
     """Publish an agent version (verified here and again by the registry)."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from client.registry import open_registry
+
     with open_registry(registry=registry) as opened:
         result = opened.publish(source, sign=sign)
         where = opened.location

@@ -7,7 +7,6 @@ from rich.table import Table
 from client.cli.app import app
 from client.cli.options import RegistryOption
 from client.cli.output import console, print_json, safe_text
-from client.registry import open_registry
 
 
 @app.command()
@@ -22,6 +21,10 @@ def search(
     registry_choice: RegistryOption = None,
 ) -> None:
     """Search the registry by name, level, robot and port types."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from client.registry import open_registry
+
     with open_registry(registry=registry_choice) as registry:
         hits = registry.search(text, level=level, robot=robot, goal=goal, action=action, observation=observation)
     if json_out:

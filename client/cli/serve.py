@@ -6,9 +6,11 @@ from pathlib import Path
 import typer
 
 from client.cli.app import app
-from client.settings import get_settings
-from registry_server.config import DEFAULT_MAX_UPLOAD, RegistryConfig
-from registry_server.serve import MAX_WORKERS, Started, serve as run_server
+
+# registry_server's defaults, for the help text; not imported from there because the server's
+# modules load uvicorn and FastAPI (tests/test_cli_startup.py checks that they agree)
+DEFAULT_MAX_UPLOAD = 64 * 1024 * 1024
+MAX_WORKERS = 64
 
 
 @app.command()
@@ -27,6 +29,12 @@ def serve(
                                 help="worker processes (more than 1 needs PostgreSQL; see docs/deploy.md)"),
 ) -> None:
     """Serve a registry folder over HTTP (API under /api/v1, docs at /docs)."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (uvicorn, FastAPI) would make every one of them slow to start
+    from client.settings import get_settings
+    from registry_server.config import RegistryConfig
+    from registry_server.serve import Started, serve as run_server
+
     settings = get_settings()
     if data is None:
         data = settings.home / "registry" if settings.registry_is_remote else Path(settings.registry)

@@ -7,10 +7,17 @@ from rich.table import Table
 from client.cli.app import app
 from client.cli.options import RegistryOption
 from client.cli.output import console, print_json, safe_text
-from client.registry import open_registry
 
 token_app = typer.Typer(help="Create, list and revoke registry tokens (admin).", no_args_is_help=True)
 app.add_typer(token_app, name="token")
+
+
+def _registry(registry: str | None):
+    # the registry client is imported when a token command runs, not with this module: `--help`
+    # imports every command module
+    from client.registry import open_registry
+
+    return open_registry(registry=registry)
 
 
 @token_app.command("create")
@@ -21,7 +28,7 @@ def create(
     registry: RegistryOption = None,
 ) -> None:
     """Create a token; it is shown once and stored only as a hash."""
-    with open_registry(registry=registry) as opened:
+    with _registry(registry) as opened:
         created = opened.create_token(scope, description)
         where = opened.location
     if json_out:
@@ -36,7 +43,7 @@ def create(
 def list_tokens(json_out: bool = typer.Option(False, "--json", help="print the tokens as JSON"),
                 registry: RegistryOption = None) -> None:
     """List tokens (ids, scopes, descriptions; never the secrets)."""
-    with open_registry(registry=registry) as opened:
+    with _registry(registry) as opened:
         tokens = opened.list_tokens()
         where = opened.location
     if json_out:
@@ -56,7 +63,7 @@ def revoke(token_id: int = typer.Argument(..., help="the token's id (see `agentp
            json_out: bool = typer.Option(False, "--json", help="print the token as JSON"),
            registry: RegistryOption = None) -> None:
     """Revoke a token: it stops working at once."""
-    with open_registry(registry=registry) as opened:
+    with _registry(registry) as opened:
         revoked = opened.revoke_token(token_id)
         where = opened.location
     if json_out:

@@ -5,7 +5,6 @@ import typer
 
 from client.cli.app import app
 from client.cli.output import console, print_json, safe_text
-from client.package import verify_path
 
 
 @app.command()
@@ -14,6 +13,10 @@ def verify(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """Check the manifest, digests and the ONNX graph against the declared ports."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from client.package import verify_path
+
     package, verified = verify_path(path)
     m = verified.manifest
     if json_out:

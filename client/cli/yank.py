@@ -6,9 +6,7 @@ import typer
 from client.cli.app import app
 from client.cli.options import RegistryOption
 from client.cli.output import console, print_json, safe_text
-from client.registry import open_registry
 from manifests.errors import AgentpkgError
-from manifests.semver import Requirement
 
 
 @app.command()
@@ -20,6 +18,11 @@ def yank(
     registry: RegistryOption = None,
 ) -> None:
     """Yank a version: exact pins still install it, ranges never pick it."""
+    # imported here, not at the top: `--help` and the other commands import this module, and this
+    # one's dependencies (pydantic models, the registry) would make every one of them slow to start
+    from client.registry import open_registry
+    from manifests.semver import Requirement
+
     wanted = Requirement.parse(ref)
     if wanted.exact is None:
         raise AgentpkgError(f"yank takes NAME@VERSION with an exact version, not '{ref}'",

@@ -1,6 +1,8 @@
 """The `runtime` console script: one typer app; each command lives in its own module here."""
 from __future__ import annotations
 
+import sys
+
 from client.cli.errors import import_commands, new_app, run_app
 
 app = new_app("runtime", "Check, lock and run stacks of agents and logic nodes; evaluate reach agents.")
@@ -9,10 +11,11 @@ app = new_app("runtime", "Check, lock and run stacks of agents and logic nodes; 
 COMMANDS = ["reach", "check", "lock", "run", "node", "robot"]
 
 
-def _register() -> None:
-    import_commands("runtime.cli", COMMANDS)
+def _register(argv: list[str] | None = None) -> None:
+    """All commands; with `argv`, only the one it runs (see `import_commands`)."""
+    import_commands("runtime.cli", COMMANDS, argv)
 
 
 def main() -> None:
-    _register()
+    _register(sys.argv[1:])
     run_app(app)

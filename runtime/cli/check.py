@@ -7,7 +7,6 @@ import typer
 
 from client.cli.options import RegistryOption, RequireSignedOption
 from client.cli.output import console, print_json, safe_text
-from runtime import session
 from runtime.cli.app import app
 
 
@@ -22,6 +21,10 @@ def check(
                                                 "their claims (docs/certificates.md)"),
 ) -> None:
     """Check wiring, port types, embodiment, rates and the installed agents."""
+    # imported here, not at the top: `runtime --help` imports every command module, and the
+    # session brings the registry client, the worlds and onnxruntime
+    from runtime import session
+
     loaded = session.load(stack, registry=registry, require_certified=require_certified,
                           require_signed=require_signed)
     session.check(loaded)

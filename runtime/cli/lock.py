@@ -7,10 +7,7 @@ import typer
 
 from client.cli.options import RegistryOption, RequireSignedOption
 from client.cli.output import console, print_json, safe_text
-from manifests.stack import load_stack
-from runtime import session
 from runtime.cli.app import app
-from runtime.lock import lock_summary, write_lock
 
 
 @app.command()
@@ -21,6 +18,12 @@ def lock(
     require_signed: RequireSignedOption = False,
 ) -> None:
     """Pin the exact version, sha256 and signer of every agent the stack uses."""
+    # imported here, not at the top: `runtime --help` imports every command module, and the
+    # session brings the registry client, the worlds and onnxruntime
+    from manifests.stack import load_stack
+    from runtime import session
+    from runtime.lock import lock_summary, write_lock
+
     parsed, text = load_stack(stack)
     # every missing agent named at once
     agents = session.resolve_all(parsed, text, stack, use_lock=False, registry=registry, require_signed=require_signed)

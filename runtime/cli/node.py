@@ -5,10 +5,13 @@ from pathlib import Path
 
 import typer
 
-from manifests.stack import WORLD, load_stack
 from runtime.cli.app import app
-from runtime.transport.node_process import run_node
-from runtime.transport.zenoh_session import DEFAULT_PORT
+
+# manifests.stack.WORLD and runtime.transport.zenoh_session.DEFAULT_PORT, for the help text and the
+# default endpoint; not imported from there because those load numpy and zenoh
+# (tests/test_cli_startup.py checks that they agree)
+WORLD = "world"
+DEFAULT_PORT = 7447
 
 
 @app.command()
@@ -21,6 +24,9 @@ def node(
     parent: int | None = typer.Option(None, "--parent", hidden=True, help="exit when this process is gone"),
 ) -> None:
     """Run one node; it waits for the run's coordinator (`runtime run --transport zenoh`) to drive it."""
+    from manifests.stack import load_stack
+    from runtime.transport.node_process import run_node
+
     if not connect and not listen:
         spec = load_stack(stack)[0].nodes.get(name)
         # the stack file may say where this node connects; else the default port on this machine

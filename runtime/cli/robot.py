@@ -6,10 +6,10 @@
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
 
 from client.cli.output import console, print_json, safe_text
@@ -88,7 +88,7 @@ def check(
         print_json({"ok": True, **info})
         return
     ws, g = model.workspace, info["gripper"]
-    yaw = 2 * np.arctan2(model.base_orientation[2], model.base_orientation[3])
+    yaw = 2 * math.atan2(model.base_orientation[2], model.base_orientation[3])
     _say(f"ok {model.name}: {_relative(path)} ({_where(path)}), sha256 {model.sha256[:16]}...")
     if model.description:
         _say(f"  {model.description}")
