@@ -1,0 +1,194 @@
+"""Train high_arrange from reward alone, evaluate it on every arrange start, export it, write its manifest and card.
+
+    python -m agents.high_arrange.train                    # the shipped recipe -> agents/high_arrange/
+    python -m agents.high_arrange.train --smoke --out /tmp/smoke   # seconds: a tiny run for tests
+    python -m agents.high_arrange.train --steps 500000 --seed 1 --out /tmp/run
+
+Training (`agents.high_arrange.learn`) sees only the world's standard starts, its reset/step and its
+reward; the planner is imported afterwards, by the evaluation, to report plan lengths against the
+optimum. What ships is the network after the last update. Everything the manifest and the card
+state is measured here; nothing is typed by hand.
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+torch.set_num_threads(1)  # 2 shared cores: a second thread makes every forward pass stall (MEASURED.md)
+
+import gymnasium  # noqa: E402
+import stable_baselines3  # noqa: E402
+
+from agents.high_arrange import card  # noqa: E402
+from agents.high_arrange.learn import Config, learn, torch_q_function  # noqa: E402
+from agents.high_arrange.vecenv import BatchGrid, start_arrays  # noqa: E402
+from agents.high_stacking.network import export_onnx  # noqa: E402
+from runtime.worlds import grid  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+
+CONFIGS = {
+    "reward": Config(),
+    # Seconds, for tests: a few thousand steps on a sample of the starts.
+    "smoke": Config(name="smoke", total_timesteps=3_000, n_envs=16, learning_starts=500, buffer_size=10_000,
+                    batch_size=32, gradient_steps=1, eval_every=1_000, net_arch=[64, 64]),
+}
+
+
+def hardware() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    import os
+
+    gpu = "CUDA GPU" if torch.cuda.is_available() else "no GPU"
+    return f"{os.cpu_count()} vCPU ({model}), {gpu}, torch threads 1"
+
+
+def parity_observations(starts: list[dict], n: int = 2048, seed: int = 0) -> np.ndarray:
+    """Observations the policy meets: starts plus states of random walks from them (held cubes too)."""
+    rng = np.random.default_rng(seed)
+    occ, goal, ee = start_arrays(starts)
+    pick = rng.choice(len(starts), n)
+    world = BatchGrid(n)
+    world.set(np.arange(n), occ[pick], goal[pick], ee[pick])
+    seen = [world.observation()]
+    for _ in range(30):
+        world.step(rng.integers(0, grid.N_ACTIONS, n))
+        seen.append(world.observation())
+    return np.concatenate(seen)[rng.choice(n * 31, n, replace=False)]
+
+
+def onnx_parity(model, policy: Path, starts: list[dict], tolerance: float = 1e-4) -> dict:
+    """Exported ONNX vs the torch Q-network on observations from random walks, and greedy actions."""
+    from agents.high_arrange.evaluate import onnx_q_function
+
+    obs = parity_observations(starts)
+    onnx_q, torch_q = onnx_q_function(str(policy))(obs), torch_q_function(model)(obs)
+    max_dq = float(np.abs(onnx_q - torch_q).max())
+    same = bool((onnx_q.argmax(axis=1) == torch_q.argmax(axis=1)).all())
+    if max_dq > tolerance or not same:
+        raise RuntimeError(f"ONNX export differs from the torch network: max |dq| {max_dq:.2e}, same greedy {same}")
+    return {"observations": len(obs), "max_abs_dq": max_dq, "same_greedy": same}
+
+
+def train(cfg: Config, out: Path, starts: list[dict], time_limit_s: float | None = None) -> dict:
+    from agents.high_arrange.evaluate import evaluate, onnx_q_function, shapes_of
+
+    out.mkdir(parents=True, exist_ok=True)
+    model, facts = learn(cfg, starts, shapes_of(starts), time_limit_s)
+    # Training is over: from here on the planner may be imported (evaluation reports plan lengths).
+    policy = out / "policy.onnx"
+    export_onnx(model.q_net, policy)
+    parity = onnx_parity(model, policy, starts)
+    began = time.perf_counter()
+    result = evaluate(onnx_q_function(str(policy)), starts)  # what ships is judged through onnxruntime
+    from runtime.logic.planner import optimum_summary
+
+    metrics = {"config": asdict(cfg), **facts, "onnx_parity": parity, "evaluation": result,
+               "evaluation_s": time.perf_counter() - began, "optimum": optimum_summary(starts),
+               "hardware": hardware()}
+    card.write_json(out / "metrics.json", metrics)
+    card.plot_curve(out / "training_curve.png", metrics)
+    write_manifest(out, cfg, metrics)
+    card.write(out / "README.md", metrics)
+    return metrics
+
+
+def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
+    from manifests.manifest import AgentManifest, dump_manifest
+
+    result = metrics["evaluation"]
+    where = (f"grid world (runtime.worlds.grid), {result['episodes']} arrange starts (every goal shape), "
+             "greedy argmax via onnxruntime, 50-step limit")
+    evaluation = [{"metric": "success_rate", "value": result["success_rate"], "episodes": result["episodes"],
+                   "where": where, "details": {s: r["success_rate"] for s, r in result["by_shape"].items()}}]
+    if "plan_length_ratio" in result:
+        evaluation.append({
+            "metric": "plan_length_ratio", "value": result["plan_length_ratio"], "episodes": result["solved"],
+            "where": where + "; summed episode lengths over summed shortest-plan lengths "
+                             "(runtime.logic.planner, no releases in the air), solved starts only",
+            "details": {k: result[k] for k in ("mean_ratio", "worst_ratio", "optimal_plans", "mean_length",
+                                               "mean_optimal_length")},
+        })
+    hyper = {k: v for k, v in asdict(cfg).items() if k not in ("name", "seed")}
+    training = {
+        "algorithm": "DQN", "library": "stable-baselines3", "library_version": stable_baselines3.__version__,
+        "method": "reward", "method_detail": "the world's reward alone; start curriculum over standard starts "
+                                            "(failed ones drawn more often); no planner, demonstrations or HER",
+        "config": cfg.name, "steps": metrics["steps"], "wall_time_s": round(metrics["wall_time_s"], 2),
+        "hardware": metrics["hardware"], "seed": cfg.seed, "hyperparameters": hyper,
+        "versions": {"torch": torch.__version__, "gymnasium": gymnasium.__version__,
+                     "numpy": np.__version__, "python": platform.python_version()},
+        "notes": (f"from reward alone: SB3 DQN subclass (double-DQN targets, {cfg.n_steps}-step returns) on "
+                  f"{cfg.n_envs} batched grid worlds; start curriculum: after each greedy evaluation on every "
+                  f"standard start, solved starts drawn with weight {cfg.solved_weight} vs 1 for failed ones; "
+                  f"{metrics['gradient_steps']} gradient steps, {metrics['cpu_s']:.1f} CPU s, stopped by "
+                  f"{metrics['stopped']}; no planner, demonstrations or computed values"),
+    }
+    data = {
+        "name": "high_arrange", "version": "1.0.0", "level": "high",
+        "description": "High-level cube arranging on the 3x3x3 grid world, learned from reward alone: picks "
+                       "grasp, release or one of 27 end-effector moves to fill any three stable goal cells "
+                       "(a tower, a column of two plus one, three on the table).",
+        "license": "Apache-2.0", "authors": ["agentpkg"], "tags": ["arranging", "stacking", "dqn", "grid"],
+        "files": ["README.md", "metrics.json", "training_curve.png"],
+        "rate": {"hz": 2.0, "tolerance": 0.5, "mode": "event"},
+        "policy": {"file": "policy.onnx", "format": "onnx", "output": "q", "action": "action",
+                   "transform": "argmax", "inputs": [{"name": "obs", "ports": ["occupancy"]}]},
+        "ports": [
+            {"name": "occupancy", "role": "observation", "type": "occupancy_grid", "shape": [3, 3, 3, 3],
+             "dtype": "float32", "unit": "1", "frame": "grid", "range": [0.0, 1.0],
+             "channels": list(grid.CHANNELS),
+             "description": "Boolean grids [channel, r, c, h], h = 0 the table: resting cubes (the held "
+                            "cube is left out and shows only as the end-effector), the end-effector cell, "
+                            "the three goal cells."},
+            {"name": "action", "role": "action", "type": "discrete_action", "shape": [1], "dtype": "int64",
+             "unit": "1", "n": grid.N_ACTIONS, "labels": grid.action_labels(),
+             "description": "0 grasp, 1 release, 2 + 9(dr+1) + 3(dc+1) + (dh+1) move by (dr, dc, dh)."},
+        ],
+        "training": training,
+        "evaluation": evaluation,
+    }
+    dump_manifest(AgentManifest.model_validate(data), out / "agent.toml")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--smoke", action="store_true", help="a seconds-long run on every 50th start (tests)")
+    parser.add_argument("--steps", type=int, help="env steps (overrides the config)")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--time-limit-s", type=float, help="stop training after this much wall time")
+    parser.add_argument("--out", type=Path, default=None, help="folder for policy, manifest, card, curve")
+    args = parser.parse_args(argv)
+    if args.smoke and args.out is None:
+        parser.error("--smoke writes a throw-away agent: give --out DIR (not the shipped folder)")
+    cfg = CONFIGS["smoke" if args.smoke else "reward"]
+    if args.steps is not None:
+        cfg = replace(cfg, total_timesteps=args.steps)
+    if args.seed is not None:
+        cfg = replace(cfg, seed=args.seed)
+    starts = grid.arrange_starts()
+    if args.smoke:
+        starts = starts[::50]
+    out = args.out or HERE
+    metrics = train(cfg, out, starts, args.time_limit_s)
+    result = metrics["evaluation"]
+    print(f"[done] {metrics['steps']} steps, {metrics['gradient_steps']} gradient steps in "
+          f"{metrics['wall_time_s']:.1f} s; success {result['success_rate']:.4f}, plan length ratio "
+          f"{result.get('plan_length_ratio')}; wrote {out}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
