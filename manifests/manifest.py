@@ -160,10 +160,18 @@ def transform_range_problems(policy: Policy, action: Port) -> list[str]:
             f"declared range [{lo:g}, {hi:g}]{more}; lower scale to fit the range, widen the range, or use clip"]
 
 
+# What a policy learned from (`training.method`): the environment's reward by trial and error, recorded
+# demonstrations, or values computed from known rules (value iteration, a planner) and distilled.
+TRAINING_METHODS = ("reward", "demonstrations", "computed-values")
+
+
 class Training(StrictModel):
     algorithm: ShortText
     library: ShortText
     library_version: ShortText
+    method: str | None = Field(default=None, description="what it learned from: reward, demonstrations or "
+                                                          "computed-values (omitted in older manifests)")
+    method_detail: ShortText = ""
     config: ShortText = "default"
     steps: int = Field(ge=0, le=MAX_STEPS)
     wall_time_s: float | None = Field(default=None, ge=0, le=MAX_WALL_TIME_S, description="omitted where unknown")
@@ -172,6 +180,11 @@ class Training(StrictModel):
     hyperparameters: BoundedData = Field(default_factory=dict)
     versions: dict[Identifier, ShortText] = Field(default_factory=dict, max_length=MAX_LIST)
     notes: Text = ""
+
+    @field_validator("method")
+    @classmethod
+    def _known_method(cls, value: str | None) -> str | None:
+        return None if value is None else one_of(value, TRAINING_METHODS, "training method")
 
 
 # The evaluations a registry can run itself (docs/certificates.md), and the metrics each measures.

@@ -11,7 +11,22 @@ from pathlib import Path
 
 from runtime.worlds import grid
 
+# `training.method_detail` of the default config; train.py writes it into agent.toml
+METHOD_DETAIL = ("supervised warm start on exact Q-values from value iteration over the known rules, then DQN "
+                 "with a large-margin loss on the optimal policy's demonstrations")
+
+LEARNED_FROM = {
+    "computed-values": ("**Learned from: computed values** (`training.method = \"computed-values\"`): a supervised "
+                        "warm start on exact Q-values that value iteration computes from the known rules, then DQN "
+                        "with a large-margin loss on the optimal policy's demonstrations. It is a distilled "
+                        "planner, not a policy learned from reward by trial and error (`agents/high_arrange` is)."),
+    "reward": ("**Learned from: reward** (`training.method = \"reward\"`): DQN on the environment's reward "
+               "alone, no planner, no transition tables, no demonstrations."),
+}
+
 TEMPLATE = """# high_stacking — the high-level cube-stacking agent
+
+{learned_from}
 
 A DQN (stable-baselines3) that stacks three cubes into a tower on a discrete 3×3×3 grid world.
 It decides one abstract step at a time (grasp, release, or a one-cell end-effector move); the logic
@@ -35,7 +50,9 @@ middle level turns that step into motion and reports when it is done (`rate.mode
 - Cells `(r, c, h)`, r, c, h ∈ {{0,1,2}}; h = 0 is the table. Three cubes, one per cell; a cube above
   the table always rests on another cube. The end-effector (EE) is in a cell, empty or holding one cube.
 - **Observation**: float32 `(3,3,3,3)` indexed `[channel, r, c, h]`, channels `cubes`,
-  `end_effector`, `goal`, values 0/1. The goal channel marks the three cells `(gr, gc, 0..2)`.
+  `end_effector`, `goal`, values 0/1. The goal channel marks the three goal cells: for this
+  agent's task a tower, `(gr, gc, 0..2)` (the arrange task of `high_arrange` marks any three cells
+  forming a stable arrangement; the tower goals are its special case).
   **The cubes channel leaves out the held cube**: while the EE holds a cube the cubes channel shows
   two cubes and the held one shows only as the EE. So "holding at a cell" and "just released it
   there" look different, and a greedy policy cannot loop on them. Perception in the physics world
@@ -47,20 +64,21 @@ middle level turns that step into motion and reports when it is done (`rate.mode
 - **Grasp**: empty-handed, on a cube (EE cell = cube cell) with no cube above it → holds it; otherwise a no-op.
 - **Release**: holding → the cube is placed in the EE's cell; if the cell below is empty it falls to
   the lowest free cell of that column and the release counts as *in the air*. Empty-handed → no-op.
-- **Success** (terminated): the cubes fill `(gr,gc,0..2)` and the EE holds none. Truncated after
+- **Success** (terminated): the cubes fill the goal cells and the EE holds none. Truncated after
   {max_steps} steps.
-- **Reward** (sparse): {step} per step; {place:+} whenever a cube comes to rest in the goal column
-  and {neg_place} when one is lifted out of it (a potential: lifting and re-placing earns nothing);
+- **Reward** (sparse): {step} per step; {place:+} whenever a cube comes to rest in a goal cell (for
+  a tower: in the goal column) and {neg_place} when one is lifted out of it (a potential: lifting and re-placing earns nothing);
   {air} for a release in the air; {success:+} on success.
 - **Starts**: three cubes on distinct table cells, a goal column, the EE at home {home}:
   84 × 9 = 756 standard starts (`grid.standard_starts()`). `reset(options={{"cubes": [[r,c] or
-  [r,c,h]] ×3, "goal": [gr,gc], "ee": [r,c,h]}})` replays an exact start.
+  [r,c,h]] ×3, "goal": [gr,gc] or "goal_cells": [[r,c,h]] ×3, "ee": [r,c,h]}})` replays an exact start.
 - Shared rules: `grid.transition(state, action) -> (state, reward, terminated, info)` is the only
-  implementation; `grid.build_observation(cubes, ee, held, goal)` builds the observation.
+  implementation; `grid.build_observation(cubes, ee, held, goal_cells)` builds the observation.
 
 ## The reference planner (`runtime/logic/planner.py`)
 
-Breadth-first search over the same rules on all {n_states:,} states (up to cube identity) and 9 goals gives
+Breadth-first search over the same rules on all {n_states:,} states (up to cube identity) and the
+165 arrange goals (the 9 towers among them) gives
 the shortest plan from any state. By default plans never release in the air (on the 756 standard
 starts an air release never shortens the optimum anyway). `PlannerPolicy.act(obs)` uses the
 observation alone and can stand in for this agent in a stack. Shortest plans from the standard
@@ -236,7 +254,7 @@ def write(path: Path, metrics: dict) -> None:
     planner = shared_planner()
     lengths = [planner.distance(grid.state_from_options(s)) for s in grid.standard_starts()]
     text = TEMPLATE.format(
-        config=cfg["name"], max_steps=grid.MAX_STEPS, step=grid.STEP_COST, place=grid.PLACE_BONUS,
+        learned_from=LEARNED_FROM["reward" if cfg["name"] == "reward" else "computed-values"], config=cfg["name"], max_steps=grid.MAX_STEPS, step=grid.STEP_COST, place=grid.PLACE_BONUS,
         neg_place=-grid.PLACE_BONUS, air=grid.AIR_PENALTY, success=grid.SUCCESS_BONUS, home=grid.HOME,
         n_states=len(planner.keys), opt_min=min(lengths), opt_max=max(lengths), opt_mean=sum(lengths) / len(lengths),
         net_arch=cfg["net_arch"], epochs=cfg["warm_start_epochs"], warm_s=metrics["warm_start_s"],

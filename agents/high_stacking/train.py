@@ -498,6 +498,9 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
         ],
         "training": {
             "algorithm": "DQN", "library": "stable-baselines3", "library_version": stable_baselines3.__version__,
+            # what the policy learned from (manifests.manifest.TRAINING_METHODS); the card's first lines say it too
+            "method": "reward" if cfg.name == "reward" else "computed-values",
+            "method_detail": "" if cfg.name == "reward" else card.METHOD_DETAIL,
             "config": cfg.name, "steps": metrics["steps"], "wall_time_s": round(metrics["wall_time_s"], 2),
             "hardware": hardware(), "seed": cfg.seed, "hyperparameters": hyper,
             "versions": {"torch": torch.__version__, "gymnasium": gymnasium.__version__,

@@ -103,6 +103,8 @@ def print_manifest_summary(manifest: AgentManifest, digest: str | None = None, e
              f"{t.steps:,} steps in "
              + (f"{t.wall_time_s:.0f} s" if t.wall_time_s is not None else "unknown time")
              + f" on {t.hardware}, seed {t.seed}")
+        line("learned from: " + (t.method or "not recorded (a manifest from before training.method)")
+             + (f": {t.method_detail}" if t.method_detail else ""))
     if manifest.evaluation:
         table = Table(title="evaluation")
         for column in ("metric", "value", "episodes", "where"):
