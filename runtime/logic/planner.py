@@ -115,7 +115,7 @@ class GridPlanner:
 
         All 165 searches run at once, one bit per goal: a state joins layer k + 1 of a goal when some
         allowed action leads into that goal's layer k. One pass per layer is ~29 gathers of
-        (states, 21 bytes): 0.28 s here where 165 separate searches took 2.0 s.
+        (states, 21 bytes): 0.27 s here where 165 separate searches took 2.1 s (docs/tasks.md).
         """
         n, n_goals = len(self.keys), len(GOALS)
         dist = np.where(self.success.T, 0, -1).astype(np.int64)
