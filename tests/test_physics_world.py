@@ -160,7 +160,7 @@ def test_frame_is_an_rgb_image_of_the_scene(panda):
     assert panda.frame() is None  # nothing to show before the first reset
     panda.reset(Episode(0, TRIAL, seed=0))
     image = panda.frame()
-    assert image.shape == (240, 320, 3) and image.dtype == np.uint8
+    assert image.shape == (150, 200, 3) and image.dtype == np.uint8  # the default frame_width x frame_height
     assert image.std() > 10  # not a blank image
 
 

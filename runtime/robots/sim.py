@@ -5,12 +5,23 @@ Used by the reach evaluation and by the runtime's world. The caller owns the PyB
 lets the wrapper open a private DIRECT one) and decides when to step; `step` advances physics at
 240 Hz and keeps the simulated clock, so `observe()` reports the real time since the last
 observation.
+
+`visuals="none"` loads a copy of the robot file without its <visual> elements (`description_variant`):
+PyBullet's DIRECT mode still loads every visual mesh for its software renderer, which is ~85% of
+the Panda's load time, and visuals never touch the physics (a test proves the trajectories equal).
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
+import copy
+import functools
 import os
+import shutil
 import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 
@@ -46,10 +57,52 @@ import pybullet_data  # noqa: E402
 from runtime.robots.models import RobotModel
 
 PHYSICS_HZ = 240.0
+VISUALS = ("full", "none", "collision")
+MIRROR_RGBA = "0.55 0.58 0.62 1"  # the robot's colour when its collision shapes stand in for its visuals
+
+
+@functools.lru_cache(maxsize=None)
+def _variants_folder() -> Path:
+    folder = Path(tempfile.mkdtemp(prefix="agentpkg-urdf-"))
+    atexit.register(shutil.rmtree, folder, True)
+    return folder
+
+
+@functools.lru_cache(maxsize=64)
+def description_variant(urdf: Path, visuals: str) -> Path:
+    """The robot file as PyBullet should load it: itself ("full"), or a copy (one per process and
+    file) without visual elements ("none": the physics alone, for a fast load) or with its
+    collision geometry as visuals ("collision": few triangles, for cheap pictures).
+
+    The file was checked when its model was read (bounded, no DTD, meshes inside its folder), and
+    mesh paths in the copy are made absolute, so the copy names exactly the same meshes.
+    """
+    if visuals == "full":
+        return urdf
+    if visuals not in VISUALS:
+        raise ValueError(f"visuals must be one of {VISUALS}, not {visuals!r}")
+    tree = ET.parse(urdf)
+    for mesh in tree.iter("mesh"):
+        name = mesh.get("filename", "")
+        name = name[len("package://"):] if name.startswith("package://") else name
+        mesh.set("filename", str(Path(name) if Path(name).is_absolute() else urdf.parent / name))
+    for link in tree.getroot().iter("link"):
+        for visual in link.findall("visual"):
+            link.remove(visual)
+        if visuals == "collision":
+            for collision in link.findall("collision"):
+                visual = ET.SubElement(link, "visual")
+                visual.extend(copy.deepcopy(part) for part in collision if part.tag in ("origin", "geometry"))
+                ET.SubElement(ET.SubElement(visual, "material", name="mirror"), "color", rgba=MIRROR_RGBA)
+    digest = abs(hash((str(urdf), visuals)))
+    target = _variants_folder() / f"{urdf.stem}-{visuals}-{digest:x}.urdf"
+    tree.write(target)
+    return target
 
 
 class RobotSim:
-    def __init__(self, model: RobotModel, client: int | None = None, table: bool = True, gravity: float = -9.81):
+    def __init__(self, model: RobotModel, client: int | None = None, table: bool = True, gravity: float = -9.81,
+                 visuals: str = "full"):
         self.model = model
         self.owns_client = client is None
         self.client = connect() if client is None else client
@@ -62,7 +115,7 @@ class RobotSim:
                 p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
                 self.table = p.loadURDF("plane.urdf", model.base_position, physicsClientId=c)
         with _silenced(1):
-            self.body = p.loadURDF(str(model.urdf), model.base_position, model.base_orientation, useFixedBase=True,
+            self.body = p.loadURDF(str(description_variant(Path(model.urdf), visuals)), model.base_position, model.base_orientation, useFixedBase=True,
                                    flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
         joints, links = {}, {}
         for j in range(p.getNumJoints(self.body, physicsClientId=c)):

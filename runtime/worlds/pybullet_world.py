@@ -38,8 +38,11 @@ DEFAULTS = {
     "xy_tolerance_m": 0.015,
     "z_tolerance_m": 0.010,
     "still_speed_m_s": 0.01,
-    "frame_width": 320,
-    "frame_height": 240,
+    "frame_width": 200,
+    "frame_height": 150,
+    # Load the robot's visual meshes into the physics client (slow: ~85% of the Panda's load time) and
+    # take frames from them; by default frames come from a low-polygon Mirror and physics loads none.
+    "visual_meshes": False,
 }
 ROBOT_STATE = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
 OPEN_CLOSURE = 0.1  # measured closure below which the gripper counts as open for the success test
@@ -106,6 +109,7 @@ class PyBulletWorld(WorldNode):
         self.episode: Episode | None = None
         self._status = None
         self._in_place = False
+        self._mirror: scene.Mirror | None = None
 
     # ---- lifecycle -------------------------------------------------------------------------
     def _build(self) -> None:
@@ -120,7 +124,8 @@ class PyBulletWorld(WorldNode):
         size = self.workspace.cube_size
         mass = self.params["cube_mass"] or scene.cube_mass(size)
         self.cubes = scene.build_cubes(c, size, mass, self.params["cube_friction"])
-        self.sim = RobotSim(self.model, client=c)
+        # Visual meshes only where someone looks at this client (the GUI): pictures come from a Mirror.
+        self.sim = RobotSim(self.model, client=c, visuals="full" if self._own_frames else "none")
         for j in self.sim.fingers:
             p.changeDynamics(self.sim.body, j, lateralFriction=scene.FINGER_FRICTION, physicsClientId=c)
         # Both grippers are mechanically coupled (PyBullet ignores <mimic>): without the gear the two
@@ -155,6 +160,9 @@ class PyBulletWorld(WorldNode):
         return self._publish()
 
     def close(self) -> None:
+        if self._mirror is not None:
+            self._mirror.close()
+            self._mirror = None
         if self.client is not None and p.isConnected(self.client):
             p.disconnect(self.client)
         self.client = None
@@ -295,11 +303,29 @@ class PyBulletWorld(WorldNode):
         speeds = [np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self.client)[0]) for b in self.cubes]
         return max(speeds) < self.params["still_speed_m_s"]
 
+    def pose(self) -> scene.Pose:
+        """What a picture needs: every robot joint's position and each cube's pose (world frame)."""
+        c, body = self.client, self.sim.body
+        q = [s[0] for s in p.getJointStates(body, range(p.getNumJoints(body, physicsClientId=c)), physicsClientId=c)]
+        return q, [p.getBasePositionAndOrientation(b, physicsClientId=c) for b in self.cubes]
+
+    @property
+    def _own_frames(self) -> bool:
+        return self.context.gui or self.params["visual_meshes"]
+
+    def mirror_spec(self) -> tuple:
+        """How to build a `scene.Mirror` of this world elsewhere (another process): picklable."""
+        return self.context.robot, self.workspace.cube_size, self.params["frame_width"], self.params["frame_height"]
+
     def frame(self) -> np.ndarray | None:
         if self.client is None:
             return None
-        return scene.render(self.client, self.params["frame_width"], self.params["frame_height"], *self._camera,
-                            gui=self.context.gui)
+        if self._own_frames:
+            return scene.render(self.client, self.params["frame_width"], self.params["frame_height"], *self._camera,
+                                gui=self.context.gui)
+        if self._mirror is None:
+            self._mirror = scene.Mirror(self.model, *self.mirror_spec()[1:])
+        return self._mirror.render(self.pose())
 
 
 def make(context: NodeContext) -> PyBulletWorld:

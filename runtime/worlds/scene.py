@@ -12,8 +12,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from pathlib import Path
+
 import numpy as np
-from runtime.robots.sim import p  # imported without its build-time banner on stdout
+from runtime.robots.sim import connect, description_variant, p  # pybullet without its build-time banner
 
 from manifests.errors import ConfigError, did_you_mean
 
@@ -114,3 +116,39 @@ def render(client: int, width: int, height: int, view, proj, gui: bool) -> np.nd
     renderer = p.ER_BULLET_HARDWARE_OPENGL if gui else p.ER_TINY_RENDERER
     _, _, rgba, _, _ = p.getCameraImage(width, height, view, proj, renderer=renderer, physicsClientId=client)
     return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3].copy()
+
+
+Pose = tuple[list[float], list[tuple]]  # every robot joint's position; each cube's (position, orientation)
+
+
+class Mirror:
+    """A look-alike of the scene in its own DIRECT client, only for pictures: the robot drawn with its
+    collision shapes (a few hundred triangles where the Panda's visual meshes have ~100k: a 160x120
+    frame in ~4 ms instead of ~40), the table and the cubes. `render(pose)` puts it in the physics
+    world's pose and takes the camera image, so the physics world itself never loads visual meshes.
+    """
+
+    def __init__(self, model, cube_size: float, width: int, height: int):
+        self.client = connect()
+        c = self.client
+        self.frames = Frames(model.base_position, model.base_orientation)
+        self.body = p.loadURDF(str(description_variant(Path(model.urdf), "collision")), model.base_position,
+                               model.base_orientation, useFixedBase=True, physicsClientId=c)
+        self.joints = list(range(p.getNumJoints(self.body, physicsClientId=c)))
+        build_table(c, self.frames)
+        self.cubes = build_cubes(c, cube_size, cube_mass(cube_size), CUBE_FRICTION)
+        self.size = (width, height)
+        self.camera = camera_matrices(width, height, self.frames)
+
+    def render(self, pose: Pose) -> np.ndarray:
+        q, cubes = pose
+        c = self.client
+        for j, value in zip(self.joints, q):
+            p.resetJointState(self.body, j, value, physicsClientId=c)
+        for body, (position, orientation) in zip(self.cubes, cubes):
+            p.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=c)
+        return render(c, *self.size, *self.camera, gui=False)
+
+    def close(self) -> None:
+        if p.isConnected(self.client):
+            p.disconnect(self.client)
