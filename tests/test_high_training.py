@@ -83,3 +83,17 @@ def test_seed_summary_refuses_a_run_too_short_to_measure_throughput(smoke):
     out, _ = smoke
     with pytest.raises(ValueError, match="too few steps past learning_starts"):
         card.seed_summary(out)
+
+
+def test_reward_config_trains_the_tower_task_from_reward_alone(tmp_path):
+    """`--config reward`: high_arrange's reward-only recipe on the 756 tower starts; its facts go to
+    reward_run.json (in --out here), never over the shipped policy."""
+    import json
+
+    shipped = (train.HERE / "policy.onnx").read_bytes()
+    assert train.main(["--config", "reward", "--steps", "1500", "--out", str(tmp_path)]) == 0
+    run = json.loads((tmp_path / "reward_run.json").read_text(encoding="utf-8"))
+    assert run["config"]["name"] == "reward-tower" and run["steps"] >= 1500 and run["gradient_steps"] == 0
+    assert run["evaluation"]["episodes"] == 756 and "first_99" in run and run["seed_reported_s"] == 7200
+    assert run["curve"][-1]["steps"] == run["steps"] and (tmp_path / "policy.onnx").is_file()
+    assert (train.HERE / "policy.onnx").read_bytes() == shipped

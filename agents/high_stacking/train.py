@@ -15,6 +15,11 @@ Two configs, hyperparameters in one dataclass (CleanRL style):
   DQN control run from the same warm start is measured for the card. The card says what each part
   contributes.
 
+`--config reward` trains the same tower task from reward alone with high_arrange's recipe
+(agents/high_arrange/learn.py: no warm start, no demonstrations, no planner in training) and writes
+its facts, including the time of the first evaluation at >= 99% of the 756 starts, to
+`reward_run.json` (the shipped policy stays as it is; `--out DIR` also exports that run's ONNX there).
+
 Everything the manifest and the card state is measured here; nothing is typed by hand.
 """
 from __future__ import annotations
@@ -517,15 +522,48 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
     dump_manifest(AgentManifest.model_validate(data), out / "agent.toml")
 
 
+def reward_run(args: argparse.Namespace) -> int:
+    """The tower task from reward alone with high_arrange's recipe, on the 756 tower starts.
+
+    Only the greedy evaluations on the starts inform training (the curriculum); the planner
+    measures plan lengths after training. Writes reward_run.json (to --out, else beside the card).
+    """
+    from agents.high_arrange import learn as reward
+
+    cfg = replace(reward.Config(), name="reward-tower", eval_every=20_000)  # finer curve: 756 starts are cheap
+    if args.steps is not None:
+        cfg = replace(cfg, total_timesteps=args.steps, eval_every=min(cfg.eval_every, max(args.steps, 1)))
+    if args.seed is not None:
+        cfg = replace(cfg, seed=args.seed)
+    starts = grid.standard_starts()
+    model, facts = reward.learn(cfg, starts, ["tower"] * len(starts), args.time_limit_s)
+    result = evaluate(reward.torch_q_function(model))
+    run = {"config": asdict(cfg), **{k: v for k, v in facts.items()}, "hardware": hardware(),
+           "evaluation": {k: v for k, v in result.items() if k not in ("actions", "events")},
+           "seed_reported_s": 2 * 3600}
+    out = args.out if args.out != HERE else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        export_onnx(model.q_net, out / "policy.onnx")
+    card.write_json((out or HERE) / "reward_run.json", run)
+    first = facts["first_99"]
+    print(f"[done] reward-only tower run: {facts['steps']} steps in {facts['wall_time_s']:.1f} s; success "
+          f"{result['success_rate']:.4f}, plan length ratio {result.get('plan_length_ratio')}; first >= 99% at "
+          + (f"{first['wall_s']:.1f} s ({first['steps']} steps)" if first else "never"), flush=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", choices=sorted(CONFIGS), default="default")
+    parser.add_argument("--config", choices=sorted([*CONFIGS, "reward"]), default="default")
     parser.add_argument("--steps", type=int, help="DQN env steps (overrides the config)")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--warm-start-epochs", type=int, help="override the config's warm start epochs")
     parser.add_argument("--time-limit-s", type=float, help="stop DQN training after this much wall time")
     parser.add_argument("--out", type=Path, default=HERE, help="folder for policy, manifest, card, curve")
     args = parser.parse_args(argv)
+    if args.config == "reward":
+        return reward_run(args)
     cfg = CONFIGS[args.config]
     if args.steps is not None:
         cfg = replace(cfg, total_timesteps=args.steps, eval_every=min(cfg.eval_every, max(args.steps, 1)))
