@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from manifests.errors import ConfigError, did_you_mean
 from manifests.stack import load_trials
 from runtime.nodes.base import Episode, Trial
 from runtime.worlds import grid
@@ -34,6 +35,18 @@ def random_trials(n: int, seed: int, shapes: tuple[str, ...] = grid.SHAPES) -> l
                 break
         trials.append(Trial(cubes=cubes, goal_cells=goal))
     return trials
+
+
+def parse_shapes(text: str) -> tuple[str, ...]:
+    """`--shapes tower,column`: the goal shapes `random_trials` draws from, validated."""
+    shapes = tuple(dict.fromkeys(part.strip() for part in text.split(",") if part.strip()))
+    for shape in shapes:
+        if shape not in grid.SHAPES:
+            raise ConfigError(f"--shapes: unknown goal shape '{shape[:40]}'{did_you_mean(shape[:40], grid.SHAPES)}; "
+                              f"known: {', '.join(grid.SHAPES)}")
+    if not shapes:
+        raise ConfigError(f"--shapes: name at least one goal shape ({', '.join(grid.SHAPES)})")
+    return shapes
 
 
 def trials_from_file(path) -> list[Trial]:

@@ -11,7 +11,7 @@ import tomli_w
 from typer.testing import CliRunner
 
 from client.registry import open_registry
-from manifests.errors import StackError
+from manifests.errors import ConfigError, StackError
 from runtime.cli.app import _register, app
 from runtime.nodes.base import Trial
 from runtime.trials import random_trials, trials_from_file
@@ -92,3 +92,14 @@ def test_run_episodes_draws_goals_of_every_shape(tmp_path):
     data = json.loads(result.stdout)
     assert {e["trial"]["shape"] for e in data["episodes"]} == {"tower", "column", "table"}
     assert data["summary"]["success_rate"] == 1.0
+
+
+def test_run_shapes_narrows_the_drawn_goals_and_refuses_an_unknown_shape(tmp_path):
+    stack = grid_arrange_stack(tmp_path)
+    result = runner.invoke(app, ["run", str(stack), "--episodes", "6", "--shapes", "tower", "--json"])
+    assert result.exit_code == 0, result.output
+    assert {e["trial"]["shape"] for e in json.loads(result.stdout)["episodes"]} == {"tower"}
+    refused = runner.invoke(app, ["run", str(stack), "--episodes", "2", "--shapes", "tower,colum"])
+    assert refused.exit_code == 1 and isinstance(refused.exception, ConfigError)
+    assert str(refused.exception) == ("--shapes: unknown goal shape 'colum' (did you mean 'column'?); "
+                                      "known: tower, column, table")

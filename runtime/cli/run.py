@@ -16,7 +16,7 @@ from runtime.cli.app import app
 from runtime.gif import GifRecorder
 from runtime.report import build_report, summary_table, write_report
 from runtime.scheduler import Scheduler
-from runtime.trials import episodes, random_trials, trials_from_file
+from runtime.trials import episodes, parse_shapes, random_trials, trials_from_file
 
 TRANSPORTS = ("inprocess", "zenoh")
 
@@ -71,6 +71,8 @@ def run(
     stack: Path = typer.Argument(..., help="the stack file"),
     trials_file: Path | None = typer.Option(None, "--trials", help="TOML with [[trial]] cubes / goal tables"),
     n_episodes: int | None = typer.Option(None, "--episodes", help="draw N random starts instead"),
+    shapes: str = typer.Option("tower,column,table", "--shapes", help="--episodes draws goals of these shapes "
+                                                                      "(docs/tasks.md); a tower stack: tower"),
     seed: int = typer.Option(0, "--seed", help="seed for random starts and noise"),
     report_file: Path | None = typer.Option(None, "--report", help="write the JSON report here"),
     gif: Path | None = typer.Option(None, "--gif", help="write an animated GIF of the episodes"),
@@ -87,7 +89,7 @@ def run(
     """Run the stack's episodes (checks first; nothing moves if a check fails)."""
     if trials_file and n_episodes:
         raise ConfigError("give --trials FILE or --episodes N, not both")
-    trials = trials_from_file(trials_file) if trials_file else random_trials(n_episodes or 3, seed)
+    trials = trials_from_file(trials_file) if trials_file else random_trials(n_episodes or 3, seed, parse_shapes(shapes))
     loaded = session.load(stack, gui=gui, registry=registry, require_signed=require_signed)
     session.check(loaded)
     report = run_loaded(loaded, trials, seed, realtime=realtime, gif=gif, show_progress=not json_out,
