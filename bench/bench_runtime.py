@@ -1,10 +1,15 @@
-"""Full-stack cost per simulated second vs. the same PyBullet world stepped with no nodes; real-time factors.
+"""Full-stack episode vs a bare replay of the exact PyBullet calls it made; a `--gif` run vs one without.
 
-Two baselines, both measured in the same run on the same world and episode:
-- the world alone, replaying the commands the nodes sent (same reset, physics, contacts and state
-  publishing; no nodes, no scheduler): the ratio is what the stack adds (goal <= 1.25x);
-- bare `stepSimulation` of the reset scene for the same number of steps (the robot stands still, so
-  there are fewer contacts to solve): shown for reference.
+The baseline is honest by construction: one untimed episode runs with the world's `pybullet`
+module replaced by a tape that records every call (reset, loads, motor commands, steps AND the
+world's own reads: joint states, link states, cube poses, contacts) with its result. The replay
+calls the same functions with the same arguments from a plain list, nothing else. Both are timed
+the same way (perf_counter around the whole episode, reset included), interleaved (stack, replay,
+stack, replay, ...) so they share the machine's load; medians and p25-p75 are printed. Drift: the
+replay's results must equal the tape's, call by call (0 differing calls), and every timed stack
+episode must publish the same final state.
+
+The gif figure: the same episode with `GifRecorder.on_tick` vs without, interleaved the same way.
 """
 from __future__ import annotations
 
@@ -13,51 +18,124 @@ import tempfile
 import time
 from pathlib import Path
 
-from runtime.robots.sim import p  # imported without its build-time banner on stdout
+import pybullet
 
-from bench.common import Result
+from bench.common import Result, median, percentile
 from runtime import session
+from runtime.gif import GifRecorder
 from runtime.scheduler import Scheduler
 from runtime.trials import episodes, trials_from_file
 
 ROOT = Path(__file__).resolve().parent.parent
 STACKS = ["panda_stack", "ur5e_stack", "panda_ik_stack", "ur5e_ik_stack"]
+if os.environ.get("BENCH_RUNTIME_STACKS"):  # a subset, for a quick look
+    STACKS = os.environ["BENCH_RUNTIME_STACKS"].split(",")
+GIF_STACK = "panda_stack"
 AGENTS = ["high_stacking", "low_reach_panda", "low_reach_ur5e"]
 REPEATS = 5
+TAPED_MODULES = ("runtime.worlds.pybullet_world", "runtime.worlds.scene", "runtime.robots.sim")
 
 
-class _Recorder:
-    """Wraps world.step to keep the inputs the nodes sent, for the replay baseline."""
+class _Tape:
+    """Stands in for the `pybullet` module: forwards every call and records (function, args, kwargs, result)."""
 
-    def __init__(self, world):
-        self.world, self.calls, self._step = world, [], world.step
-        world.step = self.step
+    def __init__(self):
+        self.calls: list[tuple] = []
 
-    def step(self, t, inputs, new):
-        self.calls.append((t, {k: v.copy() for k, v in inputs.items()} if new else inputs, new))
-        return self._step(t, inputs, new)
+    def __getattr__(self, name):
+        value = getattr(pybullet, name)
+        if not callable(value):
+            return value
 
-    def replay(self, episode) -> float:
-        """Seconds for the world alone: reset (as the episode's wall time includes it), then every step."""
-        self.world.step = self._step
-        start = time.perf_counter()
-        self.world.reset(episode)
-        for t, inputs, new in self.calls:
-            self._step(t, inputs, new)
-        return time.perf_counter() - start
+        def call(*args, **kwargs):
+            result = value(*args, **kwargs)
+            self.calls.append((value, args, kwargs, result))
+            return result
+        return call
 
 
-def _bare_stepping(world, episode, ticks: int) -> float:
-    world.reset(episode)
+def _taped_episode(scheduler, episode) -> list[tuple]:
+    import importlib
+
+    modules = [importlib.import_module(name) for name in TAPED_MODULES]
+    tape = _Tape()
+    for module in modules:
+        module.p = tape
+    try:
+        scheduler.run_episode(episode)
+    finally:
+        for module in modules:
+            module.p = pybullet
+    return tape.calls
+
+
+def _replay(calls: list[tuple]) -> tuple[float, int]:
+    """Seconds for the bare calls, and how many gave another result than on the tape (drift)."""
     start = time.perf_counter()
-    for _ in range(ticks):
-        p.stepSimulation(physicsClientId=world.client)
-    return time.perf_counter() - start
+    results = [fn(*args, **kwargs) for fn, args, kwargs, _ in calls]
+    elapsed = time.perf_counter() - start
+    return elapsed, sum(1 for (_, _, _, taped), got in zip(calls, results) if got != taped)
+
+
+def _spread(samples: list[float]) -> str:
+    return f"p25-p75 {percentile(samples, 25):.3f}-{percentile(samples, 75):.3f} s"
+
+
+def _final_state(world) -> tuple:
+    return tuple(map(tuple, world.pose()[1])) + tuple(world.pose()[0])
+
+
+def _stack_vs_replay(name: str, episode) -> list[Result]:
+    loaded = session.load(ROOT / "examples" / f"{name}.toml")
+    try:
+        scheduler = Scheduler(loaded.built)
+        scheduler.run_episode(episode)  # warm-up: sessions, planner tables, IK caches
+        calls = _taped_episode(scheduler, episode)
+        stack, bare, drift, finals = [], [], 0, set()
+        for _ in range(REPEATS):  # interleaved: the stack and its baseline share the machine's load
+            result = scheduler.run_episode(episode)
+            stack.append(result.wall_time_s)
+            finals.add(_final_state(loaded.built.world))
+            seconds, differing = _replay(calls)
+            bare.append(seconds)
+            drift += differing
+        steps = sum(1 for fn, *_ in calls if fn is pybullet.stepSimulation)
+    finally:
+        loaded.built.close()
+    sim = result.sim_time_s
+    outcome = "success" if result.success else result.failure
+    same = "identical" if drift == 0 and len(finals) == 1 else f"DRIFT: {drift} calls differ, {len(finals)} finals"
+    return [Result(f"{name}: episode wall s", median(stack), "s", median(bare), "bare replay of its PyBullet calls",
+                   median(stack) / median(bare), goal="<= 1.15x",
+                   note=f"{outcome}, {result.high_steps} decisions, {sim:.1f} s simulated, {steps} steps, "
+                        f"{len(calls)} calls; stack {_spread(stack)}, replay {_spread(bare)}; traces {same}")]
+
+
+def _gif_vs_plain(name: str, episode) -> Result:
+    loaded = session.load(ROOT / "examples" / f"{name}.toml")
+    try:
+        scheduler = Scheduler(loaded.built)
+        scheduler.run_episode(episode)
+        plain, with_gif, frames = [], [], 0
+        for _ in range(REPEATS):
+            plain.append(scheduler.run_episode(episode).wall_time_s)
+            recorder = GifRecorder(loaded.built.world)
+            start = time.perf_counter()
+            scheduler.run_episode(episode, recorder.on_tick)
+            with tempfile.TemporaryDirectory() as folder:
+                frames = recorder.save(Path(folder) / "run.gif")  # writing the GIF is part of the cost
+            with_gif.append(time.perf_counter() - start)
+    finally:
+        loaded.built.close()
+    return Result(f"{name}: episode with --gif", median(with_gif), "s", median(plain), "same episode, no gif",
+                  median(with_gif) / median(plain), goal="<= 1.5x",
+                  note=f"{frames} frames {recorder.fps:g} fps; gif {_spread(with_gif)}, plain {_spread(plain)}")
 
 
 def run() -> list[Result]:
     results = []
     trial = trials_from_file(ROOT / "examples" / "demo_trials.toml")[:1]
+    episode = episodes(trial, seed=0)[0]
     with tempfile.TemporaryDirectory() as home:
         os.environ["AGENTPKG_HOME"] = home
         os.environ.pop("AGENTPKG_REGISTRY", None)
@@ -67,26 +145,6 @@ def run() -> list[Result]:
             for name in AGENTS:
                 registry.publish(ROOT / "agents" / name)
         for name in STACKS:
-            loaded = session.load(ROOT / "examples" / f"{name}.toml")
-            episode = episodes(trial, seed=0)[0]
-            scheduler = Scheduler(loaded.built)
-            scheduler.run_episode(episode)  # warm-up: sessions, planner tables, IK caches
-            runs = []
-            for _ in range(REPEATS):  # interleaved, so the stack and its baseline share the machine's load
-                recorder = _Recorder(loaded.built.world)
-                result = scheduler.run_episode(episode)
-                runs.append((result.wall_time_s / recorder.replay(episode), result, recorder.calls))
-            ratio, result, calls = sorted(runs, key=lambda r: r[0])[len(runs) // 2]  # the median ratio
-            replay = result.wall_time_s / ratio
-            bare = _bare_stepping(loaded.built.world, episode, len(calls))
-            loaded.built.close()
-            sim = result.sim_time_s
-            outcome = "success" if result.success else result.failure
-            results.append(Result(f"{name}: wall s per simulated s", result.wall_time_s / sim, "s/s", replay / sim,
-                                  "world alone, same commands", result.wall_time_s / replay, goal="<= 1.25x",
-                                  note=f"{outcome}, {result.high_steps} decisions, {sim:.1f} s simulated, "
-                                       f"real-time factor {sim / result.wall_time_s:.1f}"))
-            results.append(Result(f"{name}: vs bare stepSimulation", result.wall_time_s / sim, "s/s", bare / sim,
-                                  "static scene stepSimulation", result.wall_time_s / bare,
-                                  note="reference: a still robot makes fewer contacts"))
+            results += _stack_vs_replay(name, episode)
+        results.append(_gif_vs_plain(GIF_STACK, episode))
     return results

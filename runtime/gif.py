@@ -12,7 +12,7 @@ from manifests.manifest import write_atomic
 class GifRecorder:
     """Collects frames every `1 / fps` simulated seconds; `save` writes one GIF of all episodes."""
 
-    def __init__(self, world, fps: float = 8.0, max_frames: int = 600):
+    def __init__(self, world, fps: float = 4.0, max_frames: int = 600):
         self.world = world
         self.every = max(1, round(world.tick_hz / fps))
         self.fps = fps

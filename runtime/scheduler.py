@@ -31,7 +31,7 @@ import numpy as np
 from manifests.ports import Port
 from manifests.stack import WORLD, StackFile
 from runtime.graph import BuiltStack
-from runtime.nodes.base import Episode, EpisodeFailure
+from runtime.nodes.base import Episode, EpisodeFailure, Packed
 
 Key = tuple[str, str]  # (node, port)
 _NOTHING_NEW: frozenset[str] = frozenset()
@@ -79,13 +79,26 @@ class PortCheck:
 
     def __init__(self, port: Port):
         self.size = port.size
+        self.float = np.dtype(port.dtype).kind == "f"
         bounds = port.bounds()
+        self.declared = bounds  # what a message names; the check allows float32 rounding beyond it
         if bounds is None:
             self.low = self.high = None
         else:
             self.low, self.high = bounds
             slack = 1e-6 * np.maximum(1.0, np.abs(self.high - self.low))
             self.low, self.high = self.low - slack, self.high + slack
+
+
+class PackedCheck:
+    """The bounds of several float ports laid end to end, for a `Packed` publish: one pass over one
+    buffer. A port without a range gets +-float max, so NaN and infinities still fail it."""
+
+    def __init__(self, checks: list[PortCheck]):
+        big = np.finfo(np.float64).max
+        self.size = sum(c.size for c in checks)
+        self.low = np.concatenate([c.low if c.low is not None else np.full(c.size, -big) for c in checks])
+        self.high = np.concatenate([c.high if c.high is not None else np.full(c.size, big) for c in checks])
 
 
 class Bus:
@@ -97,13 +110,29 @@ class Bus:
         self.seq: dict[Key, int] = {}
         self.tick: dict[Key, int] = {}
         self.now = 0
+        self._packed: dict[tuple, PackedCheck | None] = {}
 
     def publish(self, node: str, outputs: dict[str, np.ndarray]) -> None:
+        checked = type(outputs) is Packed and self._packed_ok(node, outputs)
         for port, value in outputs.items():
             key = (node, port)
-            self.values[key] = check_value(node, port, value, self.checks[key])
+            self.values[key] = value if checked else check_value(node, port, value, self.checks[key])
             self.seq[key] = self.seq.get(key, 0) + 1
             self.tick[key] = self.now
+
+    def _packed_ok(self, node: str, outputs: Packed) -> bool:
+        """True when the whole buffer is in range (NaN fails); False sends it to the per-port checks,
+        which name the port (or when the layout does not fit, check it port by port)."""
+        layout = (node, *outputs)
+        check = self._packed.get(layout, False)
+        if check is False:
+            checks = [self.checks[(node, port)] for port in outputs]
+            fits = all(c.float for c in checks) and sum(c.size for c in checks) == outputs.buffer.size
+            check = self._packed[layout] = PackedCheck(checks) if fits else None
+        if check is None:
+            return False
+        buffer = outputs.buffer
+        return bool(((buffer >= check.low) & (buffer <= check.high)).all())
 
     def truthy(self, key: Key) -> bool:
         return bool(np.asarray(self.values[key]).reshape(-1)[0])
@@ -124,8 +153,9 @@ def check_value(node: str, name: str, value, check: PortCheck) -> np.ndarray:
     if array.dtype.kind == "f" and not np.isfinite(flat).all():
         raise EpisodeFailure(f"{node}.{name} published NaN or infinite values: {np.round(flat, 4).tolist()}")
     bad = int(np.argmax((flat < check.low) | (flat > check.high)))
+    low, high = check.declared
     raise EpisodeFailure(f"{node}.{name} published {float(flat[bad]):.4g} at index {bad}, outside its range "
-                         f"[{check.low[bad]:.4g}, {check.high[bad]:.4g}]")
+                         f"[{low[bad]:.4g}, {high[bad]:.4g}]")
 
 
 def pace(start: float, tick: int, hz: float) -> None:

@@ -122,5 +122,5 @@ def test_run_writes_report_and_an_animated_gif(tmp_path):
                                       "--report", str(report), "--gif", str(gif)])
     assert result.exit_code == 0, result.output
     with Image.open(gif) as image:
-        assert image.format == "GIF" and image.n_frames > 10 and image.size == (320, 240)
+        assert image.format == "GIF" and image.n_frames > 10 and image.size == (200, 150)
     assert '"success": true' in report.read_text()

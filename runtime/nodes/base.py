@@ -22,6 +22,17 @@ from manifests.stack import WorkspaceSpec
 from runtime.worlds import grid
 
 
+class Packed(dict):
+    """Outputs that are all float32 views of one `buffer`, in this dict's order: the bus checks the
+    whole buffer against the ports' bounds in one pass (a publish of 7 ports, one check)."""
+
+    __slots__ = ("buffer",)
+
+    def __init__(self, buffer: np.ndarray, parts: dict[str, np.ndarray]):
+        super().__init__(parts)
+        self.buffer = buffer
+
+
 class EpisodeFailure(Exception):
     """Raised by a node's step to end the episode cleanly with `reason` (the run goes on)."""
 

@@ -19,7 +19,7 @@ from runtime.robots.sim import connect, p  # pybullet without its build-time ban
 from manifests.errors import ConfigError
 from manifests.ports import Port
 from manifests.stack import WorkspaceSpec
-from runtime.nodes.base import Episode, NodeContext, WorldNode
+from runtime.nodes.base import Episode, NodeContext, Packed, WorldNode
 from runtime.robots.ik_solver import solve_ik
 from runtime.robots.models import RobotModel, get_robot
 from runtime.robots.reach_policy import action_port, reach_ports
@@ -207,15 +207,21 @@ class PyBulletWorld(WorldNode):
         self._update_grasp()
         if self._status is None:
             self._status = self._judge(cubes, closure)
-        return {
-            "joint_positions": q.astype(np.float32),
-            "joint_velocities": qd.astype(np.float32),
-            "tcp_position": tcp.astype(np.float32),
-            "tcp_z_axis": rot[:, 2].astype(np.float32),
-            "dt": np.array([self.dt], dtype=np.float32),
-            "cube_positions": cubes.astype(np.float32),
-            "gripper_state": np.array([closure], dtype=np.float32),
-        }
+        # One float32 buffer per publish, the ports its views: one allocation and one range check
+        # (runtime.nodes.base.Packed); a new buffer each time, since a node may keep what it read.
+        dof, buffer = self.model.dof, np.empty(2 * self.model.dof + 17, dtype=np.float32)
+        buffer[:dof], buffer[dof:2 * dof], buffer[2 * dof:2 * dof + 3] = q, qd, tcp
+        buffer[2 * dof + 3:2 * dof + 6], buffer[2 * dof + 6] = rot[:, 2], self.dt
+        buffer[2 * dof + 7:2 * dof + 16], buffer[2 * dof + 16] = cubes.reshape(-1), closure
+        return Packed(buffer, {
+            "joint_positions": buffer[:dof],
+            "joint_velocities": buffer[dof:2 * dof],
+            "tcp_position": buffer[2 * dof:2 * dof + 3],
+            "tcp_z_axis": buffer[2 * dof + 3:2 * dof + 6],
+            "dt": buffer[2 * dof + 6:2 * dof + 7],
+            "cube_positions": buffer[2 * dof + 7:2 * dof + 16].reshape(3, 3),
+            "gripper_state": buffer[2 * dof + 16:],
+        })
 
     # ---- grasp assist ----------------------------------------------------------------------
     def _touching(self, cube: int) -> bool:
