@@ -4,7 +4,11 @@
      "episodes": [{"index", "trial": {"cubes", "goal_cells", "shape", "goal" (towers only)}, "success",
                    "high_steps", "sim_time_s", "wall_time_s", "failure"}],
      "summary": {"episodes", "successes", "success_rate", "sim_time_s", "wall_time_s",
-                 "real_time_factor"}}
+                 "real_time_factor"},
+     "seed": ..., "perturbations": {KEY: value for every runtime.perturb key, "seed", "derived"?}}
+
+`runtime run` adds the last two (and, in a perturbed run, each episode's `perturbation` facts:
+messages and drops on the wires, the push), so `read_report_run` can run a report again.
 """
 from __future__ import annotations
 
@@ -14,7 +18,9 @@ from pathlib import Path
 from rich.table import Table
 
 from client.cli.output import safe_text
+from manifests.errors import ConfigError
 from manifests.manifest import write_atomic
+from manifests.stack import load_stack
 from runtime.scheduler import EpisodeResult
 
 
@@ -37,6 +43,39 @@ def build_report(stack_name: str, lock: dict, results: list[EpisodeResult], extr
     }
     report.update(extra or {})
     return report
+
+
+def read_report_run(path: Path, stack_path: Path) -> tuple[list[Trial], int, dict]:
+    """(trials, seed, perturbations) of a report written by `runtime run`, to run it again."""
+    from runtime import perturb
+    from runtime.nodes.base import Trial
+
+    fix = f"Give a report that `runtime run --report FILE` wrote for {stack_path}."
+    try:
+        report = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise ConfigError(f"{path}: not a readable run report ({error})", hint=fix) from None
+    if not isinstance(report, dict) or not all(k in report for k in ("stack", "episodes", "perturbations")):
+        raise ConfigError(f"{path}: not a run report with its perturbations (no 'stack', 'episodes' or "
+                          "'perturbations'; reports before --perturb existed cannot be re-run)", hint=fix)
+    stack = load_stack(stack_path)[0]
+    if report["stack"] != stack.name:
+        raise ConfigError(f"{path} is a report of the stack '{safe_text(str(report['stack']))}', and {stack_path} "
+                          f"is '{stack.name}'", hint=fix)
+    recorded = report["perturbations"]
+    try:
+        seed = recorded["seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise TypeError(f"seed {seed!r} is not an integer")
+        trials = [Trial.from_dict(entry["trial"]) for entry in report["episodes"]]
+        values = perturb.resolve({key: value for key, value in recorded.items() if key in perturb.KEYS})
+    except ConfigError as error:
+        raise ConfigError(f"{path}: perturbations: {error.message}", hint=fix) from None
+    except (KeyError, TypeError, ValueError) as error:
+        raise ConfigError(f"{path}: damaged run report ({error})", hint=fix) from None
+    if not trials:
+        raise ConfigError(f"{path}: the report has no episodes to run again", hint=fix)
+    return trials, seed, values
 
 
 def write_report(report: dict, path: Path) -> None:

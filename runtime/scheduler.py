@@ -236,10 +236,12 @@ class TickPlan:
 
 
 class Scheduler:
-    def __init__(self, built: BuiltStack, realtime: bool = False):
+    def __init__(self, built: BuiltStack, realtime: bool = False, perturbation=None):
         self.built = built
         self.realtime = realtime
-        self.plan = TickPlan(built.stack)
+        # runtime.perturb.Hooks, or None: an unperturbed run keeps the plain plan and bus (no cost)
+        self.perturbation = perturbation
+        self.plan = perturbation.plan(built.stack) if perturbation else TickPlan(built.stack)
         self.slots = self.plan.slots
         self.world_slot = self.plan.world_slot
         self.checks = {(name, port): PortCheck(spec) for name, node in built.all_nodes().items()
@@ -254,7 +256,7 @@ class Scheduler:
         return self.plan.due(bus, slot, tick, self.built.world.completing)
 
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
-        bus = Bus(self.checks)
+        bus = self.perturbation.begin(episode, self) if self.perturbation else Bus(self.checks)
         world = self.built.world
         hz = world.tick_hz
         start = time.perf_counter()

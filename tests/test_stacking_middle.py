@@ -179,7 +179,7 @@ def test_moves_lift_traverse_and_descend_and_vertical_moves_go_straight():
 def test_grasp_closes_at_the_cube_and_release_opens_and_lifts_a_little():
     log = follow(StackingMiddle(context("middle")), [mv(-1, -1, -1), mv(0, 0, -1), grid.GRASP, grid.RELEASE])
     assert log[3] == [(0.4, -0.1, 0.025), ("gripper", 1.0)]
-    assert log[4] == [(0.4, -0.1, 0.03), ("gripper", 0.0), (0.4, -0.1, 0.05)]
+    assert log[4] == [(0.4, -0.1, 0.03), ("gripper", 0.0), (0.4, -0.1, 0.045)]
 
 
 def test_actions_that_are_no_ops_in_the_grid_rules_finish_at_once():
@@ -192,5 +192,5 @@ def test_actions_that_are_no_ops_in_the_grid_rules_finish_at_once():
 def test_target_range_lies_inside_the_reach_goal_range(robot):
     middle = StackingMiddle(context("middle", robot))
     assert port_differences(Port(**goal_port(get_robot(robot))), middle.outputs["target"]) == []
-    assert set(middle.inputs) == {"action", "tcp_position"}
+    assert set(middle.inputs) == {"action", "tcp_position", "cube_positions"}
     assert set(middle.outputs) == {"target", "gripper", "step_done"}

@@ -5,30 +5,37 @@ import contextlib
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from client.cli.errors import err_console
 from client.cli.options import RegistryOption, RequireSignedOption
 from client.cli.output import console, print_json, safe_text
 from manifests.errors import ConfigError, RuntimeFailure, did_you_mean
-from runtime import session
 from runtime.cli.app import app
-from runtime.gif import GifRecorder
-from runtime.report import build_report, summary_table, write_report
-from runtime.scheduler import Scheduler
-from runtime.trials import episodes, parse_shapes, random_trials, trials_from_file
+
+# The runtime's own modules (the session, the scheduler, the world with PyBullet and onnxruntime)
+# are imported inside the functions: `runtime --help` imports every command module.
 
 TRANSPORTS = ("inprocess", "zenoh")
 
 
 def run_loaded(loaded: session.LoadedStack, trials, seed: int, realtime: bool = False,
                gif: Path | None = None, show_progress: bool = True, transport: str = "inprocess",
-               listen: str | None = None, external: tuple[str, ...] = ()) -> dict:
+               listen: str | None = None, external: tuple[str, ...] = (), perturbations: dict | None = None,
+               on_episode=None) -> dict:
+    """The report of the episodes; `perturbations` (resolved, `runtime.perturb`) are recorded in it
+    with the seed, perturbed or not, so that `--from-report` can run it again."""
+    from runtime import perturb
+    from runtime.scheduler import Scheduler
+
     if transport not in TRANSPORTS:
         raise ConfigError(f"unknown transport '{transport}'{did_you_mean(transport, TRANSPORTS)}; "
                           f"known: {', '.join(TRANSPORTS)}")
     if transport == "zenoh" and gif:
         raise ConfigError("--gif needs the world in this process: run it with --transport inprocess")
+    perturbations = perturbations or perturb.resolve({})
+    if transport == "zenoh" and perturb.describe(perturbations) != "none":
+        raise ConfigError("--perturb runs in one process: run it with --transport inprocess")
+    hooks, derived = perturb.prepare(loaded.built, perturbations) if transport == "inprocess" else (None, {})
     with contextlib.ExitStack() as transport_scope:
         if transport == "zenoh":
             from runtime.transport.coordinator import zenoh_coordinator
@@ -37,17 +44,25 @@ def run_loaded(loaded: session.LoadedStack, trials, seed: int, realtime: bool = 
                 loaded, realtime=realtime, listen=listen, external=external,
                 gui=loaded.built.world.context.gui, say=lambda text: err_console.print(safe_text(text))))
         else:
-            scheduler = Scheduler(loaded.built, realtime=realtime)
-        report = _run_episodes(loaded, scheduler, trials, seed, gif, show_progress)
+            scheduler = Scheduler(loaded.built, realtime=realtime, perturbation=hooks)
+        report = _run_episodes(loaded, scheduler, trials, seed, gif, show_progress, hooks, on_episode)
         if transport == "zenoh":
             report["transport"] = scheduler.transport_report()
+    report["seed"] = seed
+    report["perturbations"] = {**perturbations, "seed": seed, **({"derived": derived} if derived else {})}
     return report
 
 
 def _run_episodes(loaded: session.LoadedStack, scheduler, trials, seed: int, gif: Path | None,
-                  show_progress: bool) -> dict:
+                  show_progress: bool, hooks=None, on_episode=None) -> dict:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from runtime.gif import GifRecorder
+    from runtime.report import build_report
+    from runtime.trials import episodes
+
     recorder = GifRecorder(loaded.built.world) if gif else None
-    results = []
+    results, records = [], []
     try:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                       TextColumn("{task.fields[last]}"), TimeElapsedColumn(), console=console,
@@ -56,11 +71,17 @@ def _run_episodes(loaded: session.LoadedStack, scheduler, trials, seed: int, gif
             for episode in episodes(trials, seed):
                 result = scheduler.run_episode(episode, recorder.on_tick if recorder else None)
                 results.append(result)
+                if hooks is not None:
+                    records.append(hooks.episode_record())
+                if on_episode is not None:
+                    on_episode(result)
                 progress.update(task, advance=1,
                                 last="success" if result.success else safe_text((result.failure or "")[:60]))
     finally:
         loaded.built.close()
     report = build_report(loaded.stack.name, loaded.lock, results)
+    for entry, record in zip(report["episodes"], records):
+        entry["perturbation"] = record
     if recorder and gif:
         report["gif"] = {"path": str(gif), "frames": recorder.save(gif)}
     return report
@@ -74,6 +95,10 @@ def run(
     shapes: str = typer.Option("tower,column,table", "--shapes", help="--episodes draws goals of these shapes "
                                                                       "(docs/tasks.md); a tower stack: tower"),
     seed: int = typer.Option(0, "--seed", help="seed for random starts and noise"),
+    perturbation: str | None = typer.Option(None, "--perturb", help="KEY=VALUE,... e.g. obs_noise=2,latency_ms=25,"
+                                            "drop=0.05,cube_mass=1.5,cube_friction=0.7,push=0.04"),
+    from_report: Path | None = typer.Option(None, "--from-report", help="run a report's trials again, with its "
+                                                                        "seed and perturbations"),
     report_file: Path | None = typer.Option(None, "--report", help="write the JSON report here"),
     gif: Path | None = typer.Option(None, "--gif", help="write an animated GIF of the episodes"),
     gui: bool = typer.Option(False, "--gui", help="show the PyBullet GUI"),
@@ -87,13 +112,26 @@ def run(
     require_signed: RequireSignedOption = False,
 ) -> None:
     """Run the stack's episodes (checks first; nothing moves if a check fails)."""
+    from runtime import perturb, session
+    from runtime.report import read_report_run, summary_table, write_report
+    from runtime.trials import parse_shapes, random_trials, trials_from_file
+
     if trials_file and n_episodes:
         raise ConfigError("give --trials FILE or --episodes N, not both")
-    trials = trials_from_file(trials_file) if trials_file else random_trials(n_episodes or 3, seed, parse_shapes(shapes))
+    if from_report:
+        given = [name for name, value in (("--trials", trials_file), ("--episodes", n_episodes),
+                                          ("--perturb", perturbation), ("--seed", seed)) if value]
+        if given:
+            raise ConfigError(f"--from-report takes the trials, seed and perturbations from the report; "
+                              f"leave out {', '.join(given)}")
+        trials, seed, perturbations = read_report_run(from_report, stack)
+    else:
+        trials = trials_from_file(trials_file) if trials_file else random_trials(n_episodes or 3, seed, parse_shapes(shapes))
+        perturbations = perturb.parse(perturbation) if perturbation else None
     loaded = session.load(stack, gui=gui, registry=registry, require_signed=require_signed)
     session.check(loaded)
     report = run_loaded(loaded, trials, seed, realtime=realtime, gif=gif, show_progress=not json_out,
-                        transport=transport, listen=listen, external=tuple(external))
+                        transport=transport, listen=listen, external=tuple(external), perturbations=perturbations)
     if report_file:
         write_report(report, report_file)
     if json_out:

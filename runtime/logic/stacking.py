@@ -11,6 +11,15 @@ finishes at once. Each finished step publishes `step_done` (1) once: the high le
 event-driven on it. A waypoint the low level does not reach within `reach_timeout_s` ends the
 episode with `EpisodeFailure`.
 
+What it sees keeps it honest (docs/robustness.md): on each new action the belief is first set to
+the grid of the cubes it observes (`cube_positions`: a cube pushed into another cell, a grasp
+that missed, a cube that slipped out of the fingers, which it then opens them for), so the
+action is applied to the state the high level decided on. Descents into a cell aim at the cube
+observed there (or, carrying, at the cube below), so a cube off its cell centre is still grasped
+square; the aim is taken when the descent starts. Lost messages cost a little time, not the
+episode: a target not reached is sent again every `resend_s`, and `step_done` again after
+`done_resend_s` without a new action (a lost decision or a lost `step_done`).
+
 Heights: the TCP of both grippers sits between the finger pads (models.py), so grasping the cube
 at level h puts the TCP at the cube centre (+ `grasp_offset_m`), and a held cube hangs centred on
 the TCP; moves while holding aim `carry_offset_m` higher so the held cube is set down onto, not
@@ -29,7 +38,8 @@ from runtime.logic.high_ports import ACTION, STEP_DONE
 from runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
 from runtime.robots.reach_policy import position_goal_port, tcp_position_port
 from runtime.worlds import grid
-from runtime.worlds.pybullet_world import gripper_port
+from runtime.logic.perception import nearest_cell
+from runtime.worlds.pybullet_world import cube_positions_port, gripper_port
 from runtime.worlds.scene import params_with_defaults
 
 DEFAULTS = {
@@ -42,6 +52,10 @@ DEFAULTS = {
     "grasp_offset_m": 0.0,
     "carry_offset_m": 0.005,
     "release_lift_m": 0.02,  # < cube_size / 2, so the TCP still reads as the same cell
+    "align_max_m": 0.03,  # how far past the outer cell centres an aimed descent may go (the target box)
+    "held_radius_m": 0.03,  # a cube centre this close to the closed gripper's TCP is held (as perception)
+    "resend_s": 0.25,
+    "done_resend_s": 3.0,  # > the world's settle time: an unperturbed run never re-sends
 }
 
 
@@ -65,7 +79,8 @@ class StackingMiddle(Node):
                               f"({self.workspace.cube_size / 2:g} m), or the TCP reads as the cell above")
         # no robot in these ports: the middle level is the same for every arm (and for the grid world)
         self.inputs = {"action": ACTION.model_copy(update={"role": "observation"}),
-                       "tcp_position": Port(**tcp_position_port())}
+                       "tcp_position": Port(**tcp_position_port()),
+                       "cube_positions": Port(**cube_positions_port())}
         target = {**position_goal_port(self.target_range()), "role": "observation", "name": "target"}
         self.outputs = {"target": Port(**target), "gripper": Port(**gripper_port()), "step_done": STEP_DONE}
         self.ops: deque = deque()
@@ -74,9 +89,10 @@ class StackingMiddle(Node):
     def target_range(self) -> list[list[float]]:
         """The box every waypoint lies in: the cell centres, from the lowest grasp to travel height."""
         ws, P = self.workspace, self.params
-        lo = np.array(ws.cell_position(0, 0, 0)) + [0, 0, min(P["grasp_offset_m"], P["carry_offset_m"])]
+        slack = [P["align_max_m"], P["align_max_m"], 0.0]  # aimed descents: a cube off its cell centre
+        lo = np.array(ws.cell_position(0, 0, 0)) + [0, 0, min(P["grasp_offset_m"], P["carry_offset_m"])] - slack
         top = ws.cell_position(2, 2, grid.SIZE - 1)[2] + max(P["grasp_offset_m"], P["carry_offset_m"]) + P["release_lift_m"]
-        hi = np.array([*ws.cell_position(2, 2, 0)[:2], max(ws.travel_height, top)])
+        hi = np.array([*ws.cell_position(2, 2, 0)[:2], max(ws.travel_height, top)]) + slack
         return [[round(float(v), 6) for v in lo], [round(float(v), 6) for v in hi]]
 
     # ---- geometry --------------------------------------------------------------------------
@@ -84,19 +100,51 @@ class StackingMiddle(Node):
         offset = self.params["carry_offset_m"] if holding else self.params["grasp_offset_m"]
         return np.array(self.workspace.cell_position(*cell)) + [0.0, 0.0, offset]
 
-    def _move_ops(self, src: np.ndarray, dst: np.ndarray) -> list[tuple]:
-        via = self.params["via_tolerance_m"]
-        if np.allclose(src[:2], dst[:2]):
-            return [("goto", dst, self.params["reach_tolerance_m"])]
-        high, tol = self.workspace.travel_height, self.params["reach_tolerance_m"]
+    def aimed(self, cell: grid.Cell, holding: bool, dz: float = 0.0) -> np.ndarray:
+        """`pose(cell)` + dz, its x, y on the cube observed in the cell (carrying: the cube below)."""
+        xyz = self.pose(cell, holding) + [0.0, 0.0, dz]
+        r, c, h = cell
+        under = (r, c, h - 1) if holding else cell
+        if self.cubes_seen is None or under[2] < 0:
+            return xyz
+        for i, cube in enumerate(self.cubes_seen):
+            if i != self.belief.held and nearest_cell(cube, self.workspace) == under:
+                (lx, ly, _), (hx, hy, _) = self.outputs["target"].bounds()
+                xyz[:2] = np.clip(cube[:2], (lx, ly), (hx, hy))
+                break
+        return xyz
+
+    def _move_ops(self, src: np.ndarray, frm: grid.Cell, to: grid.Cell, holding: bool) -> list[tuple]:
+        """The ops from the TCP target `src` (at cell `frm`) to cell `to`; the descents are aimed."""
+        via, tol = self.params["via_tolerance_m"], self.params["reach_tolerance_m"]
+        if frm[:2] == to[:2]:
+            return [("aim", to, holding, 0.0, tol)]
+        high = self.workspace.travel_height
+        dst = self.pose(to, holding)
         ops = [("goto", np.array([*src[:2], high]), via), ("goto", np.array([*dst[:2], high]), tol)]
         # A reach node moves roughly straight in joint space, not in Cartesian space: over a long
         # descent the fingers would wander sideways into the cube they straddle. Stop square above
         # the cell first, one cube higher (that cell is free: stacks are contiguous).
-        approach = dst + [0.0, 0.0, self.workspace.cube_size]
-        if approach[2] < high - tol:
-            ops.append(("goto", approach, tol))
-        return [*ops, ("goto", dst, tol)]
+        if dst[2] + self.workspace.cube_size < high - tol:
+            ops.append(("aim", to, holding, self.workspace.cube_size, tol))
+        return [*ops, ("aim", to, holding, 0.0, tol)]
+
+    def _sync(self, tcp) -> list[tuple]:
+        """Sets the belief to the observed grid; the ops to run first (open fingers that lost their cube)."""
+        belief, cubes = self.belief, self.cubes_seen
+        if cubes is None or tcp is None:
+            return []
+        held = -1
+        if self.gripper >= 0.5:
+            distances = np.linalg.norm(cubes - np.asarray(tcp, dtype=float), axis=1)
+            nearest = int(np.argmin(distances))
+            held = nearest if distances[nearest] <= self.params["held_radius_m"] else -1
+        cells = tuple(belief.ee if i == held else nearest_cell(xyz, self.workspace) for i, xyz in enumerate(cubes))
+        if (cells, held) != (belief.cubes, belief.held):
+            self.belief = grid.GridState(cubes=cells, ee=belief.ee, held=held, goal_cells=belief.goal_cells)
+        if held == -1 and self.gripper >= 0.5:
+            return [("gripper", 0.0), ("wait", self.params["release_wait_s"])]
+        return []
 
     def _plan(self, action: int) -> list[tuple]:
         """The ops for one grid action, applied to the belief (empty for a grid no-op)."""
@@ -104,16 +152,16 @@ class StackingMiddle(Node):
         nxt, _, _, info = grid.transition(state, action)
         self.belief = nxt
         event, P = info["event"], self.params
-        here = self.pose(state.ee, state.held != -1)
+        here = ("aim", state.ee, state.held != -1, 0.0, P["reach_tolerance_m"])
         if event == "grasp":
-            return [("goto", here, P["reach_tolerance_m"]), ("wait", P["settle_s"]), ("gripper", 1.0),
-                    ("wait", P["grasp_wait_s"])]
+            return [here, ("wait", P["settle_s"]), ("gripper", 1.0), ("wait", P["grasp_wait_s"])]
         if event in ("release", "air_release"):
-            lift = here + [0.0, 0.0, P["release_lift_m"]]
-            return [("goto", here, P["reach_tolerance_m"]), ("wait", P["settle_s"]), ("gripper", 0.0),
-                    ("wait", P["release_wait_s"]), ("goto", lift, P["reach_tolerance_m"])]
+            # straight up from where it let go, to release_lift_m above the cell's own pose (the carry
+            # offset taken off): the TCP must still read as this cell, well away from the boundary
+            lift = ("lift", P["release_lift_m"] - P["carry_offset_m"], P["reach_tolerance_m"])
+            return [here, ("wait", P["settle_s"]), ("gripper", 0.0), ("wait", P["release_wait_s"]), lift]
         if event == "move":
-            return self._move_ops(self.last_target, self.pose(nxt.ee, nxt.held != -1))
+            return self._move_ops(self.last_target, state.ee, nxt.ee, nxt.held != -1)
         return []
 
     # ---- node interface --------------------------------------------------------------------
@@ -125,21 +173,30 @@ class StackingMiddle(Node):
         self.ops = deque([("goto", home, self.params["reach_tolerance_m"]), ("done",)])
         self.last_target = home
         self.gripper = 0.0
+        self.cubes_seen: np.ndarray | None = None
         self._started: float | None = None
+        self._sent = self._done_at = 0.0
         return {"target": home.astype(np.float32), "gripper": np.array([0.0], dtype=np.float32)}
 
     def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}
+        tcp = inputs.get("tcp_position")
+        if "cube_positions" in inputs:
+            self.cubes_seen = np.asarray(inputs["cube_positions"], dtype=float).reshape(-1, 3)
         if "action" in new:
             # A new decision replaces whatever is left of the last one (the high level should wait for
             # step_done, but a replan must not leave stale waypoints behind).
-            self.ops = deque([*self._plan(int(np.asarray(inputs["action"]).reshape(-1)[0])), ("done",)])
+            first = self._sync(tcp)
+            self.ops = deque([*first, *self._plan(int(np.asarray(inputs["action"]).reshape(-1)[0])), ("done",)])
             self._started = None
-        tcp = inputs.get("tcp_position")
         while self.ops:
             op = self.ops[0]
             if self._started is None:
-                self._started = t
+                self._started = self._sent = t
+                if op[0] == "aim":  # aimed when it starts: at the cube as it is now
+                    op = self.ops[0] = ("goto", self.aimed(op[1], op[2], op[3]), op[4])
+                elif op[0] == "lift":
+                    op = self.ops[0] = ("goto", self.last_target + [0.0, 0.0, op[1]], op[2])
                 if op[0] == "goto":
                     self.last_target = op[1]
                     out["target"] = op[1].astype(np.float32)
@@ -151,13 +208,18 @@ class StackingMiddle(Node):
                     timeout = self.params["reach_timeout_s"]
                     if t - self._started > timeout + 1e-9:
                         raise EpisodeFailure(f"low level did not reach {format_point(op[1])} within {timeout:.1f} s")
+                    if t - self._sent >= self.params["resend_s"] - 1e-9:  # the target may have been lost
+                        out["target"], self._sent = op[1].astype(np.float32), t
                     return out
             elif op[0] == "wait" and t - self._started < op[1] - 1e-9:
                 return out
             elif op[0] == "done":
                 out["step_done"] = np.array([1.0], dtype=np.float32)
+                self._done_at = t
             self.ops.popleft()
             self._started = None
+        if t - self._done_at >= self.params["done_resend_s"] - 1e-9:  # no decision came: ask again
+            out["step_done"], self._done_at = np.array([1.0], dtype=np.float32), t
         return out
 
 

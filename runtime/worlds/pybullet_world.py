@@ -110,6 +110,7 @@ class PyBulletWorld(WorldNode):
         self._status = None
         self._in_place = False
         self._mirror: scene.Mirror | None = None
+        self.push = None  # runtime.perturb.Push, called at the sensor rate when a run pushes a cube
 
     # ---- lifecycle -------------------------------------------------------------------------
     def _build(self) -> None:
@@ -182,6 +183,8 @@ class PyBulletWorld(WorldNode):
         self.ticks += 1
         if self.ticks % self.every:
             return {}
+        if self.push is not None:
+            self.push(self)
         return self._publish()
 
     @property

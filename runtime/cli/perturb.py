@@ -1,0 +1,213 @@
+"""`runtime perturb STACK...`: the standard robustness suite, one row per perturbation, same trials.
+
+Rows (`runtime.perturb.STANDARD`): none; each perturbation alone at its standard level; a push
+into the neighbouring cell (one workspace pitch); observation noise and latency together. Every
+row runs the same random trials (the first N of the same draw). Three rows have targets
+(docs/robustness.md) and may run more episodes (`--target-episodes`). `--write-doc` writes the
+results as markdown with the command that made them, the date and the machine.
+"""
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import re
+import shlex
+import sys
+from collections import Counter
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from client.cli.options import RegistryOption
+from client.cli.output import console, print_json, safe_text
+from manifests.errors import ConfigError
+from manifests.manifest import write_atomic
+from manifests.stack import load_stack
+from runtime import perturb, session
+from runtime.cli.app import app
+from runtime.trials import random_trials
+
+# condition -> (perturbations, target success rate or None); "push_cell" is filled in per stack
+TARGETS = {"none": 0.99, "obs_noise+latency": 0.95, "push": 0.90, "push_cell": 0.90}
+
+
+def conditions(pitch: float) -> list[tuple[str, dict[str, float]]]:
+    rows = [("none", {})]
+    rows += [(key, {key: value}) for key, value in perturb.STANDARD.items()]
+    rows.insert(rows.index(("push", {"push": perturb.STANDARD["push"]})) + 1, ("push_cell", {"push": pitch}))
+    rows.append(("obs_noise+latency", {"obs_noise": perturb.STANDARD["obs_noise"],
+                                       "latency_ms": perturb.STANDARD["latency_ms"]}))
+    return rows
+
+
+def failure_kind(reason: str) -> str:
+    """A failure reason without its numbers, so that like failures count together."""
+    return re.sub(r"\s+", " ", re.sub(r"\(?-?\d[\d.,\s-]*\)?", "#", reason)).strip()
+
+
+def run_row(stack: Path, condition: str, values: dict, trials, seed: int, registry, advance) -> dict:
+    from runtime.cli.run import run_loaded
+
+    loaded = session.load(stack, registry=registry)
+    session.check(loaded)
+    resolved = perturb.resolve(values)
+    report = run_loaded(loaded, trials, seed, show_progress=False, perturbations=resolved,
+                        on_episode=lambda _: advance())
+    episodes = report["episodes"]
+    n = len(episodes)
+    successes = sum(e["success"] for e in episodes)
+    target = TARGETS.get(condition)
+    failures = Counter(failure_kind(e["failure"] or "failed") for e in episodes if not e["success"])
+    pushes = [e.get("perturbation", {}).get("push") for e in episodes]
+    return {
+        "condition": condition, "perturbations": perturb.describe(resolved), "episodes": n,
+        "successes": successes, "success_rate": successes / n if n else 0.0,
+        "mean_decisions": round(sum(e["high_steps"] for e in episodes) / n, 2) if n else None,
+        "mean_sim_time_s": round(sum(e["sim_time_s"] for e in episodes) / n, 2) if n else None,
+        "failures": dict(failures.most_common()),
+        **({"pushed": sum(1 for push in pushes if push and push.get("cube") is not None)} if resolved["push"] else {}),
+        "target": target, "met": None if target is None else successes / n >= target - 1e-12,
+        "derived": report["perturbations"].get("derived", {}),
+    }
+
+
+@app.command("perturb")
+def perturb_suite(
+    stacks: list[Path] = typer.Argument(..., help="the stack file(s)"),
+    n_episodes: int = typer.Option(20, "--episodes", help="random trials per row"),
+    target_episodes: int | None = typer.Option(None, "--target-episodes",
+                                               help="trials for the rows with targets (default: --episodes)"),
+    seed: int = typer.Option(0, "--seed", help="seed for the trials and every perturbation's draws"),
+    only: str | None = typer.Option(None, "--rows", help="comma-separated conditions to run (default: all)"),
+    shapes: str = typer.Option("tower", "--shapes", help="goal shapes to draw: tower, column, table (comma-separated)"),
+    json_out: bool = typer.Option(False, "--json", help="print the results as JSON"),
+    write_doc: Path | None = typer.Option(None, "--write-doc", help="write the results as markdown here"),
+    registry: RegistryOption = None,
+) -> None:
+    """Run the standard perturbation suite: success rate, decisions and sim time per condition."""
+    if n_episodes < 1 or (target_episodes is not None and target_episodes < 1):
+        raise ConfigError("--episodes and --target-episodes must be at least 1")
+    drawn = tuple(s.strip() for s in shapes.split(",") if s.strip())
+    from runtime.worlds import grid
+
+    unknown = [s for s in drawn if s not in grid.SHAPES]
+    if unknown or not drawn:
+        raise ConfigError(f"--shapes: unknown shape {', '.join(unknown) or '(none)'}; known: {', '.join(grid.SHAPES)}")
+    plans = []
+    for stack in stacks:
+        pitch = load_stack(stack)[0].workspace.pitch
+        rows = conditions(pitch)
+        if only:
+            wanted = [w.strip() for w in only.split(",") if w.strip()]
+            names = [name for name, _ in rows]
+            bad = [w for w in wanted if w not in names]
+            if bad:
+                raise ConfigError(f"--rows: unknown condition {', '.join(bad)}; known: {', '.join(names)}")
+            rows = [row for row in rows if row[0] in wanted]
+        plans.append((stack, rows))
+    count = lambda name: (target_episodes or n_episodes) if name in TARGETS else n_episodes  # noqa: E731
+    trials = random_trials(max(count(name) for _, rows in plans for name, _ in rows), seed, drawn)
+    total = sum(count(name) for _, rows in plans for name, _ in rows)
+    results = []
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, disable=json_out) as progress:
+        task = progress.add_task("perturb", total=total)
+        for stack, rows in plans:
+            out = {"stack": str(stack), "rows": []}
+            for name, values in rows:
+                progress.update(task, description=safe_text(f"{stack.stem}: {name}"))
+                row = run_row(stack, name, values, trials[:count(name)], seed, registry,
+                              lambda: progress.update(task, advance=1))
+                out["rows"].append(row)
+            results.append(out)
+    command = "runtime perturb " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["perturb"] \
+        else "runtime perturb " + " ".join(shlex.quote(str(s)) for s in stacks)
+    result = {"command": command, "seed": seed, "shapes": list(drawn), "machine": machine(),
+              "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+              "stacks": results}
+    if write_doc:
+        write_atomic(write_doc, robustness_doc(result).encode())
+    if json_out:
+        print_json(result)
+        return
+    for stack in results:
+        console.print(suite_table(stack))
+    if write_doc:
+        console.print(safe_text(f"written: {write_doc}"))
+
+
+def machine() -> str:
+    return f"{platform.machine()} {platform.processor() or ''}".strip() + \
+        f", {os.cpu_count()} CPUs, Python {platform.python_version()}, {platform.system()}"
+
+
+def suite_table(stack: dict) -> Table:
+    table = Table(title=safe_text(stack["stack"]))
+    for column in ("condition", "perturbations", "success", "target", "decisions / episode", "sim s / episode",
+                   "failures"):
+        table.add_column(column)
+    for row in stack["rows"]:
+        rate = f"{100 * row['success_rate']:.0f}% ({row['successes']}/{row['episodes']})"
+        target = "" if row["target"] is None else \
+            (f"[green]>= {100 * row['target']:.0f}%[/green]" if row["met"] else f"[red]>= {100 * row['target']:.0f}%[/red]")
+        failures = "; ".join(f"{count}x {kind}" for kind, count in list(row["failures"].items())[:2])
+        table.add_row(row["condition"], row["perturbations"], rate, target, str(row["mean_decisions"]),
+                      str(row["mean_sim_time_s"]), safe_text(failures))
+    return table
+
+
+def robustness_doc(result: dict) -> str:
+    """docs/robustness.md's results section: one table per stack, then how they were made."""
+    lines = ["# Robustness: the standard perturbation suite", "",
+             "Written by `runtime perturb --write-doc` (do not edit by hand; the text after the tables is in",
+             "`runtime/cli/perturb.py`). What each perturbation does, and why the standard levels, is below.", "",
+             f"Made with: `{result['command']}`  ",
+             f"on {result['date']}, {result['machine']}; seed {result['seed']}, goal shapes: "
+             f"{', '.join(result['shapes'])}.", ""]
+    for stack in result["stacks"]:
+        lines += [f"## {stack['stack']}", "",
+                  "| condition | perturbations | success | target | decisions / episode | sim s / episode | failures |",
+                  "|---|---|---|---|---|---|---|"]
+        for row in stack["rows"]:
+            target = "" if row["target"] is None else \
+                f"≥ {100 * row['target']:.0f}% {'met' if row['met'] else '**missed**'}"
+            failures = "; ".join(f"{c}× {k}" for k, c in row["failures"].items()) or "-"
+            lines.append(f"| {row['condition']} | `{row['perturbations']}` | {100 * row['success_rate']:.0f}% "
+                         f"({row['successes']}/{row['episodes']}) | {target} | {row['mean_decisions']} | "
+                         f"{row['mean_sim_time_s']} | {failures.replace('|', '/')} |")
+        lines.append("")
+    lines += [line for line in DOC_TAIL.splitlines()]
+    return "\n".join(lines) + "\n"
+
+
+DOC_TAIL = """## What each perturbation does
+
+Set with `runtime run STACK --perturb KEY=VALUE,...` (any subset; the report records all keys with
+their values, the seed and what was derived, and `runtime run STACK --from-report REPORT.json`
+runs the same episodes again with the same results). All draws come from each episode's own seed,
+one stream per purpose.
+
+| key | range | what it does |
+|---|---|---|
+| `obs_noise=K` | 0-20 | Gaussian noise with K times the reach agent's training noise (its manifest's `randomization.noise_*`) on each world port it observes: joint positions, velocities, TCP position, tool axis, dt; perception's camera noise becomes K times its `noise_m` (never less than it) |
+| `latency_ms=L` | 0-500 | every message from the world (its state) and to the world (joint velocity targets, gripper) arrives L ms later, rounded up to physics ticks (25 ms at 240 Hz: 6 ticks each way) |
+| `drop=P` | 0-0.5 | each message on each wire (and each trigger) is lost with probability P; the receiver keeps the last value |
+| `cube_mass=M` | 0.1-10 | the cubes' mass times M |
+| `cube_friction=F` | 0.1-3 | the cubes' lateral friction coefficient times F (PyBullet multiplies the two bodies' coefficients: cube on table or finger ×F, cube on cube ×F²) |
+| `push=D` | 0-0.2 m | once per episode, at a drawn time 3-12 s in while the gripper is open and holds nothing, one cube resting on the table, with nothing on it, not in a goal cell and at least 10 cm from the TCP is set D metres along a drawn grid axis (to a spot over the grid, clear of the other cubes and the TCP), at rest |
+
+A push of a few cm leaves the cube off-centre in its cell (perception's grid is unchanged; the
+middle level aims its descent at the cube where it is). A push of a pitch moves it into the
+neighbouring cell: perception's grid changes, the middle level's belief follows what it observes,
+and the high level re-plans from the new grid at its next decision. A cube in a goal cell is never
+pushed: the grid cannot show a cube moved within its cell, so nothing could tell the high level
+to fix it, and the world's success check would fail by design.
+
+## Targets
+
+RL low levels, both robots: ≥ 99% unperturbed, ≥ 95% with `obs_noise=2,latency_ms=25`, ≥ 90% with
+a push (both push rows), over the random trials of the rows with targets.
+"""
