@@ -142,6 +142,9 @@ class SearchHit(BaseModel):
     description: str
     sha256: str
     size: int
+    training_method: str | None = Field(default=None, description="what the agent learned from (training.method: "
+                                                                  "reward, demonstrations, computed-values); "
+                                                                  "null where its manifest does not say")
 
 
 class VersionSummary(BaseModel):

@@ -17,6 +17,7 @@ from manifests.errors import AgentpkgError
 from manifests.ports import PORT_TYPES
 from manifests.errors import did_you_mean
 from manifests.identifiers import IDENTIFIER_RE, show
+from manifests.manifest import TRAINING_METHODS
 from registry_server.db import PortRow, VersionRow
 
 SUMMARY_COLUMNS = (VersionRow.name, VersionRow.version, VersionRow.level, VersionRow.robot,
@@ -49,8 +50,20 @@ class SearchQuery:
 
 def search(session: Session, query: SearchQuery) -> list[dict]:
     query.check()
-    best = best_versions(session.execute(filtered(session, select(*SUMMARY_COLUMNS), query)))
-    return [best[name] for name in sorted(best)][: query.limit]
+    best = best_versions(session.execute(filtered(session, select(*SUMMARY_COLUMNS, VersionRow.manifest_toml), query)))
+    return [{**{k: v for k, v in best[name].items() if k != "manifest_toml"},
+             "training_method": training_method(best[name]["manifest_toml"])} for name in sorted(best)][: query.limit]
+
+
+def training_method(manifest_toml: str) -> str | None:
+    """`training.method` of a stored manifest (what the agent learned from), None where it has none.
+
+    Read from the text like `manifest_tags`: the stored manifest is always `AgentManifest.to_toml()`,
+    whose `[training]` table lists its plain keys before any sub-table, and the value was validated
+    against `TRAINING_METHODS` at publish.
+    """
+    found = _METHOD_RE.search(manifest_toml)
+    return found.group(1) if found and found.group(1) in TRAINING_METHODS else None
 
 
 def filtered(session: Session, statement, query: SearchQuery):
@@ -103,5 +116,6 @@ def manifest_tags(manifest_toml: str) -> list[str]:
     return _QUOTED_RE.findall(found.group(1)) if found else []
 
 
+_METHOD_RE = re.compile(r'^\[training\]\n(?:(?!\[)[^\n]*\n)*?method = "([a-z-]+)"$', re.MULTILINE)
 _TAGS_RE = re.compile(r"^tags = \[(.*?)\]", re.MULTILINE | re.DOTALL)
 _QUOTED_RE = re.compile(r'"([^"\\]*)"')

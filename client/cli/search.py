@@ -34,9 +34,11 @@ def search(
         console.print("no agents match")
         return
     table = Table()
-    for column in ("name", "version", "level", "robot", "description"):
+    for column in ("name", "version", "level", "robot", "learned from", "description"):
         table.add_column(column)
     for hit in hits:
-        # a registry's answer is someone else's text: shown as text, never as markup or escape codes
-        table.add_row(*(safe_text(hit[key]) for key in ("name", "version", "level", "robot", "description")))
+        # a registry's answer is someone else's text: shown as text, never as markup or escape codes;
+        # an older registry's hits have no training_method
+        table.add_row(*(safe_text(hit.get(key)) for key in ("name", "version", "level", "robot", "training_method",
+                                                            "description")))
     console.print(table)
