@@ -25,6 +25,11 @@ MAX_TEXT_CHARS = 64 * 1024
 HEX = frozenset("0123456789abcdef")
 # the registry keeps at most 16 per version (registry_server.signing); a list longer than that is a lie
 MAX_SIGNATURES = 16
+# a registry's package limit: what registry_server.config allows (1 KiB to 4 GiB)
+MIN_PACKAGE_LIMIT = 1024
+MAX_PACKAGE_LIMIT = 4 * 1024**3
+# what a registry that announces no limit (older than /limits) is taken to accept: its old default
+UNANNOUNCED_PACKAGE_LIMIT = 64 * 1024 * 1024
 
 
 def _name(value: str) -> str:
@@ -147,6 +152,16 @@ class KeyAnswer(_Answer):
     revoked: StrictBool = False
 
 
+class LimitsAnswer(_Answer):
+    """`/limits` (and the `X-Agentpkg-Max-Package-Bytes` of install's answer): the registry's package limit.
+
+    Bounded like the registry's own setting; the client still applies its own ceiling
+    (AGENTPKG_MAX_ARCHIVE_BYTES) on top, so a registry announcing a huge limit gains nothing.
+    """
+
+    max_package_bytes: Annotated[StrictInt, Field(ge=MIN_PACKAGE_LIMIT, le=MAX_PACKAGE_LIMIT)]
+
+
 class WhoAmI(_Answer):
     scopes: list[Text]
 
@@ -245,8 +260,10 @@ def parse_answer(model: type[Model] | object, data: object, what: str, where: st
                                  "(--registry / AGENTPKG_REGISTRY).") from None
 
 
-def check_resolved(found: VersionAnswer, wanted: Requirement, max_bytes: int, where: str) -> VersionAnswer:
-    """Refuses a resolved version that is not what `wanted` asked for."""
+def check_resolved(found: VersionAnswer, wanted: Requirement, max_bytes: int, where: str,
+                   registry_limit: int = UNANNOUNCED_PACKAGE_LIMIT) -> VersionAnswer:
+    """Refuses a resolved version that is not what `wanted` asked for, or larger than the client's
+    ceiling `max_bytes` (AGENTPKG_MAX_ARCHIVE_BYTES) or the registry's own `registry_limit`."""
     problem = None
     if found.name != wanted.name:
         problem = f"it offered the agent '{found.name}'"
@@ -258,7 +275,10 @@ def check_resolved(found: VersionAnswer, wanted: Requirement, max_bytes: int, wh
         problem = f"it offered {found.version}, which is yanked, for a version range"
     elif not 0 < found.size <= max_bytes:
         problem = (f"it promised an archive of {found.size:,} bytes; the client takes 1 to {max_bytes:,} "
-                   "(AGENTPKG_MAX_ARCHIVE_BYTES)")
+                   f"(AGENTPKG_MAX_ARCHIVE_BYTES), the registry up to {registry_limit:,}")
+    elif found.size > registry_limit:
+        problem = (f"it promised an archive of {found.size:,} bytes, over its own package limit of "
+                   f"{registry_limit:,} bytes (the client takes up to {max_bytes:,}, AGENTPKG_MAX_ARCHIVE_BYTES)")
     if problem:
         raise InvalidAnswer(f"the registry at {where} was asked for {wanted}, but {problem}; refused",
                             hint="Nothing was installed. Check that the registry is one you trust "

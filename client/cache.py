@@ -56,7 +56,11 @@ def cached(cache_dir: Path, sha256: str) -> Path | None:
     path = Path(cache_dir) / sha256
     if not path.is_file():
         return None
-    if hashlib.sha256(path.read_bytes()).hexdigest() != sha256:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:  # in chunks: an archive may be far larger than the memory it deserves
+        while chunk := handle.read(1024 * 1024):
+            digest.update(chunk)
+    if digest.hexdigest() != sha256:
         path.unlink(missing_ok=True)
         return None
     return path

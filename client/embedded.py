@@ -7,13 +7,14 @@ the folder may be shared or copied from elsewhere. Method names and return value
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Iterator
 
 from registry_server import certify
 from registry_server.config import RegistryConfig
 from registry_server.service import RegistryService
-from client.remote import Progress
+from client.remote import Progress, Served
 
 
 class EmbeddedBackend:
@@ -27,8 +28,14 @@ class EmbeddedBackend:
     def health(self) -> dict:
         return self.service.health()
 
-    def publish(self, data: bytes, signature: dict | None = None) -> dict:
-        return self.service.publish(data, signature=signature)
+    def limits(self) -> dict:
+        return self.service.limits()
+
+    def publish(self, archive: bytes | Path, signature: dict | None = None) -> dict:
+        """Archive bytes, or an archive file copied into the registry in chunks (never read whole)."""
+        if isinstance(archive, (bytes, bytearray)):
+            return self.service.publish(bytes(archive), signature=signature)
+        return self.service.publish_file(Path(archive), signature=signature)
 
     def add_signature(self, name: str, version: str, signature: dict) -> dict:
         return self.service.add_signature(name, version, signature["key_id"], signature["signature"])
@@ -44,6 +51,15 @@ class EmbeddedBackend:
 
     def resolve(self, requirement: str) -> dict:
         return self.service.resolve(requirement)
+
+    @contextmanager
+    def resolve_archive(self, requirement: str) -> Iterator[Served]:
+        """Like `RemoteBackend.resolve_archive`: the resolution, this folder's limit, and a copy of its blob."""
+        found = self.service.resolve(requirement)
+
+        def copy(sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
+            return self._copy(found["sha256"], sink, size, progress)
+        yield Served(found, str(self.service.config.max_upload_bytes), copy)
 
     def agent(self, name: str) -> dict:
         return self.service.agent(name)
@@ -86,9 +102,11 @@ class EmbeddedBackend:
 
     def download(self, name: str, version: str, sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
         """Copies the blob into `sink`; the sink (client.cache) stops it past `size` bytes."""
-        found = self.service.archive(name, version)
+        return self._copy(self.service.archive(name, version)["sha256"], sink, size, progress)
+
+    def _copy(self, sha256: str, sink: BinaryIO, size: int, progress: Progress | None) -> int:
         received = 0
-        for chunk in self.service.blobs.chunks(found["sha256"]):
+        for chunk in self.service.blobs.chunks(sha256):
             sink.write(chunk)
             received += len(chunk)
             if progress:

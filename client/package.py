@@ -3,19 +3,29 @@
 A folder contributes only the files its manifest declares (agent.toml, the policy, `files`), so
 training code and logs beside them are never packed. Writes are atomic: a temp file or folder in
 the same parent, then a rename.
+
+Publishing, packing and installing stream (`manifests.archive_stream`): `packed` verifies a folder
+or an archive file holding only its manifest and policy in memory and gives an archive file to
+upload; `pack_folder` writes the archive in chunks; `extract_archive` unpacks a verified archive
+file member by member into the store. Memory does not grow with the package.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import tempfile
+from collections.abc import Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import BinaryIO, Callable, Iterator
 
-from manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, pack_files, read_archive, sha256_hex
-from manifests.errors import ArchiveError, ManifestError, NotFound
-from manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic
+from manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
+from manifests.archive_stream import (MAX_MANIFEST_BYTES, Member, VerifiableFiles, keep_for_verify, member_from_file,
+                                      read_stream, write_archive)
+from manifests.errors import ArchiveError, ManifestError, NotFound, PayloadTooLarge
+from manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest
 from manifests.verify import VerifiedPackage, verify_files
 
 
@@ -32,7 +42,13 @@ class LoadedPackage:
 def read_folder(folder: Path) -> LoadedPackage:
     folder = Path(folder)
     manifest = load_manifest(folder)
-    files = {}
+    files = {name: path.read_bytes() for name, path in _declared_paths(folder, manifest).items()}
+    return LoadedPackage(files=files, source=str(folder))
+
+
+def _declared_paths(folder: Path, manifest: AgentManifest) -> dict[str, Path]:
+    """The declared files that exist, each a real file inside the folder (missing ones verify reports)."""
+    found = {}
     root = folder.resolve()
     for name in manifest.packed_files():
         path = folder / name
@@ -42,8 +58,36 @@ def read_folder(folder: Path) -> LoadedPackage:
         if not path.resolve().is_relative_to(root):
             raise ArchiveError(f"{path}: lies outside the agent folder {folder}")
         if path.is_file():
-            files[name] = path.read_bytes()
-    return LoadedPackage(files=files, source=str(folder))
+            found[name] = path
+    return found
+
+
+class _FolderFiles(Mapping):
+    """A folder's declared files as `verify_files` sees them: every name, each read only when asked
+    for (verification reads the manifest and the policy)."""
+
+    def __init__(self, paths: dict[str, Path]):
+        self.paths = paths
+
+    def __getitem__(self, name: str) -> bytes:
+        return self.paths[name].read_bytes()
+
+    def __contains__(self, name: object) -> bool:  # Mapping's would read the file
+        return name in self.paths
+
+    def __iter__(self):
+        return iter(self.paths)
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+
+def verify_folder(folder: Path) -> tuple[VerifiedPackage, list[Member]]:
+    """Verifies an agent folder and lists its members for packing, holding only the manifest and policy."""
+    folder = Path(folder)
+    paths = _declared_paths(folder, load_manifest(folder))
+    verified = verify_files(_FolderFiles(paths), str(folder))
+    return verified, [member_from_file(name, path) for name, path in paths.items()]
 
 
 def read_archive_file(path: Path, limits: Limits = DEFAULT_LIMITS) -> LoadedPackage:
@@ -83,15 +127,130 @@ class PackResult:
 
 def pack_folder(folder: str | os.PathLike, output: str | os.PathLike | None = None) -> PackResult:
     """Verifies the folder, then writes its archive atomically (default: `<name>-<version>.agent`)."""
-    package, verified = verify_path(folder)
     if not Path(folder).is_dir():
+        load_package(folder)  # a missing path says so; an archive is refused below
         raise ManifestError(f"{folder}: pack takes an agent folder, not an archive")
-    data = pack_files(package.files)
+    verified, members = verify_folder(Path(folder))
     target = Path(output) if output else Path(folder).parent / archive_name(verified.manifest)
     if target.is_dir():
         target = target / archive_name(verified.manifest)
-    write_atomic(target, data)
-    return PackResult(path=target, manifest=verified.manifest, sha256=sha256_hex(data), size=len(data))
+    sha256, size = _write_atomic_stream(target, lambda sink: write_archive(sink, members))
+    return PackResult(path=target, manifest=verified.manifest, sha256=sha256, size=size)
+
+
+class _HashingWriter:
+    """Counts and hashes what is written through it to `handle` (None: hash only)."""
+
+    def __init__(self, handle: BinaryIO | None):
+        self.handle = handle
+        self.digest = hashlib.sha256()
+        self.size = 0
+
+    def write(self, data) -> int:
+        self.digest.update(data)
+        self.size += len(data)
+        if self.handle is not None:
+            self.handle.write(data)
+        return len(data)
+
+    def flush(self) -> None:
+        if self.handle is not None:
+            self.handle.flush()
+
+
+class _HashingReader:
+    """Hashes what is read through it: an archive file's sha256 taken while it is checked."""
+
+    def __init__(self, handle: BinaryIO):
+        self.handle = handle
+        self.digest = hashlib.sha256()
+        self.size = 0
+
+    def read(self, size: int = -1) -> bytes:
+        data = self.handle.read(size)
+        self.digest.update(data)
+        self.size += len(data)
+        return data
+
+
+def _write_atomic_stream(target: Path, write: Callable[[BinaryIO], None]) -> tuple[str, int]:
+    """Streams `write(sink)` into a temp file beside `target`, fsync, rename; returns (sha256, size)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+        with os.fdopen(fd, "wb") as handle:
+            sink = _HashingWriter(handle)
+            write(sink)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return sink.digest.hexdigest(), sink.size
+
+
+def _umask() -> int:
+    current = os.umask(0)
+    os.umask(current)
+    return current
+
+
+@dataclass
+class PackedArchive:
+    """An archive ready to upload: verified, its sha256 and size known, as bytes or as a file."""
+
+    manifest: AgentManifest
+    sha256: str
+    size: int
+    data: bytes | None = None
+    path: Path | None = None
+
+    @property
+    def upload(self) -> bytes | Path:
+        return self.data if self.data is not None else self.path
+
+
+@contextmanager
+def packed(source: str | os.PathLike | bytes, limits: Limits) -> Iterator[PackedArchive]:
+    """`source` verified and as an archive: bytes as they are; an archive file read once as a stream
+    (hashed on the way); a folder packed in chunks into a temp file, removed afterwards."""
+    if isinstance(source, (bytes, bytearray)):
+        data = bytes(source)
+        verified = verify_files(read_archive(data, limits, source="archive").files, "archive")
+        yield PackedArchive(verified.manifest, sha256_hex(data), len(data), data=data)
+        return
+    path = Path(source)
+    if path.is_file():
+        size = path.stat().st_size
+        if size > limits.max_archive_bytes:
+            raise PayloadTooLarge(f"{path}: the archive is {size:,} bytes, over the limit of "
+                                  f"{limits.max_archive_bytes:,}")
+        with open(path, "rb") as handle:
+            reader = _HashingReader(handle)
+            streamed = read_stream(reader, limits, str(path), keep=keep_for_verify())
+        verified = verify_files(VerifiableFiles(streamed, str(path)), str(path))
+        yield PackedArchive(verified.manifest, reader.digest.hexdigest(), reader.size, path=path)
+        return
+    if not path.is_dir():
+        load_package(path)  # says what is missing
+    verified, members = verify_folder(path)
+    with tempfile.TemporaryDirectory(prefix="agentpkg-publish-") as folder:
+        target = Path(folder) / archive_name(verified.manifest)
+        sha256, size = _write_atomic_stream(target, lambda sink: write_archive(sink, members))
+        yield PackedArchive(verified.manifest, sha256, size, path=target)
+
+
+def archive_digest(source: str | os.PathLike | bytes, limits: Limits) -> tuple[AgentManifest, str]:
+    """The manifest and archive sha256 of a verified `source`, packing a folder only through a hash."""
+    if isinstance(source, (bytes, bytearray)) or not Path(source).is_dir():
+        with packed(source, limits) as archive:
+            return archive.manifest, archive.sha256
+    verified, members = verify_folder(Path(source))
+    sink = _HashingWriter(None)
+    write_archive(sink, members)
+    return verified.manifest, sink.digest.hexdigest()
 
 
 def extract_files(files: dict[str, bytes], target: Path,
@@ -104,25 +263,61 @@ def extract_files(files: dict[str, bytes], target: Path,
     ours to replace (the store passes "a complete install of this same name and version");
     otherwise it is left alone and the extraction is refused.
     """
+    with _staging(target, replaceable) as place:
+        for name, data in files.items():
+            place(name).write_bytes(data)
+    return Path(target)
+
+
+def extract_archive(archive: Path, target: Path, replaceable: Callable[[Path], bool] | None, limits: Limits,
+                    source: str, check: Callable[[dict[str, bytes]], None], extra: dict[str, bytes]) -> Path:
+    """Unpacks a verified archive file into `target` atomically, member by member as it streams.
+
+    Each member is checked as `read_archive` checks it, and against the archive's index, while it
+    is written into the temp folder; `check(kept)` then sees the manifest (the only member held in
+    memory) before `extra` files are added and the folder is renamed into place. Any refusal
+    removes the temp folder: nothing is ever half-visible at `target`.
+    """
+    with _staging(target, replaceable) as place, open(archive, "rb") as handle:
+        streamed = read_stream(handle, limits, source, sink_for=lambda name: open(place(name), "wb"),
+                               keep=lambda name, size: name == MANIFEST_FILE and size <= MAX_MANIFEST_BYTES)
+        check(streamed.kept)
+        for name, data in extra.items():
+            place(name).write_bytes(data)
+    return Path(target)
+
+
+@contextmanager
+def _staging(target: Path, replaceable: Callable[[Path], bool] | None) -> Iterator[Callable[[str], Path]]:
+    """A temp folder beside `target`, renamed to it when the block succeeds and removed otherwise;
+    yields `place(name)`: the path for a member there, checked to stay inside, its folder made."""
     target = Path(target)
     if os.path.lexists(target) and not (target.is_dir() and not target.is_symlink()
                                         and replaceable is not None and replaceable(target)):
         raise ArchiveError(f"refusing to replace {target}: it exists and is not an install this could replace",
                            hint="Nothing was changed. Move or remove it yourself if it is not needed.")
+    made = [folder for folder in reversed(target.parents) if not folder.exists()]  # removed again on failure
     target.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}."))
+    root = staging.resolve()
+
+    def place(name: str) -> Path:
+        path = (staging / name).resolve()
+        if not path.is_relative_to(root):
+            raise ArchiveError(f"refusing to write '{name}' outside {target}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+
     try:
-        root = staging.resolve()
-        for name, data in files.items():
-            path = (staging / name).resolve()
-            if not path.is_relative_to(root):
-                raise ArchiveError(f"refusing to write '{name}' outside {target}")
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(data)
+        yield place
         if os.path.lexists(target):
             shutil.rmtree(target)
         os.replace(staging, target)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
+        for folder in reversed(made):
+            try:
+                folder.rmdir()  # only while empty: something else may have arrived meanwhile
+            except OSError:
+                break
         raise
-    return target

@@ -36,6 +36,7 @@ through `notify` (stderr by default), e.g. "registry unreachable: installed X 1.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import sys
 from dataclasses import dataclass
@@ -45,19 +46,19 @@ from typing import Callable
 import semantic_version
 
 from client import cache, keys, store
-from client.answers import (AgentAnswer, GcAnswer, InvalidAnswer, KeyAnswer, PublishAnswer, SearchHit, TokenAnswer,
-                            VersionAnswer, VersionDetail, WhoAmI, check_resolved, parse_answer)
+from client.answers import (UNANNOUNCED_PACKAGE_LIMIT, AgentAnswer, GcAnswer, InvalidAnswer, KeyAnswer,
+                            LimitsAnswer, PublishAnswer, SearchHit, TokenAnswer, VersionAnswer, VersionDetail, WhoAmI,
+                            check_resolved, parse_answer)
 from client.credentials import token_for
-from client.package import load_package
+from client.package import archive_digest, packed
 from client.settings import Settings, get_settings
 from client.trust import assess, enforce, load_trust
 from manifests import signatures as sig
-from manifests.archive import Limits, pack_files, read_archive, sha256_hex
-from manifests.errors import ConfigError, IntegrityError, NotFound, RegistryUnavailable
+from manifests.archive import Limits, package_limits
+from manifests.errors import ConfigError, IntegrityError, NotFound, PayloadTooLarge, RegistryUnavailable
 from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
 from manifests.semver import Requirement
 from manifests.toml_safe import load_toml
-from manifests.verify import verify_files
 
 DOWNLOAD_ATTEMPTS = 3
 Progress = Callable[[int, int], None]
@@ -108,24 +109,24 @@ class Registry:
     def _parse(self, model, data, what: str):
         return parse_answer(model, data, what, self.location)
 
-    def _packed(self, source: str | Path | bytes) -> tuple[bytes, AgentManifest]:
-        if isinstance(source, (bytes, bytearray)):
-            data = bytes(source)
-            verified = verify_files(read_archive(data, source="archive").files, "archive")
-        else:
-            package = load_package(source)
-            verified = verify_files(package.files, package.source)
-            data = pack_files(package.files)
-        return data, verified.manifest
-
     def publish(self, source: str | Path | bytes, sign: bool = False) -> PublishResult:
         """Verifies locally (the registry verifies again), then uploads the archive; with `sign`, with a
-        signature by the publisher's key (`client.keys`) that the registry stores in the same transaction."""
+        signature by the publisher's key (`client.keys`) that the registry stores in the same transaction.
+
+        Streamed: a folder is packed in chunks into a temp file, an archive file is checked as a
+        stream, and either is uploaded from disk; an archive over the registry's package limit is
+        refused before anything is sent."""
         key = keys.load(self.settings) if sign else None  # a missing key fails before any work
-        data, manifest = self._packed(source)
-        signature = None if key is None else keys.sign_package(key, manifest.name, manifest.version,
-                                                                sha256_hex(data))
-        found = self._parse(PublishAnswer, self._online("publish").publish(data, signature), "the publish")
+        backend = self._online("publish")
+        limit = self._package_limit(backend.limits())
+        if not isinstance(source, (bytes, bytearray)) and Path(source).is_file():
+            self._check_size(str(source), Path(source).stat().st_size, limit)  # before reading any of it
+        with packed(source, package_limits(self.settings.max_archive_bytes)) as archive:
+            manifest = archive.manifest
+            self._check_size(f"{manifest.name} {manifest.version}", archive.size, limit)
+            signature = None if key is None else keys.sign_package(key, manifest.name, manifest.version,
+                                                                    archive.sha256)
+            found = self._parse(PublishAnswer, backend.publish(archive.upload, signature), "the publish")
         if (found.name, found.version) != (manifest.name, manifest.version):
             raise InvalidAnswer(f"the registry at {self.location} answered the publish of {manifest.name} "
                                 f"{manifest.version} with {found.name} {found.version}; it is not behaving as an "
@@ -135,15 +136,22 @@ class Registry:
         return PublishResult(found.name, found.version, found.sha256, found.size, found.created,
                              signature["key_id"] if signature else None)
 
+    def _check_size(self, what: str, size: int, limit: int) -> None:
+        if size > limit:
+            raise PayloadTooLarge(f"{what}: the archive is {size:,} bytes, over the package limit of {limit:,} bytes "
+                                  f"of the registry at {self.location}; nothing was uploaded",
+                                  hint="Keep packages small (ONNX policies, a card, curves), or ask the registry "
+                                       "admin to raise its limit (max_upload_bytes, `agentpkg serve --max-upload-mb`).")
+
     def sign(self, source: str | Path | bytes) -> PublishResult:
         """Signs a version already published with these exact bytes (after a key rotation, say): only
         the signature is uploaded; the registry refuses it unless its archive has this sha256."""
         key = keys.load(self.settings)
-        data, manifest = self._packed(source)
-        signature = keys.sign_package(key, manifest.name, manifest.version, sha256_hex(data))
+        manifest, sha256 = archive_digest(source, package_limits(self.settings.max_archive_bytes))
+        signature = keys.sign_package(key, manifest.name, manifest.version, sha256)
         answer = self._online("sign").add_signature(manifest.name, manifest.version, signature)
         found = self._parse(VersionAnswer, answer, "the signature upload")
-        if (found.name, found.version, found.sha256) != (manifest.name, manifest.version, sha256_hex(data)):
+        if (found.name, found.version, found.sha256) != (manifest.name, manifest.version, sha256):
             raise InvalidAnswer(f"the registry at {self.location} answered the signature of {manifest.name} "
                                 f"{manifest.version} with {found.name} {found.version} ({found.sha256[:12]}...); "
                                 "refused")
@@ -161,6 +169,16 @@ class Registry:
         found = self._parse(VersionAnswer, self._online("resolve").resolve(str(wanted)), f"/resolve {wanted}")
         return check_resolved(found, wanted, self.settings.max_archive_bytes, self.location)
 
+    def _package_limit(self, announced: object) -> int:
+        """The registry's package limit (`/limits`, or the header of install's answer), checked; a
+        registry that announces none is taken to have the old default of 64 MiB."""
+        if announced in ({}, None):
+            return UNANNOUNCED_PACKAGE_LIMIT
+        if isinstance(announced, str):  # a header: digits only, or it is not a limit
+            announced = {"max_package_bytes": int(announced) if announced.isdigit() and len(announced) <= 16
+                         else announced}
+        return self._parse(LimitsAnswer, announced, "its package limit").max_package_bytes
+
     def install(self, requirement: str | Requirement, progress: Progress | None = None, *,
                 require_signed: bool | None = None) -> store.InstalledAgent:
         """`require_signed`: refuse what no trusted key signed (default: AGENTPKG_REQUIRE_SIGNED)."""
@@ -168,19 +186,25 @@ class Registry:
         require = self.settings.require_signed if require_signed is None else require_signed
         if self.backend is None:
             return self._install_local(wanted, "offline", require=require)
-        try:
-            found = self.resolve(wanted)
-        except RegistryUnavailable as error:
-            return self._install_local(wanted, "registry unreachable", error, require=require)
-        signer = self._signer(found, require)  # before anything is downloaded or installed
-        if found.yanked:  # only an exact pin gets here (check_resolved)
-            self._warn_yanked(found.name, found.version, found.yank_reason)
-        present = store.installed(found.name, found.version, self.settings)
-        if present is not None and present.sha256 == found.sha256:
-            if (self.settings.cache_dir / found.sha256).is_file():  # keep the offline record's yank state current
-                cache.record(self.settings.cache_dir, found)
-            return dataclasses.replace(store.note_yank_state(present, found), signer=signer)
-        return dataclasses.replace(self._install_archive(found, *self._fetch(found, progress)), signer=signer)
+        with contextlib.ExitStack() as stack:
+            try:  # one round trip: the resolution, with the archive's body still unread behind it
+                served = stack.enter_context(self.backend.resolve_archive(str(wanted)))
+            except RegistryUnavailable as error:
+                return self._install_local(wanted, "registry unreachable", error, require=require)
+            found = self._parse(VersionAnswer, served.answer, f"/resolve {wanted}")
+            limit = self._package_limit(served.limit)
+            check_resolved(found, wanted, self.settings.max_archive_bytes, self.location, limit)
+            signer = self._signer(found, require)  # before anything is downloaded or installed
+            if found.yanked:  # only an exact pin gets here (check_resolved)
+                self._warn_yanked(found.name, found.version, found.yank_reason)
+            present = store.installed(found.name, found.version, self.settings)
+            if present is not None and present.sha256 == found.sha256:  # the unread body is dropped
+                if (self.settings.cache_dir / found.sha256).is_file():  # keep the offline record's yank state current
+                    cache.record(self.settings.cache_dir, found)
+                return dataclasses.replace(store.note_yank_state(present, found), signer=signer)
+            path, fresh = self._fetch(found, progress, served.copy)
+        limits = package_limits(min(limit, self.settings.max_archive_bytes))
+        return dataclasses.replace(self._install_archive(found, path, fresh, limits), signer=signer)
 
     def _signer(self, found, require: bool) -> str:
         """The trusted key id that signed `found` (or "unsigned"), verified here; refused under `require`."""
@@ -193,29 +217,31 @@ class Registry:
         self.notify(f"warning: {name} {version} is yanked: {reason or 'no reason given'} "
                     "(installed because it is pinned exactly)")
 
-    def _install_archive(self, found: VersionAnswer, path: Path, fresh: bool) -> store.InstalledAgent:
-        """Checks and installs a cached archive; `fresh`: it was just downloaded (dropped if unusable)."""
+    def _install_archive(self, found: VersionAnswer, path: Path, fresh: bool,
+                         limits: Limits | None = None) -> store.InstalledAgent:
+        """Installs a cached archive whose digest was checked (as it was downloaded, or just now), streaming
+        it into the store without hashing it again; `fresh`: it was just downloaded (dropped if unusable)."""
         what = f"{found.name}-{found.version}.agent"
-        try:
-            contents = read_archive(path.read_bytes(), Limits(max_archive_bytes=self.settings.max_archive_bytes),
-                                    source=what)
+        limits = limits or package_limits(self.settings.max_archive_bytes)
+
+        def check_identity(kept: dict[str, bytes]) -> None:
             # the registry validated the manifest at publish; here only its identity must match
             # (the safe loader without the pydantic model: the full validation was a tenth of an install)
-            if MANIFEST_FILE not in contents.files:
+            if MANIFEST_FILE not in kept:
                 raise IntegrityError(f"the archive for {found.name} {found.version} holds no {MANIFEST_FILE}; refused")
-            head = load_toml(contents.files[MANIFEST_FILE], f"{what}/{MANIFEST_FILE}", "agent manifest",
-                             IntegrityError)
+            head = load_toml(kept[MANIFEST_FILE], f"{what}/{MANIFEST_FILE}", "agent manifest", IntegrityError)
             if (head.get("name"), head.get("version")) != (found.name, found.version):
                 raise IntegrityError(f"the archive for {found.name} {found.version} holds "
                                      f"{head.get('name')} {head.get('version')}; refused")
+
+        try:
+            installed = store.install_archive(found, path, limits, check_identity, self.settings, source=what)
         except Exception:
             if fresh:  # an unusable download is not kept; an archive that was already there stays
                 cache.forget(self.settings.cache_dir, found.sha256)
             raise
         cache.record(self.settings.cache_dir, found)  # only now: the archive is what the record says
-        return store.install_files(found.name, found.version, found.sha256, contents.files, self.settings,
-                                   size=found.size, yanked=found.yanked, yank_reason=found.yank_reason,
-                                   signatures=tuple(found.signatures))
+        return installed
 
     def _install_local(self, wanted: Requirement, why: str, error: RegistryUnavailable | None = None, *,
                        require: bool = False) -> store.InstalledAgent:
@@ -249,8 +275,10 @@ class Registry:
                        + ("; ranges never pick yanked versions" if wanted.exact is None else ""),
                        hint="Install it once while the registry is reachable, or drop --offline / AGENTPKG_OFFLINE.")
 
-    def _fetch(self, found: VersionAnswer, progress: Progress | None) -> tuple[Path, bool]:
-        """The archive in the cache, and whether it was downloaded now."""
+    def _fetch(self, found: VersionAnswer, progress: Progress | None, first=None) -> tuple[Path, bool]:
+        """The archive in the cache, and whether it was downloaded now: streamed to a temp file while
+        hashed, size-limited as it arrives. `first(sink, size, progress)` copies the body of install's
+        one answer; the retries (and registries that sent no body) download the archive by version."""
         cache_dir = self.settings.cache_dir
         hit = cache.cached(cache_dir, found.sha256)
         if hit is not None:
@@ -258,10 +286,11 @@ class Registry:
         what = f"{found.name} {found.version}"
         backend = self._online("install")
         failures = []
-        for _ in range(DOWNLOAD_ATTEMPTS):
+        for attempt in range(DOWNLOAD_ATTEMPTS):
+            copy = first if attempt == 0 and first is not None else \
+                lambda sink, size, shown: backend.download(found.name, found.version, sink, size, shown)
             try:
-                path = cache.fill(cache_dir, found.sha256, found.size,
-                                  lambda sink: backend.download(found.name, found.version, sink, found.size, progress),
+                path = cache.fill(cache_dir, found.sha256, found.size, lambda sink: copy(sink, found.size, progress),
                                   what)
                 return path, True
             except IntegrityError as error:

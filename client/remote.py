@@ -5,23 +5,34 @@ Every response passes through `raise_for_status`, the one place where the server
 the service raised (looked up in `ERRORS_BY_CODE`). Transport failures and timeouts on JSON calls
 become `RegistryUnavailable`. Method names and return values match `client.embedded.EmbeddedBackend`.
 
-Nothing a server sends is read unbounded: a JSON answer stops at `MAX_JSON_BYTES`, an archive at
-the size `/resolve` promised, every read waits at most `read_timeout_s` and one answer or download
-at most `deadline_s` in all (a "slow drip" cannot hold the client). What the JSON says is checked
-by the caller (`client.answers`); here it only has to be JSON.
+Nothing a server sends is read unbounded: a JSON answer stops at `MAX_JSON_BYTES`, the resolution
+header of install's one-request answer at `MAX_RESOLVED_HEADER`, an archive at the size that
+resolution promised, every read waits at most `read_timeout_s` and one answer or download at most
+`deadline_s` in all (a "slow drip" cannot hold the client). What the JSON says is checked by the
+caller (`client.answers`); here it only has to be JSON. Publishing streams an archive file from
+disk; nothing here holds a whole archive.
 """
 from __future__ import annotations
 
 import json
 import time
-from typing import BinaryIO, Callable
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO, Callable, Iterator
 
 import httpx
 
 from client.answers import MAX_JSON_BYTES, InvalidAnswer
-from manifests.errors import ERRORS_BY_CODE, AgentpkgError, IntegrityError, RegistryUnavailable
+from manifests.errors import ERRORS_BY_CODE, AgentpkgError, IntegrityError, NotFound, RegistryUnavailable
 
 API = "/api/v1"
+RESOLVED_HEADER = "X-Agentpkg-Resolved"  # registry_server.api sends them
+LIMIT_HEADER = "X-Agentpkg-Max-Package-Bytes"
+# the resolution with 16 signatures and a 1,000-character yank reason is ~12 KB; httpcore stops any
+# header block at 100 KiB before this is read
+MAX_RESOLVED_HEADER = 32 * 1024
+UPLOAD_CHUNK = 1024 * 1024
 Progress = Callable[[int, int], None]
 
 
@@ -121,11 +132,23 @@ class RemoteBackend:
     def health(self) -> dict:
         return self._call("GET", "/health")
 
-    def publish(self, data: bytes, signature: dict | None = None) -> dict:
+    def limits(self) -> dict:
+        """`{"max_package_bytes": N}`; a registry older than `/limits` answers `{}` (checked by the caller)."""
+        try:
+            return self._call("GET", "/limits")
+        except NotFound:
+            return {}
+
+    def publish(self, archive: bytes | Path, signature: dict | None = None) -> dict:
+        """Uploads archive bytes, or an archive file streamed from disk in chunks (never read whole)."""
         headers = {"Content-Type": "application/octet-stream"}
         if signature is not None:  # one header, so the version and its signature are stored together
             headers["X-Agentpkg-Signature"] = f"{signature['key_id']}:{signature['signature']}"
-        return self._call("POST", "/agents", content=data, headers=headers)
+        if isinstance(archive, (bytes, bytearray)):
+            return self._call("POST", "/agents", content=bytes(archive), headers=headers)
+        # the length up front, so a registry refuses an archive over its limit before any of it is sent
+        headers["Content-Length"] = str(Path(archive).stat().st_size)
+        return self._call("POST", "/agents", content=_file_chunks(Path(archive)), headers=headers)
 
     def add_signature(self, name: str, version: str, signature: dict) -> dict:
         return self._call("POST", f"/agents/{name}/versions/{version}/signatures", json=signature)
@@ -141,6 +164,37 @@ class RemoteBackend:
 
     def resolve(self, requirement: str) -> dict:
         return self._call("GET", "/resolve", params={"requirement": requirement})
+
+    @contextmanager
+    def resolve_archive(self, requirement: str) -> Iterator[Served]:
+        """Install's one round trip: `GET /resolve?archive=true` answers the archive, the resolution in
+        `X-Agentpkg-Resolved`. Yields it with the body unread (`Served.copy` streams it); leaving the
+        block without copying drops the connection. A registry that ignores `archive` (older than it)
+        answers the resolution as JSON: `Served.copy` is then None and the caller downloads the archive."""
+        deadline = time.monotonic() + self.deadline_s
+        try:
+            with self.http.stream("GET", "/resolve", params={"requirement": requirement, "archive": "true"},
+                                  headers={"Accept-Encoding": "identity"}) as response:
+                # the header says "this is the archive"; without it the answer is JSON (an older registry
+                # answers the resolution alone), read as carefully as any JSON answer
+                if not response.is_success or RESOLVED_HEADER not in response.headers:
+                    body = _read_json_body(response, deadline)
+                    raise_for_status(response, body)
+                    yield Served(_parse_json(response, body), None)
+                    return
+                answer = _resolved_header(response)
+
+                def copy(sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
+                    what = f"the download of {answer.get('name')} {answer.get('version')}"
+                    return self._copy_body(response, what, sink, size, progress, deadline)
+                yield Served(answer, response.headers.get(LIMIT_HEADER), copy)
+        except _TooSlow:
+            raise self._unreachable(f"its answer took longer than {self.deadline_s:g} s "
+                                    "(AGENTPKG_DOWNLOAD_DEADLINE_S)") from None
+        except httpx.TimeoutException:
+            raise self._unreachable(f"no answer for {self.read_timeout_s:g} s (AGENTPKG_READ_TIMEOUT_S)") from None
+        except httpx.TransportError as error:
+            raise self._unreachable(str(error)) from None
 
     def agent(self, name: str) -> dict:
         return self._call("GET", f"/agents/{name}")
@@ -190,7 +244,6 @@ class RemoteBackend:
         bytes that really arrived.
         """
         what = f"the download of {name} {version}"
-        received = 0
         deadline = time.monotonic() + self.deadline_s
         try:
             # identity: the archive is gzip already, and its bytes are what the digest covers
@@ -198,19 +251,34 @@ class RemoteBackend:
                                   headers={"Accept-Encoding": "identity"}) as response:
                 if not response.is_success:
                     raise_for_status(response, _read_json_body(response, deadline))
-                declared = _declared_length(response)
-                if declared is not None and declared != size:
-                    raise IntegrityError(f"{what}: its Content-Length is {declared:,} bytes, but the registry "
-                                         f"promised {size:,}; refused before reading it")
-                for chunk in response.iter_raw():  # each chunk as it arrives, so the count is real
-                    if received + len(chunk) > size:
-                        raise IntegrityError(f"{what} sent more than the {size:,} bytes promised; stopped")
-                    sink.write(chunk)
-                    received += len(chunk)
-                    if progress:
-                        progress(received, size)
-                    if time.monotonic() > deadline:
-                        raise _TooSlow()
+                return self._copy_body(response, what, sink, size, progress, deadline)
+        except _TooSlow:  # an error answer that drips
+            raise IntegrityError(f"{what} took longer than {self.deadline_s:g} s (AGENTPKG_DOWNLOAD_DEADLINE_S); "
+                                 f"stopped after 0 of {size:,} bytes") from None
+        except httpx.TimeoutException:  # before the answer's headers (the body's own are caught below)
+            raise IntegrityError(f"{what} stalled: no data for {self.read_timeout_s:g} s (AGENTPKG_READ_TIMEOUT_S); "
+                                 f"stopped after 0 of {size:,} bytes") from None
+        except httpx.TransportError as error:
+            raise IntegrityError(f"{what} was cut short after 0 of {size:,} bytes ({error})") from None
+
+    def _copy_body(self, response: httpx.Response, what: str, sink: BinaryIO, size: int, progress: Progress | None,
+                   deadline: float) -> int:
+        """Streams exactly `size` bytes of an archive answer into `sink`, or raises IntegrityError."""
+        received = 0
+        try:
+            declared = _declared_length(response)
+            if declared is not None and declared != size:
+                raise IntegrityError(f"{what}: its Content-Length is {declared:,} bytes, but the registry "
+                                     f"promised {size:,}; refused before reading it")
+            for chunk in response.iter_raw():  # each chunk as it arrives, so the count is real
+                if received + len(chunk) > size:
+                    raise IntegrityError(f"{what} sent more than the {size:,} bytes promised; stopped")
+                sink.write(chunk)
+                received += len(chunk)
+                if progress:
+                    progress(received, size)
+                if time.monotonic() > deadline:
+                    raise _TooSlow()
         except _TooSlow:
             raise IntegrityError(f"{what} took longer than {self.deadline_s:g} s (AGENTPKG_DOWNLOAD_DEADLINE_S); "
                                  f"stopped after {received:,} of {size:,} bytes") from None
@@ -222,3 +290,33 @@ class RemoteBackend:
         if received != size:
             raise IntegrityError(f"{what} was cut short after {received:,} of {size:,} bytes")
         return received
+
+
+@dataclass
+class Served:
+    """One answer to install's request: the resolution as served (`client.answers` checks it), the
+    registry's package limit as announced (text, or None), and `copy(sink, size, progress)` for the
+    archive's body when it came in the same answer."""
+
+    answer: object
+    limit: str | None
+    copy: Callable[[BinaryIO, int, Progress | None], int] | None = None
+
+
+def _resolved_header(response: httpx.Response) -> object:
+    text = response.headers[RESOLVED_HEADER]
+    where = f"{response.request.method} {response.request.url}"
+    try:
+        if len(text) > MAX_RESOLVED_HEADER:
+            raise ValueError("too long")
+        return json.loads(text)
+    except (ValueError, RecursionError):
+        raise InvalidAnswer(f"the registry's answer to {where} has a {RESOLVED_HEADER} header that is not JSON of at "
+                            f"most {MAX_RESOLVED_HEADER:,} characters; refused",
+                            hint="Is AGENTPKG_REGISTRY / --registry an agentpkg registry?") from None
+
+
+def _file_chunks(path: Path) -> Iterator[bytes]:
+    with open(path, "rb") as handle:
+        while chunk := handle.read(UPLOAD_CHUNK):
+            yield chunk

@@ -7,7 +7,7 @@
 | `AGENTPKG_TOKEN`                | the token used to publish / yank (overrides `login`)    | none             |
 | `AGENTPKG_DEBUG`                | `1` shows tracebacks for user errors                    | off              |
 | `AGENTPKG_OFFLINE`              | `1`: install from the store and the cache only          | off              |
-| `AGENTPKG_MAX_ARCHIVE_BYTES`    | the largest archive the client downloads or reads       | 64 MiB           |
+| `AGENTPKG_MAX_ARCHIVE_BYTES`    | the client's ceiling on archives it downloads or reads, over any registry's own limit | 4 GiB |
 | `AGENTPKG_READ_TIMEOUT_S`       | the longest wait for any byte from a registry           | 30               |
 | `AGENTPKG_DOWNLOAD_DEADLINE_S`  | the longest one answer or download may take in all      | 600              |
 | `AGENTPKG_SIGNING_KEY`          | the private key `publish --sign` signs with (PEM, 0600) | `$HOME/keys/signing.key` |
@@ -29,7 +29,6 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 from manifests.errors import ConfigError
 
 ENV_PREFIX = "AGENTPKG_"
-MAX_ARCHIVE_BYTES = 64 * 1024 * 1024
 # a registry answer above this is refused whatever its Content-Length says: a stalled or
 # malicious registry cannot hold the client forever or fill its memory
 CEILING_ARCHIVE_BYTES = 4 * 1024**3
@@ -48,7 +47,8 @@ class Settings(BaseSettings):
     token: str | None = None
     debug: bool = False
     offline: bool = False
-    max_archive_bytes: int = Field(MAX_ARCHIVE_BYTES, ge=1024, le=CEILING_ARCHIVE_BYTES)
+    # the registry's package limit governs installs; this ceiling holds whatever a registry announces
+    max_archive_bytes: int = Field(CEILING_ARCHIVE_BYTES, ge=1024, le=CEILING_ARCHIVE_BYTES)
     read_timeout_s: float = Field(30.0, gt=0, le=3600)
     download_deadline_s: float = Field(600.0, gt=0, le=24 * 3600)
     signing_key: Path | None = None  # None: <home>/keys/signing.key (see signing_key_file)

@@ -140,6 +140,30 @@ def note_yank_state(agent: InstalledAgent, found: VersionAnswer) -> InstalledAge
                           tuple(found.signatures))
 
 
+def install_archive(found: VersionAnswer, archive: Path, limits, check, settings: Settings | None = None,
+                    source: str = "archive") -> InstalledAgent:
+    """Installs the verified archive file `archive` (sha256 `found.sha256`) as `found` names it, streaming
+    its members into the store atomically; `check(kept)` sees the manifest before anything is visible."""
+    settings = settings or get_settings()
+    target = target_dir(found.name, found.version, settings)
+    try:
+        marker = _Marker.model_validate(found.model_dump())
+    except ValidationError as error:
+        raise ArchiveError(f"refusing to install {found.name} {found.version}: {error.errors()[0]['msg']}") from None
+    from client.package import extract_archive
+
+    extract_archive(archive, target, lambda existing: _replaceable(existing, marker), limits, source, check,
+                    {MARKER: _marker(marker)})
+    return InstalledAgent(marker.name, marker.version, marker.sha256, target, marker.yanked, marker.yank_reason,
+                          tuple(marker.signatures))
+
+
+def _replaceable(existing: Path, found: VersionAnswer) -> bool:
+    """Only a complete install of this same name and version is ever replaced."""
+    present = _read(existing)
+    return present is not None and (present.name, present.version) == (found.name, found.version)
+
+
 def install_files(name: str, version: str, sha256: str, files: dict[str, bytes], settings: Settings | None = None,
                   *, size: int = 0, yanked: bool = False, yank_reason: str | None = None,
                   signatures: tuple = ()) -> InstalledAgent:
@@ -152,12 +176,8 @@ def install_files(name: str, version: str, sha256: str, files: dict[str, bytes],
     except ValidationError as error:
         raise ArchiveError(f"refusing to install {name} {version}: {error.errors()[0]['msg']}") from None
 
-    def replaceable(existing: Path) -> bool:
-        present = _read(existing)
-        return present is not None and (present.name, present.version) == (found.name, found.version)
-
     from client.package import extract_files
 
-    extract_files({**files, MARKER: _marker(found)}, target, replaceable)
+    extract_files({**files, MARKER: _marker(found)}, target, lambda existing: _replaceable(existing, found))
     return InstalledAgent(found.name, found.version, found.sha256, target, found.yanked, found.yank_reason,
                           tuple(found.signatures))

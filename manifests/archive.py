@@ -13,12 +13,13 @@ unchecked payload), member names outside `manifests.identifiers.check_file_path`
 digits, `_ . -`, at most 255 characters and 8 parts: no control characters, no `..`), and an index
 that is not exactly format 1 (bounded like every JSON document: `manifests.toml_safe.load_json`).
 Every way reading can fail is an `ArchiveError` (or `IntegrityError` / `PayloadTooLarge`). This
-module works on bytes in memory; putting files on disk is the client's job.
+module works on bytes in memory; `manifests.archive_stream` packs and reads the same format as a
+stream (memory independent of the package's size) with the same checks; putting files on disk is
+the client's job.
 """
 from __future__ import annotations
 
 import functools
-import gzip
 import hashlib
 import io
 import json
@@ -53,6 +54,21 @@ class Limits:
 
 
 DEFAULT_LIMITS = Limits()
+# packing: level 6 is 2.4x faster than 9 on 100 MB for < 1% more bytes (MEASURED.md); changing it
+# changes every archive's digest, so it is fixed here for reproducibility
+COMPRESS_LEVEL = 6
+
+
+def package_limits(max_package_bytes: int) -> Limits:
+    """The reading limits for packages of up to `max_package_bytes` (the registry's one size limit).
+
+    A member may be as large as the package; everything unpacked at most twice it (and never less
+    than the defaults), so a gzip bomb stops there. What is held in memory is bounded separately by
+    whoever reads (`archive_stream.read_stream`'s `keep`).
+    """
+    return Limits(max_archive_bytes=max_package_bytes,
+                  max_member_bytes=max(DEFAULT_LIMITS.max_member_bytes, max_package_bytes),
+                  max_total_bytes=max(DEFAULT_LIMITS.max_total_bytes, 2 * max_package_bytes))
 _TAR_OVERHEAD = 1024 * 1024  # headers and padding around the members
 MAX_INDEX_BYTES = 1024 * 1024
 _INDEX_KEYS = {"format", "files"}
@@ -123,28 +139,21 @@ class ArchiveContents:
 
 
 def build_index(files: dict[str, bytes]) -> bytes:
-    entries = [{"path": p, "size": len(files[p]), "sha256": sha256_hex(files[p])} for p in sorted(files)]
-    return json.dumps({"format": ARCHIVE_FORMAT, "files": entries}, indent=2, sort_keys=True).encode() + b"\n"
+    return index_json([(p, len(files[p]), sha256_hex(files[p])) for p in files])
+
+
+def index_json(entries: list[tuple[str, int, str]]) -> bytes:
+    """`agentpkg-index.json` for (path, size, sha256) entries, in its one reproducible form."""
+    rows = [{"path": p, "size": size, "sha256": sha} for p, size, sha in sorted(entries)]
+    return json.dumps({"format": ARCHIVE_FORMAT, "files": rows}, indent=2, sort_keys=True).encode() + b"\n"
 
 
 def pack_files(files: dict[str, bytes]) -> bytes:
     """The archive bytes for `files` (relative path -> content). Same input, same bytes."""
-    for name in files:
-        check_member_name(name, "pack")
-        if name == INDEX_FILE:
-            raise ArchiveError(f"pack: '{INDEX_FILE}' is reserved for the archive index")
-    members = [(INDEX_FILE, build_index(files))] + [(p, files[p]) for p in sorted(files)]
-    raw = io.BytesIO()
-    with tarfile.open(fileobj=raw, mode="w", format=tarfile.USTAR_FORMAT) as tar:
-        for name, data in members:
-            info = tarfile.TarInfo(name)
-            info.size, info.mtime, info.mode = len(data), 0, 0o644
-            info.uid = info.gid = 0
-            info.uname = info.gname = ""
-            tar.addfile(info, io.BytesIO(data))
+    from manifests.archive_stream import member_from_bytes, write_archive
+
     out = io.BytesIO()
-    with gzip.GzipFile(filename="", mode="wb", fileobj=out, mtime=0, compresslevel=9) as gz:
-        gz.write(raw.getvalue())
+    write_archive(out, [member_from_bytes(name, data) for name, data in files.items()])
     return out.getvalue()
 
 
@@ -162,21 +171,27 @@ def read_archive(data: bytes, limits: Limits = DEFAULT_LIMITS, source: str = "ar
     if INDEX_FILE not in files:
         raise ArchiveError(f"{source}: no {INDEX_FILE}; this is not an agent archive made by `agentpkg pack`")
     index = parse_index(files.pop(INDEX_FILE), source)
+    check_against_index(index, {name: (sha256_hex(content), len(content)) for name, content in files.items()},
+                        source)
+    return ArchiveContents(files=files, index=index, data=data)
+
+
+def check_against_index(index: dict, found: dict[str, tuple[str, int]], source: str) -> None:
+    """Refuses members (name -> (sha256, size), as read) that are not exactly what the index lists."""
     entries = {e["path"]: e for e in index["files"]}
     problems = []
-    for name in sorted(set(files) - set(entries)):
+    for name in sorted(set(found) - set(entries)):
         problems.append(f"'{name}' is in the archive but not in its index")
-    for name in sorted(set(entries) - set(files)):
+    for name in sorted(set(entries) - set(found)):
         problems.append(f"'{name}' is in the index but missing from the archive")
-    for name in sorted(set(files) & set(entries)):
-        digest = sha256_hex(files[name])
-        if digest != entries[name]["sha256"] or len(files[name]) != entries[name]["size"]:
+    for name in sorted(set(found) & set(entries)):
+        digest, size = found[name]
+        if digest != entries[name]["sha256"] or size != entries[name]["size"]:
             problems.append(f"'{name}': sha256 {digest[:12]}... does not match the index "
                             f"({entries[name]['sha256'][:12]}...): the file was changed after packing")
     if problems:
         raise IntegrityError(f"{source}: the archive's contents do not match its index:", problems=problems,
                              hint="Do not use this archive; get it again from its source or pack it again.")
-    return ArchiveContents(files=files, index=index, data=data)
 
 
 def _inflate(data: bytes, limits: Limits, source: str) -> bytes:
@@ -201,37 +216,48 @@ def _read_members(raw: bytes, limits: Limits, source: str) -> dict[str, bytes]:
     total = 0
     with tarfile.open(fileobj=io.BytesIO(raw), mode="r:") as tar:
         for count, member in enumerate(tar, start=1):
-            if count > limits.max_members:
-                raise ArchiveError(f"{source}: more than {limits.max_members} members; refused")
-            name = member.name
-            if member.issym() or member.islnk():
-                raise ArchiveError(f"{source}: member '{show(name, 80)}' is a "
-                                   f"{'symbolic' if member.issym() else 'hard'} link (to '{show(member.linkname, 80)}'); "
-                                   "links are refused",
-                                   hint="Links can point outside the agent folder. Pack real files only.")
-            if member.type not in (tarfile.REGTYPE, tarfile.AREGTYPE):
-                raise ArchiveError(f"{source}: member '{show(name, 80)}' is not a regular file (a directory, device, "
-                                   "fifo or sparse file); refused")
-            check_member_name(name, source)
-            if name in files:
-                raise ArchiveError(f"{source}: member '{name}' appears twice; refused",
-                                   hint="A duplicate could hide different content behind one name.")
-            if member.size > limits.max_member_bytes:
-                raise PayloadTooLarge(f"{source}: member '{name}' is {member.size} bytes, over the "
-                                      f"per-file limit of {limits.max_member_bytes}")
-            total += member.size
-            if total > limits.max_total_bytes:
-                raise PayloadTooLarge(f"{source}: unpacked size over the limit of {limits.max_total_bytes} bytes")
+            total = check_member(member, count, files, total, limits, source)
             handle = tar.extractfile(member)
             content = handle.read() if handle else b""
             if len(content) != member.size:
-                raise ArchiveError(f"{source}: member '{name}' is truncated ({len(content)} of {member.size} bytes)")
-            files[name] = content
+                raise ArchiveError(f"{source}: member '{member.name}' is truncated ({len(content)} of {member.size} "
+                                   "bytes)")
+            files[member.name] = content
         end = tar.offset  # where the end-of-archive marker (or whatever stopped the reader) starts
     if raw.count(0, end) != len(raw) - end:
-        raise ArchiveError(f"{source}: bytes follow the tar end-of-archive marker (or an unreadable header); refused",
-                           hint="`agentpkg pack` pads the tar with zeros only: something was hidden in this archive.")
+        raise trailing_tar_bytes(source)
     return files
+
+
+def trailing_tar_bytes(source: str) -> ArchiveError:
+    return ArchiveError(f"{source}: bytes follow the tar end-of-archive marker (or an unreadable header); refused",
+                        hint="`agentpkg pack` pads the tar with zeros only: something was hidden in this archive.")
+
+
+def check_member(member: tarfile.TarInfo, count: int, seen, total: int, limits: Limits, source: str) -> int:
+    """Refuses a member that is not a plain, allowed, bounded file seen once; returns the new unpacked total."""
+    if count > limits.max_members:
+        raise ArchiveError(f"{source}: more than {limits.max_members} members; refused")
+    name = member.name
+    if member.issym() or member.islnk():
+        raise ArchiveError(f"{source}: member '{show(name, 80)}' is a "
+                           f"{'symbolic' if member.issym() else 'hard'} link (to '{show(member.linkname, 80)}'); "
+                           "links are refused",
+                           hint="Links can point outside the agent folder. Pack real files only.")
+    if member.type not in (tarfile.REGTYPE, tarfile.AREGTYPE):
+        raise ArchiveError(f"{source}: member '{show(name, 80)}' is not a regular file (a directory, device, "
+                           "fifo or sparse file); refused")
+    check_member_name(name, source)
+    if name in seen:
+        raise ArchiveError(f"{source}: member '{name}' appears twice; refused",
+                           hint="A duplicate could hide different content behind one name.")
+    if member.size > limits.max_member_bytes:
+        raise PayloadTooLarge(f"{source}: member '{name}' is {member.size} bytes, over the "
+                              f"per-file limit of {limits.max_member_bytes}")
+    total += member.size
+    if total > limits.max_total_bytes:
+        raise PayloadTooLarge(f"{source}: unpacked size over the limit of {limits.max_total_bytes} bytes")
+    return total
 
 
 def parse_index(data: bytes, source: str = "archive") -> dict:

@@ -9,9 +9,12 @@ The OpenAPI document says what to expect: each route declares its answer model a
 can give (`schemas.errors`), every parameter its pattern and length limit, publish its raw
 `application/octet-stream` body. `tests/test_schemathesis.py` holds the server to it.
 
-Uploads are the raw archive bytes read as a stream, so an upload over the size limit is refused
-as soon as it passes the limit, before it is buffered whole; one that stalls (`upload_idle_timeout_s`)
-or drips (`upload_deadline_s` in all) is cut off with `408 request_timeout`.
+Uploads are the raw archive bytes, streamed into a temp file in the blob folder while they are
+hashed (`blobs.Incoming`), so an upload over the size limit is refused as soon as it passes the
+limit and memory does not grow with the package; one that stalls (`upload_idle_timeout_s`) or
+drips (`upload_deadline_s` in all) is cut off with `408 request_timeout`. The service verifies it
+from that file and moves it into place. `GET /resolve?archive=true` is install's one round trip:
+the archive, with the resolution in a header.
 Authentication comes first, then the size limit, then the service (which checks the token's
 scope on the manifest before it verifies the rest). A signed publish carries its signature in
 one header (`X-Agentpkg-Signature: KEY_ID:SIGNATURE`), so version and signature are stored in one
@@ -20,6 +23,7 @@ transaction or not at all (docs/signing.md).
 # no `from __future__ import annotations`: FastAPI must see the Depends() closures below as objects
 
 import asyncio
+import json
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Header, Request, Response, Security
@@ -35,10 +39,14 @@ from manifests.errors import AgentpkgError, NotFound, PayloadTooLarge, RequestTi
 from registry_server import certify, web
 from registry_server import schemas as s
 from registry_server.auth import Principal, missing_token
+from registry_server.blobs import Incoming
 from registry_server.middleware import BodyLimit, LastResort
 from registry_server.service import RegistryService, too_large
 
 API = "/api/v1"
+RESOLVED_HEADER = "X-Agentpkg-Resolved"
+LIMIT_HEADER = "X-Agentpkg-Max-Package-Bytes"
+RESOLVED_FIELDS = ("name", "version", "sha256", "size", "yanked", "yank_reason", "published_at", "signatures")
 MAX_PROBLEMS = 20
 PROBLEM_CHARS = 300
 
@@ -86,6 +94,10 @@ def create_app(service: RegistryService) -> FastAPI:
     def health() -> dict:
         return service.health()
 
+    @app.get(f"{API}/limits", response_model=s.RegistryLimits, responses=s.errors())
+    def limits() -> dict:
+        return service.limits()
+
     @app.get(f"{API}/agents", response_model=list[s.SearchHit], responses=s.errors())
     def search(q: s.SearchText = None, level: s.Level = None, robot: s.Robot = None,
                goal: Annotated[str | None, s.port_type_query("goal")] = None,
@@ -104,9 +116,9 @@ def create_app(service: RegistryService) -> FastAPI:
                       signature: SignatureHeader = None) -> JSONResponse:
         signed = None if signature is None else dict(zip(("key_id", "signature"), signature.split(":", 1)))
         config = service.config
-        data = await _read_limited(request, config.max_upload_bytes, config.upload_idle_timeout_s,
-                                   config.upload_deadline_s)
-        result = await run_in_threadpool(service.publish, data, who, signed)
+        with service.blobs.receive(config.max_upload_bytes, too_large) as incoming:
+            await _receive(request, incoming, config.upload_idle_timeout_s, config.upload_deadline_s)
+            result = await run_in_threadpool(service.publish_upload, incoming, who, signed)
         return JSONResponse(result, status_code=201 if result["created"] else 200)
 
     @app.get(f"{API}/agents/{{name}}", response_model=s.AgentInfo, responses=s.errors(404))
@@ -117,9 +129,25 @@ def create_app(service: RegistryService) -> FastAPI:
     def version(name: s.Name, version: s.Version) -> dict:
         return service.version(name, version)
 
-    @app.get(f"{API}/resolve", response_model=s.SignedVersion, responses=s.errors(404, 422))
-    def resolve(requirement: s.RequirementText) -> dict:
-        return service.resolve(requirement)
+    @app.get(f"{API}/resolve", response_model=s.SignedVersion, responses={200: {
+        "description": "the version `install` would pick; with `archive=true` its archive, the resolution in "
+                       "the `X-Agentpkg-Resolved` header (this JSON) and the registry's package limit in "
+                       "`X-Agentpkg-Max-Package-Bytes`",
+        "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}},
+        **s.errors(404, 422)})
+    def resolve(requirement: s.RequirementText, archive: s.ArchiveFlag = False) -> Response:
+        found = s.SignedVersion.model_validate(service.resolve(requirement)).model_dump(mode="json")
+        if not archive or not service.blobs.exists(found["sha256"]):
+            # (a lost blob: the resolution alone, so a client with the archive cached still installs,
+            # and one without gets the blob's own error from /archive)
+            return JSONResponse(found)
+        # install's one round trip: resolved and downloaded in one answer. The header holds what install
+        # reads (not the description, whose length only the manifest bounds); json.dumps writes ASCII
+        blob, headers = _archive_headers(service, found["name"], found["version"], found["sha256"])
+        headers[RESOLVED_HEADER] = json.dumps({k: found[k] for k in RESOLVED_FIELDS}, separators=(",", ":"))
+        headers[LIMIT_HEADER] = str(service.config.max_upload_bytes)
+        return StreamingResponse(service.blobs.chunks(blob["sha256"]), media_type="application/octet-stream",
+                                 headers=headers)
 
     archive_answer = {200: {"description": "the archive; `ETag` is its sha256", "content": {
         "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}, **s.errors(404)}
@@ -209,17 +237,18 @@ def create_app(service: RegistryService) -> FastAPI:
     return app
 
 
-def _archive_headers(service: RegistryService, name: str, version: str) -> tuple[dict, dict]:
-    found = service.archive(name, version)
+def _archive_headers(service: RegistryService, name: str, version: str,
+                     sha256: str | None = None) -> tuple[dict, dict]:
+    found = service.archive(name, version) if sha256 is None else service.blob(sha256)
     return found, {"ETag": f'"{found["sha256"]}"', "Content-Length": str(found["size"]),
                    "Content-Disposition": f'attachment; filename="{name}-{version}.agent"'}
 
 
-async def _read_limited(request: Request, limit: int, idle_s: float, deadline_s: float) -> bytes:
+async def _receive(request: Request, incoming: Incoming, idle_s: float, deadline_s: float) -> None:
+    """Streams the request body into `incoming` (hashed, size-limited as it arrives)."""
     declared = request.headers.get("content-length")
-    if declared and declared.isdigit() and int(declared) > limit:
-        raise too_large(int(declared), limit)
-    body = bytearray()
+    if declared and declared.isdigit() and int(declared) > incoming.limit:
+        raise too_large(int(declared), incoming.limit)
     chunks = request.stream().__aiter__()
     loop = asyncio.get_running_loop()
     deadline = loop.time() + deadline_s
@@ -231,15 +260,13 @@ async def _read_limited(request: Request, limit: int, idle_s: float, deadline_s:
             break
         except TimeoutError:
             if left <= idle_s:
-                raise RequestTimeout(f"the upload took longer than {deadline_s:g} s ({len(body):,} bytes so far); "
-                                    "cut off", hint="Publish over a faster connection, or ask the registry admin "
-                                                    "to raise upload_deadline_s.") from None
-            raise RequestTimeout(f"the upload sent nothing for {idle_s:g} s after {len(body):,} bytes; cut off",
-                                hint="Check the connection and publish again.") from None
-        body += chunk
-        if len(body) > limit:
-            raise too_large(len(body), limit)
-    return bytes(body)
+                raise RequestTimeout(f"the upload took longer than {deadline_s:g} s ({incoming.size:,} bytes so "
+                                     "far); cut off", hint="Publish over a faster connection, or ask the registry "
+                                                           "admin to raise upload_deadline_s.") from None
+            raise RequestTimeout(f"the upload sent nothing for {idle_s:g} s after {incoming.size:,} bytes; cut off",
+                                 hint="Check the connection and publish again.") from None
+        # a page-cache write of one chunk (64 KiB at most from uvicorn): cheaper than a thread hop
+        incoming.write(chunk)
 
 
 def _openapi(app: FastAPI) -> dict:

@@ -3,16 +3,22 @@
 A blob is written to a hidden `.tmp` file in the same folder, fsynced and renamed to its digest, so a reader
 sees either nothing or the whole file. Blobs are never modified; a blob with no version row
 (a publish killed between the rename and the commit) is an orphan that `collect` removes.
+
+An upload streams into such a temp file (`receive`: an `Incoming`, hashed and counted as each
+chunk arrives, refused past the size limit), is verified from it, and is then moved into place
+(`adopt`): nothing of it is ever held whole in memory.
 """
 from __future__ import annotations
 
 import hashlib
+import os
 import re
+import tempfile
 import time
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
-from manifests.errors import IntegrityError, NotFound
+from manifests.errors import AgentpkgError, IntegrityError, NotFound
 from manifests.manifest import write_atomic
 
 SHA_RE = re.compile(r"^[0-9a-f]{64}$")
@@ -40,6 +46,22 @@ class BlobStore:
             return sha
         write_atomic(target, data, mode=0o600)  # `.<sha>.*.tmp` beside it (0600 from the start), fsync, rename
         return sha
+
+    def receive(self, limit: int, too_large: Callable[[int, int], AgentpkgError]) -> "Incoming":
+        """A temp file in the blob folder for an upload of at most `limit` bytes."""
+        return Incoming(self.folder, limit, too_large)
+
+    def adopt(self, incoming: "Incoming") -> str:
+        """Moves a complete upload into place as `blobs/<its sha256>` (a no-op when present)."""
+        incoming.close()
+        target = self.path(incoming.sha256)
+        if target.is_file() and target.stat().st_size == incoming.size:
+            incoming.discard()
+            return incoming.sha256
+        with open(incoming.path, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(incoming.path, target)
+        return incoming.sha256
 
     def discard(self, sha256: str) -> None:
         self.path(sha256).unlink(missing_ok=True)
@@ -81,3 +103,45 @@ class BlobStore:
 def _is_temp(name: str) -> bool:
     """Temp files of `write_atomic` (`.<name>.*.tmp`) and of older writers (`.tmp-*`)."""
     return name.startswith(TMP_PREFIX) or (name.startswith(".") and name.endswith(".tmp"))
+
+
+class Incoming:
+    """An upload being written to `.upload-*.tmp` (0600) in the blob folder, hashed and counted as it comes.
+
+    `write` refuses a chunk that would take it past `limit` with `too_large(size, limit)`, before
+    writing it. gc collects one left by a killed server like any other stale temp file.
+    """
+
+    def __init__(self, folder: Path, limit: int, too_large: Callable[[int, int], AgentpkgError]):
+        fd, name = tempfile.mkstemp(dir=folder, prefix=".upload-", suffix=".tmp")
+        os.fchmod(fd, 0o600)
+        self.path = Path(name)
+        self.handle = os.fdopen(fd, "wb")
+        self.limit, self.too_large = limit, too_large
+        self.digest = hashlib.sha256()
+        self.size = 0
+
+    def write(self, chunk: bytes) -> None:
+        if self.size + len(chunk) > self.limit:
+            raise self.too_large(self.size + len(chunk), self.limit)
+        self.digest.update(chunk)
+        self.handle.write(chunk)
+        self.size += len(chunk)
+
+    @property
+    def sha256(self) -> str:
+        return self.digest.hexdigest()
+
+    def close(self) -> None:
+        self.handle.close()
+
+    def discard(self) -> None:
+        """Removes the temp file (after `adopt` there is none)."""
+        self.handle.close()
+        self.path.unlink(missing_ok=True)
+
+    def __enter__(self) -> "Incoming":
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.discard()

@@ -75,6 +75,7 @@ Robot = Annotated[str | None, Query(pattern=ROBOT_PATTERN, max_length=ROBOT_MAX,
 Limit = Annotated[int, Query(ge=1, le=SEARCH_LIMIT_MAX)]
 RequirementText = Annotated[str, Query(min_length=1, max_length=REQUIREMENT_MAX, pattern=TEXT_PATTERN,
                                        description="name@spec", examples=["reach_test@^1", "reach_test@1.0.0"])]
+ArchiveFlag = Annotated[bool, Query(description="answer with the archive itself (install's one round trip)")]
 GraceSeconds = Annotated[float | None, Query(ge=0, le=GC_GRACE_MAX_S, allow_inf_nan=False,
                                              description="leave orphans younger than this (default gc_grace_s)")]
 
@@ -132,6 +133,11 @@ class ErrorResponse(BaseModel):
 class Health(BaseModel):
     status: str
     versions: int
+
+
+class RegistryLimits(BaseModel):
+    max_package_bytes: int = Field(description="the largest package this registry accepts and serves, in bytes "
+                                               "(clients install up to this, within their own ceiling)")
 
 
 class SearchHit(BaseModel):

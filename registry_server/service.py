@@ -21,7 +21,8 @@ import semantic_version
 from sqlalchemy import exc as sa_exc
 from sqlalchemy import func, select
 
-from manifests.archive import Limits, read_archive
+from manifests.archive import package_limits
+from manifests.archive_stream import CHUNK, VerifiableFiles, keep_for_verify, read_stream
 from manifests.compat import breaking_changes, compatibility_line
 from manifests.errors import AgentpkgError, BreakingChange, Conflict, NotFound, PayloadTooLarge, Unauthorized, \
     did_you_mean
@@ -29,11 +30,12 @@ from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
 from manifests.semver import Requirement, check_name, parse_version
 from manifests.verify import verify_files
 from registry_server.auth import LOCAL, TOKEN_MAX_LENGTH, Principal, check_scope, hash_token, new_token
-from registry_server.blobs import BlobStore
+from registry_server.blobs import BlobStore, Incoming
 from registry_server.config import RegistryConfig
 from registry_server import certify, signing
 from registry_server.db import PortRow, TokenRow, VersionRow, open_database
 from registry_server.search import SearchQuery, search
+from registry_server import versions as ordered
 
 
 def summary(row: VersionRow) -> dict:
@@ -67,16 +69,19 @@ class RegistryService:
             count = session.scalar(select(func.count(VersionRow.id)))
         return {"status": "ok", "versions": count}
 
+    def limits(self) -> dict:
+        """What this registry accepts: one package-size limit, which clients use for installs too."""
+        return {"max_package_bytes": self.config.max_upload_bytes}
+
     def search(self, **filters) -> list[dict]:
         with self.sessions() as session:
             return search(session, SearchQuery(**filters))
 
     def agent(self, name: str) -> dict:
-        with self.sessions() as session:
-            rows = self._rows(session, name)
-        versions = [summary(r) for r in rows]
-        latest = Requirement(name).best([r.version for r in rows if not r.yanked])
-        return {"name": name, "latest": latest, "versions": versions}
+        with self.sessions() as session:  # the summary columns only (no manifests), in publish order
+            rows = self._summaries(session, name)
+        latest = ordered.latest_release(rows)  # from the version columns: nothing parsed
+        return {"name": name, "latest": latest.version if latest else None, "versions": [summary(r) for r in rows]}
 
     def version(self, name: str, version: str) -> dict:
         with self.sessions() as session:
@@ -88,55 +93,79 @@ class RegistryService:
         """The highest non-yanked version matching `requirement`; an exact pin may be yanked."""
         wanted = Requirement.parse(requirement)
         with self.sessions() as session:
-            rows = {r.version: r for r in self._rows(session, wanted.name)}
-        exact = wanted.exact
-        if exact is not None and exact in rows:
-            return self._signed_summary(rows[exact])
-        best = wanted.best([v for v, r in rows.items() if not r.yanked])
-        if best is None:
-            yanked = sorted((v for v, r in rows.items() if r.yanked and wanted.matches(v)), key=semantic_version.Version)
-            note = f"; matching but yanked: {', '.join(yanked)} (pin one exactly to use it)" if yanked else ""
-            raise NotFound(f"no version of {wanted.name} matches '{wanted.spec_text}' "
-                           f"(published: {', '.join(self._sorted(rows))}){note}")
-        return self._signed_summary(rows[best])
-
-    def _signed_summary(self, row: VersionRow) -> dict:
-        with self.sessions() as session:
-            return {**summary(row), "signatures": signing.signatures_of(session, row.id)}
+            # in SQL, over the summary columns: the exact pin, else the newest match (registry_server.versions)
+            exact = wanted.exact
+            found = None if exact is None else session.execute(select(*ordered.SUMMARY_COLUMNS).where(
+                VersionRow.name == wanted.name, VersionRow.version == exact)).first()
+            found = found or ordered.best(session, wanted)
+            if found is not None:
+                return {**summary(found), "signatures": signing.signatures_of(session, found.id)}
+            rows = {r.version: r for r in self._summaries(session, wanted.name)}  # the error's facts
+        yanked = sorted((v for v, r in rows.items() if r.yanked and wanted.matches(v)), key=semantic_version.Version)
+        note = f"; matching but yanked: {', '.join(yanked)} (pin one exactly to use it)" if yanked else ""
+        raise NotFound(f"no version of {wanted.name} matches '{wanted.spec_text}' "
+                       f"(published: {', '.join(self._sorted(rows))}){note}")
 
     def archive(self, name: str, version: str) -> dict:
         """Where a version's archive lies: `{sha256, size, path}` (the path is for local reads)."""
-        found = self.version(name, version)
-        return {"sha256": found["sha256"], "size": self.blobs.size(found["sha256"]),
-                "path": str(self.blobs.path(found["sha256"]))}
+        return self.blob(self.version(name, version)["sha256"])
+
+    def blob(self, sha256: str) -> dict:
+        """`{sha256, size, path}` of a stored archive (NotFound when the blob folder lost it)."""
+        return {"sha256": sha256, "size": self.blobs.size(sha256), "path": str(self.blobs.path(sha256))}
 
     # Publishing --------------------------------------------------------------------------------
     def publish(self, data: bytes, principal: Principal = LOCAL, signature: dict | None = None) -> dict:
-        """`signature` (`{key_id, signature}`): stored with the version in one transaction, and verified
-        first, so a publish with a signature that does not verify publishes nothing."""
+        """Publishes archive bytes (see `publish_upload`, which this writes them into)."""
         limit = self.config.max_upload_bytes
         if len(data) > limit:
             raise too_large(len(data), limit)
-        contents = read_archive(data, Limits(max_archive_bytes=limit), source="upload")
+        with self.blobs.receive(limit, too_large) as incoming:
+            incoming.write(data)
+            return self.publish_upload(incoming, principal, signature)
+
+    def publish_file(self, path: Path, principal: Principal = LOCAL, signature: dict | None = None) -> dict:
+        """Publishes the archive file at `path`, copied in chunks (never read whole)."""
+        with self.blobs.receive(self.config.max_upload_bytes, too_large) as incoming, open(path, "rb") as handle:
+            while chunk := handle.read(CHUNK):
+                incoming.write(chunk)
+            return self.publish_upload(incoming, principal, signature)
+
+    def publish_upload(self, incoming: Incoming, principal: Principal = LOCAL, signature: dict | None = None) -> dict:
+        """Verifies an upload from its temp file and, if it is new, moves it into the blob store.
+
+        `signature` (`{key_id, signature}`): stored with the version in one transaction, and verified
+        first, so a publish with a signature that does not verify publishes nothing. The archive is
+        read once, as a stream: every member checked against the index, only the manifest and the
+        policy held in memory (`manifests.archive_stream`); its sha256 was taken as it arrived.
+        """
+        limit = self.config.max_upload_bytes
+        if incoming.size > limit:
+            raise too_large(incoming.size, limit)
+        incoming.close()
+        with open(incoming.path, "rb") as handle:
+            streamed = read_stream(handle, package_limits(limit), "upload", keep=keep_for_verify())
+        files = VerifiableFiles(streamed, "upload")
+        sha256 = incoming.sha256
         # the scope is checked on the manifest alone, before the expensive part of verification
         # (running the ONNX model): a token may not make the server work for names it cannot publish
-        principal.require("publish", _declared_name(contents.files))
-        manifest = verify_files(contents.files, "upload").manifest
+        principal.require("publish", _declared_name(files))
+        manifest = verify_files(files, "upload").manifest
         with self.sessions() as session:
             signed = None if signature is None else signing.new_signature(
-                session, principal, manifest.name, manifest.version, contents.sha256, **signature)
+                session, principal, manifest.name, manifest.version, sha256, **signature)
             existing = self._find(session, manifest.name, manifest.version)
             if existing is not None:
-                return self._published_already(session, existing, contents.sha256, signed)
+                return self._published_already(session, existing, sha256, signed)
             self._check_semver(session, manifest)
         # the blob is durable before the row exists: a crash in between leaves an orphan for gc,
         # never a version without its archive
-        self.blobs.put(data, contents.sha256)
-        row = self._new_row(manifest, contents.sha256, len(data), principal)
+        self.blobs.adopt(incoming)
+        row = self._new_row(manifest, sha256, incoming.size, principal)
         with self.sessions() as session:
             try:
                 session.add(row)
-                job = certify.publish_job(manifest, contents.sha256)  # queued with the version: one transaction
+                job = certify.publish_job(manifest, sha256)  # queued with the version: one transaction
                 if job is not None:
                     session.add(job)
                 if signed is not None:
@@ -146,11 +175,11 @@ class RegistryService:
             except sa_exc.IntegrityError:  # a concurrent publish of the same version won
                 session.rollback()
                 winner = self._find(session, manifest.name, manifest.version)
-                if winner is not None and winner.sha256 != contents.sha256:
+                if winner is not None and winner.sha256 != sha256:
                     # these bytes name this version, which is now taken: no row can ever point at
                     # the blob just written, so it goes now rather than waiting for gc
-                    self.blobs.discard(contents.sha256)
-                return self._published_already(session, winner, contents.sha256, signed)
+                    self.blobs.discard(sha256)
+                return self._published_already(session, winner, sha256, signed)
             return {**summary(row), "created": True, "signatures": signing.signatures_of(session, row.id)}
 
     def _published_already(self, session, existing: VersionRow, sha256: str, signed) -> dict:
@@ -312,6 +341,13 @@ class RegistryService:
                            hint="`agentpkg search` lists the agents there are.")
         return rows
 
+    def _summaries(self, session, name: str) -> list:
+        """`name`'s versions as rows of the summary and order columns, in publish order; NotFound if none."""
+        check_name(name, "agent name")
+        rows = session.execute(select(*ordered.SUMMARY_COLUMNS).where(VersionRow.name == name)
+                               .order_by(VersionRow.id)).all()
+        return rows or self._rows(session, name)  # none: `_rows` raises NotFound with its did-you-mean
+
     def _find(self, session, name: str, version: str) -> VersionRow | None:
         return session.scalar(select(VersionRow).where(VersionRow.name == name, VersionRow.version == version))
 
@@ -328,7 +364,7 @@ class RegistryService:
         return sorted(versions, key=semantic_version.Version)
 
 
-def _declared_name(files: dict[str, bytes]) -> str:
+def _declared_name(files) -> str:
     """The agent name the upload's manifest declares, parsing nothing but the manifest."""
     try:
         return parse_manifest(files[MANIFEST_FILE].decode("utf-8", errors="replace"), f"upload/{MANIFEST_FILE}").name

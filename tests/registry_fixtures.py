@@ -175,11 +175,12 @@ class TruncatingProxy:
                 upstream = httpx.get(proxy.upstream + self.path, headers={"Authorization": self.headers.get(
                     "Authorization", "")})
                 body = upstream.content
-                cut = self.path.endswith("/archive") and proxy.remaining > 0
+                # an archive download, or install's one-request answer (`/resolve?...&archive=true`)
+                cut = (self.path.endswith("/archive") or "archive=true" in self.path) and proxy.remaining > 0
                 if cut:
                     proxy.remaining -= 1
                 self.send_response(upstream.status_code)
-                for key in ("content-type", "etag"):
+                for key in ("content-type", "etag", "x-agentpkg-resolved", "x-agentpkg-max-package-bytes"):
                     if key in upstream.headers:
                         self.send_header(key, upstream.headers[key])
                 self.send_header("Content-Length", str(len(body)))

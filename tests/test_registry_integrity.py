@@ -20,8 +20,10 @@ def test_upload_over_the_size_limit_is_refused(small_limit_env):
     big = env.agent(readme=secrets.token_hex(8192))
     with pytest.raises(PayloadTooLarge) as caught:
         open_registry().publish(big)
-    assert caught.value.message.startswith("the upload is ")
-    assert caught.value.message.endswith("bytes, over this registry's limit of 4,096 bytes")
+    # the client reads the registry's limit (/limits) and refuses before uploading, naming both numbers
+    assert caught.value.message.startswith("reach_test 1.0.0: the archive is ")
+    assert caught.value.message.endswith(f"bytes, over the package limit of 4,096 bytes of the registry at "
+                                         f"{env.location}; nothing was uploaded")
     assert caught.value.status == 413
     assert env.service.health()["versions"] == 0
 
