@@ -35,7 +35,8 @@ from manifests.stack import WORLD
 from runtime.nodes.base import Episode, EpisodeFailure
 from runtime.scheduler import EpisodeResult, Key, TickPlan, pace
 from runtime.session import LoadedStack
-from runtime.transport import wire
+from runtime.transport import control, wire
+from runtime.transport.launcher import Launcher, NodeHandle
 from runtime.transport.zenoh_session import free_loopback_endpoint, open_session
 
 HEARTBEAT_TIMEOUT_S = 1.0
@@ -65,9 +66,10 @@ class SeqBus:
 class Coordinator:
     def __init__(self, loaded: LoadedStack, realtime: bool = False, listen: str | None = None,
                  external: tuple[str, ...] = (), gui: bool = False, step_timeout_s: float = 60.0,
-                 say: Callable[[str], None] = lambda text: None):
+                 say: Callable[[str], None] = lambda text: None,
+                 status: Callable[[str, str, str], None] = lambda name, state, detail: None):
         stack = loaded.stack
-        self.loaded, self.realtime, self.gui, self.say = loaded, realtime, gui, say
+        self.loaded, self.realtime, self.gui, self.say, self.status = loaded, realtime, gui, say, status
         self.stack_name = wire.check_key_name(stack.name, "stack name")
         self.names = [WORLD, *stack.nodes]
         for name in self.names:
@@ -84,15 +86,20 @@ class Coordinator:
                                    "`runtime node NAME stack.toml --connect tcp/THIS_HOST:7447`.")
         self.endpoint = listen or free_loopback_endpoint()
         self.plan = TickPlan(stack)
+        self.codec = control.Codec(control.Tables(loaded.built))
+        self.wire_index = {(w.dst[0], w.dst[1], w.src): i for i, w in enumerate(stack.wires)}
         self.step_timeout_s = step_timeout_s
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
-        self.children: dict[str, subprocess.Popen] = {}
+        self.children: dict[str, NodeHandle] = {}
+        self.launcher: Launcher | None = None
         self.logs: dict[str, Path] = {}
         self.beats: dict[str, float] = {}
         self.gone: dict[str, str] = {}
         self.failed: str | None = None
+        self.starting = True  # a failure now is a failure to start
         self.waiting: tuple[str, float] | None = None
         self.world_inputs: list = []
+        self.episode = 0
         self.session: zenoh.Session | None = None
         self.logdir: Path | None = None
         self.keep_logs = False  # set when a node failed: its log explains why
@@ -100,54 +107,70 @@ class Coordinator:
 
     # ---- starting -------------------------------------------------------------------------------
     def start(self) -> None:
+        """Every local node starts at once (one fork server, `launcher`); then hello, then ready."""
+        self.logdir = Path(tempfile.mkdtemp(prefix=f"agentpkg-{self.stack_name}-"))
+        local = [name for name in self.names if name not in self.remote]
+        for name in local:
+            self.logs[name] = self.logdir / f"{name}.log"
+        if local:  # started before the router opens: its imports overlap the rest of this start
+            self.launcher = Launcher(self.loaded.path, local, self.endpoint, self.logdir, self.gui,
+                                     on_started=self._on_started, on_exited=lambda handle: None,
+                                     on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}))
         self.session = open_session(listen=[self.endpoint])
         root = f"{wire.ROOT}/{self.stack_name}"
         self._subs = [
-            self.session.declare_subscriber(f"{root}/_ack/*", lambda s: self.inbox.put(wire.decode_control(s.payload.to_bytes()))),
+            self.session.declare_subscriber(f"{root}/_ack/*", self._on_ack),
             self.session.declare_subscriber(f"{root}/_hb/*", lambda s: self.beats.__setitem__(str(s.key_expr).rsplit("/", 1)[1], time.monotonic())),
             self.session.liveliness().declare_subscriber(f"{root}/_alive/*", self._on_liveliness),
         ]
         self.token = self.session.liveliness().declare_token(wire.control_key(self.stack_name, "_alive", wire.COORDINATOR))
         self.ctl = {n: self.session.declare_publisher(wire.control_key(self.stack_name, "_ctl", n),
                                                       congestion_control=zenoh.CongestionControl.BLOCK) for n in self.names}
-        self.logdir = Path(tempfile.mkdtemp(prefix=f"agentpkg-{self.stack_name}-"))
-        for name in self.names:
-            if name not in self.remote:
-                self._spawn(name)
         for name in sorted(self.remote):
+            self.status(name, "waiting", "started by hand")
             self.say(f"waiting for node '{name}': start it with `runtime node {name} {self.loaded.path} "
                      f"--connect {self.endpoint}`")
         self._watching = True
         threading.Thread(target=self._watch, daemon=True).start()
         self._greet()
+        self.starting = False
 
-    def _spawn(self, name: str) -> None:
-        log = self.logs[name] = self.logdir / f"{name}.log"
-        command = [sys.executable, "-m", "runtime.transport.node_process", "node", name, str(self.loaded.path),
-                   "--connect", self.endpoint, "--parent", str(os.getpid())] + (["--gui"] if self.gui else [])
-        group = next(iter(self.children.values())).pid if self.children else 0  # one process group for all
-        with open(log, "wb") as out:
-            self.children[name] = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=out,
-                                                   stderr=subprocess.STDOUT, process_group=group)
+    def _on_started(self, handle: NodeHandle) -> None:
+        self.children[handle.name] = handle
+        self.status(handle.name, "starting", f"pid {handle.pid}")
+
+    def _on_ack(self, sample: zenoh.Sample) -> None:
+        sender = str(sample.key_expr).rsplit("/", 1)[1]
+        try:
+            reply = self.codec.decode(sample.payload.to_bytes())
+        except ValueError as error:
+            reply = {"op": "error", "node": sender, "error": f"sent an invalid control message: {error}"}
+        if reply["node"] != sender:
+            reply = {"op": "error", "node": sender, "error": f"sent a control message in the name of '{reply['node']}'"}
+        self.inbox.put(reply)
 
     def _greet(self) -> None:
-        """Hello from every node (its lock must be ours), then wait until every route has formed."""
+        """Hello from every node (its lock must be ours): welcome; then `ready` once its model is
+        loaded and its consumers are known. All nodes do this at the same time."""
         waiting, deadline = set(self.names), time.monotonic() + START_TIMEOUT_S
         while waiting:
             reply = self._next(deadline, "to start")
-            if reply.get("op") != "hello" or reply["node"] not in waiting:
+            name = reply.get("node")
+            if name not in waiting:
                 continue
-            name = reply["node"]
-            if reply["lock"] != self.loaded.lock:
-                raise RuntimeFailure(f"node '{name}' on {reply['host']} resolved other agents than this run: "
-                                     f"{reply['lock']} vs {self.loaded.lock}",
-                                     hint="Lock the stack (`runtime lock`) and install the same versions on every host.")
-            waiting.discard(name)
-            self.ctl[name].put(wire.encode_control({"op": "welcome"}))
-        for name in self.names:
-            unmatched = self._call(name, {"op": "sync"}).get("unmatched")
-            if unmatched:
-                raise RuntimeFailure(f"node '{name}': no route to the consumers of {', '.join(unmatched)} after 10 s")
+            if reply["op"] == "hello":
+                if reply["lock"] != self.loaded.lock:
+                    raise RuntimeFailure(f"node '{name}' on {reply['host']} resolved other agents than this run: "
+                                         f"{reply['lock']} vs {self.loaded.lock}",
+                                         hint="Lock the stack (`runtime lock`) and install the same versions on every host.")
+                self.status(name, "loading", "loading its model, waiting for its consumers")
+                self.ctl[name].put(self.codec.simple("welcome", name))  # again for a repeated hello: one was lost
+            elif reply["op"] == "ready":
+                if reply["unmatched"]:
+                    raise RuntimeFailure(f"node '{name}': no route to the consumers of {', '.join(reply['unmatched'])} "
+                                         "after 10 s")
+                waiting.discard(name)
+                self.status(name, "ready", "")
 
     # ---- liveness -------------------------------------------------------------------------------
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
@@ -192,32 +215,45 @@ class Coordinator:
             self.keep_logs = True
             raise RuntimeFailure(f"stack '{self.stack_name}': not every node came up {what} "
                                  f"within {START_TIMEOUT_S:g} s", hint=f"Node logs: {self.logdir}") from None
-        if reply.get("op") == "dead":
+        op = reply.get("op")
+        if op in ("dead", "error", "launcher"):
             self.keep_logs = True
-            raise RuntimeFailure(f"node '{reply['node']}' failed: {reply['reason']}. {self._stop_robot(reply['node'])}",
-                                 hint=f"Node logs: {self.logdir}")
-        if reply.get("op") == "error":
-            self.failed, self.keep_logs = reply["node"], True
-            raise RuntimeFailure(f"node '{reply['node']}' failed: {reply['error']}\n{self._stop_robot(reply['node'])}",
+            if op == "launcher":
+                raise RuntimeFailure(f"stack '{self.stack_name}': the node processes could not start: {reply['error']}",
+                                     hint=f"Node logs: {self.logdir}")
+            name, reason = reply["node"], reply.get("reason") or reply.get("error")
+            self.failed = self.failed or name
+            self.status(name, "failed", reason)
+            verb = "failed to start" if self.starting else "failed"
+            raise RuntimeFailure(f"node '{name}' {verb}: {reason}. {self._stop_robot(name)}",
                                  hint=f"Node logs: {self.logdir}")
         return reply
 
-    def _call(self, name: str, message: dict) -> dict:
-        self.waiting = (name, time.monotonic())
-        self.ctl[name].put(wire.encode_control(message))
-        while True:
+    def _call(self, name: str, frame: bytes) -> dict:
+        return self._gather([(name, frame)])[name]
+
+    def _gather(self, sends: list[tuple[str, bytes]]) -> dict[str, dict]:
+        """Puts every frame at once, then waits for each node's reply (a round)."""
+        wanted = {name for name, _ in sends}
+        self.waiting = (sends[0][0], time.monotonic())
+        for name, frame in sends:
+            self.ctl[name].put(frame)
+        replies = {}
+        while len(replies) < len(wanted):
             reply = self._next(None, "")
-            if reply.get("node") == name and reply.get("op") != "hello":
-                self.waiting = None
-                if reply.get("failure"):
-                    raise EpisodeFailure(reply["failure"])
-                return reply
+            name = reply.get("node")
+            if name in wanted and reply["op"] not in ("hello", "ready"):
+                replies[name] = reply
+                self.waiting = next(((n, self.waiting[1]) for n in wanted if n not in replies), None)
+        self.waiting = None
+        return replies
 
     def _stop_robot(self, failed: str) -> str:
         """Zero velocity to the robot through the world, unless the world itself is what failed."""
-        if failed == WORLD or WORLD in self.gone:
-            return "The world process is gone; the simulated robot stopped with it."
-        self.ctl[WORLD].put(wire.encode_control({"op": "stop", "inputs": self.world_inputs}))
+        if self.starting or failed == WORLD or WORLD in self.gone:
+            return ("The other nodes are stopped." if self.starting
+                    else "The world process is gone; the simulated robot stopped with it.")
+        self.ctl[WORLD].put(self.codec.step(WORLD, self.episode, 0, 0.0, self.world_inputs, op=control.STOP))
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
             try:
@@ -234,58 +270,99 @@ class Coordinator:
         bus, plan = SeqBus(), self.plan
         hz = self.loaded.built.world.tick_hz
         start = time.perf_counter()
-        tick, failure, success, completing = 0, None, False, False
+        self.episode = episode.index
+        self.tick, self.completing = 0, False
+        success, failure = False, None
         plan.reset()
-        reset = {"op": "reset", "index": episode.index, "seed": episode.seed, "trial": episode.trial.to_dict()}
+        trial = episode.trial.to_dict()
         try:
+            # every node resets at once: a reset reads no inputs
+            replies = self._gather([(n, self.codec.reset(n, episode.index, episode.seed, trial)) for n in self.names])
             for name in self.names:
-                reply = self._call(name, reset)
-                bus.update(name, reply["published"])
-                completing = reply.get("completing", completing)
+                bus.update(name, replies[name]["published"])
+            self.completing = replies[WORLD]["completing"]
             while True:
-                t = tick / hz
-                bus.now = tick
-                budget = (start + (tick + 1) / hz - time.perf_counter()) * 1e6 if self.realtime else None
-                for slot in plan.slots:
-                    if plan.due(bus, slot, tick, lambda: completing):
-                        bus.update(slot.name, self._step(bus, slot, tick, t, budget)["published"])
-                        slot.steps += 1
-                # Quiet ticks (no other node due) go to the world as one command: a round trip per
-                # physics tick would dominate the run; results are identical either way.
-                count = 1 if self.realtime else plan.quiet_ticks(tick)
-                reply = self._step(bus, plan.world_slot, tick, t, budget, count=count)
-                bus.update(WORLD, reply["published"])
-                completing = reply["completing"]
-                for _ in range(reply.get("ticks", 1)):
-                    tick += 1
-                    if on_tick is not None:
-                        on_tick(tick)
-                if self.realtime:
-                    pace(start, tick, hz)
-                if reply["status"] is not None:
-                    success, failure = reply["status"]
+                verdict = self._round(bus, start, hz, on_tick)
+                if verdict is not None:
+                    success, failure = verdict
                     break
         except EpisodeFailure as error:
             failure = error.reason
-        return EpisodeResult.finished(episode, plan.slots, success, failure, tick / hz, start)
+        return EpisodeResult.finished(episode, plan.slots, success, failure, self.tick / hz, start)
 
-    def _step(self, bus: SeqBus, slot, tick: int, t: float, budget: float | None, count: int = 1) -> dict:
-        present, new = self.plan.take_new(bus, slot)
-        inputs = [[port, src[0], src[1], bus.seq[src]] for port, src in present]
-        if slot.name == WORLD:
-            self.world_inputs = inputs
-        message = {"op": "step", "tick": tick, "t": t, "inputs": inputs, "new": sorted(new)}
-        if count > 1:
-            message.update(count=count, hz=self.loaded.built.world.tick_hz)
-        if budget is not None:
-            message["budget_us"] = budget
-        return self._call(slot.name, message)
+    def _round(self, bus: SeqBus, start: float, hz: float, on_tick) -> tuple | None:
+        """One tick's steps in as few round trips as the wiring allows, the world's step folded in.
+
+        The nodes due at this tick are sent their steps together. A node reading an output of one
+        stepping earlier in the same round is told so (CHAINED) and waits for that node's DONE,
+        which says what it published: the data goes node to node, never through the coordinator.
+        Only an event-driven node whose trigger or inputs come from a node in the round waits for
+        the round to end (whether it is due depends on what they publish), and `--realtime`, where
+        each wait is bounded by the tick's budget, chains nothing.
+        """
+        plan, tick = self.plan, self.tick
+        bus.now = tick
+        t = tick / hz
+        budget = (start + (tick + 1) / hz - time.perf_counter()) * 1e6 if self.realtime else None
+        members: list = []
+        for slot in plan.slots:
+            sources = {src[0] for _, src in slot.wires}
+            if slot.trigger is not None:
+                sources.add(slot.trigger[0])
+            if members and (slot.trigger is not None or self.realtime) and sources & {m.name for m in members}:
+                self._flush(bus, members, tick, t, budget)
+                members = []
+            if plan.due(bus, slot, tick, lambda: self.completing):
+                members.append(slot)
+        if members and self.realtime:
+            self._flush(bus, members, tick, t, budget)
+            members = []
+        # Quiet ticks (no other node due) go to the world as one command: a round trip per
+        # physics tick would dominate the run; results are identical either way.
+        count = 1 if self.realtime else plan.quiet_ticks(tick)
+        reply = self._flush(bus, members + [plan.world_slot], tick, t, budget, count)
+        self.completing = reply["completing"]
+        for _ in range(reply["ticks"]):
+            self.tick += 1
+            if on_tick is not None:
+                on_tick(self.tick)
+        if self.realtime:
+            pace(start, self.tick, hz)
+        return reply["status"]
+
+    def _flush(self, bus: SeqBus, members: list, tick: int, t: float, budget: float | None, count: int = 1) -> dict:
+        """Sends one round, gathers it, and replays it on the bus in stack order, as the in-process
+        scheduler would have stepped it (the first failure in that order ends the episode)."""
+        stepping, sends = set(), []
+        for slot in members:
+            inputs = [(self.wire_index[(slot.name, port, src)], control.CHAINED if src[0] in stepping else 0,
+                       bus.seq.get(src, 0), slot.seen.get(src, 0)) for port, src in slot.wires]
+            if slot.name == WORLD:
+                self.world_inputs = inputs
+            many = slot.name == WORLD and count > 1
+            sends.append((slot.name, self.codec.step(slot.name, self.episode, tick, t, inputs, count if many else 1,
+                                                     self.loaded.built.world.tick_hz, budget)))
+            stepping.add(slot.name)
+        replies = self._gather(sends)
+        reply = None
+        for slot in members:
+            reply = replies[slot.name]
+            if reply["op"] != "done" or reply["tick"] != tick or reply["episode"] != self.episode:
+                raise RuntimeFailure(f"node '{slot.name}' answered a step with '{reply['op']}' for tick "
+                                     f"{reply.get('tick')} (expected 'done' for tick {tick})")
+            self.plan.take_new(bus, slot)  # marks what the node saw, as it computed it
+            if reply["failure"] is not None:
+                raise EpisodeFailure(reply["failure"])
+            if slot.name != WORLD:
+                slot.steps += 1
+            bus.update(slot.name, reply["published"])
+        return reply
 
     # ---- the end --------------------------------------------------------------------------------
     def transport_report(self) -> dict:
         wires = {}
-        for name in self.names:
-            wires.update(self._call(name, {"op": "stats"})["wires"])
+        for reply in self._gather([(name, self.codec.simple("stats", name)) for name in self.names]).values():
+            wires.update(reply["wires"])
         return {"kind": "zenoh", "endpoint": self.endpoint, "processes": len(self.children),
                 "remote_nodes": sorted(self.remote), "wires": wires}
 
@@ -297,27 +374,26 @@ class Coordinator:
             failed.kill()  # a hung node would not answer `quit`: do not wait for it
         if self.session is not None and not self.session.is_closed():
             for name in self.names:
-                self.ctl[name].put(wire.encode_control({"op": "quit"}))
+                self.ctl[name].put(self.codec.simple("quit", name))
         deadline = time.monotonic() + 2.0
         for proc in self.children.values():
-            try:
-                proc.wait(timeout=max(0.05, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-        group = next(iter(self.children.values())).pid if self.children else None
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            alive = [p for p in self.children.values() if p.poll() is None]
-            if not alive:
-                break
-            try:
-                os.killpg(group, sig)
-            except ProcessLookupError:
-                pass
-            for proc in alive:
+            proc.wait(timeout=max(0.05, deadline - time.monotonic()))
+        launcher = self.launcher
+        if launcher is not None:
+            for sig in (signal.SIGTERM, signal.SIGKILL):  # the launcher's group holds every node process
+                alive = [p for p in self.children.values() if p.poll() is None]
+                if not alive and launcher.process.poll() is not None:
+                    break
                 try:
-                    proc.wait(timeout=2.0)
+                    os.killpg(launcher.group, sig)
+                except ProcessLookupError:
+                    pass
+                try:
+                    launcher.process.wait(timeout=2.0)
                 except subprocess.TimeoutExpired:
                     pass
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                launcher.process.wait(timeout=2.0)
         if self.session is not None and not self.session.is_closed():
             self.session.close()
         self._clean_logs()

@@ -22,15 +22,16 @@ import traceback
 import numpy as np
 import zenoh
 
-from manifests.errors import AgentpkgError
+from manifests.errors import AgentpkgError, InterfaceMismatch
 from manifests.stack import WORLD
 from runtime.graph import BuiltStack
+from runtime.nodes.agent_node import AgentNode
 from runtime.nodes.base import Episode, EpisodeFailure, Trial, WorldNode
 from runtime.scheduler import PortCheck, check_value
-from runtime.transport import wire
+from runtime.transport import control, wire
 
 HEARTBEAT_S = 0.1
-_DATA, _CONTROL = 0, 1
+_DATA, _CONTROL, _ANNOUNCE = 0, 1, 2
 VELOCITY_TYPES = ("joint_velocities",)
 
 
@@ -48,6 +49,10 @@ class WireStats:
         return {"messages": self.messages, "late": self.late, "latency_p50_us": pct(50), "latency_p99_us": pct(99)}
 
 
+class _Quit(Exception):
+    """`quit` arrived while the node waited for its inputs."""
+
+
 class NodeProcess:
     def __init__(self, built: BuiltStack, name: str, session: zenoh.Session, lock: dict,
                  parent_pid: int | None = None):
@@ -55,6 +60,7 @@ class NodeProcess:
         self.stack_name = wire.check_key_name(stack.name, "stack name")
         self.name = wire.check_key_name(name, "node name")
         self.node = built.node(name)
+        self.codec = control.Codec(control.Tables(built))
         self.session = session
         self.lock = lock
         self.parent_pid = parent_pid
@@ -85,12 +91,18 @@ class NodeProcess:
             self.stats[f"{w.from_} -> {w.to}"] = WireStats()
         self.latest: dict[tuple[str, str], wire.Message] = {}
         self.arrived_for: dict[tuple[str, str], int] = {}  # source -> seq it was last waited for
+        # within a round, a source node that steps first tells (in its DONE) what it published
+        self.announced: dict[str, dict] = {}
+        upstream = sorted({src for src, _ in self.sources if src != name})
         self._subscribers = [
             session.declare_subscriber(wire.control_key(self.stack_name, "_ctl", name),
                                        lambda s: self.inbox.put((_CONTROL, s.payload.to_bytes()))),
             *[session.declare_subscriber(wire.data_key(self.stack_name, *src),
                                          lambda s, i=i: self.inbox.put((_DATA, i, s.payload.to_bytes(), time.time_ns())))
               for i, src in enumerate(self.sources)],
+            *[session.declare_subscriber(wire.control_key(self.stack_name, "_ack", src),
+                                         lambda s: self.inbox.put((_ANNOUNCE, s.payload.to_bytes())))
+              for src in upstream],
         ]
         self.token = session.liveliness().declare_token(wire.control_key(self.stack_name, "_alive", name))
         self._heartbeat = session.declare_publisher(wire.control_key(self.stack_name, "_hb", name))
@@ -108,148 +120,240 @@ class NodeProcess:
                 stats.late += 1  # the step that needed it went ahead without it
         self.latest[source] = message
 
+    def _on_announce(self, data: bytes) -> None:
+        try:
+            message = self.codec.decode(data)
+        except ValueError:
+            return  # the coordinator reads the same frame and stops the run naming its sender
+        if message["op"] in ("done", "error"):
+            self.announced[message["node"]] = message
+
+    def _take(self, deadline: float | None):
+        """The next item of the inbox, handling data and announcements; a control frame is returned."""
+        timeout = None if deadline is None else max(0.0, deadline - time.perf_counter())
+        item = self.inbox.get(timeout=timeout)
+        if item[0] == _DATA:
+            self._on_data(*item[1:])
+        elif item[0] == _ANNOUNCE:
+            self._on_announce(item[1])
+        else:
+            if self._is(item, control.QUIT):
+                raise _Quit
+            self.deferred.append(item)  # a control message mid-step is handled after the step
+        return item
+
+    def _is(self, item, op: int) -> bool:
+        """A valid control frame for this node with this op (anything else is dealt with in order)."""
+        if item[0] != _CONTROL or item[1][5:6] != bytes([op]):
+            return False
+        try:
+            return self.codec.decode(item[1])["node"] == self.name
+        except ValueError:
+            return False
+
     def _has(self, source, seq: int) -> bool:
         message = self.latest.get(source)
         return message is not None and message.episode == self.episode and message.seq >= seq
 
-    def _wait_inputs(self, wanted: list, budget_us: float | None) -> None:
-        deadline = None if budget_us is None else time.perf_counter() + budget_us / 1e6
-        missing = [(node, port, seq) for _, node, port, seq in wanted if not self._has((node, port), seq)]
+    def _resolve(self, msg: dict, deadline: float | None) -> tuple[list, frozenset[str]] | None:
+        """(present inputs as (port, source, seq), new ports), once every chained source has said
+        what it published in this round; None when one of them failed (this node then skips)."""
+        present, new = [], set()
+        for index, flags, seq, seen in msg["inputs"]:
+            dst_port, src_node, src_port = self.codec.t.wires[index][1:]
+            if flags & control.CHAINED:
+                while True:
+                    said = self.announced.get(src_node)
+                    if said is not None and said.get("episode") == msg["episode"] and said.get("tick") == msg["tick"]:
+                        break
+                    try:
+                        self._take(deadline)
+                    except queue.Empty:
+                        break  # realtime only: go on with what is known
+                if said is None or said.get("tick") != msg["tick"] or said["op"] == "error" or said["kind"] in (
+                        control.FAILED, control.SKIPPED):
+                    if deadline is None:
+                        return None
+                else:
+                    seq = said["published"].get(src_port, [seq])[0]
+            if seq:
+                present.append((dst_port, (src_node, src_port), seq))
+                if seq != seen:
+                    new.add(dst_port)
+        return present, frozenset(new)
+
+    def _wait_inputs(self, present: list, budget_deadline: float | None) -> None:
+        missing = [(source, seq) for _, source, seq in present if not self._has(source, seq)]
         while missing:
-            timeout = None if deadline is None else max(0.0, deadline - time.perf_counter())
             try:
-                item = self.inbox.get(timeout=timeout)
+                self._take(budget_deadline)
             except queue.Empty:
                 break  # realtime: step on what has arrived; the rest is counted late
-            if item[0] == _DATA:
-                self._on_data(*item[1:])
-            else:
-                self.deferred.append(item)  # a control message mid-step is handled after the step
-            missing = [m for m in missing if not self._has(m[:2], m[2])]
-        for _, node, port, seq in wanted:  # what arrives later for these is counted late, not used as fresh
-            self.arrived_for[(node, port)] = max(self.arrived_for.get((node, port), 0), seq)
+            missing = [m for m in missing if not self._has(*m)]
+        for _, source, seq in present:  # what arrives later for these is counted late, not used as fresh
+            self.arrived_for[source] = max(self.arrived_for.get(source, 0), seq)
 
-    def _inputs(self, wanted: list) -> dict[str, np.ndarray]:
+    def _inputs(self, present: list) -> dict[str, np.ndarray]:
         inputs = {}
-        for dst_port, node, port, _ in wanted:
-            message = self.latest.get((node, port))
+        for dst_port, source, _ in present:
+            message = self.latest.get(source)
             if message is not None and message.episode == self.episode:
                 inputs[dst_port] = message.value
         return inputs
 
     # ---- publishing -------------------------------------------------------------------------
-    def _publish(self, outputs: dict, t: float) -> dict:
+    def _publish(self, outputs: dict, t: float, offset: int = 0, into: dict | None = None) -> dict:
         arrays = {port: check_value(self.name, port, value, self.checks[port]) for port, value in outputs.items()}
-        published = {}
+        published = {} if into is None else into
         for port, array in arrays.items():
             seq = self.seq[port] = self.seq.get(port, 0) + 1
             if port in self.consumed:
                 self.publishers[port].put(self.encoders[port].encode(array, self.episode, seq, t))
-            published[port] = [seq, bool(array.reshape(-1)[0])]
+            published[port] = (seq, bool(array.reshape(-1)[0]), offset)
         return published
 
-    def _world_state(self, reply: dict, judged: bool) -> dict:
+    def _done(self, msg: dict, published: dict, judged: bool, ticks: int = 1) -> bytes:
+        kind, reason, completing = control.RUNNING, None, False
         if isinstance(self.node, WorldNode):
-            reply["completing"] = bool(self.node.completing())
-            if judged:
-                verdict = self.node.status()
-                reply["status"] = None if verdict is None else [bool(verdict[0]), verdict[1]]
-        return reply
+            completing = bool(self.node.completing())
+            verdict = self.node.status() if judged else None
+            if verdict is not None:
+                kind = control.SUCCEEDED if verdict[0] else control.JUDGED_FAILED
+                reason = verdict[1]
+        return self.codec.done(self.name, self.episode, msg.get("tick", 0), published, kind, completing, ticks, reason)
 
     # ---- commands ---------------------------------------------------------------------------
-    def _handle(self, msg: dict) -> dict:
+    def _handle(self, msg: dict) -> bytes:
         op = msg["op"]
         if op == "reset":
-            self.episode, self.seq, self.arrived_for = msg["index"], {}, {}
-            trial = Trial.from_dict(msg["trial"])
+            self.episode, self.seq, self.arrived_for, self.announced = msg["index"], {}, {}, {}
+            try:
+                trial = Trial.from_dict(msg["trial"])
+            except (KeyError, TypeError, ValueError) as error:
+                raise InterfaceMismatch(f"{self.name} refused a reset: its trial is not valid ({error})") from None
             outputs = self.node.reset(Episode(index=msg["index"], trial=trial, seed=msg["seed"]))
-            return self._world_state({"op": "done", "published": self._publish(outputs, 0.0)}, judged=False)
+            # a reset's reply is no step's DONE: no node waiting on a round may take it for one
+            return self._done({"tick": control.RESET_TICK}, self._publish(outputs, 0.0), judged=False)
         if op == "step":
-            self._wait_inputs(msg["inputs"], msg.get("budget_us"))
-            if msg.get("count", 1) > 1:
-                return self._step_world_ticks(msg)
-            outputs = self.node.step(msg["t"], self._inputs(msg["inputs"]), frozenset(msg["new"]))
-            return self._world_state({"op": "done", "published": self._publish(outputs, msg["t"])}, judged=True)
+            return self._step(msg)
         if op == "stop":
-            return {"op": "stopped", "stopped": self._stop_robot(msg)}
-        if op == "sync":
-            return {"op": "ready", "unmatched": self._wait_matching()}
+            return self.codec.stopped(self.name, self._stop_robot(msg))
         if op == "stats":
-            return {"op": "stats", "wires": {k: s.summary() for k, s in self.stats.items()}}
-        return {"op": "error", "error": f"unknown command '{op}'"}
+            return self.codec.stats_reply(self.name, {k: s.summary() for k, s in self.stats.items()})
+        return self.codec.error(self.name, f"unexpected command '{op}'")
 
-    def _step_world_ticks(self, msg: dict) -> dict:
+    def _step(self, msg: dict) -> bytes:
+        deadline = None if msg["budget_us"] is None else time.perf_counter() + msg["budget_us"] / 1e6
+        resolved = self._resolve(msg, deadline)
+        if resolved is None:  # an upstream node of this round ended the episode: do not step
+            return self.codec.done(self.name, self.episode, msg["tick"], {}, control.SKIPPED)
+        present, new = resolved
+        self._wait_inputs(present, deadline)
+        inputs = self._inputs(present)
+        try:
+            if msg["count"] == 1:
+                return self._done(msg, self._publish(self.node.step(msg["t"], inputs, new), msg["t"]), judged=True)
+            return self._step_world_ticks(msg, inputs, new)
+        except EpisodeFailure as error:
+            return self.codec.done(self.name, self.episode, msg["tick"], {}, control.FAILED, reason=error.reason)
+
+    def _step_world_ticks(self, msg: dict, inputs: dict, new: frozenset) -> bytes:
         """Quiet ticks in a row (the coordinator knows no other node is due): step until the count
         is done or the episode ends, on the same inputs, exactly as tick-by-tick commands would."""
-        inputs, new, published = self._inputs(msg["inputs"]), frozenset(msg["new"]), {}
-        reply = {}
+        published: dict = {}
         for offset in range(msg["count"]):
             t = (msg["tick"] + offset) / msg["hz"]  # the same float the in-process scheduler computes
-            for port, (seq, truthy) in self._publish(self.node.step(t, inputs, new), t).items():
-                published[port] = [seq, truthy, offset]
+            self._publish(self.node.step(t, inputs, new), t, offset, into=published)
             new = frozenset()
-            reply = self._world_state({"op": "done", "published": published, "ticks": offset + 1}, judged=True)
-            if reply.get("status") is not None:
+            if self.node.status() is not None:
                 break
-        return reply
+        return self._done(msg, published, judged=True, ticks=offset + 1)
 
     def _stop_robot(self, msg: dict) -> bool:
         """A world steps once with zero on its velocity inputs, so the robot holds still."""
         velocity = [p for p, spec in self.node.inputs.items() if spec.type in VELOCITY_TYPES]
         if not isinstance(self.node, WorldNode) or not velocity or self.episode < 0:
             return False
-        inputs = self._inputs(msg.get("inputs", []))
+        present = [(self.codec.t.wires[i][1], tuple(self.codec.t.wires[i][2:]), seq)
+                   for i, _, seq, _ in msg["inputs"] if seq]
+        inputs = self._inputs(present)
         for port in velocity:
             spec = self.node.inputs[port]
             inputs[port] = np.zeros(spec.shape, dtype=spec.dtype)
         self.node.step(msg.get("t", 0.0), inputs, frozenset(velocity))
         return True
 
-    def _wait_matching(self, timeout_s: float = 10.0) -> list[str]:
-        """Zenoh drops what is put before a subscription has propagated: wait until consumers are known."""
+    def _prepare(self, timeout_s: float = 10.0) -> list[str]:
+        """Loads what the first step would (an agent's ONNX session), then waits until the consumers
+        of every output are known: Zenoh drops what is put before a subscription has propagated."""
+        if isinstance(self.node, AgentNode):
+            self.node.policy  # noqa: B018 - built here, so a broken model fails the start, not a step
         deadline = time.monotonic() + timeout_s
         pending = [p for p in self.consumed]
         while pending and time.monotonic() < deadline:
             pending = [p for p in pending if not self.publishers[p].matching_status.matching]
-            time.sleep(0.005)
+            if pending:
+                time.sleep(0.002)
         return pending
 
-    def _reply(self, reply: dict) -> None:
-        reply["node"] = self.name
-        self.ack.put(wire.encode_control(reply))
+    def _send(self, frame: bytes) -> None:
+        self.ack.put(frame)
+
+    def _greet(self) -> None:
+        """Hello until welcomed (the first puts may be lost while routes form), then `ready`."""
+        hello = self.codec.hello(self.name, self.lock, os.getpid(), socket.gethostname())
+        deadline = time.monotonic() + 2.0
+        while not self.ack.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.002)  # the coordinator's subscription has not reached this process yet
+        while True:
+            self._send(hello)
+            try:
+                item = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if self._is(item, control.WELCOME):
+                break
+            if item[0] != _CONTROL:
+                self.deferred.append(item)
+        self._send(self.codec.ready(self.name, self._prepare()))
 
     def serve(self) -> None:
         threading.Thread(target=self._beat, daemon=True).start()
-        hello = {"op": "hello", "lock": self.lock, "pid": os.getpid(), "host": socket.gethostname()}
-        while True:  # until the coordinator answers: the first puts may be lost while routes form
-            self._reply(dict(hello))
+        try:
+            self._greet()
+            while True:
+                item = self.deferred.pop(0) if self.deferred else self.inbox.get()
+                self._serve_one(item)
+        except _Quit:
+            return
+
+    def _serve_one(self, item) -> None:
+        try:
+            if item[0] == _DATA:
+                self._on_data(*item[1:])
+                return
+            if item[0] == _ANNOUNCE:
+                self._on_announce(item[1])
+                return
             try:
-                item = self.inbox.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            if item[0] == _CONTROL and wire.decode_control(item[1])["op"] == "welcome":
-                break
-        while True:
-            item = self.deferred.pop(0) if self.deferred else self.inbox.get()
-            try:
-                if item[0] == _DATA:
-                    self._on_data(*item[1:])
-                    continue
-                msg = wire.decode_control(item[1])
-                if msg["op"] == "quit":
-                    return
-                if msg["op"] == "welcome":
-                    continue
-                try:
-                    reply = self._handle(msg)
-                except EpisodeFailure as error:
-                    reply = {"op": "done", "failure": error.reason}
-            except AgentpkgError as error:
-                reply = {"op": "error", "error": str(error)}
-            except Exception as error:  # a bug in a node: the coordinator names the node and stops the run
-                traceback.print_exc()
-                reply = {"op": "error", "error": f"{type(error).__name__}: {error}"}
-            self._reply(reply)
+                msg = self.codec.decode(item[1])
+            except ValueError as error:
+                raise InterfaceMismatch(f"{self.name} refused a control message: {error}") from None
+            if msg["node"] != self.name:
+                raise InterfaceMismatch(f"{self.name} refused a control message addressed to '{msg['node']}'")
+            if msg["op"] == "quit":
+                raise _Quit
+            if msg["op"] == "welcome":
+                return
+            reply = self._handle(msg)
+        except _Quit:
+            raise
+        except AgentpkgError as error:
+            reply = self.codec.error(self.name, str(error))
+        except Exception as error:  # a bug in a node: the coordinator names the node and stops the run
+            traceback.print_exc()
+            reply = self.codec.error(self.name, f"{type(error).__name__}: {error}")
+        self._send(reply)
 
     def _beat(self) -> None:
         while self._alive:

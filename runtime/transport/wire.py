@@ -1,4 +1,4 @@
-"""The wire format: key expressions, the per-message header derived from a port, control messages.
+"""The wire format: key expressions and the per-message header derived from a port (control: `control`).
 
 A data message is a 40-byte little-endian header, the shape, a short spec string (type, unit,
 frame), zero padding to a multiple of 8 bytes, then the raw array bytes (C order, little-endian)
@@ -8,7 +8,6 @@ A receiver checks every new kind of header it sees against its input port with
 """
 from __future__ import annotations
 
-import json
 import re
 import struct
 import time
@@ -142,12 +141,3 @@ class PortReader:
                                     f"the header promises {self.nbytes}")
         value = np.frombuffer(data, self.dtype, offset=offset).reshape(self.shape).astype(self.dst.dtype)
         return Message(episode=fields[5], seq=fields[8], t=fields[9], wall_ns=fields[10], value=value)
-
-
-# ---- control messages -----------------------------------------------------------------------
-def encode_control(message: dict) -> bytes:
-    return json.dumps(message, separators=(",", ":")).encode()
-
-
-def decode_control(data: bytes) -> dict:
-    return json.loads(data)

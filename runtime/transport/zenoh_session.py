@@ -27,6 +27,8 @@ def config(listen: list[str] | None = None, connect: list[str] | None = None, sc
     # a client whose router is not up yet keeps trying instead of failing at once
     conf.insert_json5("connect/timeout_ms", json.dumps(-1 if connect and not listen else 0))
     conf.insert_json5("adminspace/enabled", "false")
+    # without scouting there is nothing to wait for: the default 500 ms delay made every router's open 0.5 s
+    conf.insert_json5("scouting/delay", "0")
     return conf
 
 

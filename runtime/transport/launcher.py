@@ -1,0 +1,172 @@
+"""Starting a stack's node processes in parallel: one fork server loads the stack once, then forks.
+
+Every node process needs the same imports (numpy, onnxruntime, pybullet, the runtime) and the same
+loaded stack; paying for them once per process cost most of the 20-24 s the five-node stack took to
+start on a 2-core machine. So the coordinator starts one launcher (`python -m
+runtime.transport.launcher`), which imports and loads the stack once and then forks a child per
+node: each child opens its own Zenoh session (the launcher never opens one, so no Zenoh runtime
+threads are lost in a fork) and serves its node. The launcher reports on stdout, one line each:
+
+    started NAME PID        a node's process exists
+    exited NAME PID CODE    it ended (CODE < 0: killed by signal -CODE)
+    failed TEXT             the launcher itself could not load the stack (it exits 2)
+
+Children die with the launcher (PR_SET_PDEATHSIG), and the launcher with the coordinator; all of
+them share the launcher's process group, so one `killpg` stops the lot.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import traceback
+from pathlib import Path
+from typing import Callable
+
+from runtime.transport.node_process import die_with_parent
+
+
+class NodeHandle:
+    """A node's process as the coordinator sees it (a grandchild: the launcher reaps it)."""
+
+    def __init__(self, name: str, pid: int):
+        self.name, self.pid = name, pid
+        self.returncode: int | None = None
+        self.ended = threading.Event()
+
+    def poll(self) -> int | None:
+        return self.returncode
+
+    def kill(self) -> None:
+        try:
+            os.kill(self.pid, 9)
+        except ProcessLookupError:
+            pass
+
+    def wait(self, timeout: float) -> int | None:
+        self.ended.wait(timeout)
+        return self.returncode
+
+
+class Launcher:
+    """The coordinator's side: starts the fork server and turns its report lines into callbacks."""
+
+    def __init__(self, stack_path: Path, names: list[str], endpoint: str, logdir: Path, gui: bool,
+                 on_started: Callable[[NodeHandle], None], on_exited: Callable[[NodeHandle], None],
+                 on_failed: Callable[[str], None]):
+        command = [sys.executable, "-m", "runtime.transport.launcher", str(stack_path), endpoint, str(os.getpid()),
+                   str(logdir), "1" if gui else "0", *names]
+        self.log = logdir / "_launcher.log"
+        with open(self.log, "wb") as err:
+            self.process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err,
+                                            process_group=0)
+        self.handles: dict[str, NodeHandle] = {}
+        self.callbacks = on_started, on_exited, on_failed
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        on_started, on_exited, on_failed = self.callbacks
+        for raw in self.process.stdout:
+            kind, _, rest = raw.decode(errors="replace").strip().partition(" ")
+            if kind == "started":
+                name, pid = rest.split()
+                self.handles[name] = handle = NodeHandle(name, int(pid))
+                on_started(handle)
+            elif kind == "exited":
+                name, _, code = rest.split()
+                handle = self.handles[name]
+                handle.returncode = int(code)
+                handle.ended.set()
+                on_exited(handle)
+            elif kind == "failed":
+                on_failed(rest)
+        code = self.process.wait()
+        if code not in (0, None) and len(self.handles) < 1:
+            on_failed(f"the node launcher ended (exit status {code}): {self.log_tail()}")
+
+    def log_tail(self) -> str:
+        try:
+            return " | ".join(self.log.read_text(errors="replace").strip().splitlines()[-3:])
+        except OSError:
+            return ""
+
+    @property
+    def group(self) -> int:
+        return self.process.pid
+
+
+# ---- the fork server (its own process) ------------------------------------------------------
+def _report(line: str) -> None:
+    os.write(1, (line + "\n").encode())
+
+
+def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
+    """A forked node process: its log, its own Zenoh session, its node served until `quit`."""
+    from manifests.errors import AgentpkgError
+    from runtime.transport.node_process import NodeProcess
+    from runtime.transport.zenoh_session import open_session
+
+    die_with_parent()
+    log = os.open(os.path.join(logdir, f"{name}.log"), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    for fd in (1, 2):
+        os.dup2(log, fd)
+    os.close(log)
+    try:
+        session = open_session(connect=[endpoint])
+        process = NodeProcess(loaded.built, name, session, loaded.lock, parent_pid=parent)
+        try:
+            process.serve()
+        finally:
+            process.close()
+            session.close()
+        return 0
+    except AgentpkgError as error:
+        print(f"error: {error}", flush=True)
+        return 1
+    except BaseException:  # a bug in a node: its log has the traceback, the coordinator its last lines
+        traceback.print_exc()
+        sys.stderr.flush()
+        return 1
+
+
+def main(argv: list[str]) -> int:
+    stack, endpoint, parent, logdir, gui, *names = argv
+    die_with_parent()
+    if os.getppid() != int(parent):
+        return 0
+    try:
+        from runtime import session
+
+        loaded = session.load(stack, gui=gui == "1")
+    except Exception as error:  # noqa: BLE001 - said to the coordinator, which names it
+        _report(f"failed could not load {stack}: {' '.join(str(error).split())}")
+        return 2
+    sys.stdout.flush()
+    sys.stderr.flush()
+    children: dict[int, str] = {}
+    me = os.getpid()
+    for name in names:
+        pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                code = _child(loaded, name, endpoint, logdir, me)
+            finally:
+                os._exit(code)  # never run the launcher's own exit handlers in a child
+        children[pid] = name
+        _report(f"started {name} {pid}")
+    while children:
+        try:
+            pid, status = os.wait()
+        except ChildProcessError:
+            break
+        name = children.pop(pid, None)
+        if name is not None:
+            code = -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
+            _report(f"exited {name} {pid} {code}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
