@@ -6,7 +6,8 @@ Every figure is next to a baseline measured in the same run:
   httpx GET of the same archive from the same server (goal <= 1.5x);
 - embedded install vs a plain file copy of the blob;
 - 16 client threads doing 500 cold installs in total: p50 / p99 vs one client alone, zero errors;
-- search by interface over 1,000 published versions vs a single-row SELECT on the same database.
+- resolve, info and search of an agent with 1,000 versions vs one with 10, embedded and over HTTP
+  (interleaved, medians and p25-p75; goal <= 1.5x).
 """
 from __future__ import annotations
 
@@ -22,14 +23,14 @@ from pathlib import Path
 
 import httpx
 import tomli_w
-from sqlalchemy import select
 
-from bench.common import Result, median, percentile, time_calls
+from bench.common import Result, compare, interleaved, median, percentile, time_calls
 from client.registry import open_registry
 from client.settings import Settings
 from manifests.archive import pack_files
+from manifests.manifest import parse_manifest
+from registry_server.auth import LOCAL
 from registry_server.config import RegistryConfig
-from registry_server.db import VersionRow
 from registry_server.service import RegistryService
 from tests.factory import manifest_dict, mlp_onnx
 
@@ -83,7 +84,7 @@ def _cold_install(registry, homes: Homes, requirement: str) -> None:
 def run() -> list[Result]:
     root = Path(tempfile.mkdtemp(prefix="bench_registry_"))
     try:
-        return _run(root)
+        return _run(root) + _depth_results(root)
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
@@ -112,7 +113,6 @@ def _run(root: Path) -> list[Result]:
     server = _start_server(data, port)
     try:
         results += _http_results(root, url, sha, size)
-        results += _search_results(service, url)
     finally:
         server.terminate()
         server.wait(timeout=10)
@@ -162,33 +162,47 @@ def _http_results(root: Path, url: str, sha: str, size: int) -> list[Result]:
     return results
 
 
-def _search_results(service: RegistryService, url: str) -> list[Result]:
+DEPTH = {"shallow_agent": 10, "deep_agent": 1000}
+DEPTH_ROUNDS = 40
+
+
+def _depth_results(root: Path) -> list[Result]:
+    """resolve / info / search of one agent with 1,000 versions vs one with 10 (same registry,
+    interleaved), through the client, embedded and over HTTP; goal <= 1.5x.
+
+    Each agent's first version is published for real; its other versions are rows as publish
+    writes them (`RegistryService._new_row`, the manifest with that version) pointing at the same
+    archive, which is enough for these calls (none downloads) and takes seconds, not minutes.
+    """
+    data = root / "depth"
+    service = RegistryService(RegistryConfig.for_folder(data))
     onnx = mlp_onnx(5, 2)
-    robots = ("ur5e", "panda", "toy")
-    for i in range(100):
-        for minor in range(10 if i else 9):  # + big_agent = 1,000 versions
-            service.publish(_archive(f"agent_{i:03d}", f"1.{minor}.0", onnx, robots[i % 3]))
-    query = dict(level="low", robot="ur5e", goal="position3d", action="joint_velocities")
-    search_times = time_calls(lambda: service.search(**query), 50)
-
-    def one_row():
+    for name, count in DEPTH.items():
+        versions = [f"{1 + i // 100}.{i % 100}.0" for i in range(count)]
+        first = service.publish(_archive(name, versions[0], onnx))
+        template = parse_manifest(tomli_w.dumps(manifest_dict(name=name, version=versions[0])), "bench")
         with service.sessions() as session:
-            session.execute(select(VersionRow.id).where(VersionRow.id == 1)).one()
-
-    row_times = time_calls(one_row, 50)
-    hits = len(service.search(**query))
-    http = httpx.Client()
-    params = {"level": "low", "robot": "ur5e", "goal": "position3d", "action": "joint_velocities"}
-    http_search = time_calls(lambda: http.get(f"{url}/api/v1/agents", params=params).json(), 50)
-    health = time_calls(lambda: http.get(f"{url}/api/v1/health").json(), 50)
-    http.close()
-    return [
-        Result("search 1,000 versions (service, in-process)", median(search_times) * 1e3, "ms",
-               median(row_times) * 1e3, "1-row SELECT", median(search_times) / median(row_times),
-               note=f"{hits} agents match"),
-        Result("search 1,000 versions (HTTP)", median(http_search) * 1e3, "ms", median(health) * 1e3,
-               "GET /health", median(http_search) / median(health)),
-    ]
+            session.add_all(service._new_row(template.model_copy(update={"version": v}), first["sha256"],
+                                             first["size"], LOCAL) for v in versions[1:])
+            session.commit()
+    port = _free_port()
+    server = _start_server(data, port)
+    results = []
+    try:
+        for way, location in (("embedded", str(data)), ("HTTP", f"http://127.0.0.1:{port}")):
+            registry = open_registry(Settings(home=root / "depth_home", registry=location))
+            calls = {"resolve": lambda name: registry.resolve(name), "info": lambda name: registry.info(name),
+                     "search": lambda name: registry.search(name)}
+            for call_name, call in calls.items():
+                deep, shallow = interleaved(lambda: call("deep_agent"), lambda: call("shallow_agent"), DEPTH_ROUNDS)
+                results.append(compare(f"{call_name}, 1,000 versions vs 10 ({way})", deep, shallow,
+                                       "same, 10 versions", goal="<= 1.5x"))
+            registry.close()
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+        service.close()
+    return results
 
 
 def _free_port() -> int:

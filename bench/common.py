@@ -1,7 +1,11 @@
-"""Shared helpers for benchmarks: timing loops and the one-line result format.
+"""Shared helpers for benchmarks: interleaved timing of a subject and its baseline, and the result line.
 
-Every benchmark reports a figure next to a baseline measured in the same run, as a ratio, because
-these machines are shared and noisy: absolute times mean little, ratios travel.
+Every benchmark reports a figure next to a baseline measured the same way in the same run, as a
+ratio, because these machines are shared and noisy: absolute times mean little, ratios travel.
+`interleaved` takes the two sample lists in alternation (ABBA...), so a burst of load elsewhere
+falls on both rather than on one; `compare` makes the `Result`, whose line shows both medians, the
+ratio of medians and the spread (p25-p75) of each, so a reader sees how far the figure can be
+trusted. A figure is never compared with a number copied from a card, a budget or another run.
 """
 from __future__ import annotations
 
@@ -13,7 +17,7 @@ from typing import Callable
 
 @dataclass
 class Result:
-    """One benchmark line: `name: figure unit (baseline: b unit) ratio x [goal]`."""
+    """One benchmark line: `name: figure unit (baseline: b unit) ratio x [goal] [spread]`."""
 
     name: str
     figure: float
@@ -23,13 +27,15 @@ class Result:
     ratio: float
     goal: str = ""
     note: str = ""
+    spread: str = ""  # e.g. "p25-p75 1.21-1.40 vs 0.98-1.02 ms" (see `compare`)
 
     def line(self) -> str:
         goal = f"  goal {self.goal}" if self.goal else ""
+        spread = f"  [{self.spread}]" if self.spread else ""
         note = f"  ({self.note})" if self.note else ""
         return (
             f"{self.name:<48} {self.figure:12.4g} {self.unit:<10} "
-            f"baseline[{self.baseline_name}] {self.baseline:10.4g}  ratio {self.ratio:6.3f}x{goal}{note}"
+            f"baseline[{self.baseline_name}] {self.baseline:10.4g}  ratio {self.ratio:6.3f}x{goal}{spread}{note}"
         )
 
 
@@ -43,6 +49,42 @@ def time_calls(fn: Callable[[], object], repeat: int, warmup: int = 3) -> list[f
         fn()
         samples.append(time.perf_counter() - start)
     return samples
+
+
+def interleaved(subject: Callable[[], object], baseline: Callable[[], object], rounds: int,
+                warmup: int = 2) -> tuple[list[float], list[float]]:
+    """Seconds per call of `subject` and of `baseline`, one of each per round, in ABBA order.
+
+    Alternating which goes first cancels what running second costs or gains (a warm cache, a
+    collection triggered by the other); `warmup` untimed rounds first.
+    """
+    for _ in range(warmup):
+        subject()
+        baseline()
+    subject_samples, baseline_samples = [], []
+    for index in range(rounds):
+        pair = ((subject, subject_samples), (baseline, baseline_samples))
+        for fn, samples in (pair if index % 2 == 0 else pair[::-1]):
+            start = time.perf_counter()
+            fn()
+            samples.append(time.perf_counter() - start)
+    return subject_samples, baseline_samples
+
+
+def spread_text(subject: list[float], baseline: list[float], scale: float, unit: str) -> str:
+    """`p25-p75 S25-S75 vs B25-B75 unit`, both scaled by `scale`."""
+    def quartiles(samples: list[float]) -> str:
+        return f"{percentile(samples, 25) * scale:.4g}-{percentile(samples, 75) * scale:.4g}"
+
+    return f"p25-p75 {quartiles(subject)} vs {quartiles(baseline)} {unit}"
+
+
+def compare(name: str, subject: list[float], baseline: list[float], baseline_name: str, *, scale: float = 1e3,
+            unit: str = "ms", goal: str = "", note: str = "") -> Result:
+    """The `Result` of two sample lists (seconds): medians scaled to `unit`, their ratio, the spread."""
+    figure, base = median(subject) * scale, median(baseline) * scale
+    return Result(name, figure, unit, base, baseline_name, figure / base if base else float("inf"), goal=goal,
+                  note=note, spread=spread_text(subject, baseline, scale, unit))
 
 
 def median(samples: list[float]) -> float:

@@ -12,7 +12,16 @@ SQLite: `BEGIN IMMEDIATE`) so several workers starting at once migrate it once; 
 revision this code does not know (made by a newer agentpkg) is refused with a `ConfigError`.
 A database from before migrations (tables, no `alembic_version`) is taken as revision 0001 and
 upgraded from there. A change to the models here needs a new file in `migrations/versions/`
-(`tests/test_migrations.py` checks that the migrated schema is the models' schema).
+and a new `HEAD_REVISION` (`tests/test_migrations.py` checks that the migrated schema is the
+models' schema; `tests/test_registry_depth.py` that `HEAD_REVISION` is the scripts' head). Alembic
+is imported only to migrate: a database already at `HEAD_REVISION` opens without it (start-up).
+
+Each version row carries its version's numbers in indexed integer columns (`major`, `minor`,
+`patch`) and its pre-release text (`prerelease`, "" for a release), set from `version` whenever it
+is assigned, so "newest first" is an index-ordered query (`NEWEST_FIRST`) rather than parsing
+every version in Python. SQL orders by the numbers; among the versions that share them (a release
+and its pre-releases) semver's order, not any database collation's, is applied in Python
+(`registry_server.versions`).
 """
 from __future__ import annotations
 
@@ -24,18 +33,16 @@ from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version as dist_version
 from pathlib import Path
 
-from alembic import command
-from alembic.config import Config
-from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
 from sqlalchemy import (Boolean, DateTime, ForeignKey, Index, Integer, String, Text, UniqueConstraint,
                         create_engine, event, inspect, text)
 from sqlalchemy.engine import Connection, Engine
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship, sessionmaker
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship, sessionmaker, validates
 
 from manifests.errors import ConfigError
+from manifests.semver import VERSION_RE
 
 MIGRATIONS = Path(__file__).with_name("migrations")
+HEAD_REVISION = "0003"  # the newest file in migrations/versions/ (checked by tests/test_registry_depth.py)
 BASELINE = "0001"  # the schema of registries made before migrations existed, at the least
 SQLITE_BUSY_S = 30.0  # how long an SQLite connection waits for another one's lock
 MIGRATION_LOCK = 0x61676E74706B67  # PostgreSQL advisory lock key ("agntpkg") held while migrating
@@ -51,11 +58,17 @@ class Base(DeclarativeBase):
 
 class VersionRow(Base):
     __tablename__ = "versions"
-    __table_args__ = (UniqueConstraint("name", "version", name="uq_name_version"),)
+    __table_args__ = (UniqueConstraint("name", "version", name="uq_name_version"),
+                      Index("ix_versions_name_order", "name", "major", "minor", "patch"))
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(128), index=True)
     version: Mapped[str] = mapped_column(String(64))
+    # the version's parts, for ordering and range filters in SQL (set by `_split_version`)
+    major: Mapped[int] = mapped_column(Integer, server_default="0")
+    minor: Mapped[int] = mapped_column(Integer, server_default="0")
+    patch: Mapped[int] = mapped_column(Integer, server_default="0")
+    prerelease: Mapped[str] = mapped_column(String(64), server_default="")  # "" for a release
     sha256: Mapped[str] = mapped_column(String(64), index=True)
     size: Mapped[int] = mapped_column(Integer)
     level: Mapped[str] = mapped_column(String(8), index=True)
@@ -67,6 +80,25 @@ class VersionRow(Base):
     yanked: Mapped[bool] = mapped_column(Boolean, default=False)
     yank_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
     ports: Mapped[list["PortRow"]] = relationship(back_populates="version", cascade="all, delete-orphan")
+
+    @validates("version")
+    def _split_version(self, _key: str, value: str) -> str:
+        self.major, self.minor, self.patch, self.prerelease = version_parts(value)
+        return value
+
+
+def version_parts(version: str) -> tuple[int, int, int, str]:
+    """(major, minor, patch, pre-release text or "") of a version that passed `parse_version`."""
+    found = VERSION_RE.match(version)
+    if found is None:  # never stored: publish validates versions first
+        raise ValueError(f"not a semantic version: {version!r}")
+    return int(found.group(1)), int(found.group(2)), int(found.group(3)), found.group(4) or ""
+
+
+# newest first by the numbers: exactly the `(name, major, minor, patch)` index's order, read backwards,
+# so a query for one agent's best version reads a few index entries, never sorts its rows; a release
+# and its own pre-releases share the numbers and are ordered in Python (`registry_server.versions`)
+NEWEST_FIRST = (VersionRow.major.desc(), VersionRow.minor.desc(), VersionRow.patch.desc())
 
 
 class PortRow(Base):
@@ -182,7 +214,9 @@ def open_database(url: str) -> tuple[Engine, sessionmaker]:
 
 
 @functools.cache
-def _scripts() -> ScriptDirectory:
+def _scripts():
+    from alembic.script import ScriptDirectory  # only to migrate or to name revisions
+
     return ScriptDirectory(str(MIGRATIONS))
 
 
@@ -191,17 +225,30 @@ def head_revision() -> str:
 
 
 def schema_revision(connection: Connection) -> str | None:
-    """The revision the database is at (None: no `alembic_version` table)."""
-    return MigrationContext.configure(connection).get_current_revision()
+    """The revision the database is at (None: no `alembic_version` table).
+
+    Read with plain SQL, as Alembic stores it (one row), so that opening an up-to-date database
+    needs no Alembic import.
+    """
+    if not inspect(connection).has_table("alembic_version"):
+        return None
+    found = connection.execute(text("SELECT version_num FROM alembic_version")).scalars().all()
+    if len(found) > 1:
+        raise ConfigError(f"the registry database has {len(found)} schema revisions ({', '.join(found)}), not one",
+                          hint="Restore a backup (docs/deploy.md): its alembic_version table was edited.")
+    return found[0] if found else None
 
 
 def upgrade(engine: Engine) -> str:
     """Brings the database to the head revision (once, under a lock); returns the revision it was at."""
-    head = head_revision()
     with engine.connect() as connection:  # the common case, unlocked: already at the head
         current = schema_revision(connection)
-    if current == head:
+    if current == HEAD_REVISION:
         return current
+    from alembic import command  # migrating: Alembic is needed from here on
+    from alembic.config import Config
+
+    head = head_revision()
     with engine.begin() as connection:  # one transaction: the lock, the check and every migration
         _lock(connection)
         current = schema_revision(connection)  # again: another process may have migrated meanwhile

@@ -2,15 +2,16 @@
 
 Facets were stored at publish time (one `ports` row per port), so "low-level agents whose goal is
 a position3d and whose action is joint_velocities for a ur5e" is one query. Each agent appears
-once, at its highest non-yanked version that matches.
+once, at its highest non-yanked release that matches: chosen in SQL too (a window over each
+agent's matching versions, newest first by the indexed version columns), so an agent with 1,000
+versions costs about what one with 10 does (`bench/bench_registry.py`).
 """
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
 
-import semantic_version
-from sqlalchemy import or_, select
+from sqlalchemy import func, or_, select
 from sqlalchemy.orm import Session
 
 from manifests.errors import AgentpkgError
@@ -18,7 +19,7 @@ from manifests.ports import PORT_TYPES
 from manifests.errors import did_you_mean
 from manifests.identifiers import IDENTIFIER_RE, show
 from manifests.manifest import TRAINING_METHODS
-from registry_server.db import PortRow, VersionRow
+from registry_server.db import NEWEST_FIRST, PortRow, VersionRow
 
 SUMMARY_COLUMNS = (VersionRow.name, VersionRow.version, VersionRow.level, VersionRow.robot,
                    VersionRow.description, VersionRow.sha256, VersionRow.size)
@@ -50,9 +51,11 @@ class SearchQuery:
 
 def search(session: Session, query: SearchQuery) -> list[dict]:
     query.check()
-    best = best_versions(session.execute(filtered(session, select(*SUMMARY_COLUMNS, VersionRow.manifest_toml), query)))
-    return [{**{k: v for k, v in best[name].items() if k != "manifest_toml"},
-             "training_method": training_method(best[name]["manifest_toml"])} for name in sorted(best)][: query.limit]
+    best = best_versions(filtered(session, select(VersionRow.id), query))
+    hits = session.execute(select(*SUMMARY_COLUMNS, VersionRow.manifest_toml).where(VersionRow.id.in_(best))
+                           .order_by(VersionRow.name).limit(query.limit))
+    return [{**{k: v for k, v in row._mapping.items() if k != "manifest_toml"},
+             "training_method": training_method(row.manifest_toml)} for row in hits]
 
 
 def training_method(manifest_toml: str) -> str | None:
@@ -86,16 +89,15 @@ def filtered(session: Session, statement, query: SearchQuery):
     return statement
 
 
-def best_versions(rows) -> dict[str, dict]:
-    """Each agent's highest release among `rows` (result rows with `name` and `version`)."""
-    best: dict[str, tuple[semantic_version.Version, dict]] = {}
-    for row in rows:
-        version = semantic_version.Version(row.version)
-        if version.prerelease:
-            continue
-        if row.name not in best or version > best[row.name][0]:
-            best[row.name] = (version, dict(row._mapping))
-    return {name: found for name, (_version, found) in best.items()}
+def best_versions(matching):
+    """The ids of each agent's highest release among the versions `matching` (a select of ids): a subquery.
+
+    Releases of one agent differ in their numbers, so ordering by the indexed number columns is
+    semver's order; pre-releases are never search hits.
+    """
+    rank = func.row_number().over(partition_by=VersionRow.name, order_by=NEWEST_FIRST).label("rank")
+    ranked = select(VersionRow.id, rank).where(VersionRow.id.in_(matching), VersionRow.prerelease == "").subquery()
+    return select(ranked.c.id).where(ranked.c.rank == 1)
 
 
 def tagged(session: Session, statement, tag: str) -> list[int]:

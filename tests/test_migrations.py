@@ -17,7 +17,6 @@ from alembic.autogenerate import compare_metadata
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import create_engine, inspect, text
-from sqlalchemy.orm import Session
 
 from client.package import load_package
 from client.registry import open_registry
@@ -29,8 +28,8 @@ from manifests.manifest import MANIFEST_FILE, parse_manifest
 from registry_server.auth import LOCAL, hash_token
 from registry_server.blobs import BlobStore
 from registry_server.config import RegistryConfig
-from registry_server.db import (BASELINE, MIGRATIONS, Base, TokenRow, engine_url, head_revision, open_database,
-                                schema_revision)
+from registry_server.db import (BASELINE, MIGRATIONS, Base, PortRow, TokenRow, VersionRow, engine_url, head_revision,
+                                open_database, schema_revision)
 from registry_server.service import RegistryService
 from tests.factory import write_agent
 from tests.hostile import refused
@@ -87,11 +86,16 @@ def _fill_as_an_old_registry(tmp_path: Path, url: str, folder: Path) -> str:
     sha256 = sha256_hex(data)
     BlobStore(folder / "blobs").put(data, sha256)
     engine = create_engine(engine_url(url))
-    with Session(engine) as session:
-        manifest = parse_manifest(package.files[MANIFEST_FILE].decode(), "agent.toml")
-        session.add(RegistryService._new_row(None, manifest, sha256, len(data), LOCAL))
-        session.add(TokenRow(hash=hash_token(OLD_TOKEN), scopes="admin", description="from the old registry"))
-        session.commit()
+    manifest = parse_manifest(package.files[MANIFEST_FILE].decode(), "agent.toml")
+    row = RegistryService._new_row(None, manifest, sha256, len(data), LOCAL)
+    with engine.begin() as connection:  # into the old tables' columns only (later revisions added some)
+        old = {column["name"] for column in inspect(connection).get_columns("versions")} - {"id"}
+        version_id = connection.execute(VersionRow.__table__.insert().values(
+            {name: getattr(row, name) for name in old if getattr(row, name) is not None})).inserted_primary_key[0]
+        connection.execute(PortRow.__table__.insert(), [{"version_id": version_id, "name": p.name, "role": p.role,
+                                                         "type": p.type} for p in row.ports])
+        connection.execute(TokenRow.__table__.insert().values(hash=hash_token(OLD_TOKEN), scopes="admin",
+                                                              description="from the old registry"))
     engine.dispose()
     return sha256
 
@@ -135,9 +139,11 @@ def test_a_registry_from_before_migrations_is_taken_as_0001_and_upgraded(tmp_pat
     folder = tmp_path / "registry"
     folder.mkdir(mode=0o700)
     url = f"sqlite:///{folder / 'registry.db'}"
+    # what `create_all` made before migrations: the tables of then (revision 0001's), no alembic_version
+    _migrate(url, BASELINE)
     engine = create_engine(url)
-    # what `create_all` made before migrations: the tables, no alembic_version
-    Base.metadata.create_all(engine, tables=[Base.metadata.tables[t] for t in sorted(OLD_TABLES)])
+    with engine.begin() as connection:
+        connection.execute(text("DROP TABLE alembic_version"))
     engine.dispose()
     sha256 = _fill_as_an_old_registry(tmp_path, url, folder)
     service = RegistryService(RegistryConfig.for_folder(folder))

@@ -15,23 +15,22 @@ import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 
-import semantic_version
 from sqlalchemy import func, select
 
 from manifests.archive import read_archive
 from manifests.errors import NotFound
 from manifests.manifest import AgentManifest, parse_manifest
-from manifests.semver import Requirement, check_name
+from manifests.semver import check_name
 from registry_server.db import CertificateRow, CertifyJobRow, PublisherKeyRow, SignatureRow, VersionRow
 from registry_server.search import SUMMARY_COLUMNS, SearchQuery, best_versions, filtered
+from registry_server.versions import latest_release, newest_first
 
 PAGE_SIZE = 20
 MAX_PAGE = 10_000
 VERSION_COLUMNS = (VersionRow.id, VersionRow.version, VersionRow.sha256, VersionRow.size, VersionRow.published_at,
-                   VersionRow.yanked, VersionRow.yank_reason)
-# releases only, as search shows them: stored versions have no build metadata
-# (`manifests.semver.VERSION_RE`), so a `-` makes a pre-release (`1.0.0-rc.1`)
-RELEASE = ~VersionRow.version.contains("-")
+                   VersionRow.yanked, VersionRow.yank_reason, VersionRow.major, VersionRow.minor, VersionRow.patch,
+                   VersionRow.prerelease)
+RELEASE = VersionRow.prerelease == ""  # releases only, as search shows them
 
 
 @dataclass
@@ -53,9 +52,9 @@ def hits_page(session, query: SearchQuery, page: int) -> HitsPage:
     page = min(page, pages)
     names = [row.name for row in session.execute(agents.order_by(newest.desc(), VersionRow.name)
                                                  .limit(PAGE_SIZE).offset((page - 1) * PAGE_SIZE))]
-    rows = session.execute(select(*SUMMARY_COLUMNS, VersionRow.published_at)
-                           .where(VersionRow.id.in_(matching), VersionRow.name.in_(names)))
-    best = best_versions(rows)
+    rows = session.execute(select(*SUMMARY_COLUMNS, VersionRow.published_at).where(
+        VersionRow.id.in_(best_versions(matching.where(VersionRow.name.in_(names))))))
+    best = {row.name: dict(row._mapping) for row in rows}
     return HitsPage(hits=[best[n] for n in names if n in best], total=total, page=page, pages=pages)
 
 
@@ -69,14 +68,14 @@ def versions_of(service, session, name: str) -> list:
     rows = session.execute(select(*VERSION_COLUMNS).where(VersionRow.name == name)).all()
     if not rows:
         service._rows(session, name)  # raises the registry's own NotFound, with its did-you-mean
-    return sorted(rows, key=lambda r: semantic_version.Version(r.version), reverse=True)
+    return newest_first(rows)  # by the version columns: nothing parsed
 
 
 def shown_version(name: str, versions: list, wanted: str | None):
     """The version an agent page shows: `wanted`, or the latest release (the highest if all are yanked)."""
     if wanted is None:
-        latest = Requirement(name).best([r.version for r in versions if not r.yanked])
-        wanted = latest or versions[0].version
+        latest = latest_release(versions)
+        wanted = latest.version if latest else versions[0].version
     for row in versions:
         if row.version == wanted:
             return row
