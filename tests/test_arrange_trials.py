@@ -16,6 +16,7 @@ from runtime.cli.app import _register, app
 from runtime.nodes.base import Trial
 from runtime.trials import random_trials, trials_from_file
 from runtime.worlds import grid
+from tests.hostile import refused
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -48,6 +49,17 @@ def test_bad_goal_cells_are_explained(tmp_path, trial, message):
     with pytest.raises(StackError, match=message) as caught:
         trials_from_file(path)
     assert str(path) in str(caught.value) and "trial[0]" in str(caught.value)
+
+
+@pytest.mark.parametrize("goal_cells, message", [
+    ([[0, 0, 0]] * 20_000, r"trial\[0\]\.goal_cells: List should have at most 3 items"),
+    ([[0, 0, 10**30], [0, 1, 0], [0, 2, 0]], r"trial\[0\]\.goal_cells\[0\]\[2\]"),
+    ([[0, 0, float("nan")], [0, 1, 0], [0, 2, 0]], r"trial\[0\]\.goal_cells\[0\]\[2\]"),
+])
+def test_hostile_goal_cells_are_refused_cleanly(tmp_path, goal_cells, message):
+    path = tmp_path / "trials.toml"
+    path.write_text(tomli_w.dumps({"trial": [{"cubes": CUBES, "goal_cells": goal_cells}]}))
+    refused(lambda: trials_from_file(path), StackError, message)
 
 
 def test_random_trials_draw_every_shape_about_equally_and_never_a_solved_start():
