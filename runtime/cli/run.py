@@ -39,10 +39,12 @@ def run_loaded(loaded: session.LoadedStack, trials, seed: int, realtime: bool = 
     with contextlib.ExitStack() as transport_scope:
         if transport == "zenoh":
             from runtime.transport.coordinator import zenoh_coordinator
+            from runtime.transport.startup_view import startup_view
 
-            scheduler = transport_scope.enter_context(zenoh_coordinator(
-                loaded, realtime=realtime, listen=listen, external=external,
-                gui=loaded.built.world.context.gui, say=lambda text: err_console.print(safe_text(text))))
+            with startup_view(err_console, enabled=show_progress) as view:  # a row per node until all are up
+                scheduler = transport_scope.enter_context(zenoh_coordinator(
+                    loaded, realtime=realtime, listen=listen, external=external, status=view.update,
+                    gui=loaded.built.world.context.gui, say=lambda text: err_console.print(safe_text(text))))
         else:
             scheduler = Scheduler(loaded.built, realtime=realtime, perturbation=hooks)
         report = _run_episodes(loaded, scheduler, trials, seed, gif, show_progress, hooks, on_episode)

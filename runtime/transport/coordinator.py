@@ -44,6 +44,15 @@ START_TIMEOUT_S = 120.0
 LOCAL_HOSTS = {"localhost", "127.0.0.1", "::1", "local", socket.gethostname()}
 
 
+def since_process_start() -> float | None:
+    """Seconds since this process began (Linux, 10 ms resolution): the start-up a user waits for."""
+    try:
+        started = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        return round(float(Path("/proc/uptime").read_text().split()[0]) - started, 2)
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 class SeqBus:
     """What the coordinator knows of each output: its sequence number, the tick it was published at
     and whether the latest message is truthy (all `TickPlan` reads)."""
@@ -104,10 +113,12 @@ class Coordinator:
         self.logdir: Path | None = None
         self.keep_logs = False  # set when a node failed: its log explains why
         self._watching = False
+        self.ready_s: dict = {}
 
     # ---- starting -------------------------------------------------------------------------------
     def start(self) -> None:
         """Every local node starts at once (one fork server, `launcher`); then hello, then ready."""
+        began = time.perf_counter()
         self.logdir = Path(tempfile.mkdtemp(prefix=f"agentpkg-{self.stack_name}-"))
         local = [name for name in self.names if name not in self.remote]
         for name in local:
@@ -134,6 +145,7 @@ class Coordinator:
         threading.Thread(target=self._watch, daemon=True).start()
         self._greet()
         self.starting = False
+        self.ready_s = {"start": round(time.perf_counter() - began, 3), "since_process_start": since_process_start()}
 
     def _on_started(self, handle: NodeHandle) -> None:
         self.children[handle.name] = handle
@@ -364,7 +376,7 @@ class Coordinator:
         for reply in self._gather([(name, self.codec.simple("stats", name)) for name in self.names]).values():
             wires.update(reply["wires"])
         return {"kind": "zenoh", "endpoint": self.endpoint, "processes": len(self.children),
-                "remote_nodes": sorted(self.remote), "wires": wires}
+                "remote_nodes": sorted(self.remote), "ready_s": self.ready_s, "wires": wires}
 
     def close(self) -> None:
         """Asks every node to quit, then makes sure: SIGTERM, SIGKILL to the process group."""
