@@ -195,6 +195,18 @@ def _results(metrics: dict) -> str:
             f"two cores. Projected full 500,000 steps: {seed['projected_full_s'] / 3600:.1f} h, against the "
             f"seed's reported 2 h on CPU. Greedy success on the 756 starts at the end: "
             f"{seed['success_rate']:.3f}.")]
+    reward = metrics.get("reward_run")
+    if reward:
+        first, r = reward["first_99"], reward["evaluation"]
+        lines += ["", "## The same task from reward alone (`--config reward`, facts in `reward_run.json`)", "", (
+            "high_arrange's recipe (agents/high_arrange: SB3 double DQN, n-step returns, batched worlds, a "
+            "failed-starts curriculum; no warm start, demonstrations or planner) on the 756 tower starts: "
+            + (f"first evaluation at ≥ 99% success after **{first['wall_s']:.0f} s** ({first['steps']:,} env "
+               f"steps, {first['gradient_steps']:,} gradient steps)" if first else "never reached 99% success")
+            + f", against the seed's reported {reward['seed_reported_s'] / 3600:g} h; the run ended after "
+            f"{reward['wall_time_s']:.0f} s ({reward['steps']:,} env steps, stopped by {reward['stopped']}) at "
+            f"success {r['success_rate']:.4f}, plan-length ratio {r.get('plan_length_ratio', float('nan')):.4f}, "
+            f"on {reward['hardware']}. Not shipped: this card's policy is the computed-values one.")]
     return "\n".join(lines)
 
 
@@ -249,14 +261,16 @@ def main(argv: list[str] | None = None) -> int:
 
 def write(path: Path, metrics: dict) -> None:
     cfg = metrics["config"]
-    from runtime.logic.planner import shared_planner
+    reward_run = path.parent / "reward_run.json"  # `train --config reward`, cited in the results
+    if reward_run.is_file():
+        metrics = {**metrics, "reward_run": json.loads(reward_run.read_text(encoding="utf-8"))}
+    from runtime.logic.planner import optimum_summary, shared_planner
 
-    planner = shared_planner()
-    lengths = [planner.distance(grid.state_from_options(s)) for s in grid.standard_starts()]
+    optimum = optimum_summary(grid.standard_starts())
     text = TEMPLATE.format(
         learned_from=LEARNED_FROM["reward" if cfg["name"] == "reward" else "computed-values"], config=cfg["name"], max_steps=grid.MAX_STEPS, step=grid.STEP_COST, place=grid.PLACE_BONUS,
         neg_place=-grid.PLACE_BONUS, air=grid.AIR_PENALTY, success=grid.SUCCESS_BONUS, home=grid.HOME,
-        n_states=len(planner.keys), opt_min=min(lengths), opt_max=max(lengths), opt_mean=sum(lengths) / len(lengths),
+        n_states=len(shared_planner().keys), opt_min=optimum["min"], opt_max=optimum["max"], opt_mean=optimum["mean"],
         net_arch=cfg["net_arch"], epochs=cfg["warm_start_epochs"], warm_s=metrics["warm_start_s"],
         gamma=cfg["gamma"], dqn_steps=metrics["steps"], dqn_s=metrics["dqn_s"], lr=cfg["learning_rate"],
         eps0=cfg["exploration_initial_eps"], eps1=cfg["exploration_final_eps"], results=_results(metrics),
