@@ -1,32 +1,36 @@
-"""High level: grid-world step rate, greedy decision latency (onnxruntime vs SB3), training time."""
+"""High level: grid-world step cost (gym env vs bare rules), greedy decision latency (onnxruntime vs SB3).
+
+Subject and baseline are measured the same way, interleaved (the order reversed every other
+round), and printed with their medians and p25-p75. The agent's training time is printed as what
+the training run recorded in agent.toml: it is not re-measured here, so it has no baseline and
+no ratio (`docs/` and the card cite it from the manifest).
+"""
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.common import Result, median, time_calls
+from bench.common import Result, compare, in_rounds, interleaved
 from runtime.worlds import grid
 
 AGENT = Path(__file__).resolve().parents[1] / "agents" / "high_stacking"
-STEPS = 20_000
+CHUNK = 2_000  # steps per timed sample
+ROUNDS = 10
 
 
-def _steps_per_s(step, reset) -> float:
-    rng = np.random.default_rng(0)
-    actions = rng.integers(grid.N_ACTIONS, size=STEPS)
-    reset()
-    start = time.perf_counter()
-    for a in actions:
-        if step(int(a)):
-            reset()
-    return STEPS / (time.perf_counter() - start)
+def _chunk(step, reset, actions):
+    def run() -> None:
+        reset()
+        for a in actions:
+            if step(int(a)):
+                reset()
+    return run
 
 
 def _env_rate() -> Result:
+    actions = np.random.default_rng(0).integers(grid.N_ACTIONS, size=CHUNK)
     env = grid.GridStackEnv()
-    env_rate = _steps_per_s(lambda a: any(env.step(a)[2:4]), lambda: env.reset(seed=0))
     holder = {}
     start_state = grid.state_from_options(grid.standard_starts()[0])
 
@@ -39,9 +43,10 @@ def _env_rate() -> Result:
         holder["n"] += 1
         return done or holder["n"] >= grid.MAX_STEPS
 
-    bare_rate = _steps_per_s(bare_step, bare_reset)
-    return Result("grid env steps/s (gym env vs bare transition)", env_rate, "steps/s", bare_rate,
-                  "bare transition", env_rate / bare_rate, note="observation building is the wrapper's cost")
+    env_s, bare_s = interleaved(_chunk(lambda a: any(env.step(a)[2:4]), lambda: env.reset(seed=0), actions),
+                                _chunk(bare_step, bare_reset, actions), ROUNDS, warmup=1)
+    return compare("grid env step (gym env vs bare transition)", env_s, bare_s, "bare transition",
+                   scale=1e6 / CHUNK, unit="us/step", note="observation building is the wrapper's cost")
 
 
 def _latency() -> list[Result]:
@@ -59,11 +64,9 @@ def _latency() -> list[Result]:
     obs = grid.observation_of(grid.state_from_options(grid.standard_starts()[0]))
     q_fn = onnx_q_function(str(AGENT / manifest.policy.file))
     batch = obs[None]
-    onnx_s = median(time_calls(lambda: int(np.argmax(q_fn(batch)[0])), repeat=2000, warmup=50))
     # The same architecture in SB3 (weights do not change the latency of predict).
     model = DQN("MlpPolicy", grid.GridStackEnv(), device="cpu", learning_starts=10**9,
                 policy_kwargs={"net_arch": list(hyper["net_arch"]), "features_extractor_class": EECentredExtractor})
-    sb3_s = median(time_calls(lambda: model.predict(obs, deterministic=True), repeat=2000, warmup=50))
     # A runtime node owns its input buffer, so IO binding (no per-call input copy) is the fair figure
     # for a node; the plain session.run line is what a one-off caller gets.
     import onnxruntime as ort
@@ -79,25 +82,26 @@ def _latency() -> list[Result]:
         session.run_with_iobinding(binding)
         return int(np.argmax(binding.copy_outputs_to_cpu()[0][0]))
 
-    bound_s = median(time_calls(bound, repeat=2000, warmup=50))
+    samples = in_rounds({"onnx": lambda: int(np.argmax(q_fn(batch)[0])), "bound": bound,
+                         "sb3": lambda: model.predict(obs, deterministic=True)}, 2000, warmup=50)
     note = "single sample, one thread, argmax included"
     return [
-        Result("greedy decision latency onnxruntime run", onnx_s * 1e6, "us", sb3_s * 1e6, "SB3 predict",
-               onnx_s / sb3_s, goal="<= 0.1x", note=note),
-        Result("greedy decision latency onnxruntime IO binding", bound_s * 1e6, "us", sb3_s * 1e6, "SB3 predict",
-               bound_s / sb3_s, goal="<= 0.1x", note=note),
+        compare("greedy decision latency onnxruntime run", samples["onnx"], samples["sb3"], "SB3 predict",
+                scale=1e6, unit="us", goal="<= 0.1x", note=note),
+        compare("greedy decision latency onnxruntime IO binding", samples["bound"], samples["sb3"], "SB3 predict",
+                scale=1e6, unit="us", goal="<= 0.1x", note=note),
     ]
 
 
-def _training_time() -> Result:
+def _print_training_facts() -> None:
     from manifests.manifest import load_manifest
 
     training = load_manifest(AGENT).training
-    return Result("high_stacking training wall time (manifest)", training.wall_time_s, "s", 300.0,
-                  "5-min goal", training.wall_time_s / 300.0, goal="<= 1x",
-                  note=f"read from agent.toml, not re-run: config {training.config}, {training.steps} DQN steps, "
-                       f"{training.hardware}")
+    print(f"# high_stacking training, as recorded in agent.toml (not measured here, no baseline): "
+          f"{training.wall_time_s:.0f} s wall, {training.steps} DQN steps, config {training.config}, "
+          f"{training.hardware}", flush=True)
 
 
 def run() -> list[Result]:
-    return [_env_rate(), *_latency(), _training_time()]
+    _print_training_facts()
+    return [_env_rate(), *_latency()]

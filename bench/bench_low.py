@@ -1,11 +1,12 @@
 """Low level, for every shipped arm: training-sim throughput, reach-node action latency, the reach
 recipe's training time and the reach agent's success in PyBullet physics.
 
-Batched (1024-env) kinematic sim vs the same FK and dynamics one env at a time; ONNX `ReachPolicy`
-vs SB3 `predict` and vs the IK node for one observation; each shipped agent's training wall and
-CPU time (measured by the recipe, read from its manifest and metrics.json) against the 5-minute
-goal; its within-5-mm rate in physics on random stacking-region goals against the IK node's on
-the same goals, measured in this run.
+Batched (1024-env) kinematic sim vs the same FK and dynamics one env at a time, per env step;
+ONNX `ReachPolicy` vs SB3 `predict` and vs the IK node for one observation; the reach agent's
+within-5-mm rate in physics on random stacking-region goals against the IK node's on the same
+goals. Timings are interleaved (`bench.common.in_rounds`, the order reversed every other round)
+and printed with their medians and p25-p75. Each agent's training wall and CPU time are printed as
+the recipe recorded them (agent.toml, metrics.json): not re-measured here, so without a baseline.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import Result, median, time_calls
+from bench.common import Result, compare, in_rounds
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 
@@ -37,10 +38,10 @@ def _env_throughput(robot_name: str) -> Result:
         for _ in range(64):
             single.step(a_one)
 
-    batched_rate = 1024 / median(time_calls(step_batched, 15))
-    single_rate = 64 / median(time_calls(step_one_at_a_time, 5, warmup=1))
-    return Result(f"reach sim {robot_name}: env steps/s, 1024 envs", batched_rate, "steps/s",
-                  single_rate, "one env at a time", batched_rate / single_rate)
+    samples = in_rounds({"batched": step_batched, "single": step_one_at_a_time}, 10, warmup=1)
+    per_step = {"batched": [s / 1024 for s in samples["batched"]], "single": [s / 64 for s in samples["single"]]}
+    return compare(f"reach sim {robot_name}: one env step, 1024 envs batched", per_step["batched"], per_step["single"],
+                   "one env at a time", scale=1e6, unit="us/step")
 
 
 def _latency(robot_name: str) -> list[Result]:
@@ -67,42 +68,42 @@ def _latency(robot_name: str) -> list[Result]:
         sim = RobotSim(robot, table=False)
         obs = sim.observe()
         obs["goal"] = robot.workspace.cell_position(1, 1, 1).astype(np.float32)
-        onnx_s = median(time_calls(lambda: policy.act(obs), 300))
-        sb3_s = median(time_calls(lambda: model.predict(features, deterministic=True), 300))
         ik = IKController(robot)
 
         def ik_new_goal():  # a fresh goal every call: the full IK solve, no warm solution
             ik.reset()
             ik.act(obs)
 
-        ik_s = median(time_calls(ik_new_goal, 30))
-        ik_hold_s = median(time_calls(lambda: ik.act(obs), 300))
+        fast = in_rounds({"onnx": lambda: policy.act(obs), "sb3": lambda: model.predict(features, deterministic=True),
+                          "ik_hold": lambda: ik.act(obs)}, 300, warmup=10)
+        # the full IK solve is slower: fewer rounds, beside the ONNX act again
+        solve = in_rounds({"onnx": lambda: policy.act(obs), "ik_new": ik_new_goal}, 30, warmup=2)
         sim.close()
     return [
-        Result(f"reach node {robot_name}: ONNX act latency", onnx_s * 1e6, "us", sb3_s * 1e6, "SB3 predict", onnx_s / sb3_s),
-        Result(f"reach node {robot_name}: IK act, new goal", ik_s * 1e6, "us", onnx_s * 1e6, "ONNX act", ik_s / onnx_s),
-        Result(f"reach node {robot_name}: IK act, same goal", ik_hold_s * 1e6, "us", onnx_s * 1e6, "ONNX act", ik_hold_s / onnx_s),
+        compare(f"reach node {robot_name}: ONNX act latency", fast["onnx"], fast["sb3"], "SB3 predict", scale=1e6,
+                unit="us"),
+        compare(f"reach node {robot_name}: IK act, new goal", solve["ik_new"], solve["onnx"], "ONNX act", scale=1e6,
+                unit="us"),
+        compare(f"reach node {robot_name}: IK act, same goal", fast["ik_hold"], fast["onnx"], "ONNX act", scale=1e6,
+                unit="us"),
     ]
 
 
-def _training_time(robot_name: str) -> list[Result]:
+def _print_training_facts(robot_name: str) -> None:
     """Wall time from the manifest; process CPU time from metrics.json (the cores are shared, so
-    the CPU time says what the run itself cost)."""
+    the CPU time says what the run itself cost). Recorded by the recipe, not re-measured here."""
     import json
 
     from manifests.manifest import load_manifest
 
     folder = AGENTS / f"low_reach_{robot_name}"
     if not (folder / "agent.toml").is_file():
-        return []
+        return
     training = load_manifest(folder / "agent.toml").training
-    results = [Result(f"low_reach_{robot_name}: training wall time", training.wall_time_s, "s", 300.0, "5-minute goal",
-                      training.wall_time_s / 300.0, goal="<= 1.0x", note=f"{training.steps} steps, {training.hardware}")]
     cpu = json.loads((folder / "metrics.json").read_text()).get("cpu_time_s")
-    if cpu is not None:
-        results.append(Result(f"low_reach_{robot_name}: training process CPU time", cpu, "s", 300.0, "5-minute goal",
-                              cpu / 300.0, goal="<= 1.0x"))
-    return results
+    print(f"# low_reach_{robot_name} training, as recorded (not measured here, no baseline): "
+          f"{training.wall_time_s:.0f} s wall" + (f", {cpu:.0f} s process CPU" if cpu is not None else "")
+          + f", {training.steps} steps, {training.hardware}", flush=True)
 
 
 PHYSICS_GOALS = 20  # per arm: ~1 s of DIRECT physics each for the agent and for the IK baseline
@@ -139,10 +140,9 @@ def run() -> list[Result]:
     start = time.perf_counter()
     results: list[Result] = []
     for robot_name in shipped_arms():
+        _print_training_facts(robot_name)
         results.append(_env_throughput(robot_name))
         results.extend(_latency(robot_name))
-        results.extend(_training_time(robot_name))
         results.extend(_physics_success(robot_name))
-    elapsed = time.perf_counter() - start
-    results.append(Result("bench_low total", elapsed, "s", 60.0, "1-minute budget", elapsed / 60.0))
+    print(f"# bench_low took {time.perf_counter() - start:.0f} s", flush=True)
     return results

@@ -1,11 +1,11 @@
-"""pack + verify of a ~1 MB agent vs. plain tarfile writing and reading the same files."""
+"""pack + verify of a ~1 MB agent vs. plain tarfile writing and reading the same files (interleaved)."""
 from __future__ import annotations
 
 import tarfile
 import tempfile
 from pathlib import Path
 
-from bench.common import Result, median, time_calls
+from bench.common import Result, compare, interleaved
 from client.package import pack_folder, verify_path
 from tests.factory import mlp_onnx, write_agent
 
@@ -31,8 +31,6 @@ def run() -> list[Result]:
             result = pack_folder(folder, out)
             verify_path(result.path)
 
-        ours_s = median(time_calls(ours, repeat=15))
-        base_s = median(time_calls(lambda: _plain_tar(folder, tmp / "plain.tgz"), repeat=15))
-    return [Result(f"pack+verify {size / 1e6:.1f} MB agent", ours_s * 1e3, "ms", base_s * 1e3,
-                   "tarfile write+read", ours_s / base_s,
-                   note="ours also validates the manifest, hashes, checks and runs the ONNX graph")]
+        ours_s, base_s = interleaved(ours, lambda: _plain_tar(folder, tmp / "plain.tgz"), rounds=15)
+    return [compare(f"pack+verify {size / 1e6:.1f} MB agent", ours_s, base_s, "tarfile write+read",
+                    note="ours also validates the manifest, hashes, checks and runs the ONNX graph")]

@@ -4,8 +4,9 @@ Registries behind real uvicorn servers (`ThreadedServer`): one with 10 versions 
 one with 1,000 (100 agents x 10 versions, each published for real: verified, semver-checked), and
 one whose 1,000 versions are all one agent's (the worst case for an agent page).
 Each page (the index, a filtered search, an agent page, a version page, a diff) is fetched from
-both, and the health call beside them, one after the other in rounds (interleaved, so all see the
-same moment of the machine's load), over keep-alive connections. The median of each gives the
+both, and the health call beside them, one after the other in rounds (interleaved, the order
+reversed every other round, so all see the same moments of the machine's load), over keep-alive
+connections; each line prints both sides' p25-p75. The median of each gives the
 page's time at 1,000 versions (goal < 50 ms), its ratio to the same page at 10 versions (paging in
 SQL keeps it near 1x) and to the health call (the cost of the page itself over the HTTP round trip).
 """
@@ -13,13 +14,12 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-import time
 from pathlib import Path
 
 import httpx
 import tomli_w
 
-from bench.common import Result, median
+from bench.common import Result, compare, in_rounds
 from manifests.archive import pack_files
 from registry_server.config import RegistryConfig
 from registry_server.serve import ThreadedServer
@@ -66,29 +66,19 @@ def _run(root: Path) -> list[Result]:
             calls[(page, "1000")] = lambda path=path: at_1000.get(path, headers={"Accept": "text/html"})
         for page in DEEP_PAGES:
             calls[(page, "deep")] = lambda path=PAGES[page]: one_agent.get(path, headers={"Accept": "text/html"})
-        for call in calls.values():  # warm-up, and every page must answer
-            for _ in range(5):
-                answer = call()
-                answer.raise_for_status()
-        samples = {key: [] for key in calls}
-        for _ in range(ROUNDS):
-            for key, call in calls.items():
-                start = time.perf_counter()
-                call()
-                samples[key].append(time.perf_counter() - start)
+        for call in calls.values():  # every page must answer
+            call().raise_for_status()
+        samples = in_rounds(calls, ROUNDS, warmup=5)
     for service in (small, large, deep):
         service.close()
-    times = {key: median(values) * 1e3 for key, values in samples.items()}
-    health = times[("health", "1000")]
+    health = samples[("health", "1000")]
     results = []
     for page in PAGES:
-        at_1000, at_10 = times[(page, "1000")], times[(page, "10")]
-        results.append(Result(f"page {page} at 1,000 versions vs at 10", at_1000, "ms", at_10, "10 versions",
-                              at_1000 / at_10, goal="< 50 ms"))
-        results.append(Result(f"page {page} at 1,000 versions vs health", at_1000, "ms", health, "health",
-                              at_1000 / health))
+        at_1000, at_10 = samples[(page, "1000")], samples[(page, "10")]
+        results.append(compare(f"page {page} at 1,000 versions vs at 10", at_1000, at_10, "10 versions",
+                               goal="< 50 ms"))
+        results.append(compare(f"page {page} at 1,000 versions vs health", at_1000, health, "health"))
     for page in DEEP_PAGES:
-        deep_ms, at_10 = times[(page, "deep")], times[(page, "10")]
-        results.append(Result(f"page {page}, one agent of 1,000 versions vs 10", deep_ms, "ms", at_10, "10 versions",
-                              deep_ms / at_10, goal="< 50 ms"))
+        results.append(compare(f"page {page}, one agent of 1,000 versions vs 10", samples[(page, "deep")],
+                               samples[(page, "10")], "10 versions", goal="< 50 ms"))
     return results

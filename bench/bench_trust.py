@@ -1,6 +1,7 @@
 """Trust: what signatures cost an install, and what a behaviour certificate costs the registry.
 
-Every figure is next to a baseline measured in the same run (interleaved, medians):
+Every figure is next to a baseline measured in the same run (interleaved, the order reversed every
+other round; medians, with each side's p25-p75):
 - a cold embedded install of a signed package, verified against `trusted-keys.toml` with
   `require_signed=True`, vs the cold install of the same package unsigned;
 - certifying the shipped `low_reach_ur5e` on N goals (queue claim, a worker process under rlimits,
@@ -14,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.common import Result, median
+from bench.common import Result, compare
 from client.keys import generate
 from client.package import load_package
 from client.registry import open_registry
@@ -29,6 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 UR5E = ROOT / "agents" / "low_reach_ur5e"
 GOALS = 10
 ROUNDS = 7
+CERTIFY_ROUNDS = 4
 
 
 def _cold_install(registry, requirement: str, store: Path, cache: Path, require_signed: bool) -> float:
@@ -53,12 +55,16 @@ def _signature_figures(home: Path) -> list[Result]:
         registry.publish(signed, sign=True)
         registry.publish(plain)
         signed_s, plain_s = [], []
-        for _ in range(ROUNDS):  # interleaved: the machine's noise hits both alike
-            signed_s.append(_cold_install(registry, "bench_signed", settings.store_dir, settings.cache_dir, True))
-            plain_s.append(_cold_install(registry, "bench_plain", settings.store_dir, settings.cache_dir, False))
-    s, p = median(signed_s), median(plain_s)
-    return [Result("install, signed + require_signed", s * 1e3, "ms", p * 1e3, "unsigned install", s / p,
-                   note=f"median of {ROUNDS}, cold store and cache, embedded")]
+        for index in range(ROUNDS):  # interleaved (ABBA): the machine's noise hits both alike
+            for signed_run in ((True, False) if index % 2 == 0 else (False, True)):
+                if signed_run:
+                    signed_s.append(_cold_install(registry, "bench_signed", settings.store_dir, settings.cache_dir,
+                                                  True))
+                else:
+                    plain_s.append(_cold_install(registry, "bench_plain", settings.store_dir, settings.cache_dir,
+                                                 False))
+    return [compare("install, signed + require_signed", signed_s, plain_s, "unsigned install",
+                    note=f"median of {ROUNDS}, cold store and cache, embedded")]
 
 
 def _renamed(files: dict[str, bytes], name: str) -> bytes:
@@ -76,20 +82,22 @@ def _certificate_figures(folder: Path) -> list[Result]:
     service.publish(data)
     worker_s, inline_s = [], []
     try:
-        for i in range(3):
-            if i:  # the publish queued the first job; later rounds ask again, as `agentpkg certify` does
-                certify.request(service, "low_reach_ur5e", "1.0.0")
-            start = time.perf_counter()
-            assert certify.run_pending(service) == 1
-            worker_s.append(time.perf_counter() - start)
-            start = time.perf_counter()
-            reach_pybullet(UR5E, GOALS, seed=i)
-            inline_s.append(time.perf_counter() - start)
+        for i in range(CERTIFY_ROUNDS):  # interleaved, the order reversed every other round
+            for worker in ((True, False) if i % 2 == 0 else (False, True)):
+                start = time.perf_counter()
+                if worker:
+                    if i:  # the publish queued the first job; later rounds ask again, as `agentpkg certify` does
+                        certify.request(service, "low_reach_ur5e", "1.0.0")
+                        start = time.perf_counter()
+                    assert certify.run_pending(service) == 1
+                    worker_s.append(time.perf_counter() - start)
+                else:
+                    reach_pybullet(UR5E, GOALS, seed=i)
+                    inline_s.append(time.perf_counter() - start)
     finally:
         service.close()
-    w, b = median(worker_s), median(inline_s)
-    return [Result(f"certify low_reach_ur5e, {GOALS} goals", w, "s", b, "same evaluation in process", w / b,
-                   note=f"sha256 {sha256_hex(data)[:12]}..., worker process + rlimits + signing")]
+    return [compare(f"certify low_reach_ur5e, {GOALS} goals", worker_s, inline_s, "same evaluation in process",
+                    scale=1.0, unit="s", note=f"sha256 {sha256_hex(data)[:12]}..., worker process + rlimits + signing")]
 
 
 def run() -> list[Result]:

@@ -58,17 +58,25 @@ def interleaved(subject: Callable[[], object], baseline: Callable[[], object], r
     Alternating which goes first cancels what running second costs or gains (a warm cache, a
     collection triggered by the other); `warmup` untimed rounds first.
     """
+    found = in_rounds({"subject": subject, "baseline": baseline}, rounds, warmup)
+    return found["subject"], found["baseline"]
+
+
+def in_rounds(calls: dict[str, Callable[[], object]], rounds: int, warmup: int = 2) -> dict[str, list[float]]:
+    """Seconds per call of each of `calls`, each called once per round, the order reversed every
+    other round (ABC CBA ...), so that all of them see the same moments of the machine's load."""
+    items = list(calls.items())
     for _ in range(warmup):
-        subject()
-        baseline()
-    subject_samples, baseline_samples = [], []
-    for index in range(rounds):
-        pair = ((subject, subject_samples), (baseline, baseline_samples))
-        for fn, samples in (pair if index % 2 == 0 else pair[::-1]):
-            start = time.perf_counter()
+        for _name, fn in items:
             fn()
-            samples.append(time.perf_counter() - start)
-    return subject_samples, baseline_samples
+    samples: dict[str, list[float]] = {name: [] for name in calls}
+    clock = time.perf_counter
+    for index in range(rounds):
+        for name, fn in (items if index % 2 == 0 else items[::-1]):
+            start = clock()
+            fn()
+            samples[name].append(clock() - start)
+    return samples
 
 
 def spread_text(subject: list[float], baseline: list[float], scale: float, unit: str) -> str:
