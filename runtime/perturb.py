@@ -62,7 +62,8 @@ STANDARD = {"obs_noise": 2.0, "latency_ms": 25.0, "drop": 0.05, "cube_mass": 1.5
 PORT_NOISE = {"joint_positions": "noise_q", "joint_velocities": "noise_qd", "tcp_position": "noise_tcp",
               "tcp_z_axis": "noise_z", "dt": "noise_dt"}
 PUSH_WINDOW_S = (3.0, 12.0)  # when a push may happen (drawn per episode), sim seconds
-PUSH_CLEAR_M = 0.10  # a pushed cube is this far (xy) from the TCP, before and after the push
+PUSH_CLEAR_M = 0.12  # a pushed cube is this far (xy) from the TCP before and after the push, unless
+PUSH_ABOVE_M = 0.10  # the TCP is this high above the cube tops (the fingers cannot be in the way)
 
 
 def parse(text: str) -> dict[str, float]:
@@ -168,7 +169,7 @@ def prepare(built, perturbations: dict[str, float]) -> tuple[Hooks | None, dict]
     world = built.world
     derived: dict = {}
     if P["cube_mass"] != 1.0 or P["cube_friction"] != 1.0:
-        if not hasattr(world, "cubes"):
+        if not hasattr(world, "push"):  # the PyBullet world's hook: a world with cubes
             raise ConfigError(f"--perturb cube_mass / cube_friction need a physics world, not '{built.stack.world.kind}'")
         from runtime.worlds import scene
 
@@ -179,6 +180,10 @@ def prepare(built, perturbations: dict[str, float]) -> tuple[Hooks | None, dict]
                        cube_friction=round(world.params["cube_friction"], 6))
     if P["push"] > 0 and not hasattr(world, "push"):
         raise ConfigError(f"--perturb push needs a physics world, not '{built.stack.world.kind}'")
+    if P["drop"] > 0 and "time_limit_s" not in getattr(world, "params", {}):
+        # the grid world ends an episode only on its decisions: one lost message would stall it forever
+        raise ConfigError(f"--perturb drop needs a world that ends its episodes on time (a PyBullet world's "
+                          f"time_limit_s), not '{built.stack.world.kind}'")
     noise: dict[str, float] = {}
     if P["obs_noise"] > 0:
         noise = {port: std * P["obs_noise"] for port, std in training_noise(built).items()}
@@ -282,8 +287,9 @@ class Push:
 
     Which cube: one on the table with nothing on it, not in a goal cell (the grid cannot show a
     cube pushed within its cell, so nothing would tell the high level to fix a goal cell), and at
-    least PUSH_CLEAR_M from the TCP; where: along a drawn grid axis (+-r, +-c), to a spot still
-    over the grid and clear of the other cubes and the TCP. The cube is set there at rest. A push
+    least PUSH_CLEAR_M from the TCP (unless the TCP is PUSH_ABOVE_M above the cube tops); where:
+    along a drawn grid axis (+-r, +-c), to a spot still over the grid and clear of the other cubes
+    and the TCP. The cube is set there at rest. A push
     of a pitch or more puts it in a neighbouring cell (perception's grid changes and the high
     level re-plans); a few cm leave it off-centre in its cell (the middle level grasps it where it
     is). If no cube qualifies until the episode ends, nothing is pushed (`record` says so).
@@ -306,6 +312,7 @@ class Push:
         cubes = np.array([world.frames.to_base(p.getBasePositionAndOrientation(b, physicsClientId=c)[0])
                           for b in world.cubes])
         tcp = np.asarray(world.sim.tcp_pose()[0])
+        above = tcp[2] >= ws.cube_size + PUSH_ABOVE_M
         goal_columns = {(r, cc) for r, cc, h in world.episode.trial.goal_cells if h == 0}
         half = 1.5 * ws.pitch - ws.cube_size / 2  # the grid's outer edge, less half a cube
         directions = np.array([(1, 0), (-1, 0), (0, 1), (0, -1)], dtype=float)
@@ -315,14 +322,14 @@ class Push:
             stacked = np.hypot(*(others[:, :2] - xyz[:2]).T) < ws.cube_size
             cell = (round((xyz[0] - ws.center[0]) / ws.pitch) + 1, round((xyz[1] - ws.center[1]) / ws.pitch) + 1)
             if xyz[2] > ws.cube_size or stacked.any() or cell in goal_columns \
-                    or np.hypot(*(tcp[:2] - xyz[:2])) < PUSH_CLEAR_M:
+                    or (not above and np.hypot(*(tcp[:2] - xyz[:2])) < PUSH_CLEAR_M):
                 continue
             for d in directions[self.rng.permutation(4)]:
                 to = xyz[:2] + d * self.distance
                 if np.any(np.abs(to - np.asarray(ws.center)) > half):
                     continue
                 if np.any(np.hypot(*(others[:, :2] - to).T) < ws.cube_size * 1.5) \
-                        or np.hypot(*(tcp[:2] - to)) < PUSH_CLEAR_M:
+                        or (not above and np.hypot(*(tcp[:2] - to)) < PUSH_CLEAR_M):
                     continue
                 body = world.cubes[i]
                 orn = p.getBasePositionAndOrientation(body, physicsClientId=c)[1]

@@ -67,8 +67,8 @@ def read_report_run(path: Path, stack_path: Path) -> tuple[list[Trial], int, dic
         seed = recorded["seed"]
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise TypeError(f"seed {seed!r} is not an integer")
-        trials = [Trial.from_dict(entry["trial"]) for entry in report["episodes"]]
         values = perturb.resolve({key: value for key, value in recorded.items() if key in perturb.KEYS})
+        trials = [Trial.from_dict(entry["trial"]) for entry in report["episodes"]]
     except ConfigError as error:
         raise ConfigError(f"{path}: perturbations: {error.message}", hint=fix) from None
     except (KeyError, TypeError, ValueError) as error:

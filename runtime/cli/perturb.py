@@ -34,13 +34,17 @@ from runtime.trials import random_trials
 TARGETS = {"none": 0.99, "obs_noise+latency": 0.95, "push": 0.90, "push_cell": 0.90}
 
 
-def conditions(pitch: float) -> list[tuple[str, dict[str, float]]]:
+PHYSICAL = ("drop", "cube_mass", "cube_friction", "push")  # rows only a PyBullet world runs
+
+
+def conditions(pitch: float, physics: bool = True) -> list[tuple[str, dict[str, float]]]:
+    """The suite's rows for a stack (a grid world has no cubes to weigh or push, and no time limit)."""
     rows = [("none", {})]
     rows += [(key, {key: value}) for key, value in perturb.STANDARD.items()]
     rows.insert(rows.index(("push", {"push": perturb.STANDARD["push"]})) + 1, ("push_cell", {"push": pitch}))
     rows.append(("obs_noise+latency", {"obs_noise": perturb.STANDARD["obs_noise"],
                                        "latency_ms": perturb.STANDARD["latency_ms"]}))
-    return rows
+    return rows if physics else [(name, v) for name, v in rows if not set(v) & set(PHYSICAL)]
 
 
 def failure_kind(reason: str) -> str:
@@ -98,8 +102,8 @@ def perturb_suite(
         raise ConfigError(f"--shapes: unknown shape {', '.join(unknown) or '(none)'}; known: {', '.join(grid.SHAPES)}")
     plans = []
     for stack in stacks:
-        pitch = load_stack(stack)[0].workspace.pitch
-        rows = conditions(pitch)
+        spec = load_stack(stack)[0]
+        rows = conditions(spec.workspace.pitch, spec.world.kind == "pybullet")
         if only:
             wanted = [w.strip() for w in only.split(",") if w.strip()]
             names = [name for name, _ in rows]
@@ -197,7 +201,7 @@ one stream per purpose.
 | `drop=P` | 0-0.5 | each message on each wire (and each trigger) is lost with probability P; the receiver keeps the last value |
 | `cube_mass=M` | 0.1-10 | the cubes' mass times M |
 | `cube_friction=F` | 0.1-3 | the cubes' lateral friction coefficient times F (PyBullet multiplies the two bodies' coefficients: cube on table or finger ×F, cube on cube ×F²) |
-| `push=D` | 0-0.2 m | once per episode, at a drawn time 3-12 s in while the gripper is open and holds nothing, one cube resting on the table, with nothing on it, not in a goal cell and at least 10 cm from the TCP is set D metres along a drawn grid axis (to a spot over the grid, clear of the other cubes and the TCP), at rest |
+| `push=D` | 0-0.2 m | once per episode, at a drawn time 3-12 s in while the gripper is open and holds nothing, one cube resting on the table, with nothing on it, not in a goal cell and at least 12 cm from the TCP (or with the TCP 10 cm above the cube tops) is set D metres along a drawn grid axis (to a spot over the grid, clear of the other cubes and the TCP), at rest |
 
 A push of a few cm leaves the cube off-centre in its cell (perception's grid is unchanged; the
 middle level aims its descent at the cube where it is). A push of a pitch moves it into the
