@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 
 from client.registry import open_registry
+import tomli_w
+
 from manifests.errors import RuntimeFailure
 from runtime import session
 from runtime.cli.run import run_loaded
@@ -23,6 +25,7 @@ from runtime.transport.coordinator import zenoh_coordinator
 from runtime.transport.node_process import NodeProcess
 from runtime.transport.zenoh_session import free_loopback_endpoint, open_session
 from runtime.trials import episodes, random_trials, trials_from_file
+from tests.factory import GRID_STACK
 
 ROOT = Path(__file__).resolve().parent.parent
 GRID = ROOT / "examples" / "grid_planner_stack.toml"
@@ -44,17 +47,25 @@ def gone(pid: int) -> bool:
 
 
 def node_children() -> list[int]:
-    """Live processes whose parent is this test process and that run a node."""
-    pids = []
+    """Live processes descended from this test process that run a node or its launcher."""
+    table = {}
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             fields = stat.read_text().split(")")[1].split()
             cmdline = (stat.parent / "cmdline").read_bytes()
         except OSError:
             continue
-        if int(fields[1]) == os.getpid() and fields[0] != "Z" and b"node_process" in cmdline:
-            pids.append(int(stat.parent.name))
-    return pids
+        table[int(stat.parent.name)] = (int(fields[1]), fields[0], cmdline)
+
+    def descends(pid: int) -> bool:
+        for _ in range(8):
+            pid = table.get(pid, (0,))[0]
+            if pid == os.getpid():
+                return True
+        return False
+
+    return [pid for pid, (_, state, cmdline) in table.items()
+            if state != "Z" and b"runtime.transport" in cmdline and descends(pid)]
 
 
 def same_episodes(stack_path: Path, trials) -> tuple[dict, dict]:
@@ -148,3 +159,50 @@ def test_a_header_mismatch_between_two_nodes_stops_the_run_with_the_check_messag
             opened["process"].close()
         if "session" in opened:
             opened["session"].close()
+
+
+def test_nodes_start_in_parallel_with_their_status_and_a_node_that_cannot_start_is_named(tmp_path, published_high):
+    (tmp_path / "grid.toml").write_text(tomli_w.dumps(GRID_STACK))
+    events = []
+    record = lambda name, state, detail: events.append((name, state, detail))  # noqa: E731
+    with zenoh_coordinator(session.load(tmp_path / "grid.toml"), status=record) as coordinator:
+        launcher = coordinator.launcher.process.pid
+        parents = {int(Path(f"/proc/{h.pid}/stat").read_text().split(")")[1].split()[1])
+                   for h in coordinator.children.values()}
+        assert parents == {launcher}  # every node forked by the one launcher, none started after another
+        assert coordinator.ready_s["start"] > 0
+    for name in ("world", "high"):
+        assert [state for n, state, _ in events if n == name] == ["starting", "loading", "ready"]
+    # the same stack with the agent's model damaged after the checks: only the high level's process sees it
+    loaded = session.load(tmp_path / "grid.toml")
+    agent = loaded.agents["high"]
+    (agent.path / agent.manifest.policy.file).write_bytes(b"not an onnx model")
+    events.clear()
+    with pytest.raises(RuntimeFailure) as caught:
+        with zenoh_coordinator(loaded, status=record) as coordinator:
+            pass
+    text = str(caught.value)
+    assert text.startswith("node 'high' failed to start: could not get ready: ") and "The other nodes are stopped." in text
+    assert [(n, state) for n, state, _ in events if state == "failed"] == [("high", "failed")]
+    assert node_children() == []
+
+
+def test_a_node_refuses_a_hostile_control_frame_and_the_run_stops_naming_it():
+    loaded = session.load(GRID)
+    with pytest.raises(RuntimeFailure) as caught:
+        with zenoh_coordinator(loaded) as coordinator:
+            rogue = open_session(connect=[coordinator.endpoint])
+            try:
+                bad = b"AGPC\x01\x03\x01\x00" + (500).to_bytes(4, "little")  # a step promising 500 bytes, with none
+                publisher = rogue.declare_publisher(f"agentpkg/{loaded.stack.name}/_ctl/high")
+                deadline = time.monotonic() + 10
+                while not publisher.matching_status.matching and time.monotonic() < deadline:
+                    time.sleep(0.01)  # until the route to the node exists
+                publisher.put(bad)
+                for episode in episodes(random_trials(50, seed=1), seed=0):  # the refusal ends one of them
+                    coordinator.run_episode(episode)
+            finally:
+                rogue.close()
+    assert str(caught.value).startswith("node 'high' failed: high refused a control message: "
+                                        "body of 0 bytes, the header says 500")
+    assert node_children() == []

@@ -1,6 +1,8 @@
-"""The Zenoh wire format and configuration alone: header round trip, refusals, key spaces, CLI errors."""
+"""The Zenoh wire format and configuration alone: header and control-message round trips, refusals of
+hostile frames, key spaces, CLI errors."""
 from __future__ import annotations
 
+import struct
 import time
 
 import numpy as np
@@ -11,7 +13,7 @@ from manifests.errors import ConfigError, InterfaceMismatch
 from manifests.ports import Port
 from runtime import session
 from runtime.cli.app import _register, app
-from runtime.transport import wire
+from runtime.transport import control, wire
 from runtime.transport.coordinator import Coordinator
 from runtime.transport.zenoh_session import free_loopback_endpoint, open_session
 
@@ -104,3 +106,74 @@ def test_run_refuses_an_unknown_transport_and_a_gif_over_zenoh(tmp_path):
 def test_node_command_names_an_unknown_node():
     result = runner.invoke(app, ["node", "hihg", GRID, "--connect", "tcp/127.0.0.1:1"])
     assert "no node named 'hihg' (did you mean 'high'?)" in str(result.exception)
+
+
+# ---- binary control messages ------------------------------------------------------------------
+def codec() -> control.Codec:
+    return control.Codec(control.Tables(session.load(GRID).built))
+
+
+def test_control_messages_round_trip():
+    c = codec()
+    hello = c.decode(c.hello("high", {"high": "high_test 1.0.0"}, 42, "box"))
+    assert hello == {"op": "hello", "node": "high", "pid": 42, "host": "box", "lock": {"high": "high_test 1.0.0"}}
+    assert c.decode(c.ready("world", ["occupancy"])) == {"op": "ready", "node": "world", "unmatched": ["occupancy"]}
+    trial = {"cubes": [[0, 0], [1, 1], [2, 2]], "goal": [1, 1]}
+    assert c.decode(c.reset("world", 3, -7, trial)) == {"op": "reset", "node": "world", "index": 3, "seed": -7,
+                                                        "trial": trial}
+    step = c.decode(c.step("world", 3, 12, 12.0, [(1, control.CHAINED, 4, 3)], count=5, hz=240.0))
+    assert (step["tick"], step["t"], step["count"], step["hz"], step["budget_us"], step["inputs"]) == \
+           (12, 12.0, 5, 240.0, None, [(1, control.CHAINED, 4, 3)])
+    assert c.decode(c.step("high", 0, 0, 0.0, [], budget_us=250.0))["budget_us"] == 250.0
+    done = c.decode(c.done("world", 3, 12, {"step_done": (9, True, 2)}, control.JUDGED_FAILED, True, 3, "fell"))
+    assert (done["published"], done["status"], done["completing"], done["ticks"], done["failure"]) == \
+           ({"step_done": [9, True, 2]}, [False, "fell"], True, 3, None)
+    assert c.decode(c.done("world", 0, 1, {}, control.SUCCEEDED))["status"] == [True, None]
+    assert c.decode(c.done("high", 0, 1, {}, control.FAILED, reason="high.action published NaN"))["failure"] == \
+           "high.action published NaN"
+    assert c.decode(c.stats_reply("high", {"a -> b": {"messages": 1}}))["wires"] == {"a -> b": {"messages": 1}}
+    assert c.decode(c.error("high", "boom"))["error"] == "boom"
+    assert c.decode(c.simple("quit", "high")) == {"op": "quit", "node": "high"}
+    assert len(c.step("world", 0, 0, 0.0, [(1, 0, 1, 1)])) == control.FRAME.size + control.STEP_HEAD.size + control.INPUT.size
+
+
+def _patched(data: bytes, at: int, value: bytes) -> bytes:
+    return data[:at] + value + data[at + len(value):]
+
+
+@pytest.mark.parametrize("make, reason", [
+    (lambda c: b"AGP", "control message of 3 bytes, shorter than the 12-byte header"),
+    (lambda c: b"XXXX" + c.simple("quit", "high")[4:], "not an agentpkg v1 control message (magic b'XXXX', version 1)"),
+    (lambda c: _patched(c.simple("quit", "high"), 4, b"\x02"), "not an agentpkg v1 control message"),
+    (lambda c: _patched(c.simple("quit", "high"), 5, b"\x63"), "unknown control op 99"),
+    (lambda c: _patched(c.simple("quit", "high"), 6, b"\x09\x00"), "node index 9, the stack has 2 nodes"),
+    (lambda c: c.simple("quit", "high") + b"x", "body of 1 bytes, the header says 0"),
+    (lambda c: control.FRAME.pack(b"AGPC", 1, control.ERROR, 0, control.MAX_FRAME) + b"\0" * control.MAX_FRAME,
+     "over the 1048576-byte limit"),
+    (lambda c: c.step("world", 0, 0, 0.0, [(1, 0, 1, 1)])[:-3], "is not"),  # length no longer matches
+    (lambda c: _fix_length(c.step("world", 0, 0, 0.0, [(1, 0, 1, 1)])[:-3]), "body truncated at byte"),
+    (lambda c: c.step("world", 0, 0, 0.0, [(0, 0, 1, 1)]), "wire 0 does not feed node 'world'"),
+    (lambda c: c.step("world", 0, 0, 0.0, [(7, 0, 1, 1)]), "wire 7 does not feed node 'world'"),
+    (lambda c: c.step("world", 0, 0, 0.0, [], count=0), "a step of 0 ticks"),
+    (lambda c: _fix_length(c.simple("quit", "high") + b"zz"), "2 bytes left over after the body"),
+    (lambda c: _fix_length(control.frame(control.ERROR, 1, b"\x02\x00\x00\x00\xff\xfe")), "is not UTF-8"),
+    (lambda c: _fix_length(control.frame(control.ERROR, 1, b"\xff\xff\xff\x00ab")), "runs past the body"),
+    (lambda c: control.frame(control.HELLO, 1, b"\x01\x00\x00\x00\x00\x00\x02\x00\x00\x00[]"),
+     "hello's lock is not a JSON dict"),
+    (lambda c: control.frame(control.DONE, 1, control.DONE_HEAD.pack(0, 0, 0, 0, 1, 5)), "with 5 published ports"),
+    (lambda c: control.frame(control.DONE, 1, control.DONE_HEAD.pack(0, 0, 0, 0, 1, 1) +
+                             control.PUBLISHED.pack(3, 1, 1, 0)), "output port index 3, 'high' has 1"),
+])
+def test_hostile_control_frames_are_refused_with_what_is_wrong(make, reason):
+    c = codec()
+    data = make(c)
+    if reason == "is not":  # a truncated frame: its header no longer matches its length
+        reason = f"body of {len(data) - control.FRAME.size} bytes, the header says"
+    with pytest.raises(ValueError) as caught:
+        c.decode(data)
+    assert reason in str(caught.value)
+
+
+def _fix_length(data: bytes) -> bytes:
+    """The header's body length made to match, so the body's own checks are what refuses it."""
+    return data[:8] + struct.pack("<I", len(data) - control.FRAME.size) + data[12:]

@@ -114,6 +114,10 @@ def run(
     require_signed: RequireSignedOption = False,
 ) -> None:
     """Run the stack's episodes (checks first; nothing moves if a check fails)."""
+    if transport == "zenoh" and not gif:  # the node launcher imports and loads while this process does
+        from runtime.transport.launcher import prestart
+
+        prestart(stack, gui)
     from runtime import perturb, session
     from runtime.report import read_report_run, summary_table, write_report
     from runtime.trials import parse_shapes, random_trials, trials_from_file

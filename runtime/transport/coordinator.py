@@ -36,6 +36,7 @@ from runtime.nodes.base import Episode, EpisodeFailure
 from runtime.scheduler import EpisodeResult, Key, TickPlan, pace
 from runtime.session import LoadedStack
 from runtime.transport import control, wire
+from runtime.transport import launcher
 from runtime.transport.launcher import Launcher, NodeHandle
 from runtime.transport.zenoh_session import free_loopback_endpoint, open_session
 
@@ -123,10 +124,10 @@ class Coordinator:
         local = [name for name in self.names if name not in self.remote]
         for name in local:
             self.logs[name] = self.logdir / f"{name}.log"
-        if local:  # started before the router opens: its imports overlap the rest of this start
-            self.launcher = Launcher(self.loaded.path, local, self.endpoint, self.logdir, self.gui,
-                                     on_started=self._on_started, on_exited=lambda handle: None,
-                                     on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}))
+        if local:  # `runtime run` prestarted it while it loaded and checked the stack
+            self.launcher = launcher.take(self.loaded.path, self.gui)
+            self.launcher.go(self.endpoint, self.logdir, local, on_started=self._on_started,
+                             on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}))
         self.session = open_session(listen=[self.endpoint])
         root = f"{wire.ROOT}/{self.stack_name}"
         self._subs = [
@@ -164,7 +165,7 @@ class Coordinator:
     def _greet(self) -> None:
         """Hello from every node (its lock must be ours): welcome; then `ready` once its model is
         loaded and its consumers are known. All nodes do this at the same time."""
-        waiting, deadline = set(self.names), time.monotonic() + START_TIMEOUT_S
+        waiting, greeted, deadline = set(self.names), set(), time.monotonic() + START_TIMEOUT_S
         while waiting:
             reply = self._next(deadline, "to start")
             name = reply.get("node")
@@ -175,7 +176,9 @@ class Coordinator:
                     raise RuntimeFailure(f"node '{name}' on {reply['host']} resolved other agents than this run: "
                                          f"{reply['lock']} vs {self.loaded.lock}",
                                          hint="Lock the stack (`runtime lock`) and install the same versions on every host.")
-                self.status(name, "loading", "loading its model, waiting for its consumers")
+                if name not in greeted:
+                    greeted.add(name)
+                    self.status(name, "loading", "loading its model, waiting for its consumers")
                 self.ctl[name].put(self.codec.simple("welcome", name))  # again for a repeated hello: one was lost
             elif reply["op"] == "ready":
                 if reply["unmatched"]:
@@ -390,22 +393,22 @@ class Coordinator:
         deadline = time.monotonic() + 2.0
         for proc in self.children.values():
             proc.wait(timeout=max(0.05, deadline - time.monotonic()))
-        launcher = self.launcher
-        if launcher is not None:
+        started = self.launcher
+        if started is not None:
             for sig in (signal.SIGTERM, signal.SIGKILL):  # the launcher's group holds every node process
                 alive = [p for p in self.children.values() if p.poll() is None]
-                if not alive and launcher.process.poll() is not None:
+                if not alive and started.process.poll() is not None:
                     break
                 try:
-                    os.killpg(launcher.group, sig)
+                    os.killpg(started.group, sig)
                 except ProcessLookupError:
                     pass
                 try:
-                    launcher.process.wait(timeout=2.0)
+                    started.process.wait(timeout=2.0)
                 except subprocess.TimeoutExpired:
                     pass
             with contextlib.suppress(subprocess.TimeoutExpired):
-                launcher.process.wait(timeout=2.0)
+                started.process.wait(timeout=2.0)
         if self.session is not None and not self.session.is_closed():
             self.session.close()
         self._clean_logs()

@@ -16,7 +16,12 @@ them share the launcher's process group, so one `killpg` stops the lot.
 """
 from __future__ import annotations
 
+import atexit
+import collections
+import contextlib
 import os
+import select
+import signal
 import subprocess
 import sys
 import threading
@@ -24,7 +29,7 @@ import traceback
 from pathlib import Path
 from typing import Callable
 
-from runtime.transport.node_process import die_with_parent
+GO_TIMEOUT_S = 60.0
 
 
 class NodeHandle:
@@ -50,23 +55,36 @@ class NodeHandle:
 
 
 class Launcher:
-    """The coordinator's side: starts the fork server and turns its report lines into callbacks."""
+    """The coordinator's side: starts the fork server (it imports and loads the stack at once), then
+    `go` tells it where to connect and which nodes to fork, and its report lines become callbacks."""
 
-    def __init__(self, stack_path: Path, names: list[str], endpoint: str, logdir: Path, gui: bool,
-                 on_started: Callable[[NodeHandle], None], on_exited: Callable[[NodeHandle], None],
-                 on_failed: Callable[[str], None]):
-        command = [sys.executable, "-m", "runtime.transport.launcher", str(stack_path), endpoint, str(os.getpid()),
-                   str(logdir), "1" if gui else "0", *names]
-        self.log = logdir / "_launcher.log"
-        with open(self.log, "wb") as err:
-            self.process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err,
-                                            process_group=0)
+    def __init__(self, stack_path: Path, gui: bool):
+        self.stack_path, self.gui = Path(stack_path).resolve(), gui
+        command = [sys.executable, "-m", "runtime.transport.launcher", str(self.stack_path), str(os.getpid()),
+                   "1" if gui else "0"]
+        self.process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, process_group=0)
+        self.errors: collections.deque[str] = collections.deque(maxlen=20)
         self.handles: dict[str, NodeHandle] = {}
-        self.callbacks = on_started, on_exited, on_failed
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def go(self, endpoint: str, logdir: Path, names: list[str], on_started: Callable[[NodeHandle], None],
+           on_failed: Callable[[str], None]) -> None:
+        self.callbacks = on_started, on_failed
         threading.Thread(target=self._read, daemon=True).start()
+        try:
+            self.process.stdin.write(("\t".join([endpoint, str(logdir), *names]) + "\n").encode())
+            self.process.stdin.flush()
+        except (BrokenPipeError, ValueError):
+            pass  # it has ended: its report (or its exit) says why
+
+    def _drain(self) -> None:
+        for raw in self.process.stderr:
+            self.errors.append(raw.decode(errors="replace").rstrip())
 
     def _read(self) -> None:
-        on_started, on_exited, on_failed = self.callbacks
+        on_started, on_failed = self.callbacks
+        reported = False
         for raw in self.process.stdout:
             kind, _, rest = raw.decode(errors="replace").strip().partition(" ")
             if kind == "started":
@@ -78,22 +96,54 @@ class Launcher:
                 handle = self.handles[name]
                 handle.returncode = int(code)
                 handle.ended.set()
-                on_exited(handle)
             elif kind == "failed":
+                reported = True
                 on_failed(rest)
         code = self.process.wait()
-        if code not in (0, None) and len(self.handles) < 1:
-            on_failed(f"the node launcher ended (exit status {code}): {self.log_tail()}")
-
-    def log_tail(self) -> str:
-        try:
-            return " | ".join(self.log.read_text(errors="replace").strip().splitlines()[-3:])
-        except OSError:
-            return ""
+        if not reported and not self.handles:
+            tail = " | ".join(list(self.errors)[-3:])
+            on_failed(f"the node launcher ended (exit status {code}){': ' + tail if tail else ''}")
 
     @property
     def group(self) -> int:
         return self.process.pid
+
+    def stop(self) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.group, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(timeout=2.0)
+
+
+_early: Launcher | None = None
+
+
+def prestart(stack_path: Path, gui: bool) -> None:
+    """Starts the launcher now, so its imports and load overlap this process's own load and checks
+    (it forks nothing before `go`, and leaves by itself if no `go` comes within GO_TIMEOUT_S)."""
+    global _early
+    discard()
+    _early = Launcher(stack_path, gui)
+    atexit.register(discard)
+
+
+def take(stack_path: Path, gui: bool) -> Launcher:
+    """The prestarted launcher when it is for this stack and still running, else a new one."""
+    global _early
+    early, _early = _early, None
+    if early is not None and early.stack_path == Path(stack_path).resolve() and early.gui == gui \
+            and early.process.poll() is None:
+        return early
+    if early is not None:
+        early.stop()
+    return Launcher(stack_path, gui)
+
+
+def discard() -> None:
+    global _early
+    early, _early = _early, None
+    if early is not None:
+        early.stop()
 
 
 # ---- the fork server (its own process) ------------------------------------------------------
@@ -105,6 +155,7 @@ def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
     """A forked node process: its log, its own Zenoh session, its node served until `quit`."""
     from manifests.errors import AgentpkgError
     from runtime.transport.node_process import NodeProcess
+    from runtime.transport.node_process import die_with_parent
     from runtime.transport.zenoh_session import open_session
 
     die_with_parent()
@@ -131,7 +182,9 @@ def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
 
 
 def main(argv: list[str]) -> int:
-    stack, endpoint, parent, logdir, gui, *names = argv
+    from runtime.transport.node_process import die_with_parent
+
+    stack, parent, gui = argv
     die_with_parent()
     if os.getppid() != int(parent):
         return 0
@@ -142,6 +195,13 @@ def main(argv: list[str]) -> int:
     except Exception as error:  # noqa: BLE001 - said to the coordinator, which names it
         _report(f"failed could not load {stack}: {' '.join(str(error).split())}")
         return 2
+    # the coordinator says where to connect and what to fork once its own checks have passed
+    if not select.select([0], [], [], GO_TIMEOUT_S)[0]:
+        return 0
+    line = sys.stdin.readline().rstrip("\n")
+    if not line:
+        return 0
+    endpoint, logdir, *names = line.split("\t")
     sys.stdout.flush()
     sys.stderr.flush()
     children: dict[int, str] = {}

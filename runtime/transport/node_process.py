@@ -315,7 +315,13 @@ class NodeProcess:
                 break
             if item[0] != _CONTROL:
                 self.deferred.append(item)
-        self._send(self.codec.ready(self.name, self._prepare()))
+        try:
+            unmatched = self._prepare()
+        except Exception as error:  # a model that does not load: said to the coordinator, which names it
+            self._send(self.codec.error(self.name, f"could not get ready: {type(error).__name__}: "
+                                                   f"{' '.join(str(error).split())[:500]}"))
+            raise
+        self._send(self.codec.ready(self.name, unmatched))
 
     def serve(self) -> None:
         threading.Thread(target=self._beat, daemon=True).start()
