@@ -8,6 +8,7 @@ shipped high-level agent can be published to a scratch registry) under both tran
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import Result, percentile
+from bench.common import Result, compare, percentile
 from manifests.ports import Port
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -89,40 +90,122 @@ def round_trips(size: int) -> tuple[list[float], list[float]]:
         router.close()
 
 
-def stack_wall(stack: Path, trials) -> tuple[float, float]:
+def episodes_interleaved(stack: Path, trials, rounds: int) -> tuple[list[float], list[float], float]:
+    """Wall seconds per episode, zenoh and in-process, the same trials and seed, one of each per
+    round (ABBA), on one started coordinator and one scheduler; and whether the results agreed."""
     from runtime import session
-    from runtime.cli.run import run_loaded
+    from runtime.scheduler import Scheduler
+    from runtime.transport.coordinator import zenoh_coordinator
+    from runtime.trials import episodes
 
-    walls = []
-    for transport in ("inprocess", "zenoh"):
+    runs = episodes(trials, seed=0)
+    inprocess = session.load(stack)
+    scheduler = Scheduler(inprocess.built)
+    same = []
+    with zenoh_coordinator(session.load(stack)) as coordinator:
+        def pair(index: int):
+            return (lambda: same.append(("z", index, coordinator.run_episode(runs[index % len(runs)]))),
+                    lambda: same.append(("i", index, scheduler.run_episode(runs[index % len(runs)]))))
+        zenoh, local = [], []
+        for index in range(rounds + 1):  # the first round warms both up and is not counted
+            order = pair(index) if index % 2 == 0 else pair(index)[::-1]
+            for fn in order:
+                start = time.perf_counter()
+                fn()
+                (zenoh if fn is order[index % 2] else local).append(time.perf_counter() - start)
+    inprocess.built.close()
+    got = {(kind, i): (r.success, r.high_steps, r.sim_time_s, r.failure) for kind, i, r in same}
+    agree = all(got[("z", i)] == got[("i", i)] for i in range(rounds + 1))
+    return zenoh[1:], local[1:], agree
+
+
+def startup_interleaved(stack: Path, rounds: int) -> tuple[list[float], list[float]]:
+    """Seconds to be ready to run the first episode: zenoh (prestart, load, checks, every node
+    process up) vs in-process (load, checks, the scheduler), one of each per round (ABBA)."""
+    from runtime import session
+    from runtime.scheduler import Scheduler
+    from runtime.transport import launcher
+    from runtime.transport.coordinator import zenoh_coordinator
+
+    def zenoh():
+        launcher.prestart(stack, False)
+        loaded = session.load(stack)
+        session.check(loaded)
+        with zenoh_coordinator(loaded) as coordinator:
+            marks.append(time.perf_counter())  # ready: the rest of this call is shutting down
+            assert coordinator.ready_s
+
+    def local():
+        loaded = session.load(stack)
+        session.check(loaded)
+        Scheduler(loaded.built)
+        marks.append(time.perf_counter())
+        loaded.built.close()
+
+    marks: list[float] = []
+    subject, baseline = [], []
+    for index in range(rounds + 1):
+        for name, fn in ((("z", zenoh), ("i", local)) if index % 2 == 0 else (("i", local), ("z", zenoh))):
+            start = time.perf_counter()
+            fn()
+            if index:  # round 0 warms the imports and caches up
+                (subject if name == "z" else baseline).append(marks[-1] - start)
+    return subject, baseline
+
+
+def command_ready(stack: Path, trials_file: Path, rounds: int) -> tuple[list[float], list[float]]:
+    """`runtime run --transport zenoh` from its process start to every node ready (the report's
+    ready_s), vs `python -c pass` run once per node process (a floor no start-up can beat), ABBA."""
+    nodes = 1 + len(__import__("manifests.stack", fromlist=["load_stack"]).load_stack(stack)[0].nodes)
+    subject, baseline = [], []
+
+    def cli():
+        out = subprocess.run([str(Path(sys.executable).parent / "runtime"), "run", str(stack), "--transport", "zenoh",
+                              "--trials", str(trials_file), "--json"], capture_output=True, cwd=ROOT, text=True)
+        subject.append(json.loads(out.stdout)["transport"]["ready_s"]["since_process_start"])
+
+    def floor():
         start = time.perf_counter()
-        report = run_loaded(session.load(stack), trials, seed=0, show_progress=False, transport=transport)
-        walls.append((report["summary"]["wall_time_s"], time.perf_counter() - start))
-    return walls[0], walls[1]
+        for _ in range(nodes):
+            subprocess.run([sys.executable, "-c", "pass"], check=True)
+        baseline.append(time.perf_counter() - start)
+
+    for index in range(rounds):
+        for fn in ((cli, floor) if index % 2 == 0 else (floor, cli)):
+            fn()
+    return subject, baseline
 
 
 def run() -> list[Result]:
     results = []
     for size in (7, 81):
         bare, framed = round_trips(size)
-        for q in (50, 99):
-            b, f = percentile(bare, q) * 1e6, percentile(framed, q) * 1e6
-            results.append(Result(f"zenoh round trip {size} floats p{q} (header + checks)", f, "us", b,
-                                  "bare zenoh", f / b, goal="<= 1.2x" if q == 50 else ""))
+        results.append(compare(f"zenoh round trip {size} floats (header + checks)", framed, bare, "bare zenoh",
+                               scale=1e6, unit="us", goal="<= 1.2x",
+                               note=f"p99 {percentile(framed, 99) * 1e6:.0f} vs {percentile(bare, 99) * 1e6:.0f} us"))
     from client.registry import open_registry
     from runtime.trials import random_trials, trials_from_file
 
     with tempfile.TemporaryDirectory() as home:
         os.environ["AGENTPKG_HOME"] = home  # a scratch registry for the shipped high-level agent
-        for label, stack, trials in (("grid stack 5 episodes", "grid_planner_stack", random_trials(5, seed=0)),
-                                     ("panda_ik 1 episode", "panda_ik_stack", None)):
-            if trials is None:
-                with open_registry() as registry:
-                    registry.publish(ROOT / "agents" / "high_stacking")
-                trials = trials_from_file(ROOT / "examples" / "demo_trials.toml")[:1]
-            (inproc, inproc_total), (zenoh, zenoh_total) = stack_wall(ROOT / "examples" / f"{stack}.toml", trials)
-            results.append(Result(f"{label}, zenoh episodes wall", zenoh, "s", inproc, "in-process", zenoh / inproc,
-                                  note=f"with start-up and shutdown {zenoh_total:.1f} s vs {inproc_total:.1f} s"))
+        with open_registry() as registry:
+            registry.publish(ROOT / "agents" / "high_stacking")
+        panda = ROOT / "examples" / "panda_ik_stack.toml"
+        demo = ROOT / "examples" / "demo_trials.toml"
+        for label, stack, trials, rounds in (
+                ("grid stack episode", ROOT / "examples" / "grid_planner_stack.toml", random_trials(5, seed=0), 10),
+                ("panda_ik_stack episode (5 processes)", panda, trials_from_file(demo), 3)):
+            zenoh, local, agree = episodes_interleaved(stack, trials, rounds)
+            results.append(compare(f"{label}, zenoh", zenoh, local, "in-process", scale=1.0, unit="s",
+                                   goal="<= 1.5x" if "panda" in label else "",
+                                   note="same results" if agree else "RESULTS DIFFER"))
+        subject, baseline = startup_interleaved(panda, 3)
+        results.append(compare("panda_ik_stack ready to run, zenoh", subject, baseline,
+                               "in-process load+check+scheduler", scale=1.0, unit="s",
+                               note="prestarted launcher, 5 node processes"))
+        subject, baseline = command_ready(panda, demo, 2)
+        results.append(compare("runtime run --transport zenoh: start to all ready", subject, baseline,
+                               "python -c pass x 5", scale=1.0, unit="s", goal="<= 3 s"))
     return results
 
 
