@@ -1,9 +1,10 @@
 """Runs a stack with every node in its own OS process, in lockstep with the in-process semantics.
 
-The coordinator is the run's Zenoh router. It starts a process per node (`runtime node`), waits for
-each to say hello, then drives the episodes with `runtime.scheduler.TickPlan`, the same due/trigger
-logic as the in-process `Scheduler`: for each due node it sends `step` with the sequence numbers
-its inputs must have reached, and the node acknowledges with the sequence numbers it published.
+The coordinator is the run's Zenoh router. Its launcher forks a process per node, all at once;
+each says hello and then ready. It drives the episodes with `runtime.scheduler.TickPlan`, the same
+due/trigger logic as the in-process `Scheduler`, in rounds: the nodes due at a tick and the world
+get their steps together (with the sequence numbers their inputs must reach, or CHAINED for a
+source in the same round), and reply with the sequence numbers they published.
 The world owns the clock (one tick per world step), so a run is deterministic and gives the same
 episodes as the in-process run. A watchdog turns a dead or silent node into `RuntimeFailure`
 within about a second; the robot is then sent zero velocity and every child is stopped.

@@ -1,11 +1,12 @@
 """One node of a stack in its own process: the same node class, behind Zenoh subscriptions.
 
-The process subscribes to the sources of its wired inputs and to its control key, and answers the
-coordinator's commands: `reset` (publish the reset outputs), `step` (wait until every input has
-reached the sequence number the coordinator names, step, publish, acknowledge with the new sequence
-numbers), `stop` (a world sends zero velocity to the robot), `stats`, `quit`. Everything that
-arrives, control or data, goes through one queue, so the main thread blocks in one place.
-A heartbeat thread shows the process is alive; a child also exits when its parent is gone.
+The process subscribes to the sources of its wired inputs, to its control key and to the replies
+of the nodes that feed it, and answers the coordinator's binary commands (`control`): `reset`
+(publish the reset outputs), `step` (wait until every input has reached the sequence number the
+coordinator names, or, for a source stepping earlier in the same round, what that source's reply
+says it published; step, publish, reply), `stop` (a world sends zero velocity to the robot),
+`stats`, `quit`. Everything that arrives goes through one queue, so the main thread blocks in one
+place. A heartbeat thread shows the process is alive; a child also exits when its parent is gone.
 """
 from __future__ import annotations
 
