@@ -270,7 +270,10 @@ class PerturbedBus(Bus):
             value = check_value(node, port, value, self.checks[key])
             std = self.noise.get(port) if node == WORLD else None
             if std:
-                value = (value + self.noise_rng.normal(0.0, std, value.shape)).astype(value.dtype)
+                noisy = value + self.noise_rng.normal(0.0, std, value.shape)
+                if port == "tcp_z_axis":  # a direction, normalised after the noise as in training
+                    noisy = noisy / np.linalg.norm(noisy)
+                value = noisy.astype(value.dtype)
             for route, delay in self.routes.get(key, ()):
                 self.sent += 1
                 if self.drop and self.drop_rng.random() < self.drop:

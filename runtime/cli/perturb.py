@@ -24,11 +24,10 @@ from rich.table import Table
 from client.cli.options import RegistryOption
 from client.cli.output import console, print_json, safe_text
 from manifests.errors import ConfigError
-from manifests.manifest import write_atomic
-from manifests.stack import load_stack
-from runtime import perturb, session
 from runtime.cli.app import app
-from runtime.trials import random_trials
+
+# The runtime's modules (the session with the registry client, the worlds, onnxruntime) are imported
+# inside the functions: `runtime --help` imports every command module (tests/test_cli_startup.py).
 
 # condition -> (perturbations, target success rate or None); "push_cell" is filled in per stack
 TARGETS = {"none": 0.99, "obs_noise+latency": 0.95, "push": 0.90, "push_cell": 0.90}
@@ -39,6 +38,8 @@ PHYSICAL = ("drop", "cube_mass", "cube_friction", "push")  # rows only a PyBulle
 
 def conditions(pitch: float, physics: bool = True) -> list[tuple[str, dict[str, float]]]:
     """The suite's rows for a stack (a grid world has no cubes to weigh or push, and no time limit)."""
+    from runtime import perturb
+
     rows = [("none", {})]
     rows += [(key, {key: value}) for key, value in perturb.STANDARD.items()]
     rows.insert(rows.index(("push", {"push": perturb.STANDARD["push"]})) + 1, ("push_cell", {"push": pitch}))
@@ -53,6 +54,7 @@ def failure_kind(reason: str) -> str:
 
 
 def run_row(stack: Path, condition: str, values: dict, trials, seed: int, registry, advance) -> dict:
+    from runtime import perturb, session
     from runtime.cli.run import run_loaded
 
     loaded = session.load(stack, registry=registry)
@@ -89,12 +91,18 @@ def perturb_suite(
     shapes: str = typer.Option("tower", "--shapes", help="goal shapes to draw: tower, column, table (comma-separated)"),
     json_out: bool = typer.Option(False, "--json", help="print the results as JSON"),
     write_doc: Path | None = typer.Option(None, "--write-doc", help="write the results as markdown here"),
+    jobs: int = typer.Option(1, "--jobs", help="rows run in this many processes at once (progress per row)"),
     registry: RegistryOption = None,
 ) -> None:
     """Run the standard perturbation suite: success rate, decisions and sim time per condition."""
     if n_episodes < 1 or (target_episodes is not None and target_episodes < 1):
         raise ConfigError("--episodes and --target-episodes must be at least 1")
+    if not 1 <= jobs <= 64:
+        raise ConfigError(f"--jobs must be in [1, 64], not {jobs}")
     drawn = tuple(s.strip() for s in shapes.split(",") if s.strip())
+    from manifests.manifest import write_atomic
+    from manifests.stack import load_stack
+    from runtime.trials import random_trials
     from runtime.worlds import grid
 
     unknown = [s for s in drawn if s not in grid.SHAPES]
@@ -115,18 +123,20 @@ def perturb_suite(
     count = lambda name: (target_episodes or n_episodes) if name in TARGETS else n_episodes  # noqa: E731
     trials = random_trials(max(count(name) for _, rows in plans for name, _ in rows), seed, drawn)
     total = sum(count(name) for _, rows in plans for name, _ in rows)
-    results = []
+    jobs_list = [(stack, name, values, trials[:count(name)], seed, registry) for stack, rows in plans
+                 for name, values in rows]
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, disable=json_out) as progress:
         task = progress.add_task("perturb", total=total)
-        for stack, rows in plans:
-            out = {"stack": str(stack), "rows": []}
-            for name, values in rows:
-                progress.update(task, description=safe_text(f"{stack.stem}: {name}"))
-                row = run_row(stack, name, values, trials[:count(name)], seed, registry,
-                              lambda: progress.update(task, advance=1))
-                out["rows"].append(row)
-            results.append(out)
+        if jobs == 1:
+            rows_done = []
+            for job in jobs_list:
+                progress.update(task, description=safe_text(f"{job[0].stem}: {job[1]}"))
+                rows_done.append(run_row(*job, lambda: progress.update(task, advance=1)))
+        else:
+            rows_done = _run_parallel(jobs_list, jobs, lambda n: progress.update(task, advance=n))
+    results = [{"stack": str(stack), "rows": [row for job, row in zip(jobs_list, rows_done) if job[0] == stack]}
+               for stack, _ in plans]
     command = "runtime perturb " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["perturb"] \
         else "runtime perturb " + " ".join(shlex.quote(str(s)) for s in stacks)
     result = {"command": command, "seed": seed, "shapes": list(drawn), "machine": machine(),
@@ -141,6 +151,26 @@ def perturb_suite(
         console.print(suite_table(stack))
     if write_doc:
         console.print(safe_text(f"written: {write_doc}"))
+
+
+def _row_job(job) -> dict:
+    return run_row(*job, lambda: None)
+
+
+def _run_parallel(jobs_list: list, jobs: int, advance) -> list[dict]:
+    """The rows in `jobs` processes (each row is independent: its own stack load and seeds)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    done: list[dict | None] = [None] * len(jobs_list)
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(_row_job, job): i for i, job in enumerate(jobs_list)}
+        from concurrent.futures import as_completed
+
+        for future in as_completed(futures):
+            i = futures[future]
+            done[i] = future.result()  # a row's error (a refusal) is raised here, as in one process
+            advance(len(jobs_list[i][3]))
+    return done
 
 
 def machine() -> str:
