@@ -111,6 +111,7 @@ class VersionDetail(VersionAnswer):
 class AgentAnswer(_Answer):
     name: Name
     versions: list[VersionAnswer]
+    count: StrictInt | None = None  # all its versions (a registry before `newest` existed: absent)
 
 
 class PublishAnswer(_Answer):

@@ -61,8 +61,8 @@ class EmbeddedBackend:
             return self._copy(found["sha256"], sink, size, progress)
         yield Served(found, str(self.service.config.max_upload_bytes), copy)
 
-    def agent(self, name: str) -> dict:
-        return self.service.agent(name)
+    def agent(self, name: str, newest: int | None = None) -> dict:
+        return self.service.agent(name, newest)
 
     def version(self, name: str, version: str) -> dict:
         return self.service.version(name, version)

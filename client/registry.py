@@ -61,6 +61,7 @@ from manifests.semver import Requirement
 from manifests.toml_safe import load_toml
 
 DOWNLOAD_ATTEMPTS = 3
+INFO_VERSIONS = 20  # `info` lists an agent's newest versions, and how many there are
 Progress = Callable[[int, int], None]
 Notify = Callable[[str], None]
 ResolvedVersion = VersionAnswer  # what `resolve` returns: validated, compared with the requirement
@@ -312,14 +313,18 @@ class Registry:
         backend = self._online("info")
         found = self._parse(VersionDetail, backend.version(resolved.name, resolved.version), f"{resolved.name} "
                             f"{resolved.version}")
-        agent = self._parse(AgentAnswer, backend.agent(resolved.name), resolved.name)
+        # the newest few only: an agent's versions list grows without bound, `info` should not
+        agent = self._parse(AgentAnswer, backend.agent(resolved.name, newest=INFO_VERSIONS), resolved.name)
         if (found.name, found.version, found.sha256) != (resolved.name, resolved.version, resolved.sha256) \
                 or agent.name != resolved.name:
             raise InvalidAnswer(f"the registry at {self.location} describes {resolved.name} {resolved.version} "
                                 "differently in two answers; refused")
-        shown = [v.version + (" (yanked)" if v.yanked else "") for v in agent.versions]
+        # oldest to newest, as before (a registry that ignores `newest` answers every version)
+        listed = sorted(agent.versions, key=lambda v: semantic_version.Version(v.version))[-INFO_VERSIONS:]
+        shown = [v.version + (" (yanked)" if v.yanked else "") for v in listed]
+        more = (agent.count or 0) - len(shown)
         extra = {"registry": self.location, "published_at": found.published_at, "yanked": found.yanked,
-                 "versions": ", ".join(shown)}
+                 "versions": ", ".join(shown) + (f" (the newest {len(shown)} of {agent.count:,})" if more > 0 else "")}
         path = self.settings.trusted_keys_file
         verdict = assess(found.name, found.version, found.sha256, found.signatures, load_trust(path), path)
         extra["signed_by"] = verdict.signer or "; ".join(verdict.findings)  # verified here, not by the registry

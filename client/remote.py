@@ -196,8 +196,9 @@ class RemoteBackend:
         except httpx.TransportError as error:
             raise self._unreachable(str(error)) from None
 
-    def agent(self, name: str) -> dict:
-        return self._call("GET", f"/agents/{name}")
+    def agent(self, name: str, newest: int | None = None) -> dict:
+        # a registry that does not know `newest` ignores it and answers every version
+        return self._call("GET", f"/agents/{name}", params={"newest": newest} if newest else None)
 
     def version(self, name: str, version: str) -> dict:
         return self._call("GET", f"/agents/{name}/versions/{version}")

@@ -122,8 +122,8 @@ def create_app(service: RegistryService) -> FastAPI:
         return JSONResponse(result, status_code=201 if result["created"] else 200)
 
     @app.get(f"{API}/agents/{{name}}", response_model=s.AgentInfo, responses=s.errors(404))
-    def agent(name: s.Name) -> dict:
-        return service.agent(name)
+    def agent(name: s.Name, newest: s.Newest = None) -> dict:
+        return service.agent(name, newest)
 
     @app.get(f"{API}/agents/{{name}}/versions/{{version}}", response_model=s.VersionDetail, responses=s.errors(404))
     def version(name: s.Name, version: s.Version) -> dict:

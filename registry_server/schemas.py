@@ -73,6 +73,8 @@ SearchText = Annotated[str | None, Query(max_length=QUERY_MAX, pattern=TEXT_PATT
 Level = Annotated[str | None, Query(pattern="^(high|low)$", max_length=4)]
 Robot = Annotated[str | None, Query(pattern=ROBOT_PATTERN, max_length=ROBOT_MAX, description="embodiment robot")]
 Limit = Annotated[int, Query(ge=1, le=SEARCH_LIMIT_MAX)]
+Newest = Annotated[int | None, Query(ge=1, le=SEARCH_LIMIT_MAX,
+                                     description="only the newest this many versions, newest first (`count` has all)")]
 RequirementText = Annotated[str, Query(min_length=1, max_length=REQUIREMENT_MAX, pattern=TEXT_PATTERN,
                                        description="name@spec", examples=["reach_test@^1", "reach_test@1.0.0"])]
 ArchiveFlag = Annotated[bool, Query(description="answer with the archive itself (install's one round trip)")]
@@ -198,6 +200,7 @@ class KeyInfo(BaseModel):
 class AgentInfo(BaseModel):
     name: str
     latest: str | None
+    count: int | None = None  # how many versions it has (a registry before 0.1.x: absent)
     versions: list[VersionSummary]
 
 

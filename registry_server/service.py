@@ -77,11 +77,19 @@ class RegistryService:
         with self.sessions() as session:
             return search(session, SearchQuery(**filters))
 
-    def agent(self, name: str) -> dict:
-        with self.sessions() as session:  # the summary columns only (no manifests), in publish order
-            rows = self._summaries(session, name)
-        latest = ordered.latest_release(rows)  # from the version columns: nothing parsed
-        return {"name": name, "latest": latest.version if latest else None, "versions": [summary(r) for r in rows]}
+    def agent(self, name: str, newest: int | None = None) -> dict:
+        """`name`'s versions (summary columns, no manifests) in publish order, its latest release and
+        `count`; with `newest`, only the newest that many, newest first (`info` at any depth)."""
+        with self.sessions() as session:
+            if newest is None:
+                rows = self._summaries(session, name)
+                latest, count = ordered.latest_release(rows), len(rows)  # from the version columns: nothing parsed
+            else:
+                rows, latest, count = ordered.newest(session, name, newest) or ([], None, 0)
+                if not rows:
+                    self._rows(session, name)  # raises NotFound with its did-you-mean
+        return {"name": name, "latest": latest.version if latest else None, "count": count,
+                "versions": [summary(r) for r in rows]}
 
     def version(self, name: str, version: str) -> dict:
         with self.sessions() as session:

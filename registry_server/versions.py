@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import Callable, Iterable
 
 from semantic_version.base import AllOf, Always, AnyOf, Never, Range
-from sqlalchemy import and_, false, or_, select, tuple_
+from sqlalchemy import and_, false, func, or_, select, tuple_
 
 from manifests.semver import Requirement
 from registry_server.db import NEWEST_FIRST, VersionRow
@@ -104,6 +104,20 @@ def best(session, requirement: Requirement, columns=SUMMARY_COLUMNS):
         return first_match(result, requirement.matches)
     finally:
         result.close()
+
+
+def newest(session, name: str, limit: int) -> tuple[list, object, int] | None:
+    """(`name`'s newest `limit` versions newest first, its latest non-yanked release, how many it has),
+    in three index-ordered queries that read at most `limit` + a few rows; None when it has none."""
+    count = session.scalar(select(func.count()).where(VersionRow.name == name))
+    if not count:
+        return None
+    # within one set of numbers the release first, so a cut at the limit keeps the highest
+    release_first = (VersionRow.prerelease == "").desc()
+    rows = session.execute(select(*SUMMARY_COLUMNS).where(VersionRow.name == name)
+                           .order_by(*NEWEST_FIRST, release_first).limit(limit)).all()
+    latest = best(session, Requirement(name))
+    return newest_first(rows), latest, count
 
 
 def latest_release(rows: Iterable):

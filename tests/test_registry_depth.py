@@ -91,6 +91,21 @@ def test_the_latest_version_and_the_version_list_keep_their_meaning(registry_env
         assert "2.1.0 (yanked)" in extra["versions"]
 
 
+def test_info_lists_the_newest_versions_in_semver_order_and_how_many_there_are(registry_env, tmp_path):
+    versions = [f"{major}.{minor}.0" for major in range(1, 4) for minor in range(10)] + ["3.9.0-rc.1", "3.9.0-rc.10"]
+    random.Random(7).shuffle(versions)
+    _add_versions(registry_env.service, _manifest(tmp_path), "deep", versions, {"3.9.0"})
+    newest = registry_env.service.agent("deep", newest=5)
+    assert [v["version"] for v in newest["versions"]] == ["3.9.0", "3.9.0-rc.10", "3.9.0-rc.1", "3.8.0", "3.7.0"]
+    assert (newest["count"], newest["latest"]) == (32, "3.8.0")  # 3.9.0 is yanked
+    with registry_env.open() as registry:
+        _manifest_found, _sha, extra = registry.info("deep")
+    # oldest to newest, as info always showed them
+    assert extra["versions"].startswith("2.2.0, 2.3.0, ")
+    assert extra["versions"].endswith(", 3.8.0, 3.9.0-rc.1, 3.9.0-rc.10, 3.9.0 (yanked) (the newest 20 of 32)")
+    refused(lambda: registry_env.service.agent("deeep", newest=5), NotFound, r"no agent named 'deeep'.*'deep'")
+
+
 def test_search_shows_each_agents_highest_release_that_matches(registry_env, tmp_path):
     manifest = _manifest(tmp_path)
     _add_versions(registry_env.service, manifest, "deep", TRICKY, YANKED)
@@ -128,7 +143,7 @@ def test_resolve_info_and_search_run_the_same_statements_at_1000_versions_as_at_
         shapes, lookups = {}, {}
         for name in ("shallow", "deep"):
             lookups[name] = _statements(service.engine, lambda: (service.resolve(name), service.resolve(f"{name}@^1"),
-                                                                service.agent(name)))
+                                                                service.agent(name), service.agent(name, 20)))
             shapes[name] = lookups[name] + _statements(service.engine, lambda: service.search(text=name))
         assert shapes["deep"] == shapes["shallow"]
         # no manifest is read to resolve or list versions (search reads its hits' only, one per agent)
