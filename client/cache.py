@@ -25,7 +25,6 @@ from pydantic import ValidationError
 
 from client.answers import VersionAnswer, parse_answer
 from manifests.errors import AgentpkgError, IntegrityError
-from manifests.manifest import write_atomic
 
 TMP_PREFIX = ".tmp-"
 RECORD_SUFFIX = ".json"
@@ -101,7 +100,16 @@ def record(cache_dir: Path, found: VersionAnswer) -> None:
             return
     except OSError:
         pass
-    write_atomic(path, text)
+    # temp file and rename, but no fsync (a third of a 1 MB install): a record torn by a crash fails
+    # validation when read and is skipped, like the archives this folder does not fsync either
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=TMP_PREFIX)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def forget(cache_dir: Path, sha256: str) -> None:

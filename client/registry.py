@@ -17,10 +17,13 @@ Library API (the runtime and the CLI call these; nothing else is needed):
 
 The registry is never trusted: every answer is parsed by `client.answers` and compared with what
 was asked (name, version against the requirement, exact pins, yank state for ranges, size against
-`AGENTPKG_MAX_ARCHIVE_BYTES`). `install` resolves the highest non-yanked match (an exact pin may be
-yanked: it installs with a warning), downloads into the content-addressed cache with size and
-digest checked (a damaged or short download is retried, then refused), checks the archive with
-`read_archive` and its manifest's name and version, and extracts atomically into the store.
+the registry's announced package limit and the client's ceiling `AGENTPKG_MAX_ARCHIVE_BYTES`).
+`install` makes one request (`resolve_archive`: the highest non-yanked match, an exact pin may be
+yanked and installs with a warning, and its archive in the same answer), streams the archive into
+the content-addressed cache with size and digest checked as it arrives (a damaged or short
+download is retried, then refused), and extracts that verified file member by member into the
+store, atomically, checking every member against the archive's index and its manifest's name and
+version (docs/registry.md, "Install and publish"). `publish` streams from disk as well.
 
 Signatures (docs/signing.md): before anything is downloaded, every signature the registry serves
 with the version is verified here, over (name, version, sha256), against the trust file

@@ -57,6 +57,8 @@ DEFAULT_LIMITS = Limits()
 # packing: level 6 is 2.4x faster than 9 on 100 MB for < 1% more bytes (MEASURED.md); changing it
 # changes every archive's digest, so it is fixed here for reproducibility
 COMPRESS_LEVEL = 6
+# what agentpkg packed with before: the same files gave other bytes, so a digest of then is honoured
+LEGACY_COMPRESS_LEVELS = (9,)
 
 
 def package_limits(max_package_bytes: int) -> Limits:
@@ -148,13 +150,19 @@ def index_json(entries: list[tuple[str, int, str]]) -> bytes:
     return json.dumps({"format": ARCHIVE_FORMAT, "files": rows}, indent=2, sort_keys=True).encode() + b"\n"
 
 
-def pack_files(files: dict[str, bytes]) -> bytes:
+def pack_files(files: dict[str, bytes], level: int = COMPRESS_LEVEL) -> bytes:
     """The archive bytes for `files` (relative path -> content). Same input, same bytes."""
     from manifests.archive_stream import member_from_bytes, write_archive
 
     out = io.BytesIO()
-    write_archive(out, [member_from_bytes(name, data) for name, data in files.items()])
+    write_archive(out, [member_from_bytes(name, data) for name, data in files.items()], level)
     return out.getvalue()
+
+
+def packs_to(files: dict[str, bytes], sha256: str) -> bool:
+    """Whether `files` are exactly the archive `sha256`: packed now, or as an earlier agentpkg packed
+    them (gzip level 9, before level 6), so an archive published then still matches its files."""
+    return any(sha256_hex(pack_files(files, level)) == sha256 for level in (COMPRESS_LEVEL, *LEGACY_COMPRESS_LEVELS))
 
 
 def read_archive(data: bytes, limits: Limits = DEFAULT_LIMITS, source: str = "archive") -> ArchiveContents:

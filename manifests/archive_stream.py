@@ -58,7 +58,7 @@ def member_from_file(name: str, path: Path) -> Member:
     return Member(name, size, digest.hexdigest(), lambda: open(path, "rb"))
 
 
-def write_archive(sink: BinaryIO, members: list[Member]) -> None:
+def write_archive(sink: BinaryIO, members: list[Member], level: int = COMPRESS_LEVEL) -> None:
     """Writes the archive of `members` into `sink`: the index first, then the files in sorted order,
     every varying header field fixed, gzip without a timestamp or name. Same members, same bytes."""
     names = set()
@@ -71,7 +71,7 @@ def write_archive(sink: BinaryIO, members: list[Member]) -> None:
         names.add(member.name)
     ordered = sorted(members, key=lambda m: m.name)
     index = index_json([(m.name, m.size, m.sha256) for m in ordered])
-    with gzip.GzipFile(filename="", mode="wb", fileobj=sink, mtime=0, compresslevel=COMPRESS_LEVEL) as gz:
+    with gzip.GzipFile(filename="", mode="wb", fileobj=sink, mtime=0, compresslevel=level) as gz:
         with tarfile.open(fileobj=gz, mode="w", format=tarfile.USTAR_FORMAT) as tar:
             _add(tar, INDEX_FILE, len(index), io.BytesIO(index))
             for member in ordered:
@@ -101,34 +101,58 @@ class _Inflater(io.RawIOBase):
     def __init__(self, raw: BinaryIO, limit: int, source: str):
         self.raw, self.limit, self.source = raw, limit, source
         self.inflater = zlib.decompressobj(wbits=31)
-        self.pending = b""
+        self.pending, self.offset = memoryview(b""), 0  # inflated bytes not handed out yet: pending[offset:]
         self.position = 0  # bytes handed out so far
         self.last_nonzero = -1  # the position of the last non-zero byte handed out
 
     def readable(self) -> bool:
         return True
 
+    # tarfile's seekable mode reads headers and members straight from here (its stream mode copies
+    # every byte through a buffer of its own, a third of the read); it only ever seeks forward
+    def seekable(self) -> bool:
+        return True
+
+    def tell(self) -> int:
+        return self.position
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        if whence == io.SEEK_CUR:
+            offset += self.position
+        if whence == io.SEEK_END or offset < self.position:
+            raise ArchiveError(f"{self.source}: not a readable agent archive (its tar headers point backwards)")
+        while self.position < offset and self.read(min(offset - self.position, CHUNK)):
+            pass
+        return self.position
+
     def readinto(self, buffer) -> int:
-        while not self.pending:
-            if self.inflater.eof:
-                return 0
-            data = self.inflater.unconsumed_tail or self.raw.read(CHUNK)
-            if not data:
-                raise ArchiveError(f"{self.source}: not a readable agent archive (the gzip stream is truncated)",
-                                   hint="The file may be truncated; download or pack it again.")
-            self.pending = self.inflater.decompress(data, CHUNK)
-        size = min(len(buffer), len(self.pending))
-        piece, self.pending = self.pending[:size], self.pending[size:]
-        buffer[:size] = piece
-        # (the common case, a last byte that is not zero, needs no copy)
-        kept = size if piece[-1:] != b"\0" else len(piece.rstrip(b"\0"))
-        if kept:
-            self.last_nonzero = self.position + kept - 1
-        self.position += size
+        """Fills `buffer` whole unless the stream ends (tarfile takes a short read for the end)."""
+        view = memoryview(buffer).cast("B")
+        filled = 0
+        while filled < len(view):
+            if self.offset == len(self.pending):
+                if self.inflater.eof:
+                    break
+                data = self.inflater.unconsumed_tail or self.raw.read(CHUNK)
+                if not data:
+                    raise ArchiveError(f"{self.source}: not a readable agent archive (the gzip stream is truncated)",
+                                       hint="The file may be truncated; download or pack it again.")
+                self.pending, self.offset = memoryview(self.inflater.decompress(data, CHUNK)), 0
+                continue
+            size = min(len(view) - filled, len(self.pending) - self.offset)
+            piece = self.pending[self.offset:self.offset + size]
+            view[filled:filled + size] = piece
+            # (the common case, a last byte that is not zero, needs no copy)
+            kept = size if piece[-1] != 0 else len(bytes(piece).rstrip(b"\0"))
+            if kept:
+                self.last_nonzero = self.position + filled + kept - 1
+            self.offset += size
+            filled += size
+        self.position += filled
         if self.position > self.limit:
             raise PayloadTooLarge(f"{self.source}: unpacked size over the limit of {self.limit - _TAR_OVERHEAD} "
                                   "bytes")
-        return size
+        return filled
 
     def finish(self, tar_end: int) -> None:
         """Reads what is left; refuses anything but zeros after `tar_end` and anything after the gzip stream."""
@@ -169,7 +193,7 @@ def read_stream(handle: BinaryIO, limits: Limits, source: str = "archive", *, ke
         return _read(handle, limits, source, keep, sink_for)
     except AgentpkgError:
         raise
-    except _READ_ERRORS + (tarfile.StreamError,) as error:
+    except _READ_ERRORS as error:
         raise ArchiveError(f"{source}: not a readable agent archive ({type(error).__name__}: {show(error, 200)})",
                            hint="The file may be truncated or not an .agent archive; pack it again.") from None
 
@@ -180,7 +204,7 @@ def _read(handle: BinaryIO, limits: Limits, source: str, keep: Keep | None, sink
     kept: dict[str, bytes] = {}
     index = None
     total = 0
-    tar = tarfile.open(fileobj=inflated, mode="r|", bufsize=CHUNK)
+    tar = tarfile.open(fileobj=inflated, mode="r:")
     for count, member in enumerate(tar, start=1):
         total = check_member(member, count, members.keys() | ({INDEX_FILE} if index is not None else set()),
                              total, limits, source)

@@ -55,8 +55,10 @@ class FileSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
+    # the registry's one package-size limit: uploads over it are refused, and clients read it
+    # (`GET /limits`) to refuse bigger publishes early and to install packages up to it
     max_upload_bytes: int = Field(DEFAULT_MAX_UPLOAD, ge=MIN_MAX_UPLOAD, le=MAX_MAX_UPLOAD,
-                                  description="largest accepted upload, 1 KiB to 4 GiB")
+                                  description="largest package accepted and served, 1 KiB to 4 GiB")
     # orphaned blobs and temp files younger than this are left alone: a concurrent publish may be
     # between writing its blob and committing its row
     gc_grace_s: float = Field(3600.0, ge=0, le=MAX_GC_GRACE_S, description="0 s to 30 days")

@@ -10,7 +10,7 @@ import math
 from collections import defaultdict
 
 from client.package import verify_path
-from manifests.archive import pack_files, sha256_hex
+from manifests.archive import pack_files, packs_to, sha256_hex
 from manifests.errors import AgentpkgError, did_you_mean
 from manifests.ports import port_differences
 from runtime.graph import BuiltStack
@@ -155,8 +155,8 @@ def check_archives(built: BuiltStack) -> list[str]:
             problems.append(f"{name} ({agent.name} {agent.version} at {agent.path}): {error.message} "
                             + "; ".join(error.problems))
             continue
-        digest = sha256_hex(pack_files(package.files))
-        if digest != agent.sha256:
+        if not packs_to(package.files, agent.sha256):  # (also as packed before gzip level 6)
+            digest = sha256_hex(pack_files(package.files))
             problems.append(f"{name} ({agent.name} {agent.version} at {agent.path}): installed files do not match "
                             f"the archive sha256 {agent.sha256[:12]}... (they give {digest[:12]}...): they were "
                             f"changed after install; reinstall with `agentpkg install {agent.name}@{agent.version}`")

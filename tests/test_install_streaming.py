@@ -23,7 +23,7 @@ from hypothesis import given
 
 from client.registry import open_registry
 from client.store import installed_path
-from manifests.archive import COMPRESS_LEVEL, DEFAULT_LIMITS, pack_files, read_archive, sha256_hex
+from manifests.archive import COMPRESS_LEVEL, DEFAULT_LIMITS, pack_files, packs_to, read_archive, sha256_hex
 from manifests.archive_stream import read_stream
 from manifests.errors import AgentpkgError, IntegrityError, InvalidAnswer, PayloadTooLarge
 from registry_server.config import RegistryConfig
@@ -356,6 +356,14 @@ def test_archives_are_gzip_level_6_and_reproducible():
     assert COMPRESS_LEVEL == 6 and data[8] == 0  # XFL: 2 would be level 9, 4 level 1
     raw = gzip.decompress(data)
     assert gzip.compress(raw, compresslevel=6, mtime=0)[10:] == data[10:]  # the deflate stream of level 6
+
+
+def test_an_archive_packed_before_level_6_still_matches_its_files():
+    files = {"agent.toml": b'name = "x"\n', "README.md": b"# x\n" * 500}
+    level_9 = pack_files(files, 9)  # the bytes agentpkg wrote before: published archives keep them
+    assert level_9 != pack_files(files)
+    assert packs_to(files, sha256_hex(level_9)) and packs_to(files, sha256_hex(pack_files(files)))
+    assert not packs_to({**files, "README.md": b"changed"}, sha256_hex(level_9))
 
 
 # The streaming reader agrees with the in-memory one ------------------------------------------------

@@ -1,4 +1,4 @@
-"""`agentpkg publish DIR|FILE`: verify, pack in memory, and upload to the registry."""
+"""`agentpkg publish DIR|FILE`: verify, pack (streamed into a temp file), and upload to the registry."""
 from __future__ import annotations
 
 from pathlib import Path
