@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import Result, compare, percentile
+from bench.common import Result, compare, median, percentile
 from manifests.ports import Port
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -158,11 +158,14 @@ def command_ready(stack: Path, trials_file: Path, rounds: int) -> tuple[list[flo
     ready_s), vs `python -c pass` run once per node process (a floor no start-up can beat), ABBA."""
     nodes = 1 + len(__import__("manifests.stack", fromlist=["load_stack"]).load_stack(stack)[0].nodes)
     subject, baseline = [], []
+    cpu: list[tuple[float, float]] = []
 
     def cli():
         out = subprocess.run([str(Path(sys.executable).parent / "runtime"), "run", str(stack), "--transport", "zenoh",
                               "--trials", str(trials_file), "--json"], capture_output=True, cwd=ROOT, text=True)
-        subject.append(json.loads(out.stdout)["transport"]["ready_s"]["since_process_start"])
+        ready = json.loads(out.stdout)["transport"]["ready_s"]
+        subject.append(ready["since_process_start"])
+        cpu.append((ready["cpu_s"], ready["launcher_cpu_s"]))
 
     def floor():
         start = time.perf_counter()
@@ -173,7 +176,7 @@ def command_ready(stack: Path, trials_file: Path, rounds: int) -> tuple[list[flo
     for index in range(rounds):
         for fn in ((cli, floor) if index % 2 == 0 else (floor, cli)):
             fn()
-    return subject, baseline
+    return subject, baseline, cpu
 
 
 def run() -> list[Result]:
@@ -203,9 +206,12 @@ def run() -> list[Result]:
         results.append(compare("panda_ik_stack ready to run, zenoh", subject, baseline,
                                "in-process load+check+scheduler", scale=1.0, unit="s",
                                note="prestarted launcher, 5 node processes"))
-        subject, baseline = command_ready(panda, demo, 2)
+        subject, baseline, cpu = command_ready(panda, demo, 2)
+        command_cpu, launcher_cpu = (median([c[i] for c in cpu]) for i in (0, 1))
         results.append(compare("runtime run --transport zenoh: start to all ready", subject, baseline,
-                               "python -c pass x 5", scale=1.0, unit="s", goal="<= 3 s"))
+                               "python -c pass x 5", scale=1.0, unit="s", goal="<= 3 s",
+                               note=f"CPU until ready: command {command_cpu:.2f} s, launcher {launcher_cpu:.2f} s, "
+                                    "in parallel"))
     return results
 
 

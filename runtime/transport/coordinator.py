@@ -55,6 +55,15 @@ def since_process_start() -> float | None:
         return None
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of a process so far (Linux)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return round((int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), 2)
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 class SeqBus:
     """What the coordinator knows of each output: its sequence number, the tick it was published at
     and whether the latest message is truthy (all `TickPlan` reads)."""
@@ -147,7 +156,9 @@ class Coordinator:
         threading.Thread(target=self._watch, daemon=True).start()
         self._greet()
         self.starting = False
-        self.ready_s = {"start": round(time.perf_counter() - began, 3), "since_process_start": since_process_start()}
+        self.ready_s = {"start": round(time.perf_counter() - began, 3), "since_process_start": since_process_start(),
+                        "cpu_s": round(time.process_time(), 2),  # this process's CPU: wall time under load is noisy
+                        "launcher_cpu_s": cpu_seconds(self.launcher.process.pid) if self.launcher else None}
 
     def _on_started(self, handle: NodeHandle) -> None:
         self.children[handle.name] = handle

@@ -49,7 +49,7 @@ COORDINATOR = "_coordinator"  # the liveliness token of the run's coordinator
 
 
 # ---- data messages --------------------------------------------------------------------------
-@dataclass
+@dataclass(slots=True)
 class Message:
     episode: int
     seq: int
@@ -113,7 +113,10 @@ class PortReader:
         self.dtype = np.dtype(dst.dtype).newbyteorder("<")
         self.shape = tuple(dst.shape)
         self.nbytes = dst.size * self.dtype.itemsize
+        self.count = dst.size
+        self.native = self.dtype == np.dtype(dst.dtype)
         self._accepted: set[bytes] = set()
+        self._fast: tuple[bytes, bytes, bytes, int] | None = None  # the last accepted header's bytes
 
     def check(self, fields: tuple, described: bytes) -> None:
         if described in self._accepted:
@@ -131,6 +134,13 @@ class PortReader:
         self._accepted.add(described)
 
     def decode(self, data: bytes) -> Message:
+        fast = self._fast
+        # The same header as the last accepted message (every message of a steady run): compared in
+        # place, byte for byte, instead of parsed and looked up; anything else takes the full path.
+        if fast is not None and len(data) == fast[3] + self.nbytes and data.startswith(MAGIC) and \
+                data.startswith(fast[0], 4) and data.startswith(fast[1], 12) and data.startswith(fast[2], HEADER.size):
+            fields = HEADER.unpack_from(data)
+            return Message(fields[5], fields[8], fields[9], fields[10], self._value(data, fast[3]))
         try:
             fields, described, offset = parse(data)
         except ValueError as error:
@@ -139,5 +149,12 @@ class PortReader:
         if len(data) - offset != self.nbytes:
             raise InterfaceMismatch(f"{self.dst_name} <- {self.src_name}: payload of {len(data) - offset} bytes, "
                                     f"the header promises {self.nbytes}")
-        value = np.frombuffer(data, self.dtype, offset=offset).reshape(self.shape).astype(self.dst.dtype)
-        return Message(episode=fields[5], seq=fields[8], t=fields[9], wall_ns=fields[10], value=value)
+        self._fast = (data[4:8], data[12:14], data[HEADER.size:offset], offset)
+        return Message(episode=fields[5], seq=fields[8], t=fields[9], wall_ns=fields[10],
+                       value=self._value(data, offset))
+
+    def _value(self, data: bytes, offset: int) -> np.ndarray:
+        # a copy, writable and independent of the message buffer, like a value on the in-process bus
+        value = np.frombuffer(data, self.dtype, self.count, offset)
+        value = value if len(self.shape) == 1 else value.reshape(self.shape)
+        return value.copy() if self.native else value.astype(self.dst.dtype)
