@@ -5,6 +5,7 @@ process start-up on these machines), so the suite runs the fewest episodes that 
 """
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -205,4 +206,25 @@ def test_a_node_refuses_a_hostile_control_frame_and_the_run_stops_naming_it():
                 rogue.close()
     assert str(caught.value).startswith("node 'high' failed: high refused a control message: "
                                         "body of 0 bytes, the header says 500")
+    assert node_children() == []
+
+
+def test_runtime_run_over_zenoh_shows_each_node_ready_and_paces_with_realtime(tmp_path):
+    from typer.testing import CliRunner
+
+    from runtime.cli.app import _register, app
+
+    _register()
+    text = GRID.read_text().replace("physics_hz = 1.0", "physics_hz = 40.0")
+    path = tmp_path / "grid40.toml"
+    path.write_text(text)
+    report = tmp_path / "report.json"
+    result = CliRunner().invoke(app, ["run", str(path), "--episodes", "1", "--transport", "zenoh", "--realtime",
+                                      "--report", str(report)])
+    assert result.exit_code == 0, result.output
+    shown = result.stderr if hasattr(result, "stderr") and result.stderr else result.output
+    assert "starting the node processes" in shown
+    assert all(f" {name} " in shown for name in ("world", "high")) and shown.count("ready") >= 2
+    episode = json.loads(report.read_text())["episodes"][0]
+    assert episode["success"] and episode["wall_time_s"] >= episode["sim_time_s"]
     assert node_children() == []

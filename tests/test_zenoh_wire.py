@@ -177,3 +177,18 @@ def test_hostile_control_frames_are_refused_with_what_is_wrong(make, reason):
 def _fix_length(data: bytes) -> bytes:
     """The header's body length made to match, so the body's own checks are what refuses it."""
     return data[:8] + struct.pack("<I", len(data) - control.FRAME.size) + data[12:]
+
+
+def test_after_an_accepted_header_a_changed_one_is_still_checked():
+    """The fast path (header bytes equal to the last accepted ones) must not let another kind through."""
+    reader = wire.PortReader(target(), "low.goal", target(), "middle.target")
+    good = wire.PortEncoder(target()).encode(np.array([0.1, 0.2, 0.3]), episode=0, seq=1, t=0.0)
+    assert np.allclose(reader.decode(good).value, [0.1, 0.2, 0.3])
+    again = reader.decode(wire.PortEncoder(target()).encode(np.array([0.4, 0.5, 0.6]), episode=0, seq=2, t=0.1))
+    assert again.seq == 2 and np.allclose(again.value, [0.4, 0.5, 0.6]) and again.value.flags.writeable
+    with pytest.raises(InterfaceMismatch, match="unit differs: m vs mm"):
+        reader.decode(wire.PortEncoder(target(unit="mm")).encode(np.zeros(3), episode=0, seq=3, t=0.2))
+    with pytest.raises(InterfaceMismatch, match="payload of 8 bytes, the header promises 12"):
+        reader.decode(good[:-4])
+    with pytest.raises(InterfaceMismatch, match="dtype differs"):
+        reader.decode(wire.PortEncoder(target(dtype="float64")).encode(np.zeros(3), episode=0, seq=4, t=0.3))
