@@ -35,6 +35,8 @@ from runtime.nodes.base import Episode, EpisodeFailure, Packed
 
 Key = tuple[str, str]  # (node, port)
 _NOTHING_NEW: frozenset[str] = frozenset()
+SMALL_PORT = 16  # a float port up to this size is range-checked on Python floats: cheaper than 4 numpy calls
+_F32_MAX = float(np.finfo(np.float32).max)
 
 
 @dataclass
@@ -88,6 +90,8 @@ class PortCheck:
             self.low, self.high = bounds
             slack = 1e-6 * np.maximum(1.0, np.abs(self.high - self.low))
             self.low, self.high = self.low - slack, self.high + slack
+        small = self.float and bounds is not None and self.size <= SMALL_PORT
+        self.small = (self.low.tolist(), self.high.tolist()) if small else None
 
 
 class PackedCheck:
@@ -99,6 +103,16 @@ class PackedCheck:
         self.size = sum(c.size for c in checks)
         self.low = np.concatenate([c.low if c.low is not None else np.full(c.size, -big) for c in checks])
         self.high = np.concatenate([c.high if c.high is not None else np.full(c.size, big) for c in checks])
+        # The same test for a float32 buffer without promoting it to float64: the least float32 >= low and
+        # the greatest <= high (finite, so infinities still fail) give exactly the same verdicts.
+        self.low32, self.high32 = _float32_inside(self.low, up=True), _float32_inside(self.high, up=False)
+
+
+def _float32_inside(bound: np.ndarray, up: bool) -> np.ndarray:
+    """Per element, the nearest finite float32 on the inner side of `bound` (>= it when `up`, else <=)."""
+    near = np.clip(bound, -_F32_MAX, _F32_MAX).astype(np.float32)
+    outside = near.astype(np.float64) < bound if up else near.astype(np.float64) > bound
+    return np.where(outside, np.nextafter(near, np.float32(np.inf if up else -np.inf)), near)
 
 
 class Bus:
@@ -114,11 +128,12 @@ class Bus:
 
     def publish(self, node: str, outputs: dict[str, np.ndarray]) -> None:
         checked = type(outputs) is Packed and self._packed_ok(node, outputs)
+        values, seqs, ticks, now = self.values, self.seq, self.tick, self.now
         for port, value in outputs.items():
             key = (node, port)
-            self.values[key] = value if checked else check_value(node, port, value, self.checks[key])
-            self.seq[key] = self.seq.get(key, 0) + 1
-            self.tick[key] = self.now
+            values[key] = value if checked else check_value(node, port, value, self.checks[key])
+            seqs[key] = seqs.get(key, 0) + 1
+            ticks[key] = now
 
     def _packed_ok(self, node: str, outputs: Packed) -> bool:
         """True when the whole buffer is in range (NaN fails); False sends it to the per-port checks,
@@ -132,6 +147,8 @@ class Bus:
         if check is None:
             return False
         buffer = outputs.buffer
+        if buffer.dtype == np.float32:
+            return bool(((buffer >= check.low32) & (buffer <= check.high32)).all())
         return bool(((buffer >= check.low) & (buffer <= check.high)).all())
 
     def truthy(self, key: Key) -> bool:
@@ -144,7 +161,11 @@ def check_value(node: str, name: str, value, check: PortCheck) -> np.ndarray:
     if array.size != check.size:
         raise EpisodeFailure(f"{node}.{name} published {array.size} values, its port declares {check.size}")
     flat = array.reshape(-1)
-    if check.low is not None:
+    if check.small is not None and array.dtype.kind == "f":
+        # NaN compares False, so it fails here too and is told apart below
+        if all(low <= x <= high for x, low, high in zip(flat.tolist(), *check.small)):
+            return array
+    elif check.low is not None:
         # one pass: NaN compares False, so it fails the range test too and is told apart below
         if ((flat >= check.low) & (flat <= check.high)).all():
             return array
@@ -193,16 +214,16 @@ class TickPlan:
     @staticmethod
     def take_new(bus, slot: _Slot) -> tuple[list[tuple[str, Key]], frozenset[str]]:
         """The wires that carry a value, and which input ports are new since the last step (marked seen)."""
-        present, new = [], set()
-        for port, source in slot.wires:
-            seq = bus.seq.get(source)
+        present, new, seqs, seen = [], [], bus.seq, slot.seen
+        for wire in slot.wires:
+            seq = seqs.get(wire[1])
             if seq is None:
                 continue
-            present.append((port, source))
-            if seq != slot.seen.get(source):
-                new.add(port)
-                slot.seen[source] = seq
-        return present, frozenset(new)
+            present.append(wire)
+            if seq != seen.get(wire[1]):
+                new.append(wire[0])
+                seen[wire[1]] = seq
+        return present, frozenset(new) if new else _NOTHING_NEW
 
     def quiet_ticks(self, tick: int, limit: int = 240) -> int:
         """How many world steps from `tick` on may run back to back, because no other node can
@@ -250,7 +271,8 @@ class Scheduler:
     def _inputs(self, bus: Bus, slot: _Slot) -> tuple[dict, frozenset[str]]:
         """The node's inputs that have a value, and which of them are new since its last step."""
         present, new = self.plan.take_new(bus, slot)
-        return {port: bus.values[source] for port, source in present}, new
+        values = bus.values
+        return {port: values[source] for port, source in present}, new
 
     def _due(self, bus: Bus, slot: _Slot, tick: int) -> bool:
         return self.plan.due(bus, slot, tick, self.built.world.completing)
@@ -263,31 +285,43 @@ class Scheduler:
         tick, failure, success = 0, None, False
         nodes = self.built.nodes
         self.plan.reset()
+        # The loop below runs ~4,000 times an episode between physics steps: what it calls is looked up
+        # once here. A periodic node is due when `tick % period == 0` (TickPlan.due's rule, inlined);
+        # an event-driven one asks the plan. An empty output dict publishes nothing, so it is not sent.
+        steppers = [(slot, slot.name, nodes[slot.name].step, slot.period if slot.trigger is None else None)
+                    for slot in self.slots]
+        due, inputs_of, quiet_ticks = self._due, self._inputs, self.plan.quiet_ticks
+        publish, world_step, status, world_slot = bus.publish, world.step, world.status, self.world_slot
+        realtime = self.realtime
         try:
-            bus.publish(WORLD, world.reset(episode))
+            publish(WORLD, world.reset(episode))
             for slot in self.slots:
-                bus.publish(slot.name, nodes[slot.name].reset(episode))
+                publish(slot.name, nodes[slot.name].reset(episode))
             verdict = None
             while verdict is None:
                 t = tick / hz
                 bus.now = tick
-                for slot in self.slots:
-                    if self._due(bus, slot, tick):
-                        bus.publish(slot.name, nodes[slot.name].step(t, *self._inputs(bus, slot)))
+                for slot, name, step, period in steppers:
+                    if (tick % period == 0) if period is not None else due(bus, slot, tick):
+                        out = step(t, *inputs_of(bus, slot))
+                        if out:
+                            publish(name, out)
                         slot.steps += 1
                 # Until another node is due, only the world steps, on the same inputs: skipping the
                 # due checks of those quiet ticks keeps the scheduler's cost per tick near zero.
-                inputs, new = self._inputs(bus, self.world_slot)
-                for _ in range(self.plan.quiet_ticks(tick)):
+                inputs, new = inputs_of(bus, world_slot)
+                for _ in range(quiet_ticks(tick)):
                     bus.now = tick
-                    bus.publish(WORLD, world.step(tick / hz, inputs, new))
+                    out = world_step(tick / hz, inputs, new)
+                    if out:
+                        publish(WORLD, out)
                     new = _NOTHING_NEW
                     tick += 1
                     if on_tick is not None:
                         on_tick(tick)
-                    if self.realtime:
+                    if realtime:
                         pace(start, tick, hz)
-                    verdict = world.status()
+                    verdict = status()
                     if verdict is not None:
                         success, failure = verdict
                         break

@@ -128,6 +128,10 @@ class RobotSim:
         self.tcp_index = links[model.tcp_link]
         # Not getBasePositionAndOrientation: PyBullet reports the base's centre of mass there.
         self._inv_base = p.invertTransform(model.base_position, model.base_orientation)
+        # The world reads the TCP and commands the arm every control step: plain floats, computed once.
+        self._zero_offset = not any(model.tcp_offset)
+        self._limits = [float(v) for v in model.velocity_limits]
+        self._forces = [float(v) for v in model.effort_limits]
         self.time = 0.0
         self._last_obs_time = 0.0
         self.reset(model.ready)
@@ -149,9 +153,11 @@ class RobotSim:
 
     def set_joint_velocity_targets(self, velocities: np.ndarray) -> None:
         """Velocity control clipped to the velocity limits, with the joints' rated torques as the motor force."""
-        v = np.clip(np.asarray(velocities, dtype=np.float64), -self.model.velocity_limits, self.model.velocity_limits)
-        p.setJointMotorControlArray(self.body, self.arm, p.VELOCITY_CONTROL, targetVelocities=v.tolist(),
-                                    forces=self.model.effort_limits.tolist(), physicsClientId=self.client)
+        # min/max on floats: the same values as np.clip, without its per-call overhead on 7 numbers
+        given = np.asarray(velocities, dtype=np.float64).tolist()
+        v = [min(max(x, -limit), limit) for x, limit in zip(given, self._limits)]
+        p.setJointMotorControlArray(self.body, self.arm, p.VELOCITY_CONTROL, targetVelocities=v,
+                                    forces=self._forces, physicsClientId=self.client)
 
     def set_gripper(self, open_: bool) -> None:
         """Both fingers position-controlled (PyBullet ignores <mimic>, so each is commanded)."""
@@ -189,6 +195,17 @@ class RobotSim:
         """TCP position and rotation matrix in base_link (tcp_link's frame moved by the robot's TCP offset)."""
         pos, rot = self.link_pose(self.model.tcp_link)
         return pos + rot @ np.asarray(self.model.tcp_offset), rot
+
+    def tcp_position_and_z(self) -> tuple[tuple[float, ...], tuple[float, float, float]]:
+        """The TCP position and z axis in base_link as floats: `tcp_pose()`'s position and third
+        column, the same numbers, without the arrays (the world publishes them at the sensor rate)."""
+        if not self._zero_offset:
+            pos, rot = self.tcp_pose()
+            return tuple(pos.tolist()), tuple(rot[:, 2].tolist())
+        state = p.getLinkState(self.body, self.tcp_index, computeForwardKinematics=True, physicsClientId=self.client)
+        pos, orn = p.multiplyTransforms(*self._inv_base, state[4], state[5])
+        m = p.getMatrixFromQuaternion(orn)  # row-major 3x3: the z axis is its last column
+        return pos, (m[2], m[5], m[8])
 
     def link_pose(self, link: str) -> tuple[np.ndarray, np.ndarray]:
         """A link frame's position and rotation matrix in base_link."""

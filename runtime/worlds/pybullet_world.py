@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 
 import numpy as np
 from runtime.robots.sim import connect, p  # pybullet without its build-time banner on stdout
@@ -152,6 +153,11 @@ class PyBulletWorld(WorldNode):
         x, y, _ = self.workspace.cell_position(1, 1, 2)
         home = home_configuration(self.model, (x, y, self.workspace.travel_height))
         self.sim.reset(np.array(home), gripper_open=True)
+        # What every publish reads and judges against, computed once per episode (plain floats: the
+        # publish runs at the sensor rate between physics steps, where numpy's small-array calls cost most)
+        self._joint_ids = self.sim.arm + self.sim.fingers
+        self._goal_centres = [tuple(float(v) for v in self.workspace.cell_position(*cell))
+                              for cell in episode.trial.goal_cells]
         self.ticks = 0
         self.closed = False
         self.grasp = None  # (cube index, constraint id) while the assist holds a cube
@@ -192,30 +198,27 @@ class PyBulletWorld(WorldNode):
         return self.ticks / self.context.physics_hz
 
     def _publish(self) -> dict[str, np.ndarray]:
-        c, body = self.client, self.sim.body
-        states = p.getJointStates(body, self.sim.arm + self.sim.fingers, physicsClientId=c)
-        dof = self.model.dof
-        q = np.array([s[0] for s in states[:dof]])
-        qd = np.array([s[1] for s in states[:dof]])
+        c, m = self.client, self.model
+        dof = m.dof
+        states = p.getJointStates(self.sim.body, self._joint_ids, physicsClientId=c)
+        q = [s[0] for s in states[:dof]]
+        qd = [s[1] for s in states[:dof]]
         noise = self.params["state_noise"]
         if noise:
-            q = q + self.rng.normal(0.0, noise, dof)
-            qd = qd + self.rng.normal(0.0, noise, dof)
-        m = self.model
+            q = (np.array(q) + self.rng.normal(0.0, noise, dof)).tolist()
+            qd = (np.array(qd) + self.rng.normal(0.0, noise, dof)).tolist()
         mean = sum(s[0] for s in states[dof:]) / len(self.sim.fingers)
         closure = min(1.0, max(0.0, (m.finger_open - mean) / (m.finger_open - m.finger_closed)))
-        tcp, rot = self.sim.tcp_pose()
-        cubes = np.array([self.frames.to_base(p.getBasePositionAndOrientation(b, physicsClientId=c)[0])
-                          for b in self.cubes])
+        tcp, z_axis = self.sim.tcp_position_and_z()
+        to_base = self.frames.to_base
+        cubes = [to_base(p.getBasePositionAndOrientation(b, physicsClientId=c)[0]) for b in self.cubes]
         self._update_grasp()
         if self._status is None:
             self._status = self._judge(cubes, closure)
-        # One float32 buffer per publish, the ports its views: one allocation and one range check
+        # One float32 buffer per publish, the ports its views: one conversion and one range check
         # (runtime.nodes.base.Packed); a new buffer each time, since a node may keep what it read.
-        dof, buffer = self.model.dof, np.empty(2 * self.model.dof + 17, dtype=np.float32)
-        buffer[:dof], buffer[dof:2 * dof], buffer[2 * dof:2 * dof + 3] = q, qd, tcp
-        buffer[2 * dof + 3:2 * dof + 6], buffer[2 * dof + 6] = rot[:, 2], self.dt
-        buffer[2 * dof + 7:2 * dof + 16], buffer[2 * dof + 16] = cubes.reshape(-1), closure
+        buffer = np.array([*q, *qd, *tcp, *z_axis, self.dt, *cubes[0], *cubes[1], *cubes[2], closure],
+                          dtype=np.float32)
         return Packed(buffer, {
             "joint_positions": buffer[:dof],
             "joint_velocities": buffer[dof:2 * dof],
@@ -293,15 +296,15 @@ class PyBulletWorld(WorldNode):
         while the settle time runs (the episode ends here in the grid world too)."""
         return self._status is None and self._in_place is True and not self.closed
 
-    def _tower_in_place(self, cubes: np.ndarray) -> bool:
+    def _tower_in_place(self, cubes) -> bool:
         """Every goal cell holds its own cube within xy_tolerance_m horizontally and z_tolerance_m
         vertically of its centre (one cube per cell, whatever the tolerances; for a tower this is the
-        old column check)."""
-        ws, P = self.workspace, self.params
-        centres = np.array([ws.cell_position(*cell) for cell in self.episode.trial.goal_cells])
-        d = cubes[None, :, :] - centres[:, None, :]  # (goal cells, cubes, xyz)
-        near = (np.hypot(d[..., 0], d[..., 1]) <= P["xy_tolerance_m"]) & (np.abs(d[..., 2]) <= P["z_tolerance_m"])
-        return any(near[0, a] and near[1, b] and near[2, c] for a, b, c in _MATCHINGS)
+        old column check). `cubes`: three (x, y, z) in base_link. Plain floats: this runs at every
+        publish, and 9 distances are cheaper in Python than numpy's broadcasting of 3x3 arrays."""
+        xy, z = self.params["xy_tolerance_m"], self.params["z_tolerance_m"]
+        near = [[math.hypot(x - cx, y - cy) <= xy and abs(h - cz) <= z for x, y, h in cubes]
+                for cx, cy, cz in self._goal_centres]
+        return any(near[0][a] and near[1][b] and near[2][c] for a, b, c in _MATCHINGS)
 
     def _tower_done(self, cubes: np.ndarray, closure: float) -> bool:
         self._in_place = self._tower_in_place(cubes)
