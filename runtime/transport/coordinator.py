@@ -136,7 +136,7 @@ class Coordinator:
             self.logs[name] = self.logdir / f"{name}.log"
         if local:  # `runtime run` prestarted it while it loaded and checked the stack
             self.launcher = launcher.take(self.loaded.path, self.gui)
-            self.launcher.go(self.endpoint, self.logdir, local, on_started=self._on_started,
+            self.launcher.go(self.endpoint, self.logdir, self.loaded.agents, local, on_started=self._on_started,
                              on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}))
         self.session = open_session(listen=[self.endpoint])
         root = f"{wire.ROOT}/{self.stack_name}"

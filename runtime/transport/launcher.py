@@ -1,11 +1,13 @@
-"""Starting a stack's node processes in parallel: one fork server loads the stack once, then forks.
+"""Starting a stack's node processes in parallel: one fork server builds the stack once, then forks.
 
 Every node process needs the same imports (numpy, onnxruntime, pybullet, the runtime) and the same
-loaded stack; paying for them once per process cost most of the 20-24 s the five-node stack took to
-start on a 2-core machine. So the coordinator starts one launcher (`python -m
-runtime.transport.launcher`), which imports and loads the stack once and then forks a child per
-node: each child opens its own Zenoh session (the launcher never opens one, so no Zenoh runtime
-threads are lost in a fork) and serves its node. The launcher reports on stdout, one line each:
+built stack; paying for them once per process cost most of the 20-24 s the five-node stack took to
+start on a 2-core machine. So `runtime run` starts one launcher (`python -m
+runtime.transport.launcher`) as it begins; it imports everything the stack's nodes need while the
+command loads and checks the stack, then (told by `go`) builds the stack once with the agents the
+command resolved and checked, and forks a child per node. Each child opens its own Zenoh session
+(the launcher never opens one, so no Zenoh runtime threads are lost in a fork) and serves its
+node. The launcher reports on stdout, one line each:
 
     started NAME PID        a node's process exists
     exited NAME PID CODE    it ended (CODE < 0: killed by signal -CODE)
@@ -19,6 +21,8 @@ from __future__ import annotations
 import atexit
 import collections
 import contextlib
+import dataclasses
+import json
 import os
 import select
 import signal
@@ -68,12 +72,15 @@ class Launcher:
         self.handles: dict[str, NodeHandle] = {}
         threading.Thread(target=self._drain, daemon=True).start()
 
-    def go(self, endpoint: str, logdir: Path, names: list[str], on_started: Callable[[NodeHandle], None],
-           on_failed: Callable[[str], None]) -> None:
+    def go(self, endpoint: str, logdir: Path, agents: dict, names: list[str],
+           on_started: Callable[[NodeHandle], None], on_failed: Callable[[str], None]) -> None:
+        """Fork `names`, built with `agents` (node -> ResolvedAgent, as this process resolved them)."""
         self.callbacks = on_started, on_failed
         threading.Thread(target=self._read, daemon=True).start()
+        resolved = json.dumps({name: {**dataclasses.asdict(agent), "path": str(agent.path)}
+                               for name, agent in agents.items()})  # JSON escapes tabs and newlines
         try:
-            self.process.stdin.write(("\t".join([endpoint, str(logdir), *names]) + "\n").encode())
+            self.process.stdin.write(("\t".join([endpoint, str(logdir), resolved, *names]) + "\n").encode())
             self.process.stdin.flush()
         except (BrokenPipeError, ValueError):
             pass  # it has ended: its report (or its exit) says why
@@ -147,6 +154,24 @@ def discard() -> None:
 
 
 # ---- the fork server (its own process) ------------------------------------------------------
+class _Loaded:
+    """What a node process needs of a loaded stack: the built nodes and the lock."""
+
+    def __init__(self, built, lock: dict):
+        self.built, self.lock = built, lock
+
+
+def _built(spec, agents: dict, gui: bool) -> _Loaded:
+    """The stack built with exactly the agents the coordinator resolved and checked: no second
+    registry lookup (it could resolve a version published in between)."""
+    from runtime.graph import build_stack
+    from runtime.lock import lock_summary
+    from runtime.nodes.agent_node import ResolvedAgent
+
+    resolved = {name: ResolvedAgent(**{**fields, "path": Path(fields["path"])}) for name, fields in agents.items()}
+    return _Loaded(build_stack(spec, resolved, gui=gui), lock_summary(resolved))
+
+
 def _report(line: str) -> None:
     os.write(1, (line + "\n").encode())
 
@@ -189,19 +214,26 @@ def main(argv: list[str]) -> int:
     if os.getppid() != int(parent):
         return 0
     try:
-        from runtime import session
+        from manifests.stack import load_stack
+        from runtime.graph import build_stack
 
-        loaded = session.load(stack, gui=gui == "1")
+        spec = load_stack(Path(stack))[0]
+        build_stack(spec, {}, problems=[])  # imports every node's module now, while the coordinator checks
     except Exception as error:  # noqa: BLE001 - said to the coordinator, which names it
         _report(f"failed could not load {stack}: {' '.join(str(error).split())}")
         return 2
-    # the coordinator says where to connect and what to fork once its own checks have passed
+    # the coordinator says where to connect, which agents it resolved and checked, and what to fork
     if not select.select([0], [], [], GO_TIMEOUT_S)[0]:
         return 0
     line = sys.stdin.readline().rstrip("\n")
     if not line:
         return 0
-    endpoint, logdir, *names = line.split("\t")
+    endpoint, logdir, agents_json, *names = line.split("\t")
+    try:
+        loaded = _built(spec, json.loads(agents_json), gui == "1")
+    except Exception as error:  # noqa: BLE001
+        _report(f"failed could not build {stack}: {' '.join(str(error).split())}")
+        return 2
     sys.stdout.flush()
     sys.stderr.flush()
     children: dict[int, str] = {}
