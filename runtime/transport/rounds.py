@@ -1,0 +1,151 @@
+"""Episodes over Zenoh in rounds: a tick's steps sent together, chained where one feeds another.
+
+`Rounds` is the coordinator's episode loop (mixed into `coordinator.Coordinator`, which owns the
+processes, the session and `_gather`). It runs `runtime.scheduler.TickPlan`, the in-process
+scheduler's due/trigger logic, on a bus of sequence numbers (`SeqBus`), and replays every round's
+replies in stack-file order, so an episode is the same as in-process. docs/wire-format.md
+("Rounds") says what travels.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Callable
+
+from manifests.errors import RuntimeFailure
+from manifests.stack import WORLD
+from runtime.nodes.base import Episode, EpisodeFailure
+from runtime.scheduler import EpisodeResult, Key, pace
+from runtime.transport import control
+
+
+def since_process_start() -> float | None:
+    """Seconds since this process began (Linux, 10 ms resolution): the start-up a user waits for."""
+    try:
+        started = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        return round(float(Path("/proc/uptime").read_text().split()[0]) - started, 2)
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of a process so far (Linux)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return round((int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), 2)
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class SeqBus:
+    """What the coordinator knows of each output: its sequence number, the tick it was published at
+    and whether the latest message is truthy (all `TickPlan` reads)."""
+
+    def __init__(self):
+        self.seq: dict[Key, int] = {}
+        self.tick: dict[Key, int] = {}
+        self.flags: dict[Key, bool] = {}
+        self.now = 0
+
+    def update(self, node: str, published: dict) -> None:
+        for port, (seq, truthy, *offset) in published.items():
+            key = (node, port)  # a batch of world ticks says how many ticks in each port was last published
+            self.seq[key], self.tick[key], self.flags[key] = seq, self.now + (offset[0] if offset else 0), truthy
+
+    def truthy(self, key: Key) -> bool:
+        return self.flags[key]
+
+
+class Rounds:
+    def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
+        bus, plan = SeqBus(), self.plan
+        hz = self.loaded.built.world.tick_hz
+        start = time.perf_counter()
+        self.episode = episode.index
+        self.tick, self.completing = 0, False
+        success, failure = False, None
+        plan.reset()
+        trial = episode.trial.to_dict()
+        try:
+            # every node resets at once: a reset reads no inputs
+            replies = self._gather([(n, self.codec.reset(n, episode.index, episode.seed, trial)) for n in self.names])
+            for name in self.names:
+                bus.update(name, replies[name]["published"])
+            self.completing = replies[WORLD]["completing"]
+            while True:
+                verdict = self._round(bus, start, hz, on_tick)
+                if verdict is not None:
+                    success, failure = verdict
+                    break
+        except EpisodeFailure as error:
+            failure = error.reason
+        return EpisodeResult.finished(episode, plan.slots, success, failure, self.tick / hz, start)
+
+    def _round(self, bus: SeqBus, start: float, hz: float, on_tick) -> tuple | None:
+        """One tick's steps in as few round trips as the wiring allows, the world's step folded in.
+
+        The nodes due at this tick are sent their steps together. A node reading an output of one
+        stepping earlier in the same round is told so (CHAINED) and waits for that node's DONE,
+        which says what it published: the data goes node to node, never through the coordinator.
+        Only an event-driven node whose trigger or inputs come from a node in the round waits for
+        the round to end (whether it is due depends on what they publish), and `--realtime`, where
+        each wait is bounded by the tick's budget, chains nothing.
+        """
+        plan, tick = self.plan, self.tick
+        bus.now = tick
+        t = tick / hz
+        budget = (start + (tick + 1) / hz - time.perf_counter()) * 1e6 if self.realtime else None
+        members: list = []
+        for slot in plan.slots:
+            sources = {src[0] for _, src in slot.wires}
+            if slot.trigger is not None:
+                sources.add(slot.trigger[0])
+            if members and (slot.trigger is not None or self.realtime) and sources & {m.name for m in members}:
+                self._flush(bus, members, tick, t, budget)
+                members = []
+            if plan.due(bus, slot, tick, lambda: self.completing):
+                members.append(slot)
+        if members and self.realtime:
+            self._flush(bus, members, tick, t, budget)
+            members = []
+        # Quiet ticks (no other node due) go to the world as one command: a round trip per
+        # physics tick would dominate the run; results are identical either way.
+        count = 1 if self.realtime else plan.quiet_ticks(tick)
+        reply = self._flush(bus, members + [plan.world_slot], tick, t, budget, count)
+        self.completing = reply["completing"]
+        for _ in range(reply["ticks"]):
+            self.tick += 1
+            if on_tick is not None:
+                on_tick(self.tick)
+        if self.realtime:
+            pace(start, self.tick, hz)
+        return reply["status"]
+
+    def _flush(self, bus: SeqBus, members: list, tick: int, t: float, budget: float | None, count: int = 1) -> dict:
+        """Sends one round, gathers it, and replays it on the bus in stack order, as the in-process
+        scheduler would have stepped it (the first failure in that order ends the episode)."""
+        stepping, sends = set(), []
+        for slot in members:
+            inputs = [(self.wire_index[(slot.name, port, src)], control.CHAINED if src[0] in stepping else 0,
+                       bus.seq.get(src, 0), slot.seen.get(src, 0)) for port, src in slot.wires]
+            if slot.name == WORLD:
+                self.world_inputs = inputs
+            many = slot.name == WORLD and count > 1
+            sends.append((slot.name, self.codec.step(slot.name, self.episode, tick, t, inputs, count if many else 1,
+                                                     self.loaded.built.world.tick_hz, budget)))
+            stepping.add(slot.name)
+        replies = self._gather(sends)
+        reply = None
+        for slot in members:
+            reply = replies[slot.name]
+            if reply["op"] != "done" or reply["tick"] != tick or reply["episode"] != self.episode:
+                raise RuntimeFailure(f"node '{slot.name}' answered a step with '{reply['op']}' for tick "
+                                     f"{reply.get('tick')} (expected 'done' for tick {tick})")
+            self.plan.take_new(bus, slot)  # marks what the node saw, as it computed it
+            if reply["failure"] is not None:
+                raise EpisodeFailure(reply["failure"])
+            if slot.name != WORLD:
+                slot.steps += 1
+            bus.update(slot.name, reply["published"])
+        return reply
