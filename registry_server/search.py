@@ -90,13 +90,14 @@ def filtered(session: Session, statement, query: SearchQuery):
 
 
 def best_versions(matching):
-    """The ids of each agent's highest release among the versions `matching` (a select of ids): a subquery.
+    """The ids of each agent's highest release among the versions `matching` (a select of
+    `VersionRow.id` with its filters, `filtered`): a subquery, ranked in the same pass as the filter.
 
     Releases of one agent differ in their numbers, so ordering by the indexed number columns is
     semver's order; pre-releases are never search hits.
     """
     rank = func.row_number().over(partition_by=VersionRow.name, order_by=NEWEST_FIRST).label("rank")
-    ranked = select(VersionRow.id, rank).where(VersionRow.id.in_(matching), VersionRow.prerelease == "").subquery()
+    ranked = matching.add_columns(rank).where(VersionRow.prerelease == "").subquery()
     return select(ranked.c.id).where(ranked.c.rank == 1)
 
 
