@@ -88,12 +88,12 @@ def test_grid_stack_over_zenoh_matches_the_in_process_run():
     assert node_children() == []
 
 
-def test_one_physics_episode_over_zenoh_matches_the_in_process_run():
+def test_physics_episodes_over_zenoh_match_the_in_process_run():
     with open_registry() as registry:
         registry.publish(ROOT / "agents" / "high_stacking")
-    trial = trials_from_file(ROOT / "examples" / "demo_trials.toml")[:1]
-    inprocess, zenoh = same_episodes(ROOT / "examples" / "panda_ik_stack.toml", trial)
-    assert zenoh["episodes"][0]["success"] is True
+    trials = trials_from_file(ROOT / "examples" / "demo_trials.toml")[:2]  # rounds, chains and quiet runs
+    inprocess, zenoh = same_episodes(ROOT / "examples" / "panda_ik_stack.toml", trials)
+    assert all(e["success"] for e in zenoh["episodes"])
     assert [{k: e[k] for k in FIXED} for e in zenoh["episodes"]] == \
            [{k: e[k] for k in FIXED} for e in inprocess["episodes"]]
     assert zenoh["transport"]["processes"] == 5

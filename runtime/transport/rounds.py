@@ -111,7 +111,7 @@ class Rounds:
             members = []
         # Quiet ticks (no other node due) go to the world as one command: a round trip per
         # physics tick would dominate the run; results are identical either way.
-        count = 1 if self.realtime else plan.quiet_ticks(tick)
+        count = 1 if self.realtime else self._quiet(bus, tick, {m.name for m in members})
         reply = self._flush(bus, members + [plan.world_slot], tick, t, budget, count)
         self.completing = reply["completing"]
         for _ in range(reply["ticks"]):
@@ -121,6 +121,33 @@ class Rounds:
         if self.realtime:
             pace(start, self.tick, hz)
         return reply["status"]
+
+    def _quiet(self, bus, tick: int, stepping: set[str]) -> int:
+        """`TickPlan.quiet_ticks`, except that an armed decision does not by itself end the run.
+
+        quiet_ticks says 1 while a decision is armed (a trigger came, the inputs made after it
+        have not), so the world would step one tick per round until the next perception step:
+        a quarter of a physics episode's rounds. But during quiet ticks only the world publishes:
+        an armed node still waiting for a node's output cannot become due before that node's next
+        step, which the periodic bound already ends the run at. Such a decision keeps the bound;
+        one waiting for the world, for a node stepping in this very round (what it publishes is
+        not known yet), or for nothing (held back only by the world's settling) gets 1, as before.
+        """
+        plan = self.plan
+        n = plan.quiet_ticks(tick)
+        if n > 1:
+            return n
+        n = 240  # quiet_ticks' own limit
+        for slot in plan.slots:
+            if slot.trigger is None:
+                n = min(n, slot.period - tick % slot.period)
+            elif slot.trigger[0] == WORLD:
+                return 1
+            elif slot.armed_at is not None:
+                waiting = [src for _, src in slot.wires if bus.tick.get(src, -1) < slot.armed_at]
+                if not waiting or any(src[0] == WORLD or src[0] in stepping for src in waiting):
+                    return 1
+        return max(1, n)
 
     def _flush(self, bus: SeqBus, members: list, tick: int, t: float, budget: float | None, count: int = 1) -> dict:
         """Sends one round, gathers it, and replays it on the bus in stack order, as the in-process
