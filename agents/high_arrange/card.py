@@ -89,9 +89,11 @@ def _results(m: dict) -> str:
     first = m.get("first_99")
     lines += [
         f"| training wall time | {m['wall_time_s']:.1f} s ({m['cpu_s']:.1f} CPU s; {m['eval_s']:.1f} s of it "
-        f"the curriculum's greedy evaluations), stopped by {m['stopped']} |",
+        f"the curriculum's greedy evaluations), stopped by {m['stopped']}"
+        + (f"; 1-min load average {m['load_average_1min_at_end']:.1f} on {m['cpu_count']} cores at the end"
+           if "load_average_1min_at_end" in m else "") + " |",
         f"| env steps; gradient steps; episodes | {m['steps']:,}; {m['gradient_steps']:,}; {m['episodes']:,} |",
-        f"| first evaluation at ≥ 99% success | " + (f"{first['wall_s']:.1f} s, {first['steps']:,} env steps"
+        "| first evaluation at ≥ 99% success | " + (f"{first['wall_s']:.1f} s, {first['steps']:,} env steps"
                                                     if first else "not reached") + " |",
         f"| hardware | {m['hardware']} |",
     ]

@@ -13,6 +13,7 @@ Shared by `agents.high_arrange.train` (165 goals, 13,776 starts) and
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -31,7 +32,7 @@ class Config:
     """Ours (no paper's table fits a 64-env batch world); each value was chosen by short runs, see the card."""
 
     name: str = "reward"
-    total_timesteps: int = 3_000_000
+    total_timesteps: int = 1_500_000
     n_envs: int = 64
     learning_rate: float = 5e-4
     lr_final_fraction: float = 0.1  # linear decay to this fraction of learning_rate by the last step
@@ -137,5 +138,7 @@ def learn(cfg: Config, starts: list[dict[str, Any]], shapes: list[str], time_lim
         "wall_time_s": wall, "cpu_s": time.process_time() - cpu_start, "eval_s": curriculum.eval_s,
         "env_steps_per_s": model.num_timesteps / wall, "stopped": curriculum.stopped or "step budget",
         "curve": curriculum.curve, "first_99": first_99,
+        # How busy the shared machine was: wall-clock figures above depend on it.
+        "load_average_1min_at_end": os.getloadavg()[0], "cpu_count": os.cpu_count(),
     }
     return model, facts

@@ -204,9 +204,12 @@ def _results(metrics: dict) -> str:
             + (f"first evaluation at ≥ 99% success after **{first['wall_s']:.0f} s** ({first['steps']:,} env "
                f"steps, {first['gradient_steps']:,} gradient steps)" if first else "never reached 99% success")
             + f", against the seed's reported {reward['seed_reported_s'] / 3600:g} h; the run ended after "
-            f"{reward['wall_time_s']:.0f} s ({reward['steps']:,} env steps, stopped by {reward['stopped']}) at "
+            f"{reward['wall_time_s']:.0f} s ({reward['cpu_s']:.0f} CPU s of this process; {reward['steps']:,} env steps, stopped by {reward['stopped']}) at "
             f"success {r['success_rate']:.4f}, plan-length ratio {r.get('plan_length_ratio', float('nan')):.4f}, "
-            f"on {reward['hardware']}. Not shipped: this card's policy is the computed-values one.")]
+            f"on {reward['hardware']}"
+            + (f" (1-min load average {reward['load_average_1min_at_end']:.1f} at the end: shared cores)"
+               if "load_average_1min_at_end" in reward else "")
+            + ". Not shipped: this card's policy is the computed-values one.")]
     return "\n".join(lines)
 
 
