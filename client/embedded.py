@@ -9,12 +9,14 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import TYPE_CHECKING, BinaryIO, Iterator
 
 from registry_server import certify
 from registry_server.config import RegistryConfig
 from registry_server.service import RegistryService
-from client.remote import Progress, Served
+
+if TYPE_CHECKING:  # client.remote loads httpx, which an embedded registry never uses
+    from client.remote import Progress, Served
 
 
 class EmbeddedBackend:
@@ -55,6 +57,8 @@ class EmbeddedBackend:
     @contextmanager
     def resolve_archive(self, requirement: str) -> Iterator[Served]:
         """Like `RemoteBackend.resolve_archive`: the resolution, this folder's limit, and a copy of its blob."""
+        from client.remote import Served  # the answer type both backends give; loads httpx, only to install
+
         found = self.service.resolve(requirement)
 
         def copy(sink: BinaryIO, size: int, progress: Progress | None = None) -> int:

@@ -12,14 +12,17 @@ shape has 1 to `MAX_NDIM` (8) dimensions, each 1 to `MAX_DIM` (2^20), at most `M
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from manifests.base import Finite, StrictModel, one_of
 from manifests.identifiers import Identifier, Label, Text
+
+if TYPE_CHECKING:  # numpy is imported where ranges are checked: `agentpkg search` and `list` never load it
+    import numpy as np
 
 MAX_NDIM = 8
 MAX_DIM = 2**20
@@ -121,8 +124,8 @@ class Port(StrictModel):
     def _positive_shape(cls, value: list[int]) -> list[int]:
         if not value or any(d <= 0 for d in value):
             raise ValueError(f"shape must be a non-empty list of positive sizes, got {value}")
-        if any(d > MAX_DIM for d in value) or int(np.prod(value, dtype=object)) > MAX_PORT_ELEMENTS:
-            raise ValueError(f"shape {value} declares {int(np.prod(value, dtype=object))} elements, over the limit of "
+        if any(d > MAX_DIM for d in value) or math.prod(value) > MAX_PORT_ELEMENTS:
+            raise ValueError(f"shape {value} declares {math.prod(value)} elements, over the limit of "
                              f"{MAX_PORT_ELEMENTS} per port (each size at most {MAX_DIM})")
         return value
 
@@ -158,6 +161,8 @@ class Port(StrictModel):
             if self.labels is not None and len(self.labels) != self.n:
                 raise ValueError(f"{len(self.labels)} labels for n = {self.n} actions")
         if self.range is not None:
+            import numpy as np
+
             low, high = (np.broadcast_to(np.asarray(b, dtype=float), (self.size,)) if _fits(b, self.size)
                          else None for b in self.range)
             if low is None or high is None:
@@ -168,12 +173,14 @@ class Port(StrictModel):
 
     @property
     def size(self) -> int:
-        return int(np.prod(self.shape))
+        return math.prod(self.shape)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(low, high) as flat float arrays of `size`, or None when the port declares no range."""
         if self.range is None:
             return None
+        import numpy as np
+
         low, high = (np.broadcast_to(np.asarray(b, dtype=float), (self.size,)).copy() for b in self.range)
         return low, high
 
@@ -209,7 +216,7 @@ def port_differences(dst: Port, src: Port, dst_name: str | None = None, src_name
         diffs.append(f"number of actions differs: {dst.n} vs {src.n}")
     dst_bounds, src_bounds = dst.bounds(), src.bounds()
     if dst_bounds is not None and src_bounds is not None and dst.size == src.size:
-        if np.any(src_bounds[0] < dst_bounds[0] - 1e-9) or np.any(src_bounds[1] > dst_bounds[1] + 1e-9):
+        if (src_bounds[0] < dst_bounds[0] - 1e-9).any() or (src_bounds[1] > dst_bounds[1] + 1e-9).any():
             diffs.append(
                 f"range differs: the output may produce {_show_range(src_bounds)}, "
                 f"outside the accepted {_show_range(dst_bounds)}"
@@ -223,6 +230,6 @@ def _show(value: object) -> str:
 
 def _show_range(bounds: tuple[np.ndarray, np.ndarray]) -> str:
     low, high = bounds
-    if np.all(low == low[0]) and np.all(high == high[0]):
+    if (low == low[0]).all() and (high == high[0]).all():
         return f"[{low[0]:g}, {high[0]:g}]"
     return "[" + ", ".join(f"{lo:g}..{hi:g}" for lo, hi in zip(low, high)) + "]"

@@ -62,7 +62,9 @@ def test_everyday_commands_import_no_heavy_library(env, args):
     loaded, done = _loaded("agentpkg", *args, env=env)
     assert done.returncode == 0, done.stderr
     assert "reach_test" in done.stdout  # the command did its work (not an early error)
-    assert loaded & HEAVY == set(), f"agentpkg {' '.join(args)} imported {sorted(loaded & HEAVY)}"
+    # the embedded registry needs no HTTP client; only `info` parses a manifest (numpy checks its ranges)
+    unwanted = HEAVY | {"httpx", "alembic"} | ({"numpy"} if args[0] != "info" else set())
+    assert loaded & unwanted == set(), f"agentpkg {' '.join(args)} imported {sorted(loaded & unwanted)}"
 
 
 @pytest.mark.parametrize("script,args", [("agentpkg", ["--help"]), ("agentpkg", ["--version"]),
