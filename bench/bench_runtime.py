@@ -9,7 +9,9 @@ stack, replay, ...) so they share the machine's load; medians and p25-p75 are pr
 replay's results must equal the tape's, call by call (0 differing calls), and every timed stack
 episode must publish the same final state.
 
-The gif figure: the same episode with `GifRecorder.on_tick` vs without, interleaved the same way.
+The gif figure: the same episode with a `GifRecorder` (made, fed by `on_tick` and saved, all timed)
+vs without, interleaved the same way. Each note also gives the CPU-time ratio (this process's CPU
+seconds, which a loaded machine disturbs less than wall time) and the load average at the start.
 """
 from __future__ import annotations
 
@@ -69,12 +71,20 @@ def _taped_episode(scheduler, episode) -> list[tuple]:
     return tape.calls
 
 
-def _replay(calls: list[tuple]) -> tuple[float, int]:
-    """Seconds for the bare calls, and how many gave another result than on the tape (drift)."""
-    start = time.perf_counter()
+def _replay(calls: list[tuple]) -> tuple[float, float, int]:
+    """Wall and CPU seconds for the bare calls, and how many gave another result than on the tape (drift)."""
+    start, cpu = time.perf_counter(), time.process_time()
     results = [fn(*args, **kwargs) for fn, args, kwargs, _ in calls]
-    elapsed = time.perf_counter() - start
-    return elapsed, sum(1 for (_, _, _, taped), got in zip(calls, results) if got != taped)
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return elapsed, cpu, sum(1 for (_, _, _, taped), got in zip(calls, results) if got != taped)
+
+
+def _cpu_ratio(subject: list[float], baseline: list[float]) -> str:
+    return f"CPU {median(subject):.3f} vs {median(baseline):.3f} s = {median(subject) / median(baseline):.3f}x"
+
+
+def _load() -> str:
+    return "load average {:.1f} {:.1f} {:.1f}".format(*os.getloadavg())
 
 
 def _spread(samples: list[float]) -> str:
@@ -91,13 +101,16 @@ def _stack_vs_replay(name: str, episode) -> list[Result]:
         scheduler = Scheduler(loaded.built)
         scheduler.run_episode(episode)  # warm-up: sessions, planner tables, IK caches
         calls = _taped_episode(scheduler, episode)
-        stack, bare, drift, finals = [], [], 0, set()
+        stack, bare, stack_cpu, bare_cpu, drift, finals, load = [], [], [], [], 0, set(), _load()
         for _ in range(REPEATS):  # interleaved: the stack and its baseline share the machine's load
+            cpu = time.process_time()
             result = scheduler.run_episode(episode)
+            stack_cpu.append(time.process_time() - cpu)
             stack.append(result.wall_time_s)
             finals.add(_final_state(loaded.built.world))
-            seconds, differing = _replay(calls)
+            seconds, cpu, differing = _replay(calls)
             bare.append(seconds)
+            bare_cpu.append(cpu)
             drift += differing
         steps = sum(1 for fn, *_ in calls if fn is pybullet.stepSimulation)
     finally:
@@ -108,7 +121,8 @@ def _stack_vs_replay(name: str, episode) -> list[Result]:
     return [Result(f"{name}: episode wall s", median(stack), "s", median(bare), "bare replay of its PyBullet calls",
                    median(stack) / median(bare), goal="<= 1.15x",
                    note=f"{outcome}, {result.high_steps} decisions, {sim:.1f} s simulated, {steps} steps, "
-                        f"{len(calls)} calls; stack {_spread(stack)}, replay {_spread(bare)}; traces {same}")]
+                        f"{len(calls)} calls; stack {_spread(stack)}, replay {_spread(bare)}; "
+                        f"{_cpu_ratio(stack_cpu, bare_cpu)}; traces {same}; {load}")]
 
 
 def _gif_vs_plain(name: str, episode) -> Result:
@@ -116,20 +130,24 @@ def _gif_vs_plain(name: str, episode) -> Result:
     try:
         scheduler = Scheduler(loaded.built)
         scheduler.run_episode(episode)
-        plain, with_gif, frames = [], [], 0
+        plain, with_gif, plain_cpu, gif_cpu, frames, load = [], [], [], [], 0, _load()
         for _ in range(REPEATS):
+            cpu = time.process_time()
             plain.append(scheduler.run_episode(episode).wall_time_s)
+            plain_cpu.append(time.process_time() - cpu)
+            start, cpu = time.perf_counter(), time.process_time()
             recorder = GifRecorder(loaded.built.world)
-            start = time.perf_counter()
             scheduler.run_episode(episode, recorder.on_tick)
             with tempfile.TemporaryDirectory() as folder:
-                frames = recorder.save(Path(folder) / "run.gif")  # writing the GIF is part of the cost
+                frames = recorder.save(Path(folder) / "run.gif")  # drawing and writing the GIF are part of the cost
             with_gif.append(time.perf_counter() - start)
+            gif_cpu.append(time.process_time() - cpu)
     finally:
         loaded.built.close()
     return Result(f"{name}: episode with --gif", median(with_gif), "s", median(plain), "same episode, no gif",
                   median(with_gif) / median(plain), goal="<= 1.5x",
-                  note=f"{frames} frames {recorder.fps:g} fps; gif {_spread(with_gif)}, plain {_spread(plain)}")
+                  note=f"{frames} frames {recorder.fps:g} fps; gif {_spread(with_gif)}, plain {_spread(plain)}; "
+                       f"{_cpu_ratio(gif_cpu, plain_cpu)}; {load}")
 
 
 def run() -> list[Result]:

@@ -109,10 +109,12 @@ class PackedCheck:
 
 
 def _float32_inside(bound: np.ndarray, up: bool) -> np.ndarray:
-    """Per element, the nearest finite float32 on the inner side of `bound` (>= it when `up`, else <=)."""
+    """Per element, the float32 nearest to `bound` on its inner side (>= it when `up`, else <=); for a
+    float32 value v, `v >= result` says exactly what `v >= bound` says (and `<=` likewise)."""
     near = np.clip(bound, -_F32_MAX, _F32_MAX).astype(np.float32)
     outside = near.astype(np.float64) < bound if up else near.astype(np.float64) > bound
-    return np.where(outside, np.nextafter(near, np.float32(np.inf if up else -np.inf)), near)
+    with np.errstate(over="ignore"):  # past float32's range the inner side is infinity: still exact
+        return np.where(outside, np.nextafter(near, np.float32(np.inf if up else -np.inf)), near)
 
 
 class Bus:
@@ -257,6 +259,8 @@ class TickPlan:
 
 
 class Scheduler:
+    bus_type = Bus  # the bus an unperturbed episode runs on (a test's subclass may log what it carries)
+
     def __init__(self, built: BuiltStack, realtime: bool = False, perturbation=None):
         self.built = built
         self.realtime = realtime
@@ -278,7 +282,8 @@ class Scheduler:
         return self.plan.due(bus, slot, tick, self.built.world.completing)
 
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
-        bus = self.perturbation.begin(episode, self) if self.perturbation else Bus(self.checks)
+        bus = self.perturbation.begin(episode, self) if self.perturbation else self.bus_type(self.checks)
+        self.bus = bus
         world = self.built.world
         hz = world.tick_hz
         start = time.perf_counter()

@@ -325,9 +325,12 @@ class PyBulletWorld(WorldNode):
     def _own_frames(self) -> bool:
         return self.context.gui or self.params["visual_meshes"]
 
-    def mirror_spec(self) -> tuple:
-        """How to build a `scene.Mirror` of this world elsewhere (another process): picklable."""
-        return self.context.robot, self.workspace.cube_size, self.params["frame_width"], self.params["frame_height"]
+    def mirror_spec(self) -> tuple | None:
+        """`scene.Mirror`'s arguments for pictures of this world drawn apart from it (the GIF recorder
+        draws them after the run, from recorded poses), or None when it draws its own (GUI, visual meshes)."""
+        if self._own_frames:
+            return None
+        return self.model, self.workspace.cube_size, self.params["frame_width"], self.params["frame_height"]
 
     def frame(self) -> np.ndarray | None:
         if self.client is None:
@@ -336,7 +339,7 @@ class PyBulletWorld(WorldNode):
             return scene.render(self.client, self.params["frame_width"], self.params["frame_height"], *self._camera,
                                 gui=self.context.gui)
         if self._mirror is None:
-            self._mirror = scene.Mirror(self.model, *self.mirror_spec()[1:])
+            self._mirror = scene.Mirror(*self.mirror_spec())
         return self._mirror.render(self.pose())
 
 

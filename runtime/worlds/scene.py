@@ -81,6 +81,21 @@ def build_table(client: int, frames: Frames) -> int:
     return table
 
 
+def build_picture_table(client: int, frames: Frames) -> None:
+    """The table and a floor for pictures only (no collision shapes): the floor a flat grey box rather
+    than the physics' infinite plane, which PyBullet's renderer draws as a checkered quad across the
+    whole view (4 of a frame's 7 ms at 200x150)."""
+    lx, ly, lz = TABLE_SIZE
+    table = p.createVisualShape(p.GEOM_BOX, halfExtents=[lx / 2, ly / 2, lz / 2], rgbaColor=[0.75, 0.62, 0.45, 1],
+                                physicsClientId=client)
+    p.createMultiBody(0, -1, table, frames.to_world((TABLE_CENTER_XY[0], TABLE_CENTER_XY[1], -lz / 2)),
+                      frames.base[1], physicsClientId=client)
+    floor = p.createVisualShape(p.GEOM_BOX, halfExtents=[1.5, 1.5, 0.005], rgbaColor=[0.8, 0.82, 0.86, 1],
+                                physicsClientId=client)
+    p.createMultiBody(0, -1, floor, frames.to_world((TABLE_CENTER_XY[0], TABLE_CENTER_XY[1], -lz - 0.005)),
+                      frames.base[1], physicsClientId=client)
+
+
 def fell_off(xyz_base) -> bool:
     """A cube centre below the table top can only be over the edge (on its way to the floor, or there)."""
     return xyz_base[2] < 0.0
@@ -123,9 +138,9 @@ Pose = tuple[list[float], list[tuple]]  # every robot joint's position; each cub
 
 class Mirror:
     """A look-alike of the scene in its own DIRECT client, only for pictures: the robot drawn with its
-    collision shapes (a few hundred triangles where the Panda's visual meshes have ~100k: a 160x120
-    frame in ~4 ms instead of ~40), the table and the cubes. `render(pose)` puts it in the physics
-    world's pose and takes the camera image, so the physics world itself never loads visual meshes.
+    collision shapes (a few hundred triangles where the Panda's visual meshes have ~100k), the table,
+    a small floor and the cubes: a 200x150 frame in ~4 ms instead of ~40. `render(pose)` puts it in
+    the physics world's pose and takes the camera image, so the physics world never loads visual meshes.
     """
 
     def __init__(self, model, cube_size: float, width: int, height: int):
@@ -135,7 +150,7 @@ class Mirror:
         self.body = p.loadURDF(str(description_variant(Path(model.urdf), "collision")), model.base_position,
                                model.base_orientation, useFixedBase=True, physicsClientId=c)
         self.joints = list(range(p.getNumJoints(self.body, physicsClientId=c)))
-        build_table(c, self.frames)
+        build_picture_table(c, self.frames)
         self.cubes = build_cubes(c, cube_size, cube_mass(cube_size), CUBE_FRICTION)
         self.size = (width, height)
         self.camera = camera_matrices(width, height, self.frames)
