@@ -10,7 +10,7 @@ subject and a baseline measured the same way, interleaved, in the same run, medi
 - a 200 MB package (random data besides a small random-weight policy): publish and install as
   their own processes under `/usr/bin/time -v`, max RSS vs a process that only GETs the same
   archive into a file with httpx (goal < 200 MB), and the server's peak (VmHWM) around them.
-  `AGENTPKG_BENCH_BIG_MB=0` skips it (it takes about a minute here); another number changes its size.
+  `BENCH_INSTALL_BIG_MB=0` skips it (it takes about a minute here); another number changes its size.
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ ROUNDS = 30
 CLIENTS = 16
 PER_ROUND = 64  # installs (or GETs) per concurrent round, spread over the 16 clients
 CONCURRENT_ROUNDS = 4
-BIG_MB = int(os.environ.get("AGENTPKG_BENCH_BIG_MB", "200"))
+BIG_MB = int(os.environ.get("BENCH_INSTALL_BIG_MB", "200"))
 GOAL_RSS_MB = 200
 
 

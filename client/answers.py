@@ -262,9 +262,10 @@ def parse_answer(model: type[Model] | object, data: object, what: str, where: st
 
 
 def check_resolved(found: VersionAnswer, wanted: Requirement, max_bytes: int, where: str,
-                   registry_limit: int = UNANNOUNCED_PACKAGE_LIMIT) -> VersionAnswer:
+                   registry_limit: int | None = None) -> VersionAnswer:
     """Refuses a resolved version that is not what `wanted` asked for, or larger than the client's
-    ceiling `max_bytes` (AGENTPKG_MAX_ARCHIVE_BYTES) or the registry's own `registry_limit`."""
+    ceiling `max_bytes` (AGENTPKG_MAX_ARCHIVE_BYTES) or the registry's own `registry_limit` (when
+    known: install reads it with the archive)."""
     problem = None
     if found.name != wanted.name:
         problem = f"it offered the agent '{found.name}'"
@@ -276,8 +277,9 @@ def check_resolved(found: VersionAnswer, wanted: Requirement, max_bytes: int, wh
         problem = f"it offered {found.version}, which is yanked, for a version range"
     elif not 0 < found.size <= max_bytes:
         problem = (f"it promised an archive of {found.size:,} bytes; the client takes 1 to {max_bytes:,} "
-                   f"(AGENTPKG_MAX_ARCHIVE_BYTES), the registry up to {registry_limit:,}")
-    elif found.size > registry_limit:
+                   "(AGENTPKG_MAX_ARCHIVE_BYTES)" + ("" if registry_limit is None else
+                                                    f", the registry up to {registry_limit:,}"))
+    elif registry_limit is not None and found.size > registry_limit:
         problem = (f"it promised an archive of {found.size:,} bytes, over its own package limit of "
                    f"{registry_limit:,} bytes (the client takes up to {max_bytes:,}, AGENTPKG_MAX_ARCHIVE_BYTES)")
     if problem:

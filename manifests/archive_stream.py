@@ -202,13 +202,14 @@ def _read(handle: BinaryIO, limits: Limits, source: str, keep: Keep | None, sink
     inflated = _Inflater(handle, limits.max_total_bytes + _TAR_OVERHEAD, source)
     members: dict[str, tuple[str, int]] = {}
     kept: dict[str, bytes] = {}
+    seen: set[str] = set()
     index = None
     total = 0
     tar = tarfile.open(fileobj=inflated, mode="r:")
     for count, member in enumerate(tar, start=1):
-        total = check_member(member, count, members.keys() | ({INDEX_FILE} if index is not None else set()),
-                             total, limits, source)
+        total = check_member(member, count, seen, total, limits, source)
         name = member.name
+        seen.add(name)
         if name == INDEX_FILE and member.size > MAX_INDEX_BYTES:
             raise ArchiveError(f"{source}: {INDEX_FILE} is {member.size:,} bytes, over the limit of "
                                f"{MAX_INDEX_BYTES:,}; refused")

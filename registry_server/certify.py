@@ -38,7 +38,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from sqlalchemy import select, update
 
-from manifests.archive import Limits, read_archive
+from manifests.archive import package_limits, read_archive
 from manifests.errors import Conflict, NotFound
 from manifests.manifest import EVALUATORS, AgentManifest, parse_manifest
 from manifests.signatures import CERTIFICATE_KIND, canonical_payload
@@ -223,7 +223,8 @@ def measure(service, job: CertifyJobRow) -> dict:
 
 
 def _unpack(service, sha256: str, target: Path) -> Path:
-    contents = read_archive(service.blobs.read_verified(sha256), Limits(max_archive_bytes=service.config.max_upload_bytes),
+    # the registry's one package limit, as publish read it (a member may be as large as the package)
+    contents = read_archive(service.blobs.read_verified(sha256), package_limits(service.config.max_upload_bytes),
                             source=f"blob {sha256[:12]}")
     root = target.resolve()
     for name, data in contents.files.items():

@@ -7,12 +7,14 @@ reader (`manifests.archive_stream`) is held to the in-memory one by the property
 """
 from __future__ import annotations
 
+import functools
 import gzip
 import http.server
 import io
 import json
 import logging
 import os
+import re
 import threading
 import tracemalloc
 from pathlib import Path
@@ -289,6 +291,35 @@ def test_publishing_a_folder_streams_the_same_bytes_as_pack(registry_env, tmp_pa
     assert (tmp_path / "a.agent").read_bytes() == pack_files(read_folder(folder).files)
     published = open_registry().publish(folder)
     assert (published.sha256, published.size) == (packed.sha256, packed.size)
+
+
+@functools.cache
+def _raw_uploads() -> dict[str, tuple[bytes, int, str]]:
+    from tests.test_hostile_archive import _hostile_archives
+
+    hostile = _hostile_archives()
+    # ~130 KB that would inflate to 130 MiB, past the 128 MiB unpacked limit of a 64 MiB registry
+    bomb = gzip.compress(b"\0" * (130 * 2**20), compresslevel=1, mtime=0)
+    return {
+        "traversal": (hostile["traversal"], 422, "escapes or is not a plain path"),
+        "symlink": (hostile["symlink"], 422, "is a symbolic link"),
+        "trailing": (hostile["trailing"], 422, "bytes follow the end of the gzip stream"),
+        "tampered": (hostile["tampered"], 422, "do not match its index"),
+        "gzip bomb": (bomb, 413, "upload: unpacked size over the limit of 134217728 bytes"),
+    }
+
+
+@pytest.mark.parametrize("kind", list(_raw_uploads()))
+def test_a_hostile_upload_is_refused_from_its_temp_file_and_leaves_nothing(http_env, kind):
+    data, status, message = _raw_uploads()[kind]
+    blobs = http_env.service.blobs.folder
+    before = snapshot(blobs)
+    answer = httpx.post(f"{http_env.url}{API}/agents", content=data,
+                        headers={"Authorization": f"Bearer {http_env.admin_token}"})
+    assert answer.status_code == status, answer.text
+    assert re.search(message, answer.json()["error"]["message"] + " ".join(answer.json()["error"]["problems"]))
+    assert_unchanged(before, blobs)  # no blob, no `.upload-*.tmp`
+    assert http_env.service.health()["versions"] == 0
 
 
 # One package-size limit ----------------------------------------------------------------------------
