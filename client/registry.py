@@ -122,7 +122,9 @@ class Registry:
         refused before anything is sent."""
         key = keys.load(self.settings) if sign else None  # a missing key fails before any work
         backend = self._online("publish")
-        limit = self._package_limit(backend.limits())
+        announced = backend.limits()
+        # a registry older than /limits decides alone (it refuses what it does not take, 413)
+        limit = self.settings.max_archive_bytes if announced == {} else self._package_limit(announced)
         if not isinstance(source, (bytes, bytearray)) and Path(source).is_file():
             self._check_size(str(source), Path(source).stat().st_size, limit)  # before reading any of it
         with packed(source, package_limits(self.settings.max_archive_bytes)) as archive:
