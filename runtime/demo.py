@@ -21,8 +21,9 @@ from runtime.report import summary_table, write_report
 from runtime.trials import trials_from_file
 
 ROOT = Path(__file__).resolve().parent.parent
-# the high level and every shipped reach agent (one per shipped arm)
-AGENTS = ["high_stacking", *sorted(p.parent.name for p in (ROOT / "agents").glob("low_reach_*/agent.toml"))]
+# the high levels (tower; arrange, learned from reward) and every shipped reach agent (one per shipped arm)
+AGENTS = ["high_stacking", "high_arrange",
+          *sorted(p.parent.name for p in (ROOT / "agents").glob("low_reach_*/agent.toml"))]
 TRIALS = ROOT / "examples" / "demo_trials.toml"
 OUT = ROOT / "out"
 

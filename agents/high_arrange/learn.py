@@ -129,8 +129,8 @@ def learn(cfg: Config, starts: list[dict[str, Any]], shapes: list[str], time_lim
     model = make_model(cfg, env)
     curriculum = Curriculum(cfg, env, np.asarray(shapes), start, time_limit_s, log)
     model.learn(total_timesteps=cfg.total_timesteps, callback=curriculum)
-    if not curriculum.curve or curriculum.curve[-1]["steps"] != model.num_timesteps:
-        curriculum.record()  # the final weights, so the curve ends where training did
+    if not curriculum.curve or curriculum.curve[-1]["gradient_steps"] != model._n_updates:
+        curriculum.record()  # the final weights (SB3 trains after the last collected step), so the curve ends there
     wall = time.perf_counter() - start
     first_99 = next((p for p in curriculum.curve if p["success_rate"] >= 0.99), None)
     facts = {
