@@ -33,6 +33,7 @@ from runtime.transport import control, wire
 
 HEARTBEAT_S = 0.1
 _DATA, _CONTROL, _ANNOUNCE = 0, 1, 2
+_FRESH = object()  # a chained source's outputs have all arrived from this step
 VELOCITY_TYPES = ("joint_velocities",)
 
 
@@ -76,6 +77,10 @@ class NodeProcess:
                                                            congestion_control=block)
                            for port in self.node.outputs}
         self.consumed = {w.src[1] for w in stack.wires if w.src[0] == name}
+        # The world is never read within its own round (it steps last): its reply goes first and its
+        # data after, so the coordinator plans the next round while the data is on its way (the
+        # nodes wait for the sequence numbers anyway). Other nodes feed their round: data first.
+        self.deferred_puts: list | None = [] if isinstance(self.node, WorldNode) else None
         self.ack = session.declare_publisher(wire.control_key(self.stack_name, "_ack", name), congestion_control=block)
         # inputs: one subscription per source, read by one or more input ports
         self.sources: list[tuple[str, str]] = []
@@ -159,20 +164,19 @@ class NodeProcess:
     def _resolve(self, msg: dict, deadline: float | None) -> tuple[list, frozenset[str]] | None:
         """(present inputs as (port, source, seq), new ports), once every chained source has said
         what it published in this round; None when one of them failed (this node then skips)."""
+        chained: dict[str, list[str]] = {}
+        for index, flags, _, _ in msg["inputs"]:
+            if flags & control.CHAINED:
+                chained.setdefault(self.codec.t.wires[index][2], []).append(self.codec.t.wires[index][3])
+        settled = {src: self._settled(src, ports, msg, deadline) for src, ports in chained.items()}
         present, new = [], set()
         for index, flags, seq, seen in msg["inputs"]:
             dst_port, src_node, src_port = self.codec.t.wires[index][1:]
             if flags & control.CHAINED:
-                while True:
-                    said = self.announced.get(src_node)
-                    if said is not None and said.get("episode") == msg["episode"] and said.get("tick") == msg["tick"]:
-                        break
-                    try:
-                        self._take(deadline)
-                    except queue.Empty:
-                        break  # realtime only: go on with what is known
-                if said is None or said.get("tick") != msg["tick"] or said["op"] == "error" or said["kind"] in (
-                        control.FAILED, control.SKIPPED):
+                said = settled[src_node]
+                if said is _FRESH:
+                    seq = self.latest[(src_node, src_port)].seq
+                elif said is None or said["op"] == "error" or said["kind"] in (control.FAILED, control.SKIPPED):
                     if deadline is None:
                         return None
                 else:
@@ -182,6 +186,23 @@ class NodeProcess:
                 if seq != seen:
                     new.add(dst_port)
         return present, frozenset(new)
+
+    def _settled(self, src: str, ports: list[str], msg: dict, deadline: float | None):
+        """What a source stepping earlier in this round published: its DONE, or _FRESH as soon as
+        every port this node reads from it has a message from this very step (episode and t), which
+        saves waiting for the DONE (a wake-up of this process per hop); None past a realtime budget."""
+        while True:
+            said = self.announced.get(src)
+            if said is not None and (said["op"] == "error" or (said["episode"] == msg["episode"]
+                                                               and said["tick"] == msg["tick"])):
+                return said
+            if all((m := self.latest.get((src, port))) is not None and m.episode == msg["episode"]
+                   and m.t == msg["t"] for port in ports):
+                return _FRESH
+            try:
+                self._take(deadline)
+            except queue.Empty:
+                return None  # realtime only: go on with what is known
 
     def _wait_inputs(self, present: list, budget_deadline: float | None) -> None:
         missing = [(source, seq) for _, source, seq in present if not self._has(source, seq)]
@@ -209,7 +230,11 @@ class NodeProcess:
         for port, array in arrays.items():
             seq = self.seq[port] = self.seq.get(port, 0) + 1
             if port in self.consumed:
-                self.publishers[port].put(self.encoders[port].encode(array, self.episode, seq, t))
+                data = self.encoders[port].encode(array, self.episode, seq, t)
+                if self.deferred_puts is None:
+                    self.publishers[port].put(data)
+                else:
+                    self.deferred_puts.append((port, data))
             published[port] = (seq, bool(array.reshape(-1)[0]), offset)
         return published
 
@@ -262,12 +287,13 @@ class NodeProcess:
         """Quiet ticks in a row (the coordinator knows no other node is due): step until the count
         is done or the episode ends, on the same inputs, exactly as tick-by-tick commands would."""
         published: dict = {}
+        holding = self.node.completing()
         for offset in range(msg["count"]):
             t = (msg["tick"] + offset) / msg["hz"]  # the same float the in-process scheduler computes
             self._publish(self.node.step(t, inputs, new), t, offset, into=published)
             new = frozenset()
-            if self.node.status() is not None:
-                break
+            if self.node.status() is not None or self.node.completing() != holding:
+                break  # over, or a decision held back while the world settles may be due now
         return self._done(msg, published, judged=True, ticks=offset + 1)
 
     def _stop_robot(self, msg: dict) -> bool:
@@ -361,6 +387,10 @@ class NodeProcess:
             traceback.print_exc()
             reply = self.codec.error(self.name, f"{type(error).__name__}: {error}")
         self._send(reply)
+        if self.deferred_puts:
+            for port, data in self.deferred_puts:
+                self.publishers[port].put(data)
+            self.deferred_puts.clear()
 
     def _beat(self) -> None:
         while self._alive:

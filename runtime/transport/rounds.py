@@ -101,7 +101,7 @@ class Rounds:
             sources = {src[0] for _, src in slot.wires}
             if slot.trigger is not None:
                 sources.add(slot.trigger[0])
-            if members and (slot.trigger is not None or self.realtime) and sources & {m.name for m in members}:
+            if members and self._ends_round(bus, slot, sources, {m.name for m in members}):
                 self._flush(bus, members, tick, t, budget)
                 members = []
             if plan.due(bus, slot, tick, lambda: self.completing):
@@ -122,6 +122,20 @@ class Rounds:
             pace(start, self.tick, hz)
         return reply["status"]
 
+    def _ends_round(self, bus, slot, sources: set[str], stepping: set[str]) -> bool:
+        """Whether `slot` must wait for the round so far: with --realtime whenever it reads from it;
+        an event-driven node when its trigger comes from it, or when it reads from it and may be due
+        (armed, or a new trigger message): otherwise `due` reads none of what the round publishes."""
+        if not sources & stepping:
+            return False
+        if slot.trigger is None:
+            return self.realtime
+        if slot.trigger[0] in stepping or self.realtime:
+            return True
+        seq = bus.seq.get(slot.trigger)
+        fresh = seq is not None and seq != slot.seen.get(("trigger",) + slot.trigger)  # as TickPlan.due keys it
+        return slot.armed_at is not None or fresh
+
     def _quiet(self, bus, tick: int, stepping: set[str]) -> int:
         """`TickPlan.quiet_ticks`, except that an armed decision does not by itself end the run.
 
@@ -129,9 +143,10 @@ class Rounds:
         have not), so the world would step one tick per round until the next perception step:
         a quarter of a physics episode's rounds. But during quiet ticks only the world publishes:
         an armed node still waiting for a node's output cannot become due before that node's next
-        step, which the periodic bound already ends the run at. Such a decision keeps the bound;
-        one waiting for the world, for a node stepping in this very round (what it publishes is
-        not known yet), or for nothing (held back only by the world's settling) gets 1, as before.
+        step, which the periodic bound already ends the run at; one held back only by the world's
+        settling is due again only once `completing` changes, where the world ends its run. Such a
+        decision keeps the bound; one waiting for the world or for a node stepping in this very
+        round (what it publishes is not known yet) gets 1, as before.
         """
         plan = self.plan
         n = plan.quiet_ticks(tick)
@@ -145,7 +160,9 @@ class Rounds:
                 return 1
             elif slot.armed_at is not None:
                 waiting = [src for _, src in slot.wires if bus.tick.get(src, -1) < slot.armed_at]
-                if not waiting or any(src[0] == WORLD or src[0] in stepping for src in waiting):
+                # nothing waiting: only the settle holds it back, and the world ends its run of
+                # ticks when `completing` changes
+                if any(src[0] == WORLD or src[0] in stepping for src in waiting):
                     return 1
         return max(1, n)
 
