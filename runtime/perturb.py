@@ -61,7 +61,10 @@ STANDARD = {"obs_noise": 2.0, "latency_ms": 25.0, "drop": 0.05, "cube_mass": 1.5
 # agent that does not record it (an IK low level, an agent trained elsewhere).
 PORT_NOISE = {"joint_positions": "noise_q", "joint_velocities": "noise_qd", "tcp_position": "noise_tcp",
               "tcp_z_axis": "noise_z", "dt": "noise_dt"}
-PUSH_WINDOW_S = (3.0, 12.0)  # when a push may happen (drawn per episode), sim seconds
+PUSH_WINDOW_S = (1.0, 6.0)  # when a push may happen (drawn per episode), sim s: early, so nearly every
+# episode has a moment with a cube to push before the tower takes the last one (episodes last ~15 s)
+PUSH_EDGE_M = 0.03  # a pushed cube stays within a pitch + this of the workspace centre (the middle's
+# aimed descents reach that far: its align_max_m)
 PUSH_CLEAR_M = 0.12  # a pushed cube is this far (xy) from the TCP before and after the push, unless
 PUSH_ABOVE_M = 0.10  # the TCP is this high above the cube tops (the fingers cannot be in the way)
 
@@ -317,7 +320,7 @@ class Push:
         tcp = np.asarray(world.sim.tcp_pose()[0])
         above = tcp[2] >= ws.cube_size + PUSH_ABOVE_M
         goal_columns = {(r, cc) for r, cc, h in world.episode.trial.goal_cells if h == 0}
-        half = 1.5 * ws.pitch - ws.cube_size / 2  # the grid's outer edge, less half a cube
+        half = ws.pitch + PUSH_EDGE_M
         directions = np.array([(1, 0), (-1, 0), (0, 1), (0, -1)], dtype=float)
         for i in self.rng.permutation(len(cubes)):
             xyz = cubes[i]

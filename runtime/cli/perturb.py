@@ -209,7 +209,8 @@ def robustness_doc(result: dict) -> str:
             target = "" if row["target"] is None else \
                 f"≥ {100 * row['target']:.0f}% {'met' if row['met'] else '**missed**'}"
             failures = "; ".join(f"{c}× {k}" for k, c in row["failures"].items()) or "-"
-            lines.append(f"| {row['condition']} | `{row['perturbations']}` | {100 * row['success_rate']:.0f}% "
+            pushed = f" (pushed in {row['pushed']})" if "pushed" in row else ""
+            lines.append(f"| {row['condition']} | `{row['perturbations']}`{pushed} | {100 * row['success_rate']:.0f}% "
                          f"({row['successes']}/{row['episodes']}) | {target} | {row['mean_decisions']} | "
                          f"{row['mean_sim_time_s']} | {failures.replace('|', '/')} |")
         lines.append("")
@@ -231,7 +232,7 @@ one stream per purpose.
 | `drop=P` | 0-0.5 | each message on each wire (and each trigger) is lost with probability P; the receiver keeps the last value |
 | `cube_mass=M` | 0.1-10 | the cubes' mass times M |
 | `cube_friction=F` | 0.1-3 | the cubes' lateral friction coefficient times F (PyBullet multiplies the two bodies' coefficients: cube on table or finger ×F, cube on cube ×F²) |
-| `push=D` | 0-0.2 m | once per episode, at a drawn time 3-12 s in while the gripper is open and holds nothing, one cube resting on the table, with nothing on it, not in a goal cell and at least 12 cm from the TCP (or with the TCP 10 cm above the cube tops) is set D metres along a drawn grid axis (to a spot over the grid, clear of the other cubes and the TCP), at rest |
+| `push=D` | 0-0.2 m | once per episode, at a drawn time 1-6 s in (or the first moment after it) while the gripper is open and holds nothing, one cube resting on the table, with nothing on it, not in a goal cell and at least 12 cm from the TCP (or with the TCP 10 cm above the cube tops) is set D metres along a drawn grid axis (to a spot within a pitch + 3 cm of the workspace centre, clear of the other cubes and the TCP), at rest |
 
 A push of a few cm leaves the cube off-centre in its cell (perception's grid is unchanged; the
 middle level aims its descent at the cube where it is). A push of a pitch moves it into the

@@ -14,9 +14,9 @@ episode with `EpisodeFailure`.
 What it sees keeps it honest (docs/robustness.md): on each new action the belief is first set to
 the grid of the cubes it observes (`cube_positions`: a cube pushed into another cell, a grasp
 that missed, a cube that slipped out of the fingers, which it then opens them for), so the
-action is applied to the state the high level decided on. Descents into a cell aim at the cube
-observed there (or, carrying, at the cube below), so a cube off its cell centre is still grasped
-square; the aim is taken when the descent starts. Lost messages cost a little time, not the
+action is applied to the state the high level decided on. An empty hand's descents into a cell
+aim at the cube observed there, so a cube off its cell centre is still grasped square; the aim is
+taken when the descent starts. A carried cube goes to the cell centre. Lost messages cost a little time, not the
 episode: a target not reached is sent again every `resend_s`, and `step_done` again after
 `done_resend_s` without a new action (a lost decision or a lost `step_done`).
 
@@ -101,14 +101,15 @@ class StackingMiddle(Node):
         return np.array(self.workspace.cell_position(*cell)) + [0.0, 0.0, offset]
 
     def aimed(self, cell: grid.Cell, holding: bool, dz: float = 0.0) -> np.ndarray:
-        """`pose(cell)` + dz, its x, y on the cube observed in the cell (carrying: the cube below)."""
+        """`pose(cell)` + dz; an empty hand's x, y on the cube observed in the cell, if there is one.
+
+        A carried cube goes to the cell centre: aiming it at the cube below would add each placing
+        error to the next, and the tower is judged against the goal cell's centre."""
         xyz = self.pose(cell, holding) + [0.0, 0.0, dz]
-        r, c, h = cell
-        under = (r, c, h - 1) if holding else cell
-        if self.cubes_seen is None or under[2] < 0:
+        if holding or self.cubes_seen is None:
             return xyz
-        for i, cube in enumerate(self.cubes_seen):
-            if i != self.belief.held and nearest_cell(cube, self.workspace) == under:
+        for cube in self.cubes_seen:
+            if nearest_cell(cube, self.workspace) == cell:
                 (lx, ly, _), (hx, hy, _) = self.outputs["target"].bounds()
                 xyz[:2] = np.clip(cube[:2], (lx, ly), (hx, hy))
                 break

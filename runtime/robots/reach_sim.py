@@ -33,7 +33,9 @@ class Randomization:
     tau: tuple[float, float] = (0.0, 0.03)  # s, joint velocity response time constant
     tau_zero: float = 0.25  # fraction of envs with an instant response (PyBullet's motors are nearly so)
     vmax_scale: tuple[float, float] = (0.85, 1.0)  # of the nominal velocity limit
-    delay_substeps: tuple[int, int] = (0, 3)  # inclusive range; 6 = one full policy period
+    # inclusive range; 6 = one full policy period. Up to 15 (62 ms, 2.5 periods): the loop delay of
+    # a 25 ms observation + 25 ms actuation latency in the runtime (docs/robustness.md); was (0, 3)
+    delay_substeps: tuple[int, int] = (0, 15)
     period_jitter: float = 0.1  # relative, uniform
     noise_q: float = 0.001  # rad
     noise_qd: float = 0.01  # rad/s
@@ -113,6 +115,7 @@ class BatchedReachSim:
         d = self.dof
         self.q = np.zeros((n, d)); self.qd = np.zeros((n, d)); self.goal = np.zeros((n, 3))
         self.target = np.zeros((n, d)); self.t = np.zeros(n, dtype=np.int64)
+        self.older = np.zeros((3, n, d))  # the targets 1, 2 and 3 periods back, for delays past a period
         self.tau = np.zeros((n, d)); self.vmax = np.zeros((n, d)); self.delay = np.zeros(n, dtype=np.int64)
         self.dt_obs = np.full(n, self.period)
         self._fk, self._stale = None, np.zeros(0, dtype=np.int64)
@@ -148,6 +151,7 @@ class BatchedReachSim:
         self.q[idx] = self.sample_starts(k)
         self.qd[idx] = self.rng.normal(0, self.task.start_velocity, (k, self.dof)) * self.model.velocity_limits
         self.target[idx] = self.qd[idx]
+        self.older[:, idx] = self.qd[idx]
         self.goal[idx] = self.rng.uniform(self.goal_low, self.goal_high, (k, 3))
         self.t[idx] = 0
         self.dt_obs[idx] = self.period
@@ -159,14 +163,24 @@ class BatchedReachSim:
         period = self.period * (1.0 + self.rng.uniform(-r.period_jitter, r.period_jitter, self.n)) if r.period_jitter else np.full(self.n, self.period)
         h = (period / task.substeps)[:, None]
         alpha = 1.0 - np.exp(-h / np.maximum(self.tau, 1e-9))
+        # a delay of d substeps: at substep s the arm still follows the target of ceil((d - s) / substeps)
+        # periods back (0: this period's)
+        history = np.concatenate([target[None], self.target[None], self.older[:2]]) if self.delay.max() > task.substeps \
+            else None
+        rows = np.arange(self.n)
         for s in range(task.substeps):
-            cmd = np.where((s < self.delay)[:, None], self.target, target)
+            if history is None:
+                cmd = np.where((s < self.delay)[:, None], self.target, target)
+            else:
+                back = np.minimum(np.maximum(0, -((s - self.delay) // task.substeps)), 3)
+                cmd = history[back, rows]
             cmd = np.clip(cmd, -self.vmax, self.vmax)
             self.qd += (cmd - self.qd) * alpha
             q = self.q + self.qd * h
             clipped = np.clip(q, self.model.lower, self.model.upper)
             self.qd = np.where(clipped != q, 0.0, self.qd)
             self.q = clipped
+        self.older = np.concatenate([self.target[None], self.older[:2]])
         self.target = target
         self._fk = None
         self.dt_obs = period
