@@ -1,7 +1,8 @@
 """A batch of N grid worlds stepped together in numpy: the same rules as `runtime.worlds.grid.transition`.
 
-Training from reward needs millions of env steps; the pure-Python `transition` runs ~50k steps/s,
-this batch copy of it several million. It is still the black-box world of the issue: `reset` draws
+Training from reward needs millions of env steps; the pure-Python `transition` (with its
+observation) runs ~34k steps/s here, this batch copy ~0.4M as a 64-world VecEnv, 2.3M with 4,096
+worlds (medians of 5 interleaved rounds on the shared 2-core machine). It is still the black-box world of the issue: `reset` draws
 standard starts only (which ones is the training script's curriculum), `step` applies the rules
 and pays the world's reward, and the parity test (tests/test_high_arrange_vecenv.py) steps it
 against `grid.transition` on random action sequences from random starts.
