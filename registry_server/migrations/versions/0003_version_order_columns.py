@@ -4,8 +4,11 @@ They let the registry order one agent's versions (resolve, the latest, search's 
 agent) in SQL through the `(name, major, minor, patch)` index instead of loading every row and
 parsing every version in Python (a 1,000-version agent cost 7-11x a 10-version one). Existing rows
 are backfilled here from their `version` text, in batches, by the rule the model applies to new
-rows (`registry_server.db.version_parts`), written out here so the migration stays as it was run. Plain ADD COLUMN with a default, no table copy: on
-SQLite a copied `versions` table would cascade-delete its ports and signatures.
+rows (`registry_server.db.version_parts`), written out here so the migration stays as it was run.
+Plain ADD COLUMN with a default, no table copy: on SQLite a copied `versions` table would
+cascade-delete its ports and signatures. As in 0002, what is there already is left alone (a
+database stamped 0001 whose tables a newer `create_all` made has the columns); the backfill then
+writes the values they hold.
 
 Revision ID: 0003
 Revises: 0002
@@ -36,9 +39,13 @@ def version_parts(version: str) -> tuple[int, int, int, str]:
 
 
 def upgrade() -> None:
+    inspector = sa.inspect(op.get_bind())
+    present = {column["name"] for column in inspector.get_columns("versions")}
     for column in ("major", "minor", "patch"):
-        op.add_column("versions", sa.Column(column, sa.Integer(), nullable=False, server_default="0"))
-    op.add_column("versions", sa.Column("prerelease", sa.String(64), nullable=False, server_default=""))
+        if column not in present:
+            op.add_column("versions", sa.Column(column, sa.Integer(), nullable=False, server_default="0"))
+    if "prerelease" not in present:
+        op.add_column("versions", sa.Column("prerelease", sa.String(64), nullable=False, server_default=""))
     versions = sa.table("versions", sa.column("id", sa.Integer()), sa.column("version", sa.String()),
                         sa.column("major", sa.Integer()), sa.column("minor", sa.Integer()),
                         sa.column("patch", sa.Integer()), sa.column("prerelease", sa.String()))
@@ -54,7 +61,8 @@ def upgrade() -> None:
             connection.execute(versions.update().where(versions.c.id == row.id).values(
                 major=major, minor=minor, patch=patch, prerelease=prerelease))
         last = rows[-1].id
-    op.create_index("ix_versions_name_order", "versions", ["name", "major", "minor", "patch"])
+    if "ix_versions_name_order" not in {index["name"] for index in inspector.get_indexes("versions")}:
+        op.create_index("ix_versions_name_order", "versions", ["name", "major", "minor", "patch"])
 
 
 def downgrade() -> None:
