@@ -37,6 +37,7 @@ from tests.test_properties import SETTINGS, SMALL, mutated_archives, mutated_tar
 API = "/api/v1"
 # a refused install may leave the (empty) home and cache folders it made: nothing in them
 EMPTY_CACHE = {"agentpkg_home", "agentpkg_home/cache"}.__contains__
+SQLITE = ["embedded-sqlite", "http-sqlite"]
 
 
 class AccessLog(logging.Handler):
@@ -97,6 +98,7 @@ def test_the_answer_carries_what_resolve_says(http_env):
     assert answer.headers["content-type"] == "application/octet-stream"
 
 
+@pytest.mark.parametrize("registry_env", SQLITE, indirect=True)  # the database plays no part in streaming
 def test_a_damaged_blob_is_refused_while_streaming_and_nothing_is_left(registry_env, tmp_path):
     published = open_registry().publish(registry_env.agent())
     blob = registry_env.service.blobs.path(published.sha256)
@@ -260,7 +262,7 @@ def test_an_honest_one_request_answer_installs(liar):
 
 # Streamed publish and install of a large package ---------------------------------------------------
 
-@pytest.mark.parametrize("registry_env", ["embedded-sqlite", "http-sqlite"], indirect=True)
+@pytest.mark.parametrize("registry_env", SQLITE, indirect=True)
 def test_a_30_mb_package_publishes_and_installs_streaming(registry_env, tmp_path):
     folder = big_agent(registry_env, 30)
     archive = tmp_path / "big.agent"
@@ -283,6 +285,7 @@ def test_a_30_mb_package_publishes_and_installs_streaming(registry_env, tmp_path
     assert not [p for p in registry_env.service.blobs.folder.iterdir() if p.name.startswith(".")]  # no temp left
 
 
+@pytest.mark.parametrize("registry_env", SQLITE, indirect=True)
 def test_publishing_a_folder_streams_the_same_bytes_as_pack(registry_env, tmp_path):
     folder = registry_env.agent()
     from client.package import pack_folder, read_folder
