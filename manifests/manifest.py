@@ -192,6 +192,7 @@ class Training(StrictModel):
 EVALUATORS: dict[str, tuple[str, ...]] = {
     "reach_pybullet": ("within_5mm", "within_10mm", "median_time_s"),  # the embodiment's robot, random goals
     "grid_standard_starts": ("success_rate", "plan_length_ratio"),  # a high level on all 756 standard starts
+    "grid_arrange_starts": ("success_rate", "plan_length_ratio"),  # a high level on all 13,776 arrange starts
 }
 
 
@@ -201,7 +202,8 @@ class Evaluation(StrictModel):
     episodes: int = Field(ge=0, le=MAX_EPISODES)
     where: ShortText
     evaluator: str | None = Field(default=None, description="the registry evaluation this entry claims "
-                                                             "(reach_pybullet, grid_standard_starts)")
+                                                             "(reach_pybullet, grid_standard_starts, "
+                                                             "grid_arrange_starts)")
     details: BoundedData = Field(default_factory=dict)
 
     @field_validator("evaluator")
@@ -302,8 +304,8 @@ class AgentManifest(StrictModel):
             if entry.evaluator == "reach_pybullet" and (self.level != "low" or self.embodiment is None):
                 problems.append(f"evaluation[{i}]: evaluator 'reach_pybullet' runs a low-level agent on the robot "
                                 "of its [embodiment]; this agent declares none")
-            elif entry.evaluator == "grid_standard_starts" and self.level != "high":
-                problems.append(f"evaluation[{i}]: evaluator 'grid_standard_starts' runs a high-level agent; "
+            elif entry.evaluator in ("grid_standard_starts", "grid_arrange_starts") and self.level != "high":
+                problems.append(f"evaluation[{i}]: evaluator '{entry.evaluator}' runs a high-level agent; "
                                 f"this one is {self.level}-level")
         if self.embodiment is not None:
             for port in self.ports:

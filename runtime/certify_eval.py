@@ -2,6 +2,7 @@
 
     python -m runtime.certify_eval FOLDER --evaluator reach_pybullet --episodes 50 --seed 7 --json
     python -m runtime.certify_eval FOLDER --evaluator grid_standard_starts --json
+    python -m runtime.certify_eval FOLDER --evaluator grid_arrange_starts --json
 
 The registry (`registry_server.certify`) runs this as a subprocess on a package it has unpacked into
 a private temporary folder, so the registry never imports the runtime; anyone can run it by hand to
@@ -14,6 +15,9 @@ see what the registry would measure. Evaluators (`manifests.manifest.EVALUATORS`
   grid world (`runtime.worlds.grid`, 50-step limit); measures success_rate and plan_length_ratio
   (summed episode lengths over summed shortest-plan lengths, solved starts only). Deterministic:
   `--episodes` and `--seed` are not used (`--starts K` takes the first K, for quick checks).
+- `grid_arrange_starts`: the same on every one of the 13,776 arrange starts (`grid.arrange_starts()`:
+  84 table placements x 165 goals of every shape, less the 84 already solved); also reports
+  success_rate per goal shape in the details.
 
 `--cpu-s` and `--memory-mb` set this process's own rlimits before anything of the package is read
 (the registry passes its `certify_cpu_s` / `certify_memory_mb`). The JSON report is the only thing
@@ -83,6 +87,27 @@ def reach_pybullet(folder: Path, episodes: int, seed: int) -> dict:
 
 
 def grid_standard_starts(folder: Path, starts: int | None = None) -> dict:
+    from runtime.worlds import grid
+
+    return _grid_greedy(folder, "grid_standard_starts", grid.standard_starts()[:starts])[0]
+
+
+def grid_arrange_starts(folder: Path, starts: int | None = None) -> dict:
+    import numpy as np
+
+    from runtime.worlds import grid
+
+    chosen = grid.arrange_starts()[:starts]
+    result, solved = _grid_greedy(folder, "grid_arrange_starts", chosen)
+    shapes = np.array([grid.goal_shape(grid.goal_from_cells(s["goal_cells"])) for s in chosen])
+    result["details"]["success_rate_by_shape"] = {shape: float(solved[shapes == shape].mean())
+                                                  for shape in grid.SHAPES if (shapes == shape).any()}
+    return result
+
+
+def _grid_greedy(folder: Path, evaluator: str, chosen_starts: list[dict]):
+    """Greedy episodes of the folder's high-level agent from every start, in lockstep (one policy call a
+    step): the evaluator's report and which starts were solved."""
     import numpy as np
 
     from manifests.errors import InterfaceMismatch
@@ -96,11 +121,10 @@ def grid_standard_starts(folder: Path, starts: int | None = None) -> dict:
     inputs = manifest.input_ports
     if manifest.level != "high" or [p.type for p in inputs] != [OCCUPANCY.type] \
             or list(inputs[0].shape) != list(OCCUPANCY.shape) or manifest.action_port.n != ACTION.n:
-        raise InterfaceMismatch(f"{manifest.name}: grid_standard_starts runs a high-level agent with one "
+        raise InterfaceMismatch(f"{manifest.name}: {evaluator} runs a high-level agent with one "
                                 "occupancy_grid [3, 3, 3, 3] input and a discrete action of 29")
     policy = OnnxPolicy(manifest, (folder / manifest.policy.file).read_bytes())
     port = inputs[0].name
-    chosen_starts = grid.standard_starts()[:starts]
     states = [grid.state_from_options(s) for s in chosen_starts]
     planner = shared_planner()
     optimum = np.array([planner.distance(s) for s in states], dtype=np.float64)
@@ -126,16 +150,19 @@ def grid_standard_starts(folder: Path, starts: int | None = None) -> dict:
     if solved.any():
         metrics["plan_length_ratio"] = float(lengths[solved].sum() / optimum[solved].sum())
     return {"robot": None, "episodes": len(states), "metrics": metrics,
-            "details": {"solved": int(solved.sum())}}
+            "details": {"solved": int(solved.sum())}}, solved
+
+
+GRID_EVALUATORS = {"grid_standard_starts": grid_standard_starts, "grid_arrange_starts": grid_arrange_starts}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m runtime.certify_eval", description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="an unpacked agent folder")
-    parser.add_argument("--evaluator", required=True, choices=["reach_pybullet", "grid_standard_starts"])
+    parser.add_argument("--evaluator", required=True, choices=list(GRID_EVALUATORS) + ["reach_pybullet"])
     parser.add_argument("--episodes", type=int, default=50, help="reach goals (reach_pybullet)")
     parser.add_argument("--seed", type=int, default=0, help="seeds the reach goals (reach_pybullet)")
-    parser.add_argument("--starts", type=int, default=None, help="only the first K standard starts (quick checks)")
+    parser.add_argument("--starts", type=int, default=None, help="only the first K grid starts (quick checks)")
     parser.add_argument("--cpu-s", type=float, default=None, help="RLIMIT_CPU for this process")
     parser.add_argument("--memory-mb", type=int, default=None, help="RLIMIT_AS for this process")
     parser.add_argument("--json", action="store_true", help="print the report as JSON (the only output format)")
@@ -156,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             result = reach_pybullet(args.folder, args.episodes, args.seed)
             result["seed"] = args.seed
         else:
-            result = grid_standard_starts(args.folder, args.starts)
+            result = GRID_EVALUATORS[args.evaluator](args.folder, args.starts)
             result["seed"] = None
     except MemoryError:
         return EXIT_MEMORY

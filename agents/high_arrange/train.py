@@ -112,10 +112,12 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
     where = (f"grid world (runtime.worlds.grid), {result['episodes']} arrange starts (every goal shape), "
              "greedy argmax via onnxruntime, 50-step limit")
     evaluation = [{"metric": "success_rate", "value": result["success_rate"], "episodes": result["episodes"],
-                   "where": where, "details": {s: r["success_rate"] for s, r in result["by_shape"].items()}}]
+                   "where": where, "evaluator": "grid_arrange_starts",
+                   "details": {s: r["success_rate"] for s, r in result["by_shape"].items()}}]
     if "plan_length_ratio" in result:
         evaluation.append({
             "metric": "plan_length_ratio", "value": result["plan_length_ratio"], "episodes": result["solved"],
+            "evaluator": "grid_arrange_starts",
             "where": where + "; summed episode lengths over summed shortest-plan lengths "
                              "(runtime.logic.planner, no releases in the air), solved starts only",
             "details": {k: result[k] for k in ("mean_ratio", "worst_ratio", "optimal_plans", "mean_length",
