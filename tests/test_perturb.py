@@ -73,7 +73,7 @@ def arm_run(tmp_path, spec: str, seconds: float = 3.0, seed: int = 1):
     scheduler = Scheduler(loaded.built, perturbation=hooks)
     low, world = loaded.built.nodes["low"], loaded.built.world
     received, published, commanded = [], [], []
-    low_step, world_step, world_reset = low.step, world.step, world.reset
+    low_step, world_advance, world_reset = low.step, world.advance, world.reset
 
     def record_reset(episode):
         out = world_reset(episode)
@@ -86,15 +86,16 @@ def arm_run(tmp_path, spec: str, seconds: float = 3.0, seed: int = 1):
         published.append((round(t * 240), {k: np.array(v) for k, v in out.items()}))
         return out
 
-    def record_world(t, inputs, new):
+    def record_world(tick, hz, inputs, new, ticks):
+        # the scheduler steps the world through `advance` (a run of quiet ticks in one call)
         if "joint_velocity_targets" in new:
-            commanded.append((round(t * 240), np.array(inputs["joint_velocity_targets"])))
-        out = world_step(t, inputs, new)
+            commanded.append((tick, np.array(inputs["joint_velocity_targets"])))
+        done, out = world_advance(tick, hz, inputs, new, ticks)
         if out:
-            published.append((round(t * 240), {f"world.{k}": np.array(v) for k, v in out.items()}))
-        return out
+            published.append((tick + done - 1, {f"world.{k}": np.array(v) for k, v in out.items()}))
+        return done, out
 
-    low.step, world.step, world.reset = record_low, record_world, record_reset
+    low.step, world.advance, world.reset = record_low, record_world, record_reset
     try:
         scheduler.run_episode(Episode(0, TRIAL, seed=seed))
     finally:
