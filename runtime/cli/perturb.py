@@ -244,5 +244,32 @@ to fix it, and the world's success check would fail by design.
 ## Targets
 
 RL low levels, both robots: ≥ 99% unperturbed, ≥ 95% with `obs_noise=2,latency_ms=25`, ≥ 90% with
-a push (both push rows), over the random trials of the rows with targets.
+a push (both push rows), over the random trials of the rows with targets (`--target-episodes`);
+the other rows run `--episodes` trials, the first of the same draw.
+
+## What it took (2026-12-15)
+
+- **Latency: the reach agents.** Trained with actuation delays of 0-3 physics substeps (12.5 ms),
+  both agents fell into a ±1.5 cm limit cycle under `latency_ms=25` (a 50 ms loop): the UR5e
+  stack finished 0 of the 3 demo trials (the middle level's 4 s reach timeout), the Panda 0 of 3
+  with noise and latency (grasps missed). `runtime/robots/reach_sim.py` now models delays past
+  one policy period and both agents were retrained with 0-15 substeps (up to 62 ms, the loop of
+  25 ms each way plus the sensor period); their cards say so (`delay_substeps [0, 15]`; Panda:
+  training-sim within 5 mm 0.996, was 1.0; PyBullet within 5 mm still 1.0 over 200 goals, median
+  reach 0.54 s, was 0.40). Same ONNX ports. Then 8 of 8 with noise and latency on each robot.
+- **The middle level's belief.** It applied each action to its own prediction of the grid: after a
+  grasp that missed, it believed the cube held and answered the high level's every new `grasp`
+  with a no-op, 2,000 decisions until the time limit. It now sets its belief to the cubes it
+  observes before each action (and opens the fingers if they closed on nothing).
+- **Pushes.** A cube pushed 4 cm stays in its cell; grasping at the cell centre put a finger on it
+  (4 of 8 failed). Grasps now aim at the observed cube. Carried cubes still go to the cell centre:
+  aiming them at the cube below added the placing errors up (a UR5e tower 2 cm off the goal).
+- **Lost messages.** The middle level sends a target not yet reached again every 0.25 s and
+  `step_done` again after 3 s without a decision; a release lifts to 4.5 cm, not to the cell
+  boundary at 5 cm, where perception could read the TCP one cell up.
+
+Known limits: a cube in a goal cell is never pushed (see above); `drop` is refused for the grid
+world (it ends episodes only on decisions, so a lost message would stall it); a tower standing
+just outside the success check's 15 mm is a state the high level never saw, and it may spend many
+no-op decisions there before the cubes settle or time runs out (the decisions column shows it).
 """
