@@ -140,7 +140,7 @@ class Bus:
     def _packed_ok(self, node: str, outputs: Packed) -> bool:
         """True when the whole buffer is in range (NaN fails); False sends it to the per-port checks,
         which name the port (or when the layout does not fit, check it port by port)."""
-        layout = (node, *outputs)
+        layout = (node, outputs.layout) if outputs.layout is not None else (node, *outputs)
         check = self._packed.get(layout, False)
         if check is False:
             checks = [self.checks[(node, port)] for port in outputs]
@@ -276,7 +276,7 @@ class Scheduler:
         """The node's inputs that have a value, and which of them are new since its last step."""
         present, new = self.plan.take_new(bus, slot)
         values = bus.values
-        return {port: values[source] for port, source in present}, new
+        return {wire[0]: values[wire[1]] for wire in present}, new
 
     def _due(self, bus: Bus, slot: _Slot, tick: int) -> bool:
         return self.plan.due(bus, slot, tick, self.built.world.completing)
@@ -298,6 +298,9 @@ class Scheduler:
         due, inputs_of, quiet_ticks = self._due, self._inputs, self.plan.quiet_ticks
         publish, world_step, status, world_slot = bus.publish, world.step, world.status, self.world_slot
         realtime = self.realtime
+        # Nothing watches single ticks: a run of quiet ticks is one call (WorldNode.advance)
+        batched = on_tick is None and not realtime
+        advance = world.advance
         try:
             publish(WORLD, world.reset(episode))
             for slot in self.slots:
@@ -315,6 +318,22 @@ class Scheduler:
                 # Until another node is due, only the world steps, on the same inputs: skipping the
                 # due checks of those quiet ticks keeps the scheduler's cost per tick near zero.
                 inputs, new = inputs_of(bus, world_slot)
+                if batched:
+                    remaining = quiet_ticks(tick)
+                    while remaining:  # the whole run, as below: a publish inside it asks no node
+                        bus.now = tick
+                        done, out = advance(tick, hz, inputs, new, remaining)
+                        new = _NOTHING_NEW
+                        tick += done
+                        remaining -= done
+                        if out:
+                            bus.now = tick - 1  # stamped with the tick that published, as tick by tick
+                            publish(WORLD, out)
+                        verdict = status()
+                        if verdict is not None:
+                            success, failure = verdict
+                            break
+                    continue
                 for _ in range(quiet_ticks(tick)):
                     bus.now = tick
                     out = world_step(tick / hz, inputs, new)

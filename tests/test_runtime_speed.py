@@ -152,15 +152,23 @@ def fast_episode(loaded, episode) -> tuple[tuple, list]:
             result.high_steps), scheduler.bus.log
 
 
-@pytest.mark.parametrize("stack", ["panda_stack", "ur5e_stack"])
-def test_the_fast_scheduler_publishes_every_message_of_the_plain_tick_by_tick_run(shipped_agents, stack):
-    loaded = session.load(EXAMPLES / f"{stack}.toml")
+@pytest.mark.parametrize("stack", ["panda_stack", "ur5e_stack", "ur5e_stack sensor_hz=60"])
+def test_the_fast_scheduler_publishes_every_message_of_the_plain_tick_by_tick_run(shipped_agents, stack, tmp_path):
+    name, _, sensor = stack.partition(" ")
+    path = EXAMPLES / f"{name}.toml"
+    if sensor:  # the world publishes inside runs of quiet ticks (every 4 ticks, the nodes every 6)
+        path = tmp_path / "sensor.toml"
+        path.write_text((EXAMPLES / f"{name}.toml").read_text().replace("[world.params]", f"[world.params]\n{sensor}"))
+    loaded = session.load(path)
     try:
         plain_outcome, plain_log = plain_episode(loaded, EPISODE)
         fast_outcome, fast_log = fast_episode(loaded, EPISODE)
     finally:
         loaded.built.close()
-    assert plain_outcome[0] is True and plain_outcome[3] > 5  # a real stacking episode, not a trivial one
+    if sensor:
+        assert loaded.built.world.every == 4
+    else:
+        assert plain_outcome[0] is True and plain_outcome[3] > 5  # a real stacking episode, not a trivial one
     assert fast_outcome == plain_outcome
     assert len(fast_log) == len(plain_log) > 3000
     assert fast_log == plain_log  # every message: tick, node, port and bytes

@@ -55,17 +55,13 @@ class BoundPolicy:
         manifest = policy.manifest
         session = policy.session
         self.binding = session.io_binding()
-        self.writes: list[tuple[str, np.ndarray]] = []  # (port, flat view into its input's buffer)
+        self.writes: list[tuple[tuple[str, ...], np.ndarray]] = []  # (ports, their input's flat buffer)
         self.normalise: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # raw, x, mean, std
         for policy_input in manifest.policy.inputs:
             shape, dtype = input_layout(manifest, policy_input)
             x = np.zeros((1, *shape), dtype=dtype)
             raw = x if policy_input.mean is None else np.zeros_like(x)
-            flat, offset = raw.reshape(-1), 0
-            for name in policy_input.ports:
-                size = manifest.port(name).size
-                self.writes.append((name, flat[offset:offset + size]))
-                offset += size
+            self.writes.append((tuple(policy_input.ports), raw.reshape(-1)))
             if policy_input.mean is not None:
                 self.normalise.append((raw, x, np.asarray(policy_input.mean, dtype=np.float32),
                                        np.asarray(policy_input.std, dtype=np.float32)))
@@ -77,8 +73,9 @@ class BoundPolicy:
         self.binding.bind_output(self._output, "cpu", 0, self.out.dtype, list(self.out.shape), self.out.ctypes.data)
 
     def act(self, values: dict[str, np.ndarray]) -> np.ndarray:
-        for name, view in self.writes:
-            view[:] = np.asarray(values[name]).reshape(-1)
+        for ports, flat in self.writes:
+            # one C call lays every port end to end in the buffer, cast as np.asarray(dtype) casts
+            np.concatenate([values[name] for name in ports], axis=None, out=flat, casting="unsafe")
         for raw, x, mean, std in self.normalise:
             np.subtract(raw, mean, out=x)
             np.divide(x, std, out=x)

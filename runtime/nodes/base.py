@@ -24,13 +24,31 @@ from runtime.worlds import grid
 
 class Packed(dict):
     """Outputs that are all float32 views of one `buffer`, in this dict's order: the bus checks the
-    whole buffer against the ports' bounds in one pass (a publish of 7 ports, one check)."""
+    whole buffer against the ports' bounds in one pass (a publish of 7 ports, one check). `layout`,
+    when the publisher has one, is the same object at every publish: the bus finds its check by it."""
 
-    __slots__ = ("buffer",)
+    __slots__ = ("buffer", "layout")
 
-    def __init__(self, buffer: np.ndarray, parts: dict[str, np.ndarray]):
+    def __init__(self, buffer: np.ndarray, parts: dict[str, np.ndarray], layout: "Layout | None" = None):
         super().__init__(parts)
         self.buffer = buffer
+        self.layout = layout
+
+
+class Layout:
+    """Ports laid end to end in one buffer, in order: `pack(buffer)` gives a `Packed` of their views."""
+
+    def __init__(self, shapes: dict[str, tuple[int, ...]]):
+        self.parts, offset = [], 0
+        for name, shape in shapes.items():
+            size = int(np.prod(shape))
+            self.parts.append((name, offset, offset + size, tuple(shape) if len(shape) > 1 else None))
+            offset += size
+        self.size = offset
+
+    def pack(self, buffer: np.ndarray) -> Packed:
+        return Packed(buffer, {name: buffer[a:b] if shape is None else buffer[a:b].reshape(shape)
+                               for name, a, b, shape in self.parts}, self)
 
 
 class EpisodeFailure(Exception):
@@ -134,6 +152,19 @@ class WorldNode(Node):
     def status(self) -> tuple[bool, str | None] | None:
         """None while the episode runs; (success, failure reason) once it is over."""
         raise NotImplementedError
+
+    def advance(self, tick: int, hz: float, inputs: dict[str, np.ndarray], new: frozenset[str],
+                ticks: int) -> tuple[int, dict[str, np.ndarray]]:
+        """Up to `ticks` steps on the same inputs (`new` counts for the first only), stopping after the
+        first that publishes or ends the episode: (steps taken, what that step published). The
+        scheduler calls it for a run of quiet ticks when nothing watches single ticks; a world may
+        override it to step without a Python round trip per tick, with the same result."""
+        for done in range(1, ticks + 1):
+            out = self.step((tick + done - 1) / hz, inputs, new)
+            new = frozenset()
+            if out or self.status() is not None:
+                return done, out
+        return ticks, {}
 
     def completing(self) -> bool:
         """True while the task looks done and the world is waiting out its settle time.

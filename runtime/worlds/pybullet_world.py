@@ -20,7 +20,7 @@ from runtime.robots.sim import connect, p  # pybullet without its build-time ban
 from manifests.errors import ConfigError
 from manifests.ports import Port
 from manifests.stack import WorkspaceSpec
-from runtime.nodes.base import Episode, NodeContext, Packed, WorldNode
+from runtime.nodes.base import Episode, Layout, NodeContext, WorldNode
 from runtime.robots.ik_solver import solve_ik
 from runtime.robots.models import RobotModel, get_robot
 from runtime.robots.reach_policy import action_port, reach_ports
@@ -104,6 +104,7 @@ class PyBulletWorld(WorldNode):
         self.outputs = {n: Port(**ports[n]) for n in ROBOT_STATE}
         self.outputs["cube_positions"] = Port(**cube_positions_port())
         self.outputs["gripper_state"] = Port(**gripper_state_port())
+        self._layout = Layout({name: tuple(port.shape) for name, port in self.outputs.items()})
         self.inputs = {"joint_velocity_targets": Port(**action_port(self.model)), "gripper": Port(**gripper_port())}
         self.client: int | None = None
         self.sim: RobotSim | None = None
@@ -176,6 +177,12 @@ class PyBulletWorld(WorldNode):
 
     # ---- the tick --------------------------------------------------------------------------
     def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
+        return self.advance(0, self.context.physics_hz, inputs, new, 1)[1]
+
+    def advance(self, tick: int, hz: float, inputs: dict[str, np.ndarray], new: frozenset[str],
+                ticks: int) -> tuple[int, dict[str, np.ndarray]]:
+        """`step` up to `ticks` times on the same commands, stopping at the first tick that publishes
+        (the judging happens there too): a run of quiet ticks without a Python round trip per tick."""
         if "joint_velocity_targets" in new:
             self.sim.set_joint_velocity_targets(inputs["joint_velocity_targets"])
         if "gripper" in new:
@@ -185,13 +192,15 @@ class PyBulletWorld(WorldNode):
                 self.sim.set_gripper(not closed)
                 if not closed:
                     self._let_go()
-        p.stepSimulation(physicsClientId=self.client)
-        self.ticks += 1
-        if self.ticks % self.every:
-            return {}
-        if self.push is not None:
-            self.push(self)
-        return self._publish()
+        c, every = self.client, self.every
+        for done in range(1, ticks + 1):
+            p.stepSimulation(physicsClientId=c)
+            self.ticks += 1
+            if self.ticks % every == 0:
+                if self.push is not None:
+                    self.push(self)
+                return done, self._publish()
+        return ticks, {}
 
     @property
     def time(self) -> float:
@@ -215,19 +224,12 @@ class PyBulletWorld(WorldNode):
         self._update_grasp()
         if self._status is None:
             self._status = self._judge(cubes, closure)
-        # One float32 buffer per publish, the ports its views: one conversion and one range check
-        # (runtime.nodes.base.Packed); a new buffer each time, since a node may keep what it read.
+        # One float32 buffer per publish, the ports its views (in `outputs` order): one conversion and
+        # one range check (runtime.nodes.base.Packed); a new buffer each time, since a node may keep
+        # what it read.
         buffer = np.array([*q, *qd, *tcp, *z_axis, self.dt, *cubes[0], *cubes[1], *cubes[2], closure],
                           dtype=np.float32)
-        return Packed(buffer, {
-            "joint_positions": buffer[:dof],
-            "joint_velocities": buffer[dof:2 * dof],
-            "tcp_position": buffer[2 * dof:2 * dof + 3],
-            "tcp_z_axis": buffer[2 * dof + 3:2 * dof + 6],
-            "dt": buffer[2 * dof + 6:2 * dof + 7],
-            "cube_positions": buffer[2 * dof + 7:2 * dof + 16].reshape(3, 3),
-            "gripper_state": buffer[2 * dof + 16:],
-        })
+        return self._layout.pack(buffer)
 
     # ---- grasp assist ----------------------------------------------------------------------
     def _touching(self, cube: int) -> bool:
