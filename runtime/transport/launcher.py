@@ -242,10 +242,12 @@ def main(argv: list[str]) -> int:
         pid = os.fork()
         if pid == 0:
             code = 1
+            atexit._clear()  # the launcher's exit handlers are not the child's
             try:
                 code = _child(loaded, name, endpoint, logdir, me)
             finally:
-                os._exit(code)  # never run the launcher's own exit handlers in a child
+                atexit._run_exitfuncs()  # the child's own (a world's temporary robot files)
+                os._exit(code)  # never unwind into the launcher's loop
         children[pid] = name
         _report(f"started {name} {pid}")
     while children:
