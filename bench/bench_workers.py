@@ -24,7 +24,7 @@ from pathlib import Path
 
 import httpx
 
-from bench.bench_registry import Homes, _archive, _cold_install, _free_port
+from bench.bench_registry import Homes, _archive, _free_port
 from bench.common import Result, median, percentile
 from client.registry import open_registry
 from registry_server.asgi import WORKER_HEADER_VARIABLE
@@ -103,6 +103,11 @@ def _measure_alternating(root: Path, data: Path, database: str) -> dict[int, dic
                       "rate_p25": percentile(f["rates"], 25), "rate_p75": percentile(f["rates"], 75),
                       "p50": median(f["latencies"]), "p99": percentile(f["latencies"], 99)}
             for workers, f in found.items()}
+
+
+def _cold_install(registry, homes: Homes, requirement: str) -> None:
+    registry.settings = homes.settings()  # a fresh home: no store, no cache
+    registry.install(requirement)
 
 
 def _batch(homes_dir: Path, url: str) -> tuple[list[float], list[str], float]:
