@@ -33,6 +33,15 @@ from manifests.identifiers import show
 
 CHUNK = 1024 * 1024
 
+# ISA-L's inflate is about twice zlib's here (inflating was half of an install's CPU; docs/registry.md):
+# the same gzip format and the same checks (CRC, length, one stream); zlib where it is not installed
+try:
+    from isal.isal_zlib import decompressobj as _decompressobj
+    from isal.isal_zlib import error as _inflate_error
+except ImportError:  # pragma: no cover - isal is a dependency, but a platform without its wheel still installs
+    _decompressobj, _inflate_error = zlib.decompressobj, zlib.error
+_INFLATE_ERRORS = (*_READ_ERRORS, _inflate_error)
+
 
 @dataclass(frozen=True)
 class Member:
@@ -100,7 +109,7 @@ class _Inflater(io.RawIOBase):
 
     def __init__(self, raw: BinaryIO, limit: int, source: str):
         self.raw, self.limit, self.source = raw, limit, source
-        self.inflater = zlib.decompressobj(wbits=31)
+        self.inflater = _decompressobj(wbits=31)
         self.pending, self.offset = memoryview(b""), 0  # inflated bytes not handed out yet: pending[offset:]
         self.position = 0  # bytes handed out so far
         self.last_nonzero = -1  # the position of the last non-zero byte handed out
@@ -193,7 +202,7 @@ def read_stream(handle: BinaryIO, limits: Limits, source: str = "archive", *, ke
         return _read(handle, limits, source, keep, sink_for)
     except AgentpkgError:
         raise
-    except _READ_ERRORS as error:
+    except _INFLATE_ERRORS as error:
         raise ArchiveError(f"{source}: not a readable agent archive ({type(error).__name__}: {show(error, 200)})",
                            hint="The file may be truncated or not an .agent archive; pack it again.") from None
 
