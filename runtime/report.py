@@ -85,7 +85,7 @@ def write_report(report: dict, path: Path) -> None:
 def summary_table(report: dict) -> Table:
     # failure reasons can carry node (agent) text: every cell is shown as text, never as markup
     table = Table(title=safe_text(f"{report['stack']}: {report['summary']['successes']}/"
-                                  f"{report['summary']['episodes']} stacked, real-time factor "
+                                  f"{report['summary']['episodes']} succeeded, real-time factor "
                                   f"{report['summary']['real_time_factor']}"))
     for column in ("#", "cubes", "goal cells", "shape", "result", "high steps", "sim s", "wall s"):
         table.add_column(column)
