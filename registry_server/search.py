@@ -2,9 +2,10 @@
 
 Facets were stored at publish time (one `ports` row per port), so "low-level agents whose goal is
 a position3d and whose action is joint_velocities for a ur5e" is one query. Each agent appears
-once, at its highest non-yanked release that matches: chosen in SQL too (a window over each
-agent's matching versions, newest first by the indexed version columns), so an agent with 1,000
-versions costs about what one with 10 does (`bench/bench_registry.py`).
+once, at its highest non-yanked release that matches: chosen in SQL too, one index read per agent
+(`best_versions`: each agent's versions newest first by the indexed version columns, up to the
+first that matches), so an agent with 1,000 versions costs what one with 10 does
+(`bench/bench_registry.py`).
 """
 from __future__ import annotations
 
@@ -91,14 +92,22 @@ def filtered(session: Session, statement, query: SearchQuery):
 
 def best_versions(matching):
     """The ids of each agent's highest release among the versions `matching` (a select of
-    `VersionRow.id` with its filters, `filtered`): a subquery, ranked in the same pass as the filter.
+    `VersionRow.id` with its filters, `filtered`), read through the `(name, major, minor, patch)` index.
 
-    Releases of one agent differ in their numbers, so ordering by the indexed number columns is
-    semver's order; pre-releases are never search hits.
+    Per agent, not per version: the agents' names come from a loose scan of the index (a recursive
+    query that jumps from one name to the next, one index seek per agent), and for each name the
+    index is read newest first until the first version that passes the filters (`LIMIT 1`), usually
+    the newest itself. So an agent with 1,000 versions costs what one with 10 does; a ranking window
+    over the matching versions would read every one of them. Releases of one agent differ in their
+    numbers, so the index's order is semver's order; pre-releases are never search hits.
     """
-    rank = func.row_number().over(partition_by=VersionRow.name, order_by=NEWEST_FIRST).label("rank")
-    ranked = matching.add_columns(rank).where(VersionRow.prerelease == "").subquery()
-    return select(ranked.c.id).where(ranked.c.rank == 1)
+    others = VersionRow.__table__.alias("later")
+    names = select(func.min(VersionRow.name).label("name")).cte("agent_names", recursive=True)
+    names = names.union_all(select(select(func.min(others.c.name)).where(others.c.name > names.c.name)
+                                   .scalar_subquery()).where(names.c.name.is_not(None)))
+    newest = (matching.where(VersionRow.name == names.c.name, VersionRow.prerelease == "")
+              .order_by(*NEWEST_FIRST).limit(1).correlate(names).scalar_subquery())
+    return select(newest).where(names.c.name.is_not(None))
 
 
 def tagged(session: Session, statement, tag: str) -> list[int]:

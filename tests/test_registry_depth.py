@@ -153,6 +153,30 @@ def test_resolve_info_and_search_run_the_same_statements_at_1000_versions_as_at_
         service.close()
 
 
+def test_search_reads_each_agent_through_the_version_index_not_every_version(tmp_path):
+    """Search's best version per agent is one index read per agent (a loose scan of the names, then
+    each agent's versions newest first up to the first match): SQLite's plan never scans the
+    versions table nor sorts its rows, whatever the filters."""
+    from sqlalchemy import select
+
+    from registry_server.search import SearchQuery, best_versions, filtered
+
+    service = RegistryService(RegistryConfig.for_folder(tmp_path / "registry"))
+    try:
+        manifest = _manifest(tmp_path)
+        _add_versions(service, manifest, "deep", [f"{major}.{minor}.0" for major in range(1, 4) for minor in range(50)])
+        for query in (SearchQuery(), SearchQuery(text="deep", level="low", robot="toy", goal="position3d")):
+            with service.sessions() as session:
+                statement = best_versions(filtered(session, select(db.VersionRow.id), query))
+                sql = str(statement.compile(service.engine, compile_kwargs={"literal_binds": True}))
+                plan = [row[-1] for row in session.connection().exec_driver_sql("EXPLAIN QUERY PLAN " + sql)]
+            assert not any(re.match(r"SCAN (versions|later)\b", step) or "TEMP B-TREE" in step for step in plan), plan
+            assert any("USING INDEX ix_versions_name_order (name=?)" in step for step in plan), plan
+        assert [(hit["name"], hit["version"]) for hit in service.search()] == [("deep", "3.49.0")]
+    finally:
+        service.close()
+
+
 def test_migration_0003_backfills_the_version_columns_of_an_existing_registry(database):
     _migrate(database, "0002")
     engine = create_engine(db.engine_url(database))
