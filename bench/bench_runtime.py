@@ -166,3 +166,75 @@ def run() -> list[Result]:
             results += _stack_vs_replay(name, episode)
         results.append(_gif_vs_plain(GIF_STACK, episode))
     return results
+
+
+def sections(name: str, repeats: int = 5) -> dict[str, float]:
+    """CPU seconds per part of one episode (medians of `repeats`), by thin wrappers around each part:
+    the per-step breakdown in docs/runtime.md. `python -m bench.bench_runtime sections panda_stack`."""
+    import importlib
+    import sys
+
+    from runtime.scheduler import Bus
+
+    clock, spent = time.process_time, {}
+
+    def timed(label, fn):
+        def call(*args, **kwargs):
+            start = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[label] = spent.get(label, 0.0) + clock() - start
+        return call
+
+    class Stepping:  # the world's pybullet, with stepSimulation timed
+        def __getattr__(self, attr):
+            return timed("stepSimulation", pybullet.stepSimulation) if attr == "stepSimulation" else getattr(pybullet, attr)
+
+    trial = trials_from_file(ROOT / "examples" / "demo_trials.toml")[:1]
+    episode = episodes(trial, seed=0)[0]
+    with tempfile.TemporaryDirectory() as home:
+        os.environ["AGENTPKG_HOME"] = home
+        from client.registry import open_registry
+
+        with open_registry() as registry:
+            for agent in AGENTS:
+                registry.publish(ROOT / "agents" / agent)
+        loaded = session.load(ROOT / "examples" / f"{name}.toml")
+        scheduler, world = Scheduler(loaded.built), loaded.built.world
+        scheduler.run_episode(episode)
+        module = importlib.import_module(type(world).__module__)
+        module.p = Stepping()
+        world._publish = timed("world publish (reads, judge, buffer)", world._publish)
+        for node_name, node in loaded.built.nodes.items():
+            node.step = timed(f"{node_name} step", node.step)
+            if getattr(node, "_policy", None) is not None:
+                session_ = node.policy.session
+                for run_name in ("run", "run_with_iobinding"):
+                    setattr(session_, run_name, timed(f"{node_name} ONNX run", getattr(session_, run_name)))
+        original, Bus.publish = Bus.publish, timed("bus publish + port checks", Bus.publish)
+        samples: dict[str, list[float]] = {}
+        try:
+            for _ in range(repeats):
+                spent.clear()
+                start = clock()
+                scheduler.run_episode(episode)
+                spent["episode"] = clock() - start
+                for label, seconds in spent.items():
+                    samples.setdefault(label, []).append(seconds)
+        finally:
+            Bus.publish, module.p = original, pybullet
+            loaded.built.close()
+    figures = {label: median(values) for label, values in samples.items()}
+    for label, seconds in sorted(figures.items(), key=lambda item: -item[1]):
+        print(f"{label:<40} {seconds * 1e3:8.1f} ms CPU  {100 * seconds / figures['episode']:5.1f}%", file=sys.stdout)
+    return figures
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:2] == ["sections"]:
+        for stack_name in sys.argv[2:] or ["panda_stack"]:
+            print(f"# {stack_name}: {_load()}")
+            sections(stack_name)

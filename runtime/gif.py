@@ -3,9 +3,10 @@
 A PyBullet world that loads no visual meshes is pictured by a `scene.Mirror`, a low-polygon copy of
 the scene. During the run the recorder only reads the world's pose at each frame tick (every
 joint, each cube: tens of microseconds, `world.pose()`); `save` puts the Mirror in each recorded
-pose and renders the frames one after the other (~4.5 ms each at 200x150, 3 a simulated second), so the physics
-loop never pays for pictures and the renderer runs with its caches warm. A world that draws itself
-(the GUI, `visual_meshes = true`) or has no mirror is pictured during the run by `world.frame()`.
+pose and draws the frames one after the other (~4.5 ms each at 200x150, 2 per simulated second),
+so the physics loop never pays for pictures and the renderer runs with its caches warm. A world
+that draws itself (the GUI, `visual_meshes = true`) or has no mirror is pictured during the run by
+`world.frame()`.
 
 All frames share one palette, taken from the first frame: the scene's colours never change, and
 mapping pixels to a fixed palette costs ~10 ms for an episode's frames where Pillow's adaptive
@@ -27,7 +28,7 @@ PALETTE_COLOURS = 96
 class GifRecorder:
     """Collects a frame every `1 / fps` simulated seconds; `save` writes one GIF of all episodes."""
 
-    def __init__(self, world, fps: float = 3.0, max_frames: int = 600):
+    def __init__(self, world, fps: float = 2.0, max_frames: int = 600):
         self.world = world
         self.every = max(1, round(world.tick_hz / fps))
         self.fps = fps
