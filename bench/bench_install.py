@@ -4,7 +4,8 @@ The server runs as its own process (`agentpkg serve`), as a team would run it. E
 subject and a baseline measured the same way, interleaved, in the same run, medians with p25-p75:
 - a cold install of a ~1 MB agent over HTTP (one request: resolve + archive, digest checked while
   it streams to disk, extracted from the verified file) vs an httpx GET of the same archive from
-  the same server streamed to a file (goal <= 1.5x);
+  the same server streamed to a file (goal <= 1.5x), wall and client CPU (`time.process_time`),
+  and the same install inflating with zlib (the fallback where isal is missing) in the same rounds;
 - the same on the embedded registry vs a plain copy of the blob file;
 - 16 client threads: installs/s vs raw GETs/s, rounds alternating (ABAB), errors counted (goal 0);
 - a 200 MB package (random data besides a small random-weight policy): publish and install as
@@ -22,15 +23,18 @@ import sys
 import tempfile
 import threading
 import time
+import zlib
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
 import tomli_w
 
 from bench.bench_registry import HIDDEN_FOR_1MB, Homes, _archive, _free_port, _start_server
-from bench.common import Result, compare, interleaved, median
+from bench.common import Result, compare, in_rounds, interleaved, median
 from client.registry import open_registry
+from manifests import archive_stream
 from registry_server.config import RegistryConfig
 from registry_server.service import RegistryService
 from tests.factory import manifest_dict, mlp_onnx
@@ -62,7 +66,7 @@ def _run(root: Path) -> list[Result]:
     server = _start_server(data, port)
     try:
         archive_url = f"{url}/api/v1/agents/big_agent/versions/1.0.0/archive"
-        results.append(_http(root, url, archive_url, published["size"]))
+        results += _http(root, url, archive_url, published["size"])
         results.append(_concurrent(root, url, archive_url))
     finally:
         server.terminate()
@@ -103,16 +107,53 @@ def _embedded(root: Path, data: Path, blob: Path, size: int) -> Result:
                    note=f"{size / 1e6:.2f} MB archive")
 
 
-def _http(root: Path, url: str, archive_url: str, size: int) -> Result:
-    registry, install = _cold(root / "http_homes", url, 2 * ROUNDS + 4)
+def _http(root: Path, url: str, archive_url: str, size: int) -> list[Result]:
+    """Install (ISA-L inflate, as shipped), install inflating with zlib, and the raw GET, in rounds
+    (ABC CBA ...); the wall of each and the client's CPU of each, the first rounds untimed."""
+    registry, install = _cold(root / "http_homes", url, 3 * ROUNDS + 8)
     plain = httpx.Client()
     target = root / "get.agent"
+    cpu: dict[str, list[float]] = {"isal": [], "zlib": [], "get": []}
 
-    subject, baseline = interleaved(install, lambda: _get_to_file(plain, archive_url, target), ROUNDS)
+    def timed(key: str, fn):
+        def call() -> None:
+            start = time.process_time()
+            fn()
+            cpu[key].append(time.process_time() - start)
+        return call
+
+    def install_zlib() -> None:
+        with _inflater(zlib.decompressobj):
+            install()
+
+    walls = in_rounds({"isal": timed("isal", install), "zlib": timed("zlib", install_zlib),
+                       "get": timed("get", lambda: _get_to_file(plain, archive_url, target))}, ROUNDS)
+    cpu = {key: samples[2:] for key, samples in cpu.items()}  # in_rounds' two warm-up rounds
     registry.close()
     plain.close()
-    return compare("HTTP install, 1 MB agent (cold)", subject, baseline, "httpx GET to a file", goal="<= 1.5x",
-                   note=f"{size / 1e6:.2f} MB; one request per install")
+    note = f"{size / 1e6:.2f} MB; one request per install"
+    shipped = "isal" if archive_stream._decompressobj is not zlib.decompressobj else "zlib: isal is not installed"
+    return [
+        compare(f"HTTP install, 1 MB agent (cold; {shipped})", walls["isal"], walls["get"], "httpx GET to a file",
+                goal="<= 1.5x", note=note),
+        compare("HTTP install, 1 MB agent (cold; zlib inflate)", walls["zlib"], walls["get"], "httpx GET to a file",
+                note=note + "; the fallback, in the same rounds"),
+        compare(f"client CPU per HTTP install ({shipped})", cpu["isal"], cpu["get"], "CPU of the GET",
+                note="time.process_time of the client process"),
+        compare("client CPU per HTTP install (zlib inflate)", cpu["zlib"], cpu["get"], "CPU of the GET",
+                note="time.process_time of the client process"),
+    ]
+
+
+@contextmanager
+def _inflater(decompressobj):
+    """Installs inflate with `decompressobj` inside the block (the bench's before/after of isal)."""
+    shipped = archive_stream._decompressobj
+    archive_stream._decompressobj = decompressobj
+    try:
+        yield
+    finally:
+        archive_stream._decompressobj = shipped
 
 
 def _concurrent(root: Path, url: str, archive_url: str) -> Result:

@@ -17,6 +17,7 @@ import os
 import re
 import threading
 import tracemalloc
+import zlib
 from pathlib import Path
 
 import httpx
@@ -26,6 +27,7 @@ from hypothesis import given
 from client.registry import open_registry
 from client.store import installed_path
 from manifests.archive import COMPRESS_LEVEL, DEFAULT_LIMITS, pack_files, packs_to, read_archive, sha256_hex
+from manifests import archive_stream
 from manifests.archive_stream import read_stream
 from manifests.errors import AgentpkgError, IntegrityError, InvalidAnswer, PayloadTooLarge
 from registry_server.config import RegistryConfig
@@ -451,3 +453,30 @@ def test_streaming_reader_refuses_what_hides_after_the_archive():
                           (gzip.compress(gzip.decompress(good) + b"\x01" * 512, mtime=0),
                            "bytes follow the tar end-of-archive marker")]:
         refused(lambda: read_stream(io.BytesIO(data), DEFAULT_LIMITS), AgentpkgError, message)
+
+
+# Inflating with ISA-L (isal, as shipped) and with zlib (its fallback): the same archives, the same refusals
+
+INFLATERS = {"isal": archive_stream._decompressobj, "zlib": zlib.decompressobj}
+
+
+@pytest.mark.parametrize("inflater", INFLATERS)
+def test_both_inflaters_read_an_archive_alike_and_refuse_a_damaged_gzip(inflater, monkeypatch):
+    monkeypatch.setattr(archive_stream, "_decompressobj", INFLATERS[inflater])
+    files = {"README.md": b"# hi\n", "policy.onnx": bytes(range(256)) * 4096}
+    good = pack_files(files)
+    sinks: dict[str, io.BytesIO] = {}
+    read_stream(io.BytesIO(good), DEFAULT_LIMITS, sink_for=lambda n: sinks.setdefault(n, _Kept()))
+    assert {name: sink.data for name, sink in sinks.items()} == files
+    crc, length, body = bytearray(good), bytearray(good), bytearray(good)
+    crc[-6] ^= 1  # the gzip trailer's CRC32 ...
+    length[-2] ^= 1  # ... and its length: either is refused after the last byte
+    body[len(body) // 2] ^= 0xFF  # a damaged deflate block
+    for data in (crc, length, body, good[:len(good) // 2]):
+        refused(lambda: read_stream(io.BytesIO(bytes(data)), DEFAULT_LIMITS), AgentpkgError,
+                "not a readable agent archive")
+
+
+def test_install_inflates_with_isal_when_it_is_installed():
+    # the dependency in pyproject.toml: inflating is most of an install's CPU (docs/registry.md)
+    assert archive_stream._decompressobj.__module__.startswith("isal")
