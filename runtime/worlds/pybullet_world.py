@@ -304,8 +304,12 @@ class PyBulletWorld(WorldNode):
         old column check). `cubes`: three (x, y, z) in base_link. Plain floats: this runs at every
         publish, and 9 distances are cheaper in Python than numpy's broadcasting of 3x3 arrays."""
         xy, z = self.params["xy_tolerance_m"], self.params["z_tolerance_m"]
-        near = [[math.hypot(x - cx, y - cy) <= xy and abs(h - cz) <= z for x, y, h in cubes]
-                for cx, cy, cz in self._goal_centres]
+        near = []
+        for cx, cy, cz in self._goal_centres:
+            row = [math.hypot(x - cx, y - cy) <= xy and abs(h - cz) <= z for x, y, h in cubes]
+            if not any(row):
+                return False  # a goal cell no cube is near: no matching (most publishes end here)
+            near.append(row)
         return any(near[0][a] and near[1][b] and near[2][c] for a, b, c in _MATCHINGS)
 
     def _tower_done(self, cubes: np.ndarray, closure: float) -> bool:
