@@ -8,24 +8,37 @@ the folder may be shared or copied from elsewhere. Method names and return value
 from __future__ import annotations
 
 from contextlib import contextmanager
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO, Iterator
 
-from registry_server import certify
 from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
 
 if TYPE_CHECKING:  # client.remote loads httpx, which an embedded registry never uses
     from client.remote import Progress, Served
+    from registry_server.service import RegistryService
 
 
 class EmbeddedBackend:
+    """The service is opened on first use (SQLAlchemy, migrations): `search` on a database at the head
+    revision reads it with sqlite3 instead (`registry_server.reading`), so the command starts fast."""
+
     def __init__(self, folder: str | Path, config: RegistryConfig | None = None):
         self.url = str(folder)
-        self.service = RegistryService(config or RegistryConfig.for_folder(folder))
+        self.config = config or RegistryConfig.for_folder(folder)
+        self._reader = None
+
+    @cached_property
+    def service(self) -> RegistryService:
+        from registry_server.service import RegistryService  # SQLAlchemy: only where the service is needed
+
+        return RegistryService(self.config)
 
     def close(self) -> None:
-        self.service.close()
+        if self._reader is not None:
+            self._reader.close()
+        if "service" in self.__dict__:
+            self.service.close()
 
     def health(self) -> dict:
         return self.service.health()
@@ -72,7 +85,14 @@ class EmbeddedBackend:
         return self.service.version(name, version)
 
     def search(self, **filters) -> list[dict]:
-        return self.service.search(**filters)
+        from registry_server import reading
+        from registry_server.search import SearchQuery, search
+
+        if self._reader is None and "service" not in self.__dict__:
+            self._reader = reading.open_reader(self.config)
+        if self._reader is None:  # no database yet, or one to migrate (or refuse): the service decides
+            return self.service.search(**filters)
+        return search(reading.runner(self._reader), SearchQuery(**filters))
 
     def yank(self, name: str, version: str, reason: str | None, undo: bool = False) -> dict:
         return self.service.yank(name, version, reason, undo=undo)
@@ -93,15 +113,21 @@ class EmbeddedBackend:
         return self.service.gc(grace_s=grace_s)
 
     def registry_key(self) -> dict:
+        from registry_server import certify
+
         return certify.registry_key(self.service).public()
 
     def certify(self, name: str, version: str) -> dict:
         """Queues a certification and runs it now, in the worker process it always runs in: no server
         runs an embedded registry's queue, so `agentpkg certify` does."""
+        from registry_server import certify
+
         job = certify.request(self.service, name, version)
         return certify.run_job(self.service, job["id"])
 
     def certificate(self, name: str, version: str) -> dict:
+        from registry_server import certify
+
         return certify.certificate(self.service, name, version)
 
     def download(self, name: str, version: str, sink: BinaryIO, size: int, progress: Progress | None = None) -> int:

@@ -12,9 +12,10 @@ SQLite: `BEGIN IMMEDIATE`) so several workers starting at once migrate it once; 
 revision this code does not know (made by a newer agentpkg) is refused with a `ConfigError`.
 A database from before migrations (tables, no `alembic_version`) is taken as revision 0001 and
 upgraded from there. A change to the models here needs a new file in `migrations/versions/`
-and a new `HEAD_REVISION` (`tests/test_migrations.py` checks that the migrated schema is the
+and a new `HEAD_REVISION` (`registry_server.reading`; `tests/test_migrations.py` checks that the migrated schema is the
 models' schema; `tests/test_registry_depth.py` that `HEAD_REVISION` is the scripts' head). Alembic
-is imported only to migrate: a database already at `HEAD_REVISION` opens without it (start-up).
+is imported only to migrate: a database already at `HEAD_REVISION` opens without it (start-up);
+such an embedded database is read without SQLAlchemy at all by `registry_server.reading`.
 
 Each version row carries its version's numbers in indexed integer columns (`major`, `minor`,
 `patch`) and its pre-release text (`prerelease`, "" for a release), set from `version` whenever it
@@ -41,10 +42,10 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship,
 from manifests.errors import ConfigError
 from manifests.semver import VERSION_RE
 
+from registry_server.reading import HEAD_REVISION, SQLITE_BUSY_S  # noqa: F401 (HEAD_REVISION: read here too)
+
 MIGRATIONS = Path(__file__).with_name("migrations")
-HEAD_REVISION = "0003"  # the newest file in migrations/versions/ (checked by tests/test_registry_depth.py)
 BASELINE = "0001"  # the schema of registries made before migrations existed, at the least
-SQLITE_BUSY_S = 30.0  # how long an SQLite connection waits for another one's lock
 MIGRATION_LOCK = 0x61676E74706B67  # PostgreSQL advisory lock key ("agntpkg") held while migrating
 
 

@@ -3,27 +3,49 @@
 Facets were stored at publish time (one `ports` row per port), so "low-level agents whose goal is
 a position3d and whose action is joint_velocities for a ur5e" is one query. Each agent appears
 once, at its highest non-yanked release that matches: chosen in SQL too, one index read per agent
-(`best_versions`: each agent's versions newest first by the indexed version columns, up to the
+(`BEST_PER_AGENT`: each agent's versions newest first by the indexed version columns, up to the
 first that matches), so an agent with 1,000 versions costs what one with 10 does
 (`bench/bench_registry.py`).
+
+The queries are SQL text with named parameters that SQLite and PostgreSQL both run, written once
+here: the service runs them through SQLAlchemy (`text`), the embedded registry's read-only path
+(`registry_server.reading`) through the standard library's sqlite3, so `agentpkg search` starts
+without importing SQLAlchemy. `search` takes the function that runs a statement; `filtered` and
+`best_versions` wrap the same text for the web pages' SQLAlchemy queries.
 """
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-
-from sqlalchemy import func, or_, select
-from sqlalchemy.orm import Session
+from typing import Callable, Iterable, Mapping
 
 from manifests.errors import AgentpkgError
 from manifests.ports import PORT_TYPES
 from manifests.errors import did_you_mean
 from manifests.identifiers import IDENTIFIER_RE, show
 from manifests.manifest import TRAINING_METHODS
-from registry_server.db import NEWEST_FIRST, PortRow, VersionRow
 
-SUMMARY_COLUMNS = (VersionRow.name, VersionRow.version, VersionRow.level, VersionRow.robot,
-                   VersionRow.description, VersionRow.sha256, VersionRow.size)
+# a search hit's columns (`versions`), never the manifest text
+SUMMARY_COLUMNS = ("name", "version", "level", "robot", "description", "sha256", "size")
+# runs one statement (SQL text, named parameters) and gives its rows as mappings
+Execute = Callable[[str, dict], Iterable[Mapping]]
+
+# the ids of each agent's highest release among the versions `{where}` matches, read through the
+# `(name, major, minor, patch)` index: the agents' names come from a loose scan of the index (a
+# recursive query that jumps from one name to the next, one index seek per agent), and for each
+# name the index is read newest first up to the first version that passes the filters (`LIMIT 1`),
+# usually the newest itself; a ranking window over the matching versions would read every one.
+# Releases of one agent differ in their numbers, so the index's order is semver's order;
+# pre-releases are never search hits.
+BEST_PER_AGENT = """WITH RECURSIVE agent_names(name) AS (
+    SELECT min(name) FROM versions
+    UNION ALL
+    SELECT (SELECT min(later.name) FROM versions AS later WHERE later.name > agent_names.name)
+    FROM agent_names WHERE agent_names.name IS NOT NULL)
+SELECT (SELECT versions.id FROM versions
+        WHERE versions.name = agent_names.name AND versions.prerelease = '' AND {where}
+        ORDER BY versions.major DESC, versions.minor DESC, versions.patch DESC LIMIT 1) AS id
+FROM agent_names WHERE agent_names.name IS NOT NULL"""
 
 
 @dataclass(frozen=True)
@@ -50,13 +72,16 @@ class SearchQuery:
         return self
 
 
-def search(session: Session, query: SearchQuery) -> list[dict]:
+def search(execute: Execute, query: SearchQuery) -> list[dict]:
+    """The hits for `query`, one per agent, by name; `execute` runs a statement (SQLAlchemy or sqlite3)."""
     query.check()
-    best = best_versions(filtered(session, select(VersionRow.id), query))
-    hits = session.execute(select(*SUMMARY_COLUMNS, VersionRow.manifest_toml).where(VersionRow.id.in_(best))
-                           .order_by(VersionRow.name).limit(query.limit))
-    return [{**{k: v for k, v in row._mapping.items() if k != "manifest_toml"},
-             "training_method": training_method(row.manifest_toml)} for row in hits]
+    where, params = conditions(execute, query)
+    columns = ", ".join(f"versions.{column}" for column in SUMMARY_COLUMNS)
+    statement = (f"SELECT {columns}, versions.manifest_toml FROM versions WHERE versions.id IN "
+                 f"({BEST_PER_AGENT.format(where=where)}) ORDER BY versions.name LIMIT :limit")
+    hits = execute(statement, {**params, "limit": query.limit})
+    return [{**{column: row[column] for column in SUMMARY_COLUMNS}, "training_method": training_method(row["manifest_toml"])}
+            for row in hits]
 
 
 def training_method(manifest_toml: str) -> str | None:
@@ -70,56 +95,69 @@ def training_method(manifest_toml: str) -> str | None:
     return found.group(1) if found and found.group(1) in TRAINING_METHODS else None
 
 
-def filtered(session: Session, statement, query: SearchQuery):
-    """`statement` (over `versions`) narrowed to the non-yanked versions that match `query`."""
-    statement = statement.where(VersionRow.yanked.is_(False))
+def conditions(execute: Execute, query: SearchQuery) -> tuple[str, dict]:
+    """SQL (over `versions`) for the non-yanked versions that match `query`, and its parameters."""
+    where, params = ["versions.yanked = :unyanked"], {"unyanked": False}
     if query.level:
-        statement = statement.where(VersionRow.level == query.level)
+        where.append("versions.level = :level")
+        params["level"] = query.level
     if query.robot:
-        statement = statement.where(VersionRow.robot == query.robot)
+        where.append("versions.robot = :robot")
+        params["robot"] = query.robot
     if query.text:
-        pattern = f"%{query.text.lower()}%"
-        statement = statement.where(or_(VersionRow.name.like(pattern), VersionRow.description.ilike(pattern)))
+        # names are lower case; descriptions are compared lower-cased (what ILIKE does, in both databases)
+        where.append("(versions.name LIKE :pattern OR lower(versions.description) LIKE :pattern)")
+        params["pattern"] = f"%{query.text.lower()}%"
     for role in ("goal", "action", "observation"):
         port_type = getattr(query, role)
         if port_type:
-            facet = select(PortRow.version_id).where(PortRow.role == role, PortRow.type == port_type)
-            statement = statement.where(VersionRow.id.in_(facet))
+            where.append(f"versions.id IN (SELECT ports.version_id FROM ports WHERE ports.role = '{role}' "
+                         f"AND ports.type = :{role}_type)")
+            params[f"{role}_type"] = port_type
     if query.tag:
-        statement = statement.where(VersionRow.id.in_(tagged(session, statement, query.tag)))
-    return statement
+        ids = tagged(execute, " AND ".join(where), params, query.tag)
+        where.append(f"versions.id IN ({', '.join(map(str, ids)) or 'NULL'})")  # ids from the database: integers
+    return " AND ".join(where), params
 
 
-def best_versions(matching):
-    """The ids of each agent's highest release among the versions `matching` (a select of
-    `VersionRow.id` with its filters, `filtered`), read through the `(name, major, minor, patch)` index.
+def filtered(session, statement, query: SearchQuery):
+    """`statement` (a SQLAlchemy select over `versions`) narrowed by `conditions`: the web pages' form."""
+    from sqlalchemy import text
 
-    Per agent, not per version: the agents' names come from a loose scan of the index (a recursive
-    query that jumps from one name to the next, one index seek per agent), and for each name the
-    index is read newest first until the first version that passes the filters (`LIMIT 1`), usually
-    the newest itself. So an agent with 1,000 versions costs what one with 10 does; a ranking window
-    over the matching versions would read every one of them. Releases of one agent differ in their
-    numbers, so the index's order is semver's order; pre-releases are never search hits.
-    """
-    others = VersionRow.__table__.alias("later")
-    names = select(func.min(VersionRow.name).label("name")).cte("agent_names", recursive=True)
-    names = names.union_all(select(select(func.min(others.c.name)).where(others.c.name > names.c.name)
-                                   .scalar_subquery()).where(names.c.name.is_not(None)))
-    newest = (matching.where(VersionRow.name == names.c.name, VersionRow.prerelease == "")
-              .order_by(*NEWEST_FIRST).limit(1).correlate(names).scalar_subquery())
-    return select(newest).where(names.c.name.is_not(None))
+    where, params = conditions(session_runner(session), query)
+    return statement.where(text(where).bindparams(**params))
 
 
-def tagged(session: Session, statement, tag: str) -> list[int]:
-    """The ids of the versions `statement` finds whose manifest lists `tag` in `tags`.
+def best_versions(session, query: SearchQuery, names: list[str] | None = None):
+    """`BEST_PER_AGENT` for `query` (and only `names`, if given) as a SQLAlchemy select of ids."""
+    from sqlalchemy import bindparam, column, text
+
+    where, params = conditions(session_runner(session), query)
+    if names is not None:
+        where += " AND versions.name IN :names"
+        return text(BEST_PER_AGENT.format(where=where)).bindparams(
+            bindparam("names", names, expanding=True), **params).columns(column("id"))
+    return text(BEST_PER_AGENT.format(where=where)).bindparams(**params).columns(column("id"))
+
+
+def session_runner(session) -> Execute:
+    from sqlalchemy import text
+
+    return lambda statement, params: [row._mapping for row in session.execute(text(statement), params)]
+
+
+def tagged(execute: Execute, where: str, params: dict, tag: str) -> list[int]:
+    """The ids of the versions `where` finds whose manifest lists `tag` in `tags`.
 
     Tags have no table of their own: SQL narrows by the quoted tag anywhere in the stored manifest,
     then the top-level `tags = [...]` of each candidate is read exactly (the stored manifest is
     always `AgentManifest.to_toml()`, whose top-level keys come before its first table).
     """
-    candidates = statement.with_only_columns(VersionRow.id, VersionRow.manifest_toml).where(
-        VersionRow.manifest_toml.contains(f'"{tag}"', autoescape=True))
-    return [row.id for row in session.execute(candidates) if tag in manifest_tags(row.manifest_toml)]
+    quoted = '"' + tag + '"'
+    escaped = quoted.replace("/", "//").replace("%", "/%").replace("_", "/_")
+    candidates = execute(f"SELECT versions.id, versions.manifest_toml FROM versions WHERE {where} "
+                         "AND versions.manifest_toml LIKE :tag_pattern ESCAPE '/'", {**params, "tag_pattern": f"%{escaped}%"})
+    return [row["id"] for row in candidates if tag in manifest_tags(row["manifest_toml"])]
 
 
 def manifest_tags(manifest_toml: str) -> list[str]:

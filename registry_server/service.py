@@ -34,7 +34,7 @@ from registry_server.blobs import BlobStore, Incoming
 from registry_server.config import RegistryConfig
 from registry_server import certify, signing
 from registry_server.db import PortRow, TokenRow, VersionRow, open_database
-from registry_server.search import SearchQuery, search
+from registry_server.search import SearchQuery, search, session_runner
 from registry_server import versions as ordered
 
 
@@ -75,7 +75,7 @@ class RegistryService:
 
     def search(self, **filters) -> list[dict]:
         with self.sessions() as session:
-            return search(session, SearchQuery(**filters))
+            return search(session_runner(session), SearchQuery(**filters))
 
     def agent(self, name: str, newest: int | None = None) -> dict:
         """`name`'s versions (summary columns, no manifests) in publish order, its latest release and

@@ -64,6 +64,8 @@ def test_everyday_commands_import_no_heavy_library(env, args):
     assert "reach_test" in done.stdout  # the command did its work (not an early error)
     # the embedded registry needs no HTTP client; only `info` parses a manifest (numpy checks its ranges)
     unwanted = HEAVY | {"httpx", "alembic"} | ({"numpy"} if args[0] != "info" else set())
+    if args[0] != "info":  # `list` needs no database, `search` reads it with sqlite3 (registry_server.reading)
+        unwanted |= {"sqlalchemy"}
     assert loaded & unwanted == set(), f"agentpkg {' '.join(args)} imported {sorted(loaded & unwanted)}"
 
 

@@ -157,9 +157,7 @@ def test_search_reads_each_agent_through_the_version_index_not_every_version(tmp
     """Search's best version per agent is one index read per agent (a loose scan of the names, then
     each agent's versions newest first up to the first match): SQLite's plan never scans the
     versions table nor sorts its rows, whatever the filters."""
-    from sqlalchemy import select
-
-    from registry_server.search import SearchQuery, best_versions, filtered
+    from registry_server.search import BEST_PER_AGENT, SearchQuery, conditions, session_runner
 
     service = RegistryService(RegistryConfig.for_folder(tmp_path / "registry"))
     try:
@@ -167,14 +165,44 @@ def test_search_reads_each_agent_through_the_version_index_not_every_version(tmp
         _add_versions(service, manifest, "deep", [f"{major}.{minor}.0" for major in range(1, 4) for minor in range(50)])
         for query in (SearchQuery(), SearchQuery(text="deep", level="low", robot="toy", goal="position3d")):
             with service.sessions() as session:
-                statement = best_versions(filtered(session, select(db.VersionRow.id), query))
-                sql = str(statement.compile(service.engine, compile_kwargs={"literal_binds": True}))
-                plan = [row[-1] for row in session.connection().exec_driver_sql("EXPLAIN QUERY PLAN " + sql)]
+                where, params = conditions(session_runner(session), query)
+                plan = [row[-1] for row in session.execute(sa.text("EXPLAIN QUERY PLAN " + BEST_PER_AGENT.format(
+                    where=where)), params)]
             assert not any(re.match(r"SCAN (versions|later)\b", step) or "TEMP B-TREE" in step for step in plan), plan
             assert any("USING INDEX ix_versions_name_order (name=?)" in step for step in plan), plan
         assert [(hit["name"], hit["version"]) for hit in service.search()] == [("deep", "3.49.0")]
     finally:
         service.close()
+
+
+def test_embedded_search_reads_a_head_database_without_the_service_and_migrates_an_older_one_first(tmp_path):
+    """At the head revision search needs no `RegistryService` (nor SQLAlchemy); a registry at an older
+    revision is searched through the service, which upgrades it, and both give the service's hits."""
+    from client.embedded import EmbeddedBackend
+
+    folder = tmp_path / "registry"
+    service = RegistryService(RegistryConfig.for_folder(folder))
+    _add_versions(service, _manifest(tmp_path), "deep", ["1.0.0", "1.2.0", "2.0.0-rc.1"])
+    expected = service.search(text="dee")
+    service.close()
+    backend = EmbeddedBackend(folder)
+    try:
+        assert backend.search(text="dee") == expected and [h["version"] for h in expected] == ["1.2.0"]
+        assert "service" not in backend.__dict__  # read with sqlite3, nothing opened through SQLAlchemy
+    finally:
+        backend.close()
+    engine = create_engine(db.engine_url(f"sqlite:///{folder / 'registry.db'}"))
+    with engine.begin() as connection:
+        connection.execute(sa.text("UPDATE alembic_version SET version_num = '0002'"))
+    engine.dispose()
+    backend = EmbeddedBackend(folder)
+    try:
+        assert backend.search(text="dee") == expected
+        assert "service" in backend.__dict__  # not at the head: the service opened it (and migrated it)
+        with backend.service.engine.connect() as connection:
+            assert db.schema_revision(connection) == db.HEAD_REVISION
+    finally:
+        backend.close()
 
 
 def test_migration_0003_backfills_the_version_columns_of_an_existing_registry(database):

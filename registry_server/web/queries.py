@@ -52,8 +52,8 @@ def hits_page(session, query: SearchQuery, page: int) -> HitsPage:
     page = min(page, pages)
     names = [row.name for row in session.execute(agents.order_by(newest.desc(), VersionRow.name)
                                                  .limit(PAGE_SIZE).offset((page - 1) * PAGE_SIZE))]
-    rows = session.execute(select(*SUMMARY_COLUMNS, VersionRow.published_at).where(
-        VersionRow.id.in_(best_versions(matching.where(VersionRow.name.in_(names))))))
+    rows = session.execute(select(*(VersionRow.__table__.c[c] for c in SUMMARY_COLUMNS), VersionRow.published_at)
+                           .where(VersionRow.id.in_(best_versions(session, query, names))))
     best = {row.name: dict(row._mapping) for row in rows}
     return HitsPage(hits=[best[n] for n in names if n in best], total=total, page=page, pages=pages)
 
