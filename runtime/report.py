@@ -45,6 +45,9 @@ def build_report(stack_name: str, lock: dict, results: list[EpisodeResult], extr
     return report
 
 
+MAX_REPORT_BYTES = 64 * 1024 * 1024
+
+
 def read_report_run(path: Path, stack_path: Path) -> tuple[list[Trial], int, dict]:
     """(trials, seed, perturbations) of a report written by `runtime run`, to run it again."""
     from runtime import perturb
@@ -52,6 +55,9 @@ def read_report_run(path: Path, stack_path: Path) -> tuple[list[Trial], int, dic
 
     fix = f"Give a report that `runtime run --report FILE` wrote for {stack_path}."
     try:
+        size = Path(path).stat().st_size
+        if size > MAX_REPORT_BYTES:  # ~1 kB an episode: far more than any run writes
+            raise ConfigError(f"{path}: {size:,} bytes is not a run report (at most {MAX_REPORT_BYTES:,})", hint=fix)
         report = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as error:
         raise ConfigError(f"{path}: not a readable run report ({error})", hint=fix) from None

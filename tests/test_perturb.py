@@ -299,6 +299,10 @@ def test_from_report_refuses_other_stacks_damaged_reports_and_mixed_options(tmp_
 
     refused(lambda: read_report_run(report, EXAMPLES / "grid_stack.toml"), ConfigError,
             r"perturbations: --perturb drop=7: must be a number in \[0, 0\.5\]")
+    with report.open("wb") as huge:  # sparse: no disk used, and it is never read
+        huge.truncate(65 * 1024 * 1024)
+    refused(lambda: read_report_run(report, EXAMPLES / "grid_stack.toml"), ConfigError,
+            r"68,157,440 bytes is not a run report \(at most 67,108,864\)", megabytes=8)
 
 
 def test_the_suite_runs_the_same_trials_per_row_and_prints_json(tmp_path):
