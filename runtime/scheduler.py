@@ -17,8 +17,9 @@ Hook points (for perturbations: latency, dropped messages):
   (`TickPlan.take_new` decides which are new); a delayed or dropped wire is a different value /
   `new` set returned there;
 - the world's inputs are read once per run of quiet ticks in `run_episode` (the `inputs, new =
-  self._inputs(bus, self.world_slot)` line): a message delayed to arrive mid-run must end the run,
-  i.e. `TickPlan.quiet_ticks` must return at most the ticks until its arrival.
+  inputs_of(bus, world_slot)` line), and the run is stepped by `WorldNode.advance` in one call
+  when nothing watches single ticks: a message delayed to arrive mid-run must end the run, i.e.
+  `TickPlan.quiet_ticks` must return at most the ticks until its arrival.
 """
 from __future__ import annotations
 
