@@ -153,7 +153,7 @@ def fast_episode(loaded, episode) -> tuple[tuple, list]:
 
 
 @pytest.mark.parametrize("stack", ["panda_stack", "ur5e_stack", "ur5e_stack sensor_hz=60"])
-def test_the_fast_scheduler_publishes_every_message_of_the_plain_tick_by_tick_run(shipped_agents, stack, tmp_path):
+def test_the_fast_paths_publish_every_message_of_the_loop_as_it_was(shipped_agents, stack, tmp_path):
     name, _, sensor = stack.partition(" ")
     path = EXAMPLES / f"{name}.toml"
     if sensor:  # the world publishes inside runs of quiet ticks (every 4 ticks, the nodes every 6)
