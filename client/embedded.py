@@ -90,9 +90,14 @@ class EmbeddedBackend:
 
         if self._reader is None and "service" not in self.__dict__:
             self._reader = reading.open_reader(self.config)
-        if self._reader is None:  # no database yet, or one to migrate (or refuse): the service decides
-            return self.service.search(**filters)
-        return search(reading.runner(self._reader), SearchQuery(**filters))
+        if self._reader is not None:
+            try:
+                return search(reading.runner(self._reader), SearchQuery(**filters))
+            except reading.DatabaseError:  # a damaged file: the service answers as it always did
+                self._reader.close()
+                self._reader = None
+        # no database yet, or one to migrate (or refuse): the service decides
+        return self.service.search(**filters)
 
     def yank(self, name: str, version: str, reason: str | None, undo: bool = False) -> dict:
         return self.service.yank(name, version, reason, undo=undo)

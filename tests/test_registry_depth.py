@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import random
 import re
+import sqlite3
 
 import pytest
 import sqlalchemy as sa
@@ -203,6 +204,29 @@ def test_embedded_search_reads_a_head_database_without_the_service_and_migrates_
             assert db.schema_revision(connection) == db.HEAD_REVISION
     finally:
         backend.close()
+
+
+def test_the_sqlite3_reader_opens_only_a_database_at_the_head_revision(tmp_path):
+    """Anything it cannot read as-is goes to the service (which migrates, refuses or reports it)."""
+    from registry_server.reading import open_reader
+
+    folder = tmp_path / "registry"
+    config = RegistryConfig.for_folder(folder)
+    assert open_reader(config) is None  # no database yet: the service creates it
+    RegistryService(config).close()
+    reader = open_reader(config)
+    assert reader is not None
+    with pytest.raises(sqlite3.OperationalError, match="readonly"):  # `query_only`: it never writes
+        reader.execute("DELETE FROM versions")
+    reader.close()
+    engine = create_engine(db.engine_url(config.url))
+    with engine.begin() as connection:
+        connection.execute(sa.text("INSERT INTO alembic_version VALUES ('0003b')"))  # two revisions: the service refuses
+    engine.dispose()
+    assert open_reader(config) is None
+    (folder / "registry.db").write_bytes(b"not a database at all" * 100)
+    assert open_reader(config) is None
+    assert open_reader(RegistryConfig.for_folder(folder, database_url="postgresql://u@localhost/x")) is None
 
 
 def test_migration_0003_backfills_the_version_columns_of_an_existing_registry(database):
