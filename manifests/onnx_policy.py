@@ -11,26 +11,27 @@ needed on this path.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
-import onnx
 import onnxruntime as ort
 
 from manifests.errors import did_you_mean
 from manifests.manifest import AgentManifest, PolicyInput
-from manifests.onnx_rules import graph_problems
 from manifests.sandbox import RunResult, run_untrusted
+
+if TYPE_CHECKING:
+    import onnx
 
 # The sampled run feeds at most this many values (inputs and outputs of the whole batch together),
 # so that a port declaring 2^31 floats cannot make the verifier allocate batch x 2^31 of them.
 MAX_SAMPLE_ELEMENTS = 1 << 22  # 16 MB of float32
 SAMPLE_BATCH = 8  # the batch sampled when it fits the cap; smaller (down to 1) for big ports
 
-_ONNX_DTYPES = {
-    onnx.TensorProto.FLOAT: "float32", onnx.TensorProto.DOUBLE: "float64",
-    onnx.TensorProto.INT64: "int64", onnx.TensorProto.INT32: "int32", onnx.TensorProto.BOOL: "bool",
-}
+# onnx.TensorProto's element types by number (fixed by the ONNX spec). `import onnx` (with ml_dtypes)
+# costs ~0.5 s of CPU, so only the graph inspection of an untrusted package imports it: a runtime that
+# runs already-checked policies needs onnxruntime alone.
+_ONNX_DTYPES = {1: "float32", 11: "float64", 7: "int64", 6: "int32", 9: "bool"}
 
 
 def session_from_bytes(model_bytes: bytes) -> ort.InferenceSession:
@@ -179,6 +180,10 @@ def inspect_onnx_graph(manifest: AgentManifest, model_bytes: bytes, source: str,
 
     `run` is the sandbox; the benchmark passes `sandbox.run_in_process` to measure what it costs.
     """
+    import onnx
+
+    from manifests.onnx_rules import graph_problems
+
     where = f"{source}: {manifest.policy.file}"
     try:
         model = onnx.load_model_from_string(model_bytes)
