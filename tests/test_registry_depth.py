@@ -5,8 +5,11 @@ Resolve, an agent's latest version and search's best version per agent are chose
 to `manifests.semver.Requirement` (semantic_version), the rule they replace, over pre-releases,
 yanked versions and awkward requirements, through the real client on all four backends. The
 queries are also checked structurally: at 1,000 versions they run the same statements as at 10
-and never read the manifests (no timings here: `bench/bench_registry.py` has those). Migration
-0003 adds and backfills the columns in an existing registry, on SQLite and PostgreSQL.
+and never read the manifests, and search's plan reads each agent through the version index (no
+timings here: `bench/bench_registry.py` has those). The embedded registry's sqlite3 read path
+(`registry_server.reading`) gives the service's hits and opens only a database at the head
+revision. Migration 0003 adds and backfills the columns in an existing registry, on SQLite and
+PostgreSQL.
 """
 from __future__ import annotations
 
