@@ -7,6 +7,7 @@ the folder may be shared or copied from elsewhere. Method names and return value
 """
 from __future__ import annotations
 
+import sqlite3
 from contextlib import contextmanager
 from functools import cached_property
 from pathlib import Path
@@ -93,7 +94,7 @@ class EmbeddedBackend:
         if self._reader is not None:
             try:
                 return search(reading.runner(self._reader), SearchQuery(**filters))
-            except reading.DatabaseError:  # a damaged file: the service answers as it always did
+            except sqlite3.DatabaseError:  # a damaged file: the service answers as it always did
                 self._reader.close()
                 self._reader = None
         # no database yet, or one to migrate (or refuse): the service decides

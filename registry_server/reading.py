@@ -11,7 +11,6 @@ Nothing here writes: the connection is `query_only`.
 from __future__ import annotations
 
 import sqlite3
-from sqlite3 import DatabaseError  # noqa: F401 (what a damaged database raises here; callers catch it)
 
 from registry_server.config import DB_FILE, RegistryConfig
 

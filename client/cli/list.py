@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import typer
-from rich.table import Table
 
 from client.cli.app import app
 from client.cli.output import console, print_json, safe_text
@@ -22,6 +21,8 @@ def list_command(json_out: bool = typer.Option(False, "--json", help="print the 
     if not agents:
         console.print("no agents installed (`agentpkg install NAME`)")
         return
+    from rich.table import Table  # only for a table: `--json` and an empty answer need none
+
     table = Table()
     for column in ("name", "version", "sha256", "path"):
         table.add_column(column)

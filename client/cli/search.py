@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import typer
-from rich.table import Table
 
 from client.cli.app import app
 from client.cli.options import RegistryOption
@@ -33,6 +32,8 @@ def search(
     if not hits:
         console.print("no agents match")
         return
+    from rich.table import Table  # only for a table: `--json` and an empty answer need none
+
     table = Table()
     for column in ("name", "version", "level", "robot", "learned from", "description"):
         table.add_column(column)
