@@ -178,8 +178,9 @@ def test_moves_lift_traverse_and_descend_and_vertical_moves_go_straight():
 
 def test_grasp_closes_at_the_cube_and_release_opens_and_lifts_a_little():
     log = follow(StackingMiddle(context("middle")), [mv(-1, -1, -1), mv(0, 0, -1), grid.GRASP, grid.RELEASE])
-    assert log[3] == [(0.4, -0.1, 0.025), ("gripper", 1.0)]
-    assert log[4] == [(0.4, -0.1, 0.03), ("gripper", 0.0), (0.4, -0.1, 0.045)]
+    # the command is sent again every resend_s while the fingers act (a lost message costs no grasp)
+    assert log[3] == [(0.4, -0.1, 0.025), ("gripper", 1.0), ("gripper", 1.0), ("gripper", 1.0)]
+    assert log[4] == [(0.4, -0.1, 0.03), ("gripper", 0.0), ("gripper", 0.0), (0.4, -0.1, 0.045)]
 
 
 def test_actions_that_are_no_ops_in_the_grid_rules_finish_at_once():

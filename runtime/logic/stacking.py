@@ -17,7 +17,8 @@ that missed, a cube that slipped out of the fingers, which it then opens them fo
 action is applied to the state the high level decided on. An empty hand's descents into a cell
 aim at the cube observed there, so a cube off its cell centre is still grasped square; the aim is
 taken when the descent starts. A carried cube goes to the cell centre. Lost messages cost a little time, not the
-episode: a target not reached is sent again every `resend_s`, and `step_done` again after
+episode: a target not reached, and the gripper command during a wait, are sent again every
+`resend_s`, and `step_done` again after
 `done_resend_s` without a new action (a lost decision or a lost `step_done`).
 
 Heights: the TCP of both grippers sits between the finger pads (models.py), so grasping the cube
@@ -177,6 +178,7 @@ class StackingMiddle(Node):
         self.cubes_seen: np.ndarray | None = None
         self._started: float | None = None
         self._sent = self._done_at = 0.0
+        self._gripper_wait = False
         return {"target": home.astype(np.float32), "gripper": np.array([0.0], dtype=np.float32)}
 
     def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
@@ -204,6 +206,8 @@ class StackingMiddle(Node):
                 elif op[0] == "gripper":
                     self.gripper = op[1]
                     out["gripper"] = np.array([op[1]], dtype=np.float32)
+                # the waits after a gripper command re-send it (the fingers must have been told)
+                self._gripper_wait = op[0] == "gripper" or (op[0] == "wait" and self._gripper_wait)
             if op[0] == "goto":
                 if tcp is None or np.linalg.norm(np.asarray(tcp, dtype=float) - op[1]) > op[2]:
                     timeout = self.params["reach_timeout_s"]
@@ -213,6 +217,8 @@ class StackingMiddle(Node):
                         out["target"], self._sent = op[1].astype(np.float32), t
                     return out
             elif op[0] == "wait" and t - self._started < op[1] - 1e-9:
+                if self._gripper_wait and t - self._sent >= self.params["resend_s"] - 1e-9:  # it may be lost
+                    out["gripper"], self._sent = np.array([self.gripper], dtype=np.float32), t
                 return out
             elif op[0] == "done":
                 out["step_done"] = np.array([1.0], dtype=np.float32)
