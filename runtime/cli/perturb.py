@@ -264,9 +264,11 @@ the other rows run `--episodes` trials, the first of the same draw.
 - **Pushes.** A cube pushed 4 cm stays in its cell; grasping at the cell centre put a finger on it
   (4 of 8 failed). Grasps now aim at the observed cube. Carried cubes still go to the cell centre:
   aiming them at the cube below added the placing errors up (a UR5e tower 2 cm off the goal).
-- **Lost messages.** The middle level sends a target not yet reached again every 0.25 s and
-  `step_done` again after 3 s without a decision; a release lifts to 4.5 cm, not to the cell
-  boundary at 5 cm, where perception could read the TCP one cell up.
+- **Lost messages.** The middle level sends a target not yet reached, and a gripper command while
+  the fingers act, again every 0.25 s, and `step_done` again after 3 s without a decision (a lost
+  close had left it believing a cube held that the fingers never took: 7 of 20 Panda episodes
+  with `drop=0.05` ran out of time before). A release lifts to 4.5 cm, not to the cell boundary
+  at 5 cm, where perception could read the TCP one cell up.
 
 Known limits: a cube in a goal cell is never pushed (see above); `drop` is refused for the grid
 world (it ends episodes only on decisions, so a lost message would stall it); a tower standing
