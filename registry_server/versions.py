@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Callable, Iterable
 
-from semantic_version.base import AllOf, Always, AnyOf, Never, Range
+from semantic_version.base import AllOf, AnyOf, Never, Range
 from sqlalchemy import and_, false, func, or_, select, tuple_
 
 from manifests.semver import Requirement
