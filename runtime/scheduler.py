@@ -279,6 +279,21 @@ class Scheduler:
         values = bus.values
         return {wire[0]: values[wire[1]] for wire in present}, new
 
+    @staticmethod
+    def _plain_inputs(bus: Bus, slot: _Slot) -> tuple[dict, frozenset[str]]:
+        """`_inputs` for the plain `TickPlan` in one pass (what `take_new` marks, the same values): it
+        runs ~3,000 times an episode, so the wires' list and the second loop are left out."""
+        inputs, new, values, seqs, seen = {}, [], bus.values, bus.seq, slot.seen
+        for port, source in slot.wires:
+            seq = seqs.get(source)
+            if seq is None:
+                continue
+            inputs[port] = values[source]
+            if seq != seen.get(source):
+                new.append(port)
+                seen[source] = seq
+        return inputs, frozenset(new) if new else _NOTHING_NEW
+
     def _due(self, bus: Bus, slot: _Slot, tick: int) -> bool:
         return self.plan.due(bus, slot, tick, self.built.world.completing)
 
@@ -296,7 +311,10 @@ class Scheduler:
         # an event-driven one asks the plan. An empty output dict publishes nothing, so it is not sent.
         steppers = [(slot, slot.name, nodes[slot.name].step, slot.period if slot.trigger is None else None)
                     for slot in self.slots]
-        due, inputs_of, quiet_ticks = self._due, self._inputs, self.plan.quiet_ticks
+        # A subclass's or a perturbation's plan decides delivery through `_inputs` (the hook point)
+        plain = type(self.plan) is TickPlan and type(self)._inputs is Scheduler._inputs
+        inputs_of = self._plain_inputs if plain else self._inputs
+        due, quiet_ticks = self._due, self.plan.quiet_ticks
         publish, world_step, status, world_slot = bus.publish, world.step, world.status, self.world_slot
         realtime = self.realtime
         # Nothing watches single ticks: a run of quiet ticks is one call (WorldNode.advance)

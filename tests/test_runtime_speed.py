@@ -4,7 +4,7 @@ The scheduler skips the due checks of quiet ticks, publishes the world's state a
 float32 buffer, runs agents on IO-bound preallocated buffers and judges the goal cells on plain
 floats (docs/runtime.md, "What an episode costs"). Each test here runs a real episode (PyBullet,
 onnxruntime, the shipped agents) against the loop as it was before them: every port checked on its
-own, `OnnxPolicy.act`, the world's state and goal-cell check recomputed with numpy as they were;
+own, `OnnxPolicy.act`, the IK node's numpy velocity law, the world's state and goal-cell check recomputed with numpy as they were;
 then compares every message, bit for bit. The GIF's frames, drawn after the
 run from recorded poses, are compared with frames drawn during it.
 """
@@ -21,6 +21,7 @@ from client.registry import open_registry
 from manifests.stack import WORLD
 from runtime import session
 from runtime.gif import GifRecorder
+from runtime.logic.ik_node import IKNode
 from runtime.nodes.agent_node import AgentNode
 from runtime.nodes.base import EpisodeFailure
 from runtime.robots.sim import p
@@ -69,6 +70,17 @@ def plain_agent_step(node: AgentNode, inputs: dict) -> dict:
         return {}
     action = node.policy.act({name: inputs[name] for name in node.inputs})
     return {node.action.name: np.asarray(action, dtype=node.action.dtype).reshape(node.action.shape)}
+
+
+def plain_ik_step(node: IKNode, inputs: dict) -> dict:
+    """IKNode.step as it was: `IKController.act`'s numpy formula on the solver's solution."""
+    if len(inputs) < len(node.inputs):
+        return {}
+    ik = node.controller
+    q = np.asarray(inputs["joint_positions"], dtype=np.float64)
+    v = ik.gain * (ik.solve(np.asarray(inputs["goal"], dtype=np.float64), q) - q)
+    v *= min(1.0, float(np.min(ik.speed_fraction * ik.model.velocity_limits / (np.abs(v) + 1e-12))))
+    return {node.action.name: v.astype(np.float32)}
 
 
 def plain_world_state(world) -> dict[str, np.ndarray]:
@@ -120,7 +132,8 @@ def plain_episode(loaded, episode) -> tuple[tuple, list]:
             for slot in plan.slots:
                 if plan.due(bus, slot, tick, world.completing):
                     node, (inputs, new) = nodes[slot.name], inputs_of(slot)
-                    out = plain_agent_step(node, inputs) if isinstance(node, AgentNode) else node.step(tick / hz, inputs, new)
+                    plain = plain_agent_step if isinstance(node, AgentNode) else plain_ik_step if isinstance(node, IKNode) else None
+                    out = plain(node, inputs) if plain else node.step(tick / hz, inputs, new)
                     bus.publish(slot.name, out)
                     slot.steps += 1
             inputs, new = inputs_of(plan.world_slot)
@@ -152,7 +165,7 @@ def fast_episode(loaded, episode) -> tuple[tuple, list]:
             result.high_steps), scheduler.bus.log
 
 
-@pytest.mark.parametrize("stack", ["panda_stack", "ur5e_stack", "ur5e_stack sensor_hz=60"])
+@pytest.mark.parametrize("stack", ["panda_stack", "ur5e_stack", "ur5e_stack sensor_hz=60", "panda_ik_stack"])
 def test_the_fast_paths_publish_every_message_of_the_loop_as_it_was(shipped_agents, stack, tmp_path):
     name, _, sensor = stack.partition(" ")
     path = EXAMPLES / f"{name}.toml"

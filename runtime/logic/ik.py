@@ -49,6 +49,10 @@ class IKController:
     def reset(self) -> None:
         self._goal = None
         self._solution = None
+        self._goal_key: list[float] | None = None  # the last goal `act` was given, as floats
+        self._target: list[float] = []  # `_solution` as floats, while `_solution is _target_of`
+        self._target_of = None
+        self._limit = (self.speed_fraction * self.model.velocity_limits).tolist()
 
     def solve(self, goal: np.ndarray, q: np.ndarray) -> np.ndarray:
         """The IK solution for `goal`, reusing the last one while the goal stays put."""
@@ -64,10 +68,20 @@ class IKController:
         return self._solution
 
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
-        q = np.asarray(observation["joint_positions"], dtype=np.float64)
-        goal = np.asarray(observation["goal"], dtype=np.float64)
-        target = self.solve(goal, q)
-        v = self.gain * (target - q)
-        limit = self.speed_fraction * self.model.velocity_limits
-        v *= min(1.0, float(np.min(limit / (np.abs(v) + 1e-12))))
-        return v.astype(np.float32)
+        # Plain floats at 40 Hz (numpy's per-call cost on 7 numbers was most of a tick's work): the
+        # same IEEE operations in the same order as the array formula, so the same float32 result.
+        goal = np.asarray(observation["goal"], dtype=np.float64).tolist()
+        if goal != self._goal_key or self._solution is not self._target_of:
+            # (an unchanged goal has distance 0 from the last: `solve` would return the same solution)
+            q = np.asarray(observation["joint_positions"], dtype=np.float64)
+            self._target_of = self.solve(np.array(goal), q)
+            self._target, self._goal_key = self._target_of.tolist(), goal
+        q = np.asarray(observation["joint_positions"], dtype=np.float64).tolist()
+        gain = self.gain
+        v = [gain * (target - x) for target, x in zip(self._target, q)]
+        if sum(v) != sum(v):  # a NaN (or infinities): np.min's NaN rules, as before
+            v = np.array(v)
+            v *= min(1.0, float(np.min(np.array(self._limit) / (np.abs(v) + 1e-12))))
+            return v.astype(np.float32)
+        scale = min(1.0, min([limit / (abs(x) + 1e-12) for x, limit in zip(v, self._limit)]))
+        return np.array([x * scale for x in v], dtype=np.float32)
