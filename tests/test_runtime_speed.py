@@ -246,3 +246,33 @@ def test_gif_frames_drawn_after_the_run_are_the_frames_of_the_episode(shipped_ag
     assert not np.array_equal(after[0], after[len(after) // 2])  # the arm moved: frames show the episode
     with Image.open(tmp_path / "run.gif") as image:
         assert image.format == "GIF" and image.n_frames == frames and image.size == (200, 150)
+
+
+def test_perception_on_floats_sees_the_grid_the_array_functions_give():
+    """Perception's float path against `held_cube` and `nearest_cell` on arrays (the old observe), on
+    random scenes around the grid: cubes near the TCP, on cell borders, off the grid, grippers either side
+    of the closed threshold. Both draw the same noise from their own seeded generators."""
+    from runtime.logic.perception import Perception, held_cube, nearest_cell
+    from runtime.nodes.base import NodeContext
+    from runtime.worlds import grid
+
+    fast, plain = Perception(NodeContext("perception")), Perception(NodeContext("perception"))
+    fast.goal_cells = plain.goal_cells = grid.tower_cells((1, 2))
+    ws, P = plain.workspace, plain.params
+    rng = np.random.default_rng(7)
+    held_seen = 0
+    for i in range(3000):
+        fast.rng, plain.rng = np.random.default_rng(i), np.random.default_rng(i)
+        tcp = (np.array([ws.center[0], ws.center[1], 0.1]) + rng.uniform(-0.3, 0.3, 3)).astype(np.float32)
+        cubes = (tcp + rng.normal(0.0, 0.03, (3, 3))).astype(np.float32)
+        if i % 3 == 0:  # on cell borders: half a pitch off a centre, a cube's height
+            cubes[:, 0] = ws.center[0] + ws.pitch * (rng.integers(-2, 2, 3) + 0.5)
+            cubes[:, 2] = ws.cube_size * rng.integers(0, 3, 3)
+        closure = float(rng.choice([0.0, 0.1, 0.3, 0.0999]))
+        noisy = np.asarray(cubes, dtype=float) + plain.rng.normal(0.0, P["noise_m"], (3, 3))
+        held = held_cube(noisy, np.asarray(tcp, dtype=float), closure, P["closed_threshold"], P["held_radius_m"])
+        held_seen += held >= 0
+        expected = grid.build_observation([nearest_cell(xyz, ws) for xyz in noisy], nearest_cell(tcp, ws), held,
+                                          plain.goal_cells)
+        assert np.array_equal(fast.observe(cubes, tcp, closure), expected), i
+    assert held_seen > 100  # the held-cube branch was exercised

@@ -9,6 +9,8 @@ cubes grid and shows only as the end-effector, whose cell comes from the TCP.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from manifests.ports import Port
@@ -63,14 +65,32 @@ class Perception(Node):
         return {}
 
     def observe(self, cubes: np.ndarray, tcp: np.ndarray, closure: float) -> np.ndarray:
+        # Plain floats after the noise (the same numbers as `held_cube` and `nearest_cell` compute on
+        # arrays, in the same order): this runs at 10 Hz between physics steps, where numpy's
+        # per-call cost on 3x3 numbers was most of the step.
         P = self.params
         cubes = np.asarray(cubes, dtype=float).reshape(-1, 3)
         if P["noise_m"]:
             cubes = cubes + self.rng.normal(0.0, P["noise_m"], cubes.shape)
-        tcp = np.asarray(tcp, dtype=float)
-        held = held_cube(cubes, tcp, closure, P["closed_threshold"], P["held_radius_m"])
-        cells = [nearest_cell(xyz, self.workspace) for xyz in cubes]
-        return grid.build_observation(cells, nearest_cell(tcp, self.workspace), held, self.goal_cells)
+        rows, tcp = cubes.tolist(), np.asarray(tcp, dtype=float).tolist()
+        held = -1
+        if closure >= P["closed_threshold"]:
+            tx, ty, tz = tcp
+            # np.linalg.norm(cubes - tcp, axis=1) sums a row's squares left to right: the same floats
+            distances = [math.sqrt(((x - tx) * (x - tx) + (y - ty) * (y - ty)) + (z - tz) * (z - tz))
+                         for x, y, z in rows]
+            nearest = distances.index(min(distances))  # np.argmin's first minimum
+            held = nearest if distances[nearest] <= P["held_radius_m"] else -1
+        cell = self._cell
+        return grid.build_observation([cell(*xyz) for xyz in rows], cell(*tcp), held, self.goal_cells)
+
+    def _cell(self, x: float, y: float, z: float) -> grid.Cell:
+        """`nearest_cell` on three floats."""
+        ws, top = self.workspace, grid.SIZE - 1
+        r = round((x - ws.center[0]) / ws.pitch) + 1
+        c = round((y - ws.center[1]) / ws.pitch) + 1
+        h = round(z / ws.cube_size - 0.5)
+        return min(max(r, 0), top), min(max(c, 0), top), min(max(h, 0), top)
 
     def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
         if "cube_positions" not in inputs or "tcp_position" not in inputs:
