@@ -234,6 +234,11 @@ one stream per purpose.
 | `cube_friction=F` | 0.1-3 | the cubes' lateral friction coefficient times F (PyBullet multiplies the two bodies' coefficients: cube on table or finger ×F, cube on cube ×F²) |
 | `push=D` | 0-0.2 m | once per episode, at a drawn time 1-6 s in (or the first moment after it) while the gripper is open and holds nothing, one cube resting on the table, with nothing on it, not in a goal cell and at least 12 cm from the TCP (or with the TCP 10 cm above the cube tops) is set D metres along a drawn grid axis (to a spot within a pitch + 3 cm of the workspace centre, clear of the other cubes and the TCP), at rest |
 
+Standard levels (`runtime.perturb.STANDARD`): twice the noise the reach agents trained on; 25 ms
+each way, about a networked controller's hop plus a camera pipeline; 5% of messages lost; a cube
+half again as heavy and 30% slicker than the nominal beech cube (87.5 g, μ 0.65); a push of 4 cm,
+within its cell, and one of a workspace pitch, into the neighbouring cell.
+
 A push of a few cm leaves the cube off-centre in its cell (perception's grid is unchanged; the
 middle level aims its descent at the cube where it is). A push of a pitch moves it into the
 neighbouring cell: perception's grid changes, the middle level's belief follows what it observes,
