@@ -169,8 +169,9 @@ def run() -> list[Result]:
 
 
 def sections(name: str, repeats: int = 5) -> dict[str, float]:
-    """CPU seconds per part of one episode (medians of `repeats`), by thin wrappers around each part:
-    the per-step breakdown in docs/runtime.md. `python -m bench.bench_runtime sections panda_stack`."""
+    """CPU seconds per part of one episode (medians of `repeats`), by thin wrappers around each part,
+    then the bare replay's stepSimulation and other calls timed the same way: the per-step breakdown
+    in docs/runtime.md. `python -m bench.bench_runtime sections panda_stack`."""
     import importlib
     import sys
 
@@ -208,6 +209,8 @@ def sections(name: str, repeats: int = 5) -> dict[str, float]:
         world._publish = timed("world publish (reads, judge, buffer)", world._publish)
         for node_name, node in loaded.built.nodes.items():
             node.step = timed(f"{node_name} step", node.step)
+            if getattr(node, "controller", None) is not None:  # the IK node: its solves, apart from the rest
+                node.controller.solve = timed(f"{node_name} IK solves", node.controller.solve)
             if getattr(node, "_policy", None) is not None:
                 session_ = node.policy.session
                 for run_name in ("run", "run_with_iobinding"):
@@ -222,6 +225,21 @@ def sections(name: str, repeats: int = 5) -> dict[str, float]:
                 spent["episode"] = clock() - start
                 for label, seconds in spent.items():
                     samples.setdefault(label, []).append(seconds)
+            Bus.publish, module.p = original, pybullet
+            # The bare replay of the same episode, split the same way: what stepSimulation and the
+            # world's other PyBullet calls cost without the stack's Python work between them.
+            calls = _taped_episode(scheduler, episode)
+            for _ in range(repeats):
+                step_cpu = other_cpu = 0.0
+                for fn, args, kwargs, _ in calls:
+                    start = clock()
+                    fn(*args, **kwargs)
+                    if fn is pybullet.stepSimulation:
+                        step_cpu += clock() - start
+                    else:
+                        other_cpu += clock() - start
+                samples.setdefault("replay: stepSimulation", []).append(step_cpu)
+                samples.setdefault("replay: the other PyBullet calls", []).append(other_cpu)
         finally:
             Bus.publish, module.p = original, pybullet
             loaded.built.close()
