@@ -482,7 +482,7 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
                         "mean_length": result["mean_length"], "mean_optimal_length": result["mean_optimal_length"]},
         })
     data = {
-        "name": "high_stacking", "version": "1.0.0", "level": "high",
+        "name": "high_stacking", "version": "1.0.1", "level": "high",
         "description": "High-level cube stacking on the 3x3x3 grid world: picks grasp, release or one "
                        "of 27 end-effector moves to build a three-cube tower at the goal column.",
         "license": "Apache-2.0", "authors": ["agentpkg"], "tags": ["stacking", "dqn", "grid"],

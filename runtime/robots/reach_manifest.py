@@ -27,6 +27,13 @@ def _tcp_text(robot: RobotModel) -> str:
     return f"{offset:g} m from {robot.tcp_link}" if offset else robot.tcp_link
 
 
+# The version a reach agent trained with today's recipe gets. A retrained policy is a new package, and
+# published versions are immutable: bump this whenever the recipe (and so the weights) changes.
+# 1.0.0: first recipe. 1.1.0: actuation delays up to 15 substeps (was 3), so 25 ms of added latency
+# each way no longer makes the reach oscillate (docs/robustness.md).
+RECIPE_VERSION = "1.1.0"
+
+
 def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] | None = None) -> dict:
     name = f"low_reach_{robot.name}"
     sim = facts["sim_eval"]
@@ -37,7 +44,7 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
     evals += [e for e in (evaluation or []) if e["where"] != SIM_WHERE]
     return {
         "name": name,
-        "version": "1.0.0",
+        "version": RECIPE_VERSION,
         "level": "low",
         "description": (
             f"PPO reach agent for the {robot.name}: joint velocity targets that bring the TCP "
