@@ -55,7 +55,7 @@ def _latency() -> list[Result]:
     torch.set_num_threads(1)
     from stable_baselines3 import DQN
 
-    from agents.high_stacking.evaluate import onnx_q_function
+    from agents.grid_package import onnx_q_function
     from agents.high_stacking.network import EECentredExtractor
     from manifests.manifest import load_manifest
 

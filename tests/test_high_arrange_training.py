@@ -13,7 +13,7 @@ import torch
 from typer.testing import CliRunner
 
 from agents.high_arrange import learn, train
-from agents.high_arrange.evaluate import onnx_q_function
+from agents.grid_package import onnx_q_function
 from agents.high_arrange.vecenv import greedy_rollout, start_arrays
 from manifests.manifest import load_manifest
 from runtime.worlds import grid

@@ -9,7 +9,8 @@ import pytest
 
 from typer.testing import CliRunner
 
-from agents.high_stacking.evaluate import evaluate, onnx_q_function
+from agents.grid_package import onnx_q_function
+from agents.high_stacking.evaluate import evaluate
 from client.cli.app import _register, app
 from manifests.manifest import load_manifest
 from runtime.worlds import grid

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from agents.high_stacking import train
-from agents.high_stacking.evaluate import onnx_q_function
+from agents.grid_package import onnx_q_function
 from manifests.manifest import load_manifest
 from runtime.logic.planner import shared_planner, state_of
 from runtime.worlds import grid

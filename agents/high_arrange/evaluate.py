@@ -7,23 +7,14 @@ in lockstep, 50-step limit. The plan-length ratio compares with the BFS planner'
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from agents.high_arrange.vecenv import greedy_rollout, start_arrays
+from agents.grid_package import QFunction
 from runtime.worlds import grid
 
-QFunction = Callable[[np.ndarray], np.ndarray]
-
-
-def onnx_q_function(path: str) -> QFunction:
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = 1  # the machines are 2-core and shared (MEASURED.md)
-    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    return lambda obs: session.run(["q"], {"obs": obs.astype(np.float32)})[0]
 
 
 def shapes_of(starts: list[dict[str, Any]]) -> list[str]:

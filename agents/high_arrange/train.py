@@ -26,6 +26,8 @@ torch.set_num_threads(1)  # 2 shared cores: a second thread makes every forward 
 import gymnasium  # noqa: E402
 import stable_baselines3  # noqa: E402
 
+from agents import grid_package  # noqa: E402
+from agents.grid_package import hardware  # noqa: E402
 from agents.high_arrange import card  # noqa: E402
 from agents.high_arrange.learn import Config, learn, torch_q_function  # noqa: E402
 from agents.high_arrange.vecenv import BatchGrid, start_arrays  # noqa: E402
@@ -40,19 +42,6 @@ CONFIGS = {
     "smoke": Config(name="smoke", total_timesteps=3_000, n_envs=16, learning_starts=500, buffer_size=10_000,
                     batch_size=32, gradient_steps=1, eval_every=1_000, net_arch=[64, 64]),
 }
-
-
-def hardware() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    import os
-
-    gpu = "CUDA GPU" if torch.cuda.is_available() else "no GPU"
-    return f"{os.cpu_count()} vCPU ({model}), {gpu}, torch threads 1"
 
 
 def parity_observations(starts: list[dict], n: int = 2048, seed: int = 0) -> np.ndarray:
@@ -71,7 +60,7 @@ def parity_observations(starts: list[dict], n: int = 2048, seed: int = 0) -> np.
 
 def onnx_parity(model, policy: Path, starts: list[dict], tolerance: float = 1e-4) -> dict:
     """Exported ONNX vs the torch Q-network on observations from random walks, and greedy actions."""
-    from agents.high_arrange.evaluate import onnx_q_function
+    from agents.grid_package import onnx_q_function
 
     obs = parity_observations(starts)
     onnx_q, torch_q = onnx_q_function(str(policy))(obs), torch_q_function(model)(obs)
@@ -83,7 +72,8 @@ def onnx_parity(model, policy: Path, starts: list[dict], tolerance: float = 1e-4
 
 
 def train(cfg: Config, out: Path, starts: list[dict], time_limit_s: float | None = None) -> dict:
-    from agents.high_arrange.evaluate import evaluate, onnx_q_function, shapes_of
+    from agents.grid_package import onnx_q_function
+    from agents.high_arrange.evaluate import evaluate, shapes_of
 
     out.mkdir(parents=True, exist_ok=True)
     model, facts = learn(cfg, starts, shapes_of(starts), time_limit_s)
@@ -143,22 +133,8 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
         "description": "High-level cube arranging on the 3x3x3 grid world, learned from reward alone: picks "
                        "grasp, release or one of 27 end-effector moves to fill any three stable goal cells "
                        "(a tower, a column of two plus one, three on the table).",
-        "license": "Apache-2.0", "authors": ["agentpkg"], "tags": ["arranging", "stacking", "dqn", "grid"],
-        "files": ["README.md", "metrics.json", "training_curve.png"],
-        "rate": {"hz": 2.0, "tolerance": 0.5, "mode": "event"},
-        "policy": {"file": "policy.onnx", "format": "onnx", "output": "q", "action": "action",
-                   "transform": "argmax", "inputs": [{"name": "obs", "ports": ["occupancy"]}]},
-        "ports": [
-            {"name": "occupancy", "role": "observation", "type": "occupancy_grid", "shape": [3, 3, 3, 3],
-             "dtype": "float32", "unit": "1", "frame": "grid", "range": [0.0, 1.0],
-             "channels": list(grid.CHANNELS),
-             "description": "Boolean grids [channel, r, c, h], h = 0 the table: resting cubes (the held "
-                            "cube is left out and shows only as the end-effector), the end-effector cell, "
-                            "the three goal cells."},
-            {"name": "action", "role": "action", "type": "discrete_action", "shape": [1], "dtype": "int64",
-             "unit": "1", "n": grid.N_ACTIONS, "labels": grid.action_labels(),
-             "description": "0 grasp, 1 release, 2 + 9(dr+1) + 3(dc+1) + (dh+1) move by (dr, dc, dh)."},
-        ],
+        "tags": ["arranging", "stacking", "dqn", "grid"],
+        **grid_package.interface("the three goal cells"),
         "training": training,
         "evaluation": evaluation,
     }

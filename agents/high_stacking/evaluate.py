@@ -6,23 +6,14 @@ training, the ONNX parity test and the bench share one evaluator and compare lik
 from __future__ import annotations
 
 from collections import Counter
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from runtime.logic.planner import shared_planner
+from agents.grid_package import QFunction
 from runtime.worlds import grid
 
-QFunction = Callable[[np.ndarray], np.ndarray]
-
-
-def onnx_q_function(path: str) -> QFunction:
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = 1  # the machines are 2-core and shared (MEASURED.md)
-    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    return lambda obs: session.run(["q"], {"obs": obs.astype(np.float32)})[0]
 
 
 def evaluate(q_fn: QFunction, starts: list[dict[str, Any]] | None = None) -> dict[str, Any]:

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
 import time
@@ -43,7 +42,9 @@ import stable_baselines3  # noqa: E402
 from stable_baselines3 import DQN  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
-from agents.high_stacking.evaluate import evaluate, onnx_q_function  # noqa: E402
+from agents import grid_package  # noqa: E402
+from agents.grid_package import hardware, onnx_q_function  # noqa: E402
+from agents.high_stacking.evaluate import evaluate  # noqa: E402
 from agents.high_stacking.network import EECentredExtractor, export_onnx  # noqa: E402
 from agents.high_stacking import card  # noqa: E402
 from runtime.logic.planner import TOWERS as GOALS, canonical, shared_planner  # noqa: E402  (the 9 tower goals)
@@ -343,17 +344,6 @@ def onnx_parity(model: DQN, policy: str, tolerance: float = 1e-5) -> dict:
     return {"states": len(states) + len(starts), "max_abs_dq": max_dq, "same_greedy_on_756_starts": same}
 
 
-def hardware() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    gpu = "CUDA GPU" if torch.cuda.is_available() else "no GPU"
-    return f"{os.cpu_count()} vCPU ({model}), {gpu}, torch threads 1"
-
-
 def plot_curve(path: Path, curve: list[dict], losses: list[float], cfg: Config,
                control: list[dict] | None = None) -> None:
     import matplotlib
@@ -485,22 +475,8 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
         "name": "high_stacking", "version": "1.0.1", "level": "high",
         "description": "High-level cube stacking on the 3x3x3 grid world: picks grasp, release or one "
                        "of 27 end-effector moves to build a three-cube tower at the goal column.",
-        "license": "Apache-2.0", "authors": ["agentpkg"], "tags": ["stacking", "dqn", "grid"],
-        "files": ["README.md", "metrics.json", "training_curve.png"],
-        "rate": {"hz": 2.0, "tolerance": 0.5, "mode": "event"},
-        "policy": {"file": "policy.onnx", "format": "onnx", "output": "q", "action": "action",
-                   "transform": "argmax", "inputs": [{"name": "obs", "ports": ["occupancy"]}]},
-        "ports": [
-            {"name": "occupancy", "role": "observation", "type": "occupancy_grid", "shape": [3, 3, 3, 3],
-             "dtype": "float32", "unit": "1", "frame": "grid", "range": [0.0, 1.0],
-             "channels": list(grid.CHANNELS),
-             "description": "Boolean grids [channel, r, c, h], h = 0 the table: resting cubes (the held "
-                            "cube is left out and shows only as the end-effector), the end-effector cell, "
-                            "the three cells of the goal tower."},
-            {"name": "action", "role": "action", "type": "discrete_action", "shape": [1], "dtype": "int64",
-             "unit": "1", "n": grid.N_ACTIONS, "labels": grid.action_labels(),
-             "description": "0 grasp, 1 release, 2 + 9(dr+1) + 3(dc+1) + (dh+1) move by (dr, dc, dh)."},
-        ],
+        "tags": ["stacking", "dqn", "grid"],
+        **grid_package.interface("the three cells of the goal tower"),
         "training": {
             "algorithm": "DQN", "library": "stable-baselines3", "library_version": stable_baselines3.__version__,
             # what the policy learned from (manifests.manifest.TRAINING_METHODS); the card's first lines say it too
