@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.table import Table
 
@@ -22,6 +23,9 @@ from manifests.errors import ConfigError
 from manifests.manifest import write_atomic
 from manifests.stack import load_stack
 from runtime.scheduler import EpisodeResult
+
+if TYPE_CHECKING:
+    from runtime.nodes.base import Trial
 
 
 def build_report(stack_name: str, lock: dict, results: list[EpisodeResult], extra: dict | None = None) -> dict:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import contextlib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -11,6 +12,9 @@ from client.cli.options import RegistryOption, RequireSignedOption
 from client.cli.output import console, print_json, safe_text
 from manifests.errors import ConfigError, RuntimeFailure, did_you_mean
 from runtime.cli.app import app
+
+if TYPE_CHECKING:
+    from runtime import session
 
 # The runtime's own modules (the session, the scheduler, the world with PyBullet and onnxruntime)
 # are imported inside the functions: `runtime --help` imports every command module.
