@@ -25,7 +25,7 @@ from manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archi
 from manifests.archive_stream import (MAX_MANIFEST_BYTES, Member, VerifiableFiles, keep_for_verify, member_from_file,
                                       read_stream, write_archive)
 from manifests.errors import ArchiveError, ManifestError, NotFound, PayloadTooLarge
-from manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest
+from manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic_stream
 from manifests.verify import VerifiedPackage, verify_files
 
 
@@ -174,27 +174,14 @@ class _HashingReader:
 
 
 def _write_atomic_stream(target: Path, write: Callable[[BinaryIO], None]) -> tuple[str, int]:
-    """Streams `write(sink)` into a temp file beside `target`, fsync, rename; returns (sha256, size)."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o666 & ~_umask())
-        with os.fdopen(fd, "wb") as handle:
-            sink = _HashingWriter(handle)
-            write(sink)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """`write_atomic_stream` of `write(sink)` to `target`, hashed on the way; returns (sha256, size)."""
+    sink = _HashingWriter(None)
+
+    def hashed(handle: BinaryIO) -> None:
+        sink.handle = handle
+        write(sink)
+    write_atomic_stream(target, hashed)
     return sink.digest.hexdigest(), sink.size
-
-
-def _umask() -> int:
-    current = os.umask(0)
-    os.umask(current)
-    return current
 
 
 @dataclass

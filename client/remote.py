@@ -114,18 +114,32 @@ class RemoteBackend:
         return RegistryUnavailable(f"cannot reach the registry at {self.url}: {why}",
                                    hint="Check --registry / AGENTPKG_REGISTRY and that `agentpkg serve` runs there.")
 
+    def _why_no_answer(self, error: Exception) -> str:
+        """What stopped an answer that never came whole: the deadline, a read timeout, the transport."""
+        if isinstance(error, _TooSlow):
+            return f"its answer took longer than {self.deadline_s:g} s (AGENTPKG_DOWNLOAD_DEADLINE_S)"
+        if isinstance(error, httpx.TimeoutException):
+            return f"no answer for {self.read_timeout_s:g} s (AGENTPKG_READ_TIMEOUT_S)"
+        return str(error)
+
+    def _cut_short(self, what: str, error: Exception, received: int, size: int) -> IntegrityError:
+        """A download that stopped before its promised size: why, and how many bytes really arrived."""
+        stopped = f"stopped after {received:,} of {size:,} bytes"
+        if isinstance(error, _TooSlow):
+            return IntegrityError(f"{what} took longer than {self.deadline_s:g} s (AGENTPKG_DOWNLOAD_DEADLINE_S); "
+                                  f"{stopped}")
+        if isinstance(error, httpx.TimeoutException):
+            return IntegrityError(f"{what} stalled: no data for {self.read_timeout_s:g} s (AGENTPKG_READ_TIMEOUT_S); "
+                                  f"{stopped}")
+        return IntegrityError(f"{what} was cut short after {received:,} of {size:,} bytes ({error})")
+
     def _call(self, method: str, path: str, **kwargs):
         deadline = time.monotonic() + self.deadline_s
         try:
             with self.http.stream(method, path, **kwargs) as response:
                 body = _read_json_body(response, deadline)
-        except _TooSlow:
-            raise self._unreachable(f"its answer took longer than {self.deadline_s:g} s "
-                                    "(AGENTPKG_DOWNLOAD_DEADLINE_S)") from None
-        except httpx.TimeoutException:
-            raise self._unreachable(f"no answer for {self.read_timeout_s:g} s (AGENTPKG_READ_TIMEOUT_S)") from None
-        except httpx.TransportError as error:
-            raise self._unreachable(str(error)) from None
+        except (_TooSlow, httpx.TransportError) as error:
+            raise self._unreachable(self._why_no_answer(error)) from None
         raise_for_status(response, body)
         return _parse_json(response, body)
 
@@ -188,13 +202,8 @@ class RemoteBackend:
                     what = f"the download of {answer.get('name')} {answer.get('version')}"
                     return self._copy_body(response, what, sink, size, progress, deadline)
                 yield Served(answer, response.headers.get(LIMIT_HEADER), copy)
-        except _TooSlow:
-            raise self._unreachable(f"its answer took longer than {self.deadline_s:g} s "
-                                    "(AGENTPKG_DOWNLOAD_DEADLINE_S)") from None
-        except httpx.TimeoutException:
-            raise self._unreachable(f"no answer for {self.read_timeout_s:g} s (AGENTPKG_READ_TIMEOUT_S)") from None
-        except httpx.TransportError as error:
-            raise self._unreachable(str(error)) from None
+        except (_TooSlow, httpx.TransportError) as error:
+            raise self._unreachable(self._why_no_answer(error)) from None
 
     def agent(self, name: str, newest: int | None = None) -> dict:
         # a registry that does not know `newest` ignores it and answers every version
@@ -253,14 +262,9 @@ class RemoteBackend:
                 if not response.is_success:
                     raise_for_status(response, _read_json_body(response, deadline))
                 return self._copy_body(response, what, sink, size, progress, deadline)
-        except _TooSlow:  # an error answer that drips
-            raise IntegrityError(f"{what} took longer than {self.deadline_s:g} s (AGENTPKG_DOWNLOAD_DEADLINE_S); "
-                                 f"stopped after 0 of {size:,} bytes") from None
-        except httpx.TimeoutException:  # before the answer's headers (the body's own are caught below)
-            raise IntegrityError(f"{what} stalled: no data for {self.read_timeout_s:g} s (AGENTPKG_READ_TIMEOUT_S); "
-                                 f"stopped after 0 of {size:,} bytes") from None
-        except httpx.TransportError as error:
-            raise IntegrityError(f"{what} was cut short after 0 of {size:,} bytes ({error})") from None
+        # an error answer that drips, or no answer's headers in time (the body's own are caught in _copy_body)
+        except (_TooSlow, httpx.TransportError) as error:
+            raise self._cut_short(what, error, 0, size) from None
 
     def _copy_body(self, response: httpx.Response, what: str, sink: BinaryIO, size: int, progress: Progress | None,
                    deadline: float) -> int:
@@ -280,14 +284,8 @@ class RemoteBackend:
                     progress(received, size)
                 if time.monotonic() > deadline:
                     raise _TooSlow()
-        except _TooSlow:
-            raise IntegrityError(f"{what} took longer than {self.deadline_s:g} s (AGENTPKG_DOWNLOAD_DEADLINE_S); "
-                                 f"stopped after {received:,} of {size:,} bytes") from None
-        except httpx.TimeoutException:
-            raise IntegrityError(f"{what} stalled: no data for {self.read_timeout_s:g} s (AGENTPKG_READ_TIMEOUT_S); "
-                                 f"stopped after {received:,} of {size:,} bytes") from None
-        except httpx.TransportError as error:
-            raise IntegrityError(f"{what} was cut short after {received:,} of {size:,} bytes ({error})") from None
+        except (_TooSlow, httpx.TransportError) as error:
+            raise self._cut_short(what, error, received, size) from None
         if received != size:
             raise IntegrityError(f"{what} was cut short after {received:,} of {size:,} bytes")
         return received

@@ -11,7 +11,7 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, BinaryIO, Callable, Literal
 
 import tomli_w
 from pydantic import Field, field_validator, model_validator
@@ -398,12 +398,17 @@ def write_atomic(path: Path, data: bytes, mode: int | None = None) -> None:
     `mode` defaults to 0o666 less the umask, as `open` would give; secrets pass 0o600, which the
     temp file has from its creation, so the secret is never readable by others.
     """
+    write_atomic_stream(path, lambda handle: handle.write(data), mode)
+
+
+def write_atomic_stream(path: Path, write: Callable[[BinaryIO], object], mode: int | None = None) -> None:
+    """`write_atomic` for content streamed by `write(handle)` (an archive packed member by member)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         os.fchmod(fd, mode if mode is not None else 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
+            write(handle)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
