@@ -76,6 +76,11 @@ class _Slot:
     steps: int = 0
     armed_at: int | None = None  # event-driven: tick of the trigger message not yet acted on
 
+    def new_trigger(self, bus) -> int | None:
+        """The sequence number of a trigger message this slot has not looked at yet, else None."""
+        seq = bus.seq.get(self.trigger)
+        return seq if seq is not None and seq != self.seen.get(("trigger",) + self.trigger) else None
+
 
 class PortCheck:
     """A port's size and bounds, computed once: checking every message must stay cheap."""
@@ -246,8 +251,8 @@ class TickPlan:
     def due(bus, slot: _Slot, tick: int, completing: Callable[[], bool]) -> bool:
         if slot.trigger is None:
             return tick % slot.period == 0
-        seq = bus.seq.get(slot.trigger)
-        if seq is not None and seq != slot.seen.get(("trigger",) + slot.trigger):
+        seq = slot.new_trigger(bus)
+        if seq is not None:
             slot.seen[("trigger",) + slot.trigger] = seq
             if bus.truthy(slot.trigger):
                 slot.armed_at = bus.tick[slot.trigger]

@@ -132,9 +132,7 @@ class Rounds:
             return self.realtime
         if slot.trigger[0] in stepping or self.realtime:
             return True
-        seq = bus.seq.get(slot.trigger)
-        fresh = seq is not None and seq != slot.seen.get(("trigger",) + slot.trigger)  # as TickPlan.due keys it
-        return slot.armed_at is not None or fresh
+        return slot.armed_at is not None or slot.new_trigger(bus) is not None
 
     def _quiet(self, bus, tick: int, stepping: set[str]) -> int:
         """`TickPlan.quiet_ticks`, except that an armed decision does not by itself end the run.
