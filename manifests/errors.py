@@ -116,6 +116,19 @@ class RegistryUnavailable(AgentpkgError):
     code = "registry_unavailable"
     status = 503
 
+    def __init__(self, message: str, *, hint: str | None = None, problems: list[str] | None = None,
+                 retry_after: float | None = None):
+        super().__init__(message, hint=hint, problems=problems)
+        # seconds to wait before asking again: the server sends it as `Retry-After`, the client
+        # reads it back from that header (`client.remote.raise_for_status`)
+        self.retry_after = retry_after
+
+
+class RegistryBusy(RegistryUnavailable):
+    """The registry is at its limit of concurrent heavy work (verifying uploads): come back later."""
+
+    code = "registry_busy"
+
 
 class InvalidAnswer(AgentpkgError):
     """A registry answer that is not what agentpkg expects (wrong shape, lies about what was asked)."""
@@ -150,7 +163,8 @@ ERRORS_BY_CODE: dict[str, type[AgentpkgError]] = {
     for cls in [
         AgentpkgError, ConfigError, ManifestError, StackError, InterfaceMismatch, ArchiveError,
         IntegrityError, VerificationError, NotFound, Unauthorized, Forbidden, Conflict,
-        BreakingChange, PayloadTooLarge, RegistryUnavailable, InvalidAnswer, ServerError, RequestTimeout, RuntimeFailure,
+        BreakingChange, PayloadTooLarge, RegistryUnavailable, RegistryBusy, InvalidAnswer, ServerError,
+        RequestTimeout, RuntimeFailure,
     ]
 }
 

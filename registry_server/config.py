@@ -9,6 +9,7 @@ Layout of a registry folder (the embedded registry and `agentpkg serve --data DI
     DIR/registry.toml      optional settings of this registry, read by both ways in:
                            max_upload_bytes, gc_grace_s, upload_idle_timeout_s, upload_deadline_s,
                            certify_episodes, certify_cpu_s, certify_memory_mb, certify_wall_s,
+                           verify_processes, publish_queue, publish_wait_s, worker_healthcheck_s,
                            database_url, blob_dir
     DIR/registry-key       the registry's ed25519 signing key for certificates, 0600 (first start)
 
@@ -41,6 +42,10 @@ DEFAULT_CERTIFY_EPISODES = 50
 DEFAULT_CERTIFY_CPU_S = 600.0
 DEFAULT_CERTIFY_MEMORY_MB = 2048
 DEFAULT_CERTIFY_WALL_S = 900.0
+DEFAULT_VERIFY_PROCESSES = 2
+DEFAULT_PUBLISH_QUEUE = 16
+DEFAULT_PUBLISH_WAIT_S = 10.0
+DEFAULT_WORKER_HEALTHCHECK_S = 30.0
 DB_FILE = "registry.db"
 BLOB_DIR = "blobs"
 ADMIN_TOKEN_FILE = "admin-token"
@@ -72,6 +77,16 @@ class FileSettings(BaseModel):
     certify_cpu_s: float = Field(DEFAULT_CERTIFY_CPU_S, gt=0, le=86400)
     certify_memory_mb: int = Field(DEFAULT_CERTIFY_MEMORY_MB, ge=256, le=65536)
     certify_wall_s: float = Field(DEFAULT_CERTIFY_WALL_S, gt=0, le=86400)
+    # saturation (docs/deploy.md): each worker verifies uploads in this many helper processes; at most
+    # publish_queue publishes are in progress in a worker (each holds a temp file up to the package
+    # limit) and none waits over publish_wait_s for a helper: past either it is answered 503 with
+    # Retry-After, which clients honour and retry
+    verify_processes: int = Field(DEFAULT_VERIFY_PROCESSES, ge=1, le=64)
+    publish_queue: int = Field(DEFAULT_PUBLISH_QUEUE, ge=1, le=1024)
+    publish_wait_s: float = Field(DEFAULT_PUBLISH_WAIT_S, gt=0, le=600)
+    # `--workers N`: how long the supervisor waits for a worker's answer to its health ping before it
+    # kills the worker as hung (with every request it holds)
+    worker_healthcheck_s: float = Field(DEFAULT_WORKER_HEALTHCHECK_S, ge=1, le=3600)
     database_url: Annotated[str, StringConstraints(max_length=2048)] | None = None
     blob_dir: Annotated[str, StringConstraints(min_length=1, max_length=4096, pattern=r"^[^\x00]*$")] | None = None
 
@@ -102,6 +117,10 @@ class RegistryConfig:
     certify_cpu_s: float = DEFAULT_CERTIFY_CPU_S
     certify_memory_mb: int = DEFAULT_CERTIFY_MEMORY_MB
     certify_wall_s: float = DEFAULT_CERTIFY_WALL_S
+    verify_processes: int = DEFAULT_VERIFY_PROCESSES
+    publish_queue: int = DEFAULT_PUBLISH_QUEUE
+    publish_wait_s: float = DEFAULT_PUBLISH_WAIT_S
+    worker_healthcheck_s: float = DEFAULT_WORKER_HEALTHCHECK_S
 
     @classmethod
     def for_folder(cls, folder: str | Path, **overrides) -> "RegistryConfig":

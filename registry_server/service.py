@@ -3,9 +3,10 @@
 The embedded client calls it in-process; the FastAPI app calls it per request. Methods take and
 return plain JSON-shaped dicts, so the two ways in give identical answers by construction.
 
-Rules kept here: uploads are size-limited and re-verified from scratch (`verify_files`); published
-versions are immutable (identical bytes: no-op, other bytes: `Conflict`); interfaces follow semver
-(`manifests.compat.breaking_changes` against the neighbours on the same compatibility line);
+Rules kept here: uploads are size-limited and re-verified from scratch (`verification.check_upload`,
+in a verifier process when served); published versions are immutable (identical bytes: no-op,
+other bytes: `Conflict`); interfaces follow semver (`manifests.compat.breaking_changes` against
+the neighbours on the same compatibility line);
 yanked versions resolve only when pinned exactly; writes need a scope; the blob is durable before
 its row is committed, and the `(name, version)` unique constraint settles concurrent publishes.
 A signature comes with its version in the publish's one transaction, or later by its own call;
@@ -21,20 +22,19 @@ import semantic_version
 from sqlalchemy import exc as sa_exc
 from sqlalchemy import func, select
 
-from manifests.archive import package_limits
-from manifests.archive_stream import CHUNK, VerifiableFiles, keep_for_verify, read_stream
+from manifests.archive_stream import CHUNK
 from manifests.compat import breaking_changes, compatibility_line
 from manifests.errors import AgentpkgError, BreakingChange, Conflict, NotFound, PayloadTooLarge, Unauthorized, \
     did_you_mean
-from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
+from manifests.manifest import AgentManifest, parse_manifest
 from manifests.semver import Requirement, check_name, parse_version
-from manifests.verify import verify_files
 from registry_server.auth import LOCAL, TOKEN_MAX_LENGTH, Principal, check_scope, hash_token, new_token
 from registry_server.blobs import BlobStore, Incoming
 from registry_server.config import RegistryConfig
 from registry_server import certify, signing
 from registry_server.db import PortRow, TokenRow, VersionRow, open_database
 from registry_server.search import SearchQuery, search, session_runner
+from registry_server.verification import check_upload, manifest_of
 from registry_server import versions as ordered
 
 
@@ -140,25 +140,24 @@ class RegistryService:
             return self.publish_upload(incoming, principal, signature)
 
     def publish_upload(self, incoming: Incoming, principal: Principal = LOCAL, signature: dict | None = None) -> dict:
-        """Verifies an upload from its temp file and, if it is new, moves it into the blob store.
+        """Verifies an upload from its temp file, here, and publishes it (`publish_checked`)."""
+        self._check_size(incoming)
+        incoming.close()
+        text = check_upload(incoming.path, self.config.max_upload_bytes, principal)
+        return self.publish_checked(incoming, text, principal, signature)
+
+    def publish_checked(self, incoming: Incoming, manifest_text: str, principal: Principal = LOCAL,
+                        signature: dict | None = None) -> dict:
+        """Publishes an upload that `verification.check_upload` passed (here or in a verifier process),
+        given the manifest text it returned; if the version is new, the upload moves into the blob store.
 
         `signature` (`{key_id, signature}`): stored with the version in one transaction, and verified
-        first, so a publish with a signature that does not verify publishes nothing. The archive is
-        read once, as a stream: every member checked against the index, only the manifest and the
-        policy held in memory (`manifests.archive_stream`); its sha256 was taken as it arrived.
+        first, so a publish with a signature that does not verify publishes nothing. The upload's
+        sha256 was taken as it arrived.
         """
-        limit = self.config.max_upload_bytes
-        if incoming.size > limit:
-            raise too_large(incoming.size, limit)
-        incoming.close()
-        with open(incoming.path, "rb") as handle:
-            streamed = read_stream(handle, package_limits(limit), "upload", keep=keep_for_verify())
-        files = VerifiableFiles(streamed, "upload")
+        self._check_size(incoming)
+        manifest = manifest_of(manifest_text)
         sha256 = incoming.sha256
-        # the scope is checked on the manifest alone, before the expensive part of verification
-        # (running the ONNX model): a token may not make the server work for names it cannot publish
-        principal.require("publish", _declared_name(files))
-        manifest = verify_files(files, "upload").manifest
         with self.sessions() as session:
             signed = None if signature is None else signing.new_signature(
                 session, principal, manifest.name, manifest.version, sha256, **signature)
@@ -189,6 +188,10 @@ class RegistryService:
                     self.blobs.discard(sha256)
                 return self._published_already(session, winner, sha256, signed)
             return {**summary(row), "created": True, "signatures": signing.signatures_of(session, row.id)}
+
+    def _check_size(self, incoming: Incoming) -> None:
+        if incoming.size > self.config.max_upload_bytes:
+            raise too_large(incoming.size, self.config.max_upload_bytes)
 
     def _published_already(self, session, existing: VersionRow, sha256: str, signed) -> dict:
         """The answer for a version that exists: a no-op for the same bytes (a signature that came
@@ -370,17 +373,6 @@ class RegistryService:
     @staticmethod
     def _sorted(versions) -> list[str]:
         return sorted(versions, key=semantic_version.Version)
-
-
-def _declared_name(files) -> str:
-    """The agent name the upload's manifest declares, parsing nothing but the manifest."""
-    try:
-        return parse_manifest(files[MANIFEST_FILE].decode("utf-8", errors="replace"), f"upload/{MANIFEST_FILE}").name
-    except (KeyError, AgentpkgError):
-        # a missing or invalid manifest fails `verify_files` at its first step, before any model
-        # runs: let it raise the error a full verification gives
-        verify_files(files, "upload")
-        raise AgentpkgError("upload: the manifest could not be read") from None
 
 
 def _token_dict(row: TokenRow) -> dict:
