@@ -2,8 +2,9 @@
 
 Errors leave in one place: the exception handlers below turn every `AgentpkgError` (and every
 HTTP or validation error) into `{"error": {"code", "message", "hint", "problems"}}` with the
-error's HTTP status, and `middleware.LastResort` answers whatever escapes them as JSON too; the
-client turns that back into the same exception type (`client.remote.raise_for_status`).
+error's HTTP status, and `middleware.LastResort` answers whatever escapes them as JSON too (a
+browser's web page gets an HTML page); the client turns that back into the same exception type
+(`client.remote.raise_for_status`).
 
 The OpenAPI document says what to expect: each route declares its answer model and the errors it
 can give (`schemas.errors`), every parameter its pattern and length limit, publish its raw
@@ -70,7 +71,7 @@ def create_app(service: RegistryService) -> FastAPI:
     # outermost first: the security headers and the last resort see everything, the body limit
     # everything but uploads
     app.add_middleware(BodyLimit, exempt=(("POST", f"{API}/agents"),))
-    app.add_middleware(LastResort)
+    app.add_middleware(LastResort, page=web.page_for_error)  # a web page's failure is an HTML page
     web.mount(app, service)
 
     def principal(request: Request, _declared: Credentials) -> Principal | None:

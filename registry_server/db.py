@@ -17,6 +17,12 @@ models' schema; `tests/test_registry_depth.py` that `HEAD_REVISION` is the scrip
 is imported only to migrate: a database already at `HEAD_REVISION` opens without it (start-up);
 such an embedded database is read without SQLAlchemy at all by `registry_server.reading`.
 
+A database that cannot be opened (PostgreSQL refusing the connection or the password, an unknown
+host, a database that does not exist, a URL that does not parse, a damaged SQLite file) is
+`RegistryUnavailable` with `UNAVAILABLE` (the API's 503 says the same), the URL with its password
+hidden (`hide_password`) and what to check. A PostgreSQL connection attempt gives up after
+`CONNECT_TIMEOUT_S` unless the URL sets its own `connect_timeout`.
+
 Each version row carries its version's numbers in indexed integer columns (`major`, `minor`,
 `patch`) and its pre-release text (`prerelease`, "" for a release), set from `version` whenever it
 is assigned, so "newest first" is an index-ordered query (`NEWEST_FIRST`) rather than parsing
@@ -28,18 +34,21 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 import sqlite3
 import time
 from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version as dist_version
 from pathlib import Path
+from urllib.parse import unquote
 
 from sqlalchemy import (Boolean, DateTime, ForeignKey, Index, Integer, String, Text, UniqueConstraint,
                         create_engine, event, inspect, text)
 from sqlalchemy.engine import Connection, Engine
+from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship, sessionmaker, validates
 
-from manifests.errors import ConfigError
+from manifests.errors import ConfigError, RegistryUnavailable
 from manifests.semver import VERSION_RE
 
 from registry_server.reading import HEAD_REVISION, SQLITE_BUSY_S  # noqa: F401 (HEAD_REVISION: read here too)
@@ -47,6 +56,8 @@ from registry_server.reading import HEAD_REVISION, SQLITE_BUSY_S  # noqa: F401 (
 MIGRATIONS = Path(__file__).with_name("migrations")
 BASELINE = "0001"  # the schema of registries made before migrations existed, at the least
 MIGRATION_LOCK = 0x61676E74706B67  # PostgreSQL advisory lock key ("agntpkg") held while migrating
+UNAVAILABLE = "the registry's database is busy or unreachable"  # at start, and in the API's 503 answers
+CONNECT_TIMEOUT_S = 10  # an unanswered PostgreSQL connection attempt (a dropped SYN) gives up after this
 
 
 def utcnow() -> datetime:
@@ -198,20 +209,73 @@ def open_database(url: str) -> tuple[Engine, sessionmaker]:
     shared-memory files the database file's mode, so no file of the database is readable by others.
     (No umask change: the umask is process-wide, and other threads create files meanwhile.)
     """
-    url = engine_url(url)
+    given, url = url, engine_url(url)
     is_sqlite = url.startswith("sqlite")
-    # pre-ping: a pooled PostgreSQL connection may have been closed by a server restart
-    engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": SQLITE_BUSY_S} if is_sqlite else {},
-                           pool_pre_ping=not is_sqlite)
+    try:
+        connect_args = {"check_same_thread": False, "timeout": SQLITE_BUSY_S} if is_sqlite else \
+            ({} if "connect_timeout" in url.partition("?")[2] else {"connect_timeout": CONNECT_TIMEOUT_S})
+        # pre-ping: a pooled PostgreSQL connection may have been closed by a server restart
+        engine = create_engine(url, connect_args=connect_args, pool_pre_ping=not is_sqlite)
+    except (ArgumentError, NoSuchModuleError, ImportError, ValueError, TypeError) as error:
+        raise unavailable(given, error, "the URL does not parse or names no installed driver") from None
     if is_sqlite:
         event.listen(engine, "connect", _sqlite_pragmas)
-        _create_private(engine.url.database)
+        try:
+            _create_private(engine.url.database)
+        except OSError as error:
+            raise unavailable(given, error, "its file cannot be created") from None
     try:
         upgrade(engine)
+    except (DBAPIError, ValueError, TypeError) as error:  # ValueError, TypeError: the driver refused the URL's parts
+        engine.dispose()
+        raise unavailable(given, error.orig if isinstance(error, DBAPIError) else error) from None
     except BaseException:
         engine.dispose()
         raise
     return engine, sessionmaker(engine, expire_on_commit=False)
+
+
+def hide_password(url: str) -> str:
+    """`url` as given, its password (between `USER:` and the last `@`) shown as `***`."""
+    return _password_split(url)[0]
+
+
+def _password_split(url: str) -> tuple[str, str]:
+    """(`url` with its password hidden, the password as written, "" for none)."""
+    scheme, sep, rest = url.partition("://")
+    at = rest.rfind("@")  # the last: an unencoded @ in a password must not show the rest of it
+    user, colon, password = rest[:max(at, 0)].partition(":")
+    if not sep or at < 0 or not colon:
+        return url, ""
+    return f"{scheme}://{user}:***{rest[at:]}", password
+
+
+def unavailable(url: str, error: BaseException, what: str | None = None) -> RegistryUnavailable:
+    """The start-up error of a database that cannot be opened: where, the driver's reason, what to check.
+
+    `what` says what failed before any connection was tried (the URL, the SQLite file)."""
+    shown, secret = _password_split(url)
+    reason = " ".join(str(error).split())  # the driver's lines on one line
+    # drivers do not echo passwords, but a reason quoting the URL must not either (a password of a
+    # character or two would blank out the reason's letters instead, and is no secret anyway)
+    for hidden in {secret, unquote(secret)}:
+        if len(hidden) >= 3:
+            reason = reason.replace(hidden, "***")
+    reason = re.sub(r"\s*\(Background on this error at: \S+\)", "", reason)[:400]
+    if what:
+        reason = f"{what} ({reason})" if reason else what
+    where = "The URL is `agentpkg serve --database` or database_url in the registry folder's registry.toml (docs/deploy.md)."
+    if url.startswith("sqlite"):
+        check = ("Check that the database file's folder exists, that this user may read and write it, and that the "
+                 "file is a registry database (restore a backup if it was damaged; docs/deploy.md).")
+    elif what:
+        check = ("Write it postgresql://USER:PASSWORD@HOST[:PORT]/DB (the psycopg driver; percent-encode @ : / in "
+                 f"the password). {where}")
+    else:
+        check = ("Check that PostgreSQL runs there and accepts connections from this machine (listen_addresses, "
+                 "pg_hba.conf, a firewall), that the host name resolves, that the user name and password are right "
+                 f"(percent-encode @ : / in a password), and that the database exists (createdb -O USER DB). {where}")
+    return RegistryUnavailable(f"{UNAVAILABLE}: {shown}: {reason}", hint=check)
 
 
 @functools.cache

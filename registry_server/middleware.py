@@ -8,6 +8,9 @@ traceback in the server log and none of our error shape for the client:
 - the database busy or unreachable (SQLAlchemy `OperationalError`): `503 registry_unavailable`;
 - anything else: `500 internal_error`, its traceback logged once on the server, never sent.
 
+A web page (a browser's request outside `/api/`, as `page(scope, ...)` decides) gets the same
+status and message as an HTML error page; the API always answers JSON.
+
 `BodyLimit` refuses bodies over `MAX_JSON_BODY` on every route but publish (which bounds its
 archive itself while streaming it), so a 1 GB token request is never buffered whole.
 """
@@ -15,11 +18,15 @@ from __future__ import annotations
 
 import json
 import logging
+from typing import Callable
 
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect
+from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from registry_server.db import UNAVAILABLE
 
 # uvicorn's own error logger: its lines come out where, and formatted as, the server's do
 log = logging.getLogger("uvicorn.error")
@@ -38,9 +45,14 @@ async def send_json_error(send: Send, status: int, body: bytes, headers: list | 
     await send({"type": "http.response.body", "body": body})
 
 
+# (scope, status, title, message, hint) -> the web page's HTML answer, or None for an API request
+PageFor = Callable[[Scope, int, str, str, str], Response | None]
+
+
 class LastResort:
-    def __init__(self, app: ASGIApp):
+    def __init__(self, app: ASGIApp, page: PageFor | None = None):
         self.app = app
+        self.page = page
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -62,15 +74,25 @@ class LastResort:
         except OperationalError as error:
             log.warning("%s: database unavailable: %s", what, str(error.orig)[:200])
             if not started:
-                await send_json_error(send, 503, error_body(
-                    "registry_unavailable", "the registry's database is busy or unreachable",
-                    "Try again in a moment; if it persists, tell the registry admin."), [(b"retry-after", b"5")])
+                await self._answer(scope, receive, send, 503, "registry_unavailable", "Registry unavailable",
+                                   UNAVAILABLE, "Try again in a moment; if it persists, tell the registry admin.",
+                                   [(b"retry-after", b"5")])
         except Exception:  # the last resort: by design it catches what nothing else did
             log.exception("%s: unexpected error", what)
             if not started:
-                await send_json_error(send, 500, error_body(
-                    "internal_error", "the registry hit an unexpected error; it is logged on the server",
-                    "Try again; if it persists, tell the registry admin (the server log has the details)."))
+                await self._answer(scope, receive, send, 500, "internal_error", "Internal error",
+                                   "the registry hit an unexpected error; it is logged on the server",
+                                   "Try again; if it persists, tell the registry admin (the server log has the details).")
+
+    async def _answer(self, scope: Scope, receive: Receive, send: Send, status: int, code: str, title: str,
+                      message: str, hint: str, headers: list | None = None) -> None:
+        page = self.page(scope, status, title, message, hint) if self.page is not None else None
+        if page is None:
+            await send_json_error(send, status, error_body(code, message, hint), headers)
+            return
+        for name, value in headers or []:
+            page.headers[name.decode()] = value.decode()
+        await page(scope, receive, send)
 
 
 class BodyTooLarge(HTTPException):

@@ -14,6 +14,9 @@ saying why; `.ci/run` installs Debian's `postgresql` so they run there.
 
 Each test's database is a copy (`CREATE DATABASE ... TEMPLATE`, file copy) of a template migrated
 once to the newest schema by the registry's own `open_database`; it is dropped after the test.
+
+`Cluster(bin_dir, password=...)` makes a cluster that asks for that password (scram-sha-256)
+instead of trusting its socket's users, for the tests of a registry given the wrong one.
 """
 from __future__ import annotations
 
@@ -52,8 +55,9 @@ def find_bin_dir() -> Path | None:
 class Cluster:
     """A running throwaway cluster; `new_database()` gives a fresh database's SQLAlchemy URL."""
 
-    def __init__(self, bin_dir: Path):
+    def __init__(self, bin_dir: Path, password: str | None = None):
         self.bin_dir = bin_dir
+        self.password = password
         self.root = Path(tempfile.mkdtemp(prefix="agentpkg-pg-"))
         self.data = self.root / "data"
         self.sockets = self.root / "sock"
@@ -69,7 +73,14 @@ class Cluster:
             user = pwd.getpwnam(self.run_as)
             for path in (self.root, self.sockets):
                 os.chown(path, user.pw_uid, user.pw_gid)
-        self._pg("initdb", "-D", self.data, "-U", USER, "-A", "trust", "-E", "UTF8", "--no-sync", "--no-instructions")
+        auth = ["-A", "trust"]
+        if self.password is not None:
+            password_file = self.root / "password"
+            password_file.write_text(self.password + "\n")
+            if self.run_as is not None:
+                os.chown(password_file, user.pw_uid, user.pw_gid)
+            auth = ["-A", "scram-sha-256", f"--pwfile={password_file}"]
+        self._pg("initdb", "-D", self.data, "-U", USER, *auth, "-E", "UTF8", "--no-sync", "--no-instructions")
         options = (f"-c listen_addresses='' -c unix_socket_directories='{self.sockets}' -c fsync=off "
                    "-c synchronous_commit=off -c full_page_writes=off -c max_connections=300")
         try:
@@ -78,7 +89,8 @@ class Cluster:
             raise RuntimeError(f"PostgreSQL did not start: {self.server_log()[-2000:]}") from error
         import psycopg
 
-        self._admin = psycopg.connect(host=str(self.sockets), user=USER, dbname="postgres", autocommit=True)
+        self._admin = psycopg.connect(host=str(self.sockets), user=USER, password=self.password, dbname="postgres",
+                                      autocommit=True)
         self._admin.execute(f"CREATE DATABASE {TEMPLATE}")
         from registry_server.db import open_database
 
@@ -104,8 +116,10 @@ class Cluster:
                        stderr=subprocess.PIPE, cwd="/", timeout=120)
 
     # Databases --------------------------------------------------------------------------------
-    def url(self, database: str, driver: str = "postgresql+psycopg") -> str:
-        return f"{driver}://{USER}@/{database}?host={self.sockets}"
+    def url(self, database: str, driver: str = "postgresql+psycopg", password: str | None = None) -> str:
+        """The database's URL, with the cluster's password (or `password`, to give a wrong one)."""
+        given = password if password is not None else self.password
+        return f"{driver}://{USER}{':' + given if given is not None else ''}@/{database}?host={self.sockets}"
 
     def new_database(self, template: str | None = TEMPLATE) -> str:
         """A fresh database (a copy of the migrated template; `template=None`: empty); its URL."""

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import FastAPI
+from fastapi import FastAPI, Request
 from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -36,7 +36,7 @@ DOCS_POLICY = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-
 HEADERS = [(b"x-frame-options", b"DENY"), (b"x-content-type-options", b"nosniff"),
            (b"referrer-policy", b"same-origin")]
 
-__all__ = ["mount", "not_found_page", "error_page", "wants_html"]
+__all__ = ["mount", "not_found_page", "error_page", "wants_html", "page_for_error"]
 
 
 class SecurityHeaders:
@@ -75,6 +75,14 @@ def mount(app: FastAPI, service) -> None:
         return FileResponse(folder / file)
 
     app.add_middleware(SecurityHeaders)
+
+
+def page_for_error(scope: Scope, status: int, title: str, message: str, hint: str) -> Response | None:
+    """The HTML error page for a browser's request that failed past every handler (a database
+    outage: `middleware.LastResort`), or None for the API and clients that asked for JSON."""
+    if not wants_html(Request(scope)):
+        return None
+    return error_page(status, title, message, hint)
 
 
 def swagger_folder() -> Path | None:
