@@ -144,7 +144,7 @@ def test_ppo_pendulum_with_vecnormalize_exports_and_matches_predict(ppo_pendulum
     model, folder, vecnorm = ppo_pendulum
     result = _export_cli(folder, tmp_path / "pendulum_ppo", "--env", "Pendulum-v1")
     assert result.exit_code == 0, result.output
-    assert "only export models you trust" in result.stderr
+    assert "pickle" not in result.stderr  # read without unpickling: nothing to warn about
     data = json.loads(result.stdout)
     assert data["algorithm"] == "PPO" and data["parity_samples"] == N and data["max_abs_diff"] < 1e-4
     out = tmp_path / "pendulum_ppo"

@@ -5,8 +5,9 @@
 
 A Stable-Baselines3 zip (PPO, A2C, SAC, TD3, DQN; MlpPolicy, MultiInputPolicy) or, with
 `--torchscript`, a TorchScript file whose inputs are named by `--input NAME:SHAPE[:LOW,HIGH]`.
-Loading either runs code from the file (pickles, TorchScript), which is why it happens only here,
-on the author's own file, and the command says so on stderr.
+An SB3 zip and its VecNormalize file are read without unpickling them (client/export/sb3.py);
+`--trust-pickles` loads them with Stable-Baselines3 and pickle instead, which runs the code they
+hold. Loading TorchScript runs its code. Both say so on stderr.
 """
 from __future__ import annotations
 
@@ -35,6 +36,9 @@ def export(
     samples: int = typer.Option(1000, "--parity-samples", help=f"observations for the parity check (1..{MAX_SAMPLES})"),
     seed: int = typer.Option(0, "--seed", help="seed of the sampled parity observations"),
     rate: float | None = typer.Option(None, "--rate", help="the control rate in Hz (default: the env's render_fps)"),
+    trust_pickles: bool = typer.Option(False, "--trust-pickles", help="load the zip (and --vecnormalize) with "
+                                       "Stable-Baselines3 and pickle: this executes code stored in the files; only "
+                                       "for files you made yourself. Without it nothing in them is run"),
     torchscript: bool = typer.Option(False, "--torchscript", help="MODEL is a TorchScript file (torch.jit.save)"),
     inputs: list[str] = typer.Option([], "--input", help="with --torchscript: an input NAME:SHAPE[:LOW,HIGH], in order"),
     action: str | None = typer.Option(None, "--action", help="with --torchscript: the action space (box:N[:LOW,HIGH] "
@@ -53,15 +57,18 @@ def export(
     if not torchscript and (inputs or action):
         raise ConfigError("--input and --action describe a TorchScript model; a Stable-Baselines3 zip "
                           "knows its spaces", hint="Add --torchscript, or drop --input/--action.")
+    if torchscript and trust_pickles:
+        raise ConfigError("--trust-pickles is for Stable-Baselines3 zips; a TorchScript file holds no pickles")
     files = escape(str(model)) + (f" and {escape(str(vecnormalize))}" if vecnormalize else "")
-    err_console.print(f"loading {files} runs {'TorchScript' if torchscript else 'pickled'} code from "
-                      f"{'them' if vecnormalize else 'it'}: only export models you trust")
+    if torchscript or trust_pickles:
+        err_console.print(f"loading {files} runs {'TorchScript' if torchscript else 'pickled'} code from "
+                          f"{'them' if vecnormalize else 'it'}: only export models you made yourself")
     if torchscript:
         result = export_torch(model, folder, input_specs=inputs, action=action, env_id=env, name=name,
                               parity_samples=samples, seed=seed, force=force, rate_hz=rate)
     else:
         result = export_sb3(model, folder, vecnormalize=vecnormalize, env_id=env, name=name,
-                            parity_samples=samples, seed=seed, force=force, rate_hz=rate)
+                            parity_samples=samples, seed=seed, force=force, rate_hz=rate, trust_pickles=trust_pickles)
     for warning in result.warnings:
         err_console.print(f"[yellow]warning:[/yellow] {escape(warning)}")
     if json_out:

@@ -38,7 +38,7 @@ class Written:
     card_written: bool
 
 
-def _existing(folder: Path) -> dict | None:
+def existing_manifest(folder: Path) -> dict | None:
     path = folder / MANIFEST_FILE
     if not path.is_file():
         return None
@@ -131,7 +131,7 @@ def write_folder(folder: Path, data: dict, *, onnx_bytes: bytes, header: list[st
     check_target(folder, force, data["policy"]["file"])
     policy_path = folder / data["policy"]["file"]
     # also with --force: a re-export after more training keeps the author's units and description
-    data = merge_author_choices(data, _existing(folder), explicit)
+    data = merge_author_choices(data, existing_manifest(folder), explicit)
     text, manifest = manifest_text(data, comments, header, f"{folder}/{MANIFEST_FILE}")
     card_path = folder / CARD_FILE
     card_written = force or not card_path.exists()
