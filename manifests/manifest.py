@@ -11,10 +11,10 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Literal
+from typing import Annotated, Any, BinaryIO, Callable, Literal
 
 import tomli_w
-from pydantic import Field, field_validator, model_validator
+from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from manifests.base import BoundedData, Finite, Hz, StrictModel, one_of, validate_or_raise
 from manifests.errors import ManifestError, did_you_mean
@@ -48,12 +48,22 @@ class Rate(StrictModel):
         return abs(hz - self.hz) <= self.tolerance * self.hz + 1e-9
 
 
+def check_sha256_hex(value: str) -> str:
+    if not (len(value) == 64 and all(c in "0123456789abcdef" for c in value)):
+        raise ValueError("not a sha256 digest (64 lowercase hex digits)")
+    return value
+
+
 class Embodiment(StrictModel):
-    """The robot a low-level agent drives."""
+    """The robot a low-level agent drives; with the digest of the robot description it was trained on
+    (`runtime/robots/pin.py`), whose canonical form the package carries in `description_file`.
+    Packages made before descriptions were pinned have neither, and are accepted with a note."""
 
     robot: Identifier
     joints: list[Identifier] = Field(max_length=MAX_JOINTS)
     dof: int = Field(gt=0, le=MAX_JOINTS)
+    description_sha256: Annotated[str, AfterValidator(check_sha256_hex)] | None = None
+    description_file: FilePath | None = None
 
     @model_validator(mode="after")
     def _dof_matches(self) -> "Embodiment":
@@ -194,12 +204,25 @@ EVALUATORS: dict[str, tuple[str, ...]] = {
     "grid_standard_starts": ("success_rate", "plan_length_ratio"),  # a high level on all 756 standard starts
     "grid_arrange_starts": ("success_rate", "plan_length_ratio"),  # a high level on all 13,776 arrange starts
 }
+# The metrics that are fractions of episodes (0 .. 1, higher is better): the one list that claims,
+# the registry's evaluation reports, a stack's bars and the claim comparisons all read.
+FRACTION_METRICS = ("within_5mm", "within_10mm", "success_rate")
+
+
+def metric_range(metric: str) -> tuple[float, float]:
+    """The values a claimed `metric` may take: fractions 0 .. 1; the other metrics an evaluator measures
+    (times, ratios) 0 .. MAX_METRIC; a metric of the publisher's own (a reward) -MAX_METRIC .. MAX_METRIC."""
+    if metric in FRACTION_METRICS:
+        return 0.0, 1.0
+    if any(metric in measured for measured in EVALUATORS.values()):
+        return 0.0, MAX_METRIC
+    return -MAX_METRIC, MAX_METRIC
 
 
 class Evaluation(StrictModel):
     metric: Identifier
-    value: float = Field(ge=-MAX_METRIC, le=MAX_METRIC)
-    episodes: int = Field(ge=0, le=MAX_EPISODES)
+    value: float = Field(description="finite, within `metric_range(metric)` (checked with the metric's name)")
+    episodes: int = Field(description=f"1 .. {MAX_EPISODES:,}")
     where: ShortText
     evaluator: str | None = Field(default=None, description="the registry evaluation this entry claims "
                                                              "(reach_pybullet, grid_standard_starts, "
@@ -216,6 +239,17 @@ class Evaluation(StrictModel):
         if self.evaluator is not None and self.metric not in EVALUATORS[self.evaluator]:
             raise ValueError(f"evaluator '{self.evaluator}' measures {', '.join(EVALUATORS[self.evaluator])}, "
                              f"not '{self.metric}' (drop evaluator from this entry, or claim a metric it measures)")
+        return self
+
+    @model_validator(mode="after")
+    def _in_range(self) -> "Evaluation":
+        low, high = metric_range(self.metric)
+        if not low <= self.value <= high:
+            kind = " (a fraction)" if self.metric in FRACTION_METRICS else ""
+            raise ValueError(f"{self.metric} = {self.value:g} is outside its range {low:g} .. {high:g}{kind}")
+        if not 1 <= self.episodes <= MAX_EPISODES:
+            raise ValueError(f"{self.metric}: episodes = {self.episodes:,} is outside 1 .. {MAX_EPISODES:,} (a claim "
+                             "is measured on at least one episode)")
         return self
 
 
@@ -308,6 +342,13 @@ class AgentManifest(StrictModel):
                 problems.append(f"evaluation[{i}]: evaluator '{entry.evaluator}' runs a high-level agent; "
                                 f"this one is {self.level}-level")
         if self.embodiment is not None:
+            body = self.embodiment
+            if body.description_file is not None and body.description_file not in self.files:
+                problems.append(f"embodiment.description_file: '{show(body.description_file)}' is not in files: "
+                                "list it there so that it is packed")
+            if (body.description_file is None) != (body.description_sha256 is None):
+                problems.append("embodiment: description_sha256 and description_file go together (the digest of "
+                                "the robot description and the file holding its canonical form)")
             for port in self.ports:
                 if port.joints is not None and port.joints != self.embodiment.joints:
                     problems.append(

@@ -14,7 +14,8 @@ from pydantic import AfterValidator, ConfigDict, Field, field_validator, model_v
 
 from manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_raise
 from manifests.errors import ManifestError, StackError, did_you_mean
-from manifests.manifest import EVALUATORS
+from manifests.manifest import EVALUATORS, FRACTION_METRICS
+from manifests.manifest import check_sha256_hex as _hex_digest
 from manifests.identifiers import Identifier, NodeName, ShortText, Text, check_identifier, check_node_name
 from manifests.semver import Requirement, version_problem
 from manifests.toml_safe import load_toml_file
@@ -24,12 +25,6 @@ MAX_NODES = 256
 MAX_WIRES = 4096
 MAX_TRIALS = 10_000
 MAX_WORKSPACE_M = 100.0  # table coordinates, pitch, cube size and heights, in metres
-
-
-def _hex_digest(value: str) -> str:
-    if not (len(value) == 64 and all(c in "0123456789abcdef" for c in value)):
-        raise ValueError("not a sha256 digest (64 lowercase hex digits)")
-    return value
 
 
 def _version(value: str) -> str:
@@ -162,13 +157,16 @@ class Requirements(StrictModel):
     certified: bool = False
     certified_min: dict[str, Bar] = Field(default_factory=dict, max_length=MAX_BARS)
     certified_max: dict[str, Bar] = Field(default_factory=dict, max_length=MAX_BARS)
+    # "warn": a robot description changed since an agent was trained in harmless ways only (runtime/robots/
+    # pin.py HARMLESS: meshes, colours, inertials within tolerance, description text) is run with a warning
+    robot_changes: Literal["refuse", "warn"] = "refuse"
 
     @field_validator("certified_min", "certified_max")
     @classmethod
     def _known_metrics(cls, bars: dict[str, float]) -> dict[str, float]:
         for metric, bar in bars.items():
             one_of(metric, CERTIFIED_METRICS, "certified metric")
-            if metric in ("within_5mm", "within_10mm", "success_rate") and bar > 1:
+            if metric in FRACTION_METRICS and bar > 1:
                 raise ValueError(f"{metric} is a fraction (0 to 1), so a bar of {bar:g} can never be met")
         return bars
 
@@ -234,11 +232,22 @@ class LockedAgent(StrictModel):
     signer: Annotated[str, AfterValidator(_signer)] = "unsigned"
 
 
+class LockedRobot(StrictModel):
+    """A robot description as locked: its digest (runtime/robots/pin.py), and the trained-on digests of
+    agents that `runtime lock --repin` accepted it for although it differs from them."""
+
+    sha256: Sha256
+    file: ShortText = ""  # where it was found when locked, for the reader
+    accepted: list[Sha256] = Field(default_factory=list, max_length=MAX_NODES)
+
+
 class LockFile(StrictModel):
-    """`stack.lock`: the exact version and archive sha256 of every agent a stack uses."""
+    """`stack.lock`: the exact version and archive sha256 of every agent a stack uses, and the digest
+    of its robot's description (older locks lack it)."""
 
     stack_sha256: Sha256
     agents: dict[NodeName, LockedAgent] = Field(default_factory=dict, max_length=MAX_NODES)
+    robots: dict[Identifier, LockedRobot] = Field(default_factory=dict, max_length=MAX_NODES)
 
 
 class TrialSpec(StrictModel):

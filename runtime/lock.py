@@ -6,6 +6,10 @@ versions, archive sha256 and signer (the trusted key id, or `unsigned`), plus th
 stack text. `runtime run` and `check` use the lock when it is current (same stack text), install
 exactly the locked versions, and refuse an archive whose digest differs from the lock. With
 `--require-signed` every agent must be signed by a trusted key (checked at each install).
+
+The lock also records the digest of the world's robot description (`[robots.NAME]`,
+runtime/pins.py): `runtime lock` refuses a robot that changed since an agent was trained on it,
+unless `--repin` accepts the change for this stack, which the lock then records.
 """
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ from manifests.archive import sha256_hex
 from manifests.base import validate_or_raise
 from manifests.errors import AgentpkgError, IntegrityError, RegistryUnavailable, StackError
 from manifests.manifest import write_atomic
-from manifests.stack import LockedAgent, LockFile, StackFile
+from manifests.stack import LockedAgent, LockedRobot, LockFile, StackFile
 from manifests.toml_safe import load_toml_file
 from runtime.nodes.agent_node import ResolvedAgent
 
@@ -76,12 +80,15 @@ def resolve_agents(stack: StackFile, text: str, stack_path: Path, *, use_lock: b
     return agents, locked
 
 
-def write_lock(stack_path: Path, text: str, agents: dict[str, ResolvedAgent]) -> Path:
+def write_lock(stack_path: Path, text: str, agents: dict[str, ResolvedAgent],
+               robots: dict[str, LockedRobot] | None = None) -> Path:
     lock = LockFile(stack_sha256=sha256_hex(text.encode()),
                     agents={n: LockedAgent(requirement=a.requirement, version=a.version, sha256=a.sha256,
-                                           signer=a.signer) for n, a in agents.items()})
+                                           signer=a.signer) for n, a in agents.items()},
+                    robots=robots or {})
     path = lock_path(stack_path)
-    header = "# Written by `runtime lock`: exact agent versions, archive digests and signers. Do not edit.\n"
+    header = ("# Written by `runtime lock`: exact agent versions, archive digests and signers, and the digest of "
+              "the robot description. Do not edit.\n")
     write_atomic(path, (header + tomli_w.dumps(lock.model_dump())).encode())
     return path
 

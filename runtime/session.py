@@ -35,6 +35,8 @@ class LoadedStack:
     used_lock: bool
     built: BuiltStack
     certificate_problems: list[str] = field(default_factory=list)  # `check` raises them with its own
+    pin_problems: list[str] = field(default_factory=list)  # the robot description vs the agents' (runtime/pins.py)
+    notes: list[str] = field(default_factory=list)  # said, not refused: unpinned agents, accepted changes
 
     @property
     def lock(self) -> dict:
@@ -57,9 +59,10 @@ def load(stack_path: str | Path, gui: bool = False, use_lock: bool = True, regis
     resolved = len(failed)
     built = build_stack(stack, agents, gui=gui, problems=failed) if stack.world is not None else None
     certified = _certificate_stage(stack, agents, registry, require_certified)
+    pins = _pin_stage(stack, path, agents, built, used_lock)
     if stack_error is None and not failed:
-        return LoadedStack(path, stack, text, agents, used_lock, built, certified)
-    checked = (check_all(built) if built is not None else []) + certified
+        return LoadedStack(path, stack, text, agents, used_lock, built, certified, pins.problems, pins.notes)
+    checked = (check_all(built) if built is not None else []) + certified + pins.problems
     if built is not None:
         built.close()
     _refuse(path, stack, stack_error, lines, failed, resolved, checked)
@@ -96,7 +99,7 @@ def _refuse(path: Path, stack: StackFile, stack_error: AgentpkgError | None, lin
 
 def check(loaded: LoadedStack) -> None:
     """Raises InterfaceMismatch listing every problem, or returns quietly."""
-    problems = check_all(loaded.built) + loaded.certificate_problems
+    problems = check_all(loaded.built) + loaded.certificate_problems + loaded.pin_problems
     if problems:
         raise InterfaceMismatch(
             f"{loaded.path}: {len(problems)} problem{'s' if len(problems) != 1 else ''} found before running:",
@@ -118,6 +121,32 @@ def _certificate_stage(stack: StackFile, agents: dict[str, ResolvedAgent], regis
                                         wanted.certified_max if wanted else None)
     except AgentpkgError as error:  # offline, unreachable: the certificates cannot be checked
         return [f"certificates: {error.message}"]
+
+
+def _pin_stage(stack: StackFile, path: Path, agents: dict[str, ResolvedAgent], built: BuiltStack | None,
+               used_lock: bool):
+    """The world's robot description against the agents' and the lock's (runtime/pins.py)."""
+    from runtime.lock import lock_path, read_lock
+    from runtime.pins import PinReport, pin_report
+
+    model = getattr(built.world, "model", None) if built is not None else None
+    try:
+        return pin_report(stack, path, agents, model, read_lock(lock_path(path)) if used_lock else None)
+    except AgentpkgError as error:
+        return PinReport(problems=[f"world: the robot description cannot be pinned: {error.message}"])
+
+
+def lock_pins(stack: StackFile, path: Path, agents: dict[str, ResolvedAgent], repin: bool = False):
+    """What `runtime lock` records of the world's robot; its problems refuse the lock (runtime/pins.py).
+
+    The lock being replaced is consulted even when the stack text changed since: a change that
+    `--repin` accepted for the same description and agents stays accepted."""
+    from runtime.lock import lock_path, read_lock
+    from runtime.pins import pin_report
+    from runtime.robots.models import get_robot
+
+    model = get_robot(stack.world.robot) if stack.world is not None and stack.world.robot else None
+    return pin_report(stack, path, agents, model, read_lock(lock_path(path)), repin=repin)
 
 
 def stack_error_hint(path: Path) -> str:

@@ -192,7 +192,7 @@ def test_a_certificate_verifies_with_the_registry_key_alone_and_not_once_any_fie
         import httpx
 
         key = httpx.get(f"{server.url}/api/v1/registry-key").json()
-        answer = httpx.get(f"{server.url}/api/v1/agents/low_reach_ur5e/versions/1.1.0/certificate").json()
+        answer = httpx.get(f"{server.url}/api/v1/agents/low_reach_ur5e/versions/1.1.1/certificate").json()
     fields, signature = answer["certificate"], answer["signature"]
     assert fields["key_id"] == key["key_id"]
     assert verify(key["public_key"], canonical_payload(CERTIFICATE_KIND, fields), signature)
@@ -211,7 +211,7 @@ def test_a_certificate_verifies_with_the_registry_key_alone_and_not_once_any_fie
 
 def _store(service: RegistryService, name: str, fields: dict, signature: str) -> int:
     with service.sessions() as session:
-        row = CertificateRow(name=name, version="1.1.0", sha256=fields["sha256"], status=fields["status"],
+        row = CertificateRow(name=name, version="1.1.1", sha256=fields["sha256"], status=fields["status"],
                              body=json.dumps(fields), signature=signature, key_id=fields["key_id"])
         session.add(row)
         session.commit()
@@ -222,7 +222,7 @@ def _store(service: RegistryService, name: str, fields: dict, signature: str) ->
 def test_a_certificate_that_is_changed_misdirected_or_signed_by_another_key_is_refused(
         case, certified, monkeypatch, tmp_path):
     use(monkeypatch, certified)
-    original = certify.certificate(certified, "low_reach_ur5e", "1.1.0")
+    original = certify.certificate(certified, "low_reach_ur5e", "1.1.1")
     view_of("low_reach_ur5e")  # pins the registry's key (first use)
     fields = copy.deepcopy(original["certificate"])
     signature = original["signature"]
@@ -243,10 +243,10 @@ def test_a_certificate_that_is_changed_misdirected_or_signed_by_another_key_is_r
     stored = _store(certified, "low_reach_ur5e", fields, signature)
     try:
         if case == "malformed":
-            result = RUNNER.invoke(cli_app.app, ["info", "low_reach_ur5e@1.1.0"])
+            result = RUNNER.invoke(cli_app.app, ["info", "low_reach_ur5e@1.1.1"])
             assert result.exit_code == 1
             text = str(result.exception)
-            assert "answered the certificate of low_reach_ur5e 1.1.0 with something agentpkg does not accept" in \
+            assert "answered the certificate of low_reach_ur5e 1.1.1 with something agentpkg does not accept" in \
                 text and "within_5mm: Input should be a valid number" in text
             return
         view = view_of("low_reach_ur5e")
@@ -255,12 +255,12 @@ def test_a_certificate_that_is_changed_misdirected_or_signed_by_another_key_is_r
                     "other_digest": "it is for the archive sha256 000000000000..., not this one",
                     "other_key": "not the pinned key"}[case]
         assert any(expected in p for p in view.problems), view.problems
-        result = RUNNER.invoke(cli_app.app, ["info", "low_reach_ur5e@1.1.0"])
+        result = RUNNER.invoke(cli_app.app, ["info", "low_reach_ur5e@1.1.1"])
         assert "certificate: REFUSED:" in result.output
         stack = ur5e_stack(tmp_path, "low_reach_ur5e@^1")
         result = runtime_runner.invoke(runtime_app, ["check", str(stack), "--require-certified"])
         refusals = [line for line in str(result.exception).splitlines() if "certificate refused: " in line]
-        assert refusals and all(line.startswith("  - low (low_reach_ur5e 1.1.0): ") for line in refusals)
+        assert refusals and all(line.startswith("  - low (low_reach_ur5e 1.1.1): ") for line in refusals)
         assert any(expected in line for line in refusals), refusals
     finally:  # the real certificate is the newest again for the other tests
         with certified.sessions() as session:
@@ -292,7 +292,7 @@ def test_a_pins_file_that_does_not_hold_keys_is_refused_naming_it(certified, mon
     pins = isolated_home / "registry-keys.toml"
     pins.parent.mkdir(parents=True, exist_ok=True)
     pins.write_text(f'[registries]\n"{certified.config.data_dir}" = "ed25519:not-a-key"\n')
-    result = RUNNER.invoke(cli_app.app, ["info", "low_reach_ur5e@1.1.0"])
+    result = RUNNER.invoke(cli_app.app, ["info", "low_reach_ur5e@1.1.1"])
     assert result.exit_code == 1
     assert f"{pins}: invalid registry key pins:" in str(result.exception)
     assert "'ed25519:not-a-key' is not a valid registry key of" in str(result.exception)

@@ -52,7 +52,7 @@ def test_reach_cli_writes_the_report_fields(tmp_path):
     assert result.exit_code == 0, result.output
     data = json.loads(report.read_text())
     assert {"robot", "low", "episodes", "within_5mm", "within_10mm", "median_time_s", "failures"} <= set(data)
-    assert data["robot"] == "ur5e" and data["low"] == "low_reach_ur5e@1.1.0" and data["episodes"] == 2
+    assert data["robot"] == "ur5e" and data["low"] == "low_reach_ur5e@1.1.1" and data["episodes"] == 2
     assert 0.0 <= data["within_5mm"] <= data["within_10mm"] <= 1.0
     assert "within 5 mm" in result.output
 
@@ -63,7 +63,7 @@ def test_reach_cli_runs_a_packed_archive(tmp_path):
     archive = pack_folder(AGENTS / "low_reach_panda", tmp_path).path
     result = runner.invoke(app, ["reach", "--robot", "panda", "--low", str(archive), "--episodes", "1"])
     assert result.exit_code == 0, result.output
-    assert json.loads(result.output)["low"] == "low_reach_panda@1.1.0"
+    assert json.loads(result.output)["low"] == "low_reach_panda@1.1.1"
 
 
 def test_reach_cli_bad_robot_is_a_clear_message():
@@ -114,12 +114,12 @@ def test_reach_cli_finds_an_installed_agent_by_name(tmp_path, monkeypatch):
 
     monkeypatch.setenv("AGENTPKG_HOME", str(tmp_path / "home"))
     packed = pack_folder(AGENTS / "low_reach_panda", tmp_path)
-    install_files("low_reach_panda", "1.1.0", packed.sha256, load_package(packed.path).files)
+    install_files("low_reach_panda", "1.1.1", packed.sha256, load_package(packed.path).files)
     result = runner.invoke(app, ["reach", "--robot", "panda", "--low", "low_reach_panda", "--episodes", "1"])
     assert result.exit_code == 0, result.output
-    assert json.loads(result.output)["low"] == "low_reach_panda@1.1.0"
+    assert json.loads(result.output)["low"] == "low_reach_panda@1.1.1"
     missing = runner.invoke(app, ["reach", "--robot", "panda", "--low", "low_reach_panda@2.0.0", "--episodes", "1"])
-    assert "version 2.0.0 of low_reach_panda is not installed (installed: 1.1.0)" in str(missing.exception)
+    assert "version 2.0.0 of low_reach_panda is not installed (installed: 1.1.1)" in str(missing.exception)
 
 
 def test_the_runtime_path_never_imports_torch():

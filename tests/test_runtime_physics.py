@@ -65,7 +65,7 @@ def test_panda_agent_cannot_drive_the_ur5e(shipped_agents, tmp_path):
     with pytest.raises(InterfaceMismatch) as caught:
         session.check(session.load(path))
     message = str(caught.value)
-    assert "low (low_reach_panda 1.1.0) is bound to panda (7 joints" in message
+    assert "low (low_reach_panda 1.1.1) is bound to panda (7 joints" in message
     assert "but the world's robot is ur5e" in message
     # the wires say it too: 7 joint velocities cannot feed a 6-joint arm
     assert "world.joint_velocity_targets" in message and "shape differs: [6] vs [7]" in message

@@ -96,7 +96,7 @@ def test_runtime_check_passes_on_the_cli(shipped_agents):
     _register()
     result = CliRunner().invoke(app, ["check", str(EXAMPLES / "xarm6_stack.toml")])
     assert result.exit_code == 0, result.output
-    assert "ok xarm6_stack" in result.output and "low_reach_xarm6 1.0.0" in result.output
+    assert "ok xarm6_stack" in result.output and "low_reach_xarm6 1.0.1" in result.output
 
 
 def test_only_the_robot_low_level_and_workspace_differ_from_the_other_arms():

@@ -6,6 +6,7 @@ from pathlib import Path
 import typer
 
 from client.cli.options import RegistryOption, RequireSignedOption
+from client.cli.errors import err_console
 from client.cli.output import console, print_json, safe_text
 from runtime.cli.app import app
 
@@ -29,8 +30,11 @@ def check(
                           require_signed=require_signed)
     session.check(loaded)
     if json_out:
-        print_json({"ok": True, "stack": loaded.stack.name, "lock": loaded.lock, "used_lock": loaded.used_lock})
+        print_json({"ok": True, "stack": loaded.stack.name, "lock": loaded.lock, "used_lock": loaded.used_lock,
+                    "notes": loaded.notes})
         return
+    for note in loaded.notes:
+        err_console.print(safe_text(note))
     nodes = ", ".join(f"{n} ({a.name} {a.version}, {a.signer if a.signer == 'unsigned' else 'signed by ' + a.signer})"
                       for n, a in loaded.agents.items())
     console.print("[green]ok[/green] " + safe_text(f"{loaded.stack.name}: {len(loaded.stack.wires)} wires, "

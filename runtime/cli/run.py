@@ -140,6 +140,8 @@ def run(
         perturbations = perturb.parse(perturbation) if perturbation else None
     loaded = session.load(stack, gui=gui, registry=registry, require_signed=require_signed)
     session.check(loaded)
+    for note in loaded.notes:
+        err_console.print(safe_text(note))
     report = run_loaded(loaded, trials, seed, realtime=realtime, gif=gif, show_progress=not json_out,
                         transport=transport, listen=listen, external=tuple(external), perturbations=perturbations)
     if report_file:

@@ -30,11 +30,17 @@ def _tcp_text(robot: RobotModel) -> str:
 # The version a reach agent trained with today's recipe gets. A retrained policy is a new package, and
 # published versions are immutable: bump this whenever the recipe (and so the weights) changes.
 # 1.0.0: first recipe. 1.1.0: actuation delays up to 15 substeps (was 3), so 25 ms of added latency
-# each way no longer makes the reach oscillate (docs/robustness.md).
-RECIPE_VERSION = "1.1.0"
+# each way no longer makes the reach oscillate (docs/robustness.md). 1.1.1: the same weights; the manifest
+# pins the robot description trained on (`[embodiment] description_sha256`, runtime/robots/pin.py) and the
+# package carries its canonical form (low_reach_xarm6, trained by recipe 1.0.0, became 1.0.1 likewise).
+RECIPE_VERSION = "1.1.1"
+DESCRIPTION_FILE = "robot_description.json"  # the canonical form of the robot description trained on
 
 
-def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] | None = None) -> dict:
+def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] | None = None,
+                        version: str = RECIPE_VERSION) -> dict:
+    from runtime.robots.pin import description_digest
+
     name = f"low_reach_{robot.name}"
     sim = facts["sim_eval"]
     evals = [
@@ -44,7 +50,7 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
     evals += [e for e in (evaluation or []) if e["where"] != SIM_WHERE]
     return {
         "name": name,
-        "version": RECIPE_VERSION,
+        "version": version,
         "level": "low",
         "description": (
             f"PPO reach agent for the {robot.name}: joint velocity targets that bring the TCP "
@@ -53,9 +59,10 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
         "license": "Apache-2.0",
         "authors": ["agentpkg"],
         "tags": ["reach", "ppo", robot.name],
-        "files": ["README.md", "metrics.json", "training_curve.png"],
+        "files": ["README.md", "metrics.json", DESCRIPTION_FILE, "training_curve.png"],
         "rate": {"hz": RATE_HZ, "tolerance": 0.05, "mode": "periodic"},
-        "embodiment": {"robot": robot.name, "joints": list(robot.arm_joints), "dof": robot.dof},
+        "embodiment": {"robot": robot.name, "joints": list(robot.arm_joints), "dof": robot.dof,
+                       "description_sha256": description_digest(robot), "description_file": DESCRIPTION_FILE},
         "policy": {
             "file": "policy.onnx", "format": "onnx", "output": "action", "action": ACTION_PORT,
             "transform": "identity", "inputs": [{"name": "obs", "ports": list(INPUT_PORTS)}],
@@ -72,16 +79,50 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
     }
 
 
-def write_reach_manifest(folder: Path, robot: RobotModel, facts: dict) -> None:
-    """Writes `folder/agent.toml`, keeping physics evaluations already recorded there."""
-    from manifests.manifest import AgentManifest, dump_manifest, load_manifest
+def write_reach_manifest(folder: Path, robot: RobotModel, facts: dict, version: str = RECIPE_VERSION) -> None:
+    """Writes `folder/agent.toml` and the robot description's canonical form beside it, keeping
+    physics evaluations already recorded there."""
+    from manifests.manifest import AgentManifest, dump_manifest, load_manifest, write_atomic
+    from runtime.robots.pin import canonical_description, canonical_json
 
     path = Path(folder) / "agent.toml"
     previous = []
     if path.exists():
         previous = [e.model_dump(mode="json") for e in load_manifest(path).evaluation]
-    data = reach_manifest_dict(robot, facts, previous)
+    data = reach_manifest_dict(robot, facts, previous, version)
+    write_atomic(Path(folder) / DESCRIPTION_FILE, (canonical_json(canonical_description(robot)) + "\n").encode())
     dump_manifest(AgentManifest.model_validate(data), path)
+
+
+def rewrite_reach_manifest(folder: Path, robot: RobotModel, version: str) -> None:
+    """A trained agent's manifest and card written again from its `metrics.json` (no retraining), under
+    a new `version`: what changes a package without changing its weights (published versions are immutable)."""
+    import json
+
+    from runtime.robots.reach_card import write_card
+
+    facts = json.loads((Path(folder) / "metrics.json").read_text())
+    write_reach_manifest(folder, robot, facts, version)
+    write_card(folder)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """`python -m runtime.robots.reach_manifest FOLDER --robot NAME --version X.Y.Z`: `rewrite_reach_manifest`."""
+    import argparse
+
+    from runtime.robots.models import get_robot
+
+    args = argparse.ArgumentParser(description=rewrite_reach_manifest.__doc__)
+    args.add_argument("folder", type=Path)
+    args.add_argument("--robot", required=True, help="the robot the agent was trained on (name or robot.toml)")
+    args.add_argument("--version", default=RECIPE_VERSION)
+    parsed = args.parse_args(argv)
+    rewrite_reach_manifest(parsed.folder, get_robot(parsed.robot), parsed.version)
+    print(f"wrote {parsed.folder / 'agent.toml'} ({parsed.version}) and {parsed.folder / DESCRIPTION_FILE}")
+
+
+if __name__ == "__main__":
+    main()
 
 
 def record_evaluation(folder: Path, entries: list[dict]) -> None:
