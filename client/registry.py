@@ -402,7 +402,7 @@ def open_registry(settings: Settings | None = None, *, registry: str | None = No
         from client.remote import RemoteBackend
 
         backend = RemoteBackend(settings.registry, token_for(settings), settings.read_timeout_s,
-                                settings.download_deadline_s)
+                                settings.download_deadline_s, settings.retry, notify or _to_stderr)
         return Registry(backend, settings, notify)
     from client.embedded import EmbeddedBackend
 

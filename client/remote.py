@@ -2,8 +2,11 @@
 
 Every response passes through `raise_for_status`, the one place where the server's JSON errors
 (`{"error": {"code", "message", "hint", "problems"}}`) become the same `AgentpkgError` subclasses
-the service raised (looked up in `ERRORS_BY_CODE`). Transport failures and timeouts on JSON calls
-become `RegistryUnavailable`. Method names and return values match `client.embedded.EmbeddedBackend`.
+the service raised (looked up in `ERRORS_BY_CODE`), with a 503's `Retry-After` as `retry_after`.
+Transport failures and timeouts on JSON calls become `RegistryUnavailable`. Requests safe to send
+twice (GET, HEAD and publish) are sent again when the registry answers 503 or the connection is
+lost mid-exchange, with backoff, a line on stderr each time (`client.retry`, `_retrying`). Method
+names and return values match `client.embedded.EmbeddedBackend`.
 
 Nothing a server sends is read unbounded: a JSON answer stops at `MAX_JSON_BYTES`, the resolution
 header of install's one-request answer at `MAX_RESOLVED_HEADER`, an archive at the size that
@@ -14,16 +17,21 @@ disk; nothing here holds a whole archive.
 """
 from __future__ import annotations
 
+import itertools
 import json
+import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Callable, Iterator
+from typing import BinaryIO, Callable, Iterator, TypeVar
 
 import httpx
 
 from client.answers import MAX_JSON_BYTES, InvalidAnswer
+from client.retry import RetryPolicy
+from client.retry import notice as retry_notice
+from client.retry import why as retry_why
 from manifests.errors import ERRORS_BY_CODE, AgentpkgError, IntegrityError, NotFound, RegistryUnavailable
 
 API = "/api/v1"
@@ -34,6 +42,15 @@ LIMIT_HEADER = "X-Agentpkg-Max-Package-Bytes"
 MAX_RESOLVED_HEADER = 32 * 1024
 UPLOAD_CHUNK = 1024 * 1024
 Progress = Callable[[int, int], None]
+T = TypeVar("T")
+SAFE_METHODS = ("GET", "HEAD")  # retried on a busy answer or a lost connection; so is publish (client.retry)
+# a connection lost during the exchange (a worker that died or restarted, a kept-alive connection the
+# server had closed): worth asking again. One never made (nothing listens there) is not.
+DROPPED = (httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError)
+
+
+def _to_stderr(text: str) -> None:
+    print(text, file=sys.stderr)
 
 
 class _TooSlow(Exception):
@@ -92,18 +109,39 @@ def raise_for_status(response: httpx.Response, body: bytes = b"") -> None:
             raise TypeError("not an agentpkg error")
     except (ValueError, KeyError, TypeError, RecursionError):
         cls = RegistryUnavailable if response.status_code >= 500 else AgentpkgError
-        raise cls(f"the registry answered {response.status_code} {response.reason_phrase} for "
-                  f"{response.request.method} {response.request.url}",
-                  hint="Is AGENTPKG_REGISTRY / --registry an agentpkg registry?") from None
-    raise cls(message, hint=hint, problems=problems)
+        error = cls(f"the registry answered {response.status_code} {response.reason_phrase} for "
+                    f"{response.request.method} {response.request.url}",
+                    hint="Is AGENTPKG_REGISTRY / --registry an agentpkg registry?")
+        error.status = response.status_code  # a proxy's 502 is not the registry's 503
+    else:
+        error = cls(message, hint=hint, problems=problems)
+    if hasattr(error, "retry_after"):  # a busy registry (503) says when to ask again
+        error.retry_after = _retry_after(response)
+    raise error from None
+
+
+def _retry_after(response: httpx.Response) -> float | None:
+    """`Retry-After` in seconds (the registry sends a number; an HTTP date or garbage counts as absent)."""
+    text = response.headers.get("retry-after", "")
+    return float(text) if text.isdigit() and len(text) <= 6 else None
+
+
+def transient(error: Exception) -> bool:
+    """Worth asking again: a 503 answer, or a connection lost during the exchange."""
+    if isinstance(error, AgentpkgError):
+        return isinstance(error, RegistryUnavailable) and error.status == 503
+    return isinstance(error, DROPPED)
 
 
 class RemoteBackend:
     def __init__(self, url: str, token: str | None = None, read_timeout_s: float = 30.0,
-                 deadline_s: float = 600.0):
+                 deadline_s: float = 600.0, retry: RetryPolicy = RetryPolicy(),
+                 notice: Callable[[str], None] | None = None):
         self.url = url.rstrip("/")
         self.read_timeout_s = read_timeout_s
         self.deadline_s = deadline_s
+        self.retry = retry
+        self.notice = notice or _to_stderr  # one line per retry
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.http = httpx.Client(base_url=self.url + API, headers=headers, timeout=httpx.Timeout(read_timeout_s))
 
@@ -133,15 +171,53 @@ class RemoteBackend:
                                   f"{stopped}")
         return IntegrityError(f"{what} was cut short after {received:,} of {size:,} bytes ({error})")
 
-    def _call(self, method: str, path: str, **kwargs):
+    def _retrying(self, safe: bool, deadline: float, attempt: Callable[[], T]) -> T:
+        """`attempt()`, tried again under `self.retry` when it is `safe` to send twice and it met a
+        busy registry or lost its connection (`client.retry`); the last error is raised."""
+        started = time.monotonic()
+        for number in itertools.count(1):
+            try:
+                return attempt()
+            except (AgentpkgError, *DROPPED) as error:
+                wait = self.retry.wait(number, time.monotonic() - started, getattr(error, "retry_after", None)) \
+                    if safe and transient(error) else None
+                if wait is None or time.monotonic() + wait > deadline:
+                    raise
+                self.notice(retry_notice(retry_why(error), wait, number, self.retry))
+                time.sleep(wait)
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def _call(self, method: str, path: str, body: Callable[[], object] | None = None, safe: bool | None = None,
+              **kwargs):
+        """One JSON exchange. `body()` gives the content for each try; `safe` (GET and HEAD unless
+        told) lets a busy answer or a lost connection be retried."""
         deadline = time.monotonic() + self.deadline_s
+
+        def attempt():
+            content = {"content": body()} if body is not None else {}
+            with self.http.stream(method, path, **content, **kwargs) as response:
+                data = _read_json_body(response, deadline)
+            raise_for_status(response, data)
+            return _parse_json(response, data)
         try:
-            with self.http.stream(method, path, **kwargs) as response:
-                body = _read_json_body(response, deadline)
+            return self._retrying(method in SAFE_METHODS if safe is None else safe, deadline, attempt)
         except (_TooSlow, httpx.TransportError) as error:
             raise self._unreachable(self._why_no_answer(error)) from None
-        raise_for_status(response, body)
-        return _parse_json(response, body)
+
+    def _open(self, path: str, deadline: float, **kwargs) -> httpx.Response:
+        """GET `path` with the answer's body unread (the caller closes it) when it succeeds; an error
+        answer is read and raised here, a busy one (or a lost connection) retried first."""
+        def attempt() -> httpx.Response:
+            response = self.http.send(self.http.build_request("GET", path, **kwargs), stream=True)
+            if response.is_success:
+                return response
+            try:
+                data = _read_json_body(response, deadline)
+            finally:
+                response.close()
+            raise_for_status(response, data)
+            raise AssertionError("unreachable")  # pragma: no cover
+        return self._retrying(True, deadline, attempt)
 
     def health(self) -> dict:
         return self._call("GET", "/health")
@@ -158,11 +234,13 @@ class RemoteBackend:
         headers = {"Content-Type": "application/octet-stream"}
         if signature is not None:  # one header, so the version and its signature are stored together
             headers["X-Agentpkg-Signature"] = f"{signature['key_id']}:{signature['signature']}"
+        # safe to send again: the same bytes published twice answer 200 "already published"
         if isinstance(archive, (bytes, bytearray)):
-            return self._call("POST", "/agents", content=bytes(archive), headers=headers)
+            data = bytes(archive)
+            return self._call("POST", "/agents", body=lambda: data, safe=True, headers=headers)
         # the length up front, so a registry refuses an archive over its limit before any of it is sent
         headers["Content-Length"] = str(Path(archive).stat().st_size)
-        return self._call("POST", "/agents", content=_file_chunks(Path(archive)), headers=headers)
+        return self._call("POST", "/agents", body=lambda: _file_chunks(Path(archive)), safe=True, headers=headers)
 
     def add_signature(self, name: str, version: str, signature: dict) -> dict:
         return self._call("POST", f"/agents/{name}/versions/{version}/signatures", json=signature)
@@ -187,14 +265,13 @@ class RemoteBackend:
         answers the resolution as JSON: `Served.copy` is then None and the caller downloads the archive."""
         deadline = time.monotonic() + self.deadline_s
         try:
-            with self.http.stream("GET", "/resolve", params={"requirement": requirement, "archive": "true"},
-                                  headers={"Accept-Encoding": "identity"}) as response:
+            response = self._open("/resolve", deadline, params={"requirement": requirement, "archive": "true"},
+                                  headers={"Accept-Encoding": "identity"})
+            try:
                 # the header says "this is the archive"; without it the answer is JSON (an older registry
                 # answers the resolution alone), read as carefully as any JSON answer
-                if not response.is_success or RESOLVED_HEADER not in response.headers:
-                    body = _read_json_body(response, deadline)
-                    raise_for_status(response, body)
-                    yield Served(_parse_json(response, body), None)
+                if RESOLVED_HEADER not in response.headers:
+                    yield Served(_parse_json(response, _read_json_body(response, deadline)), None)
                     return
                 answer = _resolved_header(response)
 
@@ -202,6 +279,8 @@ class RemoteBackend:
                     what = f"the download of {answer.get('name')} {answer.get('version')}"
                     return self._copy_body(response, what, sink, size, progress, deadline)
                 yield Served(answer, response.headers.get(LIMIT_HEADER), copy)
+            finally:
+                response.close()
         except (_TooSlow, httpx.TransportError) as error:
             raise self._unreachable(self._why_no_answer(error)) from None
 
@@ -257,11 +336,12 @@ class RemoteBackend:
         deadline = time.monotonic() + self.deadline_s
         try:
             # identity: the archive is gzip already, and its bytes are what the digest covers
-            with self.http.stream("GET", f"/agents/{name}/versions/{version}/archive",
-                                  headers={"Accept-Encoding": "identity"}) as response:
-                if not response.is_success:
-                    raise_for_status(response, _read_json_body(response, deadline))
+            response = self._open(f"/agents/{name}/versions/{version}/archive", deadline,
+                                  headers={"Accept-Encoding": "identity"})
+            try:
                 return self._copy_body(response, what, sink, size, progress, deadline)
+            finally:
+                response.close()
         # an error answer that drips, or no answer's headers in time (the body's own are caught in _copy_body)
         except (_TooSlow, httpx.TransportError) as error:
             raise self._cut_short(what, error, 0, size) from None

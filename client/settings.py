@@ -10,6 +10,8 @@
 | `AGENTPKG_MAX_ARCHIVE_BYTES`    | the client's ceiling on archives it downloads or reads, over any registry's own limit | 4 GiB |
 | `AGENTPKG_READ_TIMEOUT_S`       | the longest wait for any byte from a registry           | 30               |
 | `AGENTPKG_DOWNLOAD_DEADLINE_S`  | the longest one answer or download may take in all      | 600              |
+| `AGENTPKG_RETRY_ATTEMPTS`       | tries in all for a request the registry answers 503 (busy) or drops; `1`: no retries | 5 |
+| `AGENTPKG_RETRY_TOTAL_S`        | no retry begins later than this after the first try     | 60               |
 | `AGENTPKG_SIGNING_KEY`          | the private key `publish --sign` signs with (PEM, 0600) | `$HOME/keys/signing.key` |
 | `AGENTPKG_TRUSTED_KEYS`         | the trust file: which keys may sign which names         | `$HOME/trusted-keys.toml` |
 | `AGENTPKG_REQUIRE_SIGNED`       | `1`: install and the runtime refuse unsigned agents     | off              |
@@ -26,6 +28,7 @@ from pathlib import Path
 from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from client.retry import DEFAULT_ATTEMPTS, DEFAULT_TOTAL_S, RetryPolicy
 from manifests.errors import ConfigError
 
 ENV_PREFIX = "AGENTPKG_"
@@ -51,6 +54,9 @@ class Settings(BaseSettings):
     max_archive_bytes: int = Field(CEILING_ARCHIVE_BYTES, ge=1024, le=CEILING_ARCHIVE_BYTES)
     read_timeout_s: float = Field(30.0, gt=0, le=3600)
     download_deadline_s: float = Field(600.0, gt=0, le=24 * 3600)
+    # GET, HEAD and publish are sent again when a registry is busy (503) or drops them (client.retry)
+    retry_attempts: int = Field(DEFAULT_ATTEMPTS, ge=1, le=100)
+    retry_total_s: float = Field(DEFAULT_TOTAL_S, ge=0, le=24 * 3600)
     signing_key: Path | None = None  # None: <home>/keys/signing.key (see signing_key_file)
     trusted_keys: Path | None = None  # None: <home>/trusted-keys.toml (see trusted_keys_file)
     require_signed: bool = False
@@ -80,6 +86,10 @@ class Settings(BaseSettings):
     def cache_dir(self) -> Path:
         """Downloaded archives by sha256: `<home>/cache/<sha256>` (+ `<sha256>.json`: what it is)."""
         return self.home / "cache"
+
+    @property
+    def retry(self) -> RetryPolicy:
+        return RetryPolicy(attempts=self.retry_attempts, total_s=self.retry_total_s)
 
     @property
     def credentials_file(self) -> Path:

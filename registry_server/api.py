@@ -25,6 +25,7 @@ transaction or not at all (docs/signing.md).
 
 import asyncio
 import json
+import math
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Header, Request, Response, Security
@@ -37,7 +38,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from manifests.errors import AgentpkgError, NotFound, PayloadTooLarge, RequestTimeout, Unauthorized
-from registry_server import certify, web
+from registry_server import certify, verification, web
 from registry_server import schemas as s
 from registry_server.auth import Principal, missing_token
 from registry_server.blobs import Incoming
@@ -67,6 +68,10 @@ def create_app(service: RegistryService) -> FastAPI:
     app = FastAPI(title="agentpkg registry", version="1", description="Publish, find and install RL agents.",
                   docs_url=None, redoc_url=None)
     app.state.service = service
+    config = service.config
+    # uploads are verified in helper processes (registry_server.verification), under an admission bound
+    verifiers = verification.verifiers(config.verify_processes)
+    admission = verification.Admission(config.verify_processes, config.publish_queue, config.publish_wait_s)
     _add_error_handlers(app)
     # outermost first: the security headers and the last resort see everything, the body limit
     # everything but uploads
@@ -117,9 +122,14 @@ def create_app(service: RegistryService) -> FastAPI:
                       signature: SignatureHeader = None) -> JSONResponse:
         signed = None if signature is None else dict(zip(("key_id", "signature"), signature.split(":", 1)))
         config = service.config
-        with service.blobs.receive(config.max_upload_bytes, too_large) as incoming:
-            await _receive(request, incoming, config.upload_idle_timeout_s, config.upload_deadline_s)
-            result = await run_in_threadpool(service.publish_upload, incoming, who, signed)
+        # refused at once (503 + Retry-After) when this worker has its limit of publishes in progress
+        async with admission.publish():
+            with service.blobs.receive(config.max_upload_bytes, too_large) as incoming:
+                await _receive(request, incoming, config.upload_idle_timeout_s, config.upload_deadline_s)
+                incoming.close()
+                async with admission.verifying():  # a helper process verifies: this loop and its GIL only wait
+                    text = await run_in_threadpool(verifiers.check, incoming.path, config.max_upload_bytes, who)
+                result = await run_in_threadpool(service.publish_checked, incoming, text, who, signed)
         return JSONResponse(result, status_code=201 if result["created"] else 200)
 
     @app.get(f"{API}/agents/{{name}}", response_model=s.AgentInfo, responses=s.errors(404))
@@ -287,6 +297,9 @@ def _openapi(app: FastAPI) -> dict:
 
 
 def _error(error: AgentpkgError, headers: dict | None = None) -> JSONResponse:
+    retry_after = getattr(error, "retry_after", None)  # a busy or unavailable registry says when to come back
+    if retry_after is not None:
+        headers = {**(headers or {}), "Retry-After": str(max(1, math.ceil(retry_after)))}
     return JSONResponse({"error": error.to_dict()}, status_code=error.status, headers=headers)
 
 

@@ -284,7 +284,8 @@ _WHEN = {
     422: "the upload is not a valid, verifiable agent archive, a signature does not verify (or the requirement "
          "does not parse)",
     500: "an unexpected error (logged on the server)",
-    503: "the registry's database is busy or unreachable; try again",
+    503: "the registry is busy (verifying other uploads) or its database is busy or unreachable; try again after "
+         "the `Retry-After` header's seconds",
 }
 ALWAYS = (400, 500, 503)
 

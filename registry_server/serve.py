@@ -5,7 +5,10 @@ creates the first admin token (written 0600 to `DATA/admin-token`) and the regis
 (`DATA/registry-key`, 0600); a background thread drains the certification queue (`certify`).
 
 `workers > 1` (PostgreSQL only): uvicorn's supervisor forks N worker processes over one listening
-socket, each running `registry_server.asgi:create` with the config passed in its environment. The
+socket, each running `registry_server.asgi:create` with the config passed in its environment. It
+pings each worker (a thread there answers) and kills one that does not answer within
+`worker_healthcheck_s`; a worker verifies uploads in helper processes (`verification`), so its
+GIL stays free for that answer however long verifications take. The
 start-up chores above and the certification thread run once, in the supervising parent, which
 serves no requests itself: one process claims jobs (the conditional UPDATE in `certify._claim`
 would keep two from running one job, but one evaluator at a time is the worker's CPU budget).
@@ -75,9 +78,12 @@ def serve(config: RegistryConfig, host: str, port: int, announce: Callable[[Star
         server_config.app.state.certify_worker = worker
     else:
         os.environ[asgi.CONFIG_VARIABLE] = asgi.config_to_env(config)  # inherited by the spawned workers
+        # the supervisor kills a worker that does not answer its health ping within this (with every
+        # request the worker holds): uvicorn's 5 s is too short for a busy machine (docs/deploy.md)
         server_config = uvicorn.Config("registry_server.asgi:create", factory=True, host=host, port=port,
                                        workers=workers, log_level=workers_log, lifespan="off",
-                                       timeout_graceful_shutdown=2)
+                                       timeout_graceful_shutdown=2,
+                                       timeout_worker_healthcheck=config.worker_healthcheck_s)
     worker.start()  # here, once: with several workers the parent only supervises them
     try:
         if workers == 1:

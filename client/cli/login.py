@@ -29,7 +29,8 @@ def login(
     url = url.rstrip("/")
     token = token or typer.prompt("token", hide_input=True)
     settings = get_settings(registry=url)
-    with Registry(RemoteBackend(url, token, settings.read_timeout_s, settings.download_deadline_s), settings) as checked:
+    backend = RemoteBackend(url, token, settings.read_timeout_s, settings.download_deadline_s, settings.retry)
+    with Registry(backend, settings) as checked:
         who = checked.whoami()
     path = save_token(settings, url, token)
     overridden = get_settings().registry  # AGENTPKG_REGISTRY, if set, still wins over the saved default
