@@ -15,7 +15,10 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import resource
+import signal
 import stat
+import subprocess
 import time
 import tracemalloc
 from contextlib import contextmanager
@@ -27,6 +30,45 @@ from manifests.errors import AgentpkgError
 
 DEFAULT_SECONDS = 60.0
 DEFAULT_MEGABYTES = 256.0
+
+
+HANG_SECONDS = 20.0
+CHILD_MEGABYTES = 1536
+
+
+@contextmanager
+def no_hang(seconds: float = HANG_SECONDS) -> Iterator[None]:
+    """Fails the test when the block is still running after `seconds`, instead of letting it loop for ever.
+
+    `bounded` measures after the block ends, so a walk that never ends (a cycle followed for ever,
+    memory growing without bound) would hang the suite: this interrupts it (SIGALRM, main thread,
+    Python code) and fails. Like `bounded`'s, the bound is a liveness bound, not a performance one.
+    """
+    def _interrupt(_signum, _frame):
+        raise AssertionError(f"still running after {seconds:g} s: a hang (an endless loop?)")
+
+    previous = signal.signal(signal.SIGALRM, _interrupt)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def run_capped(command: list[str], *, seconds: float = 120.0, megabytes: int = CHILD_MEGABYTES,
+               **kwargs) -> subprocess.CompletedProcess:
+    """A command as a subprocess under an address-space cap and a wall-clock bound: a command that
+    loops for ever or grows without bound fails the test (a MemoryError or a timeout) instead of
+    eating the machine."""
+    def _cap():
+        limit = megabytes * 2**20
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+    try:
+        return subprocess.run(command, capture_output=True, text=True, timeout=seconds, preexec_fn=_cap, **kwargs)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"{' '.join(command[:6])}... still running after {seconds:g} s: a hang") from None
 
 
 @dataclass

@@ -2,7 +2,9 @@
 
 The training simulation, the IK module and the tests all compute the arm's kinematics from the
 same URDF the physics engine loads, so that no link length is typed twice. Only what FK needs is
-parsed (joint origins, axes, types, limits); numpy only, batched over a leading dimension.
+parsed (joint origins, axes, types, limits); numpy only, batched over a leading dimension. The walk
+up from the tip is bounded on its own (a cycle or a chain over 64 joints is a ValueError), though
+robot descriptions refuse such URDFs before it runs (`runtime.robots.urdf_tree`).
 """
 from __future__ import annotations
 
@@ -11,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from runtime.robots.urdf_tree import DEPTH_MAX
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -52,13 +56,7 @@ class KinematicChain:
     def __init__(self, urdf_path: str | Path, tip_link: str, active: list[str],
                  tip_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)):
         root = ET.parse(urdf_path).getroot()
-        by_child: dict[str, ET.Element] = {j.find("child").get("link"): j for j in root.findall("joint")}
-        path: list[ET.Element] = []
-        link = tip_link
-        while link in by_child:
-            joint = by_child[link]
-            path.append(joint)
-            link = joint.find("parent").get("link")
+        path, link = _path_to_root(urdf_path, root, tip_link)
         if not path and tip_link not in {l.get("name") for l in root.findall("link")}:
             raise ValueError(f"{urdf_path}: no link named {tip_link!r}")
         self.root_link = link
@@ -134,6 +132,35 @@ class KinematicChain:
         ang = np.where(kinds[:, None], 0.0, axes)
         J = np.concatenate([np.swapaxes(lin, -1, -2), np.swapaxes(ang, -1, -2)], axis=-2)
         return J, pos, rot
+
+
+def _path_to_root(urdf_path, root: ET.Element, tip_link: str) -> tuple[list[ET.Element], str]:
+    """(the joints from `tip_link` up to the root link, tip first; the root link); a cycle, a link with two parents or a
+    chain deeper than `urdf_tree.DEPTH_MAX` is a ValueError, never an endless walk."""
+    by_child: dict[str, ET.Element] = {}
+    for joint in root.findall("joint"):
+        child = joint.find("child")
+        name = child.get("link") if child is not None else None
+        if name is None:
+            continue
+        if name in by_child:
+            raise ValueError(f"{urdf_path}: link {name!r} has two parent joints ({by_child[name].get('name')} and "
+                             f"{joint.get('name')})")
+        by_child[name] = joint
+    path: list[ET.Element] = []
+    seen, link = {tip_link}, tip_link
+    while link in by_child:
+        joint = by_child[link]
+        path.append(joint)
+        if len(path) > DEPTH_MAX:
+            raise ValueError(f"{urdf_path}: more than {DEPTH_MAX} joints between the root and {tip_link!r}")
+        parent = joint.find("parent")
+        link = parent.get("link") if parent is not None else None
+        if link in seen:
+            names = " -> ".join(str(j.get("name")) for j in reversed(path))
+            raise ValueError(f"{urdf_path}: the joints {names} form a cycle (link {link!r} is its own ancestor)")
+        seen.add(link)
+    return path, link
 
 
 def _number(text: str) -> float:

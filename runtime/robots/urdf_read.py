@@ -1,9 +1,11 @@
 """Reading a robot description's URDF as untrusted input: only the names and limits the checks need.
 
 Bounded before parsing (8 MiB, no DOCTYPE or ENTITY declarations: entity expansion is how a few
-kilobytes of XML become gigabytes; at most 4096 joints and links), kept inside the robot's folder
-(or pybullet_data's, for `urdf = "pybullet_data:..."`), and every mesh file it names must lie
-inside that folder too, because PyBullet opens whatever a URDF names.
+kilobytes of XML become gigabytes), kept inside the robot's folder (or pybullet_data's, for
+`urdf = "pybullet_data:..."`), and every mesh file it names must lie inside that folder too,
+because PyBullet opens whatever a URDF names. Its joints must form one bounded tree
+(`runtime.robots.urdf_tree`: at most 256 links and 256 joints, 64 deep, no cycles) before anything
+walks them.
 """
 from __future__ import annotations
 
@@ -14,10 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from manifests.identifiers import check_file_path, show
+from runtime.robots.urdf_tree import Edge, size_problems, tree_problems
 
 PYBULLET_DATA = "pybullet_data:"
 URDF_MAX_BYTES = 8 * 1024 * 1024
-URDF_ELEMENTS_MAX = 4096
 
 
 @dataclass(frozen=True)
@@ -77,13 +79,18 @@ def read_urdf(path: Path, inside: Path, problems: list[str]) -> Urdf | None:
     except ET.ParseError as error:
         problems.append(f"urdf: {show(path.name)} is not valid XML ({error})")
         return None
-    elements = root_el.findall("joint") + root_el.findall("link")
-    if len(elements) > URDF_ELEMENTS_MAX:
-        problems.append(f"urdf: {show(path.name)} has over {URDF_ELEMENTS_MAX} joints and links; refused")
+    joint_els, link_els = root_el.findall("joint"), root_el.findall("link")
+    too_many = size_problems(path.name, len(link_els), len(joint_els))
+    if too_many:
+        problems += too_many
+        return None
+    edges = [Edge(el.get("name", ""), _link_of(el, "parent"), _link_of(el, "child")) for el in joint_els]
+    broken = tree_problems(path.name, edges, [el.get("name", "") for el in link_els])
+    if broken:
+        problems += broken
         return None
     joints = {}
-    for el in root_el.findall("joint"):
-        parent, child = el.find("parent"), el.find("child")
+    for el, edge in zip(joint_els, edges):
         limit = el.find("limit")
         values, unparsable = {}, []
         for key in ("lower", "upper", "velocity", "effort"):
@@ -94,12 +101,17 @@ def read_urdf(path: Path, inside: Path, problems: list[str]) -> Urdf | None:
                 value = None
                 unparsable.append(f"{key}=\"{show(text)}\"")
             values[key] = value if value is None or math.isfinite(value) else None
-        joints[el.get("name", "")] = UrdfJoint(
-            name=el.get("name", ""), kind=el.get("type", ""), parent=parent.get("link", "") if parent is not None else "",
-            child=child.get("link", "") if child is not None else "", limits=values, unparsable=tuple(unparsable))
-    links = {el.get("name", "") for el in root_el.findall("link")}
+        joints[edge.name] = UrdfJoint(name=edge.name, kind=el.get("type", ""), parent=edge.parent, child=edge.child,
+                                      limits=values, unparsable=tuple(unparsable))
+    links = {el.get("name", "") for el in link_els}
     meshes = [m.get("filename", "") for m in root_el.iter("mesh")]
     return Urdf(path=path, sha256=hashlib.sha256(raw).hexdigest(), joints=joints, links=links, meshes=meshes)
+
+
+def _link_of(joint: ET.Element, end: str) -> str:
+    """The link a joint's <parent> or <child> names, "" where it names none."""
+    found = joint.find(end)
+    return found.get("link", "") if found is not None else ""
 
 
 def mesh_problems(urdf: Urdf, inside: Path) -> list[str]:
