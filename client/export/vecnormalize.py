@@ -175,7 +175,7 @@ def load_vecnormalize(path: Path, observation_space, *, trust_pickles: bool = Fa
         raise ExportError(f"{path}: not a saved VecNormalize ({type(error).__name__}: {error})",
                           hint="Give the file that VecNormalize.save() wrote.") from None
     if not isinstance(vecnorm, VecNormalize):
-        raise ExportError(f"{path}: holds a {type(vecnorm).__name__}, not a VecNormalize",
+        raise ExportError(f"{path}: holds an object of type {type(vecnorm).__name__}, not a VecNormalize",
                           hint="Give the file that VecNormalize.save() wrote.")
     saved = getattr(vecnorm, "observation_space", None)
     if saved is not None and saved != observation_space:
