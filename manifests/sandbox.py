@@ -306,7 +306,7 @@ def _supervise(model: bytes, feeds: dict, header: dict) -> tuple[dict, bytes]:
         os.close(read_end)
     status = _reap(pid, deadline if not late else time.monotonic())
     if late:
-        return {"problem": f"the model did not finish a sampled run within {seconds:g} s; refused"}, b""
+        return {"problem": _too_slow(seconds)}, b""
     if header_bytes is not None and data is not None and os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0:
         return json.loads(header_bytes), data
     return {"problem": _death(status, seconds, memory_mb)}, b""
@@ -325,11 +325,17 @@ def _reap(pid: int, deadline: float) -> int:
     return os.waitpid(pid, 0)[1]
 
 
+def _too_slow(seconds: float) -> str:
+    """The one message for a run stopped by either time limit: RLIMIT_CPU and the wall-clock deadline
+    are the same `seconds`, and which one fires first depends only on how busy the machine is."""
+    return f"the model did not finish a sampled run within {seconds:g} s; refused"
+
+
 def _death(status: int, seconds: float, memory_mb: int) -> str:
     if os.WIFSIGNALED(status):
         number = os.WTERMSIG(status)
         if number == signal.SIGXCPU:
-            return f"the model did not finish a sampled run within {seconds:g} s of CPU time; refused"
+            return _too_slow(seconds)
         if number == signal.SIGKILL:
             return "the system killed the sampled run (SIGKILL, most likely out of memory); refused"
         name = signal.Signals(number).name if number in signal.Signals._value2member_map_ else str(number)

@@ -88,19 +88,36 @@ def test_loop_bomb_is_refused_by_name_before_it_runs():
 
 
 def test_loop_bomb_run_directly_is_killed_at_the_sandbox_deadline():
+    # the CPU-time limit or the wall-clock deadline, whichever the machine's load makes fire first:
+    # both are 2 s, and the refusal is the same either way
     with bounded(seconds=60):
         result = sandbox.run_untrusted(loop_bomb(), FEEDS, "action", sandbox.Limits(seconds=2))
     assert result.output is None
     assert result.problem == "the model did not finish a sampled run within 2 s; refused"
 
 
+def test_a_run_stopped_by_its_cpu_limit_is_refused_as_the_deadline_is():
+    # a real child stopped by RLIMIT_CPU (no wall clock involved, so however busy the machine is)
+    pid = os.fork()
+    if pid == 0:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_CPU, (1, 2))
+        while True:
+            pass
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGXCPU
+    assert sandbox._death(status, 1, sandbox.MEMORY_MB) == "the model did not finish a sampled run within 1 s; refused"
+
+
 def test_cpu_bomb_of_allowed_operators_is_killed_at_the_deadline():
     # 19 doublings of a batch of 8 observations (84 MB, inside the memory limit), then 3000 additions:
-    # minutes of work from allowed operators only, stopped by the sandbox's wall-clock deadline
+    # minutes of work from allowed operators only, stopped by the sandbox's CPU-time limit or its
+    # wall-clock deadline (which one depends on the machine's load; the message does not)
     nodes = [helper.make_node("Concat", ["obs" if i == 0 else f"c{i - 1}"] * 2, [f"c{i}"], axis=1) for i in range(19)]
     nodes += [helper.make_node("Add", [f"{'c18' if i == 0 else f'a{i - 1}'}", "c18"], [f"a{i}"]) for i in range(3000)]
     refused_upload(model([*nodes, *to_action("a2999")], SLICE),
-                   rf"the model did not finish a sampled run within {sandbox.SECONDS:g} s( of CPU time)?; refused",
+                   rf"the model did not finish a sampled run within {sandbox.SECONDS:g} s; refused",
                    seconds=60)
 
 
