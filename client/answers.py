@@ -191,9 +191,12 @@ def _evaluator(value: str) -> str:
 def _metrics(values: dict[str, float]) -> dict[str, float]:
     import math
 
+    from manifests.manifest import FRACTION_METRICS
+
     for name, value in values.items():
-        if not math.isfinite(value) or not 0.0 <= value <= 1e6:
-            raise ValueError(f"metric {name[:64]} = {value} is not a finite number in 0..1e6")
+        high = 1.0 if name in FRACTION_METRICS else 1e6
+        if not math.isfinite(value) or not 0.0 <= value <= high:
+            raise ValueError(f"metric {name[:64]} = {value} is not a finite number in 0..{high:g}")
     return values
 
 

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import math
 
-from manifests.manifest import AgentManifest
+from manifests.manifest import FRACTION_METRICS, AgentManifest
 
-HIGHER_IS_BETTER = ("within_5mm", "within_10mm", "success_rate")
+HIGHER_IS_BETTER = FRACTION_METRICS  # every fraction of episodes that reach or solve
 LOWER_IS_BETTER = ("median_time_s", "plan_length_ratio")
 RELATIVE_TOLERANCE = 0.2  # for times and ratios, which have no binomial noise model
 TICK_S = 1 / 40  # median_time_s is counted in 40 Hz control ticks

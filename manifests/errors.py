@@ -130,6 +130,18 @@ class RegistryBusy(RegistryUnavailable):
     code = "registry_busy"
 
 
+class TooManyRequests(AgentpkgError):
+    """Over a bounded share (certification jobs queued per token, or in all): ask again later."""
+
+    code = "too_many_requests"
+    status = 429
+
+    def __init__(self, message: str, *, hint: str | None = None, problems: list[str] | None = None,
+                 retry_after: float | None = None):
+        super().__init__(message, hint=hint, problems=problems)
+        self.retry_after = retry_after  # sent as `Retry-After`, read back by the client like a 503's
+
+
 class InvalidAnswer(AgentpkgError):
     """A registry answer that is not what agentpkg expects (wrong shape, lies about what was asked)."""
 
@@ -163,8 +175,8 @@ ERRORS_BY_CODE: dict[str, type[AgentpkgError]] = {
     for cls in [
         AgentpkgError, ConfigError, ManifestError, StackError, InterfaceMismatch, ArchiveError,
         IntegrityError, VerificationError, NotFound, Unauthorized, Forbidden, Conflict,
-        BreakingChange, PayloadTooLarge, RegistryUnavailable, RegistryBusy, InvalidAnswer, ServerError,
-        RequestTimeout, RuntimeFailure,
+        BreakingChange, PayloadTooLarge, RegistryUnavailable, RegistryBusy, TooManyRequests, InvalidAnswer,
+        ServerError, RequestTimeout, RuntimeFailure,
     ]
 }
 

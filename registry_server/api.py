@@ -72,6 +72,7 @@ def create_app(service: RegistryService) -> FastAPI:
     # uploads are verified in helper processes (registry_server.verification), under an admission bound
     verifiers = verification.verifiers(config.verify_processes)
     admission = verification.Admission(config.verify_processes, config.publish_queue, config.publish_wait_s)
+    app.state.verifiers, app.state.admission = verifiers, admission  # for diagnostics and tests
     _add_error_handlers(app)
     # outermost first: the security headers and the last resort see everything, the body limit
     # everything but uploads
@@ -230,7 +231,7 @@ def create_app(service: RegistryService) -> FastAPI:
         return certify.registry_key(service).public()
 
     @app.post(f"{API}/agents/{{name}}/versions/{{version}}/certify", status_code=202, response_model=s.CertifyJob,
-              response_description="queued", responses=s.errors(401, 403, 404, 409))
+              response_description="queued", responses=s.errors(401, 403, 404, 409, 429))
     def request_certification(name: s.Name, version: s.Version,
                               who: Annotated[Principal, Depends(required("certifying"))]) -> dict:
         job = certify.request(service, name, version, who)

@@ -36,20 +36,22 @@ from importlib.metadata import PackageNotFoundError, version as dist_version
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
-from sqlalchemy import select, update
+from sqlalchemy import exc as sa_exc, func, select, update
 
 from manifests.archive import package_limits, read_archive
-from manifests.errors import Conflict, NotFound
-from manifests.manifest import EVALUATORS, AgentManifest, parse_manifest
+from manifests.errors import Conflict, NotFound, TooManyRequests
+from manifests.manifest import EVALUATORS, FRACTION_METRICS, AgentManifest, parse_manifest
 from manifests.signatures import CERTIFICATE_KIND, canonical_payload
 from registry_server.auth import LOCAL, Principal
 from registry_server.db import CertificateRow, CertifyJobRow, VersionRow, utcnow
 from registry_server.keys import RegistryKey, load_or_create
 
-FRACTIONS = ("within_5mm", "within_10mm", "success_rate")
 MAX_REPORT_BYTES = 1024 * 1024  # of the evaluator's stdout
 REASON_CHARS = 500
 STALE_GRACE_S = 60.0
+# a request over the queue's limits is told to come back after this long: the queue drains one job
+# at a time, a reach certification in seconds (docs/certificates.md)
+QUEUE_RETRY_AFTER_S = 60
 _ENV = {"PATH": "/usr/bin:/bin", "LANG": "C.UTF-8", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
         "MKL_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
 
@@ -94,7 +96,14 @@ def registry_key(service) -> RegistryKey:
 # ---- asking and reading ----------------------------------------------------------------------
 
 def request(service, name: str, version: str, principal: Principal = LOCAL) -> dict:
-    """Queues a certification of `name` `version` (admin); a job already queued for it is returned instead."""
+    """Queues a certification of `name` `version` (admin); a job already queued for it is returned instead.
+
+    Bounded: a token may have `certify_queue_per_token` jobs queued, the registry `certify_queue_max`
+    in all; past either `TooManyRequests` (429, Retry-After). Asking again for a version that is
+    queued is never refused. Two requests at once for one version queue one job (the partial unique
+    index `ux_certify_jobs_queued`: the loser answers the winner's job). The counts are read before
+    the insert, so requests at the same instant may pass a limit by as many as are in flight.
+    """
     principal.require_admin("request certifications")
     with service.sessions() as session:
         row = service._row(session, name, version)
@@ -102,13 +111,46 @@ def request(service, name: str, version: str, principal: Principal = LOCAL) -> d
             raise Conflict(f"{name} {version} claims no evaluation the registry can run, so there is nothing to "
                            "certify", hint=f"An [[evaluation]] entry claims one with evaluator = one of "
                                            f"{', '.join(EVALUATORS)} (docs/certificates.md).")
-        queued = session.scalar(select(CertifyJobRow).where(
-            CertifyJobRow.name == name, CertifyJobRow.version == version, CertifyJobRow.state == "queued"))
-        if queued is None:
+        for _attempt in range(3):  # another request may queue it, and a worker claim it, in between
+            queued = _queued_job(session, name, version)
+            if queued is not None:
+                return job_dict(queued)
+            _admit(session, service.config, principal)
             queued = CertifyJobRow(name=name, version=version, sha256=row.sha256, requested_by=principal.label)
             session.add(queued)
-            session.commit()
-        return job_dict(queued)
+            try:
+                session.commit()
+            except sa_exc.IntegrityError:  # a request at the same time queued it first
+                session.rollback()
+                continue
+            return job_dict(queued)
+        raise Conflict(f"{name} {version}: other requests kept queuing and starting its certification; "
+                       "ask again", hint=f"agentpkg info {name}@{version} shows the certificate once it exists.")
+
+
+def _queued_job(session, name: str, version: str) -> CertifyJobRow | None:
+    return session.scalar(select(CertifyJobRow).where(
+        CertifyJobRow.name == name, CertifyJobRow.version == version, CertifyJobRow.state == "queued"))
+
+
+def _admit(session, config, principal: Principal) -> None:
+    """Raises `TooManyRequests` when the principal, or the whole queue, is at its limit of queued jobs."""
+    queued = select(func.count()).select_from(CertifyJobRow).where(CertifyJobRow.state == "queued")
+    mine = session.scalar(queued.where(CertifyJobRow.requested_by == principal.label))
+    if mine >= config.certify_queue_per_token:
+        raise TooManyRequests(
+            f"{principal.label} has {mine} certification job{'s' if mine != 1 else ''} queued, the most one token "
+            f"may have (certify_queue_per_token = {config.certify_queue_per_token}); nothing was queued",
+            hint=f"Ask again once they have run (the registry runs one job at a time; try in "
+                 f"{QUEUE_RETRY_AFTER_S} s), or ask the registry admin to raise certify_queue_per_token.",
+            retry_after=QUEUE_RETRY_AFTER_S)
+    everyone = session.scalar(queued)
+    if everyone >= config.certify_queue_max:
+        raise TooManyRequests(
+            f"the registry's certification queue is full ({everyone:,} job{'s' if everyone != 1 else ''} queued, "
+            f"certify_queue_max = {config.certify_queue_max}); nothing was queued",
+            hint=f"Ask again in {QUEUE_RETRY_AFTER_S} s (the registry runs one job at a time), or ask the registry "
+                 "admin to raise certify_queue_max.", retry_after=QUEUE_RETRY_AFTER_S)
 
 
 def certificate(service, name: str, version: str) -> dict:
@@ -158,7 +200,11 @@ def requeue_stale(service) -> int:
         stale = [r for r in session.scalars(select(CertifyJobRow).where(CertifyJobRow.state == "running"))
                  if r.started_at is None or _aware(r.started_at) < cutoff]
         for row in stale:
-            row.state, row.started_at = "queued", None
+            if _queued_job(session, row.name, row.version) is not None:
+                # asked for again meanwhile: that job runs instead (one queued job per version)
+                row.state, row.finished_at = "done", utcnow()
+            else:
+                row.state, row.started_at = "queued", None
         session.commit()
         return len(stale)
 
@@ -311,7 +357,7 @@ class _Report(BaseModel):
     @classmethod
     def _bounded(cls, metrics: dict[str, float]) -> dict[str, float]:
         for name, value in metrics.items():
-            high = 1.0 if name in FRACTIONS else 1e6
+            high = 1.0 if name in FRACTION_METRICS else 1e6
             if not (math.isfinite(value) and 0.0 <= value <= high):
                 raise ValueError(f"{name} = {value} is outside 0..{high:g}")
         return metrics

@@ -9,6 +9,7 @@ Layout of a registry folder (the embedded registry and `agentpkg serve --data DI
     DIR/registry.toml      optional settings of this registry, read by both ways in:
                            max_upload_bytes, gc_grace_s, upload_idle_timeout_s, upload_deadline_s,
                            certify_episodes, certify_cpu_s, certify_memory_mb, certify_wall_s,
+                           certify_queue_per_token, certify_queue_max,
                            verify_processes, publish_queue, publish_wait_s, worker_healthcheck_s,
                            database_url, blob_dir
     DIR/registry-key       the registry's ed25519 signing key for certificates, 0600 (first start)
@@ -42,6 +43,8 @@ DEFAULT_CERTIFY_EPISODES = 50
 DEFAULT_CERTIFY_CPU_S = 600.0
 DEFAULT_CERTIFY_MEMORY_MB = 2048
 DEFAULT_CERTIFY_WALL_S = 900.0
+DEFAULT_CERTIFY_QUEUE_PER_TOKEN = 16
+DEFAULT_CERTIFY_QUEUE_MAX = 1000
 DEFAULT_VERIFY_PROCESSES = 2
 DEFAULT_PUBLISH_QUEUE = 16
 DEFAULT_PUBLISH_WAIT_S = 10.0
@@ -77,6 +80,10 @@ class FileSettings(BaseModel):
     certify_cpu_s: float = Field(DEFAULT_CERTIFY_CPU_S, gt=0, le=86400)
     certify_memory_mb: int = Field(DEFAULT_CERTIFY_MEMORY_MB, ge=256, le=65536)
     certify_wall_s: float = Field(DEFAULT_CERTIFY_WALL_S, gt=0, le=86400)
+    # certification requests queued at once by one token, and in all (publish-queued jobs count in
+    # all): past either, a request is answered 429 with Retry-After (registry_server.certify.request)
+    certify_queue_per_token: int = Field(DEFAULT_CERTIFY_QUEUE_PER_TOKEN, ge=1, le=10_000)
+    certify_queue_max: int = Field(DEFAULT_CERTIFY_QUEUE_MAX, ge=1, le=100_000)
     # saturation (docs/deploy.md): each worker verifies uploads in this many helper processes; at most
     # publish_queue publishes are in progress in a worker (each holds a temp file up to the package
     # limit) and none waits over publish_wait_s for a helper: past either it is answered 503 with
@@ -117,6 +124,8 @@ class RegistryConfig:
     certify_cpu_s: float = DEFAULT_CERTIFY_CPU_S
     certify_memory_mb: int = DEFAULT_CERTIFY_MEMORY_MB
     certify_wall_s: float = DEFAULT_CERTIFY_WALL_S
+    certify_queue_per_token: int = DEFAULT_CERTIFY_QUEUE_PER_TOKEN
+    certify_queue_max: int = DEFAULT_CERTIFY_QUEUE_MAX
     verify_processes: int = DEFAULT_VERIFY_PROCESSES
     publish_queue: int = DEFAULT_PUBLISH_QUEUE
     publish_wait_s: float = DEFAULT_PUBLISH_WAIT_S

@@ -165,9 +165,14 @@ class SignatureRow(Base):
 
 
 class CertifyJobRow(Base):
-    """A queued certification (`registry_server.certify`): survives restarts; one worker claims it."""
+    """A queued certification (`registry_server.certify`): survives restarts; one worker claims it.
+
+    At most one job of a version is queued at a time (a partial unique index, migration 0004): of
+    two requests at once for a version, one queues it and the other gets that job."""
 
     __tablename__ = "certify_jobs"
+    __table_args__ = (Index("ux_certify_jobs_queued", "name", "version", unique=True,
+                            sqlite_where=text("state = 'queued'"), postgresql_where=text("state = 'queued'")),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(128))

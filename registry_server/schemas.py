@@ -18,6 +18,7 @@ from manifests import identifiers, semver
 from manifests import signatures as sig
 from manifests.ports import PORT_TYPES
 from registry_server.auth import SCOPE_PATTERN
+from registry_server.search import LIMIT_MAX, TEXT_MAX
 
 
 def _anchored(pattern: str) -> str:
@@ -37,7 +38,7 @@ TEXT_PATTERN = r"^[^\x00-\x1f\x7f]*$"
 # at least one character that `str.strip()` keeps
 _SPACES = r"\x00-\x20\x7f\x85\xa0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000"
 REASON_PATTERN = rf"^[^\x00-\x1f\x7f]*[^{_SPACES}][^\x00-\x1f\x7f]*$"
-QUERY_MAX = 200
+QUERY_MAX = TEXT_MAX  # the search's own bounds, so every way in has the same
 ROBOT_PATTERN = _anchored(identifiers.IDENTIFIER_RE.pattern)
 ROBOT_MAX = identifiers.IDENTIFIER_MAX
 REASON_MAX = 1000
@@ -47,7 +48,7 @@ SCOPE_MAX = 1 + len("publish:") + NAME_MAX + 1
 # SQLite (and PostgreSQL bigint) ids are signed 64-bit: a larger one overflows the driver
 ID_MAX = 2**63 - 1
 GC_GRACE_MAX_S = 30 * 24 * 3600.0
-SEARCH_LIMIT_MAX = 1000
+SEARCH_LIMIT_MAX = LIMIT_MAX
 
 Name = Annotated[str, Path(pattern=NAME_PATTERN, max_length=NAME_MAX, description="agent name",
                            examples=["reach_test", "low_reach_ur5e"])]
@@ -281,6 +282,7 @@ _WHEN = {
     409: "the version is published with other bytes, or breaks its interface without a major bump (or a key or "
          "signature limit, or a key registered by another token)",
     413: "the body is over the limit",
+    429: "over a queue's limit (certification jobs per token, or in all); `Retry-After` says when to ask again",
     422: "the upload is not a valid, verifiable agent archive, a signature does not verify (or the requirement "
          "does not parse)",
     500: "an unexpected error (logged on the server)",

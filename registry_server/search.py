@@ -12,6 +12,12 @@ here: the service runs them through SQLAlchemy (`text`), the embedded registry's
 (`registry_server.reading`) through the standard library's sqlite3, so `agentpkg search` starts
 without importing SQLAlchemy. `search` takes the function that runs a statement; `filtered` and
 `best_versions` wrap the same text for the web pages' SQLAlchemy queries.
+
+Text is matched literally: the search text and the tag are LIKE patterns only around their
+escaped selves (`like_literal`, with `/` as the escape character, which both databases take the
+same way; PostgreSQL's default escape, the backslash, is then an ordinary character). A query is
+bounded the same way on every path in (`SearchQuery.check`: the API's parameter limits, the
+embedded registry's read, the web form), so no way in searches for more than another.
 """
 from __future__ import annotations
 
@@ -22,11 +28,16 @@ from typing import Callable, Iterable, Mapping
 from manifests.errors import AgentpkgError
 from manifests.ports import PORT_TYPES
 from manifests.errors import did_you_mean
-from manifests.identifiers import IDENTIFIER_RE, show
+from manifests.identifiers import IDENTIFIER_MAX, IDENTIFIER_RE, show
 from manifests.manifest import TRAINING_METHODS
 
 # a search hit's columns (`versions`), never the manifest text
 SUMMARY_COLUMNS = ("name", "version", "level", "robot", "description", "sha256", "size")
+# the bounds of a query (`registry_server.schemas` declares the API's parameters with them)
+TEXT_MAX = 200
+LIMIT_MAX = 1000
+LIKE_ESCAPE = "/"
+_CONTROL_RE = re.compile(r"[\x00-\x1f\x7f]")
 # runs one statement (SQL text, named parameters) and gives its rows as mappings
 Execute = Callable[[str, dict], Iterable[Mapping]]
 
@@ -60,6 +71,19 @@ class SearchQuery:
     tag: str | None = None  # the web pages' filter (`registry_server.web`)
 
     def check(self) -> "SearchQuery":
+        if self.text is not None:
+            if len(self.text) > TEXT_MAX:
+                raise AgentpkgError(f"search: the text is {len(self.text):,} characters, over the limit of {TEXT_MAX}",
+                                    hint="Search for a word or two of the name or description.")
+            control = _CONTROL_RE.search(self.text)
+            if control:
+                raise AgentpkgError(f"search: the text holds a control character (U+{ord(control.group()):04X}); "
+                                    "search for printable text")
+        if isinstance(self.limit, bool) or not isinstance(self.limit, int) or not 1 <= self.limit <= LIMIT_MAX:
+            raise AgentpkgError(f"search: limit {show(str(self.limit))} is not from 1 to {LIMIT_MAX}")
+        if self.robot is not None and (len(self.robot) > IDENTIFIER_MAX or not IDENTIFIER_RE.match(self.robot)):
+            raise AgentpkgError(f"search: robot '{show(self.robot)}' is not a robot name (letters, digits and "
+                                f"_ . : / -, at most {IDENTIFIER_MAX} characters), e.g. ur5e")
         if self.level not in (None, "high", "low"):
             raise AgentpkgError(f"search: level '{self.level}' is not high or low")
         for role in ("goal", "action", "observation"):
@@ -106,8 +130,9 @@ def conditions(execute: Execute, query: SearchQuery) -> tuple[str, dict]:
         params["robot"] = query.robot
     if query.text:
         # names are lower case; descriptions are compared lower-cased (what ILIKE does, in both databases)
-        where.append("(versions.name LIKE :pattern OR lower(versions.description) LIKE :pattern)")
-        params["pattern"] = f"%{query.text.lower()}%"
+        where.append(f"(versions.name LIKE :pattern ESCAPE '{LIKE_ESCAPE}' "
+                     f"OR lower(versions.description) LIKE :pattern ESCAPE '{LIKE_ESCAPE}')")
+        params["pattern"] = f"%{like_literal(query.text.lower())}%"
     for role in ("goal", "action", "observation"):
         port_type = getattr(query, role)
         if port_type:
@@ -153,11 +178,16 @@ def tagged(execute: Execute, where: str, params: dict, tag: str) -> list[int]:
     then the top-level `tags = [...]` of each candidate is read exactly (the stored manifest is
     always `AgentManifest.to_toml()`, whose top-level keys come before its first table).
     """
-    quoted = '"' + tag + '"'
-    escaped = quoted.replace("/", "//").replace("%", "/%").replace("_", "/_")
+    escaped = like_literal('"' + tag + '"')
     candidates = execute(f"SELECT versions.id, versions.manifest_toml FROM versions WHERE {where} "
-                         "AND versions.manifest_toml LIKE :tag_pattern ESCAPE '/'", {**params, "tag_pattern": f"%{escaped}%"})
+                         f"AND versions.manifest_toml LIKE :tag_pattern ESCAPE '{LIKE_ESCAPE}'",
+                         {**params, "tag_pattern": f"%{escaped}%"})
     return [row["id"] for row in candidates if tag in manifest_tags(row["manifest_toml"])]
+
+
+def like_literal(text: str) -> str:
+    """`text` as a LIKE pattern that matches only itself (with `ESCAPE '/'`): `%`, `_` and `/` escaped."""
+    return text.replace(LIKE_ESCAPE, LIKE_ESCAPE * 2).replace("%", LIKE_ESCAPE + "%").replace("_", LIKE_ESCAPE + "_")
 
 
 def manifest_tags(manifest_toml: str) -> list[str]:
