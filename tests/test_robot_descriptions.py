@@ -149,7 +149,7 @@ def test_a_broken_robot_file_lists_every_kinematic_problem_at_once(tmp_path):
     unreachable = [p for p in problems if p.startswith("workspace: cell")]
     assert unreachable and all("is out of reach: gripper-down IK misses it by" in p for p in unreachable)
     assert "workspace: cell (2, 1) level 0 at (1.400, 0.000, 0.025) m is out of reach" in text
-    assert re.search(r"workspace: \d+ of 36 goals unreachable: move workspace.center \(towards the base for far cells", text)
+    assert re.search(r"workspace: \d+ of 44 goals unreachable: move workspace.center \(towards the base for far cells", text)
 
 
 def test_the_arm_joints_must_be_the_chain_to_the_tcp(tmp_path):
@@ -158,8 +158,11 @@ def test_the_arm_joints_must_be_the_chain_to_the_tcp(tmp_path):
     for key in ("ready", "effort"):
         data["arm"][key] = data["arm"][key][:5]
     error = refused(lambda: get_robot(str(write_robot(tmp_path / "myarm", data))), ManifestError)
-    assert "arm.joints: movable joints from base_link to tcp are [" in str(error)
-    assert "'wrist_3_joint'], expected [" in str(error) and "list exactly the movable joints" in str(error)
+    # what the file says first, then what the URDF has
+    assert ("arm.joints: you listed [shoulder_pan_joint, shoulder_lift_joint, elbow_joint, wrist_1_joint, "
+            "wrist_2_joint], but the URDF's movable joints from base_link to tcp are [shoulder_pan_joint, "
+            "shoulder_lift_joint, elbow_joint, wrist_1_joint, wrist_2_joint, wrist_3_joint]: list exactly the "
+            "movable joints from the URDF's root to the TCP link, in that order") in str(error)
 
 
 def test_schema_problems_are_listed_together_with_suggestions(tmp_path):
@@ -173,6 +176,89 @@ def test_schema_problems_are_listed_together_with_suggestions(tmp_path):
     assert "arm: unknown field 'redy' (did you mean 'ready'?)" in text
     assert "workspace: pitch 0.01 m leaves no gap between 0.05 m cubes" in text
     assert "gripper.force: Input should be greater than 0" in text
+
+
+GEN3 = ROOT / "tests" / "robots" / "gen3"
+
+
+def gen3_copy(folder: Path, name: str = "mygen3", continuous: tuple[str, ...] = ()) -> dict:
+    """tests/robots/gen3 copied (its grid nearer the base), with the named joints made continuous (as Kinova's
+    own URDF has them)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    text = (GEN3 / "gen3_2f85.urdf").read_text()
+    for joint in continuous:
+        text = text.replace(f'<joint name="{joint}" type="revolute">', f'<joint name="{joint}" type="continuous">')
+    (folder / "gen3_2f85.urdf").write_text(text)
+    data = tomllib.loads((GEN3 / "robot.toml").read_text())
+    data["name"] = name
+    # at 0.5 m the far top corners of the reach training region are 38 mm beyond its gripper-down reach
+    data["workspace"]["center"] = [0.42, 0.0]
+    return data
+
+
+def test_continuous_joints_keep_the_urdfs_velocity_and_effort(tmp_path):
+    free = ("joint_1", "joint_3", "joint_5", "joint_7")
+    data = gen3_copy(tmp_path / "mygen3", continuous=free)
+    # position limits: a continuous joint has none, the robot file gives them; velocity and effort stay the URDF's
+    data["arm"]["lower"] = [-6.28, -2.41, -6.28, -2.66, -6.28, -2.23, -6.28]
+    data["arm"]["upper"] = [6.28, 2.41, 6.28, 2.66, 6.28, 2.23, 6.28]
+    (tmp_path / "mygen3" / "robot.toml").write_text(tomli_w.dumps(data))
+    model = get_robot(str(tmp_path / "mygen3" / "robot.toml"))
+    assert model.velocity_limits.tolist() == [1.3963] * 4 + [1.2218] * 3
+    assert model.effort_limits.tolist() == [39.0] * 4 + [9.0] * 3
+    del data["arm"]["lower"], data["arm"]["upper"]
+    (tmp_path / "mygen3" / "robot.toml").write_text(tomli_w.dumps(data))
+    error = refused(lambda: get_robot(str(tmp_path / "mygen3" / "robot.toml")), ManifestError)
+    assert len(error.problems) == 8 and "velocity" not in str(error) and "effort" not in str(error)
+    assert ("arm.joints[0] (joint_1): 'joint_1' is a continuous joint, which has no lower position limit in the URDF: "
+            "set arm.lower (one value per joint; for example -6.283 for a full turn each way)") in error.problems
+    assert any(p.startswith("arm.joints[6] (joint_7): 'joint_7' is a continuous joint, which has no upper")
+               for p in error.problems)
+
+
+def test_unknown_keys_are_listed_with_every_other_problem(tmp_path):
+    data = ur5e_data()
+    data["arm"]["velocty"] = [3.0] * 6
+    data["colour"] = "blue"
+    data["tcp"]["link"] = "tpc"
+    data["gripper"]["open"] = 0.05
+    error = refused(lambda: get_robot(str(write_robot(tmp_path / "myarm", data))), ManifestError)
+    text = str(error)
+    assert "the robot 'myarm' does not check out (5 problems)" in text  # the open value is wrong for both fingers
+    assert "arm: unknown field 'velocty' (did you mean 'velocity'?); allowed: effort, joints, lower, ready, upper, " \
+           "velocity" in error.problems
+    assert any(p.startswith("unknown field 'colour'; allowed: arm, base, description,") for p in error.problems)
+    assert "tcp.link: no link 'tpc' in ur5e_2f85.urdf (did you mean 'tcp'?)" in text
+    assert "gripper.open: 0.05 is outside robotiq_85_left_finger_joint's limits [0, 0.0425]" in text
+
+
+def test_the_workspace_check_covers_the_corners_of_the_training_region(tmp_path):
+    # the xArm6 with its grid at 0.5 m: every cell and level is reached, the reach agent's far top corners are not
+    data = tomllib.loads((SHIPPED_DIR / "xarm6" / "robot.toml").read_text())
+    data.update(name="myxarm", workspace={**data["workspace"], "center": [0.5, 0.0]})
+    (tmp_path / "myxarm").mkdir()
+    (tmp_path / "myxarm" / "robot.toml").write_text(tomli_w.dumps(data))
+    error = refused(lambda: get_robot(str(tmp_path / "myxarm" / "robot.toml")), ManifestError)
+    unreachable = [p for p in error.problems if "is out of reach" in p]
+    assert unreachable and all(p.startswith("workspace: training region corner (far, ") for p in unreachable)
+    assert any(p.startswith("workspace: training region corner (far, left, top) at (0.675, 0.175, 0.350) m is out of "
+                            "reach: gripper-down IK misses it by") for p in unreachable)
+    assert f"workspace: {len(unreachable)} of 44 goals unreachable" in str(error)
+    assert "the training region's corners lie 5 cm beyond the outer cells and 10 cm above the lift height" in str(error)
+
+
+def test_robot_list_says_which_folder_shadows_which(tmp_path):
+    home = Path(os.environ["AGENTPKG_HOME"])
+    write_robot(tmp_path / "option" / "myarm", ur5e_data())
+    write_robot(home / "robots" / "myarm", ur5e_data())
+    write_robot(home / "robots" / "panda", ur5e_data("panda"))
+    result = runner.invoke(app, ["robot", "list", "--robots", str(tmp_path / "option")])
+    assert result.exit_code == 0, result.output
+    lines = {line.split()[0] + " " + line.split()[1]: line for line in result.output.splitlines()}
+    assert re.search(r"ignored: .*option/myarm/robot\.toml \(a user folder searched first\) has this name  "
+                     r".*agentpkg_home/robots/myarm/robot\.toml", lines["myarm shadowed"])
+    assert "ignored: the shipped robot 'panda' has this name" in lines["panda shadowed"]
+    assert re.search(r"myarm +user +6 joints, gripper  .*option/myarm/robot\.toml", result.output)
 
 
 # ---- where robots are found ----------------------------------------------------------------------
@@ -189,7 +275,8 @@ def test_lookup_order_is_shipped_then_user_folders_then_paths(tmp_path, monkeypa
     # a user robot cannot shadow a shipped one: the name means the shipped arm, and list says so
     write_robot(home / "robots" / "panda", ur5e_data("panda"))
     assert get_robot("panda").source == (SHIPPED_DIR / "panda" / "robot.toml").resolve()
-    assert ("panda", home / "robots" / "panda" / "robot.toml", "shadowed") in list_robots()
+    assert ("panda", home / "robots" / "panda" / "robot.toml", "shadowed", SHIPPED_DIR / "panda" / "robot.toml") \
+        in list_robots()
     # by path: the file or its folder (a path has a / or ends in .toml)
     path = write_robot(tmp_path / "elsewhere" / "other", ur5e_data("other"))
     assert get_robot(str(path)).name == "other" and get_robot(str(path.parent)) is get_robot(str(path))
@@ -224,7 +311,8 @@ def test_robot_check_prints_what_the_file_describes():
     assert "ok ur5e: " in out and "(shipped), sha256 " in out
     assert "arm        6 joints: shoulder_pan_joint, shoulder_lift_joint, elbow_joint" in out
     assert "tcp        tcp; at ready [0.4919, 0.1333, 0.3379] m, tool axis [0, 0, -1] (down)" in out
-    assert "all 36 goals (9 cells x 3 levels + lift height) reachable gripper-down" in out
+    assert "all 44 goals (9 cells x 3 levels + lift height, and the training region's 8 corners) reachable " \
+           "gripper-down" in out
     assert re.search(r"pybullet   loads; TCP equals the URDF FK on 21 configurations \(max difference .* m\)", out)
 
 

@@ -107,8 +107,8 @@ def check(
         _say("  gripper    none: reach only (stacking stacks refuse this robot)")
     _say(f"  base       {_numbers(model.base_position)} m, yaw {float(yaw):.4g} rad")
     _say(f"  workspace  centre {_numbers(ws.center)} m, pitch {ws.pitch:g} m, cube {ws.cube_size:g} m, {ws.levels} "
-         f"levels: all {info['workspace']['goals_reachable']} goals (9 cells x {ws.levels} levels + lift height) "
-         "reachable gripper-down")
+         f"levels: all {info['workspace']['goals_reachable']} goals (9 cells x {ws.levels} levels + lift height, and "
+         "the training region's 8 corners) reachable gripper-down")
     _say(f"  pybullet   loads; TCP equals the URDF FK on {configs} configurations (max difference {worst:.1e} m)")
 
 
@@ -121,8 +121,10 @@ def list_(
     from runtime.robots.models import get_robot, list_robots
 
     rows = []
-    for name, path, where in list_robots(robots):
-        row = {"name": name, "where": where, "file": str(path), "dof": None, "gripper": None, "problem": None}
+    for found in list_robots(robots):
+        name, path, where = found.name, found.path, found.where
+        row = {"name": name, "where": where, "file": str(path), "dof": None, "gripper": None, "problem": None,
+               "shadowed_by": str(found.shadowed_by) if found.shadowed_by else None}
         if where != "shadowed":
             try:
                 model = get_robot(name, robots)
@@ -137,7 +139,9 @@ def list_(
         _say("no robots found")
     for row in rows:
         if row["where"] == "shadowed":
-            state = f"ignored: the shipped robot '{row['name']}' has this name"
+            by = Path(row["shadowed_by"])
+            state = f"ignored: the shipped robot '{row['name']}' has this name" if _where(by) == "shipped" else \
+                f"ignored: {_relative(by)} (a user folder searched first) has this name"
         elif row["problem"]:
             state = f"invalid: `runtime robot check {_relative(Path(row['file']))}` says why"
         else:

@@ -66,15 +66,16 @@ the URDF, knows the joints, gives the same FK); `runtime robot check` runs both.
 """
 from __future__ import annotations
 
+import difflib
 import hashlib
 import math
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, model_validator
 
-from manifests.base import StrictModel, validate_or_raise
+from manifests.base import StrictModel, format_validation_error
 from manifests.errors import ManifestError, did_you_mean
 from manifests.identifiers import Identifier, Text, check_file_path, show
 from manifests.ports import MAX_JOINTS
@@ -205,7 +206,12 @@ def _limit(i: int, spec: RobotFile, urdf: Urdf, key: str, override: list[float] 
     if bad:
         problems.append(f"arm.joints{_where(i, spec.arm.joints)}: the URDF's <limit {bad[0]}> is not a number: "
                         f"fix the URDF or set {field}")
-    elif theirs is None or (key in ("velocity", "effort") and theirs <= 0) or joint.kind == "continuous":
+    elif joint.kind == "continuous" and key in ("lower", "upper"):
+        # a continuous joint turns freely: URDF ignores its <limit lower/upper>, but keeps velocity and effort
+        problems.append(f"arm.joints{_where(i, spec.arm.joints)}: '{show(name)}' is a continuous joint, which has "
+                        f"no {key} position limit in the URDF: set {field} (one value per joint; for example "
+                        f"{'-' if key == 'lower' else ''}6.283 for a full turn each way)")
+    elif theirs is None or (key in ("velocity", "effort") and theirs <= 0):
         problems.append(f"arm.joints{_where(i, spec.arm.joints)}: the URDF gives no {key} limit: set {field} "
                         "(one value per joint)")
     elif abs(theirs) > bound:
@@ -271,10 +277,27 @@ def _arm_limits(spec: RobotFile, urdf: Urdf, problems: list[str]) -> dict[str, n
     return limits
 
 
+def _movable_path(urdf: Urdf, tip: str) -> tuple[str, list[str]]:
+    """(the root link, the movable joints from it to `tip`, in order), as the URDF says."""
+    by_child = {joint.child: joint for joint in urdf.joints.values()}
+    path, link, seen = [], tip, set()
+    while link in by_child and link not in seen:  # `seen`: a cycle is reported by the URDF checks
+        seen.add(link)
+        path.append(by_child[link])
+        link = by_child[link].parent
+    return link, [joint.name for joint in reversed(path) if joint.kind != "fixed"]
+
+
 def _chain(spec: RobotFile, urdf: Urdf, problems: list[str]):
     """The kinematic chain root -> TCP over the arm joints, or None with the reason in `problems`."""
     from runtime.robots.kinematics import KinematicChain
 
+    root, movable = _movable_path(urdf, spec.tcp.link)
+    if movable != list(spec.arm.joints):
+        problems.append(f"arm.joints: you listed [{', '.join(spec.arm.joints)}], but the URDF's movable joints from "
+                        f"{show(root)} to {show(spec.tcp.link)} are [{', '.join(map(show, movable))}]: list exactly "
+                        "the movable joints from the URDF's root to the TCP link, in that order")
+        return None
     try:
         chain = KinematicChain(urdf.path, spec.tcp.link, list(spec.arm.joints), tip_offset=spec.tcp.offset)
     except ValueError as error:
@@ -342,13 +365,61 @@ def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems
     )
 
 
+def _tables(model: type[StrictModel]) -> dict[str, type[StrictModel]]:
+    """The fields of `model` that are tables with a schema of their own (arm -> ArmSpec, ...)."""
+    tables = {}
+    for name, info in model.model_fields.items():
+        for kind in (info.annotation, *get_args(info.annotation)):
+            if isinstance(kind, type) and issubclass(kind, StrictModel):
+                tables[name] = kind
+    return tables
+
+
+def _without_unknown_keys(model: type[StrictModel], data, where: str = "") -> tuple[object, list[str], set[str]]:
+    """(`data` without the keys `model` does not know, one problem per such key with "did you mean", the
+    fields those keys were probably meant for): the rest of the file is then still checked."""
+    if not isinstance(data, dict):
+        return data, [], set()
+    known, tables = set(model.model_fields), _tables(model)
+    kept, problems, meant = {}, [], set()
+    for key, value in data.items():
+        if key not in known:
+            problems.append(f"{where + ': ' if where else ''}unknown field '{show(str(key))}'"
+                            f"{did_you_mean(str(key)[:64], known)}; allowed: {', '.join(sorted(known))}")
+            meant |= {f"{where + '.' if where else ''}{close}"  # the same match as did_you_mean's
+                      for close in difflib.get_close_matches(str(key)[:64], list(known), n=1, cutoff=0.6)}
+            continue
+        if key in tables:
+            value, found, also = _without_unknown_keys(tables[key], value, f"{where}.{key}" if where else key)
+            problems, meant = problems + found, meant | also
+        kept[key] = value
+    return kept, problems, meant
+
+
+def _schema(data: dict) -> tuple[RobotFile | None, list[str]]:
+    """The schema-valid file (unknown keys left out) or None, and every schema problem, unknown keys included.
+
+    pydantic stops a table at its first unknown key; here every unknown key is named and the rest of
+    the file validated without them, so that one misspelt key does not hide the other problems."""
+    kept, problems, meant = _without_unknown_keys(RobotFile, data)
+    try:
+        return RobotFile.model_validate(kept), problems
+    except ValidationError as error:
+        lines = format_validation_error(error, kept)
+    # "arm.ready: required field is missing" after "arm: unknown field 'redy' (did you mean 'ready'?)" says it twice
+    return None, problems + [line for line in lines if line.split(": ", 1)[0] not in meant
+                             or not line.endswith("required field is missing")]
+
+
 def load_robot_file(path: str | Path, expected_name: str | None = None, check_workspace: bool = True):
     """The validated `RobotModel` from a robot.toml, or one `ManifestError` listing every problem."""
     path = Path(path)
     data, text = load_toml_file(path, "robot file", ManifestError)
     sha256 = hashlib.sha256(text.encode("utf-8")).hexdigest()
-    spec = validate_or_raise(RobotFile, data, str(path), "robot file")
-    problems: list[str] = []
+    spec, problems = _schema(data)
+    if spec is None:
+        raise ManifestError(f"{path}: invalid robot file ({len(problems)} problem{'s' if len(problems) != 1 else ''}):",
+                            problems=problems, hint=f"Fix the fields above in {path} and try again.")
     if expected_name is not None and spec.name != expected_name:
         problems.append(f"name: '{show(spec.name)}', but the file was found as '{show(expected_name)}': a robot's "
                         "folder and its name must agree")

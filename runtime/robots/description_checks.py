@@ -12,8 +12,18 @@ DOWN_TOLERANCE = 1e-3  # 1 - cos(angle) between the tool axis and straight down:
 IK_TOLERANCE = 1e-3  # m: a workspace goal the gripper-down IK misses by more is unreachable
 
 
+def training_region(model) -> tuple[np.ndarray, np.ndarray]:
+    """The box the reach recipe draws its goals from (`reach_sim.ReachTask`'s margins around the stacking
+    region), which the reach agents also declare their goal port valid over."""
+    from runtime.robots.reach_sim import ReachTask
+
+    task = ReachTask()
+    return model.workspace.goal_box(task.goal_margin, task.goal_z_margin)
+
+
 def workspace_goals(model) -> list[tuple[str, np.ndarray]]:
-    """Every cube centre of every cell and level, and the lift height above each cell."""
+    """Every cube centre of every cell and level, the lift height above each cell, and the eight corners
+    of the region the reach agents are trained on."""
     ws = model.workspace
     goals = []
     for i in range(3):
@@ -23,12 +33,19 @@ def workspace_goals(model) -> list[tuple[str, np.ndarray]]:
             top = ws.cell_position(i, j, 0)
             top[2] = ws.z_max
             goals.append((f"cell ({i}, {j}) lift height", top))
+    low, high = training_region(model)
+    for x, near in ((low[0], "near"), (high[0], "far")):
+        for y, side in ((low[1], "right"), (high[1], "left")):
+            for z, level in ((low[2], "bottom"), (high[2], "top")):
+                goals.append((f"training region corner ({near}, {side}, {level})", np.array([x, y, z])))
     return goals
 
 
-def workspace_problems(model, seeds: int = 4) -> list[str]:
-    """Gripper-down IK at every goal of `workspace_goals`, re-seeded where the ready pose's seed fails."""
-    from runtime.robots.ik_solver import solve_ik
+def workspace_problems(model, seeds: int = 4, restarts: int = 48) -> list[str]:
+    """Gripper-down IK at every goal of `workspace_goals`, re-seeded near the ready pose where its seed
+    fails, then from `restarts` random configurations where those fail too: a goal is unreachable only
+    when none of them reaches it."""
+    from runtime.robots.ik_solver import solve_ik, solve_ik_restarts
 
     labels, points = zip(*workspace_goals(model))
     points = np.array(points)
@@ -43,6 +60,14 @@ def workspace_problems(model, seeds: int = 4) -> list[str]:
         better = err2 + axis2 < err[bad] + axis[bad]
         idx = np.flatnonzero(bad)[better]
         err[idx], axis[idx] = err2[better], axis2[better]
+    bad = np.flatnonzero((err > IK_TOLERANCE) | (axis > DOWN_TOLERANCE))
+    if bad.size:
+        _, err2, axis2 = solve_ik_restarts(model, points[bad], restarts)
+        # the best restart: one that points down if any does, then the nearest
+        best = np.argmin(err2 + (axis2 > DOWN_TOLERANCE), axis=1)
+        err3, axis3 = err2[np.arange(bad.size), best], axis2[np.arange(bad.size), best]
+        better = err3 + (axis3 > DOWN_TOLERANCE) < err[bad] + (axis[bad] > DOWN_TOLERANCE)
+        err[bad[better]], axis[bad[better]] = err3[better], axis3[better]
     problems = []
     for label, point, e, a in zip(labels, points, err, axis):
         if e > IK_TOLERANCE or a > DOWN_TOLERANCE:
@@ -53,7 +78,8 @@ def workspace_problems(model, seeds: int = 4) -> list[str]:
     if problems:
         problems.append(f"workspace: {len(problems)} of {len(labels)} goals unreachable: move workspace.center "
                         "(towards the base for far cells, away from it for near ones), shrink workspace.pitch or "
-                        "lower workspace.lift_clearance; a ready pose nearer the workspace helps the IK too")
+                        "lower workspace.lift_clearance (the training region's corners lie 5 cm beyond the outer "
+                        "cells and 10 cm above the lift height); a ready pose nearer the workspace helps the IK too")
     return problems
 
 

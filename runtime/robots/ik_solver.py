@@ -49,3 +49,20 @@ def solve_ik(model: RobotModel, goal: np.ndarray, q0: np.ndarray | None = None, 
             break
     pos, rot = model.fk(q)
     return q, np.linalg.norm(goal - pos, axis=-1), 1.0 + rot[..., 2, 2]
+
+
+def random_configurations(model: RobotModel, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n configurations drawn uniformly within the limits (a joint wider than a full turn within ±π)."""
+    low, high = np.maximum(model.lower, -np.pi), np.minimum(model.upper, np.pi)
+    return rng.uniform(low, high, (n, model.dof))
+
+
+def solve_ik_restarts(model: RobotModel, goal: np.ndarray, restarts: int, seed: int = 0,
+                      iterations: int = 300) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gripper-down IK from `restarts` random configurations per goal, for goals [G, 3]: every solution,
+    (q [G, restarts, dof], position error [G, restarts] m, axis error 1-cos [G, restarts])."""
+    goal = np.asarray(goal, dtype=np.float64).reshape(-1, 3)
+    seeds = random_configurations(model, len(goal) * restarts, np.random.default_rng(seed))
+    q, err, axis = solve_ik(model, np.repeat(goal, restarts, axis=0), seeds, iterations=iterations)
+    return (q.reshape(len(goal), restarts, model.dof), err.reshape(len(goal), restarts),
+            axis.reshape(len(goal), restarts))

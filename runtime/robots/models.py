@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -132,19 +133,33 @@ def user_dirs(robots_dir: str | Path | None = None) -> list[Path]:
     return ([Path(chosen).expanduser()] if chosen else []) + [settings.home / "robots"]
 
 
-def list_robots(robots_dir: str | Path | None = None) -> list[tuple[str, Path, str]]:
-    """(name, robot.toml, where) for every robot found by name, the one a name means first;
-    a user robot whose name a shipped one already has is listed with where = 'shadowed'."""
-    found, seen = [], set()
+class FoundRobot(NamedTuple):
+    name: str
+    path: Path  # its robot.toml
+    where: str  # shipped | user | shadowed
+    shadowed_by: Path | None = None  # for where = 'shadowed': the robot.toml the name means instead
+
+
+def list_robots(robots_dir: str | Path | None = None) -> list[FoundRobot]:
+    """Every robot found by name, the one a name means first; a robot whose name a folder searched
+    earlier already has (the shipped one, or an earlier user folder's) is listed as 'shadowed', with
+    the file that shadows it."""
+    found, first, searched = [], {}, set()
     for where, folder in [("shipped", SHIPPED_DIR)] + [("user", d) for d in user_dirs(robots_dir)]:
         try:
+            if folder.resolve() in searched:  # --robots naming $AGENTPKG_HOME/robots: one folder, listed once
+                continue
+            searched.add(folder.resolve())
             candidates = sorted(folder.iterdir()) if folder.is_dir() else []
         except OSError:
             continue
         for sub in candidates[:1000]:
             if (sub / ROBOT_FILE).is_file():
-                found.append((sub.name, sub / ROBOT_FILE, "shadowed" if sub.name in seen else where))
-                seen.add(sub.name)
+                if sub.name in first:
+                    found.append(FoundRobot(sub.name, sub / ROBOT_FILE, "shadowed", first[sub.name]))
+                else:
+                    first[sub.name] = sub / ROBOT_FILE
+                    found.append(FoundRobot(sub.name, sub / ROBOT_FILE, where))
     return found
 
 
@@ -164,7 +179,7 @@ def find_robot_file(spec: str, robots_dir: str | Path | None = None) -> tuple[Pa
         path = folder / spec / ROBOT_FILE
         if path.is_file():
             return path, spec
-    names = sorted({name for name, _, _ in list_robots(robots_dir)})
+    names = sorted({found.name for found in list_robots(robots_dir)})
     folders = ", ".join(str(d) for d in user_dirs(robots_dir))
     raise NotFound(
         f"Unknown robot '{show(spec)}'{did_you_mean(spec, names)}.",
@@ -201,4 +216,4 @@ def get_robot(spec: str, robots_dir: str | Path | None = None) -> RobotModel:
 
 def robot_names(robots_dir: str | Path | None = None) -> list[str]:
     """Every robot name found (shipped first wins), sorted."""
-    return sorted({name for name, _, where in list_robots(robots_dir) if where != "shadowed"})
+    return sorted({found.name for found in list_robots(robots_dir) if found.where != "shadowed"})
