@@ -261,6 +261,24 @@ def test_the_embedded_registry_obeys_the_same_queue_limits(tmp_path):
         service.close()
 
 
+def test_a_job_left_running_is_queued_again_unless_its_version_was_queued_again_meanwhile(tmp_path):
+    service = RegistryService(RegistryConfig.for_folder(tmp_path / "registry"))
+    try:
+        for version in ("1.0.0", "1.1.0"):
+            agent = write_agent(tmp_path / version, manifest_dict(version=version, evaluation=[CLAIM]))
+            service.publish(pack_files(load_package(agent).files))
+        with service.sessions() as session:  # a worker died running both; 1.0.0 was asked for again since
+            session.execute(update(CertifyJobRow).values(state="running", started_at=db.utcnow().replace(year=2020)))
+            session.commit()
+        again = certify.request(service, "reach_test", "1.0.0")
+        assert certify.requeue_stale(service) == 2
+        with service.sessions() as session:
+            jobs = [(r.id, r.version, r.state) for r in session.scalars(select(CertifyJobRow).order_by(CertifyJobRow.id))]
+        assert jobs == [(1, "1.0.0", "done"), (2, "1.1.0", "queued"), (again["id"], "1.0.0", "queued")]
+    finally:
+        service.close()
+
+
 def test_migration_0004_keeps_the_oldest_of_each_version_s_queued_jobs_and_then_only_one(database):
     _migrate(database, "0003")
     engine = sa.create_engine(db.engine_url(database))
