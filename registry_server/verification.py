@@ -28,6 +28,7 @@ import json
 import math
 import os
 import select
+import signal
 import subprocess
 import sys
 import threading
@@ -90,13 +91,17 @@ class _Helper:
         root = str(Path(__file__).resolve().parent.parent)
         bootstrap = f"import sys; sys.path.insert(0, {root!r}); from {__name__} import _serve; _serve()"
         # stderr is the worker's (the server log): a helper's own failure is written there
+        # its own process group: dropping a helper kills the sandbox processes it started too
         self.proc = subprocess.Popen([sys.executable, "-I", "-c", bootstrap], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, env=_ENV, bufsize=0, cwd="/", close_fds=True)
+                                     stdout=subprocess.PIPE, env=_ENV, bufsize=0, cwd="/", close_fds=True,
+                                     start_new_session=True)
         self.pending = b""
 
-    def ask(self, request: dict, deadline: float) -> dict:
-        """Sends one request and reads its one-line answer; EOFError if the helper died, TimeoutError."""
+    def send(self, request: dict) -> None:
         os.write(self.proc.stdin.fileno(), json.dumps(request).encode() + b"\n")
+
+    def receive(self, deadline: float) -> dict:
+        """The one-line answer; EOFError if the helper died first, TimeoutError past `deadline`."""
         out = self.proc.stdout.fileno()
         while b"\n" not in self.pending:
             wait = deadline - time.monotonic()
@@ -117,7 +122,10 @@ class _Helper:
                 return
             except (OSError, subprocess.TimeoutExpired):
                 pass
-        self.proc.kill()
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
         self.proc.wait()  # reaped: no zombie
 
     def ended(self) -> str:
@@ -137,6 +145,7 @@ class Verifiers:
         self._lock = threading.Lock()
         self._idle: list[_Helper] = []
         self._live: set[_Helper] = set()
+        self._busy: set[_Helper] = set()  # those an upload has been sent to and not yet answered
         self._slots = threading.BoundedSemaphore(processes)
         self._pid = os.getpid()
 
@@ -144,23 +153,39 @@ class Verifiers:
         """`check_upload` in a helper process (blocking; call it from a thread)."""
         request = {"path": str(path), "limit": limit, "token_id": principal.token_id, "scopes": list(principal.scopes)}
         with self._slots:
-            helper = self._take()
-            try:
-                answer = helper.ask(request, time.monotonic() + HELPER_DEADLINE_S)
-            except (OSError, EOFError, ValueError):
-                self._drop(helper)
-                raise VerificationError(
-                    f"{SOURCE}: the registry's verifier process ended while checking this package "
-                    f"({helper.ended()}); refused",
-                    hint="A package that crashes the verifier cannot be published. If `agentpkg verify` "
-                         "passes on your machine, tell the registry admin.") from None
-            except TimeoutError:
-                self._drop(helper)
-                raise VerificationError(f"{SOURCE}: verification did not finish within {HELPER_DEADLINE_S:g} s; "
-                                        "refused", hint="Check the package with `agentpkg verify`.") from None
-            with self._lock:
-                self._idle.append(helper)
-        return _answer(answer)
+            for _ in range(2):
+                helper = self._take()
+                try:
+                    helper.send(request)
+                except OSError:  # it had died while idle, before this upload reached it: a fresh one, once
+                    self._drop(helper)
+                    continue
+                with self._lock:
+                    self._busy.add(helper)
+                try:
+                    answer = helper.receive(time.monotonic() + HELPER_DEADLINE_S)
+                except (OSError, EOFError, ValueError):
+                    self._drop(helper)
+                    raise VerificationError(
+                        f"{SOURCE}: the registry's verifier process ended while checking this package "
+                        f"({helper.ended()}); refused",
+                        hint="A package that crashes the verifier cannot be published. If `agentpkg verify` "
+                             "passes on your machine, tell the registry admin.") from None
+                except TimeoutError:
+                    self._drop(helper)
+                    raise VerificationError(f"{SOURCE}: verification did not finish within {HELPER_DEADLINE_S:g} "
+                                            "s; refused", hint="Check the package with `agentpkg verify`.") from None
+                with self._lock:
+                    self._busy.discard(helper)
+                    self._idle.append(helper)
+                return _answer(answer)
+        raise VerificationError(f"{SOURCE}: the registry could not start a verifier process; nothing was published",
+                                hint="Tell the registry admin (the server log has the details).")
+
+    def busy(self) -> list[int]:
+        """The process ids of the helpers checking an upload now."""
+        with self._lock:
+            return [h.proc.pid for h in self._busy]
 
     def _take(self) -> _Helper:
         with self._lock:
@@ -177,6 +202,7 @@ class Verifiers:
         helper.close(kill=True)
         with self._lock:
             self._live.discard(helper)
+            self._busy.discard(helper)
 
     def pids(self) -> list[int]:
         with self._lock:
@@ -223,13 +249,14 @@ def _close_all() -> None:
 
 def _serve() -> None:
     """The helper's loop: one JSON request per line on stdin, one JSON answer per line on stdout."""
-    import signal
     import traceback
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C in the server's terminal is the server's
     import manifests.onnx_policy  # noqa: F401  (onnx and onnxruntime, ~1 s: imported before the first upload)
 
-    out = sys.stdout.buffer
+    # the answers' own stream: whatever a library prints goes to stderr, never into the protocol
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
     for line in sys.stdin.buffer:
         try:
             request = json.loads(line)
@@ -263,8 +290,8 @@ class Admission:
     @asynccontextmanager
     async def publish(self) -> AsyncIterator[None]:
         if self.in_progress >= self.queue:
-            raise self._busy(f"{self.in_progress} publishes are in progress in this worker, its limit "
-                             "(publish_queue)")
+            many = "es" if self.in_progress != 1 else ""
+            raise self._busy(f"this worker has {self.in_progress} publish{many} in progress, its limit (publish_queue)")
         self.in_progress += 1
         try:
             yield
