@@ -15,6 +15,7 @@ prints the transcript the doc shows).
 """
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import subprocess
@@ -28,6 +29,7 @@ import httpx
 import pytest
 
 from client.package import load_package
+from client.retry import RetryPolicy
 from client.registry import open_registry
 from client import store
 from client.settings import Settings
@@ -42,6 +44,8 @@ from tests.registry_fixtures import RUNNER, cli_app, free_port
 WORKERS = 4
 API = "/api/v1"
 START_S = 180  # generous: four interpreters importing the app on two busy cores
+# many tries if need be: a busy machine takes more of them, which is not what these tests check
+PATIENT = RetryPolicy(attempts=100, total_s=240.0)
 
 
 class Workers:
@@ -49,9 +53,21 @@ class Workers:
         self.url, self.admin, self.process, self.log = url, admin, process, log
 
     def call(self, method: str, path: str, token: str | None = None, **kwargs) -> httpx.Response:
+        """One request; a 503 (a worker with its limit of publishes in progress) is asked again, as
+        the client does (`client.retry`): how many tries that takes depends on the machine's load,
+        what is asserted does not."""
         # a new connection per request: a kept-alive one would stay with the worker that accepted it
         headers = {"Connection": "close", **({"Authorization": f"Bearer {token}"} if token else {})}
-        return httpx.request(method, self.url + API + path, headers=headers, timeout=60, **kwargs)
+        started = time.monotonic()
+        for attempt in itertools.count(1):
+            answer = httpx.request(method, self.url + API + path, headers=headers, timeout=60, **kwargs)
+            retry_after = answer.headers.get("retry-after", "")
+            wait = PATIENT.wait(attempt, time.monotonic() - started, float(retry_after) if retry_after.isdigit()
+                                else None) if answer.status_code == 503 else None
+            if wait is None:
+                return answer
+            time.sleep(wait)
+        raise AssertionError("unreachable")
 
     def answers_from_workers(self, method: str, path: str, token: str | None = None, want: int = WORKERS,
                              tries: int = 400) -> dict[str, list[int]]:
@@ -116,6 +132,8 @@ def test_the_same_version_published_by_16_clients_through_4_workers_is_created_o
     assert len({a.json()["sha256"] for a in answers}) == 1
     assert len({a.headers["x-agentpkg-worker"] for a in answers}) >= 2  # the race ran across processes
     assert [v["version"] for v in workers.call("GET", "/agents/race_same").json()["versions"]] == ["1.0.0"]
+    # the verifications ran in helper processes: no worker went silent and was killed by the supervisor
+    assert "died" not in workers.log.read_text()
 
 
 def test_different_bytes_for_one_version_from_16_clients_have_one_winner_and_15_conflicts(workers, tmp_path):
