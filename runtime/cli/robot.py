@@ -3,6 +3,7 @@
     runtime robot list [--robots DIR]                 the robots found by name, and where
     runtime robot check NAME_OR_FILE [--robots DIR]   validates one: schema, URDF, limits, ready pose,
                                                       workspace reach by IK, PyBullet's FK
+    runtime robot ready NAME_OR_FILE [--robots DIR]   finds a ready pose to paste into it (robot_ready.py)
 """
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from client.cli.output import console, print_json, safe_text
 from manifests.errors import AgentpkgError, ManifestError
 from runtime.cli.app import app
 
-robot_app = typer.Typer(help="Robot descriptions: list them, check one (docs/robots.md).", no_args_is_help=True)
+robot_app = typer.Typer(help="Robot descriptions: list them, check one, find its ready pose (docs/robots.md).",
+                        no_args_is_help=True)
 app.add_typer(robot_app, name="robot")
 
 RobotsOption = typer.Option(None, "--robots", help="a folder of <name>/robot.toml, searched after the shipped "
@@ -24,7 +26,7 @@ RobotsOption = typer.Option(None, "--robots", help="a folder of <name>/robot.tom
 
 
 def _say(text: str) -> None:
-    console.print(safe_text(text, markup=False), soft_wrap=True, highlight=False)
+    console.print(safe_text(text, markup=False), soft_wrap=True, highlight=False, markup=False)  # "[arm]" stays
 
 
 def _numbers(values) -> str:
@@ -147,3 +149,6 @@ def list_(
         else:
             state = f"{row['dof']} joints, {'gripper' if row['gripper'] else 'no gripper (reach only)'}"
         _say(f"{row['name']:<16} {row['where']:<8} {state}  {_relative(Path(row['file']))}")
+
+
+from runtime.cli import robot_ready  # noqa: E402,F401  (registers `runtime robot ready` on robot_app)

@@ -99,7 +99,7 @@ Joints = Annotated[list[Identifier], Field(min_length=1, max_length=MAX_JOINTS)]
 
 class ArmSpec(StrictModel):
     joints: Joints
-    ready: list[Angle] = Field(max_length=MAX_JOINTS)
+    ready: list[Angle] | None = Field(default=None, max_length=MAX_JOINTS)  # required; `runtime robot ready` finds one
     lower: list[Angle] | None = Field(default=None, max_length=MAX_JOINTS)
     upper: list[Angle] | None = Field(default=None, max_length=MAX_JOINTS)
     velocity: list[Velocity] | None = Field(default=None, max_length=MAX_JOINTS)
@@ -258,7 +258,7 @@ def _gripper_problems(spec: RobotFile, urdf: Urdf) -> list[str]:
     return problems
 
 
-def _arm_limits(spec: RobotFile, urdf: Urdf, problems: list[str]) -> dict[str, np.ndarray]:
+def _arm_limits(spec: RobotFile, urdf: Urdf, problems: list[str], check_ready: bool = True) -> dict[str, np.ndarray]:
     """lower, upper, velocity, effort per arm joint: nan where a joint is unknown or has no usable limit."""
     arm, n = spec.arm, len(spec.arm.joints)
     limits = {}
@@ -269,9 +269,10 @@ def _arm_limits(spec: RobotFile, urdf: Urdf, problems: list[str]) -> dict[str, n
     inverted = [f"{arm.joints[i]} ({lower[i]:g} >= {upper[i]:g})" for i in range(n) if lower[i] >= upper[i]]
     if inverted:
         problems.append(f"arm: lower limits must be below upper ones: {', '.join(inverted)}")
-    ready = np.array(arm.ready)
+    ready = np.array(arm.ready if arm.ready is not None and check_ready else [0.0] * n)
     outside = [f"{arm.joints[i]} = {ready[i]:g} not in [{lower[i]:g}, {upper[i]:g}]" for i in range(n)
-               if not (np.isnan(lower[i]) or np.isnan(upper[i])) and not lower[i] - 1e-9 <= ready[i] <= upper[i] + 1e-9]
+               if check_ready and arm.ready is not None and not (np.isnan(lower[i]) or np.isnan(upper[i]))
+               and not lower[i] - 1e-9 <= ready[i] <= upper[i] + 1e-9]
     if outside:
         problems.append(f"arm.ready is outside the joint limits: {'; '.join(outside)}")
     return limits
@@ -328,8 +329,11 @@ def _ready_points_down(chain, ready: np.ndarray, problems: list[str]) -> None:
                         f"down, or a tcp.link whose z axis leaves the tool")
 
 
-def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems: list[str]):
-    """The RobotModel for a schema-valid file, or None; every problem found is added to `problems`."""
+def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems: list[str], check_ready: bool = True):
+    """The RobotModel for a schema-valid file, or None; every problem found is added to `problems`.
+
+    Without `check_ready` (`runtime robot ready`, which finds one) the ready pose is neither required
+    nor checked: a missing one is the joint values nearest 0 within the limits."""
     from runtime.robots.models import RobotModel, Workspace
 
     names = _names_problems(spec, urdf)
@@ -338,16 +342,25 @@ def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems
     if roll or pitch:
         problems.append(f"base.rpy: roll {roll:g} and pitch {pitch:g} must be 0: the base stands on the table "
                         "(z = 0 of base_link is the table top); only the yaw may turn it")
-    limits = _arm_limits(spec, urdf, problems)
+    limits = _arm_limits(spec, urdf, problems, check_ready)
+    if spec.arm.ready is None and check_ready:
+        problems.append(f"arm.ready: required field is missing: `runtime robot ready {show(source, 120)}` finds a pose "
+                        "with the tool pointing down over the workspace, to paste into [arm]")
     if any(p.startswith(("arm.joints", "tcp.link")) for p in names):
         return None  # without the chain's joints and tip there is no FK to check the rest with
     chain = _chain(spec, urdf, problems)
     if chain is None:
         return None
-    ready = np.array(spec.arm.ready)
-    _ready_points_down(chain, ready, problems)
     if any(np.isnan(v).any() for v in limits.values()):
+        if spec.arm.ready is not None and check_ready:
+            _ready_points_down(chain, np.array(spec.arm.ready), problems)
         return None
+    if spec.arm.ready is None:
+        ready = np.clip(np.zeros(len(spec.arm.joints)), limits["lower"], limits["upper"])
+    else:
+        ready = np.array(spec.arm.ready)
+    if check_ready and spec.arm.ready is not None:
+        _ready_points_down(chain, ready, problems)
     ws, g = spec.workspace, spec.gripper
     return RobotModel(
         name=spec.name, urdf=urdf.path, arm_joints=tuple(spec.arm.joints), tcp_link=spec.tcp.link,
@@ -411,8 +424,11 @@ def _schema(data: dict) -> tuple[RobotFile | None, list[str]]:
                              or not line.endswith("required field is missing")]
 
 
-def load_robot_file(path: str | Path, expected_name: str | None = None, check_workspace: bool = True):
-    """The validated `RobotModel` from a robot.toml, or one `ManifestError` listing every problem."""
+def load_robot_file(path: str | Path, expected_name: str | None = None, check_workspace: bool = True,
+                    check_ready: bool = True):
+    """The validated `RobotModel` from a robot.toml, or one `ManifestError` listing every problem.
+
+    `check_ready=False` (`runtime robot ready`): the ready pose is not required, nor checked."""
     path = Path(path)
     data, text = load_toml_file(path, "robot file", ManifestError)
     sha256 = hashlib.sha256(text.encode("utf-8")).hexdigest()
@@ -428,7 +444,7 @@ def load_robot_file(path: str | Path, expected_name: str | None = None, check_wo
     model = None
     if urdf is not None:
         problems += mesh_problems(urdf, inside)
-        model = build_model(spec, urdf, path, sha256, problems)
+        model = build_model(spec, urdf, path, sha256, problems, check_ready)
     if model is not None and check_workspace:
         problems += workspace_problems(model)
     if problems:
