@@ -1,13 +1,17 @@
 """What the two grid-world high-level agents (`high_stacking`, `high_arrange`) share as packages.
 
 Both take the raw occupancy observation and answer 29 Q-values, so their manifests declare the same
-interface (rate, policy, ports) and their scripts judge the shipped ONNX the same way. Only the goal
-wording of the observation port differs. Imports no planner: `high_arrange` trains without one.
+interface (rate, policy, ports) and their scripts judge the shipped ONNX the same way. The goal
+wording of the observation port and the goal kinds each solves (`goal_kinds`: high_stacking towers,
+high_arrange every kind) differ. `repackage` writes a shipped agent's manifest again from its
+script's package fields, keeping the training and evaluation facts it records (a new version
+without retraining). Imports no planner: `high_arrange` trains without one.
 """
 from __future__ import annotations
 
 import os
 import platform
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -17,11 +21,13 @@ from runtime.worlds import grid
 QFunction = Callable[[np.ndarray], np.ndarray]
 
 
-def interface(goal_text: str) -> dict:
-    """The manifest keys both agents share; `goal_text` says what the goal channel marks."""
+def interface(goal_text: str, goal_kinds: tuple[str, ...]) -> dict:
+    """The manifest keys both agents share; `goal_text` says what the goal channel marks, `goal_kinds`
+    which goal kinds (`manifests.goals.GOAL_KINDS`) the agent solves."""
     return {
         "license": "Apache-2.0", "authors": ["agentpkg"],
         "files": ["README.md", "metrics.json", "training_curve.png"],
+        "goal_kinds": list(goal_kinds),
         "rate": {"hz": 2.0, "tolerance": 0.5, "mode": "event"},
         "policy": {"file": "policy.onnx", "format": "onnx", "output": "q", "action": "action",
                    "transform": "argmax", "inputs": [{"name": "obs", "ports": ["occupancy"]}]},
@@ -37,6 +43,18 @@ def interface(goal_text: str) -> dict:
              "description": "0 grasp, 1 release, 2 + 9(dr+1) + 3(dc+1) + (dh+1) move by (dr, dc, dh)."},
         ],
     }
+
+
+def repackage(folder: Path, fields: dict) -> Path:
+    """`folder/agent.toml` written again with `fields` (name, version, description, interface...) and the
+    training and evaluation facts the manifest there records: what changes a package without
+    changing its weights (published versions are immutable, so `fields` carries a new version)."""
+    from manifests.manifest import AgentManifest, dump_manifest, load_manifest
+
+    path = Path(folder) / "agent.toml"
+    recorded = load_manifest(path).model_dump(mode="json", exclude_none=True, include={"training", "evaluation"})
+    dump_manifest(AgentManifest.model_validate({**fields, **recorded}), path)
+    return path
 
 
 def onnx_q_function(path: str) -> QFunction:

@@ -8,6 +8,8 @@ What counts as breaking, and why:
 - the level changes (a high-level agent cannot take a low-level slot);
 - the embodiment changes: robot, joint names or order, DOF (the agent would drive another arm);
 - the control rate or its mode changes, or its tolerance narrows (the stack's rates no longer fit);
+- a declared goal kind is dropped (`goal_kinds`: a stack's episodes of that kind would be refused);
+  declaring goal kinds where an older version declared none is not breaking (none meant unknown);
 - an input port (observation or goal) is removed, or changes type, shape, dtype, unit, frame,
   joints or n, or accepts a narrower range than before (what fed it may now be refused);
 - an input port is added, even one a user might call "optional": the policy's ONNX inputs are
@@ -71,6 +73,11 @@ def _agent_changes(old: AgentManifest, new: AgentManifest) -> list[str]:
         changes.append(f"rate mode changed: {old.rate.mode} -> {new.rate.mode}")
     if new.rate.tolerance < old.rate.tolerance:
         changes.append(f"rate tolerance narrowed: {old.rate.tolerance:g} -> {new.rate.tolerance:g}")
+    if old.goal_kinds is not None and new.goal_kinds is not None:
+        dropped = [kind for kind in old.goal_kinds if kind not in new.goal_kinds]
+        if dropped:
+            changes.append(f"goal_kinds narrowed: {', '.join(dropped)} no longer solved "
+                           f"({', '.join(old.goal_kinds)} -> {', '.join(new.goal_kinds)})")
     return changes
 
 

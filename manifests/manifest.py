@@ -18,6 +18,7 @@ from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from manifests.base import BoundedData, Finite, Hz, StrictModel, one_of, validate_or_raise
 from manifests.errors import ManifestError, did_you_mean
+from manifests.goals import GOAL_KINDS
 from manifests.identifiers import FilePath, Identifier, ShortText, Text, check_agent_name, show
 from manifests.ports import MAX_JOINTS, MAX_PORT_ELEMENTS, Port
 from manifests.semver import version_problem
@@ -185,6 +186,8 @@ class Training(StrictModel):
     config: ShortText = "default"
     steps: int = Field(ge=0, le=MAX_STEPS)
     wall_time_s: float | None = Field(default=None, ge=0, le=MAX_WALL_TIME_S, description="omitted where unknown")
+    cpu_time_s: float | None = Field(default=None, ge=0, le=MAX_WALL_TIME_S,
+                                     description="the training process's CPU time, every thread (omitted where unknown)")
     hardware: ShortText
     seed: int | None = Field(default=None, ge=0, le=MAX_SEED)
     hyperparameters: BoundedData = Field(default_factory=dict)
@@ -263,6 +266,8 @@ class AgentManifest(StrictModel):
     tags: list[Identifier] = Field(default_factory=list, max_length=MAX_LIST)
     files: list[FilePath] = Field(default_factory=list, max_length=MAX_LIST,
                                   description="files packed besides agent.toml and the policy")
+    goal_kinds: list[str] | None = Field(default=None, max_length=MAX_LIST, description="a high level's goal kinds it solves "
+                                                                   f"({', '.join(GOAL_KINDS)}); omitted in older manifests")
     rate: Rate
     policy: Policy
     ports: list[Port] = Field(min_length=1, max_length=MAX_PORTS)
@@ -283,6 +288,20 @@ class AgentManifest(StrictModel):
         if problem is not None:
             raise ValueError(problem)
         return value
+
+    @field_validator("goal_kinds")
+    @classmethod
+    def _known_goal_kinds(cls, value: list[str] | None) -> list[str] | None:
+        if value is None:
+            return None
+        if not value:
+            raise ValueError(f"goal_kinds is empty: name the goal kinds the agent solves ({', '.join(GOAL_KINDS)}), "
+                             "or leave the field out")
+        kinds = [one_of(kind, GOAL_KINDS, "goal kind") for kind in value[:len(GOAL_KINDS) + 1]]
+        repeated = sorted({k for k in kinds if kinds.count(k) > 1})
+        if repeated or len(value) > len(GOAL_KINDS):
+            raise ValueError(f"goal_kinds names {', '.join(repeated) or 'a kind'} more than once")
+        return kinds
 
     @field_validator("ports")
     @classmethod
@@ -331,6 +350,9 @@ class AgentManifest(StrictModel):
                 problems.append(f"ports ({port.name}): an input port that feeds no policy input")
         if sum(p.role == "action" for p in self.ports) != 1:
             problems.append("ports: declare exactly one action port")
+        if self.goal_kinds is not None and self.level != "high":
+            problems.append("goal_kinds: only a high-level agent declares the goal kinds it solves; "
+                            f"this one is {self.level}-level (leave the field out)")
         if self.level == "low" and self.embodiment is None and self.environment is None:
             problems.append("embodiment: a low-level agent must declare the robot it drives ([embodiment]) "
                             "or the environment it acts in ([environment] id = \"Pendulum-v1\")")

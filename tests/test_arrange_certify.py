@@ -38,11 +38,12 @@ def test_agentpkg_certify_measures_high_arrange_on_every_arrange_start_and_suppo
     monkeypatch.setenv("AGENTPKG_REGISTRY", str(tmp_path / "registry"))
     with open_registry() as opened:
         opened.publish(HIGH_ARRANGE)
-    result = RUNNER.invoke(cli_app.app, ["certify", "high_arrange@1.0.0"])
+    shipped = f"high_arrange@{load_manifest(HIGH_ARRANGE).version}"
+    result = RUNNER.invoke(cli_app.app, ["certify", shipped])
     assert result.exit_code == 0, result.output
     claimed = {e.metric: e.value for e in load_manifest(HIGH_ARRANGE).evaluation}
     with open_registry() as opened:
-        manifest, sha256, _ = opened.info("high_arrange@1.0.0")
+        manifest, sha256, _ = opened.info(shipped)
         view = certificate_view(opened, manifest, sha256)
     assert view.status == "verified"
     [run] = view.fields["evaluations"]
@@ -50,7 +51,7 @@ def test_agentpkg_certify_measures_high_arrange_on_every_arrange_start_and_suppo
         ("grid_arrange_starts", "measured", 13_776, None)
     assert run["metrics"] == pytest.approx(claimed, abs=1e-12)  # deterministic: the training script's figures
     assert [row["supported"] for row in view.claims] == [True, True], view.claims
-    info = RUNNER.invoke(cli_app.app, ["info", "high_arrange@1.0.0"])
+    info = RUNNER.invoke(cli_app.app, ["info", shipped])
     assert info.exit_code == 0, info.output
     assert "claimed success_rate 1.00, certified 1.00 ✓" in info.output
     assert "claimed plan_length_ratio 1.02, certified 1.02 ✓" in info.output
@@ -73,7 +74,9 @@ def test_the_arrange_evaluator_refuses_an_agent_that_is_not_a_grid_high_level(tm
     done = subprocess.run([sys.executable, "-m", "runtime.certify_eval", str(write_agent(tmp_path / "reach")),
                            "--evaluator", "grid_arrange_starts", "--json"],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert done.returncode == 1 and done.stdout == ""
+    assert done.returncode == 1
+    assert json.loads(done.stdout) == {"evaluator": "grid_arrange_starts", "revision": 1, "failed": "interface_mismatch",
+                                       "robot": None}
     assert "error: reach_test: grid_arrange_starts runs a high-level agent with one occupancy_grid " \
            "[3, 3, 3, 3] input and a discrete action of 29" in done.stderr
 

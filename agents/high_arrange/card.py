@@ -14,6 +14,11 @@ from manifests.manifest import write_atomic
 from runtime.worlds import grid
 
 
+# The goal kinds it solves (`goal_kinds` in agent.toml; manifests/goals.py): trained and evaluated on the
+# arrange starts of every kind.
+GOAL_KINDS = grid.SHAPES
+
+
 def write_json(path: Path, data: dict) -> None:
     write_atomic(path, (json.dumps(data, indent=2) + "\n").encode("utf-8"))
 
@@ -34,6 +39,8 @@ line; the tower goals are `high_stacking`'s task.
   the action is `argmax(q)` (manifest: `transform = "argmax"`).
 - trained by `python -m agents.high_arrange.train` (config `{config}`, seed {seed}); facts in
   `agent.toml`, the full evaluation in `metrics.json`, the curve in `training_curve.png`.
+- goal kinds: {goal_kinds} (`goal_kinds` in `agent.toml`), so `runtime run --episodes N` on its
+  stacks draws every kind.
 
 ## Results (measured by the training run; onnxruntime, greedy, 50-step limit)
 
@@ -146,7 +153,7 @@ def write(path: Path, m: dict) -> None:
         lr=cfg["learning_rate"], lr_end=cfg["learning_rate"] * cfg["lr_final_fraction"], batch=cfg["batch_size"],
         gsteps=cfg["gradient_steps"], tui=cfg["target_update_interval"], eps0=cfg["exploration_initial_eps"],
         eps1=cfg["exploration_final_eps"], expfrac=cfg["exploration_fraction"], budget=cfg["total_timesteps"],
-        stop=cfg["stop_at_success"],
+        stop=cfg["stop_at_success"], goal_kinds=", ".join(GOAL_KINDS),
     )
     write_atomic(path, text.encode("utf-8"))
 

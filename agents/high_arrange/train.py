@@ -95,6 +95,23 @@ def train(cfg: Config, out: Path, starts: list[dict], time_limit_s: float | None
     return metrics
 
 
+# The package's version: a new manifest for the same weights is a new version (published versions are
+# immutable). 1.0.1: `goal_kinds` declared (every kind).
+VERSION = "1.0.1"
+
+
+def package_fields() -> dict:
+    """The manifest's package fields (everything but the training and evaluation facts)."""
+    return {
+        "name": "high_arrange", "version": VERSION, "level": "high",
+        "description": "High-level cube arranging on the 3x3x3 grid world, learned from reward alone: picks "
+                       "grasp, release or one of 27 end-effector moves to fill any three stable goal cells "
+                       "(a tower, a column of two plus one, three on the table).",
+        "tags": ["arranging", "stacking", "dqn", "grid"],
+        **grid_package.interface("the three goal cells", card.GOAL_KINDS),
+    }
+
+
 def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
     from manifests.manifest import AgentManifest, dump_manifest
 
@@ -129,12 +146,7 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
                   f"{metrics['stopped']}; no planner, demonstrations or computed values"),
     }
     data = {
-        "name": "high_arrange", "version": "1.0.0", "level": "high",
-        "description": "High-level cube arranging on the 3x3x3 grid world, learned from reward alone: picks "
-                       "grasp, release or one of 27 end-effector moves to fill any three stable goal cells "
-                       "(a tower, a column of two plus one, three on the table).",
-        "tags": ["arranging", "stacking", "dqn", "grid"],
-        **grid_package.interface("the three goal cells"),
+        **package_fields(),
         "training": training,
         "evaluation": evaluation,
     }
@@ -148,7 +160,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int)
     parser.add_argument("--time-limit-s", type=float, help="stop training after this much wall time")
     parser.add_argument("--out", type=Path, default=None, help="folder for policy, manifest, card, curve")
+    parser.add_argument("--repackage", action="store_true", help="no training: write the manifest (in --out, else "
+                        "the shipped folder) again with this script's package fields, keeping its training facts")
     args = parser.parse_args(argv)
+    if args.repackage:
+        print(f"wrote {grid_package.repackage(args.out or HERE, package_fields())} ({VERSION})")
+        return 0
     if args.smoke and args.out is None:
         parser.error("--smoke writes a throw-away agent: give --out DIR (not the shipped folder)")
     cfg = CONFIGS["smoke" if args.smoke else "reward"]

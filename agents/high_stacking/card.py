@@ -11,6 +11,10 @@ from pathlib import Path
 
 from runtime.worlds import grid
 
+# The goal kinds it solves (`goal_kinds` in agent.toml; manifests/goals.py): it is trained and evaluated
+# on the 756 tower starts only, so a stack with it draws tower episodes and refuses other trials.
+GOAL_KINDS = ("tower",)
+
 # `training.method_detail` of the default config; train.py writes it into agent.toml
 METHOD_DETAIL = ("supervised warm start on exact Q-values from value iteration over the known rules, then DQN "
                  "with a large-margin loss on the optimal policy's demonstrations")
@@ -36,6 +40,9 @@ middle level turns that step into motion and reports when it is done (`rate.mode
   the action is `argmax(q)` (manifest: `transform = "argmax"`).
 - trained by `python -m agents.high_stacking.train` (config `{config}`); facts in `agent.toml`,
   the full evaluation in `metrics.json`, the curve in `training_curve.png`.
+- goal kinds: {goal_kinds} only (`goal_kinds` in `agent.toml`): it was trained and evaluated on tower
+  starts, so `runtime run --episodes N` on its stacks draws {goal_kinds} goals and refuses trials
+  of other kinds (`high_arrange` solves every kind).
 
 ## Commands
 
@@ -282,7 +289,7 @@ def write(path: Path, metrics: dict) -> None:
         target_update=cfg["target_update_interval"], demo_weight=cfg.get("demo_margin_weight", 0.0),
         demo_margin=cfg.get("demo_margin"), demo_batch=cfg.get("demo_batch"),
         demo_transitions=metrics.get("demo_transitions", 0), demo_s=metrics.get("demo_s", 0.0),
-        learning_starts=cfg["learning_starts"],
+        learning_starts=cfg["learning_starts"], goal_kinds=", ".join(GOAL_KINDS),
         **_phase(metrics),
     )
     _atomic_write(path, text)

@@ -455,6 +455,22 @@ def train(cfg: Config, out: Path, time_limit_s: float | None = None) -> dict:
     return metrics
 
 
+# The package's version: a new manifest or card for the same weights is a new version (published versions
+# are immutable). 1.0.1: the card's new first lines. 1.0.2: `goal_kinds = ["tower"]` declared.
+VERSION = "1.0.2"
+
+
+def package_fields() -> dict:
+    """The manifest's package fields (everything but the training and evaluation facts)."""
+    return {
+        "name": "high_stacking", "version": VERSION, "level": "high",
+        "description": "High-level cube stacking on the 3x3x3 grid world: picks grasp, release or one "
+                       "of 27 end-effector moves to build a three-cube tower at the goal column.",
+        "tags": ["stacking", "dqn", "grid"],
+        **grid_package.interface("the three cells of the goal tower", card.GOAL_KINDS),
+    }
+
+
 def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
     from manifests.manifest import AgentManifest, dump_manifest
 
@@ -472,11 +488,7 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
                         "mean_length": result["mean_length"], "mean_optimal_length": result["mean_optimal_length"]},
         })
     data = {
-        "name": "high_stacking", "version": "1.0.1", "level": "high",
-        "description": "High-level cube stacking on the 3x3x3 grid world: picks grasp, release or one "
-                       "of 27 end-effector moves to build a three-cube tower at the goal column.",
-        "tags": ["stacking", "dqn", "grid"],
-        **grid_package.interface("the three cells of the goal tower"),
+        **package_fields(),
         "training": {
             "algorithm": "DQN", "library": "stable-baselines3", "library_version": stable_baselines3.__version__,
             # what the policy learned from (manifests.manifest.TRAINING_METHODS); the card's first lines say it too
@@ -537,7 +549,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warm-start-epochs", type=int, help="override the config's warm start epochs")
     parser.add_argument("--time-limit-s", type=float, help="stop DQN training after this much wall time")
     parser.add_argument("--out", type=Path, default=HERE, help="folder for policy, manifest, card, curve")
+    parser.add_argument("--repackage", action="store_true", help="no training: write the manifest in --out again "
+                        "with this script's package fields (version, goal kinds, ports), keeping its training facts")
     args = parser.parse_args(argv)
+    if args.repackage:
+        print(f"wrote {grid_package.repackage(args.out, package_fields())} ({VERSION})")
+        return 0
     if args.config == "reward":
         return reward_run(args)
     cfg = CONFIGS[args.config]

@@ -14,7 +14,7 @@ the table rests on a cube): a tower (9 goals), a column of two plus one cube on 
 three cubes on the table (84), 165 in all (`arrange_goals()`). The tower task (`standard_starts()`,
 `GridStackEnv`) is the special case of the arrange task (`arrange_starts()`, `GridArrangeEnv`).
 
-Imports only numpy and gymnasium.
+Imports only numpy, gymnasium and the goal kinds' names (`manifests.goals`).
 """
 from __future__ import annotations
 
@@ -27,6 +27,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from manifests.goals import GOAL_KINDS
+
 Cell = tuple[int, int, int]
 Goal = tuple[Cell, Cell, Cell]  # sorted
 
@@ -35,7 +37,7 @@ N_CUBES = 3
 HOME: Cell = (1, 1, 2)
 MAX_STEPS = 50
 CHANNELS = ("cubes", "end_effector", "goal")
-SHAPES = ("tower", "column", "table")
+SHAPES = GOAL_KINDS  # the goal kinds a high-level manifest may declare (manifests/goals.py)
 
 GRASP = 0
 RELEASE = 1
