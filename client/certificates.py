@@ -23,6 +23,7 @@ from pathlib import Path
 import tomli_w
 
 from client.answers import CertificateAnswer, RegistryKeyAnswer, parse_answer
+from client.file_modes import TRUST_ANCHOR, check_mode
 from manifests.claims import compare_claims
 from manifests.errors import AgentpkgError, ConfigError, IntegrityError, NotFound
 from manifests.manifest import AgentManifest, write_atomic
@@ -57,6 +58,8 @@ def pins_file(settings) -> Path:
 def read_pins(path: Path) -> dict[str, str]:
     if not path.is_file():
         return {}
+    check_mode(path, "the registry key pins", TRUST_ANCHOR,
+               "and check the keys in it: whoever could write it chose which registry keys are believed")
     data, _ = load_toml_file(path, "registry key pins", ConfigError)
     pins = data.get("registries", {})
     problems = [f"unknown key '{k}' (only [registries])" for k in data if k != "registries"]

@@ -5,7 +5,8 @@
 `AGENTPKG_TOKEN` (read in client.settings) wins over the saved tokens; `--registry` and
 `AGENTPKG_REGISTRY` win over the saved default registry. The file is validated when read: a
 corrupt one is a clear `ConfigError` naming it, never silently ignored (that would quietly send
-commands to another registry).
+commands to another registry), and one that others can read or write is refused
+(client/file_modes.py).
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from client.file_modes import SECRET, check_mode
 from client.settings import Settings
 from manifests.errors import ConfigError
 from manifests.manifest import write_atomic
@@ -29,6 +31,8 @@ class Credentials(BaseModel):
 
 
 def _load(path: Path) -> Credentials:
+    check_mode(path, "the credentials file", SECRET,
+               "and log in again (`agentpkg login URL`) if others may have copied its tokens")
     try:
         if not path.is_file():
             return Credentials()

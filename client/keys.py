@@ -16,6 +16,7 @@ from pathlib import Path
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
+from client.file_modes import SECRET, check_mode
 from client.settings import Settings
 from manifests import signatures as sig
 from manifests.errors import ConfigError
@@ -35,10 +36,7 @@ def _read(path: Path) -> Ed25519PrivateKey:
         info = path.stat()
         if not stat.S_ISREG(info.st_mode):
             raise ConfigError(f"the signing key {path} is not a regular file")
-        if info.st_mode & 0o077:
-            raise ConfigError(f"the signing key {path} can be read or written by others "
-                              f"(mode {stat.S_IMODE(info.st_mode):o}); refused",
-                              hint=f"Run `chmod 600 {path}`, and generate a new key if others may have copied it.")
+        check_mode(path, "the signing key", SECRET, "and generate a new key if others may have copied it")
         with path.open("rb") as handle:
             data = handle.read(sig.PRIVATE_KEY_MAX + 1)
     except FileNotFoundError:

@@ -16,7 +16,8 @@ the public key in the signature and the trust file decide. `assess` classifies e
 refusal says exactly what was found and how to fix it.
 
 Limits: at most `MAX_TRUSTED_KEYS` keys and `MAX_PREFIXES` prefixes per key; the file is read with
-`manifests.toml_safe` (1 MiB, bounded nesting) and validated strictly (unknown fields refused).
+`manifests.toml_safe` (1 MiB, bounded nesting) and validated strictly (unknown fields refused); a
+file that group or others can write is refused (client/file_modes.py), and it is written 0600.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from typing import Annotated, Callable, Iterable
 import tomli_w
 from pydantic import AfterValidator, Field, model_validator
 
+from client.file_modes import TRUST_ANCHOR, check_mode
 from manifests import signatures as sig
 from manifests.base import StrictModel, validate_or_raise
 from manifests.errors import ConfigError, IntegrityError
@@ -98,13 +100,15 @@ def load_trust(path: Path) -> TrustFile:
     path = Path(path)
     if not path.exists():
         return TrustFile()
+    check_mode(path, "the trust file", TRUST_ANCHOR,
+               "and check the keys in it (`agentpkg key list`): whoever could write it chose whose signatures count")
     data, _ = load_toml_file(path, "trust file", ConfigError)
     return validate_or_raise(TrustFile, data, str(path), "trust file", ConfigError)
 
 
 def save_trust(path: Path, trust: TrustFile) -> None:
     data = {"keys": [k.model_dump(exclude_defaults=False) for k in trust.keys]}
-    write_atomic(Path(path), (HEADER + tomli_w.dumps(data)).encode())
+    write_atomic(Path(path), (HEADER + tomli_w.dumps(data)).encode(), mode=0o600)
 
 
 def _entry(trust: TrustFile, ref: str, path: Path) -> TrustedKey | None:

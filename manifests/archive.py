@@ -7,7 +7,9 @@ and the archive's sha256 is its identity.
 
 Reading is written for archives from strangers: absolute paths, `..`, links, devices, duplicate
 names, members missing from the index, digest mismatches, oversize members and archives, and file
-kinds outside the data-only allow-list are all refused before anything is used. So are bytes
+kinds outside the data-only allow-list are all refused before anything is used, and so are two
+names that would be one file on some file system (`README.md` and `readme.md` on macOS or
+Windows, NFC and NFD forms of one name; a file that is also another's folder: `NameSpace`). So are bytes
 after the gzip stream or after the tar's end-of-archive marker (anything there would be a second,
 unchecked payload), member names outside `manifests.identifiers.check_file_path` (ASCII letters,
 digits, `_ . -`, at most 255 characters and 8 parts: no control characters, no `..`), and an index
@@ -26,6 +28,7 @@ import json
 import posixpath
 import struct
 import tarfile
+import unicodedata
 import zlib
 from dataclasses import dataclass
 
@@ -104,6 +107,50 @@ def check_member_name(name: str, where: str = "archive") -> str:
                                 "other characters could disguise what is installed.") from None
     check_file_kind(name, where)
     return name
+
+
+@functools.lru_cache(maxsize=4096)
+def folded_name(name: str) -> str:
+    """A path as a case-insensitive, Unicode-normalising file system (macOS, Windows) compares it."""
+    return unicodedata.normalize("NFD", unicodedata.normalize("NFD", name).casefold())
+
+
+def _shown(name: str) -> str:
+    return show(name, 80) if name.isascii() else ascii(name)[1:-1]  # NFC and NFD look alike: show the code points
+
+
+class NameSpace:
+    """The names of one package as every file system sees them: `add` refuses a second name for a file.
+
+    Two names clash when they fold to the same path (`folded_name`), or when one is a file and the
+    other puts something inside it as a folder; exact repeats are the callers' own check.
+    """
+
+    def __init__(self, where: str):
+        self.where = where
+        self.files: dict[str, str] = {}  # folded path -> the name as given
+        self.folders: dict[str, str] = {}  # folded folder -> a name inside it
+
+    def add(self, name: str) -> None:
+        key = folded_name(name)
+        other = self.files.get(key)
+        if other is not None and other != name:
+            raise self._clash(f"'{_shown(other)}' and '{_shown(name)}' are one file on a case-insensitive or "
+                              "Unicode-normalising file system (macOS, Windows)")
+        if key in self.folders:
+            raise self._clash(f"'{_shown(name)}' is a file, and a folder of '{_shown(self.folders[key])}'")
+        parts = key.split("/")
+        for i in range(1, len(parts)):
+            folder = "/".join(parts[:i])
+            if folder in self.files:
+                raise self._clash(f"'{_shown(self.files[folder])}' is a file, and a folder of '{_shown(name)}'")
+            self.folders.setdefault(folder, name)
+        self.files[key] = name
+
+    def _clash(self, why: str) -> ArchiveError:
+        return ArchiveError(f"{self.where}: {why}; refused",
+                            hint="Rename one of them: installed there, one would overwrite the other or the "
+                                 "install would fail.")
 
 
 def check_file_kind(name: str, where: str) -> None:
@@ -221,10 +268,12 @@ def _inflate(data: bytes, limits: Limits, source: str) -> bytes:
 
 def _read_members(raw: bytes, limits: Limits, source: str) -> dict[str, bytes]:
     files: dict[str, bytes] = {}
+    names = NameSpace(source)
     total = 0
     with tarfile.open(fileobj=io.BytesIO(raw), mode="r:") as tar:
         for count, member in enumerate(tar, start=1):
             total = check_member(member, count, files, total, limits, source)
+            names.add(member.name)
             handle = tar.extractfile(member)
             content = handle.read() if handle else b""
             if len(content) != member.size:
@@ -283,6 +332,7 @@ def parse_index(data: bytes, source: str = "archive") -> dict:
     if not isinstance(index["files"], list):
         raise ArchiveError(f"{source}: {INDEX_FILE} is malformed: files is not a list")
     seen = set()
+    names = NameSpace(f"{source}: {INDEX_FILE}")
     for i, entry in enumerate(index["files"]):
         if not (isinstance(entry, dict) and set(entry) == _ENTRY_KEYS and isinstance(entry["path"], str)
                 and type(entry["size"]) is int and entry["size"] >= 0 and isinstance(entry["sha256"], str)
@@ -293,4 +343,5 @@ def parse_index(data: bytes, source: str = "archive") -> dict:
         if entry["path"] in seen:
             raise ArchiveError(f"{source}: {INDEX_FILE} lists '{entry['path']}' twice; refused")
         seen.add(entry["path"])
+        names.add(entry["path"])
     return index

@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import BinaryIO, Callable
 
 from manifests.archive import (_READ_ERRORS, _TAR_OVERHEAD, COMPRESS_LEVEL, INDEX_FILE, MAX_INDEX_BYTES, Limits,
-                               check_against_index, check_member, check_member_name, index_json, parse_index,
-                               trailing_tar_bytes)
+                               NameSpace, check_against_index, check_member, check_member_name, index_json,
+                               parse_index, trailing_tar_bytes)
 from manifests.errors import AgentpkgError, ArchiveError, PayloadTooLarge, VerificationError
 from manifests.identifiers import show
 
@@ -70,6 +70,10 @@ def member_from_file(name: str, path: Path) -> Member:
 def write_archive(sink: BinaryIO, members: list[Member], level: int = COMPRESS_LEVEL) -> None:
     """Writes the archive of `members` into `sink`: the index first, then the files in sorted order,
     every varying header field fixed, gzip without a timestamp or name. Same members, same bytes."""
+    clashes = NameSpace("pack")
+    for member in members:  # first, so that two forms of one name are named together
+        if member.name != INDEX_FILE:
+            clashes.add(member.name)
     names = set()
     for member in members:
         check_member_name(member.name, "pack")
@@ -212,6 +216,7 @@ def _read(handle: BinaryIO, limits: Limits, source: str, keep: Keep | None, sink
     members: dict[str, tuple[str, int]] = {}
     kept: dict[str, bytes] = {}
     seen: set[str] = set()
+    names = NameSpace(source)
     index = None
     total = 0
     tar = tarfile.open(fileobj=inflated, mode="r:")
@@ -219,6 +224,7 @@ def _read(handle: BinaryIO, limits: Limits, source: str, keep: Keep | None, sink
         total = check_member(member, count, seen, total, limits, source)
         name = member.name
         seen.add(name)
+        names.add(name)
         if name == INDEX_FILE and member.size > MAX_INDEX_BYTES:
             raise ArchiveError(f"{source}: {INDEX_FILE} is {member.size:,} bytes, over the limit of "
                                f"{MAX_INDEX_BYTES:,}; refused")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from manifests.archive import check_file_kind
+from manifests.archive import NameSpace, check_file_kind
 from manifests.errors import AgentpkgError, ManifestError, VerificationError
 from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
 
@@ -31,7 +31,12 @@ def verify_files(files: dict[str, bytes], source: str) -> VerifiedPackage:
     except ManifestError as error:
         raise VerificationError(error.message, problems=error.problems, hint=error.hint) from None
     problems = []
+    names = NameSpace(source)
     for name in manifest.packed_files():
+        try:
+            names.add(name)
+        except AgentpkgError as error:
+            problems.append(error.message)
         if name not in files:
             problems.append(f"{source}: '{name}' is declared in {MANIFEST_FILE} but missing")
         else:

@@ -120,6 +120,7 @@ def test_a_bad_setting_is_one_paragraph_from_the_console_script(isolated_home):
 def test_a_corrupt_credentials_file_is_a_clear_error(isolated_home, content, says):
     isolated_home.mkdir(parents=True, exist_ok=True)
     (isolated_home / "credentials.json").write_text(content)
+    (isolated_home / "credentials.json").chmod(0o600)  # as `login` writes it: the content is what is tested
     with pytest.raises(ConfigError) as caught:
         open_registry()
     assert caught.value.message.startswith(f"{isolated_home / 'credentials.json'}: {says}")

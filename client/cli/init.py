@@ -54,7 +54,7 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
                    action_range: str | None, name: str | None, level: str, rate: float | None,
                    robot: str | None, joints: str | None) -> tuple[str, object]:
     """(agent.toml text, manifest) for `init`; nothing is written here."""
-    from client.export.scaffold import agent_name, default_author, manifest_text
+    from client.export.scaffold import chosen_name, default_author, manifest_text
     from client.spaces import env_facts, env_version, parse_space, ports_for_spaces
     from manifests.manifest import MANIFEST_FILE
 
@@ -85,7 +85,7 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
         env_note = "made with gymnasium.make to read its spaces"
     ports, inputs, transform = ports_for_spaces(obs_space, act_space)
     action_port = ports[-1]
-    name = name or agent_name(folder.resolve().name)
+    name = chosen_name(folder, name)
     where = f"the environment {env_id}" if env_id else f"the robot {robot}"
     data: dict = {
         "name": name, "version": "0.1.0", "level": level,

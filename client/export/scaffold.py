@@ -1,25 +1,31 @@
 """Writing an `agent.toml` as text an author can read and edit, and the agent's card (README.md).
 
 `init` and `export` build the manifest as plain data, then write it here with a TOML comment on
-every line that is the author's choice (`# TODO: choose the unit`), and check the text parses back
-into a valid manifest before anything is written. No torch here: `init` uses it too.
+every line that is the author's choice (`# TODO: choose the unit`). Keys and strings are written by
+tomli_w (a real TOML writer: every quote, backslash and control character escaped); the layout
+and the comments are this module's, with any control character or line break in a comment
+escaped. The text must read back as exactly the data (no key more, none less) and as a valid
+manifest before anything is written. No torch here: `init` uses it too.
 """
 from __future__ import annotations
 
 import getpass
-import json
 import math
 import re
+import tomllib
+from pathlib import Path
 from typing import Any
+
+import tomli_w
 
 from manifests.errors import ManifestError
 from manifests.manifest import AgentManifest, parse_manifest
-from manifests.semver import NAME_RE
+from manifests.semver import NAME_RE, check_name
 
 # (path, comment): a path is a tuple of keys and list indices, e.g. ("ports", 0, "unit").
 Comments = dict[tuple, str]
 
-_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+_COMMENT_UNSAFE = re.compile(r"[\x00-\x08\x0a-\x1f\x7f\x85\u2028\u2029]")  # TOML forbids these in comments
 # tables in the order a reader expects them; anything else follows
 _TABLE_ORDER = ("rate", "environment", "embodiment", "policy", "ports", "training", "evaluation")
 
@@ -33,6 +39,11 @@ def agent_name(folder_name: str) -> str:
         raise ManifestError(f"cannot derive an agent name from the folder '{folder_name}'",
                             hint="Give one with --name (lowercase letters, digits and underscores).")
     return name
+
+
+def chosen_name(folder: Path, name: str | None) -> str:
+    """`--name` checked as an agent name, or one derived from the folder's name."""
+    return check_name(name, "--name") if name is not None else agent_name(Path(folder).resolve().name)
 
 
 def default_author() -> str:
@@ -53,8 +64,7 @@ def toml_value(value: Any) -> str:
             raise ManifestError(f"cannot write {value} in agent.toml: TOML numbers here must be finite")
         return repr(value)
     if isinstance(value, str):
-        # JSON string escapes are TOML basic-string escapes; DEL is the one control JSON leaves raw
-        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
+        return tomli_w.dumps({"v": value})[len("v = "):-1]
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
@@ -63,7 +73,20 @@ def toml_value(value: Any) -> str:
 
 
 def toml_key(key: str) -> str:
-    return key if _BARE_KEY.match(key) else json.dumps(key)
+    return tomli_w.dumps({key: 0})[:-len(" = 0\n")]
+
+
+def toml_comment(text: str) -> str:
+    """`# text`, with what TOML does not allow in a comment (line breaks, controls) escaped."""
+    return "# " + _COMMENT_UNSAFE.sub(lambda m: f"\\u{ord(m.group()):04x}", text)
+
+
+def _plain_data(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain_data(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain_data(v) for v in value]
+    return value
 
 
 def _is_table(value: Any) -> bool:
@@ -78,14 +101,14 @@ def _emit(lines: list[str], data: dict, path: tuple, header: str | None, comment
     if header is not None:
         lines.append("")
         if path in comments:
-            lines.append(f"# {comments[path]}")
+            lines.append(toml_comment(comments[path]))
         lines.append(header)
     for key, value in data.items():
         if _is_table(value) or _is_table_array(value):
             continue
         line = f"{toml_key(key)} = {toml_value(value)}"
         note = comments.get((*path, key))
-        lines.append(f"{line}  # {note}" if note else line)
+        lines.append(f"{line}  {toml_comment(note)}" if note else line)
     ordered = sorted((k for k in data if _is_table(data[k]) or _is_table_array(data[k])),
                      key=lambda k: _TABLE_ORDER.index(k) if k in _TABLE_ORDER else len(_TABLE_ORDER))
     for key in ordered:
@@ -98,12 +121,26 @@ def _emit(lines: list[str], data: dict, path: tuple, header: str | None, comment
                 _emit(lines, item, (*path, key, i), f"[[{name}]]", comments)
 
 
+def toml_text(data: dict, comments: Comments | None = None, header: list[str] | None = None,
+              source: str = "agent.toml") -> str:
+    """`data` as commented TOML that reads back as exactly `data` (checked here)."""
+    lines = [toml_comment(line) if line else "#" for line in (header or [])]
+    _emit(lines, data, (), None, comments or {})
+    text = "\n".join(lines).lstrip("\n") + "\n"
+    try:
+        same = tomllib.loads(text) == _plain_data(data)
+    except tomllib.TOMLDecodeError:
+        same = False
+    if not same:  # the writer's guarantee, checked: nothing in a value or a comment became TOML of its own
+        raise ManifestError(f"{source}: the manifest text written does not read back as its data; not written",
+                            hint="This is a bug in agentpkg's TOML writer: report it with the command line.")
+    return text
+
+
 def manifest_text(data: dict, comments: Comments | None = None, header: list[str] | None = None,
                   source: str = "agent.toml") -> tuple[str, AgentManifest]:
     """The manifest as commented TOML, and the manifest it parses back to (checked here)."""
-    lines = [f"# {line}" if line else "#" for line in (header or [])]
-    _emit(lines, data, (), None, comments or {})
-    text = "\n".join(lines).lstrip("\n") + "\n"
+    text = toml_text(data, comments, header, source)
     return text, parse_manifest(text, source)
 
 
