@@ -8,12 +8,20 @@ carries no control characters, and has a length limit:
 | kind | rule | limit |
 |---|---|---|
 | agent name | `[a-z][a-z0-9_]*` | 1-64 |
-| identifier (port, joint, robot, frame, ONNX input/output, channel, tag, metric, logic node, key) | `[A-Za-z0-9_][A-Za-z0-9_.:/-]*` | 1-128 |
+| identifier (port, joint, frame, ONNX input/output, channel, tag, key) | `[A-Za-z0-9_][A-Za-z0-9_.:/-]*` | 1-128 |
+| reference name (a robot, metric or logic node that is looked up by name) | `[a-z0-9][a-z0-9_-]*` | 1-64 |
 | node name (stack) | `[A-Za-z_][A-Za-z0-9_-]*` (no `.`: wires read `node.port`) | 1-64 |
 | label (discrete action) | `[A-Za-z0-9_.:/()+,=<>*-]+` | 1-128 |
 | file path (`files`, `policy.file`, archive members) | `/`-separated parts of `[A-Za-z0-9_][A-Za-z0-9_.-]*` | 255, 8 parts |
 | short text (license, authors, hardware, where...) | printable, no control characters | 256 |
 | free text (description, notes) | no control characters except newline and tab | 4096 |
+
+A reference name is what a package or stack names to have it looked up (`[embodiment] robot`, an
+`[[evaluation]]` metric, a stack's `logic` node): a plain name, never a path. It has no `/`, `\\`
+or `.`, so it can never become `../registry.toml` or `robot.toml` where a lookup builds a path
+(robots are folders `<name>/robot.toml`), and no capitals, so that no two names differ only by
+case on a case-insensitive filesystem. Paths are only for the local user's own commands
+(`runtime robot check FILE`, `--robot FILE`).
 
 Free text may hold non-ASCII letters, but never control, format (bidi overrides, zero-width),
 surrogate, private-use or line/paragraph-separator characters, which can disguise what a terminal
@@ -31,6 +39,7 @@ from pydantic import AfterValidator
 AGENT_NAME_MAX = 64
 IDENTIFIER_MAX = 128
 NODE_NAME_MAX = 64
+REFERENCE_MAX = 64
 LABEL_MAX = 128
 PATH_MAX = 255
 PATH_DEPTH_MAX = 8
@@ -39,6 +48,7 @@ TEXT_MAX = 4096
 
 NAME_RE = re.compile(rf"[a-z][a-z0-9_]{{0,{AGENT_NAME_MAX - 1}}}\Z")
 IDENTIFIER_RE = re.compile(rf"[A-Za-z0-9_][A-Za-z0-9_.:/-]{{0,{IDENTIFIER_MAX - 1}}}\Z")
+REFERENCE_RE = re.compile(rf"[a-z0-9][a-z0-9_-]{{0,{REFERENCE_MAX - 1}}}\Z")
 NODE_NAME_RE = re.compile(rf"[A-Za-z_][A-Za-z0-9_-]{{0,{NODE_NAME_MAX - 1}}}\Z")
 LABEL_RE = re.compile(rf"[A-Za-z0-9_.:/()+,=<>*-]{{1,{LABEL_MAX}}}\Z")
 PATH_PART_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*\Z")
@@ -72,6 +82,22 @@ def check_agent_name(value: str, what: str = "name") -> str:
 def check_identifier(value: str, what: str = "identifier") -> str:
     return _match(IDENTIFIER_RE, value, what, "ASCII letters, digits and _ . : / - (not first: . : / -)",
                   IDENTIFIER_MAX)
+
+
+def check_reference(value: str, what: str = "name", hint: str = "") -> str:
+    """A name that is looked up (a robot, a metric, a logic node): plain, never a path."""
+    if isinstance(value, str) and any(c in value for c in "/\\."):
+        raise ValueError(f"'{show(value)}' is not a valid {what}: it is a name that is looked up, never a path or a "
+                         f"file name; use lowercase letters, digits, _ and -{hint}")
+    return _match(REFERENCE_RE, value, what, "lowercase ASCII letters, digits, _ and -, starting with a letter or "
+                  "digit", REFERENCE_MAX)
+
+
+ROBOT_NAME_HINT = " (a robot of your own is a folder <name>/robot.toml in a robot folder, found by that name: docs/robots.md)"
+
+
+def check_robot_name(value: str, what: str = "robot name") -> str:
+    return check_reference(value, what, ROBOT_NAME_HINT)
 
 
 def check_node_name(value: str, what: str = "node name") -> str:
@@ -120,6 +146,9 @@ def check_short_text(value: str, what: str = "text") -> str:
 AgentName = Annotated[str, AfterValidator(lambda v: check_agent_name(v, "name"))]
 Identifier = Annotated[str, AfterValidator(check_identifier)]
 NodeName = Annotated[str, AfterValidator(check_node_name)]
+RobotName = Annotated[str, AfterValidator(check_robot_name)]
+MetricName = Annotated[str, AfterValidator(lambda v: check_reference(v, "metric name"))]
+LogicName = Annotated[str, AfterValidator(lambda v: check_reference(v, "logic node name"))]
 Label = Annotated[str, AfterValidator(check_label)]
 FilePath = Annotated[str, AfterValidator(check_file_path)]
 Text = Annotated[str, AfterValidator(lambda v: check_text(v, "text"))]

@@ -19,7 +19,7 @@ from pydantic import AfterValidator, Field, field_validator, model_validator
 from manifests.base import BoundedData, Finite, Hz, StrictModel, one_of, validate_or_raise
 from manifests.errors import ManifestError, did_you_mean
 from manifests.goals import GOAL_KINDS
-from manifests.identifiers import FilePath, Identifier, ShortText, Text, check_agent_name, show
+from manifests.identifiers import FilePath, Identifier, MetricName, RobotName, ShortText, Text, check_agent_name, show
 from manifests.ports import MAX_JOINTS, MAX_PORT_ELEMENTS, Port
 from manifests.semver import version_problem
 from manifests.toml_safe import load_toml, load_toml_file
@@ -60,7 +60,7 @@ class Embodiment(StrictModel):
     (`runtime/robots/pin.py`), whose canonical form the package carries in `description_file`.
     Packages made before descriptions were pinned have neither, and are accepted with a note."""
 
-    robot: Identifier
+    robot: RobotName  # looked up by name (shipped, then user folders; certification: shipped only), never a path
     joints: list[Identifier] = Field(max_length=MAX_JOINTS)
     dof: int = Field(gt=0, le=MAX_JOINTS)
     description_sha256: Annotated[str, AfterValidator(check_sha256_hex)] | None = None
@@ -223,7 +223,7 @@ def metric_range(metric: str) -> tuple[float, float]:
 
 
 class Evaluation(StrictModel):
-    metric: Identifier
+    metric: MetricName
     value: float = Field(description="finite, within `metric_range(metric)` (checked with the metric's name)")
     episodes: int = Field(description=f"1 .. {MAX_EPISODES:,}")
     where: ShortText

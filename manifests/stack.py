@@ -16,7 +16,7 @@ from manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_rai
 from manifests.errors import ManifestError, StackError, did_you_mean
 from manifests.manifest import EVALUATORS, FRACTION_METRICS
 from manifests.manifest import check_sha256_hex as _hex_digest
-from manifests.identifiers import Identifier, NodeName, ShortText, Text, check_identifier, check_node_name
+from manifests.identifiers import Identifier, LogicName, NodeName, ShortText, Text, check_identifier, check_node_name
 from manifests.semver import Requirement, version_problem
 from manifests.toml_safe import load_toml_file
 
@@ -91,7 +91,7 @@ class WorldSpec(StrictModel):
 
 class NodeSpec(StrictModel):
     agent: ShortText | None = Field(default=None, description="a registry requirement, e.g. high_stacking@^1")
-    logic: Identifier | None = Field(default=None, description="a logic node's entry-point name, e.g. ik")
+    logic: LogicName | None = Field(default=None, description="a logic node's entry-point name, e.g. ik")
     rate_hz: Hz | None = None
     trigger: NodePort | None = Field(default=None, description="event-driven: run when this output says 1")
     params: BoundedData = Field(default_factory=dict)

@@ -7,14 +7,22 @@ queue one job at a time: the background `CertifyWorker` thread of `agentpkg serv
 embedded registry, `agentpkg certify` inline. Jobs are rows, so they survive restarts; a job left
 `running` by a worker that died is queued again once it is older than `certify_wall_s` + 60 s.
 
-Per job the archive is read from the blob store (digest checked), unpacked into a private
-temporary folder (0700) and each claimed evaluator runs in a separate process:
-`python -I -m runtime.certify_eval FOLDER --evaluator E --episodes N --seed S --json` (the runtime
-is a subprocess, never imported here), in its own session, with a minimal environment, its own
-rlimits (`certify_cpu_s` CPU seconds, `certify_memory_mb` address space, 64 MiB of output) and a
-wall-clock deadline (`certify_wall_s`) after which its process group is killed. Every way it can
-end becomes the evaluation's status and reason; a run that overruns or crashes is a failed
-certificate, never a hang. The seed is drawn by the registry (`secrets`) and recorded.
+Per job the stored manifest is parsed by today's rules first (one written by an older agentpkg,
+say with a robot named by a path, fails the certificate and nothing of it runs); then the archive
+is read from the blob store (digest checked), unpacked into a private temporary folder (0700) and
+each claimed evaluator runs in a separate process:
+`python -I -B -m runtime.certify_eval FOLDER --evaluator E --episodes N --seed S --json --confine`
+(the runtime is a subprocess, never imported here), in its own session, with a minimal environment,
+its working folder, HOME and TMPDIR a private empty folder beside the package, its own rlimits
+(`certify_cpu_s` CPU seconds, `certify_memory_mb` address space, 64 MiB of output), Landlock
+confinement where the kernel has it (read: the package and the installed code; write: its working
+folder) and a wall-clock deadline (`certify_wall_s`) after which its process group is killed.
+Every way it can end becomes the evaluation's status and reason; a run that overruns or crashes is
+a failed certificate, never a hang. The seed is drawn by the registry (`secrets`) and recorded.
+
+A signed certificate is public, so its reasons are the registry's own words: a fixed sentence per
+way of failing (`FAILURE_REASONS`, the worker reports a code), naming at most a validated robot
+name and the registry's own limits; never the worker's messages, a path or a file's contents.
 
 The certificate's fields are signed with the registry's key (`registry_server.keys`) over
 `canonical_payload("certificate", fields)` and stored with the signature (`certificates` rows);
@@ -39,7 +47,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from sqlalchemy import exc as sa_exc, func, select, update
 
 from manifests.archive import package_limits, read_archive
-from manifests.errors import Conflict, NotFound, TooManyRequests
+from manifests.errors import Conflict, ManifestError, NotFound, TooManyRequests
+from manifests.identifiers import REFERENCE_MAX, REFERENCE_RE
 from manifests.manifest import EVALUATORS, FRACTION_METRICS, AgentManifest, parse_manifest
 from manifests.signatures import CERTIFICATE_KIND, canonical_payload
 from registry_server.auth import LOCAL, Principal
@@ -52,6 +61,18 @@ STALE_GRACE_S = 60.0
 # a request over the queue's limits is told to come back after this long: the queue drains one job
 # at a time, a reach certification in seconds (docs/certificates.md)
 QUEUE_RETRY_AFTER_S = 60
+# what the worker reports as `failed` (runtime.certify_eval.FAILURES), in the certificate's words
+FAILURE_REASONS = {
+    "invalid_manifest": "the package's agent.toml does not pass the manifest checks of this registry's agentpkg",
+    "unknown_robot": "the agent's robot '{robot}' is not one this registry certifies on: it evaluates agents on the "
+                     "robots agentpkg ships",
+    "interface_mismatch": "the agent does not fit the evaluator: its level, ports, joints or actions are not the "
+                          "ones the evaluator drives",
+    "invalid_policy": "the policy could not be loaded or run",
+    "error": "the evaluation failed",
+}
+STORED_MANIFEST_REASON = ("the manifest stored for this version does not pass this registry's manifest checks (it was "
+                          "published by an older agentpkg); nothing of it was evaluated")
 _ENV = {"PATH": "/usr/bin:/bin", "LANG": "C.UTF-8", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
         "MKL_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
 
@@ -249,18 +270,26 @@ def measure(service, job: CertifyJobRow) -> dict:
     with service.sessions() as session:
         row = session.scalar(select(VersionRow).where(VersionRow.name == job.name, VersionRow.version == job.version))
     evaluations, reason = [], None
+    manifest = None
     if row is None or row.sha256 != job.sha256:
         reason = "the version is no longer in the registry with the digest this job was for"
     else:
-        manifest = parse_manifest(row.manifest_toml, f"{job.name}@{job.version}")
+        try:  # today's rules: a row written before them (a robot named by a path) must not steer the worker
+            manifest = parse_manifest(row.manifest_toml, f"{job.name}@{job.version}")
+        except ManifestError:
+            reason = STORED_MANIFEST_REASON
+    if manifest is not None:
         with tempfile.TemporaryDirectory(prefix="agentpkg-certify-") as tmp:  # mkdtemp: 0700
             try:
                 folder = _unpack(service, job.sha256, Path(tmp) / "agent")
-            except Exception as error:  # a damaged blob fails the certificate; it must not stop the worker
-                evaluations = [_failed(e, f"the archive could not be read: {str(error)[:200]}")
+            except Exception:  # a damaged blob fails the certificate; it must not stop the worker
+                evaluations = [_failed(e, "the registry could not read the archive it holds for this version")
                                for e in claimed_evaluators(manifest)]
             else:
-                evaluations = [_evaluate(config, folder, evaluator, seed) for evaluator in claimed_evaluators(manifest)]
+                work = Path(tmp) / "work"  # the worker's cwd, HOME and TMPDIR: empty, private, nothing of the registry
+                work.mkdir(mode=0o700)
+                evaluations = [_evaluate(config, folder, work, evaluator, seed)
+                               for evaluator in claimed_evaluators(manifest)]
     status = "measured" if evaluations and all(e["status"] == "measured" for e in evaluations) else "failed"
     return {"name": job.name, "version": job.version, "sha256": job.sha256, "job": job.id, "status": status,
             "reason": reason,
@@ -291,14 +320,16 @@ def _clean(text: str) -> str:
     return "".join(c if c.isprintable() else " " for c in text).strip()
 
 
-def _evaluate(config, folder: Path, evaluator: str, seed: int) -> dict:
-    """One evaluator in its own limited process; the certificate's entry for it."""
-    command = [sys.executable, "-I", "-m", "runtime.certify_eval", str(folder), "--evaluator", evaluator,
+def _evaluate(config, folder: Path, work: Path, evaluator: str, seed: int) -> dict:
+    """One evaluator in its own limited process, in the private folder `work`; the certificate's entry for it."""
+    command = [sys.executable, "-I", "-B", "-m", "runtime.certify_eval", str(folder), "--evaluator", evaluator,
                "--episodes", str(config.certify_episodes), "--seed", str(seed), "--cpu-s", f"{config.certify_cpu_s:g}",
-               "--memory-mb", str(config.certify_memory_mb), "--json"]
-    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
-        process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=out, stderr=err, cwd=folder.parent,
-                                   env=_ENV, start_new_session=True, close_fds=True)
+               "--memory-mb", str(config.certify_memory_mb), "--json", "--confine"]
+    env = {**_ENV, "HOME": str(work), "TMPDIR": str(work)}
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile(dir=work) as err:
+        # stderr (the worker's own messages, for a person debugging by hand) is never read into the certificate
+        process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=out, stderr=err, cwd=work,
+                                   env=env, start_new_session=True, close_fds=True)
         try:
             status = process.wait(timeout=config.certify_wall_s)
         except subprocess.TimeoutExpired:
@@ -310,11 +341,8 @@ def _evaluate(config, folder: Path, evaluator: str, seed: int) -> dict:
                                       "(certify_wall_s); it was stopped")
         out.seek(0)
         report = out.read(MAX_REPORT_BYTES + 1)
-        err.seek(0, os.SEEK_END)
-        err.seek(max(0, err.tell() - 4096))
-        tail = err.read().decode("utf-8", errors="replace").strip().splitlines()
     if status != 0:
-        return _failed(evaluator, _death(status, config, tail[-1] if tail else ""))
+        return _failed(evaluator, _death(status, config, report, evaluator))
     return _read_report(report, evaluator, config.certify_episodes, seed)
 
 
@@ -326,7 +354,7 @@ def _kill_group(process: subprocess.Popen) -> None:
     process.wait()
 
 
-def _death(status: int, config, last_line: str) -> str:
+def _death(status: int, config, report: bytes, evaluator: str) -> str:
     if status < 0:
         number = -status
         if number == signal.SIGXCPU:
@@ -337,8 +365,25 @@ def _death(status: int, config, last_line: str) -> str:
         return f"the evaluation process died ({name}; SIGKILL is most likely the system running out of memory)"
     if status == 3:
         return f"the evaluation needed more than {config.certify_memory_mb} MB of memory (certify_memory_mb)"
-    detail = last_line.removeprefix("error: ")[:300]
-    return f"the evaluation failed (exit status {status})" + (f": {detail}" if detail else "")
+    try:
+        failure = _Failure.model_validate(json.loads(report.decode("utf-8")))
+    except (ValueError, ValidationError, UnicodeDecodeError, RecursionError):
+        return f"the evaluation failed (exit status {status})"
+    if failure.evaluator != evaluator or failure.failed not in FAILURE_REASONS or \
+            (failure.failed == "unknown_robot" and not REFERENCE_RE.match(failure.robot or "")):
+        return f"the evaluation failed (exit status {status})"
+    return FAILURE_REASONS[failure.failed].format(robot=failure.robot)
+
+
+class _Failure(BaseModel):
+    """What `runtime.certify_eval --json` prints when it fails: a code, and the robot's name for unknown_robot."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    evaluator: str = Field(max_length=64)
+    revision: int = Field(ge=1, le=10**6)
+    failed: str = Field(max_length=64)
+    robot: str | None = Field(default=None, max_length=REFERENCE_MAX, pattern=r"^[a-z0-9][a-z0-9_-]*$")
 
 
 class _Report(BaseModel):
@@ -370,8 +415,8 @@ def _read_report(raw: bytes, evaluator: str, episodes: int, seed: int) -> dict:
         report = _Report.model_validate(json.loads(raw.decode("utf-8")))
         if report.evaluator != evaluator or not set(report.metrics) <= set(EVALUATORS[evaluator]):
             raise ValueError(f"it reports {report.evaluator} with {sorted(report.metrics)}")
-    except (ValueError, ValidationError, UnicodeDecodeError, RecursionError) as error:
-        return _failed(evaluator, f"the evaluator's report could not be read ({str(error).splitlines()[0][:200]})")
+    except (ValueError, ValidationError, UnicodeDecodeError, RecursionError):
+        return _failed(evaluator, "the evaluator's report could not be read")
     return {"evaluator": evaluator, "revision": report.revision, "status": "measured", "reason": None,
             "robot": report.robot, "episodes": report.episodes, "seed": report.seed,
             "metrics": {k: float(v) for k, v in sorted(report.metrics.items())}}

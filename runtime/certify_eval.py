@@ -19,10 +19,25 @@ see what the registry would measure. Evaluators (`manifests.manifest.EVALUATORS`
   84 table placements x 165 goals of every shape, less the 84 already solved); also reports
   success_rate per goal shape in the details.
 
+What the package names is looked up, never opened as a path: the robot of its `[embodiment]` is
+a plain name (the manifest rules refuse anything else) and only the robots agentpkg ships are
+used (`shipped_robot`); a user's robot folders and robot files are never searched, so a package
+cannot steer the evaluation to a file, nor be certified on a robot it supplied itself.
+
 `--cpu-s` and `--memory-mb` set this process's own rlimits before anything of the package is read
-(the registry passes its `certify_cpu_s` / `certify_memory_mb`). The JSON report is the only thing
-written to stdout (PyBullet's banner and any native chatter go to stderr); an error is one line on
-stderr and exit status 1, a memory limit hit is exit status 3.
+(the registry passes its `certify_cpu_s` / `certify_memory_mb`). `--confine` (the registry passes
+it) then confines the process with Landlock (`runtime.landlock`) to reading the package folder, the
+installed code (the Python installation, the virtual environment, agentpkg's own packages, with
+the shipped robot descriptions and pybullet_data) and the system libraries, and to writing only the
+current folder (the registry makes it a private empty one, also HOME and TMPDIR); no TCP, no
+signals to processes outside. Where the kernel has no Landlock that is said on stderr and the run
+is confined by construction only (the lookups above, a scrubbed environment, a private cwd).
+
+The JSON report is the only thing written to stdout (PyBullet's banner and any native chatter go
+to stderr). A failure is one line on stderr and exit status 1, and with `--json` also a JSON
+`{"evaluator", "revision", "failed": CODE, "robot"}` on stdout, CODE one of `FAILURES`: the
+registry builds the certificate's reason from the code alone, never from text. A memory limit hit
+is exit status 3.
 """
 from __future__ import annotations
 
@@ -63,10 +78,31 @@ def _limit(cpu_s: float | None, memory_mb: int | None) -> None:
         resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
 
 
+class UnknownRobot(Exception):
+    """The embodiment's robot is not one agentpkg ships: nothing else is ever looked up."""
+
+    def __init__(self, robot: str):
+        super().__init__(f"the agent's robot '{robot}' is not one agentpkg ships; certification runs on shipped "
+                         "robots only")
+        self.robot = robot
+
+
+def shipped_robot(name: str):
+    """The shipped robot `name` (runtime/robots/descriptions/<name>/robot.toml) and nothing else: no
+    user folder, no path. `name` has passed the manifest's robot-name rule; checked again here."""
+    from manifests.identifiers import REFERENCE_RE
+    from runtime.robots import get_robot
+    from runtime.robots.models import ROBOT_FILE, SHIPPED_DIR
+
+    path = SHIPPED_DIR / name / ROBOT_FILE
+    if not REFERENCE_RE.match(name) or not path.is_file():
+        raise UnknownRobot(name)
+    return get_robot(str(path))
+
+
 def reach_pybullet(folder: Path, episodes: int, seed: int) -> dict:
     from manifests.errors import InterfaceMismatch
     from manifests.manifest import load_manifest
-    from runtime.robots import get_robot
     from runtime.robots.reach_eval import evaluate_reach
     from runtime.robots.reach_policy import ReachPolicy
 
@@ -74,7 +110,7 @@ def reach_pybullet(folder: Path, episodes: int, seed: int) -> dict:
     if manifest.level != "low" or manifest.embodiment is None:
         raise InterfaceMismatch(f"{manifest.name} is a {manifest.level}-level agent without an embodiment; "
                                 "reach_pybullet evaluates low-level reach agents")
-    model = get_robot(manifest.embodiment.robot)
+    model = shipped_robot(manifest.embodiment.robot)
     if list(manifest.embodiment.joints) != list(model.arm_joints):
         raise InterfaceMismatch(f"{manifest.name}: joints {manifest.embodiment.joints} differ from the "
                                 f"{model.name} model's {list(model.arm_joints)}")
@@ -154,6 +190,41 @@ def _grid_greedy(folder: Path, evaluator: str, chosen_starts: list[dict]):
 
 
 GRID_EVALUATORS = {"grid_standard_starts": grid_standard_starts, "grid_arrange_starts": grid_arrange_starts}
+# what a failure is reported as (the registry's certificate says it in its own words, by code)
+FAILURES = ("invalid_manifest", "unknown_robot", "interface_mismatch", "invalid_policy", "error")
+
+
+def failure_code(error: Exception) -> str:
+    from manifests.errors import InterfaceMismatch, ManifestError, VerificationError
+
+    if isinstance(error, UnknownRobot):
+        return "unknown_robot"
+    if isinstance(error, InterfaceMismatch):
+        return "interface_mismatch"
+    if isinstance(error, ManifestError):
+        return "invalid_manifest"
+    if isinstance(error, VerificationError):
+        return "invalid_policy"
+    return "error"
+
+
+def confine_to(folder: Path, work: Path) -> int:
+    """Landlock: read the package `folder`, the installed code and the system libraries; write `work`
+    only (see the module docstring). Returns the Landlock ABI used, 0 where there is none."""
+    import importlib.util
+
+    from runtime.landlock import confine
+
+    code = {Path(sys.prefix), Path(sys.base_prefix), Path(sys.exec_prefix), Path(sys.base_exec_prefix)}
+    code |= {Path(entry) for entry in sys.path if entry and os.path.isabs(entry)}
+    for package in ("manifests", "runtime", "client", "agentpkg"):  # an editable install keeps them elsewhere
+        spec = importlib.util.find_spec(package)
+        code |= {Path(p) for p in (spec.submodule_search_locations or [])} if spec is not None else set()
+    system = [Path(p) for p in ("/usr/lib", "/usr/lib64", "/lib", "/lib64", "/usr/local/lib", "/etc/ld.so.cache",
+                                "/usr/share/locale", "/dev/urandom", "/proc/cpuinfo", "/proc/meminfo",
+                                "/sys/devices", "/sys/bus/pci", "/sys/fs/cgroup")]
+    own = [Path(f"/proc/{os.getpid()}")]  # this process's own /proc entry only: never the registry's environ
+    return confine(read=[folder, *sorted(code), *system, *own], write=[work, Path("/dev/null")])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -165,7 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--starts", type=int, default=None, help="only the first K grid starts (quick checks)")
     parser.add_argument("--cpu-s", type=float, default=None, help="RLIMIT_CPU for this process")
     parser.add_argument("--memory-mb", type=int, default=None, help="RLIMIT_AS for this process")
-    parser.add_argument("--json", action="store_true", help="print the report as JSON (the only output format)")
+    parser.add_argument("--json", action="store_true", help="print the report (or the failure) as JSON")
+    parser.add_argument("--confine", action="store_true",
+                        help="Landlock: read only the package, the installed code and system libraries; write only "
+                             "the current folder (what the registry runs)")
     args = parser.parse_args(argv)
     if args.cpu_s is not None:  # started by a registry (which always passes its limits)
         _die_with_parent()
@@ -173,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.episodes <= 100_000 or not 0 <= args.seed < 2**63 or (args.starts is not None and args.starts < 1):
         print("error: --episodes is 1..100000, --seed 0..2**63-1, --starts at least 1", file=sys.stderr)
         return EXIT_ERROR
+    if args.confine and not confine_to(args.folder.resolve(), Path.cwd()):
+        print("note: this kernel has no Landlock: the evaluation is confined by construction only", file=sys.stderr)
     # native libraries (PyBullet's banner) print to fd 1: it stays the report's alone
     report_fd = os.dup(1)
     os.dup2(2, 1)
@@ -187,8 +263,12 @@ def main(argv: list[str] | None = None) -> int:
             result["seed"] = None
     except MemoryError:
         return EXIT_MEMORY
-    except AgentpkgError as error:
-        print(f"error: {error.message}", file=sys.stderr)
+    except (AgentpkgError, UnknownRobot) as error:
+        print(f"error: {getattr(error, 'message', error)}", file=sys.stderr)
+        if args.json:
+            failure = {"evaluator": args.evaluator, "revision": REVISION, "failed": failure_code(error),
+                       "robot": getattr(error, "robot", None)}
+            os.write(report_fd, (json.dumps(failure) + "\n").encode())
         return EXIT_ERROR
     result = {"evaluator": args.evaluator, "revision": REVISION, **result}
     sys.stdout.flush()

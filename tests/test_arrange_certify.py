@@ -74,7 +74,9 @@ def test_the_arrange_evaluator_refuses_an_agent_that_is_not_a_grid_high_level(tm
     done = subprocess.run([sys.executable, "-m", "runtime.certify_eval", str(write_agent(tmp_path / "reach")),
                            "--evaluator", "grid_arrange_starts", "--json"],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert done.returncode == 1 and done.stdout == ""
+    assert done.returncode == 1
+    assert json.loads(done.stdout) == {"evaluator": "grid_arrange_starts", "revision": 1, "failed": "interface_mismatch",
+                                       "robot": None}
     assert "error: reach_test: grid_arrange_starts runs a high-level agent with one occupancy_grid " \
            "[3, 3, 3, 3] input and a discrete action of 29" in done.stderr
 

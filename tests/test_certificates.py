@@ -339,7 +339,8 @@ def test_an_evaluation_that_fails_in_the_worker_is_recorded_with_its_reason(tmp_
         certify.run_pending(service)
     found = certify.certificate(service, "reach_test", "1.0.0")["certificate"]
     assert found["status"] == "failed"
-    assert found["evaluations"][0]["reason"].startswith("the evaluation failed (exit status 1): Unknown robot 'toy'")
+    assert found["evaluations"][0]["reason"] == ("the agent's robot 'toy' is not one this registry certifies on: it "
+                                                 "evaluates agents on the robots agentpkg ships")
     service.close()
 
 

@@ -154,7 +154,7 @@ IMPOSTORS = [
     ("ports/1/frame", "base_link\x1b[2J", r"ports\[1\].*\.frame: 'base_link\\x1b\[2J' is not a valid identifier"),
     ("ports/1/frame", "-rf", r"is not a valid identifier"),
     ("ports/0/joints/0", "j1\r", r"ports\[0\].*\.joints\[0\]: 'j1\\r' is not a valid identifier"),
-    ("embodiment/robot", "toy\x7f", r"embodiment\.robot: 'toy\\x7f' is not a valid identifier"),
+    ("embodiment/robot", "toy\x7f", r"embodiment\.robot: 'toy\\x7f' is not a valid robot name"),
     ("embodiment/joints/1", "j" * 200, r"embodiment\.joints\[1\]: identifier 'j{40}.*' is longer than 128"),
     ("policy/inputs/0/name", "obs\n", r"policy\.inputs\[0\].*\.name: 'obs\\n' is not a valid identifier"),
     ("policy/output", "action\t", r"policy\.output: 'action\\t' is not a valid identifier"),

@@ -50,6 +50,17 @@ def _observation_space(specs: list[str]) -> object:
     return gym_spaces.Dict({key: parse_space(value) for key, _, value in named})
 
 
+def _check_robot_name(robot: str) -> None:
+    from manifests.identifiers import check_robot_name, show
+
+    try:
+        check_robot_name(robot)
+    except ValueError as error:
+        raise ConfigError(f"--robot '{show(robot)}': an agent names the robot it drives, never a file ({error})",
+                          hint="Give the robot's name as `runtime robot list` shows it; a robot of your own is a "
+                               "folder <name>/robot.toml in ~/.agentpkg/robots (docs/robots.md).") from None
+
+
 def build_manifest(folder: Path, *, env: str | None, observation: list[str], action: str | None,
                    action_range: str | None, name: str | None, level: str, rate: float | None,
                    robot: str | None, joints: str | None) -> tuple[str, object]:
@@ -70,6 +81,8 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
     if (robot is None) != (joints is None):
         raise ManifestError("--robot and --joints go together: the robot's name and its joints in order "
                             "(--robot ur5e --joints shoulder_pan_joint,shoulder_lift_joint,...)")
+    if robot is not None:
+        _check_robot_name(robot)
     if level == "low" and env is None and robot is None:
         raise ManifestError("a low-level agent acts in an environment or drives a robot: give --env ENV_ID "
                             "or --robot NAME --joints ...")
