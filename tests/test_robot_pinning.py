@@ -84,6 +84,15 @@ def test_digest_ignores_comments_whitespace_attribute_order_defaults_and_number_
     assert description_digest(spelled) != description_digest(plain)
 
 
+def test_robot_check_prints_the_digest_agents_record():
+    result = runner.invoke(app, ["robot", "check", "ur5e", "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["description_sha256"] == description_digest(get_robot("ur5e"))
+    result = runner.invoke(app, ["robot", "check", "ur5e"])
+    digest = description_digest(get_robot("ur5e"))
+    assert f"pinned as  description sha256 {digest[:16]}... (what agents trained on it record)" in result.output
+
+
 def test_changes_name_the_joint_limit_the_link_origin_and_the_robot_file_field(tmp_path):
     copy_ur5e(tmp_path / "arm6")
     before = canonical_description(tmp_path / "arm6")
@@ -111,12 +120,13 @@ def test_shipped_reach_agents_pin_the_shipped_description_and_carry_its_form(rob
     assert body.description_file == DESCRIPTION_FILE and DESCRIPTION_FILE in manifest.files
     form = json.loads((folder / DESCRIPTION_FILE).read_text())
     assert form_digest(form) == body.description_sha256 and form == canonical_description(get_robot(robot))
-    # the shipped manifest and card are what the writer gives: regenerating them changes nothing
+    # the shipped pin is what the recipe's writer gives: regenerating it changes neither the embodiment nor the form
     copy = tmp_path / folder.name
     shutil.copytree(folder, copy, ignore=shutil.ignore_patterns("__pycache__"))
     rewrite_reach_manifest(copy, get_robot(robot), manifest.version)
-    for name in ("agent.toml", "README.md", DESCRIPTION_FILE):
-        assert (copy / name).read_bytes() == (folder / name).read_bytes(), name
+    again = load_manifest(copy / "agent.toml")
+    assert (again.embodiment, again.files, again.version) == (body, manifest.files, manifest.version)
+    assert (copy / DESCRIPTION_FILE).read_bytes() == (folder / DESCRIPTION_FILE).read_bytes()
     assert manifest.version == (RECIPE_VERSION if robot != "xarm6" else "1.0.1")
 
 

@@ -49,12 +49,13 @@ def _relative(path: Path) -> str:
 def summary(model, fk: tuple[float, int]) -> dict:
     """What `check` prints (and `--json` gives), from a validated model."""
     from runtime.robots.description_checks import workspace_goals
+    from runtime.robots.pin import description_digest
 
     pos, rot = model.fk(model.ready)
     ws = model.workspace
     return {
         "name": model.name, "file": str(model.source), "sha256": model.sha256, "urdf": str(model.urdf),
-        "urdf_sha256": model.urdf_sha256, "dof": model.dof, "joints": list(model.arm_joints),
+        "urdf_sha256": model.urdf_sha256, "description_sha256": description_digest(model), "dof": model.dof, "joints": list(model.arm_joints),
         "lower": model.lower.tolist(), "upper": model.upper.tolist(), "velocity": model.velocity_limits.tolist(),
         "effort": model.effort_limits.tolist(), "tcp_link": model.tcp_link, "tcp_offset": list(model.tcp_offset),
         "ready": model.ready.tolist(), "ready_tcp": [round(float(v), 4) for v in pos],
@@ -112,6 +113,7 @@ def check(
          f"levels: all {info['workspace']['goals_reachable']} goals (9 cells x {ws.levels} levels + lift height, and "
          "the training region's 8 corners) reachable gripper-down")
     _say(f"  pybullet   loads; TCP equals the URDF FK on {configs} configurations (max difference {worst:.1e} m)")
+    _say(f"  pinned as  description sha256 {info['description_sha256'][:16]}... (what agents trained on it record)")
 
 
 @robot_app.command("list")

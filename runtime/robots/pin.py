@@ -34,10 +34,10 @@ INERTIAL_RELATIVE = 0.1
 INERTIAL_ABSOLUTE = 1e-3
 # robot.toml fields that change no number the agent was trained with
 HARMLESS_FIELDS = ("description", "notes", "urdf")
-HARMLESS = ("robot.toml description, notes and urdf (the file's name: its content is compared itself); the URDF's "
-            "visual and collision elements (meshes, shapes, colours), materials, <gazebo> and <transmission> "
-            f"elements; inertial values (mass, inertia, inertial origin) within {INERTIAL_RELATIVE:.0%} "
-            f"or {INERTIAL_ABSOLUTE:g} of the trained-on ones")
+HARMLESS = ("robot.toml's description, notes and urdf (the file's name: the URDF's content is compared on its own); "
+            "the URDF's visual and collision elements (meshes, shapes, colours), its materials, its robot name "
+            "and its gazebo and transmission elements; inertial values (mass, inertia, the inertial origin) within "
+            f"{INERTIAL_RELATIVE:.0%} of the trained-on ones ({INERTIAL_ABSOLUTE:g} near zero)")
 
 
 def _number(value: float) -> float | str:
