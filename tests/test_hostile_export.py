@@ -209,3 +209,14 @@ def test_the_flag_says_what_it_does():
     text = " ".join(result.output.replace("│", " ").split())
     assert "--trust-pickles" in text
     assert "executes code stored in the files; only for files you made yourself" in text
+
+
+def test_a_model_file_name_cannot_write_keys_into_agent_toml(trained, tmp_path):
+    _, folder = trained
+    crafted = tmp_path / 'm\ntags = ["evil"] #.zip'
+    crafted.write_bytes((folder / "model.zip").read_bytes())
+    export_sb3(crafted, tmp_path / "out", env_id="Pendulum-v1")
+    text = (tmp_path / "out" / "agent.toml").read_text()
+    manifest = load_manifest(tmp_path / "out")
+    assert manifest.tags == []
+    assert text.splitlines()[0].endswith('from m\\u000atags = ["evil"] #.zip.')
