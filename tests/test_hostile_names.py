@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -31,7 +32,7 @@ import tomli_w
 
 from client.package import load_package
 from manifests.archive import pack_files
-from manifests.errors import ManifestError, StackError, VerificationError
+from manifests.errors import ManifestError, NotFound, StackError, VerificationError
 from manifests.manifest import parse_manifest
 from manifests.stack import load_stack
 from registry_server import certify
@@ -39,7 +40,7 @@ from registry_server.config import RegistryConfig
 from registry_server.db import CertifyJobRow, VersionRow
 from registry_server.service import RegistryService
 from runtime.landlock import abi_version
-from runtime.robots.models import SHIPPED_DIR
+from runtime.robots.models import SHIPPED_DIR, get_robot
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import refused
 from tests.registry_fixtures import RUNNER, cli_app
@@ -98,6 +99,22 @@ def test_a_stack_names_its_logic_nodes_never_paths(tmp_path):
     path.write_text(tomli_w.dumps(data))
     refused(lambda: load_stack(path), StackError,
             r"nodes\.low\.logic: '\.\./ik' is not a valid logic node name: it is a name that is looked up")
+
+
+@pytest.mark.parametrize("name", ["My.Arm", "arm/../x", "Arm"])
+def test_a_robot_file_must_carry_a_name_an_agent_can_be_bound_to(tmp_path, name):
+    # found by path here: an agent trained on it would record this name, which no manifest may hold
+    data = tomllib.loads((SHIPPED_DIR / "xarm6" / "robot.toml").read_text())
+    data["name"] = name
+    path = tmp_path / "arm" / "robot.toml"
+    path.parent.mkdir()
+    path.write_text(tomli_w.dumps(data))
+    refused(lambda: get_robot(str(path)), ManifestError,
+            rf"robot\.toml: name '{re.escape(name)}' is not a robot name: agents are bound to a robot by its name")
+
+
+def test_a_robot_is_found_by_a_plain_name_only(tmp_path, isolated_home):
+    refused(lambda: get_robot("My.Arm"), NotFound, r"'My\.Arm' is neither a robot name nor a robot file")
 
 
 # ---- the commands that write or accept manifests ------------------------------------------------

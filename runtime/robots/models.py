@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from manifests.errors import ManifestError, NotFound, did_you_mean
-from manifests.identifiers import IDENTIFIER_RE, show
+from manifests.identifiers import REFERENCE_RE, show
 from runtime.robots.kinematics import KinematicChain
 
 SHIPPED_DIR = Path(__file__).parent / "descriptions"
@@ -172,9 +172,10 @@ def find_robot_file(spec: str, robots_dir: str | Path | None = None) -> tuple[Pa
             raise NotFound(f"No robot file at {show(spec, 120)}.",
                            hint="Give a robot name (`runtime robot list`), a robot.toml, or a folder holding one.")
         return path, None
-    if not IDENTIFIER_RE.match(spec):  # a name is one folder: never '..', never empty
+    if not REFERENCE_RE.match(spec):  # a name is one folder: never '..', never empty
         raise NotFound(f"'{show(spec)}' is neither a robot name nor a robot file.",
-                       hint="A name is ASCII letters, digits and _ . - (`runtime robot list`); a path has a '/'.")
+                       hint="A name is lowercase letters, digits, _ and - (`runtime robot list`); a path has a '/' "
+                            "or ends in .toml.")
     for where, folder in [("shipped", SHIPPED_DIR)] + [("user", d) for d in user_dirs(robots_dir)]:
         path = folder / spec / ROBOT_FILE
         if path.is_file():
@@ -206,6 +207,11 @@ def get_robot(spec: str, robots_dir: str | Path | None = None) -> RobotModel:
     except OSError as error:
         raise NotFound(f"Cannot read the robot file {show(path, 120)} ({error.strerror or error}).") from None
     model = _load(str(path.resolve()), (info.st_mtime_ns, info.st_size), expected)
+    if not REFERENCE_RE.match(model.name):
+        # an agent trained on it records this name, and manifests name robots by plain names only
+        raise ManifestError(f"{show(path, 120)}: name '{show(model.name)}' is not a robot name: agents are bound to "
+                            "a robot by its name, which is lowercase letters, digits, _ and - (no '.', '/' or "
+                            "capitals)", hint="Rename it (and its folder), e.g. 'my_arm'.")
     shipped = SHIPPED_DIR / model.name / ROBOT_FILE
     if expected is None and shipped.is_file() and shipped.resolve() != path.resolve():
         # agents are bound to a robot by name: a file that borrows a shipped name would pass for that arm
