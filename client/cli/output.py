@@ -86,6 +86,8 @@ def print_manifest_summary(manifest: AgentManifest, digest: str | None = None, e
     for key, value in (extra or {}).items():
         line(f"{key}: {value}")
     line(f"rate: {manifest.rate.hz:g} Hz ± {manifest.rate.tolerance:.0%} ({manifest.rate.mode})")
+    if manifest.goal_kinds:
+        line(f"goal kinds: {', '.join(manifest.goal_kinds)} (what `runtime run --episodes` draws for its stacks)")
     if manifest.embodiment:
         e = manifest.embodiment
         line(f"embodiment: {e.robot}, {e.dof} DOF: {', '.join(e.joints)}")

@@ -98,8 +98,8 @@ def run(
     stack: Path = typer.Argument(..., help="the stack file"),
     trials_file: Path | None = typer.Option(None, "--trials", help="TOML with [[trial]] cubes / goal tables"),
     n_episodes: int | None = typer.Option(None, "--episodes", help="draw N random starts instead"),
-    shapes: str = typer.Option("tower,column,table", "--shapes", help="--episodes draws goals of these shapes "
-                                                                      "(docs/tasks.md); a tower stack: tower"),
+    shapes: str | None = typer.Option(None, "--shapes", help="--episodes draws goals of these kinds (docs/tasks.md; "
+                                                               "default: the kinds the stack's high level declares)"),
     seed: int = typer.Option(0, "--seed", help="seed for random starts and noise"),
     perturbation: str | None = typer.Option(None, "--perturb", help="KEY=VALUE,... e.g. obs_noise=2,latency_ms=25,"
                                             "drop=0.05,cube_mass=1.5,cube_friction=0.7,push=0.04"),
@@ -124,10 +124,13 @@ def run(
         prestart(stack, gui)
     from runtime import perturb, session
     from runtime.report import read_report_run, summary_table, write_report
-    from runtime.trials import parse_shapes, random_trials, trials_from_file
+    from runtime.trials import parse_shapes, trials_from_file
 
     if trials_file and n_episodes:
         raise ConfigError("give --trials FILE or --episodes N, not both")
+    if shapes is not None and (trials_file or from_report):
+        raise ConfigError("--shapes narrows the goals --episodes draws; the trials of --trials or --from-report "
+                          "are run as they are: leave out --shapes")
     if from_report:
         given = [name for name, value in (("--trials", trials_file), ("--episodes", n_episodes),
                                           ("--perturb", perturbation), ("--seed", seed)) if value]
@@ -136,10 +139,16 @@ def run(
                               f"leave out {', '.join(given)}")
         trials, seed, perturbations = read_report_run(from_report, stack)
     else:
-        trials = trials_from_file(trials_file) if trials_file else random_trials(n_episodes or 3, seed, parse_shapes(shapes))
+        trials = trials_from_file(trials_file) if trials_file else None
         perturbations = perturb.parse(perturbation) if perturbation else None
+    drawn = parse_shapes(shapes) if shapes is not None else None
     loaded = session.load(stack, gui=gui, registry=registry, require_signed=require_signed)
-    session.check(loaded)
+    try:
+        session.check(loaded)
+        trials = stack_trials(loaded, trials, str(trials_file or from_report), n_episodes, seed, drawn)
+    except BaseException:
+        loaded.built.close()
+        raise
     for note in loaded.notes:
         err_console.print(safe_text(note))
     report = run_loaded(loaded, trials, seed, realtime=realtime, gif=gif, show_progress=not json_out,
@@ -155,6 +164,27 @@ def run(
         if gif:
             console.print(safe_text(f"gif: {gif} ({report['gif']['frames']} frames)"))
     raise_if_failed(report, report_file)
+
+
+def stack_trials(loaded: session.LoadedStack, trials, source: str, n_episodes: int | None, seed: int,
+                 shapes: tuple[str, ...] | None):
+    """The episodes' trials, checked against the goal kinds the stack's high level declares
+    (`runtime.goal_kinds`): `trials` (from `source`, a trials file or report) as given, else
+    `n_episodes` drawn from `shapes` (default: the declared kinds)."""
+    from runtime import goal_kinds
+    from runtime.trials import random_trials
+
+    declared = goal_kinds.declarations(loaded.agents)
+    if trials is None:
+        drawn = shapes if shapes is not None else goal_kinds.solvable(declared)
+        if not drawn:
+            raise ConfigError("the stack's high levels declare no goal kind in common: "
+                              + "; ".join(d.says() for d in declared),
+                              hint="Use high levels that solve the same goal kinds (docs/tasks.md).")
+        goal_kinds.check_shapes(drawn, declared)
+        return random_trials(n_episodes or 3, seed, drawn)
+    goal_kinds.check_trials(trials, loaded.agents, source)
+    return trials
 
 
 def raise_if_failed(report: dict, report_file: Path | None) -> None:
