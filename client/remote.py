@@ -21,6 +21,7 @@ import itertools
 import json
 import sys
 import time
+from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,7 @@ import httpx
 from client.answers import MAX_JSON_BYTES, InvalidAnswer
 from client.retry import RetryPolicy
 from client.retry import notice as retry_notice
+from client.retry import kind as retry_kind
 from client.retry import why as retry_why
 from manifests.errors import ERRORS_BY_CODE, AgentpkgError, IntegrityError, NotFound, RegistryUnavailable
 
@@ -142,6 +144,7 @@ class RemoteBackend:
         self.deadline_s = deadline_s
         self.retry = retry
         self.notice = notice or _to_stderr  # one line per retry
+        self.retried: Counter[str] = Counter()  # retries so far by `client.retry.kind` (for benchmarks)
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.http = httpx.Client(base_url=self.url + API, headers=headers, timeout=httpx.Timeout(read_timeout_s))
 
@@ -183,6 +186,7 @@ class RemoteBackend:
                     if safe and transient(error) else None
                 if wait is None or time.monotonic() + wait > deadline:
                     raise
+                self.retried[retry_kind(error)] += 1
                 self.notice(retry_notice(retry_why(error), wait, number, self.retry))
                 time.sleep(wait)
         raise AssertionError("unreachable")  # pragma: no cover

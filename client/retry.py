@@ -46,8 +46,15 @@ def notice(why: str, wait: float, attempt: int, policy: RetryPolicy) -> str:
     return f"{why}, retrying in {wait:.1f} s (attempt {attempt + 1} of {policy.attempts})"
 
 
+def kind(error: Exception) -> str:
+    """Why a request is retried: `busy` (503 registry_busy), `unavailable` (another 503), `dropped`."""
+    if isinstance(error, AgentpkgError):
+        return "busy" if isinstance(error, RegistryBusy) else "unavailable"
+    return "dropped"
+
+
 def why(error: Exception) -> str:
     """What the retry notice says went wrong."""
     if isinstance(error, AgentpkgError):
-        return f"registry {'busy' if isinstance(error, RegistryBusy) else 'unavailable'} ({error.status})"
+        return f"registry {kind(error)} ({error.status})"
     return f"connection lost ({str(error)[:80] or type(error).__name__})"

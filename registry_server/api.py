@@ -123,7 +123,13 @@ def create_app(service: RegistryService) -> FastAPI:
                       signature: SignatureHeader = None) -> JSONResponse:
         signed = None if signature is None else dict(zip(("key_id", "signature"), signature.split(":", 1)))
         config = service.config
-        # refused at once (503 + Retry-After) when this worker has its limit of publishes in progress
+        busy = admission.refusal()  # this worker has its limit of publishes in progress: 503 + Retry-After
+        if busy is not None:
+            # read to its end and dropped: a server that answers before the body is in resets the
+            # connection on close, and the client would see a lost connection instead of the 503
+            await _receive(request, _Discarded(config.max_upload_bytes), config.upload_idle_timeout_s,
+                           config.upload_deadline_s)
+            raise busy
         async with admission.publish():
             with service.blobs.receive(config.max_upload_bytes, too_large) as incoming:
                 await _receive(request, incoming, config.upload_idle_timeout_s, config.upload_deadline_s)
@@ -256,7 +262,19 @@ def _archive_headers(service: RegistryService, name: str, version: str,
                    "Content-Disposition": f'attachment; filename="{name}-{version}.agent"'}
 
 
-async def _receive(request: Request, incoming: Incoming, idle_s: float, deadline_s: float) -> None:
+class _Discarded:
+    """Where a refused upload's bytes go: counted against the limit, kept nowhere."""
+
+    def __init__(self, limit: int):
+        self.limit, self.size = limit, 0
+
+    def write(self, chunk: bytes) -> None:
+        if self.size + len(chunk) > self.limit:
+            raise too_large(self.size + len(chunk), self.limit)
+        self.size += len(chunk)
+
+
+async def _receive(request: Request, incoming: Incoming | _Discarded, idle_s: float, deadline_s: float) -> None:
     """Streams the request body into `incoming` (hashed, size-limited as it arrives)."""
     declared = request.headers.get("content-length")
     if declared and declared.isdigit() and int(declared) > incoming.limit:

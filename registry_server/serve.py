@@ -48,9 +48,15 @@ def prepare(config: RegistryConfig) -> Started:
     return Started(service=service, admin_token_file=service.bootstrap_admin(), collected=collected)
 
 
+# An idle kept-alive connection is closed after this. Clients reuse theirs for 5 s (httpx's
+# keepalive_expiry); with the server's own 5 s (uvicorn's default) a request sent on a connection
+# just as the server closed it was lost ("Server disconnected without sending a response").
+KEEP_ALIVE_S = 30
+
+
 def uvicorn_config(service: RegistryService, host: str, port: int, **options) -> uvicorn.Config:
     return uvicorn.Config(create_app(service), host=host, port=port, log_level=options.pop("log_level", "warning"),
-                          lifespan="off", timeout_graceful_shutdown=2, **options)
+                          lifespan="off", timeout_graceful_shutdown=2, timeout_keep_alive=KEEP_ALIVE_S, **options)
 
 
 MAX_WORKERS = 64
@@ -82,7 +88,7 @@ def serve(config: RegistryConfig, host: str, port: int, announce: Callable[[Star
         # request the worker holds): uvicorn's 5 s is too short for a busy machine (docs/deploy.md)
         server_config = uvicorn.Config("registry_server.asgi:create", factory=True, host=host, port=port,
                                        workers=workers, log_level=workers_log, lifespan="off",
-                                       timeout_graceful_shutdown=2,
+                                       timeout_graceful_shutdown=2, timeout_keep_alive=KEEP_ALIVE_S,
                                        timeout_worker_healthcheck=config.worker_healthcheck_s)
     worker.start()  # here, once: with several workers the parent only supervises them
     try:

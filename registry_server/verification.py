@@ -275,7 +275,8 @@ def _serve() -> None:
 class Admission:
     """A worker's bound on publishes in progress, kept in its event loop (no locks needed).
 
-    `publish()` wraps a whole publish: refused at once when `queue` are in progress. `verifying()`
+    `publish()` wraps a whole publish: refused when `queue` are in progress (`refusal()` says so
+    before the upload is read). `verifying()`
     wraps the verification: it waits its turn for one of `processes` helpers (first come, first
     served), at most `wait_s`. The refusal is `RegistryBusy` (503) with a `Retry-After` of the
     expected wait: recent verification times times the publishes ahead, per helper.
@@ -287,11 +288,18 @@ class Admission:
         self._turns: asyncio.Semaphore | None = None
         self._seconds = 1.0  # a moving average of verification times; a guess until the first
 
+    def refusal(self) -> RegistryBusy | None:
+        """The refusal a publish arriving now gets (this worker has its limit in progress), or None."""
+        if self.in_progress < self.queue:
+            return None
+        many = "es" if self.in_progress != 1 else ""
+        return self._busy(f"this worker has {self.in_progress} publish{many} in progress, its limit (publish_queue)")
+
     @asynccontextmanager
     async def publish(self) -> AsyncIterator[None]:
-        if self.in_progress >= self.queue:
-            many = "es" if self.in_progress != 1 else ""
-            raise self._busy(f"this worker has {self.in_progress} publish{many} in progress, its limit (publish_queue)")
+        refused = self.refusal()
+        if refused is not None:
+            raise refused
         self.in_progress += 1
         try:
             yield
