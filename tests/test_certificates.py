@@ -62,6 +62,8 @@ def lying_agent(folder: Path, name: str = "lying_reach") -> Path:
     """The shipped ur5e manifest around a policy that never moves, still claiming 100 % within 5 mm."""
     data = tomllib.loads((AGENTS / "low_reach_ur5e" / "agent.toml").read_text())
     data.update(name=name, version="1.0.0", description="Claims to reach every goal; never moves.", files=["README.md"])
+    for pin in ("description_sha256", "description_file"):  # the pinned description's file is not packed here
+        data["embodiment"].pop(pin)
     data["evaluation"] = [{"metric": "within_5mm", "value": 1.0, "episodes": 200, "evaluator": "reach_pybullet",
                            "where": "pybullet 240 Hz physics, random goals in the stacking region"}]
     return write_agent(folder, data, zero_reach_onnx(6))
