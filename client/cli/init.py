@@ -51,10 +51,10 @@ def _observation_space(specs: list[str]) -> object:
 
 
 def _check_robot_name(robot: str) -> None:
-    from manifests.identifiers import check_robot_name, show
+    from manifests.identifiers import check_reference, show
 
     try:
-        check_robot_name(robot)
+        check_reference(robot, "robot name")
     except ValueError as error:
         raise ConfigError(f"--robot '{show(robot)}': an agent names the robot it drives, never a file ({error})",
                           hint="Give the robot's name as `runtime robot list` shows it; a robot of your own is a "
