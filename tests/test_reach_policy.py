@@ -79,11 +79,11 @@ def test_reach_cli_refuses_an_agent_for_the_other_robot():
     assert "drives a ur5e (6 joints)" in message and "--robot is panda (7 joints)" in message
 
 
-def test_reach_cli_unknown_agent_name_says_not_installed(tmp_path, monkeypatch):
+def test_reach_cli_unknown_agent_name_says_the_registry_has_none(tmp_path, monkeypatch):
     monkeypatch.setenv("AGENTPKG_HOME", str(tmp_path))
     result = runner.invoke(app, ["reach", "--robot", "ur5e", "--low", "low_reach_nothing", "--episodes", "1"])
     assert result.exit_code != 0
-    assert "no agent of that name is installed" in str(result.exception)
+    assert "--low 'low_reach_nothing': no agent named 'low_reach_nothing' in the registry" in str(result.exception)
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5e"])
@@ -108,18 +108,19 @@ def test_shipped_policy_holds_the_goal_long_after_reaching_it(name):
     assert max(distances[60:]) < 0.005, max(distances[60:])
 
 
-def test_reach_cli_finds_an_installed_agent_by_name(tmp_path, monkeypatch):
+def test_reach_cli_finds_an_installed_agent_by_name_offline(tmp_path, monkeypatch):
     from client.package import load_package, pack_folder
     from client.store import install_files
 
     monkeypatch.setenv("AGENTPKG_HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("AGENTPKG_OFFLINE", "1")  # as `runtime run`: offline, the installed versions
     packed = pack_folder(AGENTS / "low_reach_panda", tmp_path)
     install_files("low_reach_panda", "1.1.1", packed.sha256, load_package(packed.path).files)
     result = runner.invoke(app, ["reach", "--robot", "panda", "--low", "low_reach_panda", "--episodes", "1"])
     assert result.exit_code == 0, result.output
-    assert json.loads(result.output)["low"] == "low_reach_panda@1.1.1"
+    assert json.loads(result.stdout)["low"] == "low_reach_panda@1.1.1"
     missing = runner.invoke(app, ["reach", "--robot", "panda", "--low", "low_reach_panda@2.0.0", "--episodes", "1"])
-    assert "version 2.0.0 of low_reach_panda is not installed (installed: 1.1.1)" in str(missing.exception)
+    assert "offline: no installed or cached version of low_reach_panda matches '2.0.0'" in str(missing.exception)
 
 
 def test_the_runtime_path_never_imports_torch():

@@ -5,8 +5,10 @@
 
 ROBOT is a robot name (`runtime robot list`) or a robot.toml (docs/robots.md).
 
-AGENT is an agent folder, an `.agent` archive, or an installed agent's `name` (the highest
-installed version) or `name@version`. The report is JSON: robot, low, episodes, within_5mm, within_10mm (fractions
+AGENT is an agent folder, an `.agent` archive, or a requirement (`name`, `name@version`,
+`name@^1`) that is resolved and installed from the registry as `runtime run` resolves a stack's
+agents (`--registry`, else AGENTPKG_REGISTRY, else the default; offline, the installed or cached
+versions). The report is JSON: robot, low, episodes, within_5mm, within_10mm (fractions
 of goals within that distance at the end of the episode), median_time_s (first time within 5 mm,
 over the reached goals) and failures (goal and final distance of each miss).
 """
@@ -19,36 +21,30 @@ from typing import Optional
 
 import typer
 
+from client.cli.options import RegistryOption, RequireSignedOption
 from client.cli.output import safe_text
-from manifests.errors import AgentpkgError, InterfaceMismatch, NotFound
+from manifests.errors import AgentpkgError, ConfigError, InterfaceMismatch
 from runtime.cli.app import app
 
 
-def _installed_folder(spec: str) -> Path:
-    """`name` (highest installed version) or `name@version` in the client's local store."""
-    from client.store import installed_path, list_installed
+def _registry_folder(spec: str, registry: str | None, require_signed: bool) -> Path:
+    """The installed folder of the agent `spec` requires: resolved and installed as `runtime run` does
+    (`runtime.lock.resolve_agents`), with the registry's own messages, prefixed by where it was asked."""
+    from client.registry import open_registry
 
-    name, _, version = spec.partition("@")
-    if version:
-        path = installed_path(name, version)
-        if path is None:
-            others = sorted(a.version for a in list_installed() if a.name == name)
-            raise NotFound(
-                f"--low '{spec}': version {version} of {name} is not installed"
-                + (f" (installed: {', '.join(others)})." if others else "."),
-                hint=f"Install it first (`agentpkg install {name}@{version}`).",
-            )
-        return path
-    found = [a for a in list_installed() if a.name == name]
-    if not found:
-        raise NotFound(
-            f"--low '{spec}' is not an agent folder, an .agent archive or 'ik', and no agent of that name is installed.",
-            hint=f"Install it first (`agentpkg install {name}`), or give the path to its folder or archive.",
-        )
-    return found[-1].path  # list_installed sorts by version
+    if "/" in spec or "\\" in spec or spec.endswith((".agent", ".toml")):
+        raise ConfigError(f"--low '{safe_text(spec, markup=False)}': no such agent folder or .agent archive",
+                          hint="Give an agent folder, an .agent archive, an agent name from the registry "
+                               "(`agentpkg search`), or 'ik'.")
+    try:
+        with open_registry(registry=registry) as opened:
+            return Path(opened.install(spec, require_signed=require_signed or None).path)
+    except AgentpkgError as error:
+        error.message = f"--low '{safe_text(spec, markup=False)}': {error.message}"
+        raise
 
 
-def load_reach_node(low: str, robot: str, workdir: Path):
+def load_reach_node(low: str, robot: str, workdir: Path, registry: str | None = None, require_signed: bool = False):
     """The node `--low` names, checked against `--robot`: (node, label)."""
     from runtime.robots import get_robot
 
@@ -67,7 +63,7 @@ def load_reach_node(low: str, robot: str, workdir: Path):
     elif path.is_file():
         folder = extract_files(load_package(path).files, workdir / "agent")
     else:
-        folder = _installed_folder(low)
+        folder = _registry_folder(low, registry, require_signed)
     manifest = load_manifest(folder / "agent.toml")
     if manifest.level != "low" or manifest.embodiment is None:
         raise InterfaceMismatch(f"--low {low}: '{manifest.name}' is a {manifest.level}-level agent without an embodiment, not a reach agent.")
@@ -87,10 +83,13 @@ def load_reach_node(low: str, robot: str, workdir: Path):
 @app.command()
 def reach(
     robot: str = typer.Option(..., "--robot", help="a robot name (`runtime robot list`) or a robot.toml"),
-    low: str = typer.Option(..., "--low", help="an agent folder, .agent archive, installed agent name, or 'ik'"),
+    low: str = typer.Option(..., "--low", help="an agent folder, .agent archive, agent name[@version] from the "
+                                               "registry (installed as `runtime run` does), or 'ik'"),
     episodes: int = typer.Option(200, "--episodes", help="random goals in the stacking region"),
     seed: int = typer.Option(0, "--seed"),
     report: Optional[Path] = typer.Option(None, "--report", help="write the JSON report here (default: print it)"),
+    registry: RegistryOption = None,
+    require_signed: RequireSignedOption = False,
 ) -> None:
     """Run a reach node on random goals in PyBullet and report how many it reaches within 5 / 10 mm."""
     from runtime.robots import get_robot
@@ -100,7 +99,7 @@ def reach(
         raise AgentpkgError(f"--episodes must be at least 1, not {episodes}.")
     model = get_robot(robot)
     with tempfile.TemporaryDirectory(prefix="runtime-reach-") as tmp:
-        node, label = load_reach_node(low, robot, Path(tmp))
+        node, label = load_reach_node(low, robot, Path(tmp), registry, require_signed)
         result = evaluate_reach(node, model, episodes=episodes, seed=seed)
     result = {"robot": model.name, "low": label, **{k: v for k, v in result.items() if k != "robot"}}
     text = json.dumps(result, indent=1)
