@@ -34,7 +34,8 @@ def _in_order(folder) -> dict[str, bytes]:
     (["README.md", "readme.md"], CLASH),
     (["docs/Notes.md", "DOCS/notes.MD"], r"'docs/Notes\.md' and 'DOCS/notes\.MD' are one file"),
     (["caf\u00e9.md", "cafe\u0301.md"], r"'caf\\xe9\.md' and 'cafe\\u0301\.md' are one file"),
-    (["\u212bngstr\u00f6m.md", "\u00c5ngstr\u00f6m.md"], r"'\\u212bngstr\\xf6m\.md' and '\\xc5ngstr\\xf6m\.md' are one file"),
+    (["\u212bngstr\u00f6m.md", "\u00c5ngstr\u00f6m.md"],  # the Angstrom sign, and A with a ring: one NFD form
+     r"'\\u212bngstr\\xf6m\.md' and '\\xc5ngstr\\xf6m\.md' are one file"),
     (["a.md", "A.md/b.md"], r"'a\.md' is a file, and a folder of 'A\.md/b\.md'"),
     (["A.md/b.md", "a.md"], r"'a\.md' is a file, and a folder of 'A\.md/b\.md'"),
 ])

@@ -153,7 +153,8 @@ def test_spaces_that_only_the_pickle_holds_need_env_or_the_flag(trained, tmp_pat
     error = refused(lambda: export_sb3(hostile, tmp_path / "out", env_id="Nowhere-v0"), ExportError,
                     r"hostile\.zip: its observation_space cannot be read from the zip's text \(its readable fields "
                     r"lack 'low'\); export reads SB3 zips without unpickling them, and this needs it")
-    assert "Give --env ENV_ID" in str(error) and "--trust-pickles" in str(error) and "runs the pickled code" in str(error)
+    assert "Give --env ENV_ID" in str(error) and "--trust-pickles" in str(error)
+    assert "runs the pickled code" in str(error)
     assert not marker.exists() and not (tmp_path / "out").exists()
     # the safe path: the environment says the spaces
     result = export_sb3(hostile, tmp_path / "out", env_id="Pendulum-v1")

@@ -25,6 +25,7 @@ import io
 import json
 import re
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,7 +92,7 @@ def read_zip_facts(path: Path) -> tuple[str, dict, dict[str, str]]:
                     key, sep, value = line.lstrip("- ").partition(":")
                     if sep:
                         system[key.strip()] = value.strip()
-    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as error:
+    except (zipfile.BadZipFile, zlib.error, EOFError, KeyError, json.JSONDecodeError, UnicodeDecodeError) as error:
         raise ExportError(f"{path}: not a Stable-Baselines3 model zip ({type(error).__name__}: {error})",
                           hint="Give the .zip that model.save() wrote.") from None
     return _algorithm(path, data), data, system
@@ -115,8 +116,9 @@ def _algorithm(path: Path, data: object) -> str:
     if ".sac." in module:
         return "SAC"
     if ".td3." in module:
-        # DDPG is TD3 with one critic update per actor update and no target smoothing
-        ddpg = data.get("policy_delay") == 1 and data.get("target_policy_noise") == 0.0
+        # DDPG is TD3 with one critic update per actor update and no target smoothing (SB3 2.x
+        # writes the smoothing off as target_noise_clip = 0, older versions as target_policy_noise = 0)
+        ddpg = data.get("policy_delay") == 1 and 0.0 in (data.get("target_noise_clip"), data.get("target_policy_noise"))
         return "DDPG" if ddpg else "TD3"
     if ".dqn." in module:
         return "DQN"
@@ -139,6 +141,9 @@ def load_weights(path: Path) -> dict:
     except KeyError:
         raise ExportError(f"{path}: it has no policy.pth (the policy's weights)",
                           hint="Give the .zip that model.save() wrote.") from None
+    except (zipfile.BadZipFile, zlib.error, EOFError) as error:
+        raise ExportError(f"{path}: its policy.pth cannot be read ({type(error).__name__}: {error})",
+                          hint="The zip may be truncated or damaged; save the model again.") from None
     try:
         state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
     except Exception as error:  # torch's UnpicklingError, or whatever a malformed file raises

@@ -2,10 +2,10 @@
 
 `VecNormalize.save` pickles the wrapper (its running means and variances, clip and epsilon, the
 observation space). `pickle.load` would call whatever the file names; here an unpickler that
-resolves only numpy's array and dtype constructors (data, no code) and, for the SB3 and Gymnasium
-classes such a file names (VecNormalize, RunningMeanStd, the spaces, and anything of numpy.random:
-a space's seeded generator), inert records of their state. Nothing else resolves: a file naming `os.system` or any other global
-is refused before anything is built. The statistics are then checked (numbers of the right shapes)
+resolves only numpy's array and dtype constructors (data, no code) and a dict class, and, for the
+SB3 and Gymnasium classes such a file names (VecNormalize, RunningMeanStd, the spaces, and anything
+of numpy.random: a space's seeded generator), inert records of their state. Nothing else
+resolves: a file naming `os.system` or any other global is refused before anything is built. The statistics are then checked (numbers of the right shapes)
 and put into a real VecNormalize (`VecNormalize.__setstate__` with those values only), whose own
 `normalize_obs` gives the parity reference.
 
@@ -168,9 +168,10 @@ def load_vecnormalize(path: Path, observation_space, *, trust_pickles: bool = Fa
     try:
         vecnorm = pickle.loads(data) if trust_pickles else _statistics(_DataOnly(io.BytesIO(data)).load())
     except _Refused as what:
-        raise ExportError(f"{path}: it names {what}, which VecNormalize statistics never hold; nothing in it was run",
-                          hint="Give the file that VecNormalize.save() wrote. If you made this file yourself and it "
-                               f"holds more, {TRUST_FLAG} loads it with pickle (that runs the code it names).") from None
+        raise ExportError(f"{path}: it names {what}, which VecNormalize statistics never hold; nothing in it was "
+                          "run", hint="Give the file that VecNormalize.save() wrote. If you made this file yourself "
+                                      f"and it holds more, {TRUST_FLAG} loads it with pickle (that runs the code it "
+                                      "names).") from None
     except Exception as error:  # a broken or foreign pickle can raise anything; the message is the diagnosis
         raise ExportError(f"{path}: not a saved VecNormalize ({type(error).__name__}: {error})",
                           hint="Give the file that VecNormalize.save() wrote.") from None
