@@ -22,9 +22,10 @@ from manifests.errors import AgentpkgError
 from manifests.manifest import MANIFEST_FILE, load_manifest
 from manifests.stack import LockedRobot, LockFile, StackFile
 from runtime.nodes.agent_node import ResolvedAgent
-from runtime.robots.pin import Change, canonical_description, description_changes, form_digest
+from runtime.robots.pin import Change, canonical_description, description_changes, form_digest, is_canonical_form
 
 MAX_CHANGES_SHOWN = 8
+FORM_MAX_BYTES = 4 * 1024 ** 2  # a canonical form is tens of kilobytes
 FILE_SHOWN_MAX = 256
 
 
@@ -41,10 +42,16 @@ def trained_form(agent: ResolvedAgent, body) -> tuple[dict | None, str]:
         return None, "its package carries no canonical form"
     path = Path(agent.path) / body.description_file
     try:
-        form = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as error:
+        with path.open("rb") as handle:
+            raw = handle.read(FORM_MAX_BYTES + 1)
+        if len(raw) > FORM_MAX_BYTES:
+            return None, f"its {body.description_file} is over {FORM_MAX_BYTES // 1024 ** 2} MiB"
+        form = json.loads(raw.decode("utf-8"))
+    except (OSError, ValueError, RecursionError) as error:
         return None, f"its {body.description_file} cannot be read ({type(error).__name__})"
-    if not isinstance(form, dict) or form_digest(form) != body.description_sha256:
+    if not is_canonical_form(form):
+        return None, f"its {body.description_file} is not a canonical robot description"
+    if form_digest(form) != body.description_sha256:
         return None, f"its {body.description_file} does not match the digest in its manifest"
     return form, ""
 

@@ -300,3 +300,23 @@ def test_an_agent_without_a_digest_runs_with_a_note_and_the_lock_is_its_pin(arm6
             f"restore the description, or accept it with `runtime lock {stack} --repin`") in text
     assert cli("lock", str(stack), "--repin").exit_code == 0
     assert cli("check", str(stack)).exit_code == 0
+
+
+@pytest.mark.parametrize("content", ["[" * 100_000 + "]" * 100_000, '{"format": 1, "robot": [], "urdf": {}}',
+                                     '{"format": 1, "robot": {}, "urdf": {"name": "x", "links": {"l": {"visual": 3}}, '
+                                     '"joints": {}, "materials": {}, "other": {}}}'])
+def test_a_packed_form_that_is_not_one_is_said_plainly(arm6, content):
+    """A package's robot_description.json is read from outside: deep or mis-shaped, it is named, never run into."""
+    robot_dir, stack, agent = arm6
+    (agent / DESCRIPTION_FILE).write_text(content)
+    manifest = load_manifest(agent / "agent.toml")
+    manifest.version = "1.1.2"
+    dump_manifest(manifest, agent / "agent.toml")
+    with open_registry() as registry:
+        registry.publish(agent)
+    narrow_wrist_2(robot_dir)
+    result = cli("check", str(stack))
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert re.search(r"low: robot arm6 changed since low_reach_arm6 1\.1\.2 was trained: its digest [0-9a-f]{12}\.\.\. is "
+                     r"now [0-9a-f]{12}\.\.\. \(its robot_description\.json (cannot be read \(RecursionError\)|is not a "
+                     r"canonical robot description)\)", result.output), result.output

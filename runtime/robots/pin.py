@@ -149,6 +149,56 @@ def canonical_description(robot) -> dict:
             "urdf": canonical_urdf(_urdf_root(urdf_path))}
 
 
+FORM_DEPTH_MAX = 32
+
+
+def _element_ok(el: Any, depth: int) -> bool:
+    """An element as `_element` writes it: "@attribute" -> number, text or numbers; "#text" -> text;
+    a child tag -> a list of elements."""
+    if depth > FORM_DEPTH_MAX or not isinstance(el, dict):
+        return False
+    for key, value in el.items():
+        if not isinstance(key, str):
+            return False
+        if key.startswith("@"):
+            scalar = (int, float, str)
+            if not (isinstance(value, scalar) or (isinstance(value, list) and all(isinstance(v, scalar) for v in value))):
+                return False
+        elif key == "#text":
+            if not isinstance(value, str):
+                return False
+        elif not (isinstance(value, list) and all(_element_ok(child, depth + 1) for child in value)):
+            return False
+    return True
+
+
+def _data_ok(data: Any, depth: int = 0) -> bool:
+    if depth > FORM_DEPTH_MAX:
+        return False
+    if isinstance(data, dict):
+        return all(isinstance(k, str) and _data_ok(v, depth + 1) for k, v in data.items())
+    if isinstance(data, list):
+        return all(_data_ok(v, depth + 1) for v in data)
+    return data is None or isinstance(data, (bool, int, float, str))
+
+
+def is_canonical_form(form: Any) -> bool:
+    """True for data shaped as `canonical_description` writes it (a package's copy is read from outside)."""
+    if not isinstance(form, dict) or form.get("format") != CANONICAL_FORMAT or set(form) != {"format", "robot", "urdf"}:
+        return False
+    urdf = form["urdf"]
+    if not (isinstance(form["robot"], dict) and _data_ok(form["robot"]) and isinstance(urdf, dict)
+            and set(urdf) == {"name", "links", "joints", "materials", "other"} and isinstance(urdf["name"], str)):
+        return False
+    named = [urdf[key] for key in ("links", "joints", "materials")]
+    if not all(isinstance(group, dict) and all(isinstance(k, str) and _element_ok(v, 1) for k, v in group.items())
+               for group in named):
+        return False
+    other = urdf["other"]
+    return isinstance(other, dict) and all(isinstance(k, str) and isinstance(v, list) and
+                                           all(_element_ok(e, 1) for e in v) for k, v in other.items())
+
+
 def canonical_json(form: dict) -> str:
     """One text for one form: sorted keys, no spaces, no nan."""
     return json.dumps(form, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
@@ -257,7 +307,9 @@ def _element_changes(kind: str, name: str, old: dict | None, new: dict | None, l
 
 
 def _robot_file_changes(old: dict, new: dict) -> list[Change]:
-    joints = old.get("arm", {}).get("joints", [])
+    arm = old.get("arm")
+    joints = [str(j) for j in arm.get("joints") or []] if isinstance(arm, dict) and isinstance(arm.get("joints"), list) \
+        else []
     olds, news = _leaves(old, ()), _leaves(new, ())
     changes = []
     for path in list(olds) + [p for p in news if p not in olds]:
@@ -288,7 +340,7 @@ def description_changes(old: dict, new: dict) -> list[Change]:
                 joint = olds.get(name) or news.get(name)
                 label = ""
                 if kind == "joint":
-                    parent, child = (joint.get(t, [{}])[0].get("@link", "?") for t in ("parent", "child"))
+                    parent, child = (str((joint.get(t) or [{}])[0].get("@link", "?")) for t in ("parent", "child"))
                     label = f" ({show(parent)} -> {show(child)})"
                 found = _element_changes(kind, show(name), olds.get(name), news.get(name), label)
                 if kind == "material":
