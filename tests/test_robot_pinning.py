@@ -320,3 +320,13 @@ def test_a_packed_form_that_is_not_one_is_said_plainly(arm6, content):
     assert re.search(r"low: robot arm6 changed since low_reach_arm6 1\.1\.2 was trained: its digest [0-9a-f]{12}\.\.\. is "
                      r"now [0-9a-f]{12}\.\.\. \(its robot_description\.json (cannot be read \(RecursionError\)|is not a "
                      r"canonical robot description)\)", result.output), result.output
+
+
+def test_a_urdf_nested_too_deep_to_pin_is_one_clear_error(tmp_path):
+    copy_ur5e(tmp_path / "arm6")
+    edit_urdf(tmp_path / "arm6", '<material name="pad">', '<gazebo>' + "<a>" * 5000 + "</a>" * 5000 + '</gazebo>\n'
+              '  <material name="pad">')
+    with pytest.raises(ManifestError) as caught:
+        description_digest(tmp_path / "arm6")
+    assert "ur5e_2f85.urdf: cannot read the URDF to pin the robot description (elements nested over 24 deep)" \
+        in str(caught.value)

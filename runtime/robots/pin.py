@@ -26,6 +26,7 @@ from manifests.identifiers import show
 
 CANONICAL_FORMAT = 1
 SIGNIFICANT = 12  # digits a number keeps in the canonical form
+XML_DEPTH_MAX = 24  # URDF elements nest 5 deep (robot/link/visual/geometry/mesh); deeper is refused
 # attributes that are names or paths, never numbers, whatever they look like
 _TEXT_ATTRIBUTES = {"name", "link", "joint", "filename", "type"}
 _ZERO_ORIGIN = {"xyz": [0.0, 0.0, 0.0], "rpy": [0.0, 0.0, 0.0]}
@@ -125,7 +126,14 @@ def _urdf_root(path: Path) -> ET.Element:
             raw = handle.read(URDF_MAX_BYTES + 1)
         if len(raw) > URDF_MAX_BYTES or b"<!DOCTYPE" in raw or b"<!ENTITY" in raw:
             raise ValueError("over the size limit, or declares a DOCTYPE or ENTITY")
-        return ET.fromstring(raw)
+        root = ET.fromstring(raw)
+        elements = [(root, 0)]  # nesting bounded before `_element` recurses into it
+        while elements:
+            el, depth = elements.pop()
+            if depth > XML_DEPTH_MAX:
+                raise ValueError(f"elements nested over {XML_DEPTH_MAX} deep")
+            elements.extend((child, depth + 1) for child in el)
+        return root
     except (OSError, ValueError, ET.ParseError) as error:
         raise ManifestError(f"{show(path, 120)}: cannot read the URDF to pin the robot description ({error})",
                             hint="Run `runtime robot check` on the robot: it says what is wrong.") from None
