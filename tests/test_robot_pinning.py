@@ -26,6 +26,7 @@ from runtime.robots.models import SHIPPED_DIR, get_robot
 from runtime.robots.pin import (HARMLESS, canonical_description, description_changes, description_digest,
                                 form_digest)
 from runtime.robots.reach_manifest import DESCRIPTION_FILE, RECIPE_VERSION, rewrite_reach_manifest
+from runtime.robots.reach_manifest import main as reach_manifest_main
 
 _register()
 runner = CliRunner()
@@ -123,7 +124,7 @@ def test_shipped_reach_agents_pin_the_shipped_description_and_carry_its_form(rob
     # the shipped pin is what the recipe's writer gives: regenerating it changes neither the embodiment nor the form
     copy = tmp_path / folder.name
     shutil.copytree(folder, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    rewrite_reach_manifest(copy, get_robot(robot), manifest.version)
+    reach_manifest_main([str(copy), "--robot", robot, "--version", manifest.version])  # as docs/robots.md runs it
     again = load_manifest(copy / "agent.toml")
     assert (again.embodiment, again.files, again.version) == (body, manifest.files, manifest.version)
     assert (copy / DESCRIPTION_FILE).read_bytes() == (folder / DESCRIPTION_FILE).read_bytes()
