@@ -5,6 +5,8 @@ the manifest, metrics and training curve written from what the run measured. Gen
 
 Two configurations (`CONFIGS`): `seed` follows the seed's Table 3 as far as SB3 allows; `default`
 is ours (longer episodes from varied start poses, so the agent converges onto a goal and holds it).
+PPO's update, most of a run's time, is spread over `threads` gradient shards (`agents.sharded_ppo`,
+one per core by default); torch's own intra-op threads stay at 1.
 Imports torch and stable-baselines3: the runtime never imports this module.
 """
 from __future__ import annotations
@@ -23,6 +25,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from agents.sharded_ppo import ShardedPPO
 from runtime.robots.models import RobotModel
 from runtime.robots.reach_sim import FINE_SCALE, BatchedReachSim, ReachFeatures, ReachTask
 
@@ -212,16 +215,27 @@ class TrainingCallback(BaseCallback):
         return True
 
 
-def make_model(cfg: PPOConfig, env: ReachVecEnv, seed: int) -> PPO:
+def make_model(cfg: PPOConfig, env: ReachVecEnv, seed: int, threads: int = 1) -> ShardedPPO:
+    """SB3 PPO with the config; `threads` gradient shards per minibatch (1: SB3's update exactly)."""
     activation = {"elu": torch.nn.ELU, "tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[cfg.activation]
     arch = list(cfg.net_arch)
-    return PPO(
+    return ShardedPPO(
         "MlpPolicy", env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
         n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
         ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, seed=seed, verbose=0,
-        device="cpu",
+        device="cpu", threads=threads,
         policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "activation_fn": activation, "log_std_init": cfg.log_std_init},
     )
+
+
+def default_threads() -> int:
+    """The cores this process may run on: the recipe's default number of gradient shards."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
 
 
 # -- export ----------------------------------------------------------------------------------------
@@ -287,26 +301,36 @@ def evaluate_in_sim(act_batch, robot: RobotModel, task: ReachTask, episodes: int
 # -- the training run ------------------------------------------------------------------------------
 
 
-def train(robot: RobotModel, cfg: PPOConfig, out: Path, seed: int = 0, log=print) -> dict:
+def train(robot: RobotModel, cfg: PPOConfig, out: Path, seed: int = 0, log=print, threads: int = 1,
+          package: dict | None = None) -> dict:
     """Trains, exports `policy.onnx`, evaluates in the training simulation and writes the facts
-    (`agent.toml`, `metrics.json`, `training_curve.png`) into `out`. Returns the metrics."""
-    torch.set_num_threads(1)
+    (`agent.toml`, `metrics.json`, `training_curve.png`) into `out`. Returns the metrics.
+
+    `threads`: gradient shards of PPO's update (`agents.sharded_ppo`). `package`: the manifest's
+    name, version, authors and license where they are not the recipe's defaults (they are kept in
+    metrics.json, so that a manifest written again from it keeps them)."""
+    torch.set_num_threads(1)  # intra-op threads; the update's parallelism is the shards' threads
     torch.manual_seed(seed)
     robot_name = robot.name
     out.mkdir(parents=True, exist_ok=True)
     norm = ReachFeatures.fit(robot, cfg.task, seed=seed)
     env = ReachVecEnv(robot, cfg.n_envs, cfg.task, norm, seed=seed, gamma=cfg.gamma)
-    model = make_model(cfg, env, seed)
+    model = make_model(cfg, env, seed, threads)
     callback = TrainingCallback(cfg)
+    load_start = _load_average()
     start, cpu_start = time.perf_counter(), time.process_time()
     chunk = max(cfg.n_envs * cfg.n_steps, min(cfg.total_steps, 500_000))
-    while model.num_timesteps < cfg.total_steps:
-        model.learn(min(chunk, cfg.total_steps - model.num_timesteps), callback=callback, reset_num_timesteps=False)
-        if callback.curve:
-            c = callback.curve[-1]
-            log(f"{robot_name}: {c['steps']:>9} steps {c['wall_s']:6.1f} s  within_5mm {c['within_5mm']:.3f}  "
-                f"return {c['return']:8.2f}  lr {c['lr']:.2e}")
+    try:
+        while model.num_timesteps < cfg.total_steps:
+            model.learn(min(chunk, cfg.total_steps - model.num_timesteps), callback=callback, reset_num_timesteps=False)
+            if callback.curve:
+                c = callback.curve[-1]
+                log(f"{robot_name}: {c['steps']:>9} steps {c['wall_s']:6.1f} s  within_5mm {c['within_5mm']:.3f}  "
+                    f"return {c['return']:8.2f}  lr {c['lr']:.2e}")
+    finally:
+        model.close_pool()
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    load_end = _load_average()
     export_onnx(model, norm, robot, out / "policy.onnx")
 
     from runtime.robots.reach_policy import ReachPolicy
@@ -319,9 +343,10 @@ def train(robot: RobotModel, cfg: PPOConfig, out: Path, seed: int = 0, log=print
     log(f"{robot_name}: training simulation, {sim_eval['episodes']} episodes: within 5 mm {sim_eval['within_5mm']:.4f}")
     facts = {
         "robot": robot_name, "config": cfg.name, "seed": seed, "steps": int(model.num_timesteps),
-        "wall_time_s": round(wall, 1), "cpu_time_s": round(cpu, 1), "hardware": hardware(), "versions": versions(),
-        "hyperparameters": hyperparameters(cfg), "sim_eval": sim_eval, "onnx_parity_max_abs": parity,
-        "curve": callback.curve,
+        "wall_time_s": round(wall, 1), "cpu_time_s": round(cpu, 1), "threads": threads, "torch_threads": 1,
+        "load_average": {"start": load_start, "end": load_end}, "hardware": hardware(threads),
+        "versions": versions(), "hyperparameters": hyperparameters(cfg), "sim_eval": sim_eval,
+        "onnx_parity_max_abs": parity, "curve": callback.curve, **({"package": package} if package else {}),
     }
     (out / "metrics.json").write_text(json.dumps(facts, indent=1) + "\n")
     plot_curve(callback.curve, out / "training_curve.png", f"{robot_name} ({cfg.name})", sim_eval["within_5mm"])
@@ -331,7 +356,17 @@ def train(robot: RobotModel, cfg: PPOConfig, out: Path, seed: int = 0, log=print
     return facts
 
 
-def hardware() -> str:
+def _load_average() -> float | None:
+    """The 1-minute load average: how busy the machine was (a slow run or a shared machine)."""
+    import os
+
+    try:
+        return round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):
+        return None
+
+
+def hardware(threads: int = 1) -> str:
     import os
 
     cpu = platform.processor() or platform.machine()
@@ -342,7 +377,8 @@ def hardware() -> str:
                 break
     except OSError:
         pass
-    return f"{os.cpu_count()} vCPU {cpu}, no GPU, torch threads {torch.get_num_threads()}"
+    shards = f"{threads} gradient-shard threads" if threads > 1 else "1 thread"
+    return f"{os.cpu_count()} vCPU {cpu}, no GPU, {shards}, torch intra-op threads {torch.get_num_threads()}"
 
 
 def versions() -> dict[str, str]:

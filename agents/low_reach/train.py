@@ -5,6 +5,7 @@ export, evaluation in PyBullet physics, the agent folder and its card.
     python -m agents.low_reach.train --robot ./my_arm/robot.toml    # a robot file
     python -m agents.low_reach.train --robot NAME --config seed     # the seed's Table 3
     python -m agents.low_reach.train --robot NAME --out /tmp/x --steps 100000
+    python -m agents.low_reach.train --robot NAME --name my_reach --version 0.1.0 --author "A. Person" --license MIT
 
 One recipe for every arm: nothing here or in `agents.common_reach` depends on which arm it is.
 Everything robot-specific (URDF, joints, limits, TCP, ready pose, workspace) comes from the robot
@@ -13,7 +14,11 @@ accepted (the observation/action layout and the default network were sized for t
 are refused with a message before anything is trained.
 
 A shipped robot's agent goes to `agents/low_reach_<name>/` by default; a robot from a file or a
-user folder to `./low_reach_<name>/` (`--out` overrides both).
+user folder to `./low_reach_<name>/` (`--out` overrides both). The manifest's name, version,
+authors and license are the recipe's (`low_reach_<robot>`, the recipe version, "agentpkg",
+Apache-2.0) unless `--name`, `--version`, `--author` (repeatable) or `--license` say otherwise; they are
+checked before anything is trained. PPO's update runs on `--threads` cores (default: every core
+this process may use; `--threads 1` is SB3's update exactly).
 """
 from __future__ import annotations
 
@@ -77,7 +82,37 @@ def parser(robot: str | None = None) -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, default=None, help="the agent folder to write")
     ap.add_argument("--no-physics-eval", action="store_true", help="skip the PyBullet evaluation")
     ap.add_argument("--physics-episodes", type=int, default=200)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="threads for PPO's update, one gradient shard each (default: the cores this process may use)")
+    ap.add_argument("--name", default=None, help="the agent's name (default: low_reach_<robot>)")
+    ap.add_argument("--version", default=None, help="the agent's semantic version (default: the recipe's)")
+    ap.add_argument("--author", action="append", default=None, help="an author (repeat for several; default: agentpkg)")
+    ap.add_argument("--license", default=None, help="an SPDX license id or short text (default: Apache-2.0)")
     return ap
+
+
+def package_identity(args: argparse.Namespace) -> dict:
+    """The manifest fields the flags set, validated as the manifest validates them (ConfigError naming the flag)."""
+    from manifests.identifiers import check_agent_name, check_short_text
+    from manifests.semver import version_problem
+
+    given = {}
+    try:
+        if args.name is not None:
+            given["name"] = check_agent_name(args.name, "--name")
+        if args.version is not None:
+            problem = version_problem(args.version)
+            if problem is not None:
+                raise ValueError(f"--version: {problem}")
+            given["version"] = args.version
+        if args.author is not None:
+            given["authors"] = [check_short_text(a, "--author") for a in args.author]
+        if args.license is not None:
+            given["license"] = check_short_text(args.license, "--license")
+    except ValueError as exc:
+        raise ConfigError(str(exc), hint="The flags become the agent's manifest fields (docs/manifest.md); "
+                                         "fix the value and run the recipe again.") from None
+    return given
 
 
 def run(argv: list[str] | None = None, robot: str | None = None, log=print) -> Path:
@@ -90,8 +125,11 @@ def run(argv: list[str] | None = None, robot: str | None = None, log=print) -> P
         raise ConfigError(f"--steps must be positive, not {args.steps}")
     if args.envs is not None and args.envs <= 0:
         raise ConfigError(f"--envs must be positive, not {args.envs}")
+    if args.threads is not None and args.threads <= 0:
+        raise ConfigError(f"--threads must be positive, not {args.threads}")
+    package = package_identity(args)
 
-    from agents.common_reach import CONFIGS, train
+    from agents.common_reach import CONFIGS, default_threads, train
     from runtime.robots.reach_card import write_card
 
     cfg = CONFIGS[args.config]()
@@ -101,7 +139,7 @@ def run(argv: list[str] | None = None, robot: str | None = None, log=print) -> P
         cfg.n_envs = args.envs
         cfg.batch_size = min(cfg.batch_size, cfg.n_envs * cfg.n_steps)
     out = args.out or default_out(model)
-    train(model, cfg, out, seed=args.seed, log=log)
+    train(model, cfg, out, seed=args.seed, log=log, threads=args.threads or default_threads(), package=package)
     if not args.no_physics_eval:
         from runtime.robots.reach_eval import evaluate_agent_folder
 

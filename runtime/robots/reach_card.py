@@ -24,11 +24,23 @@ SB3_VS_RL_GAMES = """\
   bonus, grad-norm 1.0, KL target 0.008; `vf_coef` 1.0 stands in for rl_games' critic_coef."""
 
 
+def folder_text(folder: Path) -> str:
+    """The agent folder as the card's commands should name it: `agents/<name>` for a shipped agent in
+    this repository, else relative to the current folder (where the recipe wrote it), else absolute."""
+    folder = Path(folder).resolve()
+    repo = Path(__file__).resolve().parents[2]
+    for base in (repo, Path.cwd().resolve()):
+        if folder.is_relative_to(base):
+            return folder.relative_to(base).as_posix()
+    return folder.as_posix()
+
+
 def write_card(folder: Path) -> None:
     """`README.md` from the manifest and metrics.json: every figure in it comes from the run."""
     from manifests.manifest import load_manifest
 
     folder = Path(folder)
+    where = folder_text(folder)
     m = load_manifest(folder / "agent.toml")
     metrics = json.loads((folder / "metrics.json").read_text())
     t = m.training
@@ -49,12 +61,13 @@ arm's state and a goal position and returns joint velocity targets in rad/s for
 {m.embodiment.dof} joints ({', '.join(m.embodiment.joints)}). The IK module
 (`runtime.logic.ik.IKController`, `--low ik`) has exactly the same ports and can replace it.
 
-    runtime reach --robot {robot} --low agents/{m.name} --episodes 200 --report {robot}.json
+    runtime reach --robot {robot} --low {where} --episodes 200 --report {robot}.json
+    runtime reach --robot {robot} --low {m.name} --episodes 200   # published: installed from the registry
 
 ```python
 from runtime.robots import get_robot
 from runtime.robots.reach_policy import ReachPolicy
-policy = ReachPolicy("agents/{m.name}/policy.onnx", get_robot("{robot}"))
+policy = ReachPolicy("{where}/policy.onnx", get_robot("{robot}"))
 velocities = policy.act(observation)   # dict: joint_positions, joint_velocities, tcp_position, tcp_z_axis, dt, goal
 ```
 
@@ -88,7 +101,7 @@ Time to reach is the first time within 5 mm. ONNX vs SB3 deterministic predict: 
 `python -m agents.low_reach.train --robot {robot}` (the reach recipe, the same for every arm; `--config seed`
 for the seed's Table 3). Config `{t.config}`:
 {t.algorithm} ({t.library} {t.library_version}), {t.steps:,} environment steps in {t.wall_time_s:.0f} s
-on {t.hardware}; seed {t.seed}; {', '.join(f'{k} {v}' for k, v in t.versions.items())}.
+on {t.hardware}; learned from {t.method or 'reward'}; seed {t.seed}; {', '.join(f'{k} {v}' for k, v in t.versions.items())}.
 {('Note: ' + t.notes + '.') if t.notes else ''}
 
 The training simulation is the arm's URDF kinematics in numpy, batched over {hp['n_envs']} envs, no

@@ -13,12 +13,21 @@ SIM_WHERE = "training simulation, random goals"
 
 
 def _time_note(facts: dict) -> str:
-    """CPU vs wall time, so a reader can tell a slow run from a busy machine."""
+    """CPU vs wall time (and the threads and load), so a reader can tell a slow run from a busy machine."""
     if "cpu_time_s" not in facts:
         return ""
-    cpu, wall = facts["cpu_time_s"], facts["wall_time_s"]
-    busy = " (the cores were shared with other jobs)" if cpu < 0.9 * wall else ""
-    return f"process CPU time {cpu} s over {wall} s wall{busy}"
+    cpu, wall, threads = facts["cpu_time_s"], facts["wall_time_s"], facts.get("threads", 1)
+    load = [v for v in (facts.get("load_average") or {}).values() if v is not None]
+    if load:  # more runnable work than this run's threads: others shared the cores
+        busy = max(load) > threads + 0.5
+    else:  # older runs, one thread: less CPU than wall time
+        busy = cpu < 0.9 * wall
+    note = f"process CPU time {cpu} s over {wall} s wall{' (the cores were shared with other jobs)' if busy else ''}"
+    if threads > 1:
+        note += f"; PPO's update on {threads} gradient-shard threads (agents/sharded_ppo.py)"
+    if load:
+        note += f"; 1-minute load average {facts['load_average']['start']} at the start, {facts['load_average']['end']} at the end"
+    return note
 
 
 def _tcp_text(robot: RobotModel) -> str:
@@ -37,11 +46,26 @@ RECIPE_VERSION = "1.1.1"
 DESCRIPTION_FILE = "robot_description.json"  # the canonical form of the robot description trained on
 
 
+# Where the reach recipe's package identity comes from unless the run's `--name`, `--version`,
+# `--author`, `--license` (kept in metrics.json as facts["package"]) say otherwise.
+DEFAULT_AUTHORS = ("agentpkg",)
+DEFAULT_LICENSE = "Apache-2.0"
+METHOD_DETAIL = "PPO on the reach reward in the batched kinematic simulation (distance, holding, orientation terms)"
+
+
+def default_name(robot: RobotModel) -> str:
+    """`low_reach_<robot>`: robot names may hold '-', agent names may not."""
+    return f"low_reach_{robot.name.replace('-', '_')}"
+
+
 def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] | None = None,
-                        version: str = RECIPE_VERSION) -> dict:
+                        version: str | None = None) -> dict:
+    """`version`: None takes the run's `--version` (facts["package"]), else `RECIPE_VERSION`."""
     from runtime.robots.pin import description_digest
 
-    name = f"low_reach_{robot.name}"
+    package = facts.get("package") or {}
+    name = package.get("name") or default_name(robot)
+    version = version or package.get("version") or RECIPE_VERSION
     sim = facts["sim_eval"]
     evals = [
         {"metric": "within_5mm", "value": sim["within_5mm"], "episodes": sim["episodes"], "where": SIM_WHERE},
@@ -56,8 +80,8 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
             f"PPO reach agent for the {robot.name}: joint velocity targets that bring the TCP "
             f"({_tcp_text(robot)}) to a 3D goal in base_link with the gripper pointing down, and hold it there."
         ),
-        "license": "Apache-2.0",
-        "authors": ["agentpkg"],
+        "license": package.get("license") or DEFAULT_LICENSE,
+        "authors": list(package.get("authors") or DEFAULT_AUTHORS),
         "tags": ["reach", "ppo", robot.name],
         "files": ["README.md", "metrics.json", DESCRIPTION_FILE, "training_curve.png"],
         "rate": {"hz": RATE_HZ, "tolerance": 0.05, "mode": "periodic"},
@@ -70,8 +94,11 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
         "ports": reach_ports(robot),
         "training": {
             "algorithm": "PPO", "library": "stable-baselines3",
-            "library_version": facts["versions"]["stable-baselines3"], "config": facts["config"],
-            "steps": facts["steps"], "wall_time_s": facts["wall_time_s"], "hardware": facts["hardware"],
+            "library_version": facts["versions"]["stable-baselines3"],
+            "method": "reward", "method_detail": METHOD_DETAIL,  # manifests.manifest.TRAINING_METHODS
+            "config": facts["config"],
+            "steps": facts["steps"], "wall_time_s": facts["wall_time_s"], "cpu_time_s": facts.get("cpu_time_s"),
+            "hardware": facts["hardware"],
             "seed": facts["seed"], "versions": facts["versions"], "hyperparameters": facts["hyperparameters"],
             "notes": _time_note(facts),
         },
@@ -79,7 +106,7 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
     }
 
 
-def write_reach_manifest(folder: Path, robot: RobotModel, facts: dict, version: str = RECIPE_VERSION) -> None:
+def write_reach_manifest(folder: Path, robot: RobotModel, facts: dict, version: str | None = None) -> None:
     """Writes `folder/agent.toml` and the robot description's canonical form beside it, keeping
     physics evaluations already recorded there."""
     from manifests.manifest import AgentManifest, dump_manifest, load_manifest, write_atomic
@@ -94,9 +121,10 @@ def write_reach_manifest(folder: Path, robot: RobotModel, facts: dict, version: 
     dump_manifest(AgentManifest.model_validate(data), path)
 
 
-def rewrite_reach_manifest(folder: Path, robot: RobotModel, version: str) -> None:
+def rewrite_reach_manifest(folder: Path, robot: RobotModel, version: str | None) -> None:
     """A trained agent's manifest and card written again from its `metrics.json` (no retraining), under
-    a new `version`: what changes a package without changing its weights (published versions are immutable)."""
+    a new `version` (None: the run's own `--version`, else the recipe's): what changes a package without
+    changing its weights (published versions are immutable)."""
     import json
 
     from runtime.robots.reach_card import write_card
