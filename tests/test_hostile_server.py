@@ -308,13 +308,15 @@ def test_a_stalled_upload_is_cut_off_and_the_server_keeps_serving(impatient_env,
 
 
 def test_an_upload_that_drips_is_cut_off_at_its_deadline(tmp_path, monkeypatch):
-    env, server = _make_env("http", tmp_path, monkeypatch, upload_idle_timeout_s=1.0, upload_deadline_s=2.0)
+    # the idle limit is far past the deadline, so the deadline is what cuts the drip off however
+    # unevenly a busy machine lets this test send its bytes
+    env, server = _make_env("http", tmp_path, monkeypatch, upload_idle_timeout_s=60.0, upload_deadline_s=2.0)
     try:
         url = urlsplit(env.url)
         with bounded(seconds=30), socket.create_connection((url.hostname, url.port), timeout=30) as sock:
             sock.sendall(post_head("/agents", 5000, env.admin_token))
             received = b""
-            for _ in range(100):  # a byte every 0.1 s: never idle for 1 s, never done
+            for _ in range(1000):  # a byte every 0.1 s, never done (the 5000 declared never all come)
                 try:
                     sock.sendall(b"x")
                 except OSError:
@@ -328,6 +330,8 @@ def test_an_upload_that_drips_is_cut_off_at_its_deadline(tmp_path, monkeypatch):
                 sock.setblocking(True)
                 if b"\r\n\r\n" in received:
                     break
+            while b"\r\n\r\n" not in received and (chunk := sock.recv(65536)):  # the answer, if not in yet
+                received += chunk
             head, _, body = received.partition(b"\r\n\r\n")
             length = int(next(line.split(b": ")[1] for line in head.split(b"\r\n") if line.lower().startswith(
                 b"content-length")))
@@ -354,7 +358,7 @@ def test_concurrent_publishes_of_one_version_with_other_bytes_leave_one_winner(h
     for thread in threads:
         thread.start()
     for thread in threads:
-        thread.join(timeout=60)
+        thread.join()  # a hang is pytest's timeout; a slow machine only takes longer
     assert sorted(a.status_code for a in answers) == [201, 409]
     winner = next(a for a in answers if a.status_code == 201).json()
     loser = next(a for a in answers if a.status_code == 409)
@@ -369,7 +373,8 @@ def test_concurrent_publishes_of_one_version_with_other_bytes_leave_one_winner(h
 # 5. Hang-ups are quiet ----------------------------------------------------------------------------
 def test_a_client_that_hangs_up_mid_upload_or_download_is_logged_in_one_line(http_env, server_log):
     big = os.urandom(4 * 2**20).hex()  # an 8 MB card: the download is still streaming when we hang up
-    http_env.open().publish(http_env.agent(readme=big))
+    with http_env.open() as registry:  # closed: its kept-alive connection is not one of those waited for below
+        registry.publish(http_env.agent(readme=big))
     del server_log[:]
     url = urlsplit(http_env.url)
     with socket.create_connection((url.hostname, url.port)) as sock:
@@ -377,10 +382,10 @@ def test_a_client_that_hangs_up_mid_upload_or_download_is_logged_in_one_line(htt
     with socket.create_connection((url.hostname, url.port)) as sock:
         sock.sendall(f"GET {API}/agents/reach_test/versions/1.0.0/archive HTTP/1.1\r\nHost: x\r\n\r\n".encode())
         assert sock.recv(1000).startswith(b"HTTP/1.1 200")
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and not any("disconnected" in r.getMessage() for r in server_log):
+    # both hang-ups handled: the server has let go of both connections (however long a busy machine takes)
+    state = http_env.server.server.server_state
+    while state.connections or not any("disconnected" in r.getMessage() for r in server_log):
         time.sleep(0.05)
-    time.sleep(0.5)  # let the download's hang-up be noticed too
     assert not [r for r in server_log if r.exc_info], [r.getMessage() for r in server_log]
     assert not [r for r in server_log if r.levelno >= logging.ERROR], [r.getMessage() for r in server_log]
     hangups = [r.getMessage() for r in server_log if "disconnected" in r.getMessage()]
