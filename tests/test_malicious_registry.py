@@ -24,6 +24,8 @@ from client.package import load_package
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import assert_unchanged, refused, snapshot
 
+# the two client limits the slow cases meet, each set alone for its own case: with both short, which
+# fired first (and every honest answer's reading) depended on how busy the machine was
 READ_TIMEOUT_S = 0.5
 DEADLINE_S = 1.5
 
@@ -39,6 +41,7 @@ class LyingRegistry:
     def __init__(self):
         self.resolve = (200, b"{}")
         self.archive = None
+        self.client_env: dict[str, str] = {}  # settings a case gives the client (a short timeout)
         self.stop = threading.Event()
         lying = self
 
@@ -123,8 +126,6 @@ def lying(tmp_path, monkeypatch):
     """A lying registry, with reach_test 1.0.0 already installed honestly through it."""
     with LyingRegistry() as server:
         monkeypatch.setenv("AGENTPKG_REGISTRY", server.url)
-        monkeypatch.setenv("AGENTPKG_READ_TIMEOUT_S", str(READ_TIMEOUT_S))
-        monkeypatch.setenv("AGENTPKG_DOWNLOAD_DEADLINE_S", str(DEADLINE_S))
         old = _archive(tmp_path, "reach_test", "1.0.0")
         server.answer(name="reach_test", version="1.0.0", sha256=sha256_hex(old), size=len(old), yanked=False)
         server.archive = send_bytes(old)
@@ -203,9 +204,11 @@ LIES = {
     "endless body": (lambda s, t: (s.answer(**honest(s)), setattr(s, "archive", send_forever(s, b"x" * 65536))),
                      "^1", "sent more than the [0-9,]+ bytes promised"),
     "slow drip": (lambda s, t: (s.answer(**honest(s)), setattr(s, "archive", send_forever(
-        s, b"x", pause_s=0.05, length=len(s.new)))), "^1", "took longer than 1.5 s .*stopped after [1-9][0-9]* of"),
+        s, b"x", pause_s=0.05, length=len(s.new))), s.client_env.update(AGENTPKG_DOWNLOAD_DEADLINE_S=str(DEADLINE_S))),
+        "^1", "took longer than 1.5 s .*stopped after [1-9][0-9]* of"),
     "stalled body": (lambda s, t: (s.answer(**honest(s)), setattr(s, "archive", send_forever(
-        s, b"x", pause_s=5, length=len(s.new)))), "^1", "stalled: no data for 0.5 s .*stopped after 1 of"),
+        s, b"x", pause_s=5, length=len(s.new))), s.client_env.update(AGENTPKG_READ_TIMEOUT_S=str(READ_TIMEOUT_S))),
+        "^1", "stalled: no data for 0.5 s .*stopped after 1 of"),
     "archive of another agent": (lambda s, t: _serve(s, other_archive(t, "other_agent", "1.1.0")), "^1",
                                  "the archive for reach_test 1.1.0 holds other_agent 1.1.0; refused"),
     "archive that is not an archive": (lambda s, t: _serve(s, b"\x1f\x8b not really gzip" * 100), "^1",
@@ -229,9 +232,11 @@ def _serve(server: LyingRegistry, data: bytes) -> None:
 
 
 @pytest.mark.parametrize("case", list(LIES))
-def test_install_refuses_a_lying_registry_and_changes_nothing(case, lying, tmp_path):
+def test_install_refuses_a_lying_registry_and_changes_nothing(case, lying, tmp_path, monkeypatch):
     lie, spec, message = LIES[case]
     lie(lying, tmp_path / "lies")
+    for variable, value in lying.client_env.items():
+        monkeypatch.setenv(variable, value)
     before = snapshot(tmp_path)
     with open_registry() as registry:
         refused(lambda: registry.install(f"reach_test@{spec}"), AgentpkgError, message)
