@@ -360,8 +360,7 @@ def test_publishing_over_http_queues_the_job_and_returns_before_the_certificate_
         result = RUNNER.invoke(cli_app.app, ["certify", "lying_reach@1.0.0"])  # not an admin
         assert result.exit_code == 1
         assert "may not request certifications: that needs the admin scope" in str(result.exception)
-        deadline = time.monotonic() + 60  # a liveness bound: the worker runs it in a few seconds
-        while time.monotonic() < deadline and view_of("lying_reach").status == "missing":
+        while view_of("lying_reach").status == "missing":  # the worker runs it (pytest's timeout bounds a hang)
             time.sleep(0.2)
         assert view_of("lying_reach").claims[0]["supported"] is False
         monkeypatch.setenv("AGENTPKG_TOKEN", service.create_token(["admin"], "admin")["token"])

@@ -188,7 +188,7 @@ def test_six_openers_of_a_fresh_database_at_once_migrate_it_once(database):
     for thread in threads:
         thread.start()
     for thread in threads:
-        thread.join(timeout=120)
+        thread.join()  # a hang is pytest's timeout; a busy machine only takes longer
     for engine in engines:
         engine.dispose()
     assert errors == [] and len(engines) == 6

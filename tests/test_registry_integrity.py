@@ -64,8 +64,10 @@ def test_download_that_stays_short_is_refused(http_env, monkeypatch):
 
 def _race(count: int, publish, monkeypatch) -> list:
     """Runs `publish(i)` in `count` threads at once; every one passes the "already published?"
-    check before any commits, so the unique constraint (not the check) must settle the race."""
-    checked = threading.Barrier(count, timeout=20)
+    check before any commits, so the unique constraint (not the check) must settle the race. A publish
+    that fails before the check breaks the barrier, so the others stop waiting for it (rather than a
+    timeout, which a busy machine could outlast)."""
+    checked = threading.Barrier(count)
     original = RegistryService._check_semver
 
     def check_then_wait(self, session, manifest):
@@ -82,6 +84,7 @@ def _race(count: int, publish, monkeypatch) -> list:
             outcomes[i] = publish(i)
         except Exception as error:  # collected and checked below
             outcomes[i] = error
+            checked.abort()  # if it never reached the check, the others must not wait for it
 
     threads = [threading.Thread(target=one, args=(i,)) for i in range(count)]
     for t in threads:

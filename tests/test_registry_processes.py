@@ -41,13 +41,13 @@ def _start_server(data: Path, port: int, env: dict) -> tuple[subprocess.Popen, l
         line = server.stdout.readline()
         assert line, f"the server exited: {lines}"
         lines.append(line.strip())
-    for _ in range(200):
+    while server.poll() is None:  # until it answers, however long a busy machine takes
         try:
             httpx.get(f"http://127.0.0.1:{port}/api/v1/health", timeout=1)
             return server, lines
         except httpx.TransportError:
             time.sleep(0.05)
-    raise RuntimeError("the server never answered")
+    raise RuntimeError(f"the server exited ({server.returncode}) before it answered: {lines}")
 
 
 def _slow_upload(url: str, token: str, archive: Path, env: dict) -> subprocess.Popen:

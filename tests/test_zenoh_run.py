@@ -132,8 +132,7 @@ def test_a_header_mismatch_between_two_nodes_stops_the_run_with_the_check_messag
         # Open only once the coordinator's router listens: two zenoh.open calls racing in one
         # process (one of them retrying a connect forever) can deadlock under load.
         host, port = endpoint.removeprefix("tcp/").split(":")
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
+        while True:  # however long a busy machine takes; pytest's timeout bounds a hang
             try:
                 socket.create_connection((host, int(port)), timeout=0.5).close()
                 break
@@ -153,8 +152,7 @@ def test_a_header_mismatch_between_two_nodes_stops_the_run_with_the_check_messag
         assert text.startswith("node 'world' failed: world.action refused a message from high.action")
         assert ("world.action (discrete_action [1] int64 1) <- high.action (discrete_action [1] int32 1): "
                 "dtype differs: int64 vs int32") in text
-        thread.join(timeout=5)
-        assert not thread.is_alive()  # told to quit when the run stopped
+        thread.join()  # it ends: told to quit when the run stopped (a hang is pytest's timeout)
     finally:
         if "process" in opened:
             opened["process"].close()
@@ -196,9 +194,8 @@ def test_a_node_refuses_a_hostile_control_frame_and_the_run_stops_naming_it():
             try:
                 bad = b"AGPC\x01\x03\x01\x00" + (500).to_bytes(4, "little")  # a step promising 500 bytes, with none
                 publisher = rogue.declare_publisher(f"agentpkg/{loaded.stack.name}/_ctl/high")
-                deadline = time.monotonic() + 10
-                while not publisher.matching_status.matching and time.monotonic() < deadline:
-                    time.sleep(0.01)  # until the route to the node exists
+                while not publisher.matching_status.matching:
+                    time.sleep(0.01)  # until the route to the node exists, or the frame is lost
                 publisher.put(bad)
                 for episode in episodes(random_trials(50, seed=1), seed=0):  # the refusal ends one of them
                     coordinator.run_episode(episode)

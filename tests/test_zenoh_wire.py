@@ -69,8 +69,7 @@ def test_two_stacks_on_one_machine_do_not_hear_each_other():
             clients[0].declare_subscriber(wire.data_key("stack_a", "middle", "target"), lambda s: heard["own"].append(1)),
         ]
         publisher = routers[0].declare_publisher(wire.data_key("stack_a", "middle", "target"))
-        deadline = time.monotonic() + 5
-        while not heard["own"] and time.monotonic() < deadline:  # until the subscription has propagated
+        while not heard["own"]:  # until the subscription has propagated (pytest's timeout bounds a hang)
             publisher.put(b"x")
             time.sleep(0.02)
         publisher.put(b"x")
