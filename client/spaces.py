@@ -18,7 +18,6 @@ actions) is refused with an `UnsupportedSpace` saying what is not supported. No 
 """
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass
 
@@ -27,6 +26,7 @@ from gymnasium import spaces
 
 from manifests.errors import ManifestError, did_you_mean
 from manifests.manifest import AgentManifest
+from manifests.numbers import parse_float, parse_int
 
 # Bounds this large are gymnasium's way of writing "unbounded" in float32 (np.finfo(float32).max).
 UNBOUNDED = 1e30
@@ -312,9 +312,9 @@ MAX_SPACE_SIZE = 1_000_000  # elements: a bigger port is a typo, not an agent
 
 def _positive_ints(text: str, sep: str, what: str, spec: str) -> list[int]:
     try:
-        values = [int(v) for v in text.split(sep)]
-    except ValueError:
-        raise ManifestError(f"'{spec}': {what} must be whole numbers separated by '{sep}', not '{text}'",
+        values = [parse_int(v) for v in text.split(sep)]
+    except ValueError as error:
+        raise ManifestError(f"'{spec}': {what} must be whole numbers separated by '{sep}', not '{text}': {error}",
                             hint=f"Spaces are written {SPACE_GRAMMAR}.") from None
     if not values or any(v < 1 for v in values):
         raise ManifestError(f"'{spec}': {what} must be >= 1, not '{text}'", hint=f"Spaces are written {SPACE_GRAMMAR}.")
@@ -327,12 +327,21 @@ def parse_bounds(text: str, spec: str) -> tuple[float, float]:
     """`-2,2` -> (-2.0, 2.0); `-inf,inf` is allowed (unbounded)."""
     parts = text.split(",")
     try:
-        low, high = (float(p) for p in parts)
-    except ValueError:
-        raise ManifestError(f"'{spec}': bounds are LOW,HIGH (e.g. -2,2), not '{text}'") from None
-    if math.isnan(low) or math.isnan(high) or low > high:
+        if len(parts) != 2:
+            raise ValueError("give two numbers")
+        low, high = (_bound(p) for p in parts)
+    except ValueError as error:
+        raise ManifestError(f"'{spec}': bounds are LOW,HIGH (e.g. -2,2), not '{text}': {error}") from None
+    if low > high:
         raise ManifestError(f"'{spec}': bounds {text} are not LOW,HIGH with LOW <= HIGH")
     return low, high
+
+
+def _bound(text: str) -> float:
+    """A plain ASCII decimal (`manifests.numbers`), or inf written as `inf`, `+inf` or `-inf`."""
+    if text in ("inf", "+inf", "-inf"):
+        return float(text)
+    return parse_float(text)
 
 
 def parse_space(spec: str, bounds: str | None = None) -> object:

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from manifests.errors import ConfigError, did_you_mean
+from manifests.identifiers import show
+from manifests.numbers import parse_float
 from manifests.stack import WORLD
 from runtime.nodes.base import Episode
 from runtime.scheduler import Bus, Key, TickPlan, check_value
@@ -81,20 +83,27 @@ def parse(text: str) -> dict[str, float]:
                               hint=f"Write e.g. --perturb obs_noise=2,latency_ms=25; keys: {', '.join(KEYS)}.")
         if key in given:
             raise ConfigError(f"--perturb: '{key}' is given twice")
+        _known(key)
         try:
-            given[key] = float(raw)
-        except ValueError:
-            raise ConfigError(f"--perturb {key}: '{raw}' is not a number") from None
+            given[key] = parse_float(raw)
+        except ValueError as error:
+            spec = KEYS[key]
+            raise ConfigError(f"--perturb {key}: {error}; {key} takes a number in [{spec.low:g}, {spec.high:g}] "
+                              f"({spec.unit}: {spec.means})") from None
     return resolve(given)
+
+
+def _known(key: object) -> None:
+    if key not in KEYS:
+        raise ConfigError(f"--perturb: unknown key '{show(key)}'{did_you_mean(str(key), KEYS)}",
+                          hint=f"Known keys: {', '.join(KEYS)} (docs/robustness.md).")
 
 
 def resolve(given: dict) -> dict[str, float]:
     """Every key with its value (the defaults filled in), or a ConfigError naming the key and its range."""
     resolved = {key: spec.default for key, spec in KEYS.items()}
     for key, value in given.items():
-        if key not in KEYS:
-            raise ConfigError(f"--perturb: unknown key '{key}'{did_you_mean(str(key), KEYS)}",
-                              hint=f"Known keys: {', '.join(KEYS)} (docs/robustness.md).")
+        _known(key)
         spec = KEYS[key]
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
                 or not spec.low <= value <= spec.high:

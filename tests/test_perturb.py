@@ -108,8 +108,8 @@ def arm_run(tmp_path, spec: str, seconds: float = 3.0, seed: int = 1):
 @pytest.mark.parametrize("spec,message", [
     ("obs_nois=2", r"unknown key 'obs_nois'.*did you mean 'obs_noise'"),
     ("drop=0.9", r"drop=0\.9: must be a number in \[0, 0\.5\]"),
-    ("latency_ms=nan", r"latency_ms=nan: must be a number in \[0, 500\]"),
-    ("cube_mass=inf", r"cube_mass=inf: must be a number in \[0\.1, 10\]"),
+    ("latency_ms=nan", r"latency_ms: 'nan' is not a number .*; latency_ms takes a number in \[0, 500\]"),
+    ("cube_mass=inf", r"cube_mass: 'inf' is not a number .*; cube_mass takes a number in \[0\.1, 10\]"),
     ("push", r"'push' is not KEY=VALUE"),
     ("drop=lots", r"drop: 'lots' is not a number"),
     ("drop=0.1,drop=0.2", r"'drop' is given twice"),

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from client.cli.app import app
-from client.cli.options import RegistryOption
+from client.cli.options import RegistryOption, decimal_number
 from client.cli.output import console, print_certificate, print_json
 from manifests.errors import AgentpkgError, ConfigError, InvalidAnswer
 
@@ -27,7 +27,7 @@ MAX_WAIT_S = 24 * 3600.0
 @app.command()
 def certify(
     ref: str = typer.Argument(..., help="NAME@VERSION (exact)"),
-    wait: float = typer.Option(0.0, "--wait", help="served registry: wait up to this many seconds for the certificate"),
+    wait: float = typer.Option(0.0, "--wait", parser=decimal_number(), help="served registry: wait up to this many seconds for the certificate"),
     json_out: bool = typer.Option(False, "--json", help="print the job and the certificate as JSON"),
     registry: RegistryOption = None,
 ) -> None:

@@ -7,7 +7,7 @@ import typer
 
 from client.cli.app import app
 from client.cli.errors import err_console
-from client.cli.options import OfflineOption, RegistryOption
+from client.cli.options import OfflineOption, RegistryOption, whole_number
 from client.cli.output import console, print_json, safe_text
 from manifests.errors import ConfigError
 
@@ -20,9 +20,9 @@ MAX_EPISODES = 100_000
 def eval_(
     agent: str = typer.Argument(..., help="NAME or NAME@REQ from the registry, or an agent folder / .agent archive"),
     env: str = typer.Option(None, "--env", help="Gymnasium environment id (default: the environment id in the manifest)"),
-    episodes: int = typer.Option(10, "--episodes", "-n", help=f"episodes to run (1..{MAX_EPISODES:,})"),
-    seed: int = typer.Option(0, "--seed", help="episode i is reset with seed + i"),
-    max_steps: int = typer.Option(None, "--max-steps", help="steps per episode (default: the env's time limit)"),
+    episodes: int = typer.Option(10, "--episodes", "-n", parser=whole_number(), help=f"episodes to run (1..{MAX_EPISODES:,})"),
+    seed: int = typer.Option(0, "--seed", parser=whole_number(), help="episode i is reset with seed + i"),
+    max_steps: int = typer.Option(None, "--max-steps", parser=whole_number(), help="steps per episode (default: the env's time limit)"),
     write: bool = typer.Option(False, "--write", help="record the result in the folder's agent.toml"),
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
     registry: RegistryOption = None,

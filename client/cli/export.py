@@ -18,6 +18,7 @@ from rich.markup import escape
 
 from client.cli.app import app
 from client.cli.errors import err_console
+from client.cli.options import decimal_number, whole_number
 from client.cli.output import console, print_json
 from manifests.errors import ConfigError
 
@@ -33,9 +34,9 @@ def export(
     env: str | None = typer.Option(None, "--env", help="the Gymnasium id it acts in (e.g. Pendulum-v1)"),
     vecnormalize: Path | None = typer.Option(None, "--vecnormalize", help="VecNormalize statistics (VecNormalize.save)"),
     name: str | None = typer.Option(None, "--name", help="the agent's name (default: from the folder name)"),
-    samples: int = typer.Option(1000, "--parity-samples", help=f"observations for the parity check (1..{MAX_SAMPLES})"),
-    seed: int = typer.Option(0, "--seed", help="seed of the sampled parity observations"),
-    rate: float | None = typer.Option(None, "--rate", help="the control rate in Hz (default: the env's render_fps)"),
+    samples: int = typer.Option(1000, "--parity-samples", parser=whole_number(), help=f"observations for the parity check (1..{MAX_SAMPLES})"),
+    seed: int = typer.Option(0, "--seed", parser=whole_number(), help="seed of the sampled parity observations"),
+    rate: float | None = typer.Option(None, "--rate", parser=decimal_number(), help="the control rate in Hz (default: the env's render_fps)"),
     trust_pickles: bool = typer.Option(False, "--trust-pickles", help="load the zip (and --vecnormalize) with "
                                        "Stable-Baselines3 and pickle: this executes code stored in the files; only "
                                        "for files you made yourself. Without it nothing in them is run"),

@@ -4,13 +4,13 @@ from __future__ import annotations
 import typer
 
 from client.cli.app import app
-from client.cli.options import RegistryOption
+from client.cli.options import RegistryOption, decimal_number
 from client.cli.output import console, print_json
 
 
 @app.command()
 def gc(
-    grace: float = typer.Option(3600.0, "--grace", help="leave files younger than this many seconds"),
+    grace: float = typer.Option(3600.0, "--grace", parser=decimal_number(), help="leave files younger than this many seconds"),
     json_out: bool = typer.Option(False, "--json", help="print what was removed as JSON"),
     registry: RegistryOption = None,
 ) -> None:

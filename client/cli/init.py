@@ -16,6 +16,7 @@ from pathlib import Path
 import typer
 
 from client.cli.app import app
+from client.cli.options import decimal_number
 from client.cli.output import console, print_json
 from manifests.errors import ConfigError, ManifestError
 
@@ -170,7 +171,7 @@ def init(
     action_range: str | None = typer.Option(None, "--range", help="the action's bounds LOW,HIGH (e.g. -2,2)"),
     name: str | None = typer.Option(None, "--name", help="the agent's name (default: from the folder name)"),
     level: str = typer.Option("low", "--level", help="low (acts on the environment) or high (gives goals)"),
-    rate: float | None = typer.Option(None, "--rate", help="the control rate in Hz (default: the env's render_fps)"),
+    rate: float | None = typer.Option(None, "--rate", parser=decimal_number(), help="the control rate in Hz (default: the env's render_fps)"),
     robot: str | None = typer.Option(None, "--robot", help="the robot it drives ([embodiment]); with --joints"),
     joints: str | None = typer.Option(None, "--joints", help="the robot's joints in order, comma-separated"),
     force: bool = typer.Option(False, "--force", help="overwrite an existing agent.toml and README.md"),

@@ -6,6 +6,7 @@ from pathlib import Path
 import typer
 
 from client.cli.app import app
+from client.cli.options import decimal_number, whole_number
 
 # registry_server's defaults, for the help text; not imported from there because the server's
 # modules load uvicorn and FastAPI (tests/test_cli_startup.py checks that they agree)
@@ -16,16 +17,16 @@ MAX_WORKERS = 64
 @app.command()
 def serve(
     host: str = typer.Option("127.0.0.1", "--host", help="address to listen on"),
-    port: int = typer.Option(8000, "--port", min=0, max=65535, help="port to listen on"),
+    port: int = typer.Option(8000, "--port", parser=whole_number(0, 65535), help="port to listen on"),
     data: Path | None = typer.Option(None, "--data", help="registry folder (default: the embedded registry's)"),
     database_url: str | None = typer.Option(None, "--database", "--database-url",
                                             help="database URL, e.g. postgresql://USER:PASSWORD@HOST/DB "
                                                  "(default: SQLite in DATA/registry.db)"),
     blobs: Path | None = typer.Option(None, "--blobs", help="blob folder (default: DATA/blobs); share it between workers"),
-    max_upload_mb: float | None = typer.Option(None, "--max-upload-mb", min=1 / 1024, max=4096,
+    max_upload_mb: float | None = typer.Option(None, "--max-upload-mb", parser=decimal_number(1 / 1024, 4096),
                                                help=f"largest accepted upload (default {DEFAULT_MAX_UPLOAD // 2**20}, "
                                                     "or max_upload_bytes in DATA/registry.toml)"),
-    workers: int = typer.Option(1, "--workers", min=1, max=MAX_WORKERS,
+    workers: int = typer.Option(1, "--workers", parser=whole_number(1, MAX_WORKERS),
                                 help="worker processes (more than 1 needs PostgreSQL; see docs/deploy.md)"),
 ) -> None:
     """Serve a registry folder over HTTP (API under /api/v1, docs at /docs)."""

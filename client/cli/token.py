@@ -5,7 +5,7 @@ import typer
 from rich.table import Table
 
 from client.cli.app import app
-from client.cli.options import RegistryOption
+from client.cli.options import RegistryOption, whole_number
 from client.cli.output import console, print_json, safe_text
 
 token_app = typer.Typer(help="Create, list and revoke registry tokens (admin).", no_args_is_help=True)
@@ -59,7 +59,7 @@ def list_tokens(json_out: bool = typer.Option(False, "--json", help="print the t
 
 
 @token_app.command("revoke")
-def revoke(token_id: int = typer.Argument(..., help="the token's id (see `agentpkg token list`)"),
+def revoke(token_id: int = typer.Argument(..., parser=whole_number(), help="the token's id (see `agentpkg token list`)"),
            json_out: bool = typer.Option(False, "--json", help="print the token as JSON"),
            registry: RegistryOption = None) -> None:
     """Revoke a token: it stops working at once."""

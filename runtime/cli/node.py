@@ -5,6 +5,7 @@ from pathlib import Path
 
 import typer
 
+from client.cli.options import whole_number
 from runtime.cli.app import app
 
 # manifests.stack.WORLD and runtime.transport.zenoh_session.DEFAULT_PORT, for the help text and the
@@ -21,7 +22,7 @@ def node(
     connect: list[str] = typer.Option([], "--connect", help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.5:7447"),
     listen: list[str] = typer.Option([], "--listen", help="also listen here (this process becomes a Zenoh router)"),
     gui: bool = typer.Option(False, "--gui", help="show the PyBullet GUI (the world only)"),
-    parent: int | None = typer.Option(None, "--parent", hidden=True, help="exit when this process is gone"),
+    parent: int | None = typer.Option(None, "--parent", hidden=True, parser=whole_number(), help="exit when this process is gone"),
 ) -> None:
     """Run one node; it waits for the run's coordinator (`runtime run --transport zenoh`) to drive it."""
     from manifests.stack import load_stack

@@ -21,7 +21,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from client.cli.options import RegistryOption
+from client.cli.options import RegistryOption, whole_number
 from client.cli.output import console, print_json, safe_text
 from manifests.errors import ConfigError
 from runtime.cli.app import app
@@ -83,15 +83,15 @@ def run_row(stack: Path, condition: str, values: dict, trials, seed: int, regist
 @app.command("perturb")
 def perturb_suite(
     stacks: list[Path] = typer.Argument(..., help="the stack file(s)"),
-    n_episodes: int = typer.Option(20, "--episodes", help="random trials per row"),
-    target_episodes: int | None = typer.Option(None, "--target-episodes",
+    n_episodes: int = typer.Option(20, "--episodes", parser=whole_number(), help="random trials per row"),
+    target_episodes: int | None = typer.Option(None, "--target-episodes", parser=whole_number(),
                                                help="trials for the rows with targets (default: --episodes)"),
-    seed: int = typer.Option(0, "--seed", help="seed for the trials and every perturbation's draws"),
+    seed: int = typer.Option(0, "--seed", parser=whole_number(), help="seed for the trials and every perturbation's draws"),
     only: str | None = typer.Option(None, "--rows", help="comma-separated conditions to run (default: all)"),
     shapes: str = typer.Option("tower", "--shapes", help="goal shapes to draw: tower, column, table (comma-separated)"),
     json_out: bool = typer.Option(False, "--json", help="print the results as JSON"),
     write_doc: Path | None = typer.Option(None, "--write-doc", help="write the results as markdown here"),
-    jobs: int = typer.Option(1, "--jobs", help="rows run in this many processes at once (progress per row)"),
+    jobs: int = typer.Option(1, "--jobs", parser=whole_number(), help="rows run in this many processes at once (progress per row)"),
     registry: RegistryOption = None,
 ) -> None:
     """Run the standard perturbation suite: success rate, decisions and sim time per condition."""

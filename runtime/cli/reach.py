@@ -21,7 +21,7 @@ from typing import Optional
 
 import typer
 
-from client.cli.options import RegistryOption, RequireSignedOption
+from client.cli.options import RegistryOption, RequireSignedOption, whole_number
 from client.cli.output import safe_text
 from manifests.errors import AgentpkgError, ConfigError, InterfaceMismatch
 from runtime.cli.app import app
@@ -85,8 +85,8 @@ def reach(
     robot: str = typer.Option(..., "--robot", help="a robot name (`runtime robot list`) or a robot.toml"),
     low: str = typer.Option(..., "--low", help="an agent folder, .agent archive, agent name[@version] from the "
                                                "registry (installed as `runtime run` does), or 'ik'"),
-    episodes: int = typer.Option(200, "--episodes", help="random goals in the stacking region"),
-    seed: int = typer.Option(0, "--seed"),
+    episodes: int = typer.Option(200, "--episodes", parser=whole_number(), help="random goals in the stacking region"),
+    seed: int = typer.Option(0, "--seed", parser=whole_number()),
     report: Optional[Path] = typer.Option(None, "--report", help="write the JSON report here (default: print it)"),
     registry: RegistryOption = None,
     require_signed: RequireSignedOption = False,

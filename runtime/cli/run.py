@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from client.cli.errors import err_console
-from client.cli.options import RegistryOption, RequireSignedOption
+from client.cli.options import RegistryOption, RequireSignedOption, whole_number
 from client.cli.output import console, print_json, safe_text
 from manifests.errors import ConfigError, RuntimeFailure, did_you_mean
 from runtime.cli.app import app
@@ -97,10 +97,10 @@ def _run_episodes(loaded: session.LoadedStack, scheduler, trials, seed: int, gif
 def run(
     stack: Path = typer.Argument(..., help="the stack file"),
     trials_file: Path | None = typer.Option(None, "--trials", help="TOML with [[trial]] cubes / goal tables"),
-    n_episodes: int | None = typer.Option(None, "--episodes", help="draw N random starts instead"),
+    n_episodes: int | None = typer.Option(None, "--episodes", parser=whole_number(), help="draw N random starts instead"),
     shapes: str | None = typer.Option(None, "--shapes", help="--episodes draws goals of these kinds (docs/tasks.md; "
                                                                "default: the kinds the stack's high level declares)"),
-    seed: int = typer.Option(0, "--seed", help="seed for random starts and noise"),
+    seed: int = typer.Option(0, "--seed", parser=whole_number(), help="seed for random starts and noise"),
     perturbation: str | None = typer.Option(None, "--perturb", help="KEY=VALUE,... e.g. obs_noise=2,latency_ms=25,"
                                             "drop=0.05,cube_mass=1.5,cube_friction=0.7,push=0.04"),
     from_report: Path | None = typer.Option(None, "--from-report", help="run a report's trials again, with its "
