@@ -6,7 +6,9 @@ target. `refused` checks (1) and (2) for one call; `snapshot` / `assert_unchange
 a folder tree (the store, the cache, a registry folder, the test's whole tmp folder).
 
 The time bound is a liveness bound (a hang or a 10^12-iteration loop must not pass), not a
-performance threshold: it is generous on purpose, because these machines are shared and noisy.
+performance threshold, and it counts CPU seconds (this process's threads and the children it
+waited for), not the wall clock: a busy machine makes a block take longer, not use more CPU, so it
+cannot fail a test that way. A block that hangs without using CPU is pytest's timeout.
 Memory is measured with tracemalloc, which sees Python objects and numpy buffers (not native
 allocations inside onnxruntime, which the verification sandbox bounds with rlimits instead).
 """
@@ -41,19 +43,20 @@ def no_hang(seconds: float = HANG_SECONDS) -> Iterator[None]:
     """Fails the test when the block is still running after `seconds`, instead of letting it loop for ever.
 
     `bounded` measures after the block ends, so a walk that never ends (a cycle followed for ever,
-    memory growing without bound) would hang the suite: this interrupts it (SIGALRM, main thread,
-    Python code) and fails. Like `bounded`'s, the bound is a liveness bound, not a performance one.
+    memory growing without bound) would hang the suite: this interrupts it (SIGPROF, main thread,
+    Python code) and fails. Like `bounded`'s, the bound is a liveness bound in CPU seconds of this
+    process (ITIMER_PROF), so that a busy machine, which only stretches the wall clock, cannot trip it.
     """
     def _interrupt(_signum, _frame):
-        raise AssertionError(f"still running after {seconds:g} s: a hang (an endless loop?)")
+        raise AssertionError(f"still running after {seconds:g} s of CPU: a hang (an endless loop?)")
 
-    previous = signal.signal(signal.SIGALRM, _interrupt)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+    previous = signal.signal(signal.SIGPROF, _interrupt)
+    signal.setitimer(signal.ITIMER_PROF, seconds)
     try:
         yield
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
+        signal.setitimer(signal.ITIMER_PROF, 0)
+        signal.signal(signal.SIGPROF, previous)
 
 
 def run_capped(command: list[str], *, seconds: float = 120.0, megabytes: int = CHILD_MEGABYTES,
@@ -71,6 +74,11 @@ def run_capped(command: list[str], *, seconds: float = 120.0, megabytes: int = C
         raise AssertionError(f"{' '.join(command[:6])}... still running after {seconds:g} s: a hang") from None
 
 
+def _cpu_seconds() -> float:
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+
+
 @dataclass
 class Usage:
     seconds: float = 0.0
@@ -79,23 +87,24 @@ class Usage:
 
 @contextmanager
 def bounded(seconds: float = DEFAULT_SECONDS, megabytes: float = DEFAULT_MEGABYTES) -> Iterator[Usage]:
-    """Fails the test when the block runs longer than `seconds` or allocates over `megabytes` at peak."""
+    """Fails the test when the block uses more than `seconds` of CPU (this process and the children it
+    waited for) or allocates over `megabytes` at peak."""
     usage = Usage()
     already = tracemalloc.is_tracing()
     if not already:
         tracemalloc.start()
     tracemalloc.reset_peak()
     base, _ = tracemalloc.get_traced_memory()
-    start = time.perf_counter()
+    start = _cpu_seconds()
     try:
         yield usage
     finally:
-        usage.seconds = time.perf_counter() - start
+        usage.seconds = _cpu_seconds() - start
         _, peak = tracemalloc.get_traced_memory()
         usage.peak_megabytes = (peak - base) / 2**20
         if not already:
             tracemalloc.stop()
-    assert usage.seconds <= seconds, f"took {usage.seconds:.1f} s, over the bound of {seconds:g} s"
+    assert usage.seconds <= seconds, f"used {usage.seconds:.1f} s of CPU, over the bound of {seconds:g} s"
     assert usage.peak_megabytes <= megabytes, \
         f"allocated {usage.peak_megabytes:.0f} MB at peak, over the bound of {megabytes:g} MB"
 

@@ -110,14 +110,26 @@ def test_a_run_stopped_by_its_cpu_limit_is_refused_as_the_deadline_is():
     assert sandbox._death(status, 1, sandbox.MEMORY_MB) == "the model did not finish a sampled run within 1 s; refused"
 
 
+def cpu_bomb() -> bytes:
+    """Allowed operators only, with far more work than the sandbox's 20 s on any machine: the batch of
+    8 observations doubled out to a [4096, 5120] matrix (84 MB), then 100 products of 4096 x 4096
+    matrices (14 TFLOP: minutes even at 100 GFLOP/s), 3 of them alive at a time (inside the memory
+    limit). An earlier bomb of 3000 additions of 84 MB finished in 18 s on a quiet machine, and
+    was accepted."""
+    nodes = [helper.make_node("Concat", ["obs" if i == 0 else f"w{i - 1}"] * 2, [f"w{i}"], axis=1) for i in range(10)]
+    nodes += [helper.make_node("Concat", ["w9" if i == 0 else f"h{i - 1}"] * 2, [f"h{i}"], axis=0) for i in range(9)]
+    nodes += [helper.make_node("Transpose", ["h8"], ["t"], perm=[1, 0]),
+              helper.make_node("Slice", ["t", "r0", "r4096", "r1"], ["square_t"]),  # [4096, 4096]
+              helper.make_node("MatMul", ["h8", "t"], ["m0"])]  # [4096, 4096]
+    nodes += [helper.make_node("MatMul", [f"m{i}", "square_t"], [f"m{i + 1}"]) for i in range(100)]
+    return model([*nodes, *to_action("m100")],
+                 [*SLICE, tensor("r0", [0]), tensor("r4096", [4096]), tensor("r1", [0])])
+
+
 def test_cpu_bomb_of_allowed_operators_is_killed_at_the_deadline():
-    # 19 doublings of a batch of 8 observations (84 MB, inside the memory limit), then 3000 additions:
-    # minutes of work from allowed operators only, stopped by the sandbox's CPU-time limit or its
-    # wall-clock deadline (which one depends on the machine's load; the message does not)
-    nodes = [helper.make_node("Concat", ["obs" if i == 0 else f"c{i - 1}"] * 2, [f"c{i}"], axis=1) for i in range(19)]
-    nodes += [helper.make_node("Add", [f"{'c18' if i == 0 else f'a{i - 1}'}", "c18"], [f"a{i}"]) for i in range(3000)]
-    refused_upload(model([*nodes, *to_action("a2999")], SLICE),
-                   rf"the model did not finish a sampled run within {sandbox.SECONDS:g} s; refused",
+    # stopped by the sandbox's CPU-time limit or its wall-clock deadline (which one depends on the
+    # machine's load; the message does not)
+    refused_upload(cpu_bomb(), rf"the model did not finish a sampled run within {sandbox.SECONDS:g} s; refused",
                    seconds=60)
 
 

@@ -25,7 +25,9 @@ from client.retry import RetryPolicy
 from manifests.archive import pack_files
 from manifests.errors import RegistryBusy
 from registry_server.verification import Admission
+from tests.factory import manifest_dict, write_agent
 from tests.registry_fixtures import _make_env
+from tests.test_hostile_onnx import cpu_bomb
 
 API = "/api/v1"
 
@@ -136,14 +138,8 @@ def test_reads_are_not_held_up_by_a_publish_in_progress(served):
 
 
 def test_a_verifier_that_dies_refuses_only_its_own_upload_and_is_replaced(served, tmp_path):
-    from tests.test_hostile_onnx import SLICE, model, to_action  # a graph that runs for ever (until the sandbox stops it)
-    from onnx import helper
-
-    nodes = [helper.make_node("Concat", ["obs" if i == 0 else f"c{i - 1}"] * 2, [f"c{i}"], axis=1) for i in range(19)]
-    nodes += [helper.make_node("Add", [f"{'c18' if i == 0 else f'a{i - 1}'}", "c18"], [f"a{i}"]) for i in range(3000)]
-    from tests.factory import write_agent, manifest_dict
-
-    folder = write_agent(tmp_path / "bomb", manifest_dict(name="slow_agent"), model([*nodes, *to_action("a2999")], SLICE))
+    # minutes of allowed work (until the sandbox stops it): the verifier is busy with it when killed
+    folder = write_agent(tmp_path / "bomb", manifest_dict(name="slow_agent"), cpu_bomb())
     slow = pack_files({p.name: p.read_bytes() for p in sorted(folder.iterdir())})
     answers: dict = {}
     headers = {"Authorization": f"Bearer {served.admin_token}"}
