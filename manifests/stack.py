@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
 from manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_raise
 from manifests.errors import ManifestError, StackError, did_you_mean
@@ -25,6 +25,18 @@ MAX_NODES = 256
 MAX_WIRES = 4096
 MAX_TRIALS = 10_000
 MAX_WORKSPACE_M = 100.0  # table coordinates, pitch, cube size and heights, in metres
+
+
+def at_most(limit: int, items: str, holder: str) -> BeforeValidator:
+    """Refuses a list or table of more than `limit` entries before any entry is validated.
+
+    pydantic's own `max_length` counts after validating every entry: a 20,000-node stack was
+    20,000 node validations (and a problem for each) before the limit was said."""
+    def check(value: object) -> object:
+        if isinstance(value, (list, dict)) and len(value) > limit:
+            raise ValueError(f"{len(value):,} {items}, over the limit of {limit:,} {holder}")
+        return value
+    return BeforeValidator(check)
 
 
 def _version(value: str) -> str:
@@ -155,8 +167,10 @@ class Requirements(StrictModel):
     model_config = ConfigDict(**StrictModel.model_config, strict=True)  # "yes" is not true, "0.9" not a number
 
     certified: bool = False
-    certified_min: dict[str, Bar] = Field(default_factory=dict, max_length=MAX_BARS)
-    certified_max: dict[str, Bar] = Field(default_factory=dict, max_length=MAX_BARS)
+    certified_min: Annotated[dict[str, Bar], at_most(MAX_BARS, "bars", "a stack may set")] = \
+        Field(default_factory=dict, max_length=MAX_BARS)
+    certified_max: Annotated[dict[str, Bar], at_most(MAX_BARS, "bars", "a stack may set")] = \
+        Field(default_factory=dict, max_length=MAX_BARS)
     # "warn": a robot description changed since an agent was trained in harmless ways only (runtime/robots/
     # pin.py HARMLESS: meshes, colours, inertials within tolerance, description text) is run with a warning
     robot_changes: Literal["refuse", "warn"] = "refuse"
@@ -180,8 +194,10 @@ class StackFile(StrictModel):
     description: Text = ""
     world: WorldSpec
     workspace: WorkspaceSpec = Field(default_factory=WorkspaceSpec)
-    nodes: dict[NodeName, NodeSpec] = Field(min_length=1, max_length=MAX_NODES)
-    wires: list[Wire] = Field(min_length=1, max_length=MAX_WIRES)
+    nodes: Annotated[dict[NodeName, NodeSpec], at_most(MAX_NODES, "nodes", "a stack may have")] = \
+        Field(min_length=1, max_length=MAX_NODES)
+    wires: Annotated[list[Wire], at_most(MAX_WIRES, "wires", "a stack may have")] = \
+        Field(min_length=1, max_length=MAX_WIRES)
     episode: BoundedData = Field(default_factory=dict, description="time_limit_s, settle_s, ...")
     requirements: Requirements = Field(default_factory=Requirements)
 
@@ -238,7 +254,8 @@ class LockedRobot(StrictModel):
 
     sha256: Sha256
     file: ShortText = ""  # where it was found when locked, for the reader
-    accepted: list[Sha256] = Field(default_factory=list, max_length=MAX_NODES)
+    accepted: Annotated[list[Sha256], at_most(MAX_NODES, "digests", "a lock may accept")] = \
+        Field(default_factory=list, max_length=MAX_NODES)
 
 
 class LockFile(StrictModel):
@@ -246,8 +263,10 @@ class LockFile(StrictModel):
     of its robot's description (older locks lack it)."""
 
     stack_sha256: Sha256
-    agents: dict[NodeName, LockedAgent] = Field(default_factory=dict, max_length=MAX_NODES)
-    robots: dict[Identifier, LockedRobot] = Field(default_factory=dict, max_length=MAX_NODES)
+    agents: Annotated[dict[NodeName, LockedAgent], at_most(MAX_NODES, "agents", "a lock may pin")] = \
+        Field(default_factory=dict, max_length=MAX_NODES)
+    robots: Annotated[dict[Identifier, LockedRobot], at_most(MAX_NODES, "robots", "a lock may pin")] = \
+        Field(default_factory=dict, max_length=MAX_NODES)
 
 
 class TrialSpec(StrictModel):
@@ -289,7 +308,8 @@ class TrialSpec(StrictModel):
 
 
 class TrialsFile(StrictModel):
-    trial: list[TrialSpec] = Field(min_length=1, max_length=MAX_TRIALS)
+    trial: Annotated[list[TrialSpec], at_most(MAX_TRIALS, "trials", "a trials file may hold")] = \
+        Field(min_length=1, max_length=MAX_TRIALS)
 
 
 def load_trials(path: str | Path) -> list[TrialSpec]:

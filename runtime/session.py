@@ -16,7 +16,8 @@ from pydantic import TypeAdapter, ValidationError
 
 from manifests.base import BoundedData, format_validation_error
 from manifests.errors import AgentpkgError, InterfaceMismatch, StackError, did_you_mean
-from manifests.stack import WORLD, NodeSpec, StackFile, Wire, WorkspaceSpec, WorldSpec, load_stack
+from manifests.stack import (MAX_NODES, MAX_WIRES, WORLD, NodeSpec, StackFile, Wire, WorkspaceSpec, WorldSpec,
+                             load_stack)
 from manifests.toml_safe import load_toml_file
 from runtime.checks import check_all
 from runtime.graph import BuiltStack, build_stack
@@ -165,7 +166,9 @@ def _lines(where: str, node: str, error: AgentpkgError) -> list[tuple[str, str]]
 def _stack_or_partial(path: Path) -> tuple[StackFile, str, AgentpkgError | None, list[str]]:
     """(stack, text, None, []) for a valid file; else the usable part of it, the error and its lines.
 
-    A file that cannot be read or parsed at all is raised at once: nothing else can be checked.
+    A file that cannot be read or parsed at all is raised at once: nothing else can be checked. So
+    is one with more nodes or wires than a stack may have (its error says so, in one line): the
+    partial stack would otherwise be built, and checked, node by node.
     """
     try:
         stack, text = load_stack(path)
@@ -178,10 +181,16 @@ def _stack_or_partial(path: Path) -> tuple[StackFile, str, AgentpkgError | None,
         data, text = load_toml_file(path, "stack file", StackError)
     except AgentpkgError:
         raise original from None
+    if _oversized(data.get("nodes"), MAX_NODES) or _oversized(data.get("wires"), MAX_WIRES):
+        raise original
     lines, partial = _document_problems(data)
     error = StackError(f"{path}: invalid stack file ({len(lines)} problem{'s' if len(lines) != 1 else ''}):",
                        problems=lines, hint=stack_error_hint(path))
     return partial, text, error, lines
+
+
+def _oversized(value: object, limit: int) -> bool:
+    return isinstance(value, (list, dict)) and len(value) > limit
 
 
 def _document_problems(data: dict[str, Any]) -> tuple[list[str], StackFile]:
