@@ -43,7 +43,6 @@ from tests.registry_fixtures import RUNNER, cli_app, free_port
 
 WORKERS = 4
 API = "/api/v1"
-START_S = 180  # generous: four interpreters importing the app on two busy cores
 # many tries if need be: a busy machine takes more of them, which is not what these tests check
 PATIENT = RetryPolicy(attempts=100, total_s=240.0)
 
@@ -257,14 +256,14 @@ def _libpq(url: str) -> str:
 
 
 def _wait_healthy(url: str, server: subprocess.Popen, log: Path) -> None:
-    deadline = time.monotonic() + START_S
+    """Until the server answers, or exits: four interpreters starting on busy cores take what they
+    take, and a hang is pytest's timeout."""
     while True:
         try:
             if httpx.get(url + API + "/health", timeout=5).status_code == 200:
                 return
         except httpx.HTTPError:
             pass
-        if server.poll() is not None or time.monotonic() > deadline:
-            server.kill()
-            pytest.fail(f"agentpkg serve did not start:\n{log.read_text()[-3000:]}")
+        if server.poll() is not None:
+            pytest.fail(f"agentpkg serve exited before it answered:\n{log.read_text()[-3000:]}")
         time.sleep(0.2)
