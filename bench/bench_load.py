@@ -1,4 +1,4 @@
-"""Registry under load: 64 clients publishing and installing through 4 workers, with every core busy, vs the same load on quiet cores.
+"""Registry under load: 64 clients publishing and installing through 4 workers, every core busy vs quiet.
 
 The server is a real `agentpkg serve --workers 4 --database postgresql://...` process over a
 throwaway PostgreSQL cluster (`tests/postgres.py`; skipped, saying why, without PostgreSQL's
