@@ -20,7 +20,7 @@ from pathlib import Path
 import tomli_w
 
 from bench.common import Result, compare, interleaved, median
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from registry_server.config import RegistryConfig
 from registry_server.service import RegistryService
 from tests.factory import manifest_dict, mlp_onnx

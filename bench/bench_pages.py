@@ -20,7 +20,7 @@ import httpx
 import tomli_w
 
 from bench.common import Result, compare, in_rounds
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from registry_server.config import RegistryConfig
 from registry_server.serve import ThreadedServer
 from registry_server.service import RegistryService

@@ -24,7 +24,7 @@ import tomli_w
 from bench.common import Result, compare, interleaved
 from client.registry import open_registry
 from client.settings import Settings
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from manifests.manifest import parse_manifest
 from registry_server.auth import LOCAL
 from registry_server.config import RegistryConfig

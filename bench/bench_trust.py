@@ -21,7 +21,8 @@ from client.package import load_package
 from client.registry import open_registry
 from client.settings import get_settings
 from client.trust import trust_key
-from manifests.archive import pack_files, sha256_hex
+from manifests.archive import sha256_hex
+from manifests.archive_stream import pack_files
 from registry_server import certify
 from registry_server.config import RegistryConfig
 from registry_server.service import RegistryService

@@ -25,7 +25,8 @@ import numpy as np
 
 from client.agent_inputs import InputLayout, check_keys, check_range, convert, refuse
 from client.package import LoadedPackage, verify_path
-from manifests.archive import ARCHIVE_SUFFIX, pack_files, sha256_hex
+from manifests.archive import ARCHIVE_SUFFIX, sha256_hex
+from manifests.archive_stream import pack_files
 from manifests.errors import ManifestError, NotFound
 from manifests.manifest import AgentManifest
 from manifests.onnx_policy import OnnxPolicy

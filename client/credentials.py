@@ -12,13 +12,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from client.file_modes import SECRET, check_mode
-from client.settings import Settings
 from manifests.errors import ConfigError
 from manifests.manifest import write_atomic
+
+if TYPE_CHECKING:  # only a type here: settings reads the saved default registry through this module
+    from client.settings import Settings
 
 MAX_FILE_BYTES = 1024 * 1024
 

@@ -28,6 +28,7 @@ from pathlib import Path
 from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from client.credentials import default_registry
 from client.retry import DEFAULT_ATTEMPTS, DEFAULT_TOTAL_S, RetryPolicy
 from manifests.errors import ConfigError
 
@@ -129,8 +130,6 @@ def get_settings(registry: str | None = None) -> Settings:
         raise _config_error(error) from None
     if settings.registry:
         return settings
-    from client.credentials import default_registry  # credentials imports this module
-
     chosen = default_registry(settings) or str(settings.home / "registry")
     return settings.model_copy(update={"registry": chosen})
 

@@ -197,21 +197,6 @@ def index_json(entries: list[tuple[str, int, str]]) -> bytes:
     return json.dumps({"format": ARCHIVE_FORMAT, "files": rows}, indent=2, sort_keys=True).encode() + b"\n"
 
 
-def pack_files(files: dict[str, bytes], level: int = COMPRESS_LEVEL) -> bytes:
-    """The archive bytes for `files` (relative path -> content). Same input, same bytes."""
-    from manifests.archive_stream import member_from_bytes, write_archive
-
-    out = io.BytesIO()
-    write_archive(out, [member_from_bytes(name, data) for name, data in files.items()], level)
-    return out.getvalue()
-
-
-def packs_to(files: dict[str, bytes], sha256: str) -> bool:
-    """Whether `files` are exactly the archive `sha256`: packed now, or as an earlier agentpkg packed
-    them (gzip level 9, before level 6), so an archive published then still matches its files."""
-    return any(sha256_hex(pack_files(files, level)) == sha256 for level in (COMPRESS_LEVEL, *LEGACY_COMPRESS_LEVELS))
-
-
 def read_archive(data: bytes, limits: Limits = DEFAULT_LIMITS, source: str = "archive") -> ArchiveContents:
     """Safely reads archive bytes; raises on anything unsafe, IntegrityError on digest mismatches."""
     if len(data) > limits.max_archive_bytes:

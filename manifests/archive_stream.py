@@ -1,6 +1,6 @@
 """The `.agent` archive as a stream: pack into a file and read from one, in memory independent of its size.
 
-`write_archive(sink, members)` writes exactly the bytes `archive.pack_files` gives for the same
+`write_archive(sink, members)` writes exactly the bytes `pack_files` (below) gives for the same
 files (it is what `pack_files` calls), reading each member from its own file object, so a 200 MB
 package is packed in a few MB of memory. `read_stream(handle, limits, source, ...)` reads an
 archive once, front to back, with every check `archive.read_archive` makes (names, kinds, links,
@@ -25,9 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Callable
 
-from manifests.archive import (_READ_ERRORS, _TAR_OVERHEAD, COMPRESS_LEVEL, INDEX_FILE, MAX_INDEX_BYTES, Limits,
+from manifests.archive import (_READ_ERRORS, _TAR_OVERHEAD, COMPRESS_LEVEL, INDEX_FILE, LEGACY_COMPRESS_LEVELS,
+                               MAX_INDEX_BYTES, Limits,
                                NameSpace, check_against_index, check_member, check_member_name, index_json,
-                               parse_index, trailing_tar_bytes)
+                               parse_index, sha256_hex, trailing_tar_bytes)
 from manifests.errors import AgentpkgError, ArchiveError, PayloadTooLarge, VerificationError
 from manifests.identifiers import show
 
@@ -306,3 +307,16 @@ class VerifiableFiles(Mapping):
 
     def __len__(self) -> int:
         return len(self.streamed.members)
+
+
+def pack_files(files: dict[str, bytes], level: int = COMPRESS_LEVEL) -> bytes:
+    """The archive bytes for `files` (relative path -> content). Same input, same bytes."""
+    out = io.BytesIO()
+    write_archive(out, [member_from_bytes(name, data) for name, data in files.items()], level)
+    return out.getvalue()
+
+
+def packs_to(files: dict[str, bytes], sha256: str) -> bool:
+    """Whether `files` are exactly the archive `sha256`: packed now, or as an earlier agentpkg packed
+    them (gzip level 9, before level 6), so an archive published then still matches its files."""
+    return any(sha256_hex(pack_files(files, level)) == sha256 for level in (COMPRESS_LEVEL, *LEGACY_COMPRESS_LEVELS))

@@ -10,7 +10,8 @@ import math
 from collections import defaultdict
 
 from client.package import verify_path
-from manifests.archive import pack_files, packs_to, sha256_hex
+from manifests.archive import sha256_hex
+from manifests.archive_stream import pack_files, packs_to
 from manifests.errors import AgentpkgError, did_you_mean
 from manifests.ports import port_differences
 from runtime.graph import BuiltStack

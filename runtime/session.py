@@ -144,7 +144,7 @@ def lock_pins(stack: StackFile, path: Path, agents: dict[str, ResolvedAgent], re
     `--repin` accepted for the same description and agents stays accepted."""
     from runtime.lock import lock_path, read_lock
     from runtime.pins import pin_report
-    from runtime.robots.models import get_robot
+    from runtime.robots.lookup import get_robot
 
     model = get_robot(stack.world.robot) if stack.world is not None and stack.world.robot else None
     return pin_report(stack, path, agents, model, read_lock(lock_path(path)), repin=repin)

@@ -36,7 +36,7 @@ from client.registry import open_registry
 from client.remote import RemoteBackend
 from client.retry import RetryPolicy
 from client.settings import Settings
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from manifests.errors import AgentpkgError, RegistryBusy
 from registry_server.asgi import WORKER_HEADER_VARIABLE
 from tests.factory import manifest_dict, mlp_onnx

@@ -8,7 +8,8 @@ import tarfile
 import pytest
 
 from client.package import extract_files, pack_folder, read_archive_file
-from manifests.archive import INDEX_FILE, Limits, build_index, pack_files, read_archive
+from manifests.archive import INDEX_FILE, Limits, build_index, read_archive
+from manifests.archive_stream import pack_files
 from manifests.errors import ArchiveError, IntegrityError, PayloadTooLarge
 
 

@@ -23,7 +23,8 @@ from typer.testing import CliRunner
 import agentpkg
 from client.cli import app as cli_app
 from client.package import read_folder
-from manifests.archive import check_file_kind, pack_files, read_archive
+from manifests.archive import check_file_kind, read_archive
+from manifests.archive_stream import pack_files
 from manifests.verify import verify_files
 
 torch = pytest.importorskip("torch")

@@ -78,7 +78,7 @@ def make_service(folder: Path, **settings) -> RegistryService:
 
 def publish(service: RegistryService, folder: Path) -> dict:
     from client.package import load_package
-    from manifests.archive import pack_files
+    from manifests.archive_stream import pack_files
 
     return service.publish(pack_files(load_package(folder).files))
 

@@ -16,7 +16,8 @@ import zlib
 import pytest
 
 from client.package import verify_path
-from manifests.archive import INDEX_FILE, Limits, build_index, pack_files, parse_index, read_archive
+from manifests.archive import INDEX_FILE, Limits, build_index, parse_index, read_archive
+from manifests.archive_stream import pack_files
 from manifests.errors import ArchiveError, IntegrityError, PayloadTooLarge
 from tests.factory import mlp_onnx, write_agent
 from tests.hostile import assert_unchanged, refused, snapshot

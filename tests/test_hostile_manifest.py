@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from manifests.base import validate_or_raise
 from manifests.errors import ManifestError, StackError, VerificationError
 from manifests.manifest import AgentManifest, parse_manifest

@@ -31,7 +31,7 @@ import pytest
 import tomli_w
 
 from client.package import load_package
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from manifests.errors import ManifestError, NotFound, StackError, VerificationError
 from manifests.manifest import parse_manifest
 from manifests.stack import load_stack
@@ -40,7 +40,8 @@ from registry_server.config import RegistryConfig
 from registry_server.db import CertifyJobRow, VersionRow
 from registry_server.service import RegistryService
 from runtime.landlock import abi_version
-from runtime.robots.models import SHIPPED_DIR, get_robot
+from runtime.robots.models import SHIPPED_DIR
+from runtime.robots.lookup import get_robot
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import refused
 from tests.registry_fixtures import RUNNER, cli_app

@@ -26,7 +26,7 @@ from sqlalchemy import select, update
 
 from client.package import load_package
 from client.registry import open_registry
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from manifests.claims import compare_claims
 from manifests.errors import AgentpkgError, ConfigError, ManifestError, TooManyRequests, VerificationError
 from manifests.manifest import parse_manifest

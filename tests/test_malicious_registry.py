@@ -18,7 +18,8 @@ import pytest
 
 from client.registry import open_registry
 from client.store import MARKER, installed_path
-from manifests.archive import pack_files, read_archive, sha256_hex
+from manifests.archive import read_archive, sha256_hex
+from manifests.archive_stream import pack_files
 from manifests.errors import AgentpkgError, ArchiveError, IntegrityError
 from client.package import load_package
 from tests.factory import manifest_dict, write_agent

@@ -22,7 +22,8 @@ from client.package import load_package
 from client.registry import open_registry
 from client.settings import Settings
 from manifests import signatures as sig
-from manifests.archive import pack_files, sha256_hex
+from manifests.archive import sha256_hex
+from manifests.archive_stream import pack_files
 from manifests.errors import ConfigError
 from manifests.manifest import MANIFEST_FILE, parse_manifest
 from registry_server.auth import LOCAL, hash_token

@@ -8,7 +8,7 @@ import pytest
 from manifests.errors import ConfigError
 from manifests.stack import WorkspaceSpec
 from runtime.nodes.base import Episode, NodeContext, Trial
-from runtime.robots.models import get_robot
+from runtime.robots.lookup import get_robot
 from runtime.worlds.pybullet_world import PyBulletWorld, make
 
 WS = WorkspaceSpec()

@@ -16,7 +16,8 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from manifests.archive import INDEX_FILE, Limits, build_index, pack_files, read_archive
+from manifests.archive import INDEX_FILE, Limits, build_index, read_archive
+from manifests.archive_stream import pack_files
 from manifests.base import validate_or_raise
 from manifests.errors import AgentpkgError
 from manifests.manifest import AgentManifest, parse_manifest

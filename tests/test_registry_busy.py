@@ -22,7 +22,7 @@ import pytest
 
 from client.remote import RemoteBackend
 from client.retry import RetryPolicy
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from manifests.errors import RegistryBusy
 from registry_server.verification import Admission
 from tests.factory import manifest_dict, write_agent

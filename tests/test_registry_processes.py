@@ -13,7 +13,7 @@ import httpx
 
 from client.package import load_package
 from client.registry import open_registry
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from tests.factory import write_agent
 from tests.registry_fixtures import free_port
 

@@ -33,7 +33,7 @@ from client.retry import RetryPolicy
 from client.registry import open_registry
 from client import store
 from client.settings import Settings
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from manifests.errors import ConfigError
 from registry_server.asgi import WORKER_HEADER_VARIABLE
 from registry_server.config import RegistryConfig

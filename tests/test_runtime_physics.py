@@ -16,7 +16,7 @@ from manifests.stack import load_stack
 from runtime import session
 from runtime.graph import build_stack
 from runtime.nodes.agent_node import ResolvedAgent
-from runtime.robots.models import get_robot
+from runtime.robots.lookup import get_robot
 from runtime.robots.reach_policy import reach_ports
 from runtime.scheduler import Scheduler
 from runtime.trials import episodes, trials_from_file

@@ -24,7 +24,8 @@ from client.settings import get_settings
 from client.store import MARKER, installed_path
 from client.trust import TrustFile, assess, load_trust, revoke_key, trust_key, untrust_key
 from manifests import signatures as sig
-from manifests.archive import pack_files, sha256_hex
+from manifests.archive import sha256_hex
+from manifests.archive_stream import pack_files
 from manifests.errors import ConfigError, Conflict, Forbidden, IntegrityError, NotFound
 from registry_server.db import VersionRow
 from tests.factory import write_agent

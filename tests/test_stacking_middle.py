@@ -12,7 +12,7 @@ from runtime.logic.ik_node import IKNode
 from runtime.logic.perception import Perception
 from runtime.logic.stacking import StackingMiddle, format_point, make
 from runtime.nodes.base import Episode, EpisodeFailure, NodeContext, Trial
-from runtime.robots.models import get_robot
+from runtime.robots.lookup import get_robot
 from runtime.robots.reach_policy import goal_port
 from runtime.worlds import grid
 from runtime.worlds.pybullet_world import PyBulletWorld

@@ -24,7 +24,7 @@ import pytest
 import tomli_w
 from PIL import Image, ImageDraw
 
-from manifests.archive import pack_files
+from manifests.archive_stream import pack_files
 from manifests.signatures import CERTIFICATE_KIND, canonical_payload, generate_keypair, key_id, package_payload, sign
 from registry_server.certify import registry_key
 from registry_server.db import CertificateRow

@@ -13,25 +13,16 @@ from typing import Optional
 
 import typer
 
-from client.cli.output import console, print_json, safe_text
+from client.cli.output import print_json
 from manifests.errors import AgentpkgError, ManifestError
 from runtime.cli.app import app
+from runtime.cli.robot_common import RobotsOption, _numbers, _say
+from runtime.cli.robot_ready import ready
 
 robot_app = typer.Typer(help="Robot descriptions: list them, check one, find its ready pose (docs/robots.md).",
                         no_args_is_help=True)
 app.add_typer(robot_app, name="robot")
-
-RobotsOption = typer.Option(None, "--robots", help="a folder of <name>/robot.toml, searched after the shipped "
-                                                   "robots (default: AGENTPKG_ROBOTS, then $AGENTPKG_HOME/robots)")
-
-
-def _say(text: str) -> None:
-    console.print(safe_text(text, markup=False), soft_wrap=True, highlight=False, markup=False)  # "[arm]" stays
-
-
-def _numbers(values) -> str:
-    return "[" + ", ".join(f"{round(float(v), 6) + 0.0:.4g}" for v in values) + "]"  # + 0.0: no "-0"
-
+robot_app.command("ready")(ready)
 
 def _where(path: Path) -> str:
     from runtime.robots.models import SHIPPED_DIR
@@ -78,7 +69,7 @@ def check(
 ) -> None:
     """Validate a robot description and say what it describes; every problem is listed at once."""
     from runtime.robots.description_checks import pybullet_fk_error
-    from runtime.robots.models import find_robot_file, get_robot
+    from runtime.robots.lookup import find_robot_file, get_robot
 
     path, _ = find_robot_file(robot, robots)
     model = get_robot(robot, robots)
@@ -122,7 +113,7 @@ def list_(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """The robots found by name: shipped ones first, then the user folders."""
-    from runtime.robots.models import get_robot, list_robots
+    from runtime.robots.lookup import get_robot, list_robots
 
     rows = []
     for found in list_robots(robots):
@@ -152,5 +143,3 @@ def list_(
             state = f"{row['dof']} joints, {'gripper' if row['gripper'] else 'no gripper (reach only)'}"
         _say(f"{row['name']:<16} {row['where']:<8} {state}  {_relative(Path(row['file']))}")
 
-
-from runtime.cli import robot_ready  # noqa: E402,F401  (registers `runtime robot ready` on robot_app)

@@ -1,4 +1,5 @@
-"""`runtime robot ready NAME_OR_FILE`: a ready pose to paste into robot.toml (runtime/robots/ready_pose.py).
+"""`runtime robot ready NAME_OR_FILE`: a ready pose to paste into robot.toml (runtime/robots/ready_pose.py),
+registered on `runtime robot` by runtime/cli/robot.py.
 
 The description is loaded without its ready pose (it may be missing, or the one being replaced) and
 without the workspace check; `runtime robot check` runs both once the pose is in the file.
@@ -11,10 +12,9 @@ from typing import Optional
 import typer
 
 from client.cli.output import print_json
-from runtime.cli.robot import RobotsOption, _numbers, _say, robot_app
+from runtime.cli.robot_common import RobotsOption, _numbers, _say
 
 
-@robot_app.command("ready")
 def ready(
     robot: str = typer.Argument(..., help="a robot name (`runtime robot list`), a robot.toml, or its folder"),
     robots: Optional[Path] = RobotsOption,
@@ -25,7 +25,7 @@ def ready(
 ) -> None:
     """Find a ready pose: the tool pointing down over the workspace centre, the joints away from their limits."""
     from runtime.robots.description import load_robot_file
-    from runtime.robots.models import find_robot_file
+    from runtime.robots.lookup import find_robot_file
     from runtime.robots.ready_pose import find_ready_pose
 
     path, expected = find_robot_file(robot, robots)

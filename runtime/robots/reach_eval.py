@@ -100,7 +100,7 @@ def evaluate_agent_folder(folder, episodes: int = 200, seed: int = 0, log=print,
     from pathlib import Path
 
     from manifests.manifest import load_manifest
-    from runtime.robots.models import get_robot
+    from runtime.robots.lookup import get_robot
     from runtime.robots.reach_manifest import record_evaluation
     from runtime.robots.reach_policy import ReachPolicy
 

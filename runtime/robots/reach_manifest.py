@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
     """`python -m runtime.robots.reach_manifest FOLDER --robot NAME --version X.Y.Z`: `rewrite_reach_manifest`."""
     import argparse
 
-    from runtime.robots.models import get_robot
+    from runtime.robots.lookup import get_robot
 
     args = argparse.ArgumentParser(description=rewrite_reach_manifest.__doc__)
     args.add_argument("folder", type=Path)

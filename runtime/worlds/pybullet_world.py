@@ -22,7 +22,8 @@ from manifests.ports import Port
 from manifests.stack import WorkspaceSpec
 from runtime.nodes.base import Episode, Layout, NodeContext, WorldNode
 from runtime.robots.ik_solver import solve_ik
-from runtime.robots.models import RobotModel, get_robot
+from runtime.robots.models import RobotModel
+from runtime.robots.lookup import get_robot
 from runtime.robots.reach_policy import action_port, reach_ports
 from runtime.robots.sim import RobotSim
 from runtime.worlds import scene
