@@ -14,13 +14,17 @@ Everything in a package, manifest, stack, trials, lock or config file comes from
 - syntax errors become the caller's error type (`ManifestError` by default) naming the file, line
   and column.
 
-No I/O beyond `load_toml_file`, which reads at most the size limit (plus one byte) from disk.
+No I/O beyond `read_bounded` (and `load_toml_file`, which uses it): a regular file only (a
+device such as /dev/zero, a FIFO or a folder is refused without reading it or waiting for a
+writer), at most the size limit (plus one byte) read from it.
 """
 from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import stat
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -33,7 +37,8 @@ MAX_DEPTH = 32
 MAX_INT = 2**63 - 1
 MIN_INT = -(2**63)
 
-__all__ = ["MAX_DOCUMENT_BYTES", "MAX_DEPTH", "load_toml", "load_toml_file", "load_json", "check_tree"]
+__all__ = ["MAX_DOCUMENT_BYTES", "MAX_DEPTH", "load_toml", "load_toml_file", "load_json", "check_tree",
+           "read_bounded"]
 
 
 def load_toml(text: str | bytes, source: str, what: str = "TOML file",
@@ -62,13 +67,44 @@ def load_toml_file(path: str | Path, what: str = "TOML file", error_type: type[A
                    *, max_bytes: int = MAX_DOCUMENT_BYTES) -> tuple[dict, str]:
     """(parsed document, its text) from a file, reading no more than the size limit allows."""
     path = Path(path)
+    text = _bounded_text(read_bounded(path, what, error_type, max_bytes=max_bytes), str(path), what, error_type,
+                         max_bytes)
+    return load_toml(text, str(path), what, error_type, max_bytes=max_bytes), text
+
+
+def read_bounded(path: str | Path, what: str, error_type: type[AgentpkgError] = ManifestError,
+                 *, max_bytes: int = MAX_DOCUMENT_BYTES) -> bytes:
+    """The bytes of a regular file of at most `max_bytes`; anything else is `error_type`, said at once.
+
+    Opened without blocking (a FIFO opened for reading waits for a writer otherwise), then checked
+    on the open file: a folder, a device or a FIFO is refused unread, a file whose size is over the
+    limit unread too; and no more than `max_bytes + 1` bytes are ever read (a file growing, or one
+    whose size the kernel does not know, such as /proc's)."""
+    path = Path(path)
     try:
-        with path.open("rb") as handle:
-            raw = handle.read(max_bytes + 1)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
     except OSError as error:
         raise error_type(f"{path}: cannot read the {what} ({error.strerror or error})") from None
-    text = _bounded_text(raw, str(path), what, error_type, max_bytes)
-    return load_toml(text, str(path), what, error_type, max_bytes=max_bytes), text
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            kind = "a folder" if stat.S_ISDIR(info.st_mode) else "a device, a FIFO or a socket"
+            raise error_type(f"{path}: not a regular file ({kind}); the {what} must be an ordinary file")
+        if info.st_size > max_bytes:
+            raise error_type(f"{path}: the {what} is {info.st_size:,} bytes, over the size limit of {max_bytes} "
+                             "bytes; refused")
+        chunks, left = [], max_bytes + 1
+        while left > 0:
+            chunk = os.read(fd, min(left, 1 << 20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+        return b"".join(chunks)
+    except OSError as error:
+        raise error_type(f"{path}: cannot read the {what} ({error.strerror or error})") from None
+    finally:
+        os.close(fd)
 
 
 def load_json(data: str | bytes, source: str, what: str = "JSON file",

@@ -19,9 +19,10 @@ from typing import TYPE_CHECKING
 from rich.table import Table
 
 from client.cli.output import safe_text
-from manifests.errors import ConfigError
+from manifests.errors import ConfigError, StackError
 from manifests.manifest import write_atomic
 from manifests.stack import load_stack
+from manifests.toml_safe import load_json, read_bounded
 from runtime.scheduler import EpisodeResult
 
 if TYPE_CHECKING:
@@ -49,22 +50,26 @@ def build_report(stack_name: str, lock: dict, results: list[EpisodeResult], extr
     return report
 
 
-MAX_REPORT_BYTES = 64 * 1024 * 1024
+MAX_REPORT_BYTES = 64 * 1024 * 1024  # ~1-2 kB an episode: far more than the most episodes a report may hold
 
 
 def read_report_run(path: Path, stack_path: Path) -> tuple[list[Trial], int, dict]:
-    """(trials, seed, perturbations) of a report written by `runtime run`, to run it again."""
+    """(trials, seed, perturbations) of a report written by `runtime run`, to run it again.
+
+    Read like any input from elsewhere: a regular file of at most `MAX_REPORT_BYTES`
+    (`manifests.toml_safe.read_bounded`: /dev/zero or a FIFO is refused unread), JSON within
+    `load_json`'s bounds (nesting, finite numbers, 64-bit integers), its trials validated by the
+    trials file's model (`runtime.trials.trials_from_report`) and its perturbations by `perturb.resolve`.
+    """
     from runtime import perturb
-    from runtime.nodes.base import Trial
+    from runtime.trials import trials_from_report
 
     fix = f"Give a report that `runtime run --report FILE` wrote for {stack_path}."
     try:
-        size = Path(path).stat().st_size
-        if size > MAX_REPORT_BYTES:  # ~1 kB an episode: far more than any run writes
-            raise ConfigError(f"{path}: {size:,} bytes is not a run report (at most {MAX_REPORT_BYTES:,})", hint=fix)
-        report = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as error:
-        raise ConfigError(f"{path}: not a readable run report ({error})", hint=fix) from None
+        raw = read_bounded(path, "run report", ConfigError, max_bytes=MAX_REPORT_BYTES)
+        report = load_json(raw, str(path), "run report", ConfigError, max_bytes=MAX_REPORT_BYTES)
+    except ConfigError as error:
+        raise ConfigError(error.message, hint=fix) from None
     if not isinstance(report, dict) or not all(k in report for k in ("stack", "episodes", "perturbations")):
         raise ConfigError(f"{path}: not a run report with its perturbations (no 'stack', 'episodes' or "
                           "'perturbations'; reports before --perturb existed cannot be re-run)", hint=fix)
@@ -74,17 +79,22 @@ def read_report_run(path: Path, stack_path: Path) -> tuple[list[Trial], int, dic
                           f"is '{stack.name}'", hint=fix)
     recorded = report["perturbations"]
     try:
+        if not isinstance(recorded, dict):
+            raise TypeError("perturbations is not a table")
         seed = recorded["seed"]
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise TypeError(f"seed {seed!r} is not an integer")
         values = perturb.resolve({key: value for key, value in recorded.items() if key in perturb.KEYS})
-        trials = [Trial.from_dict(entry["trial"]) for entry in report["episodes"]]
     except ConfigError as error:
         raise ConfigError(f"{path}: perturbations: {error.message}", hint=fix) from None
-    except (KeyError, TypeError, ValueError) as error:
+    except (KeyError, TypeError) as error:
         raise ConfigError(f"{path}: damaged run report ({error})", hint=fix) from None
-    if not trials:
+    if isinstance(report["episodes"], list) and not report["episodes"]:
         raise ConfigError(f"{path}: the report has no episodes to run again", hint=fix)
+    try:
+        trials = trials_from_report(report, str(path))
+    except StackError as error:
+        raise ConfigError(error.message, problems=error.problems, hint=fix) from None
     return trials, seed, values
 
 

@@ -8,13 +8,20 @@ from its base), c along +y (see `manifests.stack.WorkspaceSpec`).
 uniformly among that shape's goals, then the cubes uniformly among the 84 table placements that do
 not already solve it. So each shape gets a third of the episodes, where drawing uniformly over the
 165 goals would give towers only 5%.
+
+`trials_from_report` reads a run report's trials with the trials file's own model (`TrialSpec`,
+at most `MAX_TRIALS`), so a report is checked exactly as a `--trials` file is.
 """
 from __future__ import annotations
 
-import numpy as np
+from typing import Annotated, Any
 
-from manifests.errors import ConfigError, did_you_mean
-from manifests.stack import load_trials
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from manifests.base import validate_or_raise
+from manifests.errors import ConfigError, StackError, did_you_mean
+from manifests.stack import MAX_TRIALS, TrialSpec, at_most, load_trials
 from runtime.nodes.base import Episode, Trial
 from runtime.worlds import grid
 
@@ -50,9 +57,40 @@ def parse_shapes(text: str) -> tuple[str, ...]:
 
 
 def trials_from_file(path) -> list[Trial]:
-    return [Trial(cubes=tuple(tuple(c) for c in t.cubes), goal=None if t.goal is None else tuple(t.goal),
-                  goal_cells=None if t.goal_cells is None else tuple(tuple(c) for c in t.goal_cells))
-            for t in load_trials(path)]
+    return [_trial(t) for t in load_trials(path)]
+
+
+class _ReportEpisode(BaseModel):
+    """A report's episode as `--from-report` reads it: its trial, nothing else (the rest is results)."""
+
+    model_config = ConfigDict(extra="ignore")
+    trial: TrialSpec
+
+    @field_validator("trial", mode="before")
+    @classmethod
+    def _without_derived(cls, trial: Any) -> Any:
+        # `Trial.to_dict` adds the goal's shape, and a tower's `goal` beside its goal_cells: both follow
+        # from goal_cells, which the episode is run from
+        if isinstance(trial, dict) and "goal_cells" in trial:
+            return {key: value for key, value in trial.items() if key not in ("shape", "goal")}
+        return {key: value for key, value in trial.items() if key != "shape"} if isinstance(trial, dict) else trial
+
+
+class _ReportEpisodes(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+    episodes: Annotated[list[_ReportEpisode], at_most(MAX_TRIALS, "episodes", "a report may run again, as a "
+                                                      "trials file may hold")] = Field(min_length=1, max_length=MAX_TRIALS)
+
+
+def trials_from_report(report: dict, source: str) -> list[Trial]:
+    """The trials of a run report's episodes, validated as a trials file's are, or a `StackError`."""
+    checked = validate_or_raise(_ReportEpisodes, report, source, "run report", StackError)
+    return [_trial(episode.trial) for episode in checked.episodes]
+
+
+def _trial(spec: TrialSpec) -> Trial:
+    return Trial(cubes=tuple(tuple(c) for c in spec.cubes), goal=None if spec.goal is None else tuple(spec.goal),
+                 goal_cells=None if spec.goal_cells is None else tuple(tuple(c) for c in spec.goal_cells))
 
 
 def episodes(trials: list[Trial], seed: int) -> list[Episode]:

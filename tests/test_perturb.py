@@ -291,7 +291,7 @@ def test_from_report_refuses_other_stacks_damaged_reports_and_mixed_options(tmp_
     grid_stack = str(EXAMPLES / "grid_stack.toml")
     assert "is a report of the stack 'panda_stack', and" in refusal(["run", grid_stack, "--from-report", str(report)])
     report.write_text("{not json")
-    assert "not a readable run report" in refusal(["run", grid_stack, "--from-report", str(report)])
+    assert "run report is not valid JSON" in refusal(["run", grid_stack, "--from-report", str(report)])
     assert "leave out --perturb" in refusal(["run", grid_stack, "--from-report", str(report), "--perturb", "drop=0.1"])
     report.write_text(json.dumps({"stack": "grid_stack", "episodes": [{"trial": {"cubes": [[0, 0]]}}],
                                   "perturbations": {"seed": 0, "drop": 7}}))
@@ -302,7 +302,7 @@ def test_from_report_refuses_other_stacks_damaged_reports_and_mixed_options(tmp_
     with report.open("wb") as huge:  # sparse: no disk used, and it is never read
         huge.truncate(65 * 1024 * 1024)
     refused(lambda: read_report_run(report, EXAMPLES / "grid_stack.toml"), ConfigError,
-            r"68,157,440 bytes is not a run report \(at most 67,108,864\)", megabytes=8)
+            r"the run report is 68,157,440 bytes, over the size limit of 67108864 bytes", megabytes=8)
 
 
 def test_the_suite_runs_the_same_trials_per_row_and_prints_json(tmp_path):

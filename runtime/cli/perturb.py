@@ -21,8 +21,10 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from client.cli.errors import err_console
 from client.cli.options import RegistryOption, whole_number
 from client.cli.output import console, print_json, safe_text
+from client.cli.output_paths import check_outputs
 from manifests.errors import ConfigError
 from runtime.cli.app import app
 
@@ -95,6 +97,7 @@ def perturb_suite(
     registry: RegistryOption = None,
 ) -> None:
     """Run the standard perturbation suite: success rate, decisions and sim time per condition."""
+    outputs = check_outputs({"--write-doc": write_doc}, inputs=stacks)
     if n_episodes < 1 or (target_episodes is not None and target_episodes < 1):
         raise ConfigError("--episodes and --target-episodes must be at least 1")
     if not 1 <= jobs <= 64:
@@ -125,6 +128,7 @@ def perturb_suite(
     total = sum(count(name) for _, rows in plans for name, _ in rows)
     jobs_list = [(stack, name, values, trials[:count(name)], seed, registry) for stack, rows in plans
                  for name, values in rows]
+    outputs.create_folders(lambda text: err_console.print(safe_text(text)))
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, disable=json_out) as progress:
         task = progress.add_task("perturb", total=total)

@@ -23,6 +23,7 @@ import typer
 
 from client.cli.options import RegistryOption, RequireSignedOption, whole_number
 from client.cli.output import safe_text
+from client.cli.output_paths import check_outputs
 from manifests.errors import AgentpkgError, ConfigError, InterfaceMismatch
 from runtime.cli.app import app
 
@@ -95,6 +96,7 @@ def reach(
     from runtime.robots import get_robot
     from runtime.robots.reach_eval import evaluate_reach
 
+    outputs = check_outputs({"--report": report})
     if episodes < 1:
         raise AgentpkgError(f"--episodes must be at least 1, not {episodes}.")
     model = get_robot(robot)
@@ -104,8 +106,10 @@ def reach(
     result = {"robot": model.name, "low": label, **{k: v for k, v in result.items() if k != "robot"}}
     text = json.dumps(result, indent=1)
     if report is not None:
-        report.parent.mkdir(parents=True, exist_ok=True)
-        report.write_text(text + "\n")
+        from manifests.manifest import write_atomic
+
+        outputs.create_folders(lambda line: typer.echo(safe_text(line, markup=False), err=True))
+        write_atomic(report, (text + "\n").encode())
         median = "n/a" if result["median_time_s"] is None else f"{result['median_time_s']:.3f} s"
         typer.echo(f"{safe_text(label, markup=False)} on {model.name}: {episodes} goals, "
                    f"within 5 mm {result['within_5mm']:.3f}, "

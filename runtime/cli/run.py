@@ -10,6 +10,7 @@ import typer
 from client.cli.errors import err_console
 from client.cli.options import RegistryOption, RequireSignedOption, whole_number
 from client.cli.output import console, print_json, safe_text
+from client.cli.output_paths import check_outputs
 from manifests.errors import ConfigError, RuntimeFailure, did_you_mean
 from runtime.cli.app import app
 
@@ -118,6 +119,8 @@ def run(
     require_signed: RequireSignedOption = False,
 ) -> None:
     """Run the stack's episodes (checks first; nothing moves if a check fails)."""
+    # before anything starts (the zenoh node processes, agent installs): a run must not end unwritable
+    outputs = check_outputs({"--report": report_file, "--gif": gif}, inputs=(stack, trials_file, from_report))
     if transport == "zenoh" and not gif:  # the node launcher imports and loads while this process does
         from runtime.transport.launcher import prestart
 
@@ -151,6 +154,7 @@ def run(
         raise
     for note in loaded.notes:
         err_console.print(safe_text(note))
+    outputs.create_folders(lambda text: err_console.print(safe_text(text)))
     report = run_loaded(loaded, trials, seed, realtime=realtime, gif=gif, show_progress=not json_out,
                         transport=transport, listen=listen, external=tuple(external), perturbations=perturbations)
     if report_file:
