@@ -7,6 +7,8 @@
 - `auth`     tokens (random, stored as sha256 hashes) and their scopes;
 - `service`  `RegistryService`: publish, resolve, download, search, yank, tokens, gc. Everything
              the registry guarantees is enforced here, once, for both ways in;
+- `verification` an upload's verification (`check_upload`), which the server runs in helper
+             processes beside each worker, and the admission bound past which a publish is `503`;
 - `api`      the FastAPI app over the service (`create_app`), errors mapped in one place;
 - `schemas`  what the API takes and gives (answer models, `ErrorResponse`, bounded parameters),
              which is what `/openapi.json` promises;
