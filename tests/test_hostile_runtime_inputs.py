@@ -368,3 +368,36 @@ def test_agentpkg_number_options_take_only_plain_ascii_numbers(args):
     result = CliRunner().invoke(cli_app.app, args)
     assert result.exit_code == 2, result.output
     assert "is not a" in result.output and "number" in result.output
+
+
+# ---- agentpkg export's folder: checked before the model is loaded -------------------------------------
+
+def export(*args: str):
+    from client.cli import app as cli_app
+
+    cli_app._register()
+    return CliRunner().invoke(cli_app.app, ["export", *args])
+
+
+def test_export_into_a_folder_under_a_file_is_refused_before_the_model_is_loaded(tmp_path):
+    (tmp_path / "notes.txt").write_text("a file")
+    model = tmp_path / "model.zip"
+    model.write_bytes(b"not even a zip: it is never opened")
+    before = snapshot(tmp_path)
+    result = export(str(model), str(tmp_path / "notes.txt" / "agent"), "--env", "CartPole-v1")
+    assert result.exit_code == 1 and f"{tmp_path / 'notes.txt'} is a file, not a folder" in str(result.exception)
+    assert_unchanged(before, tmp_path)
+
+
+def test_export_into_an_unwritable_place_is_refused_before_the_model_is_loaded(tmp_path):
+    model = tmp_path / "model.zip"
+    model.write_bytes(b"never opened")
+    result = export(str(model), "/sys/agentpkg-agent", "--env", "CartPole-v1")
+    assert result.exit_code == 1 and "FOLDER: cannot write in /sys" in str(result.exception), result.output
+
+
+def test_export_into_a_file_is_refused_before_the_model_is_loaded(tmp_path):
+    model = tmp_path / "model.zip"
+    model.write_bytes(b"never opened")
+    result = export(str(model), str(model), "--env", "CartPole-v1")
+    assert result.exit_code == 1 and f"FOLDER {model}: is a file, not a folder" in str(result.exception)

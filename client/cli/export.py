@@ -20,6 +20,7 @@ from client.cli.app import app
 from client.cli.errors import err_console
 from client.cli.options import decimal_number, whole_number
 from client.cli.output import console, print_json
+from client.cli.output_paths import check_outputs
 from manifests.errors import ConfigError
 
 # client.export.parity's limit, for the help text; not imported from there because it loads numpy
@@ -52,6 +53,7 @@ def export(
     # one's dependencies (torch, onnx, stable-baselines3) would make every one of them slow to start
     from client.export import export_sb3, export_torch
 
+    outputs = check_outputs({}, folders={"FOLDER": folder})  # before any model is loaded
     if torchscript and vecnormalize is not None:
         raise ConfigError("--vecnormalize is for Stable-Baselines3 models; fold a TorchScript model's "
                           "normalisation into the model itself")
@@ -64,6 +66,7 @@ def export(
     if torchscript or trust_pickles:
         err_console.print(f"loading {files} runs {'TorchScript' if torchscript else 'pickled'} code from "
                           f"{'them' if vecnormalize else 'it'}: only export models you made yourself")
+    outputs.create_folders(lambda text: err_console.print(escape(text)))
     if torchscript:
         result = export_torch(model, folder, input_specs=inputs, action=action, env_id=env, name=name,
                               parity_samples=samples, seed=seed, force=force, rate_hz=rate)

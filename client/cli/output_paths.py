@@ -1,4 +1,4 @@
-"""The files a long command will write (`--report`, `--gif`, `--write-doc`), checked before it starts.
+"""The files a long command will write (`--report`, `--gif`, `--write-doc`, export's folder), checked first.
 
 A run that takes minutes must not end with "cannot write the report": `check_outputs` refuses,
 before anything runs, every output path that could not be written, each in one `ConfigError`
@@ -49,9 +49,23 @@ class Outputs:
             say(f"created the folder {folder} for {option}")
 
 
-def check_outputs(outputs: dict[str, Path | None], inputs: Iterable[Path | None] = ()) -> Outputs:
-    """Every given output path (option -> path; None: not given) checked, or a `ConfigError`."""
+def check_outputs(outputs: dict[str, Path | None], inputs: Iterable[Path | None] = (),
+                  folders: dict[str, Path | None] | None = None) -> Outputs:
+    """Every given output path (option -> path; None: not given) checked, or a `ConfigError`.
+
+    `folders` are outputs that are folders (`agentpkg export MODEL FOLDER`): an existing one must be
+    a folder, a missing one must be possible to create."""
     checked = Outputs()
+    for option, folder in (folders or {}).items():
+        if folder is None:
+            continue
+        folder = Path(folder)
+        if os.path.lexists(folder) and not folder.is_dir():
+            raise ConfigError(f"{option} {folder}: is a file, not a folder", hint=f"Give a folder. {NOTHING_RAN}")
+        missing = _check_folder(option, Path(os.path.abspath(folder)))
+        if missing is not None:
+            checked.missing[option] = folder
+        checked.paths[option] = folder
     seen: dict[str, str] = {}  # absolute path -> the option that named it
     given_inputs = [Path(p) for p in inputs if p is not None]
     for option, path in outputs.items():
