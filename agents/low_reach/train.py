@@ -130,7 +130,7 @@ def run(argv: list[str] | None = None, robot: str | None = None, log=print) -> P
     package = package_identity(args)
 
     from agents.common_reach import CONFIGS, default_threads, train
-    from runtime.robots.reach_card import write_card
+    from runtime.robots.reach_card import folder_text, write_card
 
     cfg = CONFIGS[args.config]()
     if args.steps is not None:
@@ -145,7 +145,7 @@ def run(argv: list[str] | None = None, robot: str | None = None, log=print) -> P
 
         evaluate_agent_folder(out, episodes=args.physics_episodes, seed=args.seed, log=log, model=model)
     write_card(out)
-    log(f"wrote {out}")
+    log(f"wrote {folder_text(out)}")
     return out
 
 
