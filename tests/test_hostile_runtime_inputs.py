@@ -401,3 +401,19 @@ def test_export_into_a_file_is_refused_before_the_model_is_loaded(tmp_path):
     model.write_bytes(b"never opened")
     result = export(str(model), str(model), "--env", "CartPole-v1")
     assert result.exit_code == 1 and f"FOLDER {model}: is a file, not a folder" in str(result.exception)
+
+
+def test_the_output_refusal_docs_runtime_md_shows_is_what_runtime_prints(tmp_path):
+    """docs/runtime.md ("Output files") shows a command and its answer: run it, compare them."""
+    text = (ROOT / "docs" / "runtime.md").read_text()
+    block = text[text.index("### Output files"):text.index("### Running a report again")]
+    lines = [line[4:] for line in block.splitlines() if line.startswith("    ")]
+    command, shown = lines[0], lines[1:]
+    assert command.startswith("$ runtime run ") and "# out/ is a folder" in command
+    (tmp_path / "out").mkdir()
+    args = command.removeprefix("$ runtime ").partition("#")[0].split()
+    result = subprocess.run([str(BIN / "runtime"), *args], capture_output=True, text=True, timeout=120,
+                            cwd=tmp_path, env={**os.environ, "COLUMNS": "200", "AGENTPKG_REGISTRY": str(tmp_path / "r")},
+                            stdin=subprocess.DEVNULL)
+    assert result.returncode == 1 and result.stdout == ""
+    assert result.stderr.splitlines() == shown

@@ -100,7 +100,7 @@ def _check_target(option: str, path: Path) -> None:
         raise ConfigError(f"{option} {path}: cannot be written ({error.strerror or error})", hint=NOTHING_RAN) from None
     if stat.S_ISDIR(info.st_mode):
         raise ConfigError(f"{option} {path}: is a folder, not a file",
-                          hint=f"Give a file name in it, e.g. {path / 'out'}{_suffix(option)}. {NOTHING_RAN}")
+                          hint=f"Give a file name in it, e.g. {path / ('run' + _suffix(option))}. {NOTHING_RAN}")
     if not stat.S_ISREG(info.st_mode):
         raise ConfigError(f"{option} {path}: not a regular file (a device, a FIFO or a socket); outputs are written "
                           "whole to a new file that then replaces the old one, so it would be replaced",
