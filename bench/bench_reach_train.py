@@ -11,7 +11,7 @@ in PyBullet physics). Runs alternate new, old, new, ... (`--rounds`), and the 1-
 average before and after each is printed: on these shared 2-core machines a busy minute costs the
 parallel update more than the serial one, so read the ratio with the load beside it.
 
-    python -m bench reach_train                      # full default runs: ~5 + ~8 min on 2 quiet cores
+    python -m bench reach_train                      # full default runs: ~2 + ~2.5 min of training on 2 cores
     python -m bench.bench_reach_train --steps 500000 --rounds 2
 """
 from __future__ import annotations
