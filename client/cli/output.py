@@ -104,6 +104,7 @@ def print_manifest_summary(manifest: AgentManifest, digest: str | None = None, e
         line(f"training: {t.algorithm} ({t.library} {t.library_version}), config {t.config}, "
              f"{t.steps:,} steps in "
              + (f"{t.wall_time_s:.0f} s" if t.wall_time_s is not None else "unknown time")
+             + (f" ({t.cpu_time_s:.0f} s CPU)" if t.cpu_time_s is not None else "")
              + f" on {t.hardware}, seed {t.seed}")
         line("learned from: " + (t.method or "not recorded (a manifest from before training.method)")
              + (f": {t.method_detail}" if t.method_detail else ""))
