@@ -20,6 +20,7 @@ from manifests.base import BoundedData, Finite, Hz, StrictModel, one_of, validat
 from manifests.errors import ManifestError, did_you_mean
 from manifests.goals import GOAL_KINDS
 from manifests.identifiers import FilePath, Identifier, MetricName, RobotName, ShortText, Text, check_agent_name, show
+from manifests.kinds import DEFAULT_KIND, KINDS, check_kind
 from manifests.ports import MAX_JOINTS, MAX_PORT_ELEMENTS, Port
 from manifests.semver import version_problem
 from manifests.toml_safe import load_toml, load_toml_file
@@ -257,6 +258,8 @@ class Evaluation(StrictModel):
 
 
 class AgentManifest(StrictModel):
+    kind: str = Field(default=DEFAULT_KIND, description="the package kind (manifests.kinds): agent; omitted in older "
+                                                         "manifests, which are agents")
     name: str
     version: str
     level: Literal["high", "low"]
@@ -275,6 +278,15 @@ class AgentManifest(StrictModel):
     environment: Environment | None = None
     training: Training | None = None
     evaluation: list[Evaluation] = Field(default_factory=list, max_length=MAX_EVALUATIONS)
+
+    @field_validator("kind")
+    @classmethod
+    def _known_kind(cls, value: str) -> str:
+        kind = KINDS[check_kind(value)]
+        if kind.manifest_file != MANIFEST_FILE:  # another kind's manifest is its own file and model
+            raise ValueError(f"a {kind.name} package's manifest is {kind.manifest_file}, not {MANIFEST_FILE}; "
+                             f"an {MANIFEST_FILE} describes an agent (leave `kind` out, or write kind = \"agent\")")
+        return value
 
     @field_validator("name")
     @classmethod

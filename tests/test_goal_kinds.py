@@ -90,7 +90,9 @@ def test_high_stacking_declares_towers_only_and_high_arrange_every_kind_in_new_v
 @pytest.mark.parametrize("folder", [HIGH_STACKING, HIGH_ARRANGE], ids=lambda p: p.name)
 def test_the_shipped_manifests_are_what_their_packaging_code_writes(tmp_path, folder):
     """`train.py --repackage` writes the package fields again and keeps the recorded training facts:
-    the shipped agent.toml is its output byte for byte (nobody typed goal_kinds or the version)."""
+    the shipped agent.toml is its output byte for byte (nobody typed goal_kinds or the version), less
+    the `kind` line every writer puts first since kinds exist (the shipped files predate it and are
+    left as published: a manifest without `kind` is an agent)."""
     from importlib import import_module
 
     train = import_module(f"agents.{folder.name}.train")
@@ -100,7 +102,7 @@ def test_the_shipped_manifests_are_what_their_packaging_code_writes(tmp_path, fo
     del old["goal_kinds"]  # as the previous version was
     (copy / "agent.toml").write_text(AgentManifest.model_validate({**old, "version": "1.0.0"}).to_toml())
     grid_package.repackage(copy, train.package_fields())
-    assert (copy / "agent.toml").read_text() == (folder / "agent.toml").read_text()
+    assert (copy / "agent.toml").read_text() == 'kind = "agent"\n' + (folder / "agent.toml").read_text()
     assert load_manifest(copy).training == load_manifest(folder).training
 
 

@@ -68,6 +68,7 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
     """(agent.toml text, manifest) for `init`; nothing is written here."""
     from client.export.scaffold import chosen_name, default_author, manifest_text
     from client.spaces import env_facts, env_version, parse_space, ports_for_spaces
+    from manifests.kinds import DEFAULT_KIND
     from manifests.manifest import MANIFEST_FILE
 
     explicit = bool(observation) or action is not None
@@ -102,7 +103,7 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
     name = chosen_name(folder, name)
     where = f"the environment {env_id}" if env_id else f"the robot {robot}"
     data: dict = {
-        "name": name, "version": "0.1.0", "level": level,
+        "kind": DEFAULT_KIND, "name": name, "version": "0.1.0", "level": level,
         "description": f"An agent for {where}.", "license": "UNLICENSED", "authors": [default_author()],
         "tags": [], "files": [CARD_FILE],
         "rate": {"hz": rate or fps or DEFAULT_RATE_HZ, "tolerance": 0.05, "mode": "periodic"},
@@ -116,6 +117,7 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
                       "action": action_port["name"], "transform": transform, "inputs": inputs}
     data["ports"] = ports
     comments = {
+        ("kind",): "an agent: a policy with typed ports (docs/manifest.md)",
         ("name",): "from the folder name",
         ("description",): "TODO: one sentence: what the agent does, how well",
         ("license",): "TODO: choose a license (an SPDX id, e.g. Apache-2.0 or MIT)",

@@ -16,6 +16,7 @@ from client.export import ExportError
 from client.export.scaffold import card_text, chosen_name, default_author, manifest_text
 from client.spaces import env_version
 from manifests.errors import AgentpkgError
+from manifests.kinds import DEFAULT_KIND
 from manifests.manifest import MANIFEST_FILE, AgentManifest, write_atomic
 from manifests.ports import PORT_TYPES
 from manifests.toml_safe import load_toml_file
@@ -88,7 +89,7 @@ def exported_manifest(folder: Path, *, name: str | None, level: str, description
     """(manifest data, TODO comments) every export starts from; the exporter adds [training]."""
     check_target(folder, True, env_id=env_id, level=level)
     data = {
-        "name": chosen_name(folder, name), "version": "0.1.0", "level": level,
+        "kind": DEFAULT_KIND, "name": chosen_name(folder, name), "version": "0.1.0", "level": level,
         "description": description, "license": "UNLICENSED", "authors": [default_author()], "files": [CARD_FILE],
         "rate": {"hz": rate_hz, "tolerance": 0.05, "mode": "periodic"},
     }
