@@ -35,9 +35,11 @@ def export(
     env: str | None = typer.Option(None, "--env", help="the Gymnasium id it acts in (e.g. Pendulum-v1)"),
     vecnormalize: Path | None = typer.Option(None, "--vecnormalize", help="VecNormalize statistics (VecNormalize.save)"),
     name: str | None = typer.Option(None, "--name", help="the agent's name (default: from the folder name)"),
-    samples: int = typer.Option(1000, "--parity-samples", parser=whole_number(), help=f"observations for the parity check (1..{MAX_SAMPLES})"),
+    samples: int = typer.Option(1000, "--parity-samples", parser=whole_number(),
+                                help=f"observations for the parity check (1..{MAX_SAMPLES})"),
     seed: int = typer.Option(0, "--seed", parser=whole_number(), help="seed of the sampled parity observations"),
-    rate: float | None = typer.Option(None, "--rate", parser=decimal_number(), help="the control rate in Hz (default: the env's render_fps)"),
+    rate: float | None = typer.Option(None, "--rate", parser=decimal_number(),
+                                      help="the control rate in Hz (default: the env's render_fps)"),
     trust_pickles: bool = typer.Option(False, "--trust-pickles", help="load the zip (and --vecnormalize) with "
                                        "Stable-Baselines3 and pickle: this executes code stored in the files; only "
                                        "for files you made yourself. Without it nothing in them is run"),

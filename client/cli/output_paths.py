@@ -32,10 +32,9 @@ NOTHING_RAN = "Nothing was run."
 
 @dataclass
 class Outputs:
-    """The checked outputs: option -> path, and the folders to create for them."""
+    """The checked outputs' missing folders (option -> the folder to make for it)."""
 
-    paths: dict[str, Path] = field(default_factory=dict)
-    missing: dict[str, Path] = field(default_factory=dict)  # option -> its file's folder, to be made
+    missing: dict[str, Path] = field(default_factory=dict)
 
     def create_folders(self, say: Callable[[str], object]) -> None:
         for option, folder in self.missing.items():
@@ -65,7 +64,6 @@ def check_outputs(outputs: dict[str, Path | None], inputs: Iterable[Path | None]
         missing = _check_folder(option, Path(os.path.abspath(folder)))
         if missing is not None:
             checked.missing[option] = folder
-        checked.paths[option] = folder
     seen: dict[str, str] = {}  # absolute path -> the option that named it
     given_inputs = [Path(p) for p in inputs if p is not None]
     for option, path in outputs.items():
@@ -85,7 +83,6 @@ def check_outputs(outputs: dict[str, Path | None], inputs: Iterable[Path | None]
         folder = _check_folder(option, Path(where).parent)
         if folder is not None:
             checked.missing[option] = folder
-        checked.paths[option] = path
     return checked
 
 

@@ -88,12 +88,14 @@ def perturb_suite(
     n_episodes: int = typer.Option(20, "--episodes", parser=whole_number(), help="random trials per row"),
     target_episodes: int | None = typer.Option(None, "--target-episodes", parser=whole_number(),
                                                help="trials for the rows with targets (default: --episodes)"),
-    seed: int = typer.Option(0, "--seed", parser=whole_number(), help="seed for the trials and every perturbation's draws"),
+    seed: int = typer.Option(0, "--seed", parser=whole_number(),
+                             help="seed for the trials and every perturbation's draws"),
     only: str | None = typer.Option(None, "--rows", help="comma-separated conditions to run (default: all)"),
     shapes: str = typer.Option("tower", "--shapes", help="goal shapes to draw: tower, column, table (comma-separated)"),
     json_out: bool = typer.Option(False, "--json", help="print the results as JSON"),
     write_doc: Path | None = typer.Option(None, "--write-doc", help="write the results as markdown here"),
-    jobs: int = typer.Option(1, "--jobs", parser=whole_number(), help="rows run in this many processes at once (progress per row)"),
+    jobs: int = typer.Option(1, "--jobs", parser=whole_number(),
+                             help="rows run in this many processes at once (progress per row)"),
     registry: RegistryOption = None,
 ) -> None:
     """Run the standard perturbation suite: success rate, decisions and sim time per condition."""
