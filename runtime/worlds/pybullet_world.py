@@ -4,21 +4,21 @@ One PyBullet client per world, opened at the first `reset` (building the node on
 ports, which `runtime check` reads). Each `step` is one physics tick at `physics_hz`; the robot
 state is read and published only every physics_hz / sensor_hz ticks, because reading it at
 240 Hz would cost more than the physics (the benchmark wants the full stack within 1.25x of bare
-stepping). `status()` judges the episode: success once a cube sits in every goal cell, the
-gripper has let go and everything has been still for `settle_s`; failure when a cube falls off
-the table or the time runs out. docs/physics.md describes the scene and the grasp.
+stepping). This module is the physics only (robot, scene, stepping, what is published): the grasp
+assist is `runtime.worlds.grasp_assist.GraspAssist`, and `status()` is the stacking task's judge
+(`runtime.tasks.stacking.judge.StackingJudge`) fed at every publish. docs/physics.md describes the
+scene and the grasp.
 """
 from __future__ import annotations
 
 import functools
-import itertools
-import math
 
 import numpy as np
 from runtime.robots.sim import connect, p  # pybullet without its build-time banner on stdout
 
 from manifests.errors import ConfigError
 from manifests.ports import Port
+from manifests.problems import Where
 from manifests.stack import WorkspaceSpec
 from runtime.nodes.base import Episode, Layout, NodeContext, WorldNode
 from runtime.robots.ik_solver import solve_ik
@@ -26,20 +26,18 @@ from runtime.robots.models import RobotModel
 from runtime.robots.lookup import get_robot
 from runtime.robots.reach_policy import action_port, reach_ports
 from runtime.robots.sim import RobotSim
+from runtime.tasks.stacking.judge import JUDGE_DEFAULTS, StackingJudge
 from runtime.worlds import scene
+from runtime.worlds.grasp_assist import GraspAssist
 
 DEFAULTS = {
     "sensor_hz": 40.0,
     "cube_mass": 0.0,  # 0: from the size and a hardwood density (87.5 g for 5 cm)
     "cube_friction": scene.CUBE_FRICTION,
     "cube_jitter_m": 0.0,  # uniform xy offset of each cube from its cell centre, seeded per episode
-    "time_limit_s": 120.0,
-    "settle_s": 1.0,
+    **JUDGE_DEFAULTS,  # time_limit_s, settle_s and the success test's tolerances
     "grasp_assist": True,
     "state_noise": 0.0,  # Gaussian std added to joint positions (rad) and velocities (rad/s)
-    "xy_tolerance_m": 0.015,
-    "z_tolerance_m": 0.010,
-    "still_speed_m_s": 0.01,
     "frame_width": 200,
     "frame_height": 150,
     # Load the robot's visual meshes into the physics client (slow: ~85% of the Panda's load time) and
@@ -47,8 +45,6 @@ DEFAULTS = {
     "visual_meshes": False,
 }
 ROBOT_STATE = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
-OPEN_CLOSURE = 0.1  # measured closure below which the gripper counts as open for the success test
-_MATCHINGS = tuple(itertools.permutations(range(3)))  # goal cell i holds cube perm[i]
 
 
 def gripper_port() -> dict:
@@ -86,19 +82,19 @@ class PyBulletWorld(WorldNode):
         super().__init__(context)
         if not context.robot:
             raise ConfigError(f"{context.name}: a PyBullet world needs a robot (robot = a robot name or a "
-                              "robot.toml path; `runtime robot list` shows the names)")
+                              "robot.toml path; `runtime robot list` shows the names)", where=Where(node=context.name))
         self.model: RobotModel = get_robot(context.robot)
         if not self.model.has_gripper:
             raise ConfigError(
                 f"{context.name}: the robot '{self.model.name}' has no gripper ({self.model.source} has no "
                 "[gripper] table), and the PyBullet world is the stacking scene: its grasp needs one",
                 hint="Add a [gripper] table to the robot file (docs/robots.md); a robot without a gripper is for "
-                     "reach only (`runtime reach`).")
+                     "reach only (`runtime reach`).", where=Where(node=context.name))
         self.workspace = context.workspace or WorkspaceSpec()
         self.params = scene.params_with_defaults(context.name, context.params, DEFAULTS)
         if not 0 < self.params["sensor_hz"] <= context.physics_hz:
             raise ConfigError(f"{context.name}.params.sensor_hz must be in (0, physics_hz = {context.physics_hz:g}], "
-                              f"not {self.params['sensor_hz']}")
+                              f"not {self.params['sensor_hz']}", where=Where(node=context.name))
         self.every = max(1, round(context.physics_hz / self.params["sensor_hz"]))
         self.dt = self.every / context.physics_hz
         ports = {d["name"]: d for d in reach_ports(self.model)}
@@ -110,8 +106,8 @@ class PyBulletWorld(WorldNode):
         self.client: int | None = None
         self.sim: RobotSim | None = None
         self.episode: Episode | None = None
-        self._status = None
-        self._in_place = False
+        self.judge: StackingJudge | None = None
+        self.assist: GraspAssist | None = None
         self._mirror: scene.Mirror | None = None
         self.push = None  # runtime.perturb.Push, called at the sensor rate when a run pushes a cube
 
@@ -158,14 +154,11 @@ class PyBulletWorld(WorldNode):
         # What every publish reads and judges against, computed once per episode (plain floats: the
         # publish runs at the sensor rate between physics steps, where numpy's small-array calls cost most)
         self._joint_ids = self.sim.arm + self.sim.fingers
-        self._goal_centres = [tuple(float(v) for v in self.workspace.cell_position(*cell))
-                              for cell in episode.trial.goal_cells]
+        self.judge = StackingJudge(self.params, [tuple(float(v) for v in self.workspace.cell_position(*cell))
+                                                 for cell in episode.trial.goal_cells])
+        self.assist = GraspAssist(self.client, self.sim, self.cubes, self.model.finger_force, self.params["grasp_assist"])
         self.ticks = 0
         self.closed = False
-        self.grasp = None  # (cube index, constraint id) while the assist holds a cube
-        self._ok_since = None
-        self._in_place = False
-        self._status = None
         return self._publish()
 
     def close(self) -> None:
@@ -192,7 +185,7 @@ class PyBulletWorld(WorldNode):
                 self.closed = closed
                 self.sim.set_gripper(not closed)
                 if not closed:
-                    self._let_go()
+                    self.assist.let_go()
         c, every = self.client, self.every
         for done in range(1, ticks + 1):
             p.stepSimulation(physicsClientId=c)
@@ -222,9 +215,8 @@ class PyBulletWorld(WorldNode):
         tcp, z_axis = self.sim.tcp_position_and_z()
         to_base = self.frames.to_base
         cubes = [to_base(p.getBasePositionAndOrientation(b, physicsClientId=c)[0]) for b in self.cubes]
-        self._update_grasp()
-        if self._status is None:
-            self._status = self._judge(cubes, closure)
+        self.assist.update(self.closed)
+        self.judge.observe(self.time, cubes, closure, self.closed, self.assist.grasp is not None, self._cube_speeds)
         # One float32 buffer per publish, the ports its views (in `outputs` order): one conversion and
         # one range check (runtime.nodes.base.Packed); a new buffer each time, since a node may keep
         # what it read.
@@ -232,95 +224,27 @@ class PyBulletWorld(WorldNode):
                           dtype=np.float32)
         return self._layout.pack(buffer)
 
-    # ---- grasp assist ----------------------------------------------------------------------
-    def _touching(self, cube: int) -> bool:
-        """Whether both fingers are in contact with `cube` now."""
-        body, c = self.sim.body, self.client
-        return all(p.getContactPoints(body, self.cubes[cube], linkIndexA=f, physicsClientId=c) for f in self.sim.fingers)
-
-    def _update_grasp(self) -> None:
-        """Engages a fixed constraint on a cube pinched by both fingers while the gripper is closed;
-        drops it as soon as either finger loses contact. Friction does the grasp; the constraint
-        only stops the slow slip that PyBullet's soft contacts let a held cube have."""
-        if not self.params["grasp_assist"]:
-            return
-        if self.grasp is not None:
-            if not self.closed or not self._touching(self.grasp[0]):
-                self._let_go()
-            return
-        if not self.closed:
-            return
-        for i in range(len(self.cubes)):
-            if self._touching(i):
-                c, body = self.client, self.sim.body
-                tcp = p.getLinkState(body, self.sim.tcp_index, computeForwardKinematics=True, physicsClientId=c)
-                cube_pos, cube_orn = p.getBasePositionAndOrientation(self.cubes[i], physicsClientId=c)
-                inv = p.invertTransform(tcp[4], tcp[5])
-                rel_pos, rel_orn = p.multiplyTransforms(*inv, cube_pos, cube_orn)
-                cid = p.createConstraint(body, self.sim.tcp_index, self.cubes[i], -1, p.JOINT_FIXED, [0, 0, 0],
-                                         rel_pos, [0, 0, 0], rel_orn, physicsClientId=c)
-                # About what the pads' friction could hold: it keeps the cube, it cannot lift the table.
-                p.changeConstraint(cid, maxForce=2 * self.model.finger_force, physicsClientId=c)
-                self.grasp = (i, cid)
-                return
-
-    def _let_go(self) -> None:
-        if self.grasp is not None:
-            p.removeConstraint(self.grasp[1], physicsClientId=self.client)
-            self.grasp = None
+    def _cube_speeds(self) -> list[float]:
+        return [np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self.client)[0]) for b in self.cubes]
 
     @property
     def holding(self) -> int | None:
-        """The cube the assist holds, if any (None without the assist)."""
-        return None if self.grasp is None else self.grasp[0]
+        """The cube the grasp assist holds, if any (None without the assist)."""
+        return None if self.assist is None else self.assist.holding
 
-    # ---- judging ---------------------------------------------------------------------------
+    # ---- the task's verdict ----------------------------------------------------------------
     def status(self) -> tuple[bool, str | None] | None:
-        return self._status
-
-    def _judge(self, cubes: np.ndarray, closure: float) -> tuple[bool, str | None] | None:
-        for i, xyz in enumerate(cubes):
-            if scene.fell_off(xyz):
-                return False, f"cube {i} fell off the table"
-        if self._tower_done(cubes, closure):
-            if self._ok_since is None:
-                self._ok_since = self.time
-            if self.time - self._ok_since >= self.params["settle_s"] - 1e-9:
-                return True, None
-        else:
-            self._ok_since = None
-        limit = self.params["time_limit_s"]
-        if self.time >= limit - 1e-9:
-            return False, f"episode time limit {limit:g} s"
-        return None
+        return None if self.judge is None else self.judge.status
 
     def completing(self) -> bool:
         """The cubes fill the goal cells and the gripper was told to let go: no more decisions
         while the settle time runs (the episode ends here in the grid world too)."""
-        return self._status is None and self._in_place is True and not self.closed
+        return self.judge is not None and self.judge.completing(self.closed)
 
-    def _tower_in_place(self, cubes) -> bool:
-        """Every goal cell holds its own cube within xy_tolerance_m horizontally and z_tolerance_m
-        vertically of its centre (one cube per cell, whatever the tolerances; for a tower this is the
-        old column check). `cubes`: three (x, y, z) in base_link. Plain floats: this runs at every
-        publish, and 9 distances are cheaper in Python than numpy's broadcasting of 3x3 arrays."""
-        xy, z = self.params["xy_tolerance_m"], self.params["z_tolerance_m"]
-        near = []
-        for cx, cy, cz in self._goal_centres:
-            row = [math.hypot(x - cx, y - cy) <= xy and abs(h - cz) <= z for x, y, h in cubes]
-            if not any(row):
-                return False  # a goal cell no cube is near: no matching (most publishes end here)
-            near.append(row)
-        return any(near[0][a] and near[1][b] and near[2][c] for a, b, c in _MATCHINGS)
-
-    def _tower_done(self, cubes: np.ndarray, closure: float) -> bool:
-        self._in_place = self._tower_in_place(cubes)
-        if not self._in_place:
-            return False
-        if self.closed or self.grasp is not None or closure > OPEN_CLOSURE:
-            return False
-        speeds = [np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self.client)[0]) for b in self.cubes]
-        return max(speeds) < self.params["still_speed_m_s"]
+    @property
+    def _in_place(self) -> bool:
+        """Whether the last publish found every goal cell filled (the judge's `in_place`)."""
+        return self.judge is not None and self.judge.in_place
 
     def pose(self) -> scene.Pose:
         """What a picture needs: every robot joint's position and each cube's pose (world frame)."""

@@ -18,6 +18,7 @@ import numpy as np
 from runtime.robots.sim import connect, description_variant, p  # pybullet without its build-time banner
 
 from manifests.errors import ConfigError, did_you_mean
+from manifests.problems import Problem, Where
 
 TABLE_SIZE = (1.2, 1.0, 0.75)  # x, y, height (m); top at z = 0
 TABLE_CENTER_XY = (0.3, 0.0)  # the base sits 0.3 m from the table's back edge
@@ -35,19 +36,20 @@ def params_with_defaults(node: str, given: dict[str, Any], defaults: dict[str, A
     """The node's params: `defaults` updated by `given`; an unknown name is a ConfigError with a hint."""
     unknown = [k for k in given if k not in defaults]
     if unknown:
-        problems = [f"{node}.params.{k}: unknown parameter{did_you_mean(k, defaults)}" for k in unknown]
+        problems = [Problem(Where(node=node, field=("params", k), label=f"{node}.params.{k}"),
+                            f"unknown parameter{did_you_mean(k, defaults)}") for k in unknown]
         raise ConfigError(f"Node '{node}' got parameters it does not know.", problems=problems,
-                          hint=f"Known parameters: {', '.join(sorted(defaults))}.")
+                          hint=f"Known parameters: {', '.join(sorted(defaults))}.", where=Where(node=node))
     merged = dict(defaults)
     for key, value in given.items():
         default = defaults[key]
         if isinstance(default, bool) and not isinstance(value, bool):
-            raise ConfigError(f"{node}.params.{key} must be true or false, not {value!r}")
+            raise ConfigError(f"{node}.params.{key} must be true or false, not {value!r}", where=Where(node=node))
         if isinstance(default, (int, float)) and not isinstance(default, bool):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{node}.params.{key} must be a number, not {value!r}")
+                raise ConfigError(f"{node}.params.{key} must be a number, not {value!r}", where=Where(node=node))
             if value < 0:
-                raise ConfigError(f"{node}.params.{key} must be >= 0, got {value}")
+                raise ConfigError(f"{node}.params.{key} must be >= 0, got {value}", where=Where(node=node))
         merged[key] = value
     return merged
 
@@ -94,11 +96,6 @@ def build_picture_table(client: int, frames: Frames) -> None:
                                 physicsClientId=client)
     p.createMultiBody(0, -1, floor, frames.to_world((TABLE_CENTER_XY[0], TABLE_CENTER_XY[1], -lz - 0.005)),
                       frames.base[1], physicsClientId=client)
-
-
-def fell_off(xyz_base) -> bool:
-    """A cube centre below the table top can only be over the edge (on its way to the floor, or there)."""
-    return xyz_base[2] < 0.0
 
 
 def build_cubes(client: int, size: float, mass: float, friction: float) -> list[int]:
