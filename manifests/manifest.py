@@ -119,6 +119,14 @@ class PolicyInput(StrictModel):
 TRANSFORMS = ("argmax", "identity", "clip", "tanh")
 
 
+class StateBinding(StrictModel):
+    """A recurrent state port: the ONNX input it feeds and the ONNX output that gives its next value."""
+
+    port: Identifier
+    input: Identifier
+    output: Identifier
+
+
 class Policy(StrictModel):
     file: FilePath
     format: Literal["onnx"] = "onnx"
@@ -127,6 +135,8 @@ class Policy(StrictModel):
     action: Identifier
     transform: str = "identity"
     scale: list[Finite] | None = Field(default=None, max_length=MAX_PORT_ELEMENTS)
+    state: list[StateBinding] | None = Field(default=None, max_length=MAX_LIST,
+                                             description="recurrent states carried from one call to the next")
 
     @field_validator("transform")
     @classmethod
@@ -337,10 +347,14 @@ class AgentManifest(StrictModel):
                     problems.append(f"policy.inputs[{i}] ({policy_input.name}): no port named '{port}'{did_you_mean(port, by_name)}")
                 elif by_name[port].role == "action":
                     problems.append(f"policy.inputs[{i}] ({policy_input.name}): port '{port}' is an action, not an input")
+                else:
+                    problems += _input_port_problems(f"policy.inputs[{i}] ({policy_input.name})", policy_input,
+                                                     by_name[port])
             if policy_input.mean is not None:
                 size = sum(by_name[p].size for p in policy_input.ports if p in by_name)
                 if len(policy_input.mean) != size or len(policy_input.std or []) != size:
                     problems.append(f"policy.inputs[{i}] ({policy_input.name}): mean/std need {size} values")
+        problems += _state_problems(self.policy, by_name)
         action = by_name.get(self.policy.action)
         if action is None:
             problems.append(f"policy.action: no port named '{self.policy.action}'{did_you_mean(self.policy.action, by_name)}")
@@ -358,7 +372,7 @@ class AgentManifest(StrictModel):
                 problems += transform_range_problems(self.policy, action)
         fed = {p for i in self.policy.inputs for p in i.ports}
         for port in self.ports:
-            if port.role != "action" and port.name not in fed:
+            if port.role not in ("action", "state") and port.name not in fed:
                 problems.append(f"ports ({port.name}): an input port that feeds no policy input")
         if sum(p.role == "action" for p in self.ports) != 1:
             problems.append("ports: declare exactly one action port")
@@ -405,7 +419,13 @@ class AgentManifest(StrictModel):
 
     @property
     def input_ports(self) -> list[Port]:
-        return [p for p in self.ports if p.role != "action"]
+        """The observations and goals: what a caller passes (recurrent states are the policy's own)."""
+        return [p for p in self.ports if p.role not in ("action", "state")]
+
+    @property
+    def state_ports(self) -> list[Port]:
+        """The recurrent states, in `policy.state`'s order."""
+        return [self.port(binding.port) for binding in self.policy.state or []]
 
     def packed_files(self) -> list[str]:
         """Every file an archive of this agent holds, in a stable order."""
@@ -414,6 +434,52 @@ class AgentManifest(StrictModel):
     def to_toml(self) -> str:
         data = self.model_dump(mode="json", exclude_none=True)
         return tomli_w.dumps(_drop_empty(data))
+
+
+def _input_port_problems(where: str, policy_input: PolicyInput, port: Port) -> list[str]:
+    """What a port may not do as (part of) an ONNX input: states are bound in policy.state, an image is an
+    input of its own, and mean/std normalise float values only."""
+    if port.role == "state":
+        return [f"{where}: port '{port.name}' is a recurrent state: bind it in policy.state (port, input, output), "
+                "not in inputs"]
+    problems = []
+    if port.type == "image" and len(policy_input.ports) > 1:
+        problems.append(f"{where}: port '{port.name}' is an image: it feeds an ONNX input of its own, never "
+                        "concatenated with other ports")
+    if policy_input.mean is not None and port.dtype not in ("float32", "float64"):
+        problems.append(f"{where}: mean/std normalise float inputs, and port '{port.name}' is {port.dtype}: "
+                        "normalise inside the graph instead")
+    return problems
+
+
+def _state_problems(policy: Policy, by_name: dict[str, Port]) -> list[str]:
+    """Every recurrent state port bound once, to an ONNX input and an output of its own."""
+    problems = []
+    bound: list[str] = []
+    inputs = [i.name for i in policy.inputs]
+    outputs = [policy.output]
+    for i, binding in enumerate(policy.state or []):
+        where = f"policy.state[{i}] ({binding.port})"
+        port = by_name.get(binding.port)
+        if port is None:
+            problems.append(f"{where}: no port named '{binding.port}'{did_you_mean(binding.port, by_name)}")
+        elif port.role != "state":
+            problems.append(f"{where}: port '{binding.port}' has role '{port.role}'; a recurrent state is a "
+                            "recurrent_state port with role 'state'")
+        if binding.port in bound:
+            problems.append(f"{where}: port '{binding.port}' is bound twice")
+        if binding.input in inputs:
+            problems.append(f"{where}: ONNX input '{binding.input}' is fed by another entry already")
+        if binding.output in outputs:
+            problems.append(f"{where}: ONNX output '{binding.output}' is read already (the action, or another state)")
+        bound.append(binding.port)
+        inputs.append(binding.input)
+        outputs.append(binding.output)
+    for port in by_name.values():
+        if port.role == "state" and port.name not in bound:
+            problems.append(f"ports ({port.name}): a recurrent state that policy.state does not bind (give "
+                            "[[policy.state]] port, input and output)")
+    return problems
 
 
 def _drop_empty(data: Any) -> Any:

@@ -5,93 +5,47 @@ dtype, a unit, a frame and a value range (and for joint ports the ordered joint 
 output port to an input port is allowed only when they agree on all of these; `port_differences`
 lists every disagreement with a message that names both ends.
 
+The types are an open registry (`manifests/port_types.py`): each says which units, shapes, dtypes
+and roles its ports may have, whether a range applies, and its own rules; `Port` checks a port
+against its type's entry.
+
 Declared sizes are bounded before anything allocates them (one upload declared 2^31 floats): a
-shape has 1 to `MAX_NDIM` (8) dimensions, each 1 to `MAX_DIM` (2^20), at most `MAX_PORT_ELEMENTS`
-(2^20) elements in all; a port lists at most `MAX_JOINTS` (64) joints and channels, `n` is at most
-`MAX_ACTIONS` (65536); range bounds are finite numbers within +-1e9.
+shape has 1 to `MAX_NDIM` (8) dimensions, each 1 to `MAX_DIM` (2^20), at most its type's
+`max_elements` (`MAX_PORT_ELEMENTS`, 2^20, for all but images) elements in all; a port lists at
+most `MAX_JOINTS` (64) joints and channels, `n` is at most `MAX_ACTIONS` (65536); range bounds are
+finite numbers within +-1e9.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from manifests.base import Finite, StrictModel, one_of
 from manifests.identifiers import Identifier, Label, Text
+from manifests.port_types import (DTYPES, MAX_PORT_ELEMENTS, PORT_TYPES, ROLES, TYPE_FIELDS, UNITS, PortType,
+                                  article, register_port_type)
 
 if TYPE_CHECKING:  # numpy is imported where ranges are checked: `agentpkg search` and `list` never load it
     import numpy as np
 
+__all__ = ["DTYPES", "MAX_PORT_ELEMENTS", "PORT_TYPES", "ROLES", "UNITS", "Port", "PortType", "port_differences",
+           "register_port_type"]
+
 MAX_NDIM = 8
 MAX_DIM = 2**20
-MAX_PORT_ELEMENTS = 2**20
 MAX_JOINTS = 64
 MAX_ACTIONS = 65536
-
-# unit -> physical dimension. SI names are preferred; a few common non-SI units are known so that a
-# mismatch can be named ("unit differs: m vs mm") instead of failing as "unknown".
-UNITS: dict[str, str] = {
-    "m": "length", "mm": "length", "cm": "length",
-    "rad": "angle", "deg": "angle",
-    "rad/s": "angular_velocity", "deg/s": "angular_velocity",
-    "m/s": "velocity",
-    "s": "time", "ms": "time",
-    "N": "force", "Nm": "torque", "kg": "mass",
-    "1": "dimensionless",
-}
-
-DTYPES = ("float32", "float64", "int32", "int64", "bool")
-
-ROLES = ("observation", "goal", "action")
-
-
-@dataclass(frozen=True)
-class PortType:
-    """What a port type fixes: its dimension, allowed shapes and the fields it needs."""
-
-    name: str
-    dimension: str | None  # None: any unit
-    shape: tuple[int, ...] | None  # None: the port declares it
-    description: str
-    needs_joints: bool = False
-    needs_n: bool = False
-    dtypes: tuple[str, ...] = ("float32", "float64")
-
-
-PORT_TYPES: dict[str, PortType] = {
-    t.name: t
-    for t in [
-        PortType("occupancy_grid", "dimensionless", None,
-                 "boolean 3x3x3 grids, one per channel, indexed [channel, r, c, h]"),
-        PortType("discrete_action", "dimensionless", (1,),
-                 "one integer in [0, n) with named actions", needs_n=True, dtypes=("int64", "int32")),
-        PortType("index", "dimensionless", (1,),
-                 "one integer in [0, n): a discrete observation (e.g. a Gymnasium Discrete space)",
-                 needs_n=True, dtypes=("int64", "int32")),
-        PortType("position3d", "length", (3,), "a 3D point (x, y, z) in `frame`"),
-        PortType("direction3d", "dimensionless", (3,), "a unit vector in `frame`"),
-        PortType("quaternion", "dimensionless", (4,), "an orientation (x, y, z, w) in `frame`"),
-        PortType("joint_positions", "angle", None, "positions of the named joints", needs_joints=True),
-        PortType("joint_velocities", "angular_velocity", None,
-                 "velocities (or velocity targets) of the named joints", needs_joints=True),
-        PortType("gripper_command", "dimensionless", (1,), "0 = open, 1 = closed"),
-        PortType("duration", "time", (1,), "a time span, e.g. the time since the last observation"),
-        PortType("flag", "dimensionless", (1,), "a boolean as 0 / 1", dtypes=("float32", "float64", "bool")),
-        PortType("scalar", None, (1,), "one number with a unit"),
-        PortType("vector", None, None, "a vector with a unit"),
-    ]
-}
 
 Bound = Finite | list[Finite]
 
 
 class Port(StrictModel):
-    """One input or output of an agent or a node."""
+    """One input or output of an agent or a node (or, role `state`, a recurrent policy's memory)."""
 
     name: Identifier
-    role: Literal["observation", "goal", "action"] = "observation"
+    role: Literal["observation", "goal", "action", "state"] = "observation"
     type: str
     shape: list[int] = Field(max_length=MAX_NDIM)
     dtype: str = "float32"
@@ -102,6 +56,12 @@ class Port(StrictModel):
     n: int | None = Field(default=None, le=MAX_ACTIONS)
     labels: list[Label] | None = Field(default=None, max_length=MAX_ACTIONS)
     channels: list[Identifier] | None = Field(default=None, max_length=MAX_JOINTS)
+    # the fields of some types only (`PortType.fields`): images, recurrent states
+    encoding: str | None = Field(default=None, max_length=32, description="image: the pixel encoding (rgb8, ...)")
+    layout: str | None = Field(default=None, max_length=8, description="image: HWC or CHW")
+    initial: Bound | None = Field(default=None, description="recurrent_state: the value it starts from (0)")
+    reset: Literal["episode", "never"] | None = Field(default=None, description="recurrent_state: when it goes "
+                                                                                 "back to initial (episode)")
     description: Text = ""
 
     @field_validator("type")
@@ -121,46 +81,55 @@ class Port(StrictModel):
 
     @field_validator("shape")
     @classmethod
-    def _positive_shape(cls, value: list[int]) -> list[int]:
+    def _positive_shape(cls, value: list[int], info: ValidationInfo) -> list[int]:
         if not value or any(d <= 0 for d in value):
             raise ValueError(f"shape must be a non-empty list of positive sizes, got {value}")
-        if any(d > MAX_DIM for d in value) or math.prod(value) > MAX_PORT_ELEMENTS:
+        kind = PORT_TYPES.get(info.data.get("type", ""))
+        limit = kind.max_elements if kind is not None else MAX_PORT_ELEMENTS
+        if any(d > MAX_DIM for d in value) or math.prod(value) > limit:
             raise ValueError(f"shape {value} declares {math.prod(value)} elements, over the limit of "
-                             f"{MAX_PORT_ELEMENTS} per port (each size at most {MAX_DIM})")
+                             f"{limit} per {kind.name + ' ' if limit != MAX_PORT_ELEMENTS else ''}port "
+                             f"(each size at most {MAX_DIM})")
         return value
 
     @model_validator(mode="after")
     def _fits_its_type(self) -> "Port":
         kind = PORT_TYPES[self.type]
+        a_type = article(self.type)
+        if self.role not in kind.roles:
+            if self.role == "state":
+                raise ValueError(f"role 'state' is for recurrent_state ports, not {self.type}")
+            raise ValueError(f"{a_type} port has role {' or '.join(kind.roles)}, not {self.role}")
+        for field in TYPE_FIELDS:
+            if getattr(self, field) is not None and field not in kind.fields:
+                takes = [t.name for t in PORT_TYPES.values() if field in t.fields]
+                raise ValueError(f"'{field}' applies to {' and '.join(takes)} ports only, not {self.type}")
         if kind.dimension is not None and UNITS[self.unit] != kind.dimension:
             units = [u for u, d in UNITS.items() if d == kind.dimension]
             raise ValueError(
-                f"unit '{self.unit}' is a {UNITS[self.unit]}, but a {self.type} port needs a "
+                f"unit '{self.unit}' is a {UNITS[self.unit]}, but {a_type} port needs a "
                 f"{kind.dimension} ({', '.join(units)})"
             )
         if kind.shape is not None and tuple(self.shape) != kind.shape:
-            raise ValueError(f"a {self.type} port has shape {list(kind.shape)}, not {self.shape}")
+            raise ValueError(f"{a_type} port has shape {list(kind.shape)}, not {self.shape}")
         if self.dtype not in kind.dtypes:
-            raise ValueError(f"a {self.type} port has dtype {' or '.join(kind.dtypes)}, not {self.dtype}")
-        if self.type == "occupancy_grid" and self.shape[-3:] != [3, 3, 3]:
-            raise ValueError(f"an occupancy_grid port ends in [3, 3, 3] (r, c, h), not {self.shape}")
-        if self.channels is not None and self.type == "occupancy_grid" and len(self.shape) == 4 \
-                and len(self.channels) != self.shape[0]:
-            raise ValueError(f"{len(self.channels)} channel names for {self.shape[0]} channels")
+            raise ValueError(f"{a_type} port has dtype {' or '.join(kind.dtypes)}, not {self.dtype}")
         if kind.needs_joints:
             if not self.joints:
-                raise ValueError(f"a {self.type} port must list its joints in order (joints = [...])")
+                raise ValueError(f"{a_type} port must list its joints in order (joints = [...])")
             if self.shape != [len(self.joints)]:
                 raise ValueError(f"shape {self.shape} does not match its {len(self.joints)} joints")
             if len(set(self.joints)) != len(self.joints):
                 raise ValueError("joint names repeat")
         if kind.needs_n:
             if not self.n or self.n < 1:
-                raise ValueError(f"a {self.type} port needs n (the number of "
+                raise ValueError(f"{a_type} port needs n (the number of "
                                  f"{'values' if self.type == 'index' else 'actions'}) >= 1")
             if self.labels is not None and len(self.labels) != self.n:
                 raise ValueError(f"{len(self.labels)} labels for n = {self.n} actions")
         if self.range is not None:
+            if not kind.ranged:
+                raise ValueError(f"{a_type} port takes no range: its values are whatever the policy carries")
             import numpy as np
 
             low, high = (np.broadcast_to(np.asarray(b, dtype=float), (self.size,)) if _fits(b, self.size)
@@ -169,6 +138,8 @@ class Port(StrictModel):
                 raise ValueError(f"range bounds must be numbers or lists of {self.size} numbers")
             if np.any(low > high):
                 raise ValueError(f"range low {self.range[0]} is above high {self.range[1]}")
+        if kind.check is not None:
+            kind.check(self)
         return self
 
     @property
@@ -188,7 +159,21 @@ class Port(StrictModel):
         """`position3d [3] float32 m @ base_link`: the short form used in messages."""
         shape = "x".join(str(d) for d in self.shape)
         frame = f" @ {self.frame}" if self.frame else ""
-        return f"{self.type} [{shape}] {self.dtype} {self.unit}{frame}"
+        own = "".join(f" {f}={_show(getattr(self, f))}" for f in PORT_TYPES[self.type].fields
+                      if getattr(self, f) is not None)
+        return f"{self.type} [{shape}] {self.dtype} {self.unit}{frame}{own}"
+
+    def initial_values(self) -> np.ndarray:
+        """A recurrent state's starting value as a flat float array of `size` (0 where none is declared)."""
+        import numpy as np
+
+        return np.broadcast_to(np.asarray(0.0 if self.initial is None else self.initial, dtype=float),
+                               (self.size,)).copy()
+
+    @property
+    def resets_each_episode(self) -> bool:
+        """A recurrent state goes back to `initial` at the start of each episode unless `reset = "never"`."""
+        return self.reset != "never"
 
 
 def _fits(bound: Bound, size: int) -> bool:
@@ -203,7 +188,8 @@ def port_differences(dst: Port, src: Port, dst_name: str | None = None, src_name
     """
     head = f"{dst_name or dst.name} ({dst.summary()}) <- {src_name or src.name} ({src.summary()})"
     diffs: list[str] = []
-    for field in ("type", "shape", "dtype", "unit", "frame"):
+    own = PORT_TYPES[dst.type].fields if dst.type in PORT_TYPES else ()
+    for field in ("type", "shape", "dtype", "unit", "frame", *own):
         want, got = getattr(dst, field), getattr(src, field)
         if want != got:
             diffs.append(f"{field} differs: {_show(want)} vs {_show(got)}")
