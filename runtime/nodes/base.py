@@ -146,6 +146,9 @@ class Node:
         """Releases resources (simulator connections, sessions)."""
 
 
+VELOCITY_TYPES = ("joint_velocities",)  # the port types `WorldNode.safe_stop` zeroes
+
+
 class WorldNode(Node):
     """A world steps the simulation once per scheduler tick and judges the episode."""
 
@@ -165,6 +168,24 @@ class WorldNode(Node):
             if out or self.status() is not None:
                 return done, out
         return ticks, {}
+
+    def safe_stop(self, t: float, inputs: dict[str, np.ndarray]) -> bool:
+        """Holds the robot still after a failure elsewhere in the stack; True if it had a robot to stop.
+
+        A transport calls it instead of stopping anything itself (the Zenoh coordinator, when a node
+        dies mid-run). The default steps once with zero on every joint-velocity input and the other
+        `inputs` (the latest ones) as they were, so nothing else changes: the gripper stays as it was
+        commanded, nothing opens. A world whose robot stops otherwise (a brake) overrides it.
+        """
+        velocity = [port for port, spec in self.inputs.items() if spec.type in VELOCITY_TYPES]
+        if not velocity:
+            return False
+        held = dict(inputs)
+        for port in velocity:
+            spec = self.inputs[port]
+            held[port] = np.zeros(spec.shape, dtype=spec.dtype)
+        self.step(t, held, frozenset(velocity))
+        return True
 
     def completing(self) -> bool:
         """True while the task looks done and the world is waiting out its settle time.

@@ -34,7 +34,6 @@ from runtime.transport import control, wire
 HEARTBEAT_S = 0.1
 _DATA, _CONTROL, _ANNOUNCE = 0, 1, 2
 _FRESH = object()  # a chained source's outputs have all arrived from this step
-VELOCITY_TYPES = ("joint_velocities",)
 
 
 class WireStats:
@@ -297,18 +296,13 @@ class NodeProcess:
         return self._done(msg, published, judged=True, ticks=offset + 1)
 
     def _stop_robot(self, msg: dict) -> bool:
-        """A world steps once with zero on its velocity inputs, so the robot holds still."""
-        velocity = [p for p, spec in self.node.inputs.items() if spec.type in VELOCITY_TYPES]
-        if not isinstance(self.node, WorldNode) or not velocity or self.episode < 0:
+        """A world's safe stop (`WorldNode.safe_stop`) on its latest inputs; False for other nodes,
+        or before any episode began (no robot yet)."""
+        if not isinstance(self.node, WorldNode) or self.episode < 0:
             return False
         present = [(self.codec.t.wires[i][1], tuple(self.codec.t.wires[i][2:]), seq)
                    for i, _, seq, _ in msg["inputs"] if seq]
-        inputs = self._inputs(present)
-        for port in velocity:
-            spec = self.node.inputs[port]
-            inputs[port] = np.zeros(spec.shape, dtype=spec.dtype)
-        self.node.step(msg.get("t", 0.0), inputs, frozenset(velocity))
-        return True
+        return self.node.safe_stop(msg.get("t", 0.0), self._inputs(present))
 
     def _prepare(self, timeout_s: float = 10.0) -> list[str]:
         """Loads what the first step would (an agent's ONNX session), then waits until the consumers
