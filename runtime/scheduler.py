@@ -11,11 +11,15 @@ so a node sees which inputs are new. Inputs that have had no message yet are abs
 Every published value is checked against its port: a NaN or out-of-range output ends the episode
 with a reason naming the node and port. So do a node's `EpisodeFailure` and the world's verdict.
 
+The scheduler is the in-process transport (`runtime.transport.inprocess`): its nodes are started
+by building the stack, its messages are the bus's latched values, its time is a `Clock`
+(`runtime.transport.clock`: as fast as it goes, or `--realtime`).
+
 Hook points (for perturbations: latency, dropped messages):
 - publishing: `Bus.publish` stores a node's outputs (checked) as the latest value per (node, port);
 - per-wire delivery: `Scheduler._inputs` is the ONE place a node's inputs are read off the bus
-  (`TickPlan.take_new` decides which are new); a delayed or dropped wire is a different value /
-  `new` set returned there;
+  (`TickPlan.take_new` decides which are new, for every transport); a delayed or dropped wire is a
+  different value / `new` set returned there;
 - the world's inputs are read once per run of quiet ticks in `run_episode` (the `inputs, new =
   inputs_of(bus, world_slot)` line), and the run is stepped by `WorldNode.advance` in one call
   when nothing watches single ticks: a message delayed to arrive mid-run must end the run, i.e.
@@ -25,7 +29,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -33,6 +37,10 @@ from manifests.ports import Port
 from manifests.stack import WORLD, StackFile
 from runtime.graph import BuiltStack
 from runtime.nodes.base import Episode, EpisodeFailure, Packed
+from runtime.transport.clock import clock_for
+
+if TYPE_CHECKING:
+    from runtime.transport.base import Clock
 
 Key = tuple[str, str]  # (node, port)
 _NOTHING_NEW: frozenset[str] = frozenset()
@@ -187,13 +195,6 @@ def check_value(node: str, name: str, value, check: PortCheck) -> np.ndarray:
                          f"[{low[bad]:.4g}, {high[bad]:.4g}]")
 
 
-def pace(start: float, tick: int, hz: float) -> None:
-    """`--realtime`: wait until the wall clock since `start` has caught up with simulated time."""
-    ahead = tick / hz - (time.perf_counter() - start)
-    if ahead > 0:
-        time.sleep(ahead)
-
-
 class TickPlan:
     """When each node is due and which of its inputs are new: the logic every transport shares.
 
@@ -265,11 +266,16 @@ class TickPlan:
 
 
 class Scheduler:
+    """The in-process transport's engine: every node of a built stack stepped in this process.
+
+    It is a `runtime.transport.base.Transport` (`run_episode`, `report`); `clock` (or `realtime`,
+    which picks `WallClock`) decides when ticks may start."""
+
     bus_type = Bus  # the bus an unperturbed episode runs on (a test's subclass may log what it carries)
 
-    def __init__(self, built: BuiltStack, realtime: bool = False, perturbation=None):
+    def __init__(self, built: BuiltStack, realtime: bool = False, perturbation=None, clock: Clock | None = None):
         self.built = built
-        self.realtime = realtime
+        self.clock = clock if clock is not None else clock_for(realtime)
         # runtime.perturb.Hooks, or None: an unperturbed run keeps the plain plan and bus (no cost)
         self.perturbation = perturbation
         self.plan = perturbation.plan(built.stack) if perturbation else TickPlan(built.stack)
@@ -278,29 +284,15 @@ class Scheduler:
         self.checks = {(name, port): PortCheck(spec) for name, node in built.all_nodes().items()
                        for port, spec in node.outputs.items()}
 
+    def report(self) -> dict | None:
+        """Nothing of its own for the run report: the messages never leave this process."""
+        return None
+
     def _inputs(self, bus: Bus, slot: _Slot) -> tuple[dict, frozenset[str]]:
         """The node's inputs that have a value, and which of them are new since its last step."""
         present, new = self.plan.take_new(bus, slot)
         values = bus.values
         return {wire[0]: values[wire[1]] for wire in present}, new
-
-    @staticmethod
-    def _plain_inputs(bus: Bus, slot: _Slot) -> tuple[dict, frozenset[str]]:
-        """`_inputs` for the plain `TickPlan` in one pass (what `take_new` marks, the same values): it
-        runs ~3,000 times an episode, so the wires' list and the second loop are left out."""
-        inputs, new, values, seqs, seen = {}, [], bus.values, bus.seq, slot.seen
-        for port, source in slot.wires:
-            seq = seqs.get(source)
-            if seq is None:
-                continue
-            inputs[port] = values[source]
-            if seq != seen.get(source):
-                new.append(port)
-                seen[source] = seq
-        return inputs, frozenset(new) if new else _NOTHING_NEW
-
-    def _due(self, bus: Bus, slot: _Slot, tick: int) -> bool:
-        return self.plan.due(bus, slot, tick, self.built.world.completing)
 
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
         bus = self.perturbation.begin(episode, self) if self.perturbation else self.bus_type(self.checks)
@@ -308,22 +300,19 @@ class Scheduler:
         world = self.built.world
         hz = world.tick_hz
         start = time.perf_counter()
+        clock = self.clock
+        clock.begin(hz)
         tick, failure, success = 0, None, False
         nodes = self.built.nodes
         self.plan.reset()
         # The loop below runs ~4,000 times an episode between physics steps: what it calls is looked up
-        # once here. A periodic node is due when `tick % period == 0` (TickPlan.due's rule, inlined);
-        # an event-driven one asks the plan. An empty output dict publishes nothing, so it is not sent.
-        steppers = [(slot, slot.name, nodes[slot.name].step, slot.period if slot.trigger is None else None)
-                    for slot in self.slots]
-        # A subclass's or a perturbation's plan decides delivery through `_inputs` (the hook point)
-        plain = type(self.plan) is TickPlan and type(self)._inputs is Scheduler._inputs
-        inputs_of = self._plain_inputs if plain else self._inputs
-        due, quiet_ticks = self._due, self.plan.quiet_ticks
+        # once here. An empty output dict publishes nothing, so it is not sent.
+        steppers = [(slot, slot.name, nodes[slot.name].step) for slot in self.slots]
+        inputs_of, due, quiet_ticks, completing = self._inputs, self.plan.due, self.plan.quiet_ticks, world.completing
         publish, world_step, status, world_slot = bus.publish, world.step, world.status, self.world_slot
-        realtime = self.realtime
+        paced = clock.paced
         # Nothing watches single ticks: a run of quiet ticks is one call (WorldNode.advance)
-        batched = on_tick is None and not realtime
+        batched = on_tick is None and not paced
         advance = world.advance
         try:
             publish(WORLD, world.reset(episode))
@@ -333,8 +322,8 @@ class Scheduler:
             while verdict is None:
                 t = tick / hz
                 bus.now = tick
-                for slot, name, step, period in steppers:
-                    if (tick % period == 0) if period is not None else due(bus, slot, tick):
+                for slot, name, step in steppers:
+                    if due(bus, slot, tick, completing):
                         out = step(t, *inputs_of(bus, slot))
                         if out:
                             publish(name, out)
@@ -367,8 +356,8 @@ class Scheduler:
                     tick += 1
                     if on_tick is not None:
                         on_tick(tick)
-                    if realtime:
-                        pace(start, tick, hz)
+                    if paced:
+                        clock.wait(tick)
                     verdict = status()
                     if verdict is not None:
                         success, failure = verdict

@@ -1,26 +1,27 @@
 """`runtime run stack.toml`: check, then run episodes with a progress display and a summary."""
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
+from typer.core import TyperCommand
 
 from client.cli.errors import err_console
 from client.cli.options import RegistryOption, RequireSignedOption, whole_number
 from client.cli.output import console, print_json, safe_text
 from client.cli.output_paths import check_outputs
-from manifests.errors import ConfigError, RuntimeFailure, did_you_mean
+from manifests.errors import ConfigError, RuntimeFailure
 from runtime.cli.app import app
+from runtime.transport import base as transports
 
 if TYPE_CHECKING:
     from runtime import session
 
 # The runtime's own modules (the session, the scheduler, the world with PyBullet and onnxruntime)
-# are imported inside the functions: `runtime --help` imports every command module.
-
-TRANSPORTS = ("inprocess", "zenoh")
+# are imported inside the functions: `runtime --help` imports every command module. How the nodes
+# run is a registered transport (runtime/transport/base.py), looked up by name: no transport is
+# named here.
 
 
 def run_loaded(loaded: session.LoadedStack, trials, seed: int, realtime: bool = False,
@@ -30,37 +31,27 @@ def run_loaded(loaded: session.LoadedStack, trials, seed: int, realtime: bool = 
     """The report of the episodes; `perturbations` (resolved, `runtime.perturb`) are recorded in it
     with the seed, perturbed or not, so that `--from-report` can run it again."""
     from runtime import perturb
-    from runtime.scheduler import Scheduler
+    from runtime.transport.clock import clock_for
 
-    if transport not in TRANSPORTS:
-        raise ConfigError(f"unknown transport '{transport}'{did_you_mean(transport, TRANSPORTS)}; "
-                          f"known: {', '.join(TRANSPORTS)}")
-    if transport == "zenoh" and gif:
-        raise ConfigError("--gif needs the world in this process: run it with --transport inprocess")
+    chosen = transports.get(transport)
     perturbations = perturbations or perturb.resolve({})
-    if transport == "zenoh" and perturb.describe(perturbations) != "none":
-        raise ConfigError("--perturb runs in one process: run it with --transport inprocess")
-    hooks, derived = perturb.prepare(loaded.built, perturbations) if transport == "inprocess" else (None, {})
-    with contextlib.ExitStack() as transport_scope:
-        if transport == "zenoh":
-            from runtime.transport.coordinator import zenoh_coordinator
-            from runtime.transport.startup_view import startup_view
-
-            with startup_view(err_console, enabled=show_progress) as view:  # a row per node until all are up
-                scheduler = transport_scope.enter_context(zenoh_coordinator(
-                    loaded, realtime=realtime, listen=listen, external=external, status=view.update,
-                    gui=loaded.built.world.context.gui, say=lambda text: err_console.print(safe_text(text))))
-        else:
-            scheduler = Scheduler(loaded.built, realtime=realtime, perturbation=hooks)
-        report = _run_episodes(loaded, scheduler, trials, seed, gif, show_progress, hooks, on_episode)
-        if transport == "zenoh":
-            report["transport"] = scheduler.transport_report()
+    transports.check_supported(chosen, gif=gif is not None, listen=listen is not None, external=bool(external),
+                               perturbations=perturb.describe(perturbations) != "none")
+    hooks, derived = perturb.prepare(loaded.built, perturbations)
+    options = transports.RunOptions(clock=clock_for(realtime), gui=loaded.built.world.context.gui, listen=listen,
+                                    external=tuple(external), perturbation=hooks, show_progress=show_progress,
+                                    console=err_console, say=lambda text: err_console.print(safe_text(text)))
+    with chosen.open(loaded, options) as running:
+        report = _run_episodes(loaded, running, trials, seed, gif, show_progress, hooks, on_episode)
+        facts = running.report()
+        if facts is not None:
+            report["transport"] = facts
     report["seed"] = seed
     report["perturbations"] = {**perturbations, "seed": seed, **({"derived": derived} if derived else {})}
     return report
 
 
-def _run_episodes(loaded: session.LoadedStack, scheduler, trials, seed: int, gif: Path | None,
+def _run_episodes(loaded: session.LoadedStack, running: transports.Transport, trials, seed: int, gif: Path | None,
                   show_progress: bool, hooks=None, on_episode=None) -> dict:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -76,7 +67,7 @@ def _run_episodes(loaded: session.LoadedStack, scheduler, trials, seed: int, gif
                       disable=not show_progress, transient=False) as progress:
             task = progress.add_task(safe_text(loaded.stack.name), total=len(trials), last="")
             for episode in episodes(trials, seed):
-                result = scheduler.run_episode(episode, recorder.on_tick if recorder else None)
+                result = running.run_episode(episode, recorder.on_tick if recorder else None)
                 results.append(result)
                 if hooks is not None:
                     records.append(hooks.episode_record())
@@ -94,7 +85,18 @@ def _run_episodes(loaded: session.LoadedStack, scheduler, trials, seed: int, gif
     return report
 
 
-@app.command()
+class _RunCommand(TyperCommand):
+    """`runtime run`: its `--transport` help lists the registered transports when help is shown
+    (looking them up imports importlib.metadata, which `runtime --help` need not pay for)."""
+
+    def format_help(self, ctx, formatter) -> None:
+        for param in self.params:
+            if param.name == "transport":
+                param.help = f"how the nodes run, one of the registered transports: {transports.help_text()}"
+        super().format_help(ctx, formatter)
+
+
+@app.command(cls=_RunCommand)
 def run(
     stack: Path = typer.Argument(..., help="the stack file"),
     trials_file: Path | None = typer.Option(None, "--trials", help="TOML with [[trial]] cubes / goal tables"),
@@ -110,7 +112,7 @@ def run(
     gif: Path | None = typer.Option(None, "--gif", help="write an animated GIF of the episodes"),
     gui: bool = typer.Option(False, "--gui", help="show the PyBullet GUI"),
     realtime: bool = typer.Option(False, "--realtime", help="pace the simulation to the wall clock"),
-    transport: str = typer.Option("inprocess", "--transport", help="inprocess, or zenoh: every node its own process"),
+    transport: str = typer.Option("inprocess", "--transport", help="how the nodes run: a registered transport"),
     listen: str | None = typer.Option(None, "--listen", help="zenoh: listen here, e.g. tcp/0.0.0.0:7447 "
                                                                 "(default: a free loopback port)"),
     external: list[str] = typer.Option([], "--external", help="zenoh: a node started by hand (`runtime node`)"),
@@ -119,12 +121,12 @@ def run(
     require_signed: RequireSignedOption = False,
 ) -> None:
     """Run the stack's episodes (checks first; nothing moves if a check fails)."""
-    # before anything starts (the zenoh node processes, agent installs): a run must not end unwritable
+    chosen = transports.get(transport)  # an unknown name, or an option it cannot honour: refused at once
+    transports.check_supported(chosen, gif=gif is not None, listen=listen is not None, external=bool(external))
+    # before anything starts (node processes, agent installs): a run must not end unwritable
     outputs = check_outputs({"--report": report_file, "--gif": gif}, inputs=(stack, trials_file, from_report))
-    if transport == "zenoh" and not gif:  # the node launcher imports and loads while this process does
-        from runtime.transport.launcher import prestart
-
-        prestart(stack, gui)
+    if chosen.prestart is not None:  # e.g. zenoh's node launcher imports and loads while this process does
+        chosen.prestart(stack, gui)
     from runtime import perturb, session
     from runtime.report import read_report_run, summary_table, write_report
     from runtime.trials import parse_shapes, trials_from_file

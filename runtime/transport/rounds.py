@@ -1,41 +1,26 @@
 """Episodes over Zenoh in rounds: a tick's steps sent together, chained where one feeds another.
 
-`Rounds` is the coordinator's episode loop (mixed into `coordinator.Coordinator`, which owns the
-processes, the session and `_gather`). It runs `runtime.scheduler.TickPlan`, the in-process
-scheduler's due/trigger logic, on a bus of sequence numbers (`SeqBus`), and replays every round's
-replies in stack-file order, so an episode is the same as in-process. docs/wire-format.md
-("Rounds") says what travels.
+`Rounds` is a Zenoh run's episode loop. It runs `runtime.scheduler.TickPlan`, the in-process
+scheduler's due/trigger logic, on a bus of sequence numbers (`SeqBus`), sends each round through
+`gather` (the coordinator's: every frame put at once, every reply awaited) and replays the
+replies in stack-file order, so an episode is the same as in-process. Its `Clock` says whether
+ticks follow the wall clock (`--realtime`: nothing chained, each wait bounded by the tick's
+budget). docs/wire-format.md ("Rounds") says what travels.
 """
 from __future__ import annotations
 
-import os
 import time
-from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from manifests.errors import RuntimeFailure
 from manifests.stack import WORLD
 from runtime.nodes.base import Episode, EpisodeFailure
-from runtime.scheduler import EpisodeResult, Key, pace
+from runtime.scheduler import EpisodeResult, Key, TickPlan
 from runtime.transport import control
 
-
-def since_process_start() -> float | None:
-    """Seconds since this process began (Linux, 10 ms resolution): the start-up a user waits for."""
-    try:
-        started = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
-        return round(float(Path("/proc/uptime").read_text().split()[0]) - started, 2)
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def cpu_seconds(pid: int) -> float | None:
-    """User + system CPU seconds of a process so far (Linux)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return round((int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), 2)
-    except (OSError, ValueError, IndexError):
-        return None
+if TYPE_CHECKING:
+    from manifests.stack import Wire
+    from runtime.transport.base import Clock
 
 
 class SeqBus:
@@ -58,10 +43,17 @@ class SeqBus:
 
 
 class Rounds:
+    def __init__(self, plan: TickPlan, codec: control.Codec, names: list[str], wires: list[Wire], hz: float,
+                 clock: Clock, gather: Callable[[list[tuple[str, bytes]]], dict[str, dict]]):
+        self.plan, self.codec, self.names, self.hz, self.clock, self.gather = plan, codec, names, hz, clock, gather
+        self.wire_index = {(w.dst[0], w.dst[1], w.src): i for i, w in enumerate(wires)}
+        self.episode, self.tick, self.completing = 0, 0, False
+        self.world_inputs: list = []  # the world's inputs at its last step: a safe stop sends them again
+
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
-        bus, plan = SeqBus(), self.plan
-        hz = self.loaded.built.world.tick_hz
+        bus, plan, hz = SeqBus(), self.plan, self.hz
         start = time.perf_counter()
+        self.clock.begin(hz)
         self.episode = episode.index
         self.tick, self.completing = 0, False
         success, failure = False, None
@@ -69,12 +61,12 @@ class Rounds:
         trial = episode.trial.to_dict()
         try:
             # every node resets at once: a reset reads no inputs
-            replies = self._gather([(n, self.codec.reset(n, episode.index, episode.seed, trial)) for n in self.names])
+            replies = self.gather([(n, self.codec.reset(n, episode.index, episode.seed, trial)) for n in self.names])
             for name in self.names:
                 bus.update(name, replies[name]["published"])
             self.completing = replies[WORLD]["completing"]
             while True:
-                verdict = self._round(bus, start, hz, on_tick)
+                verdict = self._round(bus, hz, on_tick)
                 if verdict is not None:
                     success, failure = verdict
                     break
@@ -82,20 +74,20 @@ class Rounds:
             failure = error.reason
         return EpisodeResult.finished(episode, plan.slots, success, failure, self.tick / hz, start)
 
-    def _round(self, bus: SeqBus, start: float, hz: float, on_tick) -> tuple | None:
+    def _round(self, bus: SeqBus, hz: float, on_tick) -> tuple | None:
         """One tick's steps in as few round trips as the wiring allows, the world's step folded in.
 
         The nodes due at this tick are sent their steps together. A node reading an output of one
         stepping earlier in the same round is told so (CHAINED) and waits for that node's DONE,
         which says what it published: the data goes node to node, never through the coordinator.
         Only an event-driven node whose trigger or inputs come from a node in the round waits for
-        the round to end (whether it is due depends on what they publish), and `--realtime`, where
-        each wait is bounded by the tick's budget, chains nothing.
+        the round to end (whether it is due depends on what they publish), and a paced clock
+        (`--realtime`), where each wait is bounded by the tick's budget, chains nothing.
         """
-        plan, tick = self.plan, self.tick
+        plan, tick, paced = self.plan, self.tick, self.clock.paced
         bus.now = tick
         t = tick / hz
-        budget = (start + (tick + 1) / hz - time.perf_counter()) * 1e6 if self.realtime else None
+        budget = self.clock.budget_us(tick)
         members: list = []
         for slot in plan.slots:
             sources = {src[0] for _, src in slot.wires}
@@ -106,31 +98,31 @@ class Rounds:
                 members = []
             if plan.due(bus, slot, tick, lambda: self.completing):
                 members.append(slot)
-        if members and self.realtime:
+        if members and paced:
             self._flush(bus, members, tick, t, budget)
             members = []
         # Quiet ticks (no other node due) go to the world as one command: a round trip per
         # physics tick would dominate the run; results are identical either way.
-        count = 1 if self.realtime else self._quiet(bus, tick, {m.name for m in members})
+        count = 1 if paced else self._quiet(bus, tick, {m.name for m in members})
         reply = self._flush(bus, members + [plan.world_slot], tick, t, budget, count)
         self.completing = reply["completing"]
         for _ in range(reply["ticks"]):
             self.tick += 1
             if on_tick is not None:
                 on_tick(self.tick)
-        if self.realtime:
-            pace(start, self.tick, hz)
+        if paced:
+            self.clock.wait(self.tick)
         return reply["status"]
 
     def _ends_round(self, bus, slot, sources: set[str], stepping: set[str]) -> bool:
-        """Whether `slot` must wait for the round so far: with --realtime whenever it reads from it;
+        """Whether `slot` must wait for the round so far: on a paced clock whenever it reads from it;
         an event-driven node when its trigger comes from it, or when it reads from it and may be due
         (armed, or a new trigger message): otherwise `due` reads none of what the round publishes."""
         if not sources & stepping:
             return False
         if slot.trigger is None:
-            return self.realtime
-        if slot.trigger[0] in stepping or self.realtime:
+            return self.clock.paced
+        if slot.trigger[0] in stepping or self.clock.paced:
             return True
         return slot.armed_at is not None or slot.new_trigger(bus) is not None
 
@@ -175,9 +167,9 @@ class Rounds:
                 self.world_inputs = inputs
             many = slot.name == WORLD and count > 1
             sends.append((slot.name, self.codec.step(slot.name, self.episode, tick, t, inputs, count if many else 1,
-                                                     self.loaded.built.world.tick_hz, budget)))
+                                                     self.hz, budget)))
             stepping.add(slot.name)
-        replies = self._gather(sends)
+        replies = self.gather(sends)
         reply = None
         for slot in members:
             reply = replies[slot.name]

@@ -1,0 +1,31 @@
+"""The in-process transport: every node steps in this process, on the scheduler's latched bus.
+
+The default. Starting it builds nothing more (the stack is built when it is loaded); messages are
+latched values on `runtime.scheduler.Bus`; stopping it leaves nothing behind, since nothing else
+was started. It alone runs with the world here, so it supports `--gif` and `--perturb`.
+"""
+from __future__ import annotations
+
+import contextlib
+from typing import TYPE_CHECKING, Iterator
+
+from runtime.transport.base import RunOptions, TransportInfo
+
+if TYPE_CHECKING:
+    from runtime.scheduler import Scheduler
+    from runtime.session import LoadedStack
+
+
+@contextlib.contextmanager
+def open_inprocess(loaded: LoadedStack, options: RunOptions) -> Iterator[Scheduler]:
+    from runtime.scheduler import Scheduler
+
+    yield Scheduler(loaded.built, clock=options.clock, perturbation=options.perturbation)
+
+
+TRANSPORT = TransportInfo(
+    name="inprocess",
+    summary="every node in this process (the default)",
+    supports=frozenset({"gif", "perturbations"}),
+    open=open_inprocess,
+)
