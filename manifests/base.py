@@ -22,6 +22,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from manifests.errors import ManifestError, did_you_mean
 from manifests.identifiers import IDENTIFIER_MAX, check_text, show
+from manifests.problems import Path, Problem, ProblemsFound, Where, counted
 
 MAX_ABS = 1e9
 MAX_HZ = 10_000.0
@@ -101,25 +102,38 @@ def one_of(value: str, options, what: str) -> str:
     return value
 
 
-def format_validation_error(error: ValidationError, data: Any) -> list[str]:
-    """One line per problem: `where: what`, naming list items by their `name` when they have one."""
-    lines = []
+def format_validation_error(error: ValidationError, data: Any, file: str | None = None) -> list[Problem]:
+    """One problem per error: where (the field's path, shown naming list items by their `name` when
+    they have one, and the node for a stack's `nodes.<name>...`) and what."""
+    problems = []
     for item in error.errors():
-        where = _location(item["loc"], data)
+        path, label = _location(item["loc"], data)
+        where = Where(file=file, node=_node(path), field=path, label=label)
+        found = (item.get("ctx") or {}).get("error")
+        if isinstance(found, ProblemsFound):  # a cross-check that found several: each in its own place
+            problems += [p.at(Where(file=file, field=path)) for p in found.problems]
+            continue
         message = item["msg"]
         for prefix in ("Value error, ", "Assertion failed, "):
             message = message.removeprefix(prefix)
         if item["type"] == "missing":
             message = "required field is missing"
-        lines.append(f"{where}: {message}" if where else message)
-    return lines
+        problems.append(Problem(where, message))
+    return problems
+
+
+def _node(path: Path) -> str | None:
+    """The node a field belongs to: `nodes.<name>...` in a stack file."""
+    return path[1] if len(path) > 1 and path[0] == "nodes" and isinstance(path[1], str) else None
 
 
 _UNION_TAGS = {"constrained-float", "constrained-int", "constrained-str", "float", "int", "str", "bool", "none"}
 
 
-def _location(loc: tuple, data: Any) -> str:
+def _location(loc: tuple, data: Any) -> tuple[Path, str]:
+    """The field's path, and how a line shows it."""
     parts: list[str] = []
+    path: list[str | int] = []
     node = data
     for key in loc:
         if isinstance(key, int):
@@ -127,14 +141,16 @@ def _location(loc: tuple, data: Any) -> str:
             if isinstance(node, list) and key < len(node) and isinstance(node[key], dict) and "name" in node[key]:
                 label += f" ({show(node[key]['name'])})"
             parts.append(label)
+            path.append(key)
             node = node[key] if isinstance(node, list) and key < len(node) else None
         else:
             if key in ("function-after", "function-before") or str(key).startswith(("function-", "tagged-union")) \
                     or key in _UNION_TAGS or "[" in str(key):
                 continue  # pydantic's names for union members and wrappers, not places in the file
             parts.append(("." if parts else "") + show(key, 64))
+            path.append(str(key))
             node = node.get(key) if isinstance(node, dict) else None
-    return "".join(parts)
+    return tuple(path), "".join(parts)
 
 
 def validate_or_raise(model: type[BaseModel], data: Any, source: str, what: str,
@@ -142,9 +158,9 @@ def validate_or_raise(model: type[BaseModel], data: Any, source: str, what: str,
     try:
         return model.model_validate(data)
     except ValidationError as error:
-        problems = format_validation_error(error, data)
+        problems = format_validation_error(error, data, file=source)
         raise error_type(
-            f"{source}: invalid {what} ({len(problems)} problem{'s' if len(problems) != 1 else ''}):",
+            f"{source}: invalid {what} ({counted(len(problems))}):",
             problems=problems,
             hint=f"Fix the fields above in {source} and try again.",
         ) from None

@@ -10,6 +10,8 @@ from __future__ import annotations
 import difflib
 from typing import Iterable
 
+from manifests.problems import NOWHERE, Problem, Where, problems_of
+
 
 class AgentpkgError(Exception):
     """Root of every user-facing error."""
@@ -17,11 +19,18 @@ class AgentpkgError(Exception):
     code = "error"
     status = 400
 
-    def __init__(self, message: str, *, hint: str | None = None, problems: list[str] | None = None):
+    def __init__(self, message: str, *, hint: str | None = None, problems: Iterable[str] | None = None,
+                 where: Where | None = None):
         super().__init__(message)
         self.message = message
         self.hint = hint
-        self.problems = list(problems or [])
+        # Problems (manifests/problems.py); a plain string is a problem with no known place
+        self.problems: list[Problem] = problems_of(problems)
+        self.where = where or NOWHERE  # what the message is about, when it names it (a node, a field)
+
+    def as_problems(self) -> list[Problem]:
+        """Its problems, or its message as the one problem: what a stage gathering errors lists."""
+        return self.problems or [Problem(self.where, self.message)]
 
     def __str__(self) -> str:
         text = self.message
@@ -32,7 +41,9 @@ class AgentpkgError(Exception):
         return text
 
     def to_dict(self) -> dict:
-        return {"code": self.code, "message": self.message, "hint": self.hint, "problems": self.problems}
+        # rendered at the edge: the wire carries each problem's line, as it always has
+        return {"code": self.code, "message": self.message, "hint": self.hint,
+                "problems": [str(p) for p in self.problems]}
 
 
 class ConfigError(AgentpkgError):
@@ -116,7 +127,7 @@ class RegistryUnavailable(AgentpkgError):
     code = "registry_unavailable"
     status = 503
 
-    def __init__(self, message: str, *, hint: str | None = None, problems: list[str] | None = None,
+    def __init__(self, message: str, *, hint: str | None = None, problems: Iterable[str] | None = None,
                  retry_after: float | None = None):
         super().__init__(message, hint=hint, problems=problems)
         # seconds to wait before asking again: the server sends it as `Retry-After`, the client
@@ -136,7 +147,7 @@ class TooManyRequests(AgentpkgError):
     code = "too_many_requests"
     status = 429
 
-    def __init__(self, message: str, *, hint: str | None = None, problems: list[str] | None = None,
+    def __init__(self, message: str, *, hint: str | None = None, problems: Iterable[str] | None = None,
                  retry_after: float | None = None):
         super().__init__(message, hint=hint, problems=problems)
         self.retry_after = retry_after  # sent as `Retry-After`, read back by the client like a 503's
