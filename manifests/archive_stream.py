@@ -36,9 +36,12 @@ CHUNK = 1024 * 1024
 
 # ISA-L's inflate is about twice zlib's here (inflating was half of an install's CPU; docs/registry.md):
 # the same gzip format and the same checks (CRC, length, one stream); zlib where it is not installed
+_decompressobj: Callable[..., isal_zlib.Decompress | zlib._Decompress]
+_inflate_error: type[Exception]
 try:
-    from isal.isal_zlib import decompressobj as _decompressobj
-    from isal.isal_zlib import error as _inflate_error
+    from isal import isal_zlib
+    _decompressobj = isal_zlib.decompressobj
+    _inflate_error = isal_zlib.error  # type: ignore[assignment]  # isal's stub says `error: Exception`; it is the class
 except ImportError:  # pragma: no cover - isal is a dependency, but a platform without its wheel still installs
     _decompressobj, _inflate_error = zlib.decompressobj, zlib.error
 _INFLATE_ERRORS = (*_READ_ERRORS, _inflate_error)
@@ -233,6 +236,8 @@ def _read(handle: BinaryIO, limits: Limits, source: str, keep: Keep | None, sink
         sink = sink_for(name) if sink_for is not None and name != INDEX_FILE else None
         digest, got, parts = hashlib.sha256(), 0, []
         reader = tar.extractfile(member)
+        if reader is None:  # cannot happen: check_member lets only regular files through
+            raise ArchiveError(f"{source}: member '{show(name, 80)}' is not a regular file; refused")
         while chunk := reader.read(CHUNK):
             digest.update(chunk)
             got += len(chunk)

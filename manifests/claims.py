@@ -40,7 +40,7 @@ def compare_claims(manifest: AgentManifest, fields: dict | None) -> list[dict]:
         run = measured.get(entry.evaluator)
         certified = None if run is None else run["metrics"].get(entry.metric)
         supported = None
-        if certified is not None:
+        if run is not None and certified is not None:  # certified comes from run
             slack = tolerance(entry.metric, entry.value, run["episodes"])
             supported = certified >= entry.value - slack if entry.metric in HIGHER_IS_BETTER \
                 else certified <= entry.value + slack

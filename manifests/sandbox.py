@@ -117,23 +117,26 @@ class _Helper:
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=_ENV, bufsize=0,
                                      cwd="/", close_fds=True)
         try:
+            if self.proc.stdin is None or self.proc.stdout is None:  # cannot happen: both are pipes
+                raise OSError("the verification helper started without its pipes")
+            self.stdin, self.stdout = self.proc.stdin, self.proc.stdout
             self.send([_warm_model()])  # built here, where onnx is loaded: the helper never imports it
         except OSError:
             self.close(kill=True)
             raise
 
     def send(self, frames: list[bytes]) -> None:
-        _write_frames(self.proc.stdin.fileno(), *frames)
+        _write_frames(self.stdin.fileno(), *frames)
 
     def receive(self, deadline: float) -> tuple[dict, bytes]:
-        out = self.proc.stdout.fileno()
+        out = self.stdout.fileno()
         header = json.loads(_read_frame(out, deadline, cap=1 << 20))
         return header, _read_frame(out, deadline, cap=MAX_RESULT_BYTES)
 
     def close(self, kill: bool = False) -> None:
         if not kill:
             try:
-                self.proc.stdin.close()  # EOF: the helper exits on its own
+                self.stdin.close()  # EOF: the helper exits on its own
                 self.proc.wait(timeout=2)
                 return
             except (OSError, subprocess.TimeoutExpired):
@@ -166,7 +169,8 @@ class _Pool:
                         self._drop(helper)
                     continue
                 except (TimeoutError, ValueError, struct.error):
-                    self._drop(helper)  # it hung or answered garbage: refused, not retried
+                    if helper is not None:
+                        self._drop(helper)  # it hung or answered garbage: refused, not retried
                     return None
                 with self._lock:
                     self._idle.append(helper)
@@ -366,6 +370,7 @@ def _child(model: bytes, feeds: dict, output: str, seconds: float, memory_mb: in
         resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))
         resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
         resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
+        reply: dict[str, object]
         try:
             out = np.ascontiguousarray(_session_run(model, feeds, output))
             if out.nbytes > MAX_RESULT_BYTES or str(out.dtype) not in _DTYPES:
