@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from manifests.archive import NameSpace, check_file_kind
 from manifests.errors import AgentpkgError, ManifestError, VerificationError
 from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
+from manifests.problems import Problem, Where, problems_of
 
 
 @dataclass
@@ -30,23 +31,25 @@ def verify_files(files: dict[str, bytes], source: str) -> VerifiedPackage:
         manifest = parse_manifest(files[MANIFEST_FILE].decode("utf-8", errors="replace"), f"{source}/{MANIFEST_FILE}")
     except ManifestError as error:
         raise VerificationError(error.message, problems=error.problems, hint=error.hint) from None
-    problems = []
+    problems: list[Problem] = []
     names = NameSpace(source)
     for name in manifest.packed_files():
+        where = Where(file=name, field=("files",), label=source)
         try:
             names.add(name)
         except AgentpkgError as error:
-            problems.append(error.message)
+            problems.append(Problem(Where(file=name, field=("files",)), error.message))
         if name not in files:
-            problems.append(f"{source}: '{name}' is declared in {MANIFEST_FILE} but missing")
+            problems.append(Problem(where, f"'{name}' is declared in {MANIFEST_FILE} but missing"))
         else:
             try:
                 check_file_kind(name, source)
             except AgentpkgError as error:
-                problems.append(f"{error.message}. {error.hint or ''}".strip())
+                problems.append(Problem(Where(file=name), f"{error.message}.", error.hint))
     extra = sorted(set(files) - set(manifest.packed_files()))
     for name in extra:
-        problems.append(f"{source}: '{name}' is not declared in {MANIFEST_FILE} (add it to `files`)")
+        problems.append(Problem(Where(file=name, field=("files",), label=source),
+                                f"'{name}' is not declared in {MANIFEST_FILE} (add it to `files`)"))
     warnings = []
     if manifest.policy.file in files:
         # onnx (with ml_dtypes) and onnxruntime take ~1 s to import: loaded when a graph is checked,
@@ -54,7 +57,7 @@ def verify_files(files: dict[str, bytes], source: str) -> VerifiedPackage:
         from manifests.onnx_policy import inspect_onnx_graph
 
         report = inspect_onnx_graph(manifest, files[manifest.policy.file], source)
-        problems += report.problems
+        problems += problems_of(report.problems)
         warnings = report.warnings
     if problems:
         raise VerificationError(

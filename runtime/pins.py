@@ -20,7 +20,8 @@ from pathlib import Path
 
 from manifests.errors import AgentpkgError
 from manifests.manifest import MANIFEST_FILE, load_manifest
-from manifests.stack import LockedRobot, LockFile, StackFile
+from manifests.problems import Problem, Where
+from manifests.stack import WORLD, LockedRobot, LockFile, StackFile
 from runtime.nodes.agent_node import ResolvedAgent
 from runtime.robots.pin import Change, canonical_description, description_changes, form_digest, is_canonical_form
 
@@ -31,7 +32,7 @@ FILE_SHOWN_MAX = 256
 
 @dataclass
 class PinReport:
-    problems: list[str] = field(default_factory=list)
+    problems: list[Problem] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # each begins "note: " or "warning: "
     robots: dict[str, LockedRobot] = field(default_factory=dict)  # what a lock written now records
 
@@ -116,7 +117,7 @@ def pin_report(stack: StackFile, stack_path: Path, agents: dict[str, ResolvedAge
                    "run with a warning, or re-pin with " + relock) if harmless else \
                 f"retrain the agent on this description, restore the one it was trained on, or accept the risk " \
                 f"for this stack with {relock}"
-            report.problems.append(f"{node}: {was}: {what}: {fix}")
+            report.problems.append(Problem(Where(node=node, label=node), f"{was}: {what}: {fix}"))
     if locked is not None and locked.sha256 != digest:
         before = forms.get(locked.sha256)
         what = _listed(description_changes(before, current)) if before is not None else \
@@ -125,10 +126,11 @@ def pin_report(stack: StackFile, stack_path: Path, agents: dict[str, ResolvedAge
             report.notes.append(f"note: robot {robot} changed since {stack_path.with_suffix('.lock').name} was written "
                                 f"({what}), accepted for {', '.join(unpinned)} by `runtime lock --repin`")
         elif unpinned:
-            report.problems.append(
-                f"world: robot {robot} changed since {stack_path.with_suffix('.lock').name} was written, and "
+            report.problems.append(Problem(
+                Where(node=WORLD, field=("world", "robot"), label=WORLD),
+                f"robot {robot} changed since {stack_path.with_suffix('.lock').name} was written, and "
                 f"{', '.join(unpinned)} records no digest of its own, so the lock is its only pin: {what}: restore the "
-                f"description, or accept it with {relock}")
+                f"description, or accept it with {relock}"))
         elif not bound:
             report.notes.append(f"note: robot {robot} differs from the one {stack_path.with_suffix('.lock').name} recorded "
                                 f"(no agent is bound to it): {what}; `runtime lock` records it")

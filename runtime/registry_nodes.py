@@ -11,6 +11,7 @@ from importlib.metadata import entry_points
 from typing import Callable
 
 from manifests.errors import StackError, did_you_mean
+from manifests.problems import Where
 from runtime.nodes.base import Node, NodeContext
 
 NODE_GROUP = "agentpkg.nodes"
@@ -28,6 +29,7 @@ def make_node(group: str, name: str, context: NodeContext, where: str) -> Node:
             f"{where}: no {'world' if group == WORLD_GROUP else 'logic node'} named '{name}'"
             f"{did_you_mean(name, factories)}",
             hint=f"Known: {', '.join(sorted(factories))}. Packages add more under the entry-point group '{group}'.",
+            where=Where(node=context.name),
         )
     return factories[name].load()(context)
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from manifests.errors import StackError
 from manifests.ports import Port
+from manifests.problems import Where
 from runtime.logic.ik import IKController, ik_ports
 from runtime.nodes.base import Node, NodeContext
 
@@ -15,7 +16,8 @@ class IKNode(Node):
     def __init__(self, context: NodeContext):
         super().__init__(context)
         if not context.robot:
-            raise StackError(f"nodes.{context.name}: the ik node needs a world with a robot")
+            raise StackError(f"nodes.{context.name}: the ik node needs a world with a robot",
+                             where=Where(node=context.name))
         ports = [Port(**p) for p in ik_ports(context.robot)]
         self.inputs = {p.name: p for p in ports if p.role != "action"}
         self.action = next(p for p in ports if p.role == "action")

@@ -79,6 +79,7 @@ from manifests.base import StrictModel, format_validation_error
 from manifests.errors import ManifestError, did_you_mean
 from manifests.identifiers import Identifier, Text, check_file_path, show
 from manifests.ports import MAX_JOINTS
+from manifests.problems import Problem, Where
 from manifests.toml_safe import load_toml_file
 from runtime.robots.description_checks import DOWN_TOLERANCE, workspace_problems
 from runtime.robots.urdf_read import PYBULLET_DATA, Urdf, mesh_problems, read_urdf, urdf_location
@@ -388,7 +389,7 @@ def _tables(model: type[StrictModel]) -> dict[str, type[StrictModel]]:
     return tables
 
 
-def _without_unknown_keys(model: type[StrictModel], data, where: str = "") -> tuple[object, list[str], set[str]]:
+def _without_unknown_keys(model: type[StrictModel], data, where: str = "") -> tuple[object, list[Problem], set[str]]:
     """(`data` without the keys `model` does not know, one problem per such key with "did you mean", the
     fields those keys were probably meant for): the rest of the file is then still checked."""
     if not isinstance(data, dict):
@@ -397,8 +398,9 @@ def _without_unknown_keys(model: type[StrictModel], data, where: str = "") -> tu
     kept, problems, meant = {}, [], set()
     for key, value in data.items():
         if key not in known:
-            problems.append(f"{where + ': ' if where else ''}unknown field '{show(str(key))}'"
-                            f"{did_you_mean(str(key)[:64], known)}; allowed: {', '.join(sorted(known))}")
+            problems.append(Problem(Where(field=(*where.split("."), str(key)) if where else (str(key),), label=where),
+                                    f"unknown field '{show(str(key))}'{did_you_mean(str(key)[:64], known)}; "
+                                    f"allowed: {', '.join(sorted(known))}"))
             meant |= {f"{where + '.' if where else ''}{close}"  # the same match as did_you_mean's
                       for close in difflib.get_close_matches(str(key)[:64], list(known), n=1, cutoff=0.6)}
             continue
@@ -409,7 +411,7 @@ def _without_unknown_keys(model: type[StrictModel], data, where: str = "") -> tu
     return kept, problems, meant
 
 
-def _schema(data: dict) -> tuple[RobotFile | None, list[str]]:
+def _schema(data: dict) -> tuple[RobotFile | None, list[Problem]]:
     """The schema-valid file (unknown keys left out) or None, and every schema problem, unknown keys included.
 
     pydantic stops a table at its first unknown key; here every unknown key is named and the rest of
@@ -420,8 +422,8 @@ def _schema(data: dict) -> tuple[RobotFile | None, list[str]]:
     except ValidationError as error:
         lines = format_validation_error(error, kept)
     # "arm.ready: required field is missing" after "arm: unknown field 'redy' (did you mean 'ready'?)" says it twice
-    return None, problems + [line for line in lines if line.split(": ", 1)[0] not in meant
-                             or not line.endswith("required field is missing")]
+    return None, problems + [line for line in lines if line.where.label not in meant
+                             or line.message != "required field is missing"]
 
 
 def load_robot_file(path: str | Path, expected_name: str | None = None, check_workspace: bool = True,

@@ -8,8 +8,12 @@ import math
 
 import numpy as np
 
+from manifests.problems import Problem, Where
+
 DOWN_TOLERANCE = 1e-3  # 1 - cos(angle) between the tool axis and straight down: about 2.6 degrees
 IK_TOLERANCE = 1e-3  # m: a workspace goal the gripper-down IK misses by more is unreachable
+WORKSPACE = Where(field=("workspace",), label="workspace")
+URDF = Where(field=("urdf",), label="urdf")
 
 
 def training_region(model) -> tuple[np.ndarray, np.ndarray]:
@@ -41,7 +45,7 @@ def workspace_goals(model) -> list[tuple[str, np.ndarray]]:
     return goals
 
 
-def workspace_problems(model, seeds: int = 4, restarts: int = 48) -> list[str]:
+def workspace_problems(model, seeds: int = 4, restarts: int = 48) -> list[Problem]:
     """Gripper-down IK at every goal of `workspace_goals`, re-seeded near the ready pose where its seed
     fails, then from `restarts` random configurations where those fail too: a goal is unreachable only
     when none of them reaches it."""
@@ -74,16 +78,17 @@ def workspace_problems(model, seeds: int = 4, restarts: int = 48) -> list[str]:
             x, y, z = point
             why = f"misses it by {e * 1000:.1f} mm" if e > IK_TOLERANCE else \
                 f"reaches it only {math.degrees(math.acos(max(-1.0, min(1.0, 1 - a)))):.1f} degrees from gripper-down"
-            problems.append(f"workspace: {label} at ({x:.3f}, {y:.3f}, {z:.3f}) m is out of reach: gripper-down IK {why}")
+            problems.append(Problem(WORKSPACE, f"{label} at ({x:.3f}, {y:.3f}, {z:.3f}) m is out of reach: "
+                                    f"gripper-down IK {why}"))
     if problems:
-        problems.append(f"workspace: {len(problems)} of {len(labels)} goals unreachable: move workspace.center "
+        problems.append(Problem(WORKSPACE, f"{len(problems)} of {len(labels)} goals unreachable: move workspace.center "
                         "(towards the base for far cells, away from it for near ones), shrink workspace.pitch or "
                         "lower workspace.lift_clearance (the training region's corners lie 5 cm beyond the outer "
-                        "cells and 10 cm above the lift height); a ready pose nearer the workspace helps the IK too")
+                        "cells and 10 cm above the lift height); a ready pose nearer the workspace helps the IK too"))
     return problems
 
 
-def pybullet_fk_error(model, samples: int = 20, seed: int = 0) -> tuple[list[str], float, int]:
+def pybullet_fk_error(model, samples: int = 20, seed: int = 0) -> tuple[list[Problem], float, int]:
     """What PyBullet says: (problems, the largest TCP difference from our FK in m, configurations).
 
     PyBullet must load the URDF, have every named joint and link, and its link state must equal
@@ -93,7 +98,8 @@ def pybullet_fk_error(model, samples: int = 20, seed: int = 0) -> tuple[list[str
     try:
         sim = RobotSim(model, table=False)
     except (p.error, KeyError) as error:
-        return [f"urdf: PyBullet cannot load {model.urdf.name} with these joints and links ({error})"], math.nan, 0
+        return [Problem(URDF, f"PyBullet cannot load {model.urdf.name} with these joints and links ({error})")], \
+            math.nan, 0
     try:
         worst = 0.0
         configs = [model.ready] + list(np.random.default_rng(seed).uniform(model.lower, model.upper, (samples, model.dof)))
@@ -103,8 +109,8 @@ def pybullet_fk_error(model, samples: int = 20, seed: int = 0) -> tuple[list[str
     finally:
         sim.close()
     if worst > 1e-6:
-        return [f"urdf: PyBullet's TCP differs from the URDF's FK by {worst:.2e} m on {len(configs)} "
-                "configurations: the URDF holds something our FK reads differently (report it, with the URDF)"], \
+        return [Problem(URDF, f"PyBullet's TCP differs from the URDF's FK by {worst:.2e} m on {len(configs)} "
+                "configurations: the URDF holds something our FK reads differently (report it, with the URDF)")], \
             worst, len(configs)
     return [], worst, len(configs)
 
