@@ -434,7 +434,8 @@ def load_robot_file(path: str | Path, expected_name: str | None = None, check_wo
     path = Path(path)
     data, text = load_toml_file(path, "robot file", ManifestError)
     sha256 = hashlib.sha256(text.encode("utf-8")).hexdigest()
-    spec, problems = _schema(data)
+    spec, found = _schema(data)
+    problems: list[str] = list(found)  # Problems, and the later stages' lines (a Problem is its line)
     if spec is None:
         raise ManifestError(f"{path}: invalid robot file ({len(problems)} problem{'s' if len(problems) != 1 else ''}):",
                             problems=problems, hint=f"Fix the fields above in {path} and try again.")
