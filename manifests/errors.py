@@ -181,15 +181,13 @@ class RuntimeFailure(AgentpkgError):
     status = 500
 
 
-ERRORS_BY_CODE: dict[str, type[AgentpkgError]] = {
-    cls.code: cls
-    for cls in [
-        AgentpkgError, ConfigError, ManifestError, StackError, InterfaceMismatch, ArchiveError,
-        IntegrityError, VerificationError, NotFound, Unauthorized, Forbidden, Conflict,
-        BreakingChange, PayloadTooLarge, RegistryUnavailable, RegistryBusy, TooManyRequests, InvalidAnswer,
-        ServerError, RequestTimeout, RuntimeFailure,
-    ]
-}
+_ERROR_TYPES: list[type[AgentpkgError]] = [
+    AgentpkgError, ConfigError, ManifestError, StackError, InterfaceMismatch, ArchiveError,
+    IntegrityError, VerificationError, NotFound, Unauthorized, Forbidden, Conflict,
+    BreakingChange, PayloadTooLarge, RegistryUnavailable, RegistryBusy, TooManyRequests, InvalidAnswer,
+    ServerError, RequestTimeout, RuntimeFailure,
+]
+ERRORS_BY_CODE = {cls.code: cls for cls in _ERROR_TYPES}
 
 
 def did_you_mean(word: str, candidates: Iterable[str]) -> str:

@@ -342,14 +342,14 @@ class AgentManifest(StrictModel):
             problems.append(f"ports: names repeat: {', '.join(duplicates)}")
         by_name = {p.name: p for p in self.ports}
         for i, policy_input in enumerate(self.policy.inputs):
-            for port in policy_input.ports:
-                if port not in by_name:
-                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): no port named '{port}'{did_you_mean(port, by_name)}")
-                elif by_name[port].role == "action":
-                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): port '{port}' is an action, not an input")
+            for port_name in policy_input.ports:
+                if port_name not in by_name:
+                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): no port named '{port_name}'{did_you_mean(port_name, by_name)}")
+                elif by_name[port_name].role == "action":
+                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): port '{port_name}' is an action, not an input")
                 else:
                     problems += _input_port_problems(f"policy.inputs[{i}] ({policy_input.name})", policy_input,
-                                                     by_name[port])
+                                                     by_name[port_name])
             if policy_input.mean is not None:
                 size = sum(by_name[p].size for p in policy_input.ports if p in by_name)
                 if len(policy_input.mean) != size or len(policy_input.std or []) != size:

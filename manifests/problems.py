@@ -64,7 +64,7 @@ class Problem(str):
     def __repr__(self) -> str:
         return f"Problem({self.where!r}, {self.message!r}, {self.hint!r})"
 
-    def __getnewargs__(self) -> tuple:  # type: ignore[override]  # pickled by its parts, not its line
+    def __getnewargs__(self) -> tuple:  # pickled by its parts, not its line
         return (self.where, self.message, self.hint)
 
     def at(self, where: Where) -> "Problem":
