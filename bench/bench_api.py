@@ -1,6 +1,6 @@
 """`agentpkg.Agent.act` on one sample vs. a raw onnxruntime `InferenceSession.run` on the same prepared input.
 
-The baseline is the same session (`agent._session`, one thread) fed the ONNX input already built
+The baseline is the same session (the agent's policy runner's, one thread) fed the ONNX input already built
 (ports concatenated, float32, batch of one): all that is left is onnxruntime. `act` gets the port
 values as a caller has them (a dict of float32 arrays of the ports' shapes, or the one array of a
 single-input agent) and adds the input checks, the concatenation and the action transform. The
@@ -29,7 +29,7 @@ def _inputs(agent: Agent):
     """(what a caller passes to act, the prepared ONNX feeds for the raw session)."""
     batch = sample_inputs(agent.manifest, 1, np.random.default_rng(0))
     values = {name: value[0] for name, value in batch.items()}
-    feeds = agent._policy.feeds(batch)
+    feeds = agent._runner.inputs(batch)
     given = values if len(values) > 1 else next(iter(values.values()))
     return given, feeds
 
@@ -39,7 +39,7 @@ def run() -> list[Result]:
     for name in AGENTS:
         agent = load(ROOT / "agents" / name)
         given, feeds = _inputs(agent)
-        session, outputs = agent._session, [agent.manifest.policy.output]
+        session, outputs = agent._runner.session, [agent.manifest.policy.output]
         slow = {k: np.asarray(v, dtype=np.float64).tolist() for k, v in (given.items() if isinstance(given, dict)
                                                                           else [(next(iter(agent.ports)), given)])}
         raw = lambda: session.run(outputs, feeds)  # noqa: E731

@@ -1,23 +1,26 @@
-"""Running an agent's ONNX policy as its manifest declares, and checking the graph against it.
+"""Checking an untrusted ONNX graph against its manifest: what verify runs on every package.
 
-`OnnxPolicy` turns port values into ONNX inputs (ports concatenated and normalised as the
-manifest says), runs onnxruntime, and turns the output into the action (argmax, tanh, scale,
-clip to the declared range). `inspect_onnx_graph` checks an untrusted graph: what it may contain
-(`manifests/onnx_rules.py`, before anything runs), its real inputs and outputs (names, shapes
-with their batch dimension, dtypes) against the declared ports, and a run on inputs sampled
-inside the declared ranges, in a sandboxed child process (`manifests/sandbox.py`). No torch is
-needed on this path.
+`inspect_onnx_graph` checks what the graph may contain (`manifests/onnx_rules.py`, before anything
+runs), its real inputs and outputs (names, shapes with their batch dimension, dtypes; recurrent
+states in and out) against the declared ports, and a run on inputs sampled inside the declared
+ranges (each port type says how its values are sampled, `PortType.sample`) in a sandboxed child
+process (`manifests/sandbox.py`). The feeds and the action transform are the policy runner's
+(`manifests/policy_runner.py`); only the run happens elsewhere, because the model is not trusted
+yet. This module is the one that imports `onnx`: loading an installed, verified package never
+does. No torch is needed on this path.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
-import onnxruntime as ort
 
 from manifests.errors import did_you_mean
-from manifests.manifest import AgentManifest, PolicyInput
+from manifests.manifest import AgentManifest
+from manifests.policy_runner import action_bounds, apply_transform, feeds_for, input_layout, output_layout
+from manifests.port_types import PORT_TYPES
 from manifests.sandbox import RunResult, run_untrusted
 
 if TYPE_CHECKING:
@@ -31,120 +34,7 @@ SAMPLE_BATCH = 8  # the batch sampled when it fits the cap; smaller (down to 1) 
 # onnx.TensorProto's element types by number (fixed by the ONNX spec). `import onnx` (with ml_dtypes)
 # costs ~0.5 s of CPU, so only the graph inspection of an untrusted package imports it: a runtime that
 # runs already-checked policies needs onnxruntime alone.
-_ONNX_DTYPES = {1: "float32", 11: "float64", 7: "int64", 6: "int32", 9: "bool"}
-
-
-def session_from_bytes(model_bytes: bytes) -> ort.InferenceSession:
-    options = ort.SessionOptions()
-    # One thread: a single-sample policy is latency-bound, and the other core runs the simulation.
-    options.intra_op_num_threads = 1
-    options.inter_op_num_threads = 1
-    return ort.InferenceSession(model_bytes, sess_options=options, providers=["CPUExecutionProvider"])
-
-
-def input_layout(manifest: AgentManifest, policy_input: PolicyInput) -> tuple[list[int], str]:
-    """The shape without batch and the dtype this ONNX input must have."""
-    ports = [manifest.port(p) for p in policy_input.ports]
-    if len(ports) == 1:
-        return list(ports[0].shape), ports[0].dtype
-    return [sum(p.size for p in ports)], ports[0].dtype
-
-
-def output_layout(manifest: AgentManifest) -> list[int]:
-    action = manifest.action_port
-    return [action.n] if manifest.policy.transform == "argmax" else list(action.shape)
-
-
-class OnnxPolicy:
-    """An agent's policy: `act({port: value}) -> action` for one sample, `act_batch` for many."""
-
-    def __init__(self, manifest: AgentManifest, model_bytes: bytes):
-        self.manifest = manifest
-        self.session = session_from_bytes(model_bytes)
-        self._inputs = _prepared_inputs(manifest)
-        scale = manifest.policy.scale
-        self._scale = None if scale is None else np.asarray(scale, dtype=np.float32)
-        self._bounds = action_bounds(manifest)  # float32, once: `clip` runs on the hot path
-        self._output = manifest.policy.output
-
-    def feeds(self, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The ONNX inputs for a batch of port values (concatenated, reshaped, normalised)."""
-        return _batch_feeds(self._inputs, values)
-
-    def raw_batch(self, values: dict[str, np.ndarray]) -> np.ndarray:
-        """The ONNX output before the action transform (q-values, or the unscaled action)."""
-        return self.session.run([self._output], self.feeds(values))[0]
-
-    def act_batch(self, values: dict[str, np.ndarray]) -> np.ndarray:
-        return self.transform(self.raw_batch(values))
-
-    def act(self, values: dict[str, np.ndarray]) -> np.ndarray:
-        """One sample: the runtime's hot path (a reach policy runs at 40 Hz), so no batch dicts."""
-        feeds = {}
-        for policy_input, (shape, dtype), (mean, std) in self._inputs:
-            ports = policy_input.ports
-            x = (np.asarray(values[ports[0]], dtype=dtype) if len(ports) == 1
-                 else np.concatenate([np.asarray(values[p], dtype=dtype).reshape(-1) for p in ports]))
-            x = x.reshape(1, *shape)
-            feeds[policy_input.name] = x if mean is None else (x - mean) / std
-        return self.transform(self.session.run([self._output], feeds)[0])[0]
-
-    def transform(self, out: np.ndarray) -> np.ndarray:
-        """A batch of raw ONNX outputs -> actions (for callers that run the session themselves)."""
-        return apply_transform(out, self.manifest.policy.transform, self._scale, self._bounds)
-
-
-def _prepared_inputs(manifest: AgentManifest) -> list:
-    return [(i, input_layout(manifest, i), _as_arrays(i)) for i in manifest.policy.inputs]
-
-
-def _batch_feeds(prepared: list, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    feeds = {}
-    for policy_input, (shape, dtype), (mean, std) in prepared:
-        parts = [np.asarray(values[p]) for p in policy_input.ports]
-        batch = parts[0].shape[0]
-        x = parts[0] if len(parts) == 1 else np.concatenate([p.reshape(batch, -1) for p in parts], axis=1)
-        x = x.astype(dtype, copy=False).reshape(batch, *shape)
-        if mean is not None:
-            x = (x - mean) / std
-        feeds[policy_input.name] = x
-    return feeds
-
-
-def action_bounds(manifest: AgentManifest) -> tuple[np.ndarray, np.ndarray] | None:
-    """The action port's declared (low, high) as float32 arrays of its shape; None without a range."""
-    action = manifest.action_port
-    bounds = action.bounds() if manifest.policy.transform != "argmax" else None
-    if bounds is None:
-        return None
-    return tuple(np.asarray(b, dtype=np.float32).reshape(action.shape) for b in bounds)
-
-
-def apply_transform(out: np.ndarray, transform: str, scale: np.ndarray | None,
-                    bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """A batch of raw policy outputs -> actions, as the manifest's `policy.transform` and `scale` say.
-
-    `tanh` squashes then scales; `clip` scales then clips to the action port's declared range
-    (`bounds`), so its actions are always inside that range: clip with scale 2 and range [-2, 2]
-    maps a raw 0.7 to 1.4 and a raw 1.5 to 2.0.
-    """
-    if transform == "argmax":
-        return out.argmax(axis=-1).astype(np.int64)[:, None]
-    if transform == "tanh":
-        out = np.tanh(out)
-    if scale is not None:
-        out = out * scale
-    if transform == "clip":
-        if bounds is None:
-            raise ValueError("transform 'clip' clips to the action port's range: pass its bounds (action_bounds)")
-        out = np.clip(out, bounds[0], bounds[1])
-    return out
-
-
-def _as_arrays(policy_input: PolicyInput):
-    if policy_input.mean is None:
-        return None, None
-    return np.asarray(policy_input.mean, dtype=np.float32), np.asarray(policy_input.std, dtype=np.float32)
+_ONNX_DTYPES = {1: "float32", 11: "float64", 7: "int64", 6: "int32", 9: "bool", 2: "uint8", 4: "uint16"}
 
 
 def _dims(value_info) -> list[int | str]:
@@ -208,7 +98,8 @@ def _layout_problems(manifest: AgentManifest, model: onnx.ModelProto, where: str
     initializers = {i.name for i in model.graph.initializer}
     graph_inputs = {i.name: i for i in model.graph.input if i.name not in initializers}
     graph_outputs = {o.name: o for o in model.graph.output}
-    declared = {i.name for i in manifest.policy.inputs}
+    states = manifest.policy.state or []
+    declared = {i.name for i in manifest.policy.inputs} | {b.input for b in states}
     for policy_input in manifest.policy.inputs:
         info = graph_inputs.get(policy_input.name)
         if info is None:
@@ -218,6 +109,17 @@ def _layout_problems(manifest: AgentManifest, model: onnx.ModelProto, where: str
         shape, dtype = input_layout(manifest, policy_input)
         problems += _compare_tensor(where, f"input '{policy_input.name}'", info, shape, dtype,
                                     f"ports {', '.join(policy_input.ports)}")
+    for binding in states:
+        port = manifest.port(binding.port)
+        for kind, name, found in (("input", binding.input, graph_inputs), ("output", binding.output, graph_outputs)):
+            info = found.get(name)
+            if info is None:
+                problems.append(f"{where}: policy.state feeds recurrent state '{port.name}' through ONNX {kind} "
+                                f"'{name}', which the graph does not have{did_you_mean(name, found)} (graph "
+                                f"{kind}s: {', '.join(found)})")
+            else:
+                problems += _compare_tensor(where, f"{kind} '{name}'", info, list(port.shape), port.dtype,
+                                            f"recurrent state {port.name}")
     for name in sorted(set(graph_inputs) - declared):
         problems.append(f"{where}: the graph has input '{name}' that no manifest policy input feeds")
     info = graph_outputs.get(manifest.policy.output)
@@ -251,16 +153,22 @@ def sample_batch(manifest: AgentManifest) -> int:
 
     0 when one sample alone is over the cap (the run is then refused, nothing is allocated).
     """
-    per_sample = sum(p.size for p in manifest.input_ports) + manifest.action_port.size
-    return min(SAMPLE_BATCH, MAX_SAMPLE_ELEMENTS // max(per_sample, 1))
+    return min(SAMPLE_BATCH, MAX_SAMPLE_ELEMENTS // max(_sample_size(manifest), 1))
+
+
+def _sample_size(manifest: AgentManifest) -> int:
+    """The values one sample of the run holds: its inputs (recurrent states too) and its action."""
+    return sum(p.size for p in [*manifest.input_ports, *manifest.state_ports]) + manifest.action_port.size
 
 
 def sample_inputs(manifest: AgentManifest, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Values for every input port, drawn inside its declared range ([-1, 1] if it declares none)."""
+    """Values for every input port, as its type samples them (`PortType.sample`), by default drawn inside
+    its declared range ([-1, 1] if it declares none)."""
     values = {}
     for port in manifest.input_ports:
-        if port.type in ("occupancy_grid", "flag"):
-            x = rng.integers(0, 2, size=(batch, port.size)).astype(np.float64)
+        sample = PORT_TYPES[port.type].sample
+        if sample is not None:
+            x = sample(port, batch, rng)
         else:
             bounds = port.bounds()
             low, high = bounds if bounds is not None else (np.full(port.size, -1.0), np.full(port.size, 1.0))
@@ -272,11 +180,11 @@ def sample_inputs(manifest: AgentManifest, batch: int, rng: np.random.Generator)
 def _run_sampled(manifest: AgentManifest, model_bytes: bytes, where: str, run: Runner) -> GraphReport:
     batch = sample_batch(manifest)
     if batch < 1:
-        size = sum(p.size for p in manifest.input_ports) + manifest.action_port.size
+        size = _sample_size(manifest)
         return GraphReport([f"{where}: one sample of the declared ports holds {size} values, over the "
                             f"verification limit of {MAX_SAMPLE_ELEMENTS}; refused (declare smaller ports)"])
     values = sample_inputs(manifest, batch, np.random.default_rng(0))
-    result = run(model_bytes, _batch_feeds(_prepared_inputs(manifest), values), manifest.policy.output)
+    result = run(model_bytes, feeds_for(manifest, values, batch), manifest.policy.output)
     if result.problem is not None:
         return GraphReport([f"{where}: {result.problem}"])
     raw = result.output

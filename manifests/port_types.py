@@ -21,8 +21,9 @@ Two kinds of types beyond plain numbers are declared here:
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # numpy is imported where values are sampled: `agentpkg search` and `list` never load it
     import numpy as np
@@ -78,7 +79,7 @@ class PortType:
     ranged: bool = True
     max_elements: int = MAX_PORT_ELEMENTS
     fields: tuple[str, ...] = ()
-    check: Callable[["Port"], None] | None = None
+    check: Callable[[Port], None] | None = None
     sample: Sampler | None = None
 
 
@@ -104,7 +105,7 @@ def article(word: str) -> str:
 
 
 # Values for verify's sampled run -------------------------------------------------------------------
-def sample_binary(port: "Port", batch: int, rng: "np.random.Generator") -> "np.ndarray":
+def sample_binary(port: Port, batch: int, rng: np.random.Generator) -> np.ndarray:
     """0 / 1 values (grids, flags)."""
     import numpy as np
 
@@ -112,7 +113,7 @@ def sample_binary(port: "Port", batch: int, rng: "np.random.Generator") -> "np.n
 
 
 # occupancy_grid ------------------------------------------------------------------------------------
-def _check_grid(port: "Port") -> None:
+def _check_grid(port: Port) -> None:
     if port.shape[-3:] != [3, 3, 3]:
         raise ValueError(f"an occupancy_grid port ends in [3, 3, 3] (r, c, h), not {port.shape}")
     if port.channels is not None and len(port.shape) == 4 and len(port.channels) != port.shape[0]:
@@ -147,7 +148,7 @@ _LAYOUT_AXES = {"HWC": "height, width, channels", "CHW": "channels, height, widt
 DEPTH_SAMPLE_M = (0.0, 10.0)  # a float depth image without a declared range is sampled in this span
 
 
-def _check_image(port: "Port") -> None:
+def _check_image(port: Port) -> None:
     from manifests.base import one_of
 
     if port.encoding is None or port.layout is None:
@@ -172,32 +173,32 @@ def _check_image(port: "Port") -> None:
     if bounds is not None and encoding.values is not None:
         low, high = encoding.values
         if (bounds[0] < low).any() or (bounds[1] > high).any():
-            raise ValueError(f"range {list(port.range)} reaches outside the values of {encoding.name} "
+            raise ValueError(f"range {list(port.range or ())} reaches outside the values of {encoding.name} "
                              f"({low:g}..{high:g})")
 
 
-def pixel_bounds(port: "Port") -> tuple["np.ndarray", "np.ndarray"]:
+def pixel_bounds(port: Port) -> tuple[np.ndarray, np.ndarray]:
     """An image port's value range: the declared one, else every value of its encoding."""
     import numpy as np
 
     bounds = port.bounds()
     if bounds is not None:
         return bounds
-    low, high = IMAGE_ENCODINGS[port.encoding].values or DEPTH_SAMPLE_M
+    low, high = IMAGE_ENCODINGS[str(port.encoding)].values or DEPTH_SAMPLE_M
     return np.full(port.size, float(low)), np.full(port.size, float(high))
 
 
-def _sample_image(port: "Port", batch: int, rng: "np.random.Generator") -> "np.ndarray":
+def _sample_image(port: Port, batch: int, rng: np.random.Generator) -> np.ndarray:
     import numpy as np
 
     low, high = pixel_bounds(port)
-    if IMAGE_ENCODINGS[port.encoding].values is None:
+    if IMAGE_ENCODINGS[str(port.encoding)].values is None:
         return rng.uniform(low, high, size=(batch, port.size))
     return rng.integers(np.ceil(low), np.floor(high) + 1, size=(batch, port.size)).astype(np.float64)
 
 
 # recurrent_state ------------------------------------------------------------------------------------
-def _check_state(port: "Port") -> None:
+def _check_state(port: Port) -> None:
     if isinstance(port.initial, list) and len(port.initial) != port.size:
         raise ValueError(f"initial holds {len(port.initial)} values for a state of {port.size}: give one number "
                          f"or {port.size}")

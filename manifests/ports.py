@@ -88,7 +88,7 @@ class Port(StrictModel):
         limit = kind.max_elements if kind is not None else MAX_PORT_ELEMENTS
         if any(d > MAX_DIM for d in value) or math.prod(value) > limit:
             raise ValueError(f"shape {value} declares {math.prod(value)} elements, over the limit of "
-                             f"{limit} per {kind.name + ' ' if limit != MAX_PORT_ELEMENTS else ''}port "
+                             f"{limit} per {kind.name + ' ' if kind is not None and limit != MAX_PORT_ELEMENTS else ''}port "
                              f"(each size at most {MAX_DIM})")
         return value
 

@@ -148,7 +148,7 @@ def _grid_greedy(folder: Path, evaluator: str, chosen_starts: list[dict]):
 
     from manifests.errors import InterfaceMismatch
     from manifests.manifest import load_manifest
-    from manifests.onnx_policy import OnnxPolicy
+    from manifests.policy_runner import PolicyRunner
     from runtime.logic.high_ports import ACTION, OCCUPANCY
     from runtime.logic.planner import shared_planner
     from runtime.worlds import grid
@@ -159,7 +159,7 @@ def _grid_greedy(folder: Path, evaluator: str, chosen_starts: list[dict]):
             or list(inputs[0].shape) != list(OCCUPANCY.shape) or manifest.action_port.n != ACTION.n:
         raise InterfaceMismatch(f"{manifest.name}: {evaluator} runs a high-level agent with one "
                                 "occupancy_grid [3, 3, 3, 3] input and a discrete action of 29")
-    policy = OnnxPolicy(manifest, (folder / manifest.policy.file).read_bytes())
+    policy = PolicyRunner(manifest, (folder / manifest.policy.file).read_bytes())
     port = inputs[0].name
     states = [grid.state_from_options(s) for s in chosen_starts]
     planner = shared_planner()

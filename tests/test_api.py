@@ -1,6 +1,6 @@
 """The `agentpkg` Python API: load from a folder, an archive or a requirement, and `act` on every input form.
 
-Actions are compared with `OnnxPolicy` (the runtime's own path) on the same values; every wrong
+Actions are compared with `PolicyRunner.act_one` / `act_batch` (the runtime's own path) on the same values; every wrong
 input is checked for the message it gives (port, what it expects, what was passed).
 """
 from __future__ import annotations
@@ -15,7 +15,8 @@ from client.package import pack_folder
 from manifests.archive import read_archive
 from manifests.errors import IntegrityError, InterfaceMismatch, NotFound, VerificationError
 from manifests.manifest import load_manifest
-from manifests.onnx_policy import OnnxPolicy, sample_inputs
+from manifests.onnx_policy import sample_inputs
+from manifests.policy_runner import PolicyRunner
 from tests.factory import mlp_onnx, write_agent, write_high_agent
 from tests.hostile import refused
 
@@ -23,9 +24,9 @@ ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ["high_stacking", "low_reach_panda", "low_reach_ur5e"]
 
 
-def reference(folder: Path) -> OnnxPolicy:
+def reference(folder: Path) -> PolicyRunner:
     manifest = load_manifest(folder)
-    return OnnxPolicy(manifest, (folder / manifest.policy.file).read_bytes())
+    return PolicyRunner(manifest, (folder / manifest.policy.file).read_bytes())
 
 
 def one_sample(agent: agentpkg.Agent, seed: int = 0) -> dict[str, np.ndarray]:
@@ -43,7 +44,7 @@ def test_load_from_folder_archive_and_requirement_gives_one_agent(registry_env):
     from_archive = agentpkg.load(str(packed.path))
     from_registry = agentpkg.load("reach_test@^1")
     values = one_sample(from_folder)
-    expected = reference(folder).act(values)
+    expected = reference(folder).act_one(values)
     for agent in (from_folder, from_archive, from_registry):
         assert (agent.name, agent.version, agent.rate_hz) == ("reach_test", "1.0.0", 40.0)
         assert list(agent.ports) == ["joint_positions", "goal"]

@@ -2,7 +2,7 @@
 
 Each algorithm is trained once per module (a few hundred steps: the weights only need to be
 non-trivial), exported through the real CLI or the Python API, verified, then run through the
-runtime's own `OnnxPolicy` (not the exporter's parity code) against `model.predict(deterministic=True)`
+runtime's own `PolicyRunner` (not the exporter's parity code) against `model.predict(deterministic=True)`
 on 1,000 observations sampled from the observation space.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ from client.export import ExportError, export_sb3, export_torch  # noqa: E402
 from client.export.parity import compare, sample_space  # noqa: E402
 from manifests.errors import AgentpkgError  # noqa: E402
 from manifests.manifest import load_manifest  # noqa: E402
-from manifests.onnx_policy import OnnxPolicy  # noqa: E402
+from manifests.policy_runner import PolicyRunner  # noqa: E402
 
 torch.set_num_threads(1)
 _register()
@@ -114,9 +114,9 @@ def _export_cli(model_folder: Path, out: Path, *args: str):
 
 
 def _parity_through_the_runtime(model, vecnorm, folder: Path) -> float:
-    """max |Δ| between the installed-agent path (OnnxPolicy) and model.predict on N sampled observations."""
+    """max |Δ| between the installed-agent path (PolicyRunner) and model.predict on N sampled observations."""
     manifest = load_manifest(folder)
-    policy = OnnxPolicy(manifest, (folder / "policy.onnx").read_bytes())
+    policy = PolicyRunner(manifest, (folder / "policy.onnx").read_bytes())
     obs = sample_space(model.observation_space, N, np.random.default_rng(123))
     if isinstance(obs, dict):
         values = {k: np.asarray(v).reshape(N, *manifest.port(k).shape) for k, v in obs.items()}

@@ -2,7 +2,7 @@
 
 Each algorithm is trained for a few hundred steps with a non-default network (so that net_arch and
 the activation must really be read from the zip), exported without `--trust-pickles` and with it.
-The two `policy.onnx` files must be identical, and the installed-agent path (`OnnxPolicy`) must
+The two `policy.onnx` files must be identical, and the installed-agent path (`PolicyRunner`) must
 match the trained model's `predict(deterministic=True)` within 1e-6 on 1,000 sampled observations.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 from client.export import export_sb3  # noqa: E402
 from client.export.parity import sample_space  # noqa: E402
 from manifests.manifest import load_manifest  # noqa: E402
-from manifests.onnx_policy import OnnxPolicy  # noqa: E402
+from manifests.policy_runner import PolicyRunner  # noqa: E402
 
 torch.set_num_threads(1)
 N = 1000
@@ -51,7 +51,7 @@ def test_the_safe_load_exports_the_policy_sb3_loads(algorithm, tmp_path):
     manifest = load_manifest(tmp_path / "safe")
     assert "nothing in the zip was unpickled" in manifest.training.notes
     assert manifest.training.hyperparameters["net_arch"] == kwargs["policy_kwargs"]["net_arch"]
-    policy = OnnxPolicy(manifest, (tmp_path / "safe" / "policy.onnx").read_bytes())
+    policy = PolicyRunner(manifest, (tmp_path / "safe" / "policy.onnx").read_bytes())
     obs = sample_space(model.observation_space, N, np.random.default_rng(1))
     ours = policy.act_batch({manifest.input_ports[0].name: np.asarray(obs).reshape(N, -1)})
     expected, _ = model.predict(obs, deterministic=True)

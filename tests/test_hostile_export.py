@@ -33,7 +33,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: 
 from client.cli.app import _register, app  # noqa: E402
 from client.export import ExportError, export_sb3  # noqa: E402
 from manifests.manifest import load_manifest  # noqa: E402
-from manifests.onnx_policy import OnnxPolicy  # noqa: E402
+from manifests.policy_runner import PolicyRunner  # noqa: E402
 from tests.hostile import refused  # noqa: E402
 
 torch.set_num_threads(1)
@@ -95,7 +95,7 @@ def test_export_reads_a_zip_with_poisoned_pickles_without_running_them(trained, 
     assert not marker.exists()
     # the safe path exported the real policy: the installed-agent path matches the trained model
     manifest = load_manifest(tmp_path / "out")
-    policy = OnnxPolicy(manifest, (tmp_path / "out" / "policy.onnx").read_bytes())
+    policy = PolicyRunner(manifest, (tmp_path / "out" / "policy.onnx").read_bytes())
     obs = np.random.default_rng(5).uniform([-1, -1, -8], [1, 1, 8], (500, 3)).astype(np.float32)
     vecnorm = VecNormalize.load(str(folder / "vecnormalize.pkl"), DummyVecEnv([lambda: gym.make("Pendulum-v1")]))
     expected, _ = model.predict(vecnorm.normalize_obs(obs), deterministic=True)

@@ -4,7 +4,7 @@ The scheduler skips the due checks of quiet ticks, publishes the world's state a
 float32 buffer, runs agents on IO-bound preallocated buffers and judges the goal cells on plain
 floats (docs/runtime.md, "What an episode costs"). Each test here runs a real episode (PyBullet,
 onnxruntime, the shipped agents) against the loop as it was before them: every port checked on its
-own, `OnnxPolicy.act`, the IK node's numpy velocity law, the world's state and goal-cell check recomputed with numpy as they were;
+own, `PolicyRunner.act_one`, the IK node's numpy velocity law, the world's state and goal-cell check recomputed with numpy as they were;
 then compares every message, bit for bit. The GIF's frames, drawn after the
 run from recorded poses, are compared with frames drawn during it.
 """
@@ -65,10 +65,10 @@ class FastLog(Bus):
 
 
 def plain_agent_step(node: AgentNode, inputs: dict) -> dict:
-    """AgentNode.step as it was: OnnxPolicy.act on a dict of the inputs."""
+    """AgentNode.step as it was: PolicyRunner.act_one on a dict of the inputs."""
     if len(inputs) < len(node.inputs):
         return {}
-    action = node.policy.act({name: inputs[name] for name in node.inputs})
+    action = node.policy.act_one({name: inputs[name] for name in node.inputs})
     return {node.action.name: np.asarray(action, dtype=node.action.dtype).reshape(node.action.shape)}
 
 
@@ -111,7 +111,7 @@ def plain_in_place(world, cubes: np.ndarray) -> bool:
 
 def plain_episode(loaded, episode) -> tuple[tuple, list]:
     """The episode as the scheduler ran it before the fast paths: the same plan (due checks once per
-    run of quiet ticks), but every port checked alone, agents through `OnnxPolicy.act`, and the
+    run of quiet ticks), but every port checked alone, agents through `PolicyRunner.act_one`, and the
     world's state and goal-cell check recomputed the old way at every publish."""
     built = loaded.built
     plan, world, nodes = TickPlan(built.stack), built.world, built.nodes

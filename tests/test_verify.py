@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from client.cli.app import _register, app
 from client.package import verify_path
 from manifests.errors import ManifestError, VerificationError
-from manifests.onnx_policy import OnnxPolicy
+from manifests.policy_runner import PolicyRunner
 from tests.factory import manifest_dict, mlp_onnx, onnx_with_external_data, write_agent
 
 _register()
@@ -130,8 +130,8 @@ def manifest_problems(folder) -> str:
 
 def act(folder) -> np.ndarray:
     _, verified = verify_path(folder)
-    policy = OnnxPolicy(verified.manifest, (folder / "policy.onnx").read_bytes())
-    return policy.act({"joint_positions": np.zeros(2, np.float32), "goal": np.array([0.5, 0.0, 0.3], np.float32)})
+    policy = PolicyRunner(verified.manifest, (folder / "policy.onnx").read_bytes())
+    return policy.act_one({"joint_positions": np.zeros(2, np.float32), "goal": np.array([0.5, 0.0, 0.3], np.float32)})
 
 
 def test_clip_scales_then_clips_to_the_declared_range(tmp_path):

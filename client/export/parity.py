@@ -50,15 +50,16 @@ def sample_space(space: object, n: int, rng: np.random.Generator):
 
 
 def onnx_feeds(observations, observation_space: object, inputs: list[dict], ports: list[dict]) -> dict:
-    """Sampled observations -> the ONNX inputs (each port's dtype and shape, batch first)."""
-    by_name = {p["name"]: p for p in ports}
+    """Sampled observations -> the ONNX inputs, built as the installed agent's will be: by the policy
+    runner's input layouts (`manifests.policy_runner.InputLayout`; each port's dtype and shape, batch first)."""
+    from manifests.policy_runner import InputLayout
+    from manifests.ports import Port
+
+    by_name = {p["name"]: Port.model_validate(p) for p in ports}
     values = observations if isinstance(observation_space, spaces.Dict) else {inputs[0]["ports"][0]: observations}
-    feeds = {}
-    for policy_input in inputs:
-        port = by_name[policy_input["ports"][0]]
-        x = np.asarray(values[port["name"]])
-        feeds[policy_input["name"]] = x.reshape(x.shape[0], *port["shape"]).astype(port["dtype"])
-    return feeds
+    rows = len(next(iter(values.values())))
+    return {i["name"]: InputLayout.of(i["name"], [by_name[p] for p in i["ports"]], i.get("mean"), i.get("std"))
+            .feed(values, rows) for i in inputs}
 
 
 @dataclass

@@ -171,7 +171,7 @@ def export_sb3(model_path, out_dir, *, vecnormalize=None, env_id: str | None = N
     from gymnasium import spaces
 
     from client.export.graph import example_input, onnx_ops, to_onnx
-    from manifests.onnx_policy import session_from_bytes
+    from manifests.policy_runner import session_from_bytes
 
     path, out_dir = Path(model_path), Path(out_dir)
     if not path.is_file():

@@ -66,7 +66,7 @@ def export_torch(module_or_torchscript_path, out_dir, *, input_names: list[str] 
 
     torch = require("torch")
     from client.export.graph import example_input, onnx_ops, to_onnx
-    from manifests.onnx_policy import session_from_bytes
+    from manifests.policy_runner import session_from_bytes
 
     if not 1 <= parity_samples <= MAX_SAMPLES:
         raise ExportError(f"parity samples must be 1..{MAX_SAMPLES:,}, not {parity_samples}")

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from manifests.errors import ManifestError, NotFound
-from manifests.onnx_policy import action_bounds, apply_transform, session_from_bytes
+from manifests.policy_runner import action_bounds, apply_transform, session_from_bytes
 from runtime.robots.models import RobotModel
 
 OBSERVATION_PORTS = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")

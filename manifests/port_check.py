@@ -1,80 +1,22 @@
-"""Checking what a caller passes to `Agent.act`: the per-input layout, the fast check and the diagnosis.
+"""Checking values against their ports: the one place a caller's inputs are converted and diagnosed.
 
-`InputLayout` is computed once per agent (shapes, dtypes, the declared range as flat bounds, the
-normalisation), so a call whose arrays already have the declared dtype and shape costs one
-concatenation and one finiteness (or, with `strict`, range) comparison. Anything else goes to
-`convert` / `check_keys` / `check_range`, which convert what can be converted and list every
-problem at once: a missing port (with a did-you-mean), an extra one, a wrong shape, a non-numeric,
-non-integer (for integer ports) or non-finite value, and, with `strict`, a value outside the range.
-
-Out of range without `strict`: passed to the policy as it is, as the runtime does (a joint a hair
-past its declared limit must not stop a robot); checking it on every call would cost a third of
-the budget `act` has over onnxruntime.
+`convert` turns what a caller passed for a port into an array of the port's dtype, shaped like
+one sample or a batch, or says what is wrong: not numbers, a fraction for an integer port, an
+integer that does not fit the port's dtype (300 for a uint8 image), a wrong shape, NaN or inf.
+`check_keys` lists missing and unknown port names (with a did-you-mean), `check_range` values
+outside a declared range. Every problem is one message that starts with the port's description
+(`describe`: type, shape, dtype, unit, frame, range); `refuse` gathers them into one
+InterfaceMismatch. The policy runner (`manifests/policy_runner.py`) calls these for every caller
+of an agent's policy; the fast path there only decides whether they are needed.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Iterable
 
 import numpy as np
 
 from manifests.errors import InterfaceMismatch, did_you_mean
-from manifests.manifest import AgentManifest, PolicyInput
-from manifests.onnx_policy import input_layout
 from manifests.ports import Port
-
-# A port without a range still refuses inf: the bounds are the largest finite float32.
-_FINITE = float(np.finfo(np.float32).max)
-
-
-@dataclass
-class InputLayout:
-    """One ONNX input: the ports that feed it and everything `act` needs, precomputed."""
-
-    name: str
-    ports: list[Port]
-    shape: tuple[int, ...]  # without the batch axis
-    dtype: np.dtype
-    low: np.ndarray  # flat, one value per element of the concatenated ports
-    high: np.ndarray
-    mean: np.ndarray | None
-    std: np.ndarray | None
-    all_true: bytes = b""  # the bytes of an all-True mask of one sample
-
-    def __post_init__(self) -> None:
-        self.all_true = b"\x01" * self.low.size
-
-    @classmethod
-    def build(cls, manifest: AgentManifest, policy_input: PolicyInput) -> "InputLayout":
-        shape, dtype = input_layout(manifest, policy_input)
-        ports = [manifest.port(p) for p in policy_input.ports]
-        lows, highs = [], []
-        for port in ports:
-            bounds = port.bounds()
-            low, high = bounds if bounds is not None else (np.full(port.size, -_FINITE), np.full(port.size, _FINITE))
-            lows.append(low)
-            highs.append(high)
-        dt = np.dtype(dtype)
-        flat = (-1,) if len(ports) > 1 else tuple(shape)
-        mean = std = None
-        if policy_input.mean is not None:
-            mean = np.asarray(policy_input.mean, dtype=dt).reshape(flat)
-            std = np.asarray(policy_input.std, dtype=dt).reshape(flat)
-        # bounds shaped like one sample, so a batch broadcasts against them; in the input's dtype for floats
-        # (no upcast on the hot path), float64 for integer and bool ports (a float32 max has no int64 value)
-        bound = dt if dt.kind == "f" else np.dtype(np.float64)
-        return cls(policy_input.name, ports, tuple(shape), dt,
-                   np.concatenate(lows).astype(bound).reshape(flat), np.concatenate(highs).astype(bound).reshape(flat),
-                   mean, std)
-
-    def finite(self, x: np.ndarray) -> bool:
-        """True when every value of one sample is finite. Comparing the bytes of the mask is twice as
-        fast as `.all()` (a reduction) on a vector this small."""
-        return np.isfinite(x).tobytes() == self.all_true
-
-    def in_range(self, x: np.ndarray) -> bool:
-        """True when every value of one sample is finite and inside the declared range (NaN fails every
-        comparison, and the bounds of a port without a range are finite)."""
-        return ((self.low <= x) & (x <= self.high)).tobytes() == self.all_true
 
 
 def describe(port: Port) -> str:
@@ -129,11 +71,19 @@ def convert(port: Port, value: object, dtype: np.dtype, problems: list[str]) -> 
     if dtype.kind in "iu" and array.dtype.kind in "fc" and not np.all(np.isfinite(array) & (array == np.round(array))):
         problems.append(f"{describe(port)}: got {_shown(value)}; expected integers ({port.dtype})")
         return None
+    if dtype.kind in "iu" and array.dtype != dtype and array.size and not _fits_integers(array, dtype):
+        info = np.iinfo(dtype)
+        bad = np.argwhere((array < info.min) | (array > info.max))[0].tolist()
+        problems.append(f"{describe(port)}: value {array[tuple(bad)]:g} at index {bad} does not fit {dtype} "
+                        f"({info.min}..{info.max})")
+        return None
     if array.dtype.kind == "f" and array.dtype.itemsize > dtype.itemsize:
         with np.errstate(over="ignore"):  # float64 beyond float32's range becomes inf, refused just below
             array = array.astype(dtype)
     else:
         array = array.astype(dtype, copy=False)
+    if dtype.kind != "f":  # integers and booleans are finite
+        return array, batch
     bad = ~np.isfinite(array)
     if bad.any():
         where = np.argwhere(bad)[0].tolist()
@@ -143,9 +93,18 @@ def convert(port: Port, value: object, dtype: np.dtype, problems: list[str]) -> 
     return array, batch
 
 
-def check_keys(names: list[str], given: object) -> list[str]:
+def _fits_integers(array: np.ndarray, dtype: np.dtype) -> bool:
+    """Whether every value of `array` (integers, or floats holding integers) is one `dtype` can hold."""
+    if array.dtype.kind == "b" or np.can_cast(array.dtype, dtype, casting="safe"):
+        return True
+    info = np.iinfo(dtype)
+    return bool(array.min() >= info.min and array.max() <= info.max)
+
+
+def check_keys(names: list[str], keys: Iterable[object]) -> list[str]:
+    """A missing port and a name that is not a port, each with a did-you-mean."""
     problems = []
-    given = [str(k) for k in given]
+    given = [str(k) for k in keys]
     for name in names:
         if name not in given:
             extra = [k for k in given if k not in names]
