@@ -418,10 +418,3 @@ def plot_curve(curve: list[dict], path: Path, title: str, final: float | None = 
     fig.tight_layout()
     fig.savefig(path, metadata={"Software": None})
     plt.close(fig)
-
-
-def main(robot_name: str, argv: list[str] | None = None) -> None:
-    """The per-robot entry points (`agents/low_reach_<robot>/train.py`): the one recipe, robot fixed."""
-    from agents.low_reach.train import main as recipe_main
-
-    recipe_main(argv, robot=robot_name)

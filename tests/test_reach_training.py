@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.common_reach import PPOConfig, ReachVecEnv, export_onnx, hyperparameters, main, make_model, onnx_parity
+from agents.common_reach import PPOConfig, ReachVecEnv, export_onnx, hyperparameters, make_model, onnx_parity
 from agents.low_reach import train as recipe
 from client.package import verify_path
 from manifests.errors import ConfigError
@@ -89,7 +89,7 @@ def test_recipe_refuses_arms_it_was_not_made_for(tmp_path, capsys):
 
 def test_smoke_run_writes_a_valid_manifest_with_measured_facts(tmp_path):
     out = tmp_path / "low_reach_ur5e"
-    main("ur5e", ["--out", str(out), *SMOKE])  # the per-robot alias's entry point
+    recipe.main(["--out", str(out), *SMOKE], robot="ur5e")  # what the per-robot alias runs
     for name in ("agent.toml", "policy.onnx", "metrics.json", "training_curve.png", "README.md"):
         assert (out / name).is_file(), name
     manifest = load_manifest(out / "agent.toml")
