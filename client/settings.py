@@ -125,7 +125,7 @@ def get_settings(registry: str | None = None) -> Settings:
     `$AGENTPKG_HOME/registry`.
     """
     try:
-        settings = Settings(**({"registry": registry} if registry else {}))
+        settings = Settings(registry=registry) if registry else Settings()
     except ValidationError as error:
         raise _config_error(error) from None
     if settings.registry:

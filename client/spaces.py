@@ -254,7 +254,7 @@ def observation_to_ports(manifest: AgentManifest, observation_space: object, obs
             for name, value in values.items()}
 
 
-def action_to_env(action_space: object, action: np.ndarray):
+def action_to_env(action_space: spaces.Space, action: np.ndarray):
     """An action port value -> what `env.step` takes (an int for Discrete, the space's shape for Box)."""
     if isinstance(action_space, spaces.Discrete):
         return int(np.asarray(action).reshape(-1)[0])
@@ -270,8 +270,8 @@ _VERSION_RE = re.compile(r"-v(\d+)$")
 class EnvFacts:
     id: str
     version: str | None
-    observation_space: object
-    action_space: object
+    observation_space: spaces.Space
+    action_space: spaces.Space
     render_fps: float | None
 
 
@@ -344,7 +344,7 @@ def _bound(text: str) -> float:
     return parse_float(text)
 
 
-def parse_space(spec: str, bounds: str | None = None) -> object:
+def parse_space(spec: str, bounds: str | None = None) -> spaces.Space:
     """A Gymnasium space from its command-line form (`box:3`, `box:1:-2,2`, `discrete:5`, ...)."""
     kind, _, rest = spec.strip().partition(":")
     kind = kind.lower()
@@ -362,7 +362,8 @@ def parse_space(spec: str, bounds: str | None = None) -> object:
         shape = _positive_ints(shape_text, "x", "the shape", spec)
         if bounds_text and bounds is not None:
             raise ManifestError(f"'{spec}' has bounds and --range gives others: give them once")
-        low, high = parse_bounds(bounds_text or bounds, spec) if (bounds_text or bounds) else (-np.inf, np.inf)
+        given = bounds_text or bounds
+        low, high = parse_bounds(given, spec) if given else (-np.inf, np.inf)
         return spaces.Box(low=low, high=high, shape=tuple(shape), dtype=np.float32)
     if kind == "discrete":
         (n,) = _one(_positive_ints(rest, ",", "n", spec), spec)

@@ -89,7 +89,7 @@ class TrustFile(StrictModel):
             seen.add(key.id)
         return self
 
-    def find(self, key_id: str) -> TrustedKey | None:
+    def find(self, key_id: str | None) -> TrustedKey | None:
         return next((k for k in self.keys if k.id == key_id), None)
 
 

@@ -20,7 +20,7 @@ from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from manifests.errors import ManifestError, did_you_mean
+from manifests.errors import AgentpkgError, ManifestError, did_you_mean
 from manifests.identifiers import IDENTIFIER_MAX, check_text, show
 from manifests.problems import Path, Problem, ProblemsFound, Where, counted
 
@@ -154,7 +154,7 @@ def _location(loc: tuple, data: Any) -> tuple[Path, str]:
 
 
 def validate_or_raise(model: type[BaseModel], data: Any, source: str, what: str,
-                      error_type: type[ManifestError] = ManifestError) -> Any:
+                      error_type: type[AgentpkgError] = ManifestError) -> Any:
     try:
         return model.model_validate(data)
     except ValidationError as error:

@@ -27,14 +27,14 @@ WHOLE_FORM = "digits 0-9 with an optional sign, e.g. 3 or -1"
 DECIMAL_FORM = "digits 0-9 with an optional sign, decimal point and exponent, e.g. 2, 0.05 or 1e-3"
 
 
-def parse_int(text: str) -> int:
+def parse_int(text: object) -> int:
     """`text` as a whole number, if it is written as one (see the module's grammar)."""
     if not isinstance(text, str) or len(text) > MAX_CHARS or not WHOLE.fullmatch(text):
         raise ValueError(f"'{_show(text)}' is not a whole number ({WHOLE_FORM}){_why(text)}")
     return int(text)
 
 
-def parse_float(text: str) -> float:
+def parse_float(text: object) -> float:
     """`text` as a finite float, if it is written as a plain decimal (see the module's grammar)."""
     if not isinstance(text, str) or len(text) > MAX_CHARS or not DECIMAL.fullmatch(text):
         raise ValueError(f"'{_show(text)}' is not a number ({DECIMAL_FORM}){_why(text)}")

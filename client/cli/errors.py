@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 import sys
-from typing import Callable
+from typing import Any, Callable
 
 import typer
 from rich.console import Console
@@ -78,16 +78,16 @@ def new_app(name: str, help: str) -> typer.Typer:
     return app
 
 
-def _click_exception_classes() -> tuple[tuple[type, ...], tuple[type, ...], tuple[type, ...]]:
+def _click_exception_classes() -> tuple[tuple[type[Any], ...], tuple[type[Any], ...], tuple[type[Any], ...]]:
     """(ClickException, Exit, Abort) classes of every click the installed typer can raise.
 
     typer >= 0.2x bundles its own copy of click (`typer._click`, exits and aborts in
     `typer.exceptions`) whose classes are not standalone click's; older typer raises click's own.
     Checking only one of them turned every usage error into an "internal error".
     """
-    shown: list[type] = []
-    exits: list[type] = [typer.Exit]
-    aborts: list[type] = [typer.Abort]
+    shown: list[type[Any]] = []  # found by name: exceptions with click's attributes (show, exit_code)
+    exits: list[type[Any]] = [typer.Exit]
+    aborts: list[type[Any]] = [typer.Abort]
     for module_name in ("typer._click.exceptions", "click.exceptions"):
         try:
             module = importlib.import_module(module_name)

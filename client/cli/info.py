@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -9,8 +10,12 @@ from client.cli.app import app
 from client.cli.options import RegistryOption
 from client.cli.output import print_certificate, print_json, print_manifest_summary
 
+if TYPE_CHECKING:
+    from client.certificates import CertificateView
+    from manifests.manifest import AgentManifest
 
-def _local_info(path: str) -> tuple:
+
+def _local_info(path: str) -> tuple[AgentManifest, str | None, dict]:
     # imported here: reading a package loads the manifest models, which every other command's
     # start-up (this module is imported for `--help`) would otherwise pay for
     from client.package import load_package
@@ -21,7 +26,7 @@ def _local_info(path: str) -> tuple:
     return manifest, package.archive_sha256, {}
 
 
-def _registry_info(ref: str, registry: str | None = None) -> tuple:
+def _registry_info(ref: str, registry: str | None = None) -> tuple[AgentManifest, str, dict, CertificateView | None]:
     from client.certificates import certificate_view
     from client.registry import open_registry
 

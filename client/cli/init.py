@@ -12,6 +12,7 @@ comment. An agent for a Gymnasium environment declares `[environment]`; `[embodi
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -19,6 +20,11 @@ from client.cli.app import app
 from client.cli.options import decimal_number
 from client.cli.output import console, print_json
 from manifests.errors import ConfigError, ManifestError
+
+if TYPE_CHECKING:
+    from gymnasium.spaces import Space
+
+    from manifests.manifest import AgentManifest
 
 # gymnasium, the space rules and the manifest models are imported inside the functions below, not
 # here: `--help` and every other command import this module, and they would slow each start-up.
@@ -33,7 +39,7 @@ UNIT_TODO = ('TODO: choose the unit (m, rad, rad/s, N, ...; "1" = dimensionless)
 TYPE_TODO = "TODO: or a specific type (position3d, joint_velocities, ...): see docs/manifest.md"
 
 
-def _observation_space(specs: list[str]) -> object:
+def _observation_space(specs: list[str]) -> Space:
     """One `--observation SPACE`, or several `--observation NAME=SPACE` making a Dict."""
     from gymnasium import spaces as gym_spaces
 
@@ -64,9 +70,9 @@ def _check_robot_name(robot: str) -> None:
 
 def build_manifest(folder: Path, *, env: str | None, observation: list[str], action: str | None,
                    action_range: str | None, name: str | None, level: str, rate: float | None,
-                   robot: str | None, joints: str | None) -> tuple[str, object]:
+                   robot: str | None, joints: str | None) -> tuple[str, AgentManifest]:
     """(agent.toml text, manifest) for `init`; nothing is written here."""
-    from client.export.scaffold import chosen_name, default_author, manifest_text
+    from client.export.scaffold import Comments, chosen_name, default_author, manifest_text
     from client.spaces import env_facts, env_version, parse_space, ports_for_spaces
     from manifests.kinds import DEFAULT_KIND
     from manifests.manifest import MANIFEST_FILE
@@ -88,12 +94,12 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
     if level == "low" and env is None and robot is None:
         raise ManifestError("a low-level agent acts in an environment or drives a robot: give --env ENV_ID "
                             "or --robot NAME --joints ...")
-    fps, env_note = None, None
-    if explicit:
+    fps: float | None = None
+    if action is not None:  # explicit: --observation too (checked above)
         obs_space, act_space = _observation_space(observation), parse_space(action, action_range)
         env_id, version = env, (env_version(env) if env else None)
         env_note = "recorded as given (the environment was not made: the spaces come from the command line)"
-    else:
+    elif env is not None:  # read from the environment (the one case left)
         facts = env_facts(env)
         obs_space, act_space, env_id, version, fps = (facts.observation_space, facts.action_space, facts.id,
                                                       facts.version, facts.render_fps)
@@ -110,13 +116,13 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
     }
     if env_id:
         data["environment"] = {"id": env_id, **({"version": version} if version else {})}
-    if robot:
+    if robot and joints is not None:  # they go together (checked above)
         joint_list = [j.strip() for j in joints.split(",") if j.strip()]
         data["embodiment"] = {"robot": robot, "joints": joint_list, "dof": len(joint_list)}
     data["policy"] = {"file": "policy.onnx", "output": "logits" if transform == "argmax" else "action",
                       "action": action_port["name"], "transform": transform, "inputs": inputs}
     data["ports"] = ports
-    comments = {
+    comments: Comments = {
         ("kind",): "an agent: a policy with typed ports (docs/manifest.md)",
         ("name",): "from the folder name",
         ("description",): "TODO: one sentence: what the agent does, how well",

@@ -34,8 +34,9 @@ def install(
             where = "the store and the cache (offline)" if opened.backend is None else opened.location
             for requirement in requirements:
                 task = progress.add_task(f"{requirement}", total=None)
-                agent = opened.install(requirement, lambda got, total, t=task: progress.update(t, completed=got,
-                                                                                              total=total or None),
+                # called only while this install runs, so `task` is still this requirement's
+                agent = opened.install(requirement, lambda got, total: progress.update(task, completed=got,
+                                                                                        total=total or None),
                                        require_signed=require_signed or None)
                 progress.remove_task(task)
                 done.append(agent)

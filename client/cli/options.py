@@ -1,7 +1,7 @@
 """Options shared by the commands that talk to a registry, defined once (like pip's `--index-url`)."""
 from __future__ import annotations
 
-from typing import Annotated, Callable
+from typing import Annotated, Callable, TypeVar
 
 import typer
 
@@ -32,8 +32,11 @@ def decimal_number(low: float | None = None, high: float | None = None) -> Calla
     return _number_parser(parse_float, low, high)
 
 
-def _number_parser(parse: Callable[[str], float], low: float | None, high: float | None) -> Callable[[str], float]:
-    def parsed(text: str | float) -> float:
+Number = TypeVar("Number", int, float)
+
+
+def _number_parser(parse: Callable[[object], Number], low: float | None, high: float | None) -> Callable[[str], Number]:
+    def parsed(text: str | Number) -> Number:
         if isinstance(text, (int, float)) and not isinstance(text, bool):  # a default, already a number
             return text
         try:

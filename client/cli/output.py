@@ -112,8 +112,8 @@ def print_manifest_summary(manifest: AgentManifest, digest: str | None = None, e
         table = Table(title="evaluation")
         for column in ("metric", "value", "episodes", "where"):
             table.add_column(column)
-        for e in manifest.evaluation:
-            table.add_row(safe_text(e.metric), f"{e.value:.4g}", str(e.episodes), safe_text(e.where))
+        for entry in manifest.evaluation:
+            table.add_row(safe_text(entry.metric), f"{entry.value:.4g}", str(entry.episodes), safe_text(entry.where))
         console.print(table)
 
 
