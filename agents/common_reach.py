@@ -350,7 +350,7 @@ def train(robot: RobotModel, cfg: PPOConfig, out: Path, seed: int = 0, log=print
     }
     (out / "metrics.json").write_text(json.dumps(facts, indent=1) + "\n")
     plot_curve(callback.curve, out / "training_curve.png", f"{robot_name} ({cfg.name})", sim_eval["within_5mm"])
-    from runtime.robots.reach_manifest import write_reach_manifest
+    from agents.low_reach.manifest import write_reach_manifest
 
     write_reach_manifest(out, robot, facts)
     return facts

@@ -16,7 +16,7 @@ from client.package import verify_path
 from manifests.errors import ConfigError
 from manifests.manifest import load_manifest
 from runtime.robots import get_robot
-from runtime.robots.reach_manifest import rewrite_reach_manifest
+from agents.low_reach.manifest import rewrite_reach_manifest
 
 torch.set_num_threads(1)
 

@@ -26,8 +26,8 @@ from runtime.robots.models import SHIPPED_DIR
 from runtime.robots.lookup import get_robot
 from runtime.robots.pin import (HARMLESS, canonical_description, description_changes, description_digest,
                                 form_digest)
-from runtime.robots.reach_manifest import DESCRIPTION_FILE, RECIPE_VERSION, rewrite_reach_manifest
-from runtime.robots.reach_manifest import main as reach_manifest_main
+from agents.low_reach.manifest import DESCRIPTION_FILE, RECIPE_VERSION, rewrite_reach_manifest
+from agents.low_reach.manifest import main as reach_manifest_main
 
 _register()
 runner = CliRunner()

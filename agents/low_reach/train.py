@@ -130,7 +130,7 @@ def run(argv: list[str] | None = None, robot: str | None = None, log=print) -> P
     package = package_identity(args)
 
     from agents.common_reach import CONFIGS, default_threads, train
-    from runtime.robots.reach_card import folder_text, write_card
+    from agents.low_reach.card import folder_text, write_card
 
     cfg = CONFIGS[args.config]()
     if args.steps is not None:

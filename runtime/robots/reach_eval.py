@@ -11,6 +11,7 @@ the first time it came within 5 mm.
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -19,6 +20,8 @@ from runtime.robots.models import RobotModel
 from runtime.robots.reach_policy import RATE_HZ
 from runtime.robots.sim import PHYSICS_HZ, RobotSim
 
+
+PHYSICS_WHERE = "pybullet 240 Hz physics, random goals in the stacking region"
 
 class ReachNode(Protocol):
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray: ...
@@ -77,8 +80,6 @@ def evaluate_reach(node: ReachNode, model: RobotModel, episodes: int = 200, seed
 
 def physics_evaluation_entries(report: dict) -> list[dict]:
     """The manifest `[[evaluation]]` entries of a physics report."""
-    from runtime.robots.reach_manifest import PHYSICS_WHERE
-
     EVALUATOR = "reach_pybullet"  # the registry can re-run this evaluation and certify it (docs/certificates.md)
 
     details = {"episode_s": 3.0, "median_final_distance_m": report["median_final_distance_m"],
@@ -97,11 +98,8 @@ def evaluate_agent_folder(folder, episodes: int = 200, seed: int = 0, log=print,
     """Evaluates the agent in `folder` in physics and records the result in its manifest. `model`:
     the robot it was trained for, when that came from a file (default: looked up by the
     manifest's `[embodiment].robot`)."""
-    from pathlib import Path
-
     from manifests.manifest import load_manifest
     from runtime.robots.lookup import get_robot
-    from runtime.robots.reach_manifest import record_evaluation
     from runtime.robots.reach_policy import ReachPolicy
 
     folder = Path(folder)
@@ -112,3 +110,15 @@ def evaluate_agent_folder(folder, episodes: int = 200, seed: int = 0, log=print,
     log(f"{model.name}: physics, {episodes} goals: within 5 mm {report['within_5mm']:.3f}, "
         f"10 mm {report['within_10mm']:.3f}, median time {report['median_time_s']} s")
     return report
+
+
+def record_evaluation(folder: Path, entries: list[dict]) -> None:
+    """Replaces the manifest's evaluation entries that share a `where` and metric with `entries`."""
+    from manifests.manifest import Evaluation, dump_manifest, load_manifest
+
+    path = Path(folder) / "agent.toml"
+    manifest = load_manifest(path)
+    keys = {(e["metric"], e["where"]) for e in entries}
+    kept = [e for e in manifest.evaluation if (e.metric, e.where) not in keys]
+    manifest.evaluation = kept + [Evaluation.model_validate(e) for e in entries]
+    dump_manifest(manifest, path)

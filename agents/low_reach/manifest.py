@@ -8,7 +8,6 @@ import numpy as np
 from runtime.robots.models import RobotModel
 from runtime.robots.reach_policy import ACTION_PORT, INPUT_PORTS, RATE_HZ, reach_ports
 
-PHYSICS_WHERE = "pybullet 240 Hz physics, random goals in the stacking region"
 SIM_WHERE = "training simulation, random goals"
 
 
@@ -127,7 +126,7 @@ def rewrite_reach_manifest(folder: Path, robot: RobotModel, version: str | None)
     changing its weights (published versions are immutable)."""
     import json
 
-    from runtime.robots.reach_card import write_card
+    from agents.low_reach.card import write_card
 
     facts = json.loads((Path(folder) / "metrics.json").read_text())
     write_reach_manifest(folder, robot, facts, version)
@@ -135,7 +134,7 @@ def rewrite_reach_manifest(folder: Path, robot: RobotModel, version: str | None)
 
 
 def main(argv: list[str] | None = None) -> None:
-    """`python -m runtime.robots.reach_manifest FOLDER --robot NAME --version X.Y.Z`: `rewrite_reach_manifest`."""
+    """`python -m agents.low_reach.manifest FOLDER --robot NAME --version X.Y.Z`: `rewrite_reach_manifest`."""
     import argparse
 
     from runtime.robots.lookup import get_robot
@@ -151,15 +150,3 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     main()
-
-
-def record_evaluation(folder: Path, entries: list[dict]) -> None:
-    """Replaces the manifest's evaluation entries that share a `where` and metric with `entries`."""
-    from manifests.manifest import Evaluation, dump_manifest, load_manifest
-
-    path = Path(folder) / "agent.toml"
-    manifest = load_manifest(path)
-    keys = {(e["metric"], e["where"]) for e in entries}
-    kept = [e for e in manifest.evaluation if (e.metric, e.where) not in keys]
-    manifest.evaluation = kept + [Evaluation.model_validate(e) for e in entries]
-    dump_manifest(manifest, path)
