@@ -1,12 +1,18 @@
 """The stack file (`stack.toml`), its lock file and trial files, as pydantic models.
 
-A stack names the world (PyBullet with a robot, or the discrete grid), the nodes (registry agents
-with version requirements, or logic nodes by entry-point name), their rates and parameters, the
-shared workspace numbers, and the wires between ports (`from = "middle.target"`, `to =
-"low.goal"`). Errors read like the manifest's: file, field, what is wrong, did you mean.
+A stack names its task (a plugin, `runtime.tasks`: "stacking" unless it says otherwise), the world
+(a world kind by entry-point name: PyBullet with a robot, the discrete grid, ...), the nodes
+(registry agents with version requirements, or logic nodes by entry-point name), their rates and
+parameters, the task's workspace table, and the wires between ports (`from = "middle.target"`,
+`to = "low.goal"`). Errors read like the manifest's: file, field, what is wrong, did you mean.
+
+The task's tables (`[workspace]`, a trials file's `[[trial]]`) are opaque here, bounded only: the
+task validates them with its own models (`runtime.tasks.TaskInfo`). World kinds and tasks are open
+registries (entry points): a name is checked against what is installed, never against a list here.
 """
 from __future__ import annotations
 
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -24,7 +30,6 @@ from manifests.toml_safe import load_toml_file
 MAX_NODES = 256
 MAX_WIRES = 4096
 MAX_TRIALS = 10_000
-MAX_WORKSPACE_M = 100.0  # table coordinates, pitch, cube size and heights, in metres
 
 
 def at_most(limit: int, items: str, holder: str) -> BeforeValidator:
@@ -55,50 +60,36 @@ def _node_port(value: str) -> str:
     return value
 
 
+def registered(group: str, what: str):
+    """A validator: the value is an entry-point name in `group` (what is installed, read from the
+    packages' metadata without importing them), else a did-you-mean and the known names."""
+    def check(value: str) -> str:
+        names = sorted(ep.name for ep in entry_points(group=group))
+        if value not in names:
+            raise ValueError(f"no {what} named '{value}'{did_you_mean(value, names)}; known: {', '.join(names)} "
+                             f"(packages add more under the entry-point group '{group}')")
+        return value
+    return AfterValidator(check)
+
+
 Sha256 = Annotated[str, AfterValidator(_hex_digest)]
 NodePort = Annotated[str, AfterValidator(_node_port)]
-Metres = Annotated[float, Field(ge=-MAX_WORKSPACE_M, le=MAX_WORKSPACE_M)]
+WorldKind = Annotated[Identifier, registered("agentpkg.worlds", "world")]
+TaskName = Annotated[Identifier, registered("agentpkg.tasks", "task")]
 
 WORLD = "world"
-
-
-class WorkspaceSpec(StrictModel):
-    """The 3x3x3 stacking grid on the table, in the robot's base_link frame.
-
-    Cell (r, c, h) has its centre at x = center[0] + (r - 1) * pitch, y = center[1] + (c - 1) *
-    pitch, z = (h + 0.5) * cube_size: r runs along +x (away from the base), c along +y, h up.
-    """
-
-    center: tuple[Metres, Metres] = (0.5, 0.0)
-    pitch: float = Field(default=0.1, gt=0, le=MAX_WORKSPACE_M)
-    cube_size: float = Field(default=0.05, gt=0, le=MAX_WORKSPACE_M)
-    travel_height: float = Field(default=0.25, gt=0, le=MAX_WORKSPACE_M, description="TCP height for traverses (m)")
-
-    @model_validator(mode="after")
-    def _cubes_fit(self) -> "WorkspaceSpec":
-        if self.pitch < self.cube_size * 1.2:
-            raise ValueError(f"pitch {self.pitch} m leaves no gap between {self.cube_size} m cubes (use >= 1.2x)")
-        if self.travel_height < 3.5 * self.cube_size:
-            raise ValueError(f"travel_height {self.travel_height} m does not clear a 3-cube tower")
-        return self
-
-    def cell_position(self, r: int, c: int, h: int) -> tuple[float, float, float]:
-        return (self.center[0] + (r - 1) * self.pitch, self.center[1] + (c - 1) * self.pitch,
-                (h + 0.5) * self.cube_size)
+DEFAULT_TASK = "stacking"  # the task of a stack that names none (every stack written before tasks were plugins)
 
 
 class WorldSpec(StrictModel):
-    kind: Literal["pybullet", "grid"]
+    """The world: its kind (an `agentpkg.worlds` entry point), its robot if it has one (the world
+    itself refuses to be built without one it needs), its rates and parameters."""
+
+    kind: WorldKind
     robot: Identifier | None = None
     physics_hz: Hz = 240.0
     sensor_hz: Hz | None = Field(default=None, description="state published this often (default: fastest node)")
     params: BoundedData = Field(default_factory=dict)
-
-    @model_validator(mode="after")
-    def _robot_for_physics(self) -> "WorldSpec":
-        if self.kind == "pybullet" and not self.robot:
-            raise ValueError("a pybullet world needs a robot (robot = \"panda\" or \"ur5e\")")
-        return self
 
 
 class NodeSpec(StrictModel):
@@ -192,8 +183,9 @@ class Requirements(StrictModel):
 class StackFile(StrictModel):
     name: Identifier
     description: Text = ""
+    task: TaskName = DEFAULT_TASK
     world: WorldSpec
-    workspace: WorkspaceSpec = Field(default_factory=WorkspaceSpec)
+    workspace: BoundedData = Field(default_factory=dict, description="the task's workspace table (its own model)")
     nodes: Annotated[dict[NodeName, NodeSpec], at_most(MAX_NODES, "nodes", "a stack may have")] = \
         Field(min_length=1, max_length=MAX_NODES)
     wires: Annotated[list[Wire], at_most(MAX_WIRES, "wires", "a stack may have")] = \
@@ -267,54 +259,3 @@ class LockFile(StrictModel):
         Field(default_factory=dict, max_length=MAX_NODES)
     robots: Annotated[dict[Identifier, LockedRobot], at_most(MAX_NODES, "robots", "a lock may pin")] = \
         Field(default_factory=dict, max_length=MAX_NODES)
-
-
-class TrialSpec(StrictModel):
-    """One trial: three cubes on distinct table cells and the goal, either `goal_cells` (three [r, c, h]
-    cells forming a stable arrangement: a tower, a column of two plus one, or three on the table) or
-    the tower shorthand `goal = [r, c]`. The same check as `runtime.worlds.grid.goal_from_cells`
-    (manifests import nothing of the runtime)."""
-
-    cubes: list[tuple[int, int]] = Field(min_length=3, max_length=3)
-    goal: tuple[int, int] | None = None
-    goal_cells: list[tuple[int, int, int]] | None = Field(default=None, min_length=3, max_length=3)
-
-    @model_validator(mode="after")
-    def _on_the_table(self) -> "TrialSpec":
-        cells = [tuple(c) for c in self.cubes]
-        for cell in [*cells, *([tuple(self.goal)] if self.goal is not None else [])]:
-            if not all(0 <= v <= 2 for v in cell):
-                raise ValueError(f"cell {list(cell)} is outside the 3x3 table (r and c in 0..2)")
-        if len(set(cells)) != 3:
-            raise ValueError(f"cubes {self.cubes} must be on three distinct cells")
-        if (self.goal is None) == (self.goal_cells is None):
-            raise ValueError("a trial needs exactly one of goal_cells = [[r, c, h], [r, c, h], [r, c, h]] "
-                             "or goal = [r, c] (a tower)")
-        if self.goal_cells is not None:
-            goal = [tuple(c) for c in self.goal_cells]
-            for cell in goal:
-                if not all(0 <= v <= 2 for v in cell):
-                    raise ValueError(f"goal cell {list(cell)} is outside the 3x3x3 grid (r, c and h in 0..2)")
-            if len(set(goal)) != 3:
-                raise ValueError(f"goal_cells {[list(c) for c in goal]} must be three distinct cells")
-            for r, c, h in goal:
-                if h > 0 and (r, c, h - 1) not in goal:
-                    raise ValueError(f"goal cell {[r, c, h]} floats: a goal cell above the table needs a goal "
-                                     "cell right under it (a tower, a column of two plus one, or three on the table)")
-            if sorted(goal) == sorted((r, c, 0) for r, c in cells):
-                raise ValueError(f"goal_cells {[list(c) for c in goal]} are where the cubes start: "
-                                 "the trial would be solved before it begins")
-        return self
-
-
-class TrialsFile(StrictModel):
-    trial: Annotated[list[TrialSpec], at_most(MAX_TRIALS, "trials", "a trials file may hold")] = \
-        Field(min_length=1, max_length=MAX_TRIALS)
-
-
-def load_trials(path: str | Path) -> list[TrialSpec]:
-    path = Path(path)
-    if not path.is_file():
-        raise StackError(f"{path}: no such trials file")
-    data, _ = load_toml_file(path, "trials file", StackError)
-    return validate_or_raise(TrialsFile, data, str(path), "trials file", StackError).trial

@@ -17,7 +17,7 @@ from manifests.goals import GOAL_KINDS
 
 if TYPE_CHECKING:
     from runtime.nodes.agent_node import ResolvedAgent
-    from runtime.nodes.base import Trial
+    from runtime.tasks.stacking.trial import Trial
 
 FIX = ("or use a high level whose manifest declares those kinds (`agentpkg info NAME` shows its goal kinds; "
        "high_arrange solves tower, column and table goals).")

@@ -14,6 +14,7 @@ from manifests.stack import WORLD, StackFile
 from runtime.nodes.agent_node import AgentNode, ResolvedAgent
 from runtime.nodes.base import Node, NodeContext, WorldNode
 from runtime.registry_nodes import NODE_GROUP, WORLD_GROUP, make_node
+from runtime.tasks import task_of
 
 
 @dataclass
@@ -46,10 +47,12 @@ def build_stack(stack: StackFile, agents: dict[str, ResolvedAgent], gui: bool = 
                 problems: list[tuple[str, AgentpkgError]] | None = None) -> BuiltStack:
     """Every node of the stack. With `problems`, a node that cannot be built is left out and
     `(node, error)` appended instead of raising; so is an agent node whose agent is not in `agents`
-    (its resolution already failed and was reported)."""
+    (its resolution already failed and was reported). The nodes get the workspace table as the stack's
+    task validated it; with `problems`, a table the task refuses (the stack file's stage says why:
+    `runtime.session.load`) gives them the task's defaults instead."""
     def context(name: str, params: dict, rate_hz: float | None) -> NodeContext:
         return NodeContext(name=name, params=dict(params), rate_hz=rate_hz, physics_hz=stack.world.physics_hz,
-                           robot=stack.world.robot, workspace=stack.workspace, gui=gui)
+                           robot=stack.world.robot, workspace=workspace, gui=gui)
 
     def build(name: str, make):
         if problems is None:
@@ -60,6 +63,13 @@ def build_stack(stack: StackFile, agents: dict[str, ResolvedAgent], gui: bool = 
             problems.append((name, error))
             return None
 
+    task = task_of(stack)
+    try:
+        workspace = task.workspace_of(stack, f"stack '{stack.name}'")
+    except AgentpkgError:
+        if problems is None:
+            raise
+        workspace = task.workspace()
     world_params = {"sensor_hz": sensor_hz(stack), **stack.episode, **stack.world.params}
     world = build(WORLD, lambda: make_node(WORLD_GROUP, stack.world.kind, context(WORLD, world_params, None),
                                            "world.kind"))

@@ -26,7 +26,7 @@ from manifests.toml_safe import load_json, read_bounded
 from runtime.scheduler import EpisodeResult
 
 if TYPE_CHECKING:
-    from runtime.nodes.base import Trial
+    from runtime.tasks.stacking.trial import Trial
 
 
 def build_report(stack_name: str, lock: dict, results: list[EpisodeResult], extra: dict | None = None) -> dict:

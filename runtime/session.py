@@ -16,8 +16,8 @@ from pydantic import TypeAdapter, ValidationError
 
 from manifests.base import BoundedData, format_validation_error
 from manifests.errors import AgentpkgError, InterfaceMismatch, StackError, did_you_mean
-from manifests.stack import (MAX_NODES, MAX_WIRES, WORLD, NodeSpec, StackFile, Wire, WorkspaceSpec, WorldSpec,
-                             load_stack)
+from manifests.problems import Problem, counted
+from manifests.stack import MAX_NODES, MAX_WIRES, WORLD, NodeSpec, StackFile, Wire, WorldSpec, load_stack
 from manifests.toml_safe import load_toml_file
 from runtime.checks import check_all
 from runtime.graph import BuiltStack, build_stack
@@ -54,6 +54,7 @@ def load(stack_path: str | Path, gui: bool = False, use_lock: bool = True, regis
     """
     path = Path(stack_path)
     stack, text, stack_error, lines = _stack_or_partial(path)
+    stack_error, lines = _task_tables(path, stack, stack_error, lines)
     failed: list[tuple[str, AgentpkgError]] = []
     agents, used_lock = resolve_agents(stack, text, path, use_lock=use_lock, problems=failed, registry=registry,
                                        require_signed=require_signed)
@@ -189,6 +190,21 @@ def _stack_or_partial(path: Path) -> tuple[StackFile, str, AgentpkgError | None,
     return partial, text, error, lines
 
 
+def _task_tables(path: Path, stack: StackFile, stack_error: AgentpkgError | None,
+                 lines: list[Problem]) -> tuple[AgentpkgError | None, list[Problem]]:
+    """The stack file's stage with its task's tables (the workspace) checked by the task's own model:
+    their problems are the stack file's, beside the fields' (`runtime.tasks.TaskInfo.workspace_of`)."""
+    from runtime.tasks import task_of
+
+    try:
+        task_of(stack).workspace_of(stack, str(path))
+        return stack_error, lines
+    except AgentpkgError as error:
+        lines = lines + error.as_problems()
+    return StackError(f"{path}: invalid stack file ({counted(len(lines))}):", problems=lines,
+                      hint=stack_error_hint(path)), lines
+
+
 def _oversized(value: object, limit: int) -> bool:
     return isinstance(value, (list, dict)) and len(value) > limit
 
@@ -217,7 +233,7 @@ def _document_problems(data: dict[str, Any]) -> tuple[list[str], StackFile]:
     partial = StackFile.model_construct(
         name=document.get("name") if isinstance(document.get("name"), str) else "stack", description="",
         world=_valid(WorldSpec, document.get("world")),
-        workspace=_valid(WorkspaceSpec, document.get("workspace", {})) or WorkspaceSpec(),
+        workspace=_valid(TypeAdapter(BoundedData), document.get("workspace", {})) or {},
         nodes=nodes, wires=wires, episode=_valid(TypeAdapter(BoundedData), document.get("episode", {})) or {})
     names = [WORLD, *(str(name) for name in raw_nodes)]
     lines += [line for line in _name_problems(partial, names, WORLD in raw_nodes) if not _reported(line, lines)]

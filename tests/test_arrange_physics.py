@@ -15,7 +15,7 @@ import pytest
 from client.registry import open_registry
 from manifests.stack import load_stack
 from runtime import session
-from runtime.nodes.base import Trial
+from runtime.tasks.stacking.trial import Trial
 from runtime.scheduler import Scheduler
 from runtime.trials import episodes
 

@@ -18,7 +18,9 @@ from manifests.base import validate_or_raise
 from manifests.errors import ManifestError, StackError, VerificationError
 from manifests.manifest import AgentManifest, parse_manifest
 from manifests.semver import Requirement, parse_version
-from manifests.stack import load_stack, load_trials
+from manifests.stack import load_stack
+from runtime.tasks import task_of
+from runtime.tasks.stacking.schema import load_trials
 from manifests.toml_safe import load_toml
 from runtime.lock import read_lock
 from runtime.trials import trials_from_file
@@ -344,7 +346,13 @@ def test_hostile_stack_files_are_refused(tmp_path, edit, message):
     data = copy.deepcopy(STACK)
     edit(data)
     path = _stack_file(tmp_path, data)
-    refused(lambda: load_stack(path), StackError, message)
+    refused(lambda: _load_with_task_tables(path), StackError, message)
+
+
+def _load_with_task_tables(path):
+    """The stack file, then its task's tables (the workspace), as loading a stack to run it does."""
+    stack, _ = load_stack(path)
+    return task_of(stack).workspace_of(stack, str(path))
 
 
 def test_deep_stack_file_is_refused_as_a_stack_error(tmp_path):

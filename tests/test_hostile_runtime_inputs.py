@@ -29,7 +29,8 @@ import tomli_w
 from typer.testing import CliRunner
 
 from manifests.errors import AgentpkgError, ConfigError, StackError
-from manifests.stack import MAX_NODES, MAX_TRIALS, MAX_WIRES, load_stack, load_trials
+from manifests.stack import MAX_NODES, MAX_TRIALS, MAX_WIRES, load_stack
+from runtime.tasks.stacking.schema import load_trials
 from runtime.cli.app import _register, app
 from tests.hostile import assert_unchanged, bounded, refused, snapshot
 

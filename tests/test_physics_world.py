@@ -6,8 +6,9 @@ import pybullet as p
 import pytest
 
 from manifests.errors import ConfigError
-from manifests.stack import WorkspaceSpec
-from runtime.nodes.base import Episode, NodeContext, Trial
+from runtime.tasks.stacking.schema import WorkspaceSpec
+from runtime.nodes.base import Episode, NodeContext
+from runtime.tasks.stacking.trial import Trial
 from runtime.robots.lookup import get_robot
 from runtime.worlds.pybullet_world import PyBulletWorld, make
 

@@ -116,7 +116,7 @@ def test_a_broken_world_section_still_reports_node_problems(published_high):
     data["nodes"]["high"]["agent"] = "high_tset@^1"
     data["nodes"]["x"] = {"agent": "x_missing@^1", "rate_hz": 1.0}
     text = refusal(write(published_high, data))
-    assert "world.kind: Input should be 'pybullet' or 'grid'" in text
+    assert "world.kind: no world named 'gird' (did you mean 'grid'?); known: grid, pybullet" in text
     assert "no agent named 'high_tset'" in text and "no agent named 'x_missing'" in text
 
 

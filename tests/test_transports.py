@@ -15,11 +15,12 @@ import pytest
 from typer.testing import CliRunner
 
 from manifests.errors import ConfigError
-from manifests.stack import WorkspaceSpec
+from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime import perturb, session
 from runtime.cli.app import _register, app
 from runtime.cli.run import run_loaded
-from runtime.nodes.base import Episode, NodeContext, Trial
+from runtime.nodes.base import Episode, NodeContext
+from runtime.tasks.stacking.trial import Trial
 from runtime.registry_nodes import WORLD_GROUP, make_node
 from runtime.robots.sim import p
 from runtime.transport import base as transports

@@ -107,6 +107,7 @@ def perturb_suite(
     drawn = tuple(s.strip() for s in shapes.split(",") if s.strip())
     from manifests.manifest import write_atomic
     from manifests.stack import load_stack
+    from runtime.tasks import task_of
     from runtime.trials import random_trials
     from runtime.worlds import grid
 
@@ -116,7 +117,7 @@ def perturb_suite(
     plans = []
     for stack in stacks:
         spec = load_stack(stack)[0]
-        rows = conditions(spec.workspace.pitch, spec.world.kind == "pybullet")
+        rows = conditions(task_of(spec).workspace_of(spec, str(stack)).pitch, spec.world.kind == "pybullet")
         if only:
             wanted = [w.strip() for w in only.split(",") if w.strip()]
             names = [name for name, _ in rows]

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from manifests.ports import Port
-from manifests.stack import WorkspaceSpec
+from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.logic.high_ports import OCCUPANCY
 from runtime.nodes.base import Episode, Node, NodeContext
 from runtime.robots.reach_policy import tcp_position_port

@@ -34,7 +34,7 @@ import numpy as np
 
 from manifests.errors import ConfigError
 from manifests.ports import Port
-from manifests.stack import WorkspaceSpec
+from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.logic.high_ports import ACTION, STEP_DONE
 from runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
 from runtime.robots.reach_policy import position_goal_port, tcp_position_port

@@ -9,6 +9,9 @@ the in-process scheduler and the one-process-per-node transport run the same cla
 
 Rates live in the stack file, never in a node: the scheduler calls `step` when the node is due
 (its `rate_hz`) or, for event-driven nodes, when its trigger input receives a truthy message.
+
+Nothing here knows the task: an episode's `trial` and a node's `workspace` are the stack's task's
+objects (`runtime.tasks`), validated by the task and passed on unread.
 """
 from __future__ import annotations
 
@@ -18,8 +21,6 @@ from typing import Any
 import numpy as np
 
 from manifests.ports import Port
-from manifests.stack import WorkspaceSpec
-from runtime.worlds import grid
 
 
 class Packed(dict):
@@ -59,51 +60,13 @@ class EpisodeFailure(Exception):
         self.reason = reason
 
 
-@dataclass(frozen=True)
-class Trial:
-    """One episode's start: three table cells [r, c] for the cubes and the three goal cells [r, c, h].
-
-    The goal cells form any stable arrangement (`runtime.worlds.grid.arrange_goals()`); `goal=(gr, gc)`
-    is the shorthand for the tower on that table cell. After construction `goal_cells` is always the
-    sorted triple and `goal` is the tower's column for a tower goal, None otherwise.
-    """
-
-    cubes: tuple[tuple[int, int], ...]
-    goal: tuple[int, int] | None = None
-    goal_cells: grid.Goal | None = None
-
-    def __post_init__(self):
-        if self.goal_cells is None and self.goal is None:
-            raise ValueError("a trial needs goal_cells (three [r, c, h] cells) or goal ([gr, gc], a tower)")
-        cells = grid.goal_from_cells(self.goal_cells) if self.goal_cells is not None else grid.tower_cells(self.goal)
-        if self.goal_cells is not None and self.goal is not None and grid.tower_cells(self.goal) != cells:
-            raise ValueError(f"trial goal {list(self.goal)} and goal_cells {[list(c) for c in cells]} disagree")
-        object.__setattr__(self, "goal_cells", cells)
-        object.__setattr__(self, "goal", cells[0][:2] if grid.goal_shape(cells) == "tower" else None)
-
-    @property
-    def shape(self) -> str:
-        return grid.goal_shape(self.goal_cells)
-
-    def to_dict(self) -> dict:
-        """The report's trial: cubes, goal cells and shape, and for a tower also its `goal` column."""
-        tower = {"goal": list(self.goal)} if self.goal is not None else {}
-        return {"cubes": [list(c) for c in self.cubes], **tower,
-                "goal_cells": [list(c) for c in self.goal_cells], "shape": self.shape}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "Trial":
-        """The inverse of `to_dict` (also accepts the tower shorthand `goal`)."""
-        cubes = tuple(tuple(int(x) for x in c) for c in data["cubes"])
-        if data.get("goal_cells") is not None:
-            return cls(cubes=cubes, goal_cells=tuple(tuple(int(x) for x in c) for c in data["goal_cells"]))
-        return cls(cubes=cubes, goal=tuple(int(x) for x in data["goal"]))
-
-
 @dataclass
 class Episode:
+    """One episode: its number in the run, its trial (the task's object: `runtime.tasks.TaskInfo`;
+    it has `to_dict()`, its report form) and its own seed."""
+
     index: int
-    trial: Trial
+    trial: Any
     seed: int
 
 
@@ -116,7 +79,7 @@ class NodeContext:
     rate_hz: float | None = None
     physics_hz: float = 240.0
     robot: str | None = None
-    workspace: WorkspaceSpec | None = None
+    workspace: Any = None  # the task's validated workspace table (`TaskInfo.workspace_of`), None: its defaults
     gui: bool = False
 
 

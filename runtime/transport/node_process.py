@@ -27,8 +27,9 @@ from manifests.errors import AgentpkgError, InterfaceMismatch
 from manifests.stack import WORLD
 from runtime.graph import BuiltStack
 from runtime.nodes.agent_node import AgentNode
-from runtime.nodes.base import Episode, EpisodeFailure, Trial, WorldNode
+from runtime.nodes.base import Episode, EpisodeFailure, WorldNode
 from runtime.scheduler import PortCheck, check_value
+from runtime.tasks import task_of
 from runtime.transport import control, wire
 
 HEARTBEAT_S = 0.1
@@ -58,6 +59,7 @@ class NodeProcess:
     def __init__(self, built: BuiltStack, name: str, session: zenoh.Session, lock: dict,
                  parent_pid: int | None = None):
         stack = built.stack
+        self.task = task_of(stack)  # reads the trials its resets carry
         self.stack_name = wire.check_key_name(stack.name, "stack name")
         self.name = wire.check_key_name(name, "node name")
         self.node = built.node(name)
@@ -253,7 +255,7 @@ class NodeProcess:
         if op == "reset":
             self.episode, self.seq, self.arrived_for, self.announced = msg["index"], {}, {}, {}
             try:
-                trial = Trial.from_dict(msg["trial"])
+                trial = self.task.trial_from_dict(msg["trial"])
             except (KeyError, TypeError, ValueError) as error:
                 raise InterfaceMismatch(f"{self.name} refused a reset: its trial is not valid ({error})") from None
             outputs = self.node.reset(Episode(index=msg["index"], trial=trial, seed=msg["seed"]))

@@ -19,7 +19,7 @@ from runtime.robots.sim import connect, p  # pybullet without its build-time ban
 from manifests.errors import ConfigError
 from manifests.ports import Port
 from manifests.problems import Where
-from manifests.stack import WorkspaceSpec
+from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.nodes.base import Episode, Layout, NodeContext, WorldNode
 from runtime.robots.ik_solver import solve_ik
 from runtime.robots.models import RobotModel

@@ -1,1 +1,29 @@
-"""The stacking / arrange task: three cubes on a 3x3 table, a goal of three cells of a 3x3x3 grid."""
+"""The stacking / arrange task: three cubes on a 3x3 table, a goal of three cells of a 3x3x3 grid.
+
+Registered as the `stacking` task (`agentpkg.tasks` entry point, `TASK`). It owns the stack's
+`[workspace]` table and a trial's schema (`schema`), the trial object (`trial`), the trials' drawing
+and reading (`trials`) and the physics world's judge (`judge`). The discrete grid world it shares
+with the high level's training is `runtime.worlds.grid`; the PyBullet world's physics and grasp
+assist are `runtime.worlds.pybullet_world` and `runtime.worlds.grasp_assist`.
+"""
+from __future__ import annotations
+
+from runtime.tasks import TaskInfo
+from runtime.tasks.stacking import trials
+from runtime.tasks.stacking.schema import TrialSpec, WorkspaceSpec
+from runtime.tasks.stacking.trial import Trial
+from runtime.worlds import grid
+
+TASK = TaskInfo(
+    name="stacking",
+    summary="three cubes from three table cells into three goal cells of a 3x3x3 grid (a tower, a column "
+            "of two plus one, or three on the table)",
+    workspace=WorkspaceSpec,
+    trial_spec=TrialSpec,
+    trial_from_dict=Trial.from_dict,
+    trials_from_file=trials.trials_from_file,
+    trials_from_report=trials.trials_from_report,
+    random_trials=trials.random_trials,
+    parse_shapes=trials.parse_shapes,
+    shapes=grid.SHAPES,
+)
