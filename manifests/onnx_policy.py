@@ -185,9 +185,9 @@ def _run_sampled(manifest: AgentManifest, model_bytes: bytes, where: str, run: R
                             f"verification limit of {MAX_SAMPLE_ELEMENTS}; refused (declare smaller ports)"])
     values = sample_inputs(manifest, batch, np.random.default_rng(0))
     result = run(model_bytes, feeds_for(manifest, values, batch), manifest.policy.output)
-    if result.problem is not None:
-        return GraphReport([f"{where}: {result.problem}"])
     raw = result.output
+    if result.problem is not None or raw is None:  # a RunResult holds one or the other
+        return GraphReport([f"{where}: {result.problem}"])
     expected = (batch, *output_layout(manifest))
     if raw.shape != expected:
         return GraphReport([f"{where}: on a batch of {batch} the model returned shape {list(raw.shape)}, "
@@ -199,8 +199,9 @@ def _run_sampled(manifest: AgentManifest, model_bytes: bytes, where: str, run: R
 
 def _range_warnings(manifest: AgentManifest, raw: np.ndarray, where: str) -> list[str]:
     """Actions outside the declared range on sampled inputs: legal, but a consumer may refuse them."""
+    action = manifest.action_port
     bounds = action_bounds(manifest)
-    if bounds is None:
+    if bounds is None or action.range is None:  # bounds come from the range
         return []
     scale = None if manifest.policy.scale is None else np.asarray(manifest.policy.scale, dtype=np.float32)
     actions = apply_transform(raw, manifest.policy.transform, scale, bounds)
@@ -209,7 +210,6 @@ def _range_warnings(manifest: AgentManifest, raw: np.ndarray, where: str) -> lis
     outside = (actions < low - slack) | (actions > high + slack)
     if not outside.any():
         return []
-    action = manifest.action_port
     return [f"{where}: on {raw.shape[0]} sampled inputs, {int(outside.sum())} of {outside.size} action values of "
             f"port '{action.name}' fall outside its declared range {list(action.range)} after the "
             f"'{manifest.policy.transform}' transform (seen {float(actions.min()):.3g} .. {float(actions.max()):.3g}); "

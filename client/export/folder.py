@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from client.export import ExportError
-from client.export.scaffold import card_text, chosen_name, default_author, manifest_text
+from client.export.scaffold import Comments, card_text, chosen_name, default_author, manifest_text
 from client.spaces import env_version
 from manifests.errors import AgentpkgError
 from manifests.kinds import DEFAULT_KIND
@@ -88,7 +88,7 @@ def exported_manifest(folder: Path, *, name: str | None, level: str, description
                       transform: str) -> tuple[dict, dict]:
     """(manifest data, TODO comments) every export starts from; the exporter adds [training]."""
     check_target(folder, True, env_id=env_id, level=level)
-    data = {
+    data: dict = {
         "kind": DEFAULT_KIND, "name": chosen_name(folder, name), "version": "0.1.0", "level": level,
         "description": description, "license": "UNLICENSED", "authors": [default_author()], "files": [CARD_FILE],
         "rate": {"hz": rate_hz, "tolerance": 0.05, "mode": "periodic"},
@@ -99,7 +99,7 @@ def exported_manifest(folder: Path, *, name: str | None, level: str, description
     data["policy"] = {"file": "policy.onnx", "output": output, "action": ports[-1]["name"], "transform": transform,
                       "inputs": inputs}
     data["ports"] = ports
-    comments = {("license",): LICENSE_TODO}
+    comments: Comments = {("license",): LICENSE_TODO}
     for i, port in enumerate(ports):
         if port["type"] == "vector":
             comments[("ports", i, "unit")] = UNIT_TODO

@@ -22,6 +22,9 @@ OPSET = 17
 class Normalise(nn.Module):
     """VecNormalize's observation normalisation: clip((x - mean) / sqrt(var + eps), -clip, clip)."""
 
+    mean: torch.Tensor  # buffers (register_buffer): constants in the graph
+    std: torch.Tensor
+
     def __init__(self, mean: np.ndarray, var: np.ndarray, epsilon: float, clip: float):
         super().__init__()
         self.register_buffer("mean", torch.as_tensor(np.asarray(mean, dtype=np.float32)))
@@ -35,6 +38,8 @@ class Normalise(nn.Module):
 
 class Preprocess(nn.Module):
     """One observation (port) -> the float tensor SB3's network sees, as `preprocess_obs` makes it."""
+
+    classes: torch.Tensor  # a buffer, for Discrete and MultiDiscrete spaces
 
     def __init__(self, space: object, normalise: Normalise | None = None):
         super().__init__()
@@ -60,6 +65,10 @@ class Preprocess(nn.Module):
 
 class ActionBounds(nn.Module):
     """What `predict` does to a Box action: tanh-squashed -> rescaled to [low, high]; otherwise clipped."""
+
+    low: torch.Tensor  # buffers
+    high: torch.Tensor
+    half_range: torch.Tensor
 
     def __init__(self, space: spaces.Box, squashed: bool):
         super().__init__()
@@ -99,7 +108,9 @@ def to_onnx(module: nn.Module, inputs: list[tuple[str, torch.Tensor]], output: s
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # tracer chatter about Python values becoming constants
         torch.onnx.export(
-            module, tuple(t for _, t in inputs), buffer, input_names=names, output_names=[output],
+            # torch annotates `f` as a path; the TorchScript exporter (dynamo=False) writes a file object too
+            module, tuple(t for _, t in inputs), buffer,  # type: ignore[arg-type]
+            input_names=names, output_names=[output],
             dynamic_axes={n: {0: "batch"} for n in [*names, output]}, opset_version=OPSET,
             do_constant_folding=True, dynamo=False,
         )

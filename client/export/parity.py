@@ -83,15 +83,15 @@ def compare(onnx_out: np.ndarray, reference: np.ndarray, discrete: bool, what: s
     if discrete:
         scores = onnx_out.reshape(n, -1)
         chosen = scores.argmax(axis=1)
-        ref = np.asarray(reference).reshape(n).astype(np.int64)
-        differ = chosen != ref
-        gap = scores[np.arange(n), chosen] - scores[np.arange(n), np.clip(ref, 0, scores.shape[1] - 1)]
+        expected = np.asarray(reference).reshape(n).astype(np.int64)
+        differ = chosen != expected
+        gap = scores[np.arange(n), chosen] - scores[np.arange(n), np.clip(expected, 0, scores.shape[1] - 1)]
         near = differ & (gap < TIE)
         bad = int(np.sum(differ & ~near))
         if bad:
             i = int(np.argmax(differ & ~near))
             raise ExportError(f"{what}: the exported graph chose a different action on {bad} of {n} sampled "
-                              f"observations (e.g. #{i}: {int(chosen[i])} vs the model's {int(ref[i])}); not written",
+                              f"observations (e.g. #{i}: {int(chosen[i])} vs the model's {int(expected[i])}); not written",
                               hint="This is a bug in the exporter for this model: report it with the model's policy "
                                    "class and spaces.")
         return Parity(samples=n, max_abs_diff=0.0, mismatches=bad, near_ties=int(np.sum(near)))

@@ -101,7 +101,7 @@ def read_zip_facts(path: Path) -> tuple[str, dict, dict[str, str]]:
 def _algorithm(path: Path, data: object) -> str:
     policy_class = data.get("policy_class") if isinstance(data, dict) else None
     module = str(policy_class.get("__module__", "")) if isinstance(policy_class, dict) else ""
-    if not module.startswith("stable_baselines3."):
+    if not isinstance(data, dict) or not module.startswith("stable_baselines3."):  # (module is "" for a non-dict)
         origin = module.split(".")[0] or "an unknown library"
         raise ExportError(f"{path}: the policy comes from {origin} ({module or 'no policy class'}); only "
                           f"Stable-Baselines3's {', '.join(ALGORITHMS)} are exported",

@@ -38,7 +38,7 @@ class UnreadableSpace(Exception):
 
 @dataclass
 class ReadSpace:
-    space: object
+    space: spaces.Space
     rounded: list[str] = field(default_factory=list)  # "low of 'pos'": bounds that may be rounded
 
 
@@ -193,7 +193,7 @@ def _dict_from_repr(text: str, where: str) -> ReadSpace:
     text = text.strip()
     if not (text.startswith("{") and text.endswith("}")):
         raise UnreadableSpace(f"its spaces are written {text[:80]!r}, not as a dict")
-    members: dict[str, object] = {}
+    members: dict[str, spaces.Space] = {}
     rounded: list[str] = []
     for entry in _split_top(text[1:-1]):
         match = re.fullmatch(r"""('(?:[^'\\]|\\.)*'|"(?:[^"\\]|\\.)*")\s*:\s*(.*)""", entry, re.DOTALL)

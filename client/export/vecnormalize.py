@@ -16,7 +16,7 @@ from __future__ import annotations
 import io
 import pickle
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
@@ -73,7 +73,7 @@ class _DataOnly(pickle.Unpickler):
         raise _Refused(f"a persistent id {str(pid)[:40]!r}")
 
 
-def _is(obj: object, name: str) -> bool:
+def _is(obj: object, name: str) -> TypeGuard[_Record]:
     return isinstance(obj, _Record) and obj.origin.endswith("." + name)
 
 
