@@ -8,7 +8,9 @@ This is the layer under the public `agentpkg` module:
     action = agent.act({"goal": ..., ...})         # one sample -> the action; a leading batch axis -> a batch
 
 Every package is verified before use, the same checks `agentpkg verify` runs (manifest, declared
-files, digests for archives, the ONNX graph against the ports). `act` and `reset` are the policy
+files, digests for archives, the ONNX graph against the ports); an installed one is verified in
+full the first time it is loaded and from its record after that (`client.package.load_installed`),
+so loading it again needs neither `onnx` nor the verification sandbox. `act` and `reset` are the policy
 runner's (`manifests.policy_runner.PolicyRunner`, which the runtime and verify use too): its input
 checks are precomputed, so a call with arrays of the declared dtype and shape costs one
 concatenation and one range comparison on top of onnxruntime.
@@ -22,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from client.package import LoadedPackage, verify_path
+from client.package import LoadedPackage, load_installed, verify_path
 from manifests.archive import ARCHIVE_SUFFIX, sha256_hex
 from manifests.archive_stream import pack_files
 from manifests.errors import ManifestError, NotFound
@@ -41,7 +43,8 @@ class Agent:
     """
 
     def __init__(self, manifest: AgentManifest, model_bytes: bytes, *, source: str, strict: bool = False,
-                 sha256: str | None = None, files: dict[str, bytes] | None = None, warnings: list[str] | None = None):
+                 sha256: str | None = None, files: Mapping[str, bytes] | None = None,
+                 warnings: list[str] | None = None):
         self.manifest = manifest
         self.warnings = list(warnings or [])  # what verify found legal but suspicious (e.g. actions off range)
         self.source = source
@@ -77,7 +80,7 @@ class Agent:
     def sha256(self) -> str:
         """The package digest: the archive's sha256 (for a folder, of the archive `agentpkg pack` would write)."""
         if self._sha256 is None:
-            self._sha256 = sha256_hex(pack_files(self._files or {}))
+            self._sha256 = sha256_hex(pack_files(dict(self._files or {})))
         return self._sha256
 
     @functools.cached_property
@@ -146,7 +149,7 @@ def load(source: str | os.PathLike, *, strict: bool = False, registry: str | Non
         if Path(text).exists():
             error.hint = f"A folder or file named '{text}' exists here: load it as ./{text}."
         raise
-    package, verified = verify_path(installed.path)
+    package, verified = load_installed(installed.path, installed.sha256)  # verified once, then on record
     verified.warnings[:0] = notes
     return _agent(package, verified, strict, installed.sha256)
 

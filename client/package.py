@@ -8,10 +8,14 @@ Publishing, packing and installing stream (`manifests.archive_stream`): `packed`
 or an archive file holding only its manifest and policy in memory and gives an archive file to
 upload; `pack_folder` writes the archive in chunks; `extract_archive` unpacks a verified archive
 file member by member into the store. Memory does not grow with the package.
+
+An installed agent is verified in full the first time it is loaded (`load_installed`) and the
+verification recorded beside it, so that running it again imports neither `onnx` nor the sandbox.
 """
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import tempfile
@@ -24,16 +28,21 @@ from typing import BinaryIO, Callable, Iterator
 from manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
 from manifests.archive_stream import (MAX_MANIFEST_BYTES, Member, VerifiableFiles, keep_for_verify, member_from_file,
                                       read_stream, write_archive)
-from manifests.errors import ArchiveError, ManifestError, NotFound, PayloadTooLarge
-from manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic_stream
-from manifests.verify import VerifiedPackage, verify_files
+from manifests.errors import AgentpkgError, ArchiveError, ManifestError, NotFound, PayloadTooLarge
+from manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic, write_atomic_stream
+from manifests.toml_safe import load_json
+from manifests.verify import VERIFY_RULES, VerifiedPackage, verify_files
+
+# Beside an installed agent's files: that its manifest and policy passed verify (`load_installed`).
+VERIFIED_RECORD = ".agentpkg-verified.json"
+MAX_RECORD_BYTES = 256 * 1024
 
 
 @dataclass
 class LoadedPackage:
     """A package's files in memory, where they came from and, for archives, the archive digest."""
 
-    files: dict[str, bytes]
+    files: Mapping[str, bytes]
     source: str
     archive_sha256: str | None = None
     archive_size: int | None = None
@@ -68,9 +77,12 @@ class _FolderFiles(Mapping):
 
     def __init__(self, paths: dict[str, Path]):
         self.paths = paths
+        self.read: dict[str, bytes] = {}  # what was asked for (the manifest and the policy), read once
 
     def __getitem__(self, name: str) -> bytes:
-        return self.paths[name].read_bytes()
+        if name not in self.read:
+            self.read[name] = self.paths[name].read_bytes()
+        return self.read[name]
 
     def __contains__(self, name: object) -> bool:  # Mapping's would read the file
         return name in self.paths
@@ -111,6 +123,48 @@ def load_package(path: str | os.PathLike) -> LoadedPackage:
 def verify_path(path: str | os.PathLike) -> tuple[LoadedPackage, VerifiedPackage]:
     package = load_package(path)
     return package, verify_files(package.files, package.source)
+
+
+def load_installed(folder: Path, sha256: str) -> tuple[LoadedPackage, VerifiedPackage]:
+    """An installed agent (the store folder of archive `sha256`), verified as `verify_path` verifies it.
+
+    The first load runs every check and writes `VERIFIED_RECORD` beside the files: the verify rules
+    (`VERIFY_RULES`), the archive digest, the sha256 of the manifest and of the policy, and
+    verify's warnings. A later load reads and hashes the manifest and the policy and, when the
+    record matches them, checks everything again but the graph (`verify_files(graph_warnings=)`):
+    the graph inspection is what imports `onnx` and runs the model in the sandbox. A changed file,
+    a reinstall (a new folder) or stricter rules verify in full again. A store that cannot be
+    written is verified in full every time. Other files are read only when asked for.
+    """
+    folder = Path(folder)
+    manifest = load_manifest(folder)
+    files = _FolderFiles(_declared_paths(folder, manifest))
+    digests = {name: sha256_hex(files[name]) for name in (MANIFEST_FILE, manifest.policy.file) if name in files}
+    facts = {"format": 1, "rules": VERIFY_RULES, "sha256": sha256, "files": digests}
+    record = _read_record(folder / VERIFIED_RECORD)
+    warnings = record.get("warnings") if record is not None else None
+    on_record = (record is not None and {k: record.get(k) for k in facts} == facts and isinstance(warnings, list)
+                 and all(isinstance(w, str) for w in warnings))
+    source = str(folder)
+    if on_record:
+        verified = verify_files(files, source, graph_warnings=warnings)
+    else:
+        verified = verify_files(files, source)
+        try:
+            write_atomic(folder / VERIFIED_RECORD, json.dumps({**facts, "warnings": verified.warnings}).encode())
+        except OSError:  # a read-only store: verified in full each time
+            pass
+    return LoadedPackage(files=files, source=source, archive_sha256=sha256), verified
+
+
+def _read_record(path: Path) -> dict | None:
+    try:
+        if path.is_symlink() or path.stat().st_size > MAX_RECORD_BYTES:
+            return None
+        data = load_json(path.read_bytes(), str(path), "verification record", max_bytes=MAX_RECORD_BYTES)
+    except (OSError, AgentpkgError):
+        return None
+    return data if isinstance(data, dict) else None
 
 
 def archive_name(manifest: AgentManifest) -> str:

@@ -5,9 +5,14 @@ The client runs it before packing and publishing; the registry runs it again on 
 against an operator allow-list and size bounds before anything runs, and its sampled run happens
 in a sandboxed child process with limits on time and memory (`manifests/sandbox.py`), so a
 hostile model is refused with a problem line instead of hanging or exhausting the verifier.
+
+An installed package whose verification is on record (`client.package.load_installed`: the same
+manifest and policy, verified under the same `VERIFY_RULES`) passes `graph_warnings`: every check
+runs again except the graph's, which is the one that imports `onnx` and starts the sandbox.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from manifests.archive import NameSpace, check_file_kind
@@ -16,15 +21,25 @@ from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
 from manifests.problems import Problem, Where, problems_of
 
 
+# Raised whenever verify refuses more than it did: a record of an earlier verification (an installed
+# package's) then no longer counts, and the package is verified in full again.
+VERIFY_RULES = 1
+
+
 @dataclass
 class VerifiedPackage:
     manifest: AgentManifest
-    files: dict[str, bytes]
+    files: Mapping[str, bytes]
     warnings: list[str] = field(default_factory=list)  # legal but suspicious (actions outside the range)
 
 
-def verify_files(files: dict[str, bytes], source: str) -> VerifiedPackage:
-    """Checks a package's files; raises VerificationError listing every problem found."""
+def verify_files(files: Mapping[str, bytes], source: str, *, graph_warnings: list[str] | None = None
+                 ) -> VerifiedPackage:
+    """Checks a package's files; raises VerificationError listing every problem found.
+
+    `graph_warnings`: the policy's graph passed verification already (on record, with these
+    warnings), so it is not inspected again; everything else is checked as always.
+    """
     if MANIFEST_FILE not in files:
         raise VerificationError(f"{source}: no {MANIFEST_FILE}", hint="Every agent package starts with its manifest.")
     try:
@@ -50,8 +65,10 @@ def verify_files(files: dict[str, bytes], source: str) -> VerifiedPackage:
     for name in extra:
         problems.append(Problem(Where(file=name, field=("files",), label=source),
                                 f"'{name}' is not declared in {MANIFEST_FILE} (add it to `files`)"))
-    warnings = []
-    if manifest.policy.file in files:
+    warnings: list[str] = []
+    if manifest.policy.file in files and graph_warnings is not None:
+        warnings = list(graph_warnings)
+    elif manifest.policy.file in files:
         # onnx (with ml_dtypes) and onnxruntime take ~1 s to import: loaded when a graph is checked,
         # not by every module that imports this one (the CLI's start-up)
         from manifests.onnx_policy import inspect_onnx_graph
