@@ -20,8 +20,9 @@ from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, field_v
 
 from manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_raise
 from manifests.errors import ManifestError, StackError, did_you_mean
-from manifests.manifest import EVALUATORS, FRACTION_METRICS
+from manifests.evaluators import EVALUATORS, FRACTION_METRICS
 from manifests.manifest import check_sha256_hex as _hex_digest
+from manifests.problems import Problem, ProblemsFound, Where
 from manifests.identifiers import Identifier, LogicName, NodeName, ShortText, Text, check_identifier, check_node_name
 from manifests.semver import Requirement, version_problem
 from manifests.toml_safe import load_toml_file
@@ -197,22 +198,29 @@ class StackFile(StrictModel):
     def _names(self) -> "StackFile":
         if WORLD in self.nodes:
             raise ValueError(f"'{WORLD}' is the world's name; give the node another name")
-        known = [WORLD, *self.nodes]
-        problems = []
-        for i, wire in enumerate(self.wires):
-            for end, (node, _) in (("from", wire.src), ("to", wire.dst)):
-                if node not in known:
-                    problems.append(f"wires[{i}].{end}: no node named '{node}'{did_you_mean(node, known)}")
-        for name, node in self.nodes.items():
-            if node.trigger and node.trigger.partition(".")[0] not in known:
-                trigger_node = node.trigger.partition(".")[0]
-                problems.append(f"nodes.{name}.trigger: no node named '{trigger_node}'{did_you_mean(trigger_node, known)}")
+        problems = name_problems(self.wires, self.nodes, [WORLD, *self.nodes])
         if problems:
-            raise ValueError("; ".join(problems))
+            raise ProblemsFound(problems)
         return self
 
     def agent_nodes(self) -> dict[str, NodeSpec]:
         return {n: s for n, s in self.nodes.items() if s.agent}
+
+
+def name_problems(wires: list[Wire], nodes: dict[str, NodeSpec], known: list[str]) -> list[Problem]:
+    """Every wire end and trigger that names no node in `known`."""
+    problems = []
+    for i, wire in enumerate(wires):
+        for end, (node, _) in (("from", wire.src), ("to", wire.dst)):
+            if node not in known:
+                problems.append(Problem(Where(field=("wires", i, end), label=f"wires[{i}].{end}"),
+                                        f"no node named '{node}'{did_you_mean(node, known)}"))
+    for name, spec in nodes.items():
+        trigger_node = (spec.trigger or "").partition(".")[0]
+        if spec.trigger and trigger_node not in known:
+            problems.append(Problem(Where(node=name, field=("nodes", name, "trigger"), label=f"nodes.{name}.trigger"),
+                                    f"no node named '{trigger_node}'{did_you_mean(trigger_node, known)}"))
+    return problems
 
 
 def load_stack(path: str | Path) -> tuple[StackFile, str]:

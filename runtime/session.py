@@ -16,8 +16,9 @@ from pydantic import TypeAdapter, ValidationError
 
 from manifests.base import BoundedData, format_validation_error
 from manifests.errors import AgentpkgError, InterfaceMismatch, StackError, did_you_mean
-from manifests.problems import Problem, counted
-from manifests.stack import MAX_NODES, MAX_WIRES, WORLD, NodeSpec, StackFile, Wire, WorldSpec, load_stack
+from manifests.problems import Problem, Where, counted, problems_of
+from manifests.stack import (MAX_NODES, MAX_WIRES, WORLD, NodeSpec, StackFile, Wire, WorldSpec,
+                             load_stack, name_problems)
 from manifests.toml_safe import load_toml_file
 from runtime.checks import check_all
 from runtime.graph import BuiltStack, build_stack
@@ -35,8 +36,8 @@ class LoadedStack:
     agents: dict[str, ResolvedAgent]
     used_lock: bool
     built: BuiltStack
-    certificate_problems: list[str] = field(default_factory=list)  # `check` raises them with its own
-    pin_problems: list[str] = field(default_factory=list)  # the robot description vs the agents' (runtime/pins.py)
+    certificate_problems: list[Problem] = field(default_factory=list)  # `check` raises them with its own
+    pin_problems: list[Problem] = field(default_factory=list)  # the robot description vs the agents' (runtime/pins.py)
     notes: list[str] = field(default_factory=list)  # said, not refused: unpinned agents, accepted changes
 
     @property
@@ -81,22 +82,31 @@ def resolve_all(stack: StackFile, text: str, path: Path, use_lock: bool = True,
     return agents
 
 
-def _refuse(path: Path, stack: StackFile, stack_error: AgentpkgError | None, lines: list[str],
-            failed: list[tuple[str, AgentpkgError]], resolved: int, checked: list[str]) -> None:
+def _refuse(path: Path, stack: StackFile, stack_error: AgentpkgError | None, lines: list[Problem],
+            failed: list[tuple[str, AgentpkgError]], resolved: int, checked: list[Problem]) -> None:
     """Raises the one error: the stack file's lines, then each failed node's (the first `resolved`
     of `failed` are resolution failures, the rest construction failures), then the checks'."""
     seen: set[str] = set()  # one cause (an unknown robot) can fail several nodes: said once
+    found = list(lines)
     for index, (node, error) in enumerate(failed):
-        where = f"nodes.{node}.agent ({stack.nodes[node].agent})" if index < resolved else \
-            (WORLD if node == WORLD else f"nodes.{node}")
-        lines += [line for raw, line in _lines(where, node, error) if not (raw in seen or seen.add(raw))]
+        if index < resolved:
+            where = Where(node=node, field=("nodes", node, "agent"),
+                          label=f"nodes.{node}.agent ({stack.nodes[node].agent})")
+        elif node == WORLD:
+            where = Where(node=node, field=(WORLD,), label=WORLD)
+        else:
+            where = Where(node=node, field=("nodes", node), label=f"nodes.{node}")
+        for raw, shown in _placed(where, error):
+            if raw not in seen:
+                seen.add(raw)
+                found.append(shown)
     errors = ([stack_error] if stack_error else []) + [error for _, error in failed]
     if len(errors) == 1 and not checked:
         raise errors[0]
-    problems = lines + checked
+    problems = found + checked
     hints = dict.fromkeys([NOTHING_STARTED] + [error.hint for _, error in failed if error.hint])
-    raise StackError(f"{path}: {len(problems)} problem{'s' if len(problems) != 1 else ''} found before running:",
-                     problems=problems, hint="\n".join(hints))
+    raise StackError(f"{path}: {counted(len(problems))} found before running:", problems=problems,
+                     hint="\n".join(hints))
 
 
 def check(loaded: LoadedStack) -> None:
@@ -104,12 +114,12 @@ def check(loaded: LoadedStack) -> None:
     problems = check_all(loaded.built) + loaded.certificate_problems + loaded.pin_problems
     if problems:
         raise InterfaceMismatch(
-            f"{loaded.path}: {len(problems)} problem{'s' if len(problems) != 1 else ''} found before running:",
+            f"{loaded.path}: {counted(len(problems))} found before running:",
             problems=problems, hint=NOTHING_STARTED)
 
 
 def _certificate_stage(stack: StackFile, agents: dict[str, ResolvedAgent], registry: str | None,
-                       required: bool) -> list[str]:
+                       required: bool) -> list[Problem]:
     """Every certificate problem of the agents that resolved, when the stack or the caller requires them."""
     wanted = getattr(stack, "requirements", None)  # a partial (broken) stack may not have it
     if not agents or not (required or (wanted is not None and wanted.wants_certificates)):
@@ -119,10 +129,10 @@ def _certificate_stage(stack: StackFile, agents: dict[str, ResolvedAgent], regis
 
     try:
         with open_registry(registry=registry) as opened:
-            return certificate_problems(opened, agents, wanted.certified_min if wanted else None,
-                                        wanted.certified_max if wanted else None)
+            return problems_of(certificate_problems(opened, agents, wanted.certified_min if wanted else None,
+                                                    wanted.certified_max if wanted else None))
     except AgentpkgError as error:  # offline, unreachable: the certificates cannot be checked
-        return [f"certificates: {error.message}"]
+        return [Problem(Where(label="certificates"), error.message)]
 
 
 def _pin_stage(stack: StackFile, path: Path, agents: dict[str, ResolvedAgent], built: BuiltStack | None,
@@ -135,7 +145,8 @@ def _pin_stage(stack: StackFile, path: Path, agents: dict[str, ResolvedAgent], b
     try:
         return pin_report(stack, path, agents, model, read_lock(lock_path(path)) if used_lock else None)
     except AgentpkgError as error:
-        return PinReport(problems=[f"world: the robot description cannot be pinned: {error.message}"])
+        return PinReport(problems=[Problem(Where(node=WORLD, field=("world", "robot"), label=WORLD),
+                                           f"the robot description cannot be pinned: {error.message}")])
 
 
 def lock_pins(stack: StackFile, path: Path, agents: dict[str, ResolvedAgent], repin: bool = False):
@@ -155,16 +166,15 @@ def stack_error_hint(path: Path) -> str:
     return f"Fix the fields above in {path} and try again."  # validate_or_raise's hint, replaced by ours
 
 
-def _lines(where: str, node: str, error: AgentpkgError) -> list[tuple[str, str]]:
-    """(raw, shown) for each of the error's problem lines (or its message); shown names the node."""
-    lines = error.problems or [error.message]
-    own = (f"{node}.", f"{node}:", f"{node} ", f"nodes.{node}", f"Node '{node}'")
-    return [(line, line if line.startswith(own) else f"{where}: {line}") for line in lines]
+def _placed(where: Where, error: AgentpkgError) -> list[tuple[Problem, Problem]]:
+    """(raw, shown) for each of a node's error's problems (or its message): a problem that names its
+    node (`where.node`) is shown as it is, any other is shown under the stage's place for the node."""
+    return [(p, p if p.where.node == where.node else Problem(where, p)) for p in error.as_problems()]
 
 
 # ---- stage 1: the stack file, and what of a broken one can still be checked ------------------------
 
-def _stack_or_partial(path: Path) -> tuple[StackFile, str, AgentpkgError | None, list[str]]:
+def _stack_or_partial(path: Path) -> tuple[StackFile, str, AgentpkgError | None, list[Problem]]:
     """(stack, text, None, []) for a valid file; else the usable part of it, the error and its lines.
 
     A file that cannot be read or parsed at all is raised at once: nothing else can be checked. So
@@ -185,7 +195,7 @@ def _stack_or_partial(path: Path) -> tuple[StackFile, str, AgentpkgError | None,
     if _oversized(data.get("nodes"), MAX_NODES) or _oversized(data.get("wires"), MAX_WIRES):
         raise original
     lines, partial = _document_problems(data)
-    error = StackError(f"{path}: invalid stack file ({len(lines)} problem{'s' if len(lines) != 1 else ''}):",
+    error = StackError(f"{path}: invalid stack file ({counted(len(lines))}):",
                        problems=lines, hint=stack_error_hint(path))
     return partial, text, error, lines
 
@@ -209,22 +219,22 @@ def _oversized(value: object, limit: int) -> bool:
     return isinstance(value, (list, dict)) and len(value) > limit
 
 
-def _document_problems(data: dict[str, Any]) -> tuple[list[str], StackFile]:
+def _document_problems(data: dict[str, Any]) -> tuple[list[Problem], StackFile]:
     """Every problem of a stack document that failed validation, and a stack of its valid parts.
 
     pydantic stops at an unknown top-level key, and never runs the cross-checks (wire and trigger
     node names) once any field is wrong; both are done here so that nothing is left unsaid.
     """
     known = set(StackFile.model_fields) | {f.alias for f in StackFile.model_fields.values() if f.alias}
-    lines = [f"unknown field '{key}'{did_you_mean(str(key), known)}; allowed: {', '.join(sorted(known))}"
-             for key in data if key not in known]
+    lines = [Problem(Where(field=(str(key),)), f"unknown field '{key}'{did_you_mean(str(key), known)}; "
+                     f"allowed: {', '.join(sorted(known))}") for key in data if key not in known]
     document = {key: value for key, value in data.items() if key in known}
     try:
         StackFile.model_validate(document)
     except ValidationError as error:
         lines += format_validation_error(error, document)
     except AgentpkgError as error:
-        lines.append(error.message)
+        lines += error.as_problems()
     raw_nodes = document.get("nodes") if isinstance(document.get("nodes"), dict) else {}
     raw_wires = document.get("wires") if isinstance(document.get("wires"), list) else []
     nodes = {name: spec for name, raw in raw_nodes.items()
@@ -236,7 +246,8 @@ def _document_problems(data: dict[str, Any]) -> tuple[list[str], StackFile]:
         workspace=_valid(TypeAdapter(BoundedData), document.get("workspace", {})) or {},
         nodes=nodes, wires=wires, episode=_valid(TypeAdapter(BoundedData), document.get("episode", {})) or {})
     names = [WORLD, *(str(name) for name in raw_nodes)]
-    lines += [line for line in _name_problems(partial, names, WORLD in raw_nodes) if not _reported(line, lines)]
+    # pydantic skipped StackFile's cross-check if any field was wrong; when it ran, it said these already
+    lines += [line for line in _name_problems(partial, names, WORLD in raw_nodes) if line not in lines]
     return lines, partial
 
 
@@ -248,20 +259,8 @@ def _valid(model, value):
         return None
 
 
-def _name_problems(stack: StackFile, known: list[str], world_named: bool) -> list[str]:
-    # the same checks and words as StackFile's own cross-check, which pydantic skipped
-    problems = [f"'{WORLD}' is the world's name; give the node another name"] if world_named else []
-    for i, wire in enumerate(stack.wires):
-        for end, (node, _) in (("from", wire.src), ("to", wire.dst)):
-            if node not in known:
-                problems.append(f"wires[{i}].{end}: no node named '{node}'{did_you_mean(node, known)}")
-    for name, node in stack.nodes.items():
-        trigger_node = (node.trigger or "").partition(".")[0]
-        if node.trigger and trigger_node not in known:
-            problems.append(f"nodes.{name}.trigger: no node named '{trigger_node}'{did_you_mean(trigger_node, known)}")
-    return problems
-
-
-def _reported(line: str, lines: list[str]) -> bool:
-    """True when validation already said it (its cross-check joins its findings with '; ')."""
-    return any(line == other or line in other.split("; ") for other in lines)
+def _name_problems(stack: StackFile, known: list[str], world_named: bool) -> list[Problem]:
+    # StackFile's own cross-check (manifests/stack.py), which pydantic skipped
+    named = [Problem(Where(node=WORLD, field=("nodes", WORLD)), f"'{WORLD}' is the world's name; give the node "
+                     "another name")] if world_named else []
+    return named + name_problems(stack.wires, stack.nodes, known)

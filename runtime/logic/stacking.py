@@ -34,6 +34,7 @@ import numpy as np
 
 from manifests.errors import ConfigError
 from manifests.ports import Port
+from manifests.problems import Where
 from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.logic.high_ports import ACTION, STEP_DONE
 from runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
@@ -77,7 +78,8 @@ class StackingMiddle(Node):
         self.workspace = context.workspace or WorkspaceSpec()
         if self.params["release_lift_m"] >= self.workspace.cube_size / 2:
             raise ConfigError(f"{context.name}.params.release_lift_m must stay below half a cube "
-                              f"({self.workspace.cube_size / 2:g} m), or the TCP reads as the cell above")
+                              f"({self.workspace.cube_size / 2:g} m), or the TCP reads as the cell above",
+                              where=Where(node=context.name))
         # no robot in these ports: the middle level is the same for every arm (and for the grid world)
         self.inputs = {"action": ACTION.model_copy(update={"role": "observation"}),
                        "tcp_position": Port(**tcp_position_port()),
