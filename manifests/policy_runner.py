@@ -20,8 +20,9 @@ transform, and the recurrent states it carries (`StateSlot`). Its parts:
 - `act_batch(values)` / `act_one(values)`: the same without the checks, for values checked already
   (the runtime's bus checks every message, verify samples inside the ranges).
 - `bind(first_values)`: the runtime's one-sample path on preallocated buffers (onnxruntime IO
-  binding), which paid in the whole-stack benchmark (111 -> 92 us per call in the loop,
-  bench/bench_runtime.py); `tests/test_policy_runner.py` checks it against `act_one`.
+  binding, `manifests/policy_binding.py`), which paid in the whole-stack benchmark (111 -> 92 us
+  per call in the loop, bench/bench_runtime.py); tests check it against `act_one` call by call
+  (tests/test_policy_runner.py, tests/test_runtime_speed.py).
 
 Callers: `client.agent.Agent` (the Python API, and `client.gym_policy` through it), the runtime's
 `AgentNode`, `agentpkg export`'s parity check, and verify's sampled run, whose feeds come from
@@ -43,16 +44,11 @@ from manifests.port_check import check_keys, check_range, convert, refuse
 
 if TYPE_CHECKING:
     from manifests.manifest import AgentManifest, PolicyInput, StateBinding
+    from manifests.policy_binding import BoundRunner
     from manifests.ports import Port
 
 # A port without a range still refuses inf: the bounds are the largest finite float32.
 _FINITE = float(np.finfo(np.float32).max)
-
-# onnxruntime's type strings -> numpy, for the buffers the bound path allocates
-_ORT_DTYPES = {"tensor(float)": np.float32, "tensor(double)": np.float64, "tensor(int64)": np.int64,
-               "tensor(int32)": np.int32, "tensor(uint8)": np.uint8, "tensor(uint16)": np.uint16,
-               "tensor(bool)": np.bool_}
-
 
 def session_from_bytes(model_bytes: bytes) -> ort.InferenceSession:
     options = ort.SessionOptions()
@@ -220,7 +216,7 @@ class PolicyRunner:
         # identity without scale changes nothing: skip the call (a tenth of the budget on a small policy)
         self._plain = policy.transform == "identity" and policy.scale is None
         self.states = [StateSlot.build(manifest, b) for b in policy.state or []]
-        self._outputs = [policy.output, *(s.output for s in self.states)]
+        self.outputs = [policy.output, *(s.output for s in self.states)]
         self._carried: list[np.ndarray] | None = None  # per state [rows, *shape]; None: start from initial
         # the fast path, per ONNX input: (layout, a getter for its ports or None for one port, the first
         # port's name, the ports' shapes, the one-sample ONNX shape); several ports concatenate flat, so
@@ -276,10 +272,10 @@ class PolicyRunner:
     def run(self, feeds: dict[str, np.ndarray]) -> np.ndarray:
         """The ONNX output (before the action transform) for these inputs; recurrent states carried."""
         if not self.states:
-            return self.session.run(self._outputs, feeds)[0]
+            return self.session.run(self.outputs, feeds)[0]
         rows = next(iter(feeds.values())).shape[0]
         feeds = {**feeds, **{slot.input: value for slot, value in zip(self.states, self._state(rows))}}
-        out = self.session.run(self._outputs, feeds)
+        out = self.session.run(self.outputs, feeds)
         self._carried = [np.asarray(value).reshape(rows, *slot.port.shape)
                          for slot, value in zip(self.states, out[1:])]
         return out[0]
@@ -336,6 +332,9 @@ class PolicyRunner:
         return self.run(self.inputs(values))
 
     def bind(self, first_values: Mapping[str, np.ndarray]) -> BoundRunner:
+        """`act_one` on preallocated buffers (IO binding), set up from a first sample (`manifests/policy_binding.py`)."""
+        from manifests.policy_binding import BoundRunner
+
         return BoundRunner(self, first_values)
 
     def _fast_inputs(self, observation: object, strict: bool) -> dict[str, np.ndarray] | None:
@@ -369,61 +368,3 @@ class PolicyRunner:
             x = x.reshape(one)
             feeds[layout.name] = x if layout.mean is None else (x - layout.mean) / layout.std
         return feeds or None
-
-
-class BoundRunner:
-    """`PolicyRunner.act_one` on preallocated buffers (onnxruntime IO binding), for the runtime's loop.
-
-    Each ONNX input is one buffer [1, *shape]; each of its ports writes into its slice, then the
-    manifest's normalisation runs in place ((x - mean) / std, as `InputLayout.feed` computes it).
-    Recurrent states live in buffers too: the graph writes the next state into an output buffer,
-    copied into the input buffer after the call; `reset()` writes the initial values back. The
-    outputs' shapes and dtypes are taken from a first ordinary run, so a graph whose output differs
-    from what the manifest says fails the way it always did, never by writing past a buffer.
-    """
-
-    def __init__(self, runner: PolicyRunner, first_values: Mapping[str, np.ndarray]):
-        self.runner = runner
-        session = runner.session
-        self.binding = session.io_binding()
-        self.writes: list[tuple[tuple[str, ...], np.ndarray]] = []  # (ports, their input's flat buffer)
-        self.normalise: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # raw, x, mean, std
-        for layout in runner.layouts:
-            x = np.zeros((1, *layout.shape), dtype=layout.dtype)
-            mean, std = layout.mean, layout.std
-            raw = x if mean is None or std is None else np.zeros_like(x)
-            self.writes.append((tuple(p.name for p in layout.ports), raw.reshape(-1)))
-            if mean is not None and std is not None:
-                self.normalise.append((raw, x, mean.reshape(layout.shape), std.reshape(layout.shape)))
-            self.binding.bind_cpu_input(layout.name, x)
-        probe = runner.inputs({k: np.asarray(v)[None] for k, v in first_values.items()}, 1)
-        probe.update({slot.input: slot.initial for slot in runner.states})
-        first = session.run(runner._outputs, probe)
-        kinds = {o.name: o.type for o in session.get_outputs()}
-        buffers = [np.zeros(f.shape, dtype=_ORT_DTYPES.get(kinds.get(name, ""), f.dtype))
-                   for name, f in zip(runner._outputs, first)]
-        for name, buffer in zip(runner._outputs, buffers):
-            self.binding.bind_output(name, "cpu", 0, buffer.dtype, list(buffer.shape), buffer.ctypes.data)
-        self.out = buffers[0]
-        self.states: list[tuple[StateSlot, np.ndarray, np.ndarray]] = []  # (slot, input buffer, output buffer)
-        for slot, next_state in zip(runner.states, buffers[1:]):
-            state = slot.initial.copy()
-            self.binding.bind_cpu_input(slot.input, state)
-            self.states.append((slot, state, next_state.reshape(state.shape)))
-
-    def act(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
-        for ports, flat in self.writes:
-            # one C call lays every port end to end in the buffer, cast as np.asarray(dtype) casts
-            np.concatenate([values[name] for name in ports], axis=None, out=flat, casting="unsafe")
-        for raw, x, mean, std in self.normalise:
-            np.subtract(raw, mean, out=x)
-            np.divide(x, std, out=x)
-        self.runner.session.run_with_iobinding(self.binding)
-        for _slot, state, next_state in self.states:
-            np.copyto(state, next_state)
-        return self.runner.transform(self.out)[0]
-
-    def reset(self) -> None:
-        for slot, state, _next in self.states:
-            if slot.port.resets_each_episode:
-                np.copyto(state, slot.initial)

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from manifests.manifest import AgentManifest, load_manifest
-from manifests.policy_runner import BoundRunner, PolicyRunner
+from manifests.policy_binding import BoundRunner
+from manifests.policy_runner import PolicyRunner
 from runtime.nodes.base import Episode, Node, NodeContext
 
 
