@@ -59,14 +59,14 @@ def _run(root: Path) -> list[Result]:
     data = root / "data"
     service = RegistryService(RegistryConfig.for_folder(data))
     published = service.publish(_archive("big_agent", "1.0.0", mlp_onnx(5, 2, hidden=HIDDEN_FOR_1MB)))
-    blob = service.blobs.path(published["sha256"])
-    results = [_embedded(root, data, blob, published["size"])]
+    blob = service.blobs.path(published.sha256)
+    results = [_embedded(root, data, blob, published.size)]
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
     server = _start_server(data, port)
     try:
         archive_url = f"{url}/api/v1/agents/big_agent/versions/1.0.0/archive"
-        results += _http(root, url, archive_url, published["size"])
+        results += _http(root, url, archive_url, published.size)
         results.append(_concurrent(root, url, archive_url))
     finally:
         server.terminate()

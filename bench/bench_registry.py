@@ -101,8 +101,8 @@ def _depth_results(root: Path) -> list[Result]:
         first = service.publish(_archive(name, versions[0], onnx))
         template = parse_manifest(tomli_w.dumps(manifest_dict(name=name, version=versions[0])), "bench")
         with service.sessions() as session:
-            session.add_all(service._new_row(template.model_copy(update={"version": v}), first["sha256"],
-                                             first["size"], LOCAL) for v in versions[1:])
+            session.add_all(service._new_row(template.model_copy(update={"version": v}), first.sha256,
+                                             first.size, LOCAL) for v in versions[1:])
             session.commit()
     port = _free_port()
     server = _start_server(data, port)

@@ -23,7 +23,8 @@ from typing import BinaryIO, Callable
 
 from pydantic import ValidationError
 
-from client.answers import VersionAnswer, parse_answer
+from client.answers import parse_answer
+from manifests.api_schema import SignedVersion
 from manifests.errors import AgentpkgError, IntegrityError
 
 TMP_PREFIX = ".tmp-"
@@ -90,7 +91,7 @@ def fill(cache_dir: Path, sha256: str, size: int, write: Callable[[BinaryIO], ob
         raise
 
 
-def record(cache_dir: Path, found: VersionAnswer) -> None:
+def record(cache_dir: Path, found: SignedVersion) -> None:
     """Notes what the archive `<found.sha256>` is, for offline installs."""
     data = found.model_dump(include={"name", "version", "sha256", "size", "yanked", "yank_reason", "signatures"})
     path = Path(cache_dir) / f"{found.sha256}{RECORD_SUFFIX}"
@@ -118,7 +119,7 @@ def forget(cache_dir: Path, sha256: str) -> None:
         path.unlink(missing_ok=True)
 
 
-def records(cache_dir: Path, name: str) -> list[VersionAnswer]:
+def records(cache_dir: Path, name: str) -> list[SignedVersion]:
     """Every valid record of `name` whose archive is present; bad records are skipped, never trusted.
 
     The archive itself is re-hashed only when it is used (`cached`).
@@ -134,11 +135,11 @@ def records(cache_dir: Path, name: str) -> list[VersionAnswer]:
     return found
 
 
-def _read_record(path: Path) -> VersionAnswer | None:
+def _read_record(path: Path) -> SignedVersion | None:
     try:
         if path.is_symlink() or path.stat().st_size > MAX_RECORD_BYTES:
             return None
-        entry = parse_answer(VersionAnswer, json.loads(path.read_text(encoding="utf-8")), "a cache record",
+        entry = parse_answer(SignedVersion, json.loads(path.read_text(encoding="utf-8")), "a cache record",
                              str(path))
     except (OSError, UnicodeDecodeError, ValueError, RecursionError, ValidationError, AgentpkgError):
         return None

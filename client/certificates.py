@@ -4,7 +4,7 @@ A certificate is what a registry measured when it re-ran a version's claimed eva
 (`registry_server.certify`), signed with the registry's ed25519 key. The client trusts none of it
 until it has checked it:
 
-- the answer parses strictly (`client.answers.CertificateAnswer`: every field, bounded, no coercion);
+- the answer parses strictly (`manifests.api_schema.Certificate`: every field, bounded, no coercion);
 - its signature verifies over `canonical_payload("certificate", fields)` with the registry key this
   client pinned: on first use (TOFU) the key from `GET /registry-key` is written to
   `$AGENTPKG_HOME/registry-keys.toml` (0600), or the user wrote it there first ("configured");
@@ -22,7 +22,6 @@ from pathlib import Path
 
 import tomli_w
 
-from client.answers import CertificateAnswer, RegistryKeyAnswer, parse_answer
 from client.file_modes import TRUST_ANCHOR, check_mode
 from manifests.claims import compare_claims
 from manifests.errors import AgentpkgError, ConfigError, IntegrityError, NotFound
@@ -85,7 +84,7 @@ def pinned_key(registry, notify=None) -> str:
     if where in pins:
         return pins[where]
     backend = _backend(registry, "checking a certificate")
-    served = parse_answer(RegistryKeyAnswer, backend.registry_key(), "/registry-key", where)
+    served = backend.registry_key()  # checked by the backend (`manifests.api_schema.RegistryKeyAnswer`)
     if key_id(served.public_key) != served.key_id:
         raise IntegrityError(f"the registry at {where} serves a key whose id is not {served.key_id}; refused")
     pins[where] = served.public_key
@@ -107,11 +106,11 @@ def certificate_view(registry, manifest: AgentManifest, sha256: str, notify=None
     """The version's certificate, checked against the pinned key and the archive digest, and its claims."""
     name, version = manifest.name, manifest.version
     try:
-        raw = _backend(registry, "a certificate").certificate(name, version)
+        answer = _backend(registry, "a certificate").certificate(name, version)  # parsed strictly by the backend
     except NotFound as error:
         return CertificateView("missing", problems=[error.message], claims=compare_claims(manifest, None))
-    answer = parse_answer(CertificateAnswer, raw, f"the certificate of {name} {version}", registry.location)
-    fields = raw["certificate"]  # exactly what was signed; `answer` proved its every field well-formed
+    # exactly what was signed: every field present, nothing coerced (`api_schema.CertificateFields`)
+    fields = answer.certificate.model_dump()
     public = pinned_key(registry, notify)
     pinned_id = key_id(public)
     problems = []

@@ -8,16 +8,18 @@ Library API (the runtime and the CLI call these; nothing else is needed):
     registry.publish("agents/low_reach_ur5e")      # a folder, an .agent file or archive bytes -> PublishResult
     registry.publish("agents/low_reach_ur5e", sign=True)   # ... with a signature by the publisher's key
     registry.sign("agents/low_reach_ur5e")         # signs an already published version (same bytes)
-    registry.resolve("low_reach_ur5e@^1.2")        # -> ResolvedVersion(name, version, sha256, yanked, size, ...)
+    registry.resolve("low_reach_ur5e@^1.2")        # -> ResolvedVersion(name, version, sha256, yanked, size, kind, ...)
     registry.install("low_reach_ur5e@^1.2")        # -> client.store.InstalledAgent(name, version, sha256, path, signer)
     registry.install("low_reach_ur5e@^1.2", require_signed=True)   # refused unless a trusted key signed it
     registry.search(level="low", robot="ur5e", goal="position3d", action="joint_velocities")  # -> [dict]
     registry.info("low_reach_ur5e@1.2.0")          # -> (AgentManifest, sha256, extra dict)
     registry.yank("low_reach_ur5e", "1.2.0", reason="...")  / registry.yank(..., undo=True)
 
-The registry is never trusted: every answer is parsed by `client.answers` and compared with what
-was asked (name, version against the requirement, exact pins, yank state for ranges, size against
-the registry's announced package limit and the client's ceiling `AGENTPKG_MAX_ARCHIVE_BYTES`).
+The registry is embedded or served behind one interface (`client.backend.RegistryBackend`), whose
+answers are the wire's models (`manifests.api_schema`), already checked strictly. It is never
+trusted: each answer is compared here with what was asked (name, version against the requirement,
+exact pins, yank state for ranges, the package kind, size against the registry's announced package
+limit and the client's ceiling `AGENTPKG_MAX_ARCHIVE_BYTES`).
 `install` makes one request (`resolve_archive`: the highest non-yanked match, an exact pin may be
 yanked and installs with a warning, and its archive in the same answer), streams the archive into
 the content-addressed cache with size and digest checked as it arrives (a damaged or short
@@ -49,25 +51,25 @@ from typing import Callable
 import semantic_version
 
 from client import cache, keys, store
-from client.answers import (UNANNOUNCED_PACKAGE_LIMIT, AgentAnswer, GcAnswer, InvalidAnswer, KeyAnswer,
-                            LimitsAnswer, PublishAnswer, SearchHit, TokenAnswer, VersionAnswer, VersionDetail, WhoAmI,
-                            check_resolved, parse_answer)
+from client.answers import InvalidAnswer, check_kind, check_resolved, package_limit
+from client.backend import Progress, RegistryBackend
 from client.credentials import token_for
 from client.package import archive_digest, packed
 from client.settings import Settings, get_settings
 from client.trust import assess, enforce, load_trust
 from manifests import signatures as sig
 from manifests.archive import Limits, package_limits
+from manifests.api_schema import SignedVersion
 from manifests.errors import ConfigError, IntegrityError, NotFound, PayloadTooLarge, RegistryUnavailable
+from manifests.kinds import DEFAULT_KIND
 from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
 from manifests.semver import Requirement
 from manifests.toml_safe import load_toml
 
 DOWNLOAD_ATTEMPTS = 3
 INFO_VERSIONS = 20  # `info` lists an agent's newest versions, and how many there are
-Progress = Callable[[int, int], None]
 Notify = Callable[[str], None]
-ResolvedVersion = VersionAnswer  # what `resolve` returns: validated, compared with the requirement
+ResolvedVersion = SignedVersion  # what `resolve` returns: validated, compared with the requirement
 
 
 def _to_stderr(text: str) -> None:
@@ -85,7 +87,7 @@ class PublishResult:
 
 
 class Registry:
-    def __init__(self, backend, settings: Settings, notify: Notify | None = None):
+    def __init__(self, backend: RegistryBackend | None, settings: Settings, notify: Notify | None = None):
         self.backend = backend  # None when offline: only `install` (from the store and cache) works
         self.settings = settings
         self.notify = notify or _to_stderr
@@ -104,14 +106,11 @@ class Registry:
     def __exit__(self, *_exc) -> None:
         self.close()
 
-    def _online(self, what: str):
+    def _online(self, what: str) -> RegistryBackend:
         if self.backend is None:
             raise ConfigError(f"{what} needs the registry, and agentpkg is offline (--offline / AGENTPKG_OFFLINE)",
                               hint="Only `install` works offline, from the store and the cache.")
         return self.backend
-
-    def _parse(self, model, data, what: str):
-        return parse_answer(model, data, what, self.location)
 
     def publish(self, source: str | Path | bytes, sign: bool = False) -> PublishResult:
         """Verifies locally (the registry verifies again), then uploads the archive; with `sign`, with a
@@ -124,7 +123,7 @@ class Registry:
         backend = self._online("publish")
         announced = backend.limits()
         # a registry older than /limits decides alone (it refuses what it does not take, 413)
-        limit = self.settings.max_archive_bytes if announced == {} else self._package_limit(announced)
+        limit = self.settings.max_archive_bytes if announced is None else announced.max_package_bytes
         if not isinstance(source, (bytes, bytearray)) and Path(source).is_file():
             self._check_size(str(source), Path(source).stat().st_size, limit)  # before reading any of it
         with packed(source, package_limits(self.settings.max_archive_bytes)) as archive:
@@ -132,7 +131,7 @@ class Registry:
             self._check_size(f"{manifest.name} {manifest.version}", archive.size, limit)
             signature = None if key is None else keys.sign_package(key, manifest.name, manifest.version,
                                                                     archive.sha256)
-            found = self._parse(PublishAnswer, backend.publish(archive.upload, signature), "the publish")
+            found = backend.publish(archive.upload, signature)
         if (found.name, found.version) != (manifest.name, manifest.version):
             raise InvalidAnswer(f"the registry at {self.location} answered the publish of {manifest.name} "
                                 f"{manifest.version} with {found.name} {found.version}; it is not behaving as an "
@@ -155,8 +154,7 @@ class Registry:
         key = keys.load(self.settings)
         manifest, sha256 = archive_digest(source, package_limits(self.settings.max_archive_bytes))
         signature = keys.sign_package(key, manifest.name, manifest.version, sha256)
-        answer = self._online("sign").add_signature(manifest.name, manifest.version, signature)
-        found = self._parse(VersionAnswer, answer, "the signature upload")
+        found = self._online("sign").add_signature(manifest.name, manifest.version, signature)
         if (found.name, found.version, found.sha256) != (manifest.name, manifest.version, sha256):
             raise InvalidAnswer(f"the registry at {self.location} answered the signature of {manifest.name} "
                                 f"{manifest.version} with {found.name} {found.version} ({found.sha256[:12]}...); "
@@ -170,20 +168,12 @@ class Registry:
                                 f"without the signature by key {key_id}; it did not store it",
                                 hint="Check that the registry supports signatures (docs/signing.md).")
 
-    def resolve(self, requirement: str | Requirement) -> ResolvedVersion:
+    def resolve(self, requirement: str | Requirement, kind: str = DEFAULT_KIND) -> ResolvedVersion:
+        """The version `install` would pick, of the package `kind` (an agent unless told)."""
         wanted = Requirement.parse(str(requirement))
-        found = self._parse(VersionAnswer, self._online("resolve").resolve(str(wanted)), f"/resolve {wanted}")
-        return check_resolved(found, wanted, self.settings.max_archive_bytes, self.location)
-
-    def _package_limit(self, announced: object) -> int:
-        """The registry's package limit (`/limits`, or the header of install's answer), checked; a
-        registry that announces none is taken to have the old default of 64 MiB."""
-        if announced in ({}, None):
-            return UNANNOUNCED_PACKAGE_LIMIT
-        if isinstance(announced, str):  # a header: digits only, or it is not a limit
-            announced = {"max_package_bytes": int(announced) if announced.isdigit() and len(announced) <= 16
-                         else announced}
-        return self._parse(LimitsAnswer, announced, "its package limit").max_package_bytes
+        found = self._online("resolve").resolve(str(wanted), _asked_kind(kind))
+        check_resolved(found, wanted, self.settings.max_archive_bytes, self.location)
+        return check_kind(found, kind, self.location)
 
     def install(self, requirement: str | Requirement, progress: Progress | None = None, *,
                 require_signed: bool | None = None) -> store.InstalledAgent:
@@ -194,12 +184,12 @@ class Registry:
             return self._install_local(wanted, "offline", require=require)
         with contextlib.ExitStack() as stack:
             try:  # one round trip: the resolution, with the archive's body still unread behind it
-                served = stack.enter_context(self.backend.resolve_archive(str(wanted)))
+                served = stack.enter_context(self.backend.resolve_archive(str(wanted), _asked_kind(DEFAULT_KIND)))
             except RegistryUnavailable as error:
                 return self._install_local(wanted, "registry unreachable", error, require=require)
-            found = self._parse(VersionAnswer, served.answer, f"/resolve {wanted}")
-            limit = self._package_limit(served.limit)
+            found, limit = served.answer, package_limit(served.limit)
             check_resolved(found, wanted, self.settings.max_archive_bytes, self.location, limit)
+            check_kind(found, DEFAULT_KIND, self.location)  # the store holds agents
             signer = self._signer(found, require)  # before anything is downloaded or installed
             if found.yanked:  # only an exact pin gets here (check_resolved)
                 self._warn_yanked(found.name, found.version, found.yank_reason)
@@ -223,7 +213,7 @@ class Registry:
         self.notify(f"warning: {name} {version} is yanked: {reason or 'no reason given'} "
                     "(installed because it is pinned exactly)")
 
-    def _install_archive(self, found: VersionAnswer, path: Path, fresh: bool,
+    def _install_archive(self, found: SignedVersion, path: Path, fresh: bool,
                          limits: Limits | None = None) -> store.InstalledAgent:
         """Installs a cached archive whose digest was checked (as it was downloaded, or just now), streaming
         it into the store without hashing it again; `fresh`: it was just downloaded (dropped if unusable)."""
@@ -281,7 +271,7 @@ class Registry:
                        + ("; ranges never pick yanked versions" if wanted.exact is None else ""),
                        hint="Install it once while the registry is reachable, or drop --offline / AGENTPKG_OFFLINE.")
 
-    def _fetch(self, found: VersionAnswer, progress: Progress | None, first=None) -> tuple[Path, bool]:
+    def _fetch(self, found: SignedVersion, progress: Progress | None, first=None) -> tuple[Path, bool]:
         """The archive in the cache, and whether it was downloaded now: streamed to a temp file while
         hashed, size-limited as it arrives. `first(sink, size, progress)` copies the body of install's
         one answer; the retries (and registries that sent no body) download the archive by version."""
@@ -307,19 +297,18 @@ class Registry:
 
     def search(self, text: str | None = None, *, level: str | None = None, robot: str | None = None,
                goal: str | None = None, action: str | None = None, observation: str | None = None,
-               limit: int = 100) -> list[dict]:
+               kind: str | None = None, limit: int = 100) -> list[dict]:
         hits = self._online("search").search(text=text, level=level, robot=robot, goal=goal, action=action,
-                                             observation=observation, limit=limit)
-        return [hit.model_dump() for hit in self._parse(list[SearchHit], hits, "the search")]
+                                             observation=observation, kind=kind, limit=limit)
+        return [hit.model_dump() for hit in hits]
 
     def info(self, ref: str) -> tuple[AgentManifest, str, dict]:
         """`NAME[@REQ]` -> (manifest, archive sha256, {yanked, published_at, versions, ...})."""
         resolved = self.resolve(ref)
         backend = self._online("info")
-        found = self._parse(VersionDetail, backend.version(resolved.name, resolved.version), f"{resolved.name} "
-                            f"{resolved.version}")
+        found = backend.version(resolved.name, resolved.version)
         # the newest few only: an agent's versions list grows without bound, `info` should not
-        agent = self._parse(AgentAnswer, backend.agent(resolved.name, newest=INFO_VERSIONS), resolved.name)
+        agent = backend.agent(resolved.name, newest=INFO_VERSIONS)
         if (found.name, found.version, found.sha256) != (resolved.name, resolved.version, resolved.sha256) \
                 or agent.name != resolved.name:
             raise InvalidAnswer(f"the registry at {self.location} describes {resolved.name} {resolved.version} "
@@ -338,7 +327,7 @@ class Registry:
         return parse_manifest(found.manifest, f"{resolved.name}@{resolved.version}"), found.sha256, extra
 
     def yank(self, name: str, version: str, reason: str | None = None, undo: bool = False) -> dict:
-        found = self._parse(VersionAnswer, self._online("yank").yank(name, version, reason, undo), "the yank")
+        found = self._online("yank").yank(name, version, reason, undo)
         if (found.name, found.version) != (name, version):
             raise InvalidAnswer(f"the registry at {self.location} answered the yank of {name} {version} with "
                                 f"{found.name} {found.version}; refused")
@@ -346,46 +335,47 @@ class Registry:
 
     # admin: tokens and gc ------------------------------------------------------------------------
     def whoami(self) -> dict:
-        return self._parse(WhoAmI, self._online("whoami").whoami(), "whoami").model_dump()
+        return self._online("whoami").whoami().model_dump()
 
     def create_token(self, scopes: list[str], description: str = "") -> dict:
-        created = self._parse(TokenAnswer, self._online("token create").create_token(scopes, description),
-                              "token create")
-        return created.model_dump()
+        return self._online("token create").create_token(scopes, description).model_dump()
 
     def list_tokens(self) -> list[dict]:
-        tokens = self._parse(list[TokenAnswer], self._online("token list").list_tokens(), "token list")
-        return [t.model_dump(exclude_none=True) for t in tokens]
+        return [t.model_dump(exclude_none=True) for t in self._online("token list").list_tokens()]
 
     def revoke_token(self, token_id: int) -> dict:
-        return self._parse(TokenAnswer, self._online("token revoke").revoke_token(token_id), "token revoke").model_dump()
+        return self._online("token revoke").revoke_token(token_id).model_dump()
 
     def gc(self, grace_s: float | None = None) -> dict:
-        return self._parse(GcAnswer, self._online("gc").gc(grace_s), "gc").model_dump()
+        return self._online("gc").gc(grace_s).model_dump()
 
     # publishers' signing keys on the registry (docs/signing.md) ----------------------------------
     def register_key(self, public_key: str, description: str = "") -> dict:
-        found = self._parse(KeyAnswer, self._online("key register").register_key(public_key, description),
-                            "key register")
+        found = self._online("key register").register_key(public_key, description)
         if found.public_key != public_key or found.key_id != sig.key_id(public_key):
             raise InvalidAnswer(f"the registry at {self.location} answered the registration of key "
                                 f"{sig.key_id(public_key)} with key {found.key_id}; refused")
         return found.model_dump()
 
     def list_keys(self) -> list[dict]:
-        return [k.model_dump() for k in self._parse(list[KeyAnswer], self._online("key registered").list_keys(),
-                                                    "key registered")]
+        return [k.model_dump() for k in self._online("key registered").list_keys()]
 
     def revoke_key(self, key_id: str) -> dict:
         try:
             sig.check_key_id(key_id)
         except ValueError as error:
             raise ConfigError(str(error), hint="`agentpkg key registered` lists your keys' ids.") from None
-        found = self._parse(KeyAnswer, self._online("key unregister").revoke_key(key_id), "key unregister")
+        found = self._online("key unregister").revoke_key(key_id)
         if found.key_id != key_id:
             raise InvalidAnswer(f"the registry at {self.location} answered the revocation of key {key_id} "
                                 f"with key {found.key_id}; refused")
         return found.model_dump()
+
+
+def _asked_kind(kind: str) -> str | None:
+    """The kind a resolution sends: none for an agent, as asked of every registry before kinds (which
+    hold only agents), so an agent's install asks what it always asked; the answer's kind is checked."""
+    return None if kind == DEFAULT_KIND else kind
 
 
 def open_registry(settings: Settings | None = None, *, registry: str | None = None, offline: bool | None = None,

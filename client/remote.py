@@ -5,15 +5,16 @@ Every response passes through `raise_for_status`, the one place where the server
 the service raised (looked up in `ERRORS_BY_CODE`), with a 503's `Retry-After` as `retry_after`.
 Transport failures and timeouts on JSON calls become `RegistryUnavailable`. Requests safe to send
 twice (GET, HEAD and publish) are sent again when the registry answers 503 or the connection is
-lost mid-exchange, with backoff, a line on stderr each time (`client.retry`, `_retrying`). Method
-names and return values match `client.embedded.EmbeddedBackend`.
+lost mid-exchange, with backoff, a line on stderr each time (`client.retry`, `_retrying`). It is a
+`client.backend.RegistryBackend`, as `client.embedded.EmbeddedBackend` is.
 
 Nothing a server sends is read unbounded: a JSON answer stops at `MAX_JSON_BYTES`, the resolution
 header of install's one-request answer at `MAX_RESOLVED_HEADER`, an archive at the size that
 resolution promised, every read waits at most `read_timeout_s` and one answer or download at most
-`deadline_s` in all (a "slow drip" cannot hold the client). What the JSON says is checked by the
-caller (`client.answers`); here it only has to be JSON. Publishing streams an archive file from
-disk; nothing here holds a whole archive.
+`deadline_s` in all (a "slow drip" cannot hold the client). Every answer is then parsed strictly
+into the wire's model (`manifests.api_schema` through `client.answers.parse_answer`); what it means
+(the agent asked for, the requirement, the size) is `client.registry`'s to check. Publishing
+streams an archive file from disk; nothing here holds a whole archive.
 """
 from __future__ import annotations
 
@@ -23,27 +24,25 @@ import sys
 import time
 from collections import Counter
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Callable, Iterator, TypeVar
 
 import httpx
 
-from client.answers import MAX_JSON_BYTES, InvalidAnswer
+from client.answers import MAX_JSON_BYTES, InvalidAnswer, announced_limit, parse_answer
+from client.backend import Progress, Served
 from client.retry import RetryPolicy
 from client.retry import notice as retry_notice
 from client.retry import kind as retry_kind
 from client.retry import why as retry_why
+from manifests import api_schema as api
+from manifests.api_schema import API_PREFIX as API
+from manifests.api_schema import LIMIT_HEADER, RESOLVED_HEADER, SIGNATURE_HEADER
 from manifests.errors import ERRORS_BY_CODE, AgentpkgError, IntegrityError, NotFound, RegistryUnavailable
-
-API = "/api/v1"
-RESOLVED_HEADER = "X-Agentpkg-Resolved"  # registry_server.api sends them
-LIMIT_HEADER = "X-Agentpkg-Max-Package-Bytes"
 # the resolution with 16 signatures and a 1,000-character yank reason is ~12 KB; httpcore stops any
 # header block at 100 KiB before this is read
 MAX_RESOLVED_HEADER = 32 * 1024
 UPLOAD_CHUNK = 1024 * 1024
-Progress = Callable[[int, int], None]
 T = TypeVar("T")
 SAFE_METHODS = ("GET", "HEAD")  # retried on a busy answer or a lost connection; so is publish (client.retry)
 # a connection lost during the exchange (a worker that died or restarted, a kept-alive connection the
@@ -191,10 +190,11 @@ class RemoteBackend:
                 time.sleep(wait)
         raise AssertionError("unreachable")  # pragma: no cover
 
-    def _call(self, method: str, path: str, body: Callable[[], object] | None = None, safe: bool | None = None,
-              **kwargs):
-        """One JSON exchange. `body()` gives the content for each try; `safe` (GET and HEAD unless
-        told) lets a busy answer or a lost connection be retried."""
+    def _call(self, method: str, path: str, model, what: str, body: Callable[[], object] | None = None,
+              safe: bool | None = None, **kwargs):
+        """One JSON exchange, its answer parsed as `model` (`what` names it in a refusal). `body()`
+        gives the content for each try; `safe` (GET and HEAD unless told) lets a busy answer or a lost
+        connection be retried."""
         deadline = time.monotonic() + self.deadline_s
 
         def attempt():
@@ -204,9 +204,10 @@ class RemoteBackend:
             raise_for_status(response, data)
             return _parse_json(response, data)
         try:
-            return self._retrying(method in SAFE_METHODS if safe is None else safe, deadline, attempt)
+            answer = self._retrying(method in SAFE_METHODS if safe is None else safe, deadline, attempt)
         except (_TooSlow, httpx.TransportError) as error:
             raise self._unreachable(self._why_no_answer(error)) from None
+        return parse_answer(model, answer, what, self.url)
 
     def _open(self, path: str, deadline: float, **kwargs) -> httpx.Response:
         """GET `path` with the answer's body unread (the caller closes it) when it succeeds; an error
@@ -223,111 +224,129 @@ class RemoteBackend:
             raise AssertionError("unreachable")  # pragma: no cover
         return self._retrying(True, deadline, attempt)
 
-    def health(self) -> dict:
-        return self._call("GET", "/health")
+    def health(self) -> api.Health:
+        return self._call("GET", "/health", api.Health, "/health")
 
-    def limits(self) -> dict:
-        """`{"max_package_bytes": N}`; a registry older than `/limits` answers `{}` (checked by the caller)."""
+    def limits(self) -> api.RegistryLimits | None:
+        """The registry's package limit; None from a registry older than `/limits`, which announces none."""
         try:
-            return self._call("GET", "/limits")
+            return self._call("GET", "/limits", api.RegistryLimits, "its package limit")
         except NotFound:
-            return {}
+            return None
 
-    def publish(self, archive: bytes | Path, signature: dict | None = None) -> dict:
+    def publish(self, archive: bytes | Path, signature: dict | None = None) -> api.PublishResult:
         """Uploads archive bytes, or an archive file streamed from disk in chunks (never read whole)."""
         headers = {"Content-Type": "application/octet-stream"}
         if signature is not None:  # one header, so the version and its signature are stored together
-            headers["X-Agentpkg-Signature"] = f"{signature['key_id']}:{signature['signature']}"
+            headers[SIGNATURE_HEADER] = f"{signature['key_id']}:{signature['signature']}"
         # safe to send again: the same bytes published twice answer 200 "already published"
         if isinstance(archive, (bytes, bytearray)):
             data = bytes(archive)
-            return self._call("POST", "/agents", body=lambda: data, safe=True, headers=headers)
+            return self._call("POST", "/agents", api.PublishResult, "the publish", body=lambda: data, safe=True,
+                              headers=headers)
         # the length up front, so a registry refuses an archive over its limit before any of it is sent
         headers["Content-Length"] = str(Path(archive).stat().st_size)
-        return self._call("POST", "/agents", body=lambda: _file_chunks(Path(archive)), safe=True, headers=headers)
+        return self._call("POST", "/agents", api.PublishResult, "the publish", body=lambda: _file_chunks(Path(archive)),
+                          safe=True, headers=headers)
 
-    def add_signature(self, name: str, version: str, signature: dict) -> dict:
-        return self._call("POST", f"/agents/{name}/versions/{version}/signatures", json=signature)
+    def add_signature(self, name: str, version: str, signature: dict) -> api.SignedVersion:
+        body = api.SignatureBody.model_construct(key_id=signature["key_id"], signature=signature["signature"])
+        return self._call("POST", f"/agents/{name}/versions/{version}/signatures", api.SignedVersion,
+                          "the signature upload", json=body.model_dump())
 
-    def register_key(self, public_key: str, description: str = "") -> dict:
-        return self._call("POST", "/keys", json={"public_key": public_key, "description": description})
+    def register_key(self, public_key: str, description: str = "") -> api.KeyInfo:
+        body = api.KeyBody.model_construct(public_key=public_key, description=description)
+        return self._call("POST", "/keys", api.KeyInfo, "key register", json=body.model_dump())
 
-    def list_keys(self) -> list[dict]:
-        return self._call("GET", "/keys")
+    def list_keys(self) -> list[api.KeyInfo]:
+        return self._call("GET", "/keys", list[api.KeyInfo], "key registered")
 
-    def revoke_key(self, key_id: str) -> dict:
-        return self._call("DELETE", f"/keys/{key_id}")
+    def revoke_key(self, key_id: str) -> api.KeyInfo:
+        return self._call("DELETE", f"/keys/{key_id}", api.KeyInfo, "key unregister")
 
-    def resolve(self, requirement: str) -> dict:
-        return self._call("GET", "/resolve", params={"requirement": requirement})
+    def resolve(self, requirement: str, kind: str | None = None) -> api.SignedVersion:
+        return self._call("GET", "/resolve", api.SignedVersion, f"/resolve {requirement}",
+                          params=_with_kind({"requirement": requirement}, kind))
 
     @contextmanager
-    def resolve_archive(self, requirement: str) -> Iterator[Served]:
+    def resolve_archive(self, requirement: str, kind: str | None = None) -> Iterator[Served]:
         """Install's one round trip: `GET /resolve?archive=true` answers the archive, the resolution in
         `X-Agentpkg-Resolved`. Yields it with the body unread (`Served.copy` streams it); leaving the
         block without copying drops the connection. A registry that ignores `archive` (older than it)
         answers the resolution as JSON: `Served.copy` is then None and the caller downloads the archive."""
         deadline = time.monotonic() + self.deadline_s
+        what = f"/resolve {requirement}"
         try:
-            response = self._open("/resolve", deadline, params={"requirement": requirement, "archive": "true"},
+            response = self._open("/resolve", deadline,
+                                  params=_with_kind({"requirement": requirement, "archive": "true"}, kind),
                                   headers={"Accept-Encoding": "identity"})
             try:
                 # the header says "this is the archive"; without it the answer is JSON (an older registry
                 # answers the resolution alone), read as carefully as any JSON answer
                 if RESOLVED_HEADER not in response.headers:
-                    yield Served(_parse_json(response, _read_json_body(response, deadline)), None)
+                    data = _parse_json(response, _read_json_body(response, deadline))
+                    yield Served(parse_answer(api.SignedVersion, data, what, self.url), None)
                     return
-                answer = _resolved_header(response)
+                answer: api.SignedVersion = parse_answer(api.SignedVersion, _resolved_header(response), what, self.url)
+                limit = announced_limit(response.headers.get(LIMIT_HEADER), self.url)
 
                 def copy(sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
-                    what = f"the download of {answer.get('name')} {answer.get('version')}"
-                    return self._copy_body(response, what, sink, size, progress, deadline)
-                yield Served(answer, response.headers.get(LIMIT_HEADER), copy)
+                    return self._copy_body(response, f"the download of {answer.name} {answer.version}", sink, size,
+                                           progress, deadline)
+                yield Served(answer, limit, copy)
             finally:
                 response.close()
         except (_TooSlow, httpx.TransportError) as error:
             raise self._unreachable(self._why_no_answer(error)) from None
 
-    def agent(self, name: str, newest: int | None = None) -> dict:
+    def agent(self, name: str, newest: int | None = None) -> api.AgentInfo:
         # a registry that does not know `newest` ignores it and answers every version
-        return self._call("GET", f"/agents/{name}", params={"newest": newest} if newest else None)
+        return self._call("GET", f"/agents/{name}", api.AgentInfo, name, params={"newest": newest} if newest else None)
 
-    def version(self, name: str, version: str) -> dict:
-        return self._call("GET", f"/agents/{name}/versions/{version}")
+    def version(self, name: str, version: str) -> api.VersionDetail:
+        return self._call("GET", f"/agents/{name}/versions/{version}", api.VersionDetail, f"{name} {version}")
 
-    def search(self, **filters) -> list[dict]:
-        params = {("q" if k == "text" else k): v for k, v in filters.items() if v is not None}
-        return self._call("GET", "/agents", params=params)
+    def search(self, *, text: str | None = None, level: str | None = None, robot: str | None = None,
+               goal: str | None = None, action: str | None = None, observation: str | None = None,
+               kind: str | None = None, limit: int = 100) -> list[api.SearchHit]:
+        filters = {"q": text, "level": level, "robot": robot, "goal": goal, "action": action,
+                   "observation": observation, "kind": kind, "limit": limit}
+        return self._call("GET", "/agents", list[api.SearchHit], "the search",
+                          params={k: v for k, v in filters.items() if v is not None})
 
-    def yank(self, name: str, version: str, reason: str | None, undo: bool = False) -> dict:
+    def yank(self, name: str, version: str, reason: str | None, undo: bool = False) -> api.VersionSummary:
         if undo:
-            return self._call("POST", f"/agents/{name}/versions/{version}/unyank")
-        return self._call("POST", f"/agents/{name}/versions/{version}/yank", json={"reason": reason or ""})
+            return self._call("POST", f"/agents/{name}/versions/{version}/unyank", api.VersionSummary, "the yank")
+        body = api.YankBody.model_construct(reason=reason or "")
+        return self._call("POST", f"/agents/{name}/versions/{version}/yank", api.VersionSummary, "the yank",
+                          json=body.model_dump())
 
-    def whoami(self) -> dict:
-        return self._call("GET", "/whoami")
+    def whoami(self) -> api.WhoAmI:
+        return self._call("GET", "/whoami", api.WhoAmI, "whoami")
 
-    def create_token(self, scopes: list[str], description: str = "") -> dict:
-        return self._call("POST", "/tokens", json={"scopes": scopes, "description": description})
+    def create_token(self, scopes: list[str], description: str = "") -> api.NewToken:
+        body = api.TokenBody.model_construct(scopes=scopes, description=description)
+        return self._call("POST", "/tokens", api.NewToken, "token create", json=body.model_dump())
 
-    def list_tokens(self) -> list[dict]:
-        return self._call("GET", "/tokens")
+    def list_tokens(self) -> list[api.TokenInfo]:
+        return self._call("GET", "/tokens", list[api.TokenInfo], "token list")
 
-    def revoke_token(self, token_id: int) -> dict:
-        return self._call("DELETE", f"/tokens/{token_id}")
+    def revoke_token(self, token_id: int) -> api.TokenInfo:
+        return self._call("DELETE", f"/tokens/{token_id}", api.TokenInfo, "token revoke")
 
-    def gc(self, grace_s: float | None = None) -> dict:
-        return self._call("POST", "/gc", params={} if grace_s is None else {"grace_s": grace_s})
+    def gc(self, grace_s: float | None = None) -> api.GcResult:
+        return self._call("POST", "/gc", api.GcResult, "gc", params={} if grace_s is None else {"grace_s": grace_s})
 
-    def registry_key(self) -> dict:
-        return self._call("GET", "/registry-key")
+    def registry_key(self) -> api.RegistryKeyAnswer:
+        return self._call("GET", "/registry-key", api.RegistryKeyAnswer, "/registry-key")
 
-    def certify(self, name: str, version: str) -> dict:
+    def certify(self, name: str, version: str) -> api.CertifyJob:
         """Queues a certification (admin); the server's worker runs it."""
-        return self._call("POST", f"/agents/{name}/versions/{version}/certify")
+        return self._call("POST", f"/agents/{name}/versions/{version}/certify", api.CertifyJob, "the certify request")
 
-    def certificate(self, name: str, version: str) -> dict:
-        return self._call("GET", f"/agents/{name}/versions/{version}/certificate")
+    def certificate(self, name: str, version: str) -> api.Certificate:
+        return self._call("GET", f"/agents/{name}/versions/{version}/certificate", api.Certificate,
+                          f"the certificate of {name} {version}")
 
     def download(self, name: str, version: str, sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
         """Streams exactly `size` bytes (what /resolve promised) into `sink`, or raises IntegrityError.
@@ -375,17 +394,6 @@ class RemoteBackend:
         return received
 
 
-@dataclass
-class Served:
-    """One answer to install's request: the resolution as served (`client.answers` checks it), the
-    registry's package limit as announced (text, or None), and `copy(sink, size, progress)` for the
-    archive's body when it came in the same answer."""
-
-    answer: object
-    limit: str | None
-    copy: Callable[[BinaryIO, int, Progress | None], int] | None = None
-
-
 def _resolved_header(response: httpx.Response) -> object:
     text = response.headers[RESOLVED_HEADER]
     where = f"{response.request.method} {response.request.url}"
@@ -397,6 +405,11 @@ def _resolved_header(response: httpx.Response) -> object:
         raise InvalidAnswer(f"the registry's answer to {where} has a {RESOLVED_HEADER} header that is not JSON of at "
                             f"most {MAX_RESOLVED_HEADER:,} characters; refused",
                             hint="Is AGENTPKG_REGISTRY / --registry an agentpkg registry?") from None
+
+
+def _with_kind(params: dict, kind: str | None) -> dict:
+    """`params` and the package kind asked for, if any (none: as asked before registries had kinds)."""
+    return params if kind is None else {**params, "kind": kind}
 
 
 def _file_chunks(path: Path) -> Iterator[bytes]:

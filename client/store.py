@@ -23,8 +23,8 @@ from pathlib import Path
 import semantic_version
 from pydantic import ValidationError
 
-from client.answers import VersionAnswer
 from client.settings import Settings, get_settings
+from manifests.api_schema import SignedVersion
 from manifests.errors import AgentpkgError, ArchiveError
 from manifests.semver import Requirement
 
@@ -43,7 +43,7 @@ class InstalledAgent:
     path: Path
     yanked: bool = False
     yank_reason: str | None = None
-    signatures: tuple = ()  # client.answers.SignatureAnswer, as served: re-verified on every use
+    signatures: tuple = ()  # manifests.api_schema.SignatureInfo, as served: re-verified on every use
     signer: str = "unsigned"  # set by Registry.install: the trusted key id that signed it (client.trust)
 
     def to_dict(self) -> dict:
@@ -51,7 +51,7 @@ class InstalledAgent:
                 "signer": self.signer}
 
 
-class _Marker(VersionAnswer):
+class _Marker(SignedVersion):
     size: int = 0  # markers written before the size was recorded lack it
     yanked: bool = False  # ... and the yank state
 
@@ -74,7 +74,7 @@ def _read(folder: Path) -> InstalledAgent | None:
 def target_dir(name: str, version: str, settings: Settings) -> Path:
     """`<store>/<name>/<version>` for a valid name and version, checked to lie inside the store."""
     try:
-        checked = VersionAnswer(name=name, version=version, sha256="0" * 64, size=0, yanked=False)
+        checked = SignedVersion(name=name, version=version, sha256="0" * 64, size=0, yanked=False)
     except ValidationError as error:
         raise ArchiveError(f"refusing to use '{name}' '{version}' as a store folder: "
                            f"{error.errors()[0]['msg']}") from None
@@ -121,13 +121,13 @@ def best_installed(requirement: Requirement, settings: Settings | None = None) -
     return versions[best] if best else None
 
 
-def _marker(found: VersionAnswer) -> bytes:
+def _marker(found: SignedVersion) -> bytes:
     data = {**found.model_dump(include={"name", "version", "sha256", "size", "yanked", "yank_reason", "signatures"}),
             "installed_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     return json.dumps(data, indent=2).encode()
 
 
-def note_yank_state(agent: InstalledAgent, found: VersionAnswer) -> InstalledAgent:
+def note_yank_state(agent: InstalledAgent, found: SignedVersion) -> InstalledAgent:
     """Records a yank (or unyank), or new signatures, the registry reported for an installed version,
     for later offline use."""
     known = (agent.yanked, agent.yank_reason, tuple(agent.signatures))
@@ -140,7 +140,7 @@ def note_yank_state(agent: InstalledAgent, found: VersionAnswer) -> InstalledAge
                           tuple(found.signatures))
 
 
-def install_archive(found: VersionAnswer, archive: Path, limits, check, settings: Settings | None = None,
+def install_archive(found: SignedVersion, archive: Path, limits, check, settings: Settings | None = None,
                     source: str = "archive") -> InstalledAgent:
     """Installs the verified archive file `archive` (sha256 `found.sha256`) as `found` names it, streaming
     its members into the store atomically; `check(kept)` sees the manifest before anything is visible."""
@@ -158,7 +158,7 @@ def install_archive(found: VersionAnswer, archive: Path, limits, check, settings
                           tuple(marker.signatures))
 
 
-def _replaceable(existing: Path, found: VersionAnswer) -> bool:
+def _replaceable(existing: Path, found: SignedVersion) -> bool:
     """Only a complete install of this same name and version is ever replaced."""
     present = _read(existing)
     return present is not None and (present.name, present.version) == (found.name, found.version)

@@ -10,8 +10,10 @@
 - `verification` an upload's verification (`check_upload`), which the server runs in helper
              processes beside each worker, and the admission bound past which a publish is `503`;
 - `api`      the FastAPI app over the service (`create_app`), errors mapped in one place;
-- `schemas`  what the API takes and gives (answer models, `ErrorResponse`, bounded parameters),
-             which is what `/openapi.json` promises;
+- `routes`   the API's routes, one `APIRouter` per resource (agents, publish, archives, tokens,
+             keys, signatures, certification, the registry itself);
+- `schemas`  the API's HTTP-only vocabulary: bounded path and query parameters and the declared
+             error answers; the bodies and answers are `manifests.api_schema`, shared with the client;
 - `middleware` the last-resort JSON error (500 / 503, quiet hang-ups) and the JSON body limit;
 - `certify`  behaviour certificates: the queue, the limited worker process that re-runs a package's
              claimed evaluations (`python -m runtime.certify_eval`, never imported), signing;

@@ -17,17 +17,13 @@ import re
 import secrets
 from dataclasses import dataclass
 
+from manifests.api_schema import SCOPE_PATTERN  # admin, or an action and a name, a prefix* or `*`
 from manifests.errors import AgentpkgError, Forbidden, Unauthorized
-from manifests.semver import NAME_RE
 
-ACTIONS = ("publish", "yank")
 TOKEN_PREFIX = "apk_"
 # `secrets.token_urlsafe(32)` is 43 characters; anything much longer is not one of ours, and is
 # refused before it is hashed or looked up
 TOKEN_MAX_LENGTH = 128
-_BARE_NAME = NAME_RE.pattern.removeprefix("^").removesuffix("\\Z").removesuffix("$")
-# admin, or an action and a name, a prefix with one trailing `*`, or `*` alone
-SCOPE_PATTERN = rf"^(admin|({'|'.join(ACTIONS)}):(\*|{_BARE_NAME}\*?))$"
 SCOPE_RE = re.compile(SCOPE_PATTERN)
 
 

@@ -46,6 +46,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from sqlalchemy import exc as sa_exc, func, select, update
 
+from manifests import api_schema as api
 from manifests.archive import package_limits, read_archive
 from manifests.errors import Conflict, ManifestError, NotFound, TooManyRequests
 from manifests.identifiers import REFERENCE_MAX, REFERENCE_RE
@@ -104,10 +105,11 @@ def _iso(moment: datetime | None) -> str | None:
     return moment.isoformat(timespec="seconds")
 
 
-def job_dict(row: CertifyJobRow) -> dict:
-    return {"id": row.id, "name": row.name, "version": row.version, "sha256": row.sha256, "state": row.state,
-            "requested_by": row.requested_by, "queued_at": _iso(row.queued_at), "started_at": _iso(row.started_at),
-            "finished_at": _iso(row.finished_at)}
+def job_info(row: CertifyJobRow) -> api.CertifyJob:
+    return api.CertifyJob.model_validate({
+        "id": row.id, "name": row.name, "version": row.version, "sha256": row.sha256, "state": row.state,
+        "requested_by": row.requested_by, "queued_at": _iso(row.queued_at), "started_at": _iso(row.started_at),
+        "finished_at": _iso(row.finished_at)})
 
 
 def registry_key(service) -> RegistryKey:
@@ -116,7 +118,7 @@ def registry_key(service) -> RegistryKey:
 
 # ---- asking and reading ----------------------------------------------------------------------
 
-def request(service, name: str, version: str, principal: Principal = LOCAL) -> dict:
+def request(service, name: str, version: str, principal: Principal = LOCAL) -> api.CertifyJob:
     """Queues a certification of `name` `version` (admin); a job already queued for it is returned instead.
 
     Bounded: a token may have `certify_queue_per_token` jobs queued, the registry `certify_queue_max`
@@ -135,7 +137,7 @@ def request(service, name: str, version: str, principal: Principal = LOCAL) -> d
         for _attempt in range(3):  # another request may queue it, and a worker claim it, in between
             queued = _queued_job(session, name, version)
             if queued is not None:
-                return job_dict(queued)
+                return job_info(queued)
             _admit(session, service.config, principal)
             queued = CertifyJobRow(name=name, version=version, sha256=row.sha256, requested_by=principal.label)
             session.add(queued)
@@ -144,7 +146,7 @@ def request(service, name: str, version: str, principal: Principal = LOCAL) -> d
             except sa_exc.IntegrityError:  # a request at the same time queued it first
                 session.rollback()
                 continue
-            return job_dict(queued)
+            return job_info(queued)
         raise Conflict(f"{name} {version}: other requests kept queuing and starting its certification; "
                        "ask again", hint=f"agentpkg info {name}@{version} shows the certificate once it exists.")
 
@@ -174,7 +176,7 @@ def _admit(session, config, principal: Principal) -> None:
                  "admin to raise certify_queue_max.", retry_after=QUEUE_RETRY_AFTER_S)
 
 
-def certificate(service, name: str, version: str) -> dict:
+def certificate(service, name: str, version: str) -> api.Certificate:
     """The newest certificate of a version: `{"certificate": fields, "signature": ...}`; NotFound if none."""
     with service.sessions() as session:
         service._row(session, name, version)  # an unknown agent or version says so, with did-you-mean
@@ -187,7 +189,7 @@ def certificate(service, name: str, version: str) -> dict:
             "none was requested (publishing queues one for versions that claim an evaluation)"
         raise NotFound(f"{name} {version} has no certificate yet: {state}",
                        hint=f"An admin can ask for one: agentpkg certify {name}@{version}")
-    return {"certificate": json.loads(row.body), "signature": row.signature}
+    return api.Certificate(certificate=json.loads(row.body), signature=row.signature)
 
 
 # ---- running jobs ----------------------------------------------------------------------------
@@ -205,13 +207,13 @@ def run_pending(service, limit: int | None = None) -> int:
     return done
 
 
-def run_job(service, job_id: int) -> dict:
+def run_job(service, job_id: int) -> api.CertifyJob:
     """Runs one queued job now (the embedded registry's `agentpkg certify`); returns it when done."""
     job = _claim(service, job_id)
     if job is not None:
         _run(service, job)
     with service.sessions() as session:
-        return job_dict(session.get(CertifyJobRow, job_id))
+        return job_info(session.get(CertifyJobRow, job_id))
 
 
 def requeue_stale(service) -> int:

@@ -1,7 +1,8 @@
 """The registry's metadata tables (SQLAlchemy 2), and opening a database by URL.
 
-One row per published version, pointing at its archive by sha256; the port facets of each version
-(role + type) in their own table so search can filter by interface in SQL; tokens by hash only;
+One row per published version (with its package kind, `manifests.kinds`), pointing at its archive
+by sha256; the port facets of each version (role + type) in their own table so search can filter
+by interface in SQL; tokens by hash only;
 publishers' public keys and the signatures of versions, the certification queue and certificates.
 `(name, version)` is unique: that constraint, not a lock, decides which of two concurrent
 publishes of one version wins.
@@ -49,6 +50,7 @@ from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship, sessionmaker, validates
 
 from manifests.errors import ConfigError, RegistryUnavailable
+from manifests.kinds import DEFAULT_KIND
 from manifests.semver import VERSION_RE
 
 from registry_server.reading import HEAD_REVISION, SQLITE_BUSY_S  # noqa: F401 (HEAD_REVISION: read here too)
@@ -76,6 +78,8 @@ class VersionRow(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(128), index=True)
     version: Mapped[str] = mapped_column(String(64))
+    # the package kind (manifests.kinds); a name keeps its kind for all its versions (migration 0005)
+    kind: Mapped[str] = mapped_column(String(32), server_default=DEFAULT_KIND)
     # the version's parts, for ordering and range filters in SQL (set by `_split_version`)
     major: Mapped[int] = mapped_column(Integer, server_default="0")
     minor: Mapped[int] = mapped_column(Integer, server_default="0")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
+from manifests.api_schema import RegistryKeyAnswer
 from manifests.signatures import (PRIVATE_KEY_MAX, generate_keypair, key_id, load_private_key,
                                   private_key_to_pem, public_key_text, sign)
 
@@ -29,8 +30,8 @@ class RegistryKey:
     def sign(self, payload: bytes) -> str:
         return sign(self.private, payload)
 
-    def public(self) -> dict:
-        return {"public_key": self.public_key, "key_id": self.key_id}
+    def public(self) -> RegistryKeyAnswer:
+        return RegistryKeyAnswer(public_key=self.public_key, key_id=self.key_id)
 
 
 def load_or_create(path: Path) -> RegistryKey:

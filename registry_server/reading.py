@@ -14,7 +14,7 @@ import sqlite3
 
 from registry_server.config import DB_FILE, RegistryConfig
 
-HEAD_REVISION = "0004"  # the newest file in migrations/versions/ (checked by tests/test_registry_depth.py)
+HEAD_REVISION = "0005"  # the newest file in migrations/versions/ (checked by tests/test_registry_depth.py)
 SQLITE_BUSY_S = 30.0  # how long an SQLite connection waits for another one's lock
 
 

@@ -1,4 +1,4 @@
-"""Search by interface: filters on level, robot, port facets (role + type) and text, in SQL.
+"""Search by interface: filters on kind, level, robot, port facets (role + type) and text, in SQL.
 
 Facets were stored at publish time (one `ports` row per port), so "low-level agents whose goal is
 a position3d and whose action is joint_velocities for a ur5e" is one query. Each agent appears
@@ -25,14 +25,16 @@ import re
 from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping
 
+from manifests.api_schema import SearchHit
 from manifests.errors import AgentpkgError
 from manifests.ports import PORT_TYPES
 from manifests.errors import did_you_mean
 from manifests.identifiers import IDENTIFIER_MAX, IDENTIFIER_RE, show
+from manifests.kinds import KINDS
 from manifests.manifest import TRAINING_METHODS
 
 # a search hit's columns (`versions`), never the manifest text
-SUMMARY_COLUMNS = ("name", "version", "level", "robot", "description", "sha256", "size")
+SUMMARY_COLUMNS = ("name", "version", "level", "robot", "description", "sha256", "size", "kind")
 # the bounds of a query (`registry_server.schemas` declares the API's parameters with them)
 TEXT_MAX = 200
 LIMIT_MAX = 1000
@@ -69,6 +71,7 @@ class SearchQuery:
     observation: str | None = None
     limit: int = 100
     tag: str | None = None  # the web pages' filter (`registry_server.web`)
+    kind: str | None = None  # a package kind (manifests.kinds)
 
     def check(self) -> "SearchQuery":
         if self.text is not None:
@@ -91,21 +94,27 @@ class SearchQuery:
             if value is not None and value not in PORT_TYPES:
                 raise AgentpkgError(f"search: --{role} '{value}' is not a port type{did_you_mean(value, PORT_TYPES)}",
                                     hint=f"Port types: {', '.join(PORT_TYPES)}.")
+        if self.kind is not None and self.kind not in KINDS:
+            raise AgentpkgError(f"search: kind '{show(str(self.kind))}' is not a package kind"
+                                f"{did_you_mean(str(self.kind)[:64], KINDS)}", hint=f"Kinds: {', '.join(KINDS)}.")
         if self.tag is not None and not IDENTIFIER_RE.match(self.tag):
             raise AgentpkgError(f"search: tag '{show(self.tag)}' is not a tag (letters, digits, _ . : / -)")
         return self
 
 
-def search(execute: Execute, query: SearchQuery) -> list[dict]:
-    """The hits for `query`, one per agent, by name; `execute` runs a statement (SQLAlchemy or sqlite3)."""
+def search(execute: Execute, query: SearchQuery) -> list[SearchHit]:
+    """The hits for `query`, one per agent, by name; `execute` runs a statement (SQLAlchemy or sqlite3).
+
+    Each hit is built as the wire's model, so a row that breaks its rules (a database from
+    elsewhere) fails here, on every way in, as a lying registry's answer would in the client."""
     query.check()
     where, params = conditions(execute, query)
     columns = ", ".join(f"versions.{column}" for column in SUMMARY_COLUMNS)
     statement = (f"SELECT {columns}, versions.manifest_toml FROM versions WHERE versions.id IN "
                  f"({BEST_PER_AGENT.format(where=where)}) ORDER BY versions.name LIMIT :limit")
     hits = execute(statement, {**params, "limit": query.limit})
-    return [{**{column: row[column] for column in SUMMARY_COLUMNS}, "training_method": training_method(row["manifest_toml"])}
-            for row in hits]
+    return [SearchHit(**{column: row[column] for column in SUMMARY_COLUMNS},
+                      training_method=training_method(row["manifest_toml"])) for row in hits]
 
 
 def training_method(manifest_toml: str) -> str | None:
@@ -128,6 +137,9 @@ def conditions(execute: Execute, query: SearchQuery) -> tuple[str, dict]:
     if query.robot:
         where.append("versions.robot = :robot")
         params["robot"] = query.robot
+    if query.kind:
+        where.append("versions.kind = :kind")
+        params["kind"] = query.kind
     if query.text:
         # names are lower case; descriptions are compared lower-cased (what ILIKE does, in both databases)
         where.append(f"(versions.name LIKE :pattern ESCAPE '{LIKE_ESCAPE}' "

@@ -43,7 +43,7 @@ class Started:
 
 def prepare(config: RegistryConfig) -> Started:
     service = RegistryService(config)
-    collected = service.gc()["removed"]
+    collected = service.gc().removed
     registry_key(service)  # generated on the first start, so clients can pin it before any certificate
     return Started(service=service, admin_token_file=service.bootstrap_admin(), collected=collected)
 

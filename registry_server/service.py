@@ -1,13 +1,16 @@
 """`RegistryService`: every rule the registry keeps, in one layer that both ways in call.
 
-The embedded client calls it in-process; the FastAPI app calls it per request. Methods take and
-return plain JSON-shaped dicts, so the two ways in give identical answers by construction.
+The embedded client calls it in-process; the FastAPI app calls it per request. Methods return the
+wire's own models (`manifests.api_schema`), which the routes send as they are, so the two ways in
+give identical answers by construction, and an answer that breaks the wire's rules (a row of a
+database from elsewhere) fails where it is built.
 
 Rules kept here: uploads are size-limited and re-verified from scratch (`verification.check_upload`,
 in a verifier process when served); published versions are immutable (identical bytes: no-op,
 other bytes: `Conflict`); interfaces follow semver (`manifests.compat.breaking_changes` against
 the neighbours on the same compatibility line);
-yanked versions resolve only when pinned exactly; writes need a scope; the blob is durable before
+yanked versions resolve only when pinned exactly; a name keeps its package kind, and resolution
+asked for a kind finds only that kind; writes need a scope; the blob is durable before
 its row is committed, and the `(name, version)` unique constraint settles concurrent publishes.
 A signature comes with its version in the publish's one transaction, or later by its own call;
 only one by the caller's registered, unrevoked key that verifies is stored (`registry_server.signing`).
@@ -22,6 +25,7 @@ import semantic_version
 from sqlalchemy import exc as sa_exc
 from sqlalchemy import func, select
 
+from manifests import api_schema as api
 from manifests.archive_stream import CHUNK
 from manifests.compat import breaking_changes, compatibility_line
 from manifests.errors import AgentpkgError, BreakingChange, Conflict, NotFound, PayloadTooLarge, Unauthorized, \
@@ -38,12 +42,18 @@ from registry_server.verification import check_upload, manifest_of
 from registry_server import versions as ordered
 
 
-def summary(row: VersionRow) -> dict:
+def summary_fields(row: VersionRow) -> dict:
+    """A version row's summary (`api.VersionSummary`'s fields), for the answers built around it."""
     return {
         "name": row.name, "version": row.version, "sha256": row.sha256, "size": row.size,
         "level": row.level, "robot": row.robot, "description": row.description,
         "published_at": _iso(row.published_at), "yanked": row.yanked, "yank_reason": row.yank_reason,
+        "kind": row.kind,
     }
+
+
+def summary(row: VersionRow) -> api.VersionSummary:
+    return api.VersionSummary(**summary_fields(row))
 
 
 def _iso(moment: datetime) -> str:
@@ -64,20 +74,20 @@ class RegistryService:
         self.engine.dispose()
 
     # Reading -----------------------------------------------------------------------------------
-    def health(self) -> dict:
+    def health(self) -> api.Health:
         with self.sessions() as session:
             count = session.scalar(select(func.count(VersionRow.id)))
-        return {"status": "ok", "versions": count}
+        return api.Health(status="ok", versions=count)
 
-    def limits(self) -> dict:
+    def limits(self) -> api.RegistryLimits:
         """What this registry accepts: one package-size limit, which clients use for installs too."""
-        return {"max_package_bytes": self.config.max_upload_bytes}
+        return api.RegistryLimits(max_package_bytes=self.config.max_upload_bytes)
 
-    def search(self, **filters) -> list[dict]:
+    def search(self, **filters) -> list[api.SearchHit]:
         with self.sessions() as session:
             return search(session_runner(session), SearchQuery(**filters))
 
-    def agent(self, name: str, newest: int | None = None) -> dict:
+    def agent(self, name: str, newest: int | None = None) -> api.AgentInfo:
         """`name`'s versions (summary columns, no manifests) in publish order, its latest release and
         `count`; with `newest`, only the newest that many, newest first (`info` at any depth)."""
         with self.sessions() as session:
@@ -88,26 +98,29 @@ class RegistryService:
                 rows, latest, count = ordered.newest(session, name, newest) or ([], None, 0)
                 if not rows:
                     self._rows(session, name)  # raises NotFound with its did-you-mean
-        return {"name": name, "latest": latest.version if latest else None, "count": count,
-                "versions": [summary(r) for r in rows]}
+        return api.AgentInfo(name=name, latest=latest.version if latest else None, count=count,
+                             versions=[summary(r) for r in rows])
 
-    def version(self, name: str, version: str) -> dict:
+    def version(self, name: str, version: str) -> api.VersionDetail:
         with self.sessions() as session:
             row = self._row(session, name, version)
-            return {**summary(row), "manifest": row.manifest_toml,
-                    "signatures": signing.signatures_of(session, row.id)}
+            return api.VersionDetail(**summary_fields(row), manifest=row.manifest_toml,
+                                     signatures=signing.signatures_of(session, row.id))
 
-    def resolve(self, requirement: str) -> dict:
-        """The highest non-yanked version matching `requirement`; an exact pin may be yanked."""
+    def resolve(self, requirement: str, kind: str | None = None) -> api.SignedVersion:
+        """The highest non-yanked version matching `requirement`; an exact pin may be yanked. With
+        `kind`, a name of another kind is not found (saying what it is)."""
         wanted = Requirement.parse(requirement)
         with self.sessions() as session:
+            if kind is not None:
+                self._check_kind_of(session, wanted.name, kind)
             # in SQL, over the summary columns: the exact pin, else the newest match (registry_server.versions)
             exact = wanted.exact
             found = None if exact is None else session.execute(select(*ordered.SUMMARY_COLUMNS).where(
                 VersionRow.name == wanted.name, VersionRow.version == exact)).first()
             found = found or ordered.best(session, wanted)
             if found is not None:
-                return {**summary(found), "signatures": signing.signatures_of(session, found.id)}
+                return api.SignedVersion(**summary_fields(found), signatures=signing.signatures_of(session, found.id))
             rows = {r.version: r for r in self._summaries(session, wanted.name)}  # the error's facts
         yanked = sorted((v for v, r in rows.items() if r.yanked and wanted.matches(v)), key=semantic_version.Version)
         note = f"; matching but yanked: {', '.join(yanked)} (pin one exactly to use it)" if yanked else ""
@@ -116,14 +129,14 @@ class RegistryService:
 
     def archive(self, name: str, version: str) -> dict:
         """Where a version's archive lies: `{sha256, size, path}` (the path is for local reads)."""
-        return self.blob(self.version(name, version)["sha256"])
+        return self.blob(self.version(name, version).sha256)
 
     def blob(self, sha256: str) -> dict:
         """`{sha256, size, path}` of a stored archive (NotFound when the blob folder lost it)."""
         return {"sha256": sha256, "size": self.blobs.size(sha256), "path": str(self.blobs.path(sha256))}
 
     # Publishing --------------------------------------------------------------------------------
-    def publish(self, data: bytes, principal: Principal = LOCAL, signature: dict | None = None) -> dict:
+    def publish(self, data: bytes, principal: Principal = LOCAL, signature: dict | None = None) -> api.PublishResult:
         """Publishes archive bytes (see `publish_upload`, which this writes them into)."""
         limit = self.config.max_upload_bytes
         if len(data) > limit:
@@ -132,14 +145,16 @@ class RegistryService:
             incoming.write(data)
             return self.publish_upload(incoming, principal, signature)
 
-    def publish_file(self, path: Path, principal: Principal = LOCAL, signature: dict | None = None) -> dict:
+    def publish_file(self, path: Path, principal: Principal = LOCAL,
+                     signature: dict | None = None) -> api.PublishResult:
         """Publishes the archive file at `path`, copied in chunks (never read whole)."""
         with self.blobs.receive(self.config.max_upload_bytes, too_large) as incoming, open(path, "rb") as handle:
             while chunk := handle.read(CHUNK):
                 incoming.write(chunk)
             return self.publish_upload(incoming, principal, signature)
 
-    def publish_upload(self, incoming: Incoming, principal: Principal = LOCAL, signature: dict | None = None) -> dict:
+    def publish_upload(self, incoming: Incoming, principal: Principal = LOCAL,
+                       signature: dict | None = None) -> api.PublishResult:
         """Verifies an upload from its temp file, here, and publishes it (`publish_checked`)."""
         self._check_size(incoming)
         incoming.close()
@@ -147,7 +162,7 @@ class RegistryService:
         return self.publish_checked(incoming, text, principal, signature)
 
     def publish_checked(self, incoming: Incoming, manifest_text: str, principal: Principal = LOCAL,
-                        signature: dict | None = None) -> dict:
+                        signature: dict | None = None) -> api.PublishResult:
         """Publishes an upload that `verification.check_upload` passed (here or in a verifier process),
         given the manifest text it returned; if the version is new, the upload moves into the blob store.
 
@@ -164,6 +179,7 @@ class RegistryService:
             existing = self._find(session, manifest.name, manifest.version)
             if existing is not None:
                 return self._published_already(session, existing, sha256, signed)
+            self._check_kind_kept(session, manifest)
             self._check_semver(session, manifest)
         # the blob is durable before the row exists: a crash in between leaves an orphan for gc,
         # never a version without its archive
@@ -187,36 +203,54 @@ class RegistryService:
                     # the blob just written, so it goes now rather than waiting for gc
                     self.blobs.discard(sha256)
                 return self._published_already(session, winner, sha256, signed)
-            return {**summary(row), "created": True, "signatures": signing.signatures_of(session, row.id)}
+            return api.PublishResult(**summary_fields(row), created=True,
+                                     signatures=signing.signatures_of(session, row.id))
 
     def _check_size(self, incoming: Incoming) -> None:
         if incoming.size > self.config.max_upload_bytes:
             raise too_large(incoming.size, self.config.max_upload_bytes)
 
-    def _published_already(self, session, existing: VersionRow, sha256: str, signed) -> dict:
+    def _published_already(self, session, existing: VersionRow, sha256: str, signed) -> api.PublishResult:
         """The answer for a version that exists: a no-op for the same bytes (a signature that came
         with them is added), `Conflict` for others."""
-        answer = self._same_or_conflict(existing, sha256)
+        self._same_or_conflict(existing, sha256)
         if signed is not None:
             signing.attach(session, existing.id, signed)
             session.commit()
-        return {**answer, "signatures": signing.signatures_of(session, existing.id)}
+        return api.PublishResult(**summary_fields(existing), created=False,
+                                 signatures=signing.signatures_of(session, existing.id))
 
     def _new_row(self, manifest: AgentManifest, sha256: str, size: int, principal: Principal) -> VersionRow:
         return VersionRow(
-            name=manifest.name, version=manifest.version, sha256=sha256, size=size, level=manifest.level,
+            name=manifest.name, version=manifest.version, kind=manifest.kind, sha256=sha256, size=size,
+            level=manifest.level,
             robot=manifest.embodiment.robot if manifest.embodiment else None, description=manifest.description,
             manifest_toml=manifest.to_toml(), published_by=principal.label,
             ports=[PortRow(name=p.name, role=p.role, type=p.type) for p in manifest.ports],
         )
 
-    def _same_or_conflict(self, existing: VersionRow, sha256: str) -> dict:
+    def _same_or_conflict(self, existing: VersionRow, sha256: str) -> None:
         if existing.sha256 == sha256:
-            return {**summary(existing), "created": False}
+            return
         raise Conflict(f"{existing.name} {existing.version} is already published with other content "
                        f"(sha256 {existing.sha256[:12]}..., this upload {sha256[:12]}...); published versions "
                        "are immutable",
                        hint=f"Bump the version in agent.toml (e.g. to {_next_patch(existing.version)}) and publish again.")
+
+    def _check_kind_kept(self, session, manifest: AgentManifest) -> None:
+        """A name is one kind of package for all its versions: resolution by name and kind relies on it."""
+        kind = session.scalar(select(VersionRow.kind).where(VersionRow.name == manifest.name).limit(1))
+        if kind is not None and kind != manifest.kind:
+            raise Conflict(f"{manifest.name} is published as a package of kind '{kind}'; version {manifest.version} "
+                           f"says kind '{manifest.kind}', and a name keeps its kind for all its versions",
+                           hint=f"Publish the {manifest.kind} under a name of its own.")
+
+    def _check_kind_of(self, session, name: str, kind: str) -> None:
+        """NotFound when `name` is published as another kind than `kind` (resolution asked for one)."""
+        found = session.scalar(select(VersionRow.kind).where(VersionRow.name == name).limit(1))
+        if found is not None and found != kind:
+            raise NotFound(f"{name} is a package of kind '{found}', not '{kind}'",
+                           hint=f"`agentpkg search --kind {kind}` lists the packages of kind '{kind}'.")
 
     def _check_semver(self, session, manifest: AgentManifest) -> None:
         new = parse_version(manifest.version)
@@ -238,7 +272,7 @@ class RegistryService:
 
     # Signing keys and signatures (registry_server.signing) -------------------------------------
     def add_signature(self, name: str, version: str, key_id: str, signature: str,
-                      principal: Principal = LOCAL) -> dict:
+                      principal: Principal = LOCAL) -> api.SignedVersion:
         """Signs a published version (a second signer, or a new key after a rotation)."""
         principal.require("publish", name)
         with self.sessions() as session:
@@ -249,9 +283,9 @@ class RegistryService:
                 session.commit()
             except sa_exc.IntegrityError:  # the same key signed it concurrently: that one stands
                 session.rollback()
-            return {**summary(row), "signatures": signing.signatures_of(session, row.id)}
+            return api.SignedVersion(**summary_fields(row), signatures=signing.signatures_of(session, row.id))
 
-    def register_key(self, public_key: str, description: str = "", principal: Principal = LOCAL) -> dict:
+    def register_key(self, public_key: str, description: str = "", principal: Principal = LOCAL) -> api.KeyInfo:
         with self.sessions() as session:
             try:
                 return signing.register_key(session, public_key, description, principal)
@@ -259,17 +293,17 @@ class RegistryService:
                 session.rollback()
                 return signing.register_key(session, public_key, description, principal)
 
-    def list_keys(self, principal: Principal = LOCAL) -> list[dict]:
+    def list_keys(self, principal: Principal = LOCAL) -> list[api.KeyInfo]:
         with self.sessions() as session:
             return signing.list_keys(session, principal)
 
-    def revoke_key(self, key_id: str, principal: Principal = LOCAL) -> dict:
+    def revoke_key(self, key_id: str, principal: Principal = LOCAL) -> api.KeyInfo:
         with self.sessions() as session:
             return signing.revoke_key(session, key_id, principal)
 
     # Yanking -----------------------------------------------------------------------------------
     def yank(self, name: str, version: str, reason: str | None, principal: Principal = LOCAL,
-             undo: bool = False) -> dict:
+             undo: bool = False) -> api.VersionSummary:
         principal.require("yank", name)
         if not undo and not (reason or "").strip():
             raise AgentpkgError(f"yank {name} {version}: give a reason (--reason) so users know why")
@@ -293,7 +327,7 @@ class RegistryService:
                                hint="Ask a registry admin for a new token and run `agentpkg login URL` again.")
         return Principal(token_id=row.id, scopes=tuple(row.scopes.split()))
 
-    def create_token(self, scopes: list[str], description: str = "", principal: Principal = LOCAL) -> dict:
+    def create_token(self, scopes: list[str], description: str = "", principal: Principal = LOCAL) -> api.NewToken:
         principal.require_admin("create tokens")
         if not scopes:
             raise AgentpkgError("a token needs at least one scope", hint="e.g. --scope publish:low_reach_*")
@@ -302,14 +336,14 @@ class RegistryService:
         with self.sessions() as session:
             session.add(row)
             session.commit()
-            return {**_token_dict(row), "token": token}
+            return api.NewToken(**_token_fields(row), token=token)
 
-    def list_tokens(self, principal: Principal = LOCAL) -> list[dict]:
+    def list_tokens(self, principal: Principal = LOCAL) -> list[api.TokenInfo]:
         principal.require_admin("list tokens")
         with self.sessions() as session:
-            return [_token_dict(r) for r in session.scalars(select(TokenRow).order_by(TokenRow.id))]
+            return [api.TokenInfo(**_token_fields(r)) for r in session.scalars(select(TokenRow).order_by(TokenRow.id))]
 
-    def revoke_token(self, token_id: int, principal: Principal = LOCAL) -> dict:
+    def revoke_token(self, token_id: int, principal: Principal = LOCAL) -> api.TokenInfo:
         principal.require_admin("revoke tokens")
         with self.sessions() as session:
             # ids are 32-bit integers in PostgreSQL (64 in SQLite): one beyond that names no token
@@ -318,7 +352,7 @@ class RegistryService:
                 raise NotFound(f"no token with id {token_id}", hint="`agentpkg token list` shows them.")
             row.revoked_at = row.revoked_at or datetime.now(timezone.utc)
             session.commit()
-            return _token_dict(row)
+            return api.TokenInfo(**_token_fields(row))
 
     def bootstrap_admin(self) -> Path | None:
         """On a registry with no tokens: creates an admin token, writes it 0600, returns the file."""
@@ -330,17 +364,17 @@ class RegistryService:
         path.unlink(missing_ok=True)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "w") as handle:
-            handle.write(created["token"] + "\n")
+            handle.write(created.token + "\n")
         return path
 
     # Maintenance -------------------------------------------------------------------------------
-    def gc(self, principal: Principal = LOCAL, grace_s: float | None = None) -> dict:
+    def gc(self, principal: Principal = LOCAL, grace_s: float | None = None) -> api.GcResult:
         """Removes orphaned blobs (no version row) and stale temp files."""
         principal.require_admin("collect garbage")
         with self.sessions() as session:
             referenced = set(session.scalars(select(VersionRow.sha256)))
         grace = self.config.gc_grace_s if grace_s is None else grace_s
-        return {"removed": self.blobs.collect(referenced, grace)}
+        return api.GcResult(removed=self.blobs.collect(referenced, grace))
 
     # Lookups -----------------------------------------------------------------------------------
     def _rows(self, session, name: str, missing_ok: bool = False) -> list[VersionRow]:
@@ -375,7 +409,7 @@ class RegistryService:
         return sorted(versions, key=semantic_version.Version)
 
 
-def _token_dict(row: TokenRow) -> dict:
+def _token_fields(row: TokenRow) -> dict:
     return {"id": row.id, "scopes": row.scopes.split(), "description": row.description,
             "created_at": _iso(row.created_at), "revoked": row.revoked_at is not None}
 

@@ -17,6 +17,7 @@ from datetime import datetime, timezone
 
 from sqlalchemy import func, select
 
+from manifests import api_schema as api
 from manifests import signatures as sig
 from manifests.errors import AgentpkgError, Conflict, Forbidden, IntegrityError, NotFound
 from registry_server.auth import Principal
@@ -37,14 +38,15 @@ def owner_label(token_id: int | None) -> str:
     return "local" if token_id is None else f"token {token_id}"
 
 
-def key_dict(row: PublisherKeyRow) -> dict:
-    return {"key_id": row.key_id, "public_key": row.public_key, "owner": owner_label(row.token_id),
-            "description": row.description, "created_at": _iso(row.created_at), "revoked": row.revoked_at is not None}
+def key_info(row: PublisherKeyRow) -> api.KeyInfo:
+    return api.KeyInfo(key_id=row.key_id, public_key=row.public_key, owner=owner_label(row.token_id),
+                       description=row.description, created_at=_iso(row.created_at),
+                       revoked=row.revoked_at is not None)
 
 
-def signature_dict(row: SignatureRow) -> dict:
-    return {"key_id": row.key_id, "public_key": row.public_key, "signature": row.signature,
-            "signed_at": _iso(row.signed_at)}
+def signature_info(row: SignatureRow) -> api.SignatureInfo:
+    return api.SignatureInfo(key_id=row.key_id, public_key=row.public_key, signature=row.signature,
+                             signed_at=_iso(row.signed_at))
 
 
 def _checked(check, value, what: str) -> str:
@@ -59,7 +61,7 @@ def _owned_by(principal: Principal):
         PublisherKeyRow.token_id == principal.token_id
 
 
-def register_key(session, public_key: str, description: str, principal: Principal) -> dict:
+def register_key(session, public_key: str, description: str, principal: Principal) -> api.KeyInfo:
     """Registers `public_key` for the calling token; registering it again is a no-op."""
     if not principal.is_admin and not any(s.startswith("publish:") for s in principal.scopes):
         raise Forbidden(f"{principal.label} may not register signing keys: that needs a publish scope "
@@ -77,7 +79,7 @@ def register_key(session, public_key: str, description: str, principal: Principa
         if existing.revoked_at is not None:
             raise Conflict(f"key {key_id} was revoked on this registry; a revoked key stays revoked",
                            hint="Generate a new key (`agentpkg key generate --force`) and register that one.")
-        return key_dict(existing)
+        return key_info(existing)
     count = session.scalar(select(func.count(PublisherKeyRow.id)).where(_owned_by(principal)))
     if count >= MAX_KEYS_PER_TOKEN:
         raise Conflict(f"{principal.label} has registered {count} keys, the most this registry keeps per token",
@@ -86,18 +88,18 @@ def register_key(session, public_key: str, description: str, principal: Principa
                           description=description)
     session.add(row)
     session.commit()
-    return key_dict(row)
+    return key_info(row)
 
 
-def list_keys(session, principal: Principal) -> list[dict]:
+def list_keys(session, principal: Principal) -> list[api.KeyInfo]:
     """An admin sees every key; anyone else the keys of their own token."""
     query = select(PublisherKeyRow).order_by(PublisherKeyRow.id)
     if not principal.is_admin:
         query = query.where(_owned_by(principal))
-    return [key_dict(r) for r in session.scalars(query)]
+    return [key_info(r) for r in session.scalars(query)]
 
 
-def revoke_key(session, key_id: str, principal: Principal) -> dict:
+def revoke_key(session, key_id: str, principal: Principal) -> api.KeyInfo:
     _checked(sig.check_key_id, key_id, "key id")
     row = session.scalar(select(PublisherKeyRow).where(PublisherKeyRow.key_id == key_id))
     if row is None or (not principal.is_admin and row.token_id != principal.token_id):
@@ -105,7 +107,7 @@ def revoke_key(session, key_id: str, principal: Principal) -> dict:
                        hint="`agentpkg key registered` lists the keys you can revoke.")
     row.revoked_at = row.revoked_at or datetime.now(timezone.utc)
     session.commit()
-    return key_dict(row)
+    return key_info(row)
 
 
 def new_signature(session, principal: Principal, name: str, version: str, sha256: str, key_id: str,
@@ -138,7 +140,7 @@ def attach(session, version_id: int, row: SignatureRow) -> None:
     session.add(row)
 
 
-def signatures_of(session, version_id: int) -> list[dict]:
+def signatures_of(session, version_id: int) -> list[api.SignatureInfo]:
     rows = session.scalars(select(SignatureRow).where(SignatureRow.version_id == version_id)
                            .order_by(SignatureRow.id).limit(MAX_SIGNATURES))
-    return [signature_dict(r) for r in rows]
+    return [signature_info(r) for r in rows]

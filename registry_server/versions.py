@@ -26,8 +26,8 @@ NUMBERS = tuple_(VersionRow.major, VersionRow.minor, VersionRow.patch)
 # what `summary` shows of a version, and the order columns: never the manifest text
 SUMMARY_COLUMNS = (VersionRow.id, VersionRow.name, VersionRow.version, VersionRow.sha256, VersionRow.size,
                    VersionRow.level, VersionRow.robot, VersionRow.description, VersionRow.published_at,
-                   VersionRow.yanked, VersionRow.yank_reason, VersionRow.major, VersionRow.minor, VersionRow.patch,
-                   VersionRow.prerelease)
+                   VersionRow.yanked, VersionRow.yank_reason, VersionRow.kind, VersionRow.major, VersionRow.minor,
+                   VersionRow.patch, VersionRow.prerelease)
 
 
 def requirement_condition(requirement: Requirement):

@@ -200,7 +200,7 @@ def run_load(url: str, token: str, clients: int, seconds: float, workdir: Path, 
                     if wanted is None or rng.random() < publish_share:
                         if last is not None and rng.random() < REPUBLISH_SHARE:
                             answer = backend.publish(last[1])
-                            if answer.get("created") is not False or answer.get("sha256") != last[0]:
+                            if answer.created is not False or answer.sha256 != last[0]:
                                 mine.mismatches.append(f"republish of {name}: {answer}")
                             mine.republished += 1
                         else:
@@ -208,7 +208,7 @@ def run_load(url: str, token: str, clients: int, seconds: float, workdir: Path, 
                             data = agent_archive(name, version, policy)
                             sha256 = hashlib.sha256(data).hexdigest()
                             answer = backend.publish(data)
-                            if answer.get("created") is not True or answer.get("sha256") != sha256:
+                            if answer.created is not True or answer.sha256 != sha256:
                                 mine.mismatches.append(f"publish of {name} {version}: {answer}")
                             published.add((name, version, sha256))
                             last = (sha256, data)

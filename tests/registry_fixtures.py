@@ -67,7 +67,7 @@ class RegistryEnv:
             self.monkeypatch.setenv("AGENTPKG_TOKEN", token)
 
     def token(self, *scopes: str) -> str:
-        return self.service.create_token(list(scopes), "test")["token"]
+        return self.service.create_token(list(scopes), "test").token
 
     def cli(self, *args: str):
         return RUNNER.invoke(cli_app.app, [str(a) for a in args])

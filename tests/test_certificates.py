@@ -224,7 +224,7 @@ def _store(service: RegistryService, name: str, fields: dict, signature: str) ->
 def test_a_certificate_that_is_changed_misdirected_or_signed_by_another_key_is_refused(
         case, certified, monkeypatch, tmp_path):
     use(monkeypatch, certified)
-    original = certify.certificate(certified, "low_reach_ur5e", "1.1.1")
+    original = certify.certificate(certified, "low_reach_ur5e", "1.1.1").model_dump()
     view_of("low_reach_ur5e")  # pins the registry's key (first use)
     fields = copy.deepcopy(original["certificate"])
     signature = original["signature"]
@@ -326,7 +326,7 @@ def test_an_evaluation_over_its_cpu_limit_is_stopped_and_says_so(tmp_path):
     publish(service, lying_agent(tmp_path / "lying"))
     with bounded(seconds=60):
         certify.run_pending(service)
-    run = certify.certificate(service, "lying_reach", "1.0.0")["certificate"]["evaluations"][0]
+    run = certify.certificate(service, "lying_reach", "1.0.0").model_dump()["certificate"]["evaluations"][0]
     assert run["status"] == "failed"
     assert run["reason"] == "the evaluation used more than 0.5 s of CPU time (certify_cpu_s); it was stopped"
     service.close()
@@ -339,7 +339,7 @@ def test_an_evaluation_that_fails_in_the_worker_is_recorded_with_its_reason(tmp_
     publish(service, write_agent(tmp_path / "toy", manifest_dict(evaluation=[claim])))
     with bounded(seconds=60):
         certify.run_pending(service)
-    found = certify.certificate(service, "reach_test", "1.0.0")["certificate"]
+    found = certify.certificate(service, "reach_test", "1.0.0").model_dump()["certificate"]
     assert found["status"] == "failed"
     assert found["evaluations"][0]["reason"] == ("the agent's robot 'toy' is not one this registry certifies on: it "
                                                  "evaluates agents on the robots agentpkg ships")
@@ -351,7 +351,7 @@ def test_publishing_over_http_queues_the_job_and_returns_before_the_certificate_
     service = make_service(tmp_path / "registry")
     with ThreadedServer(service, certify=True) as server:
         monkeypatch.setenv("AGENTPKG_REGISTRY", server.url)
-        monkeypatch.setenv("AGENTPKG_TOKEN", service.create_token(["publish:*"], "ci")["token"])
+        monkeypatch.setenv("AGENTPKG_TOKEN", service.create_token(["publish:*"], "ci").token)
         with open_registry() as opened:
             opened.publish(lying_agent(tmp_path / "lying"))
         result = RUNNER.invoke(cli_app.app, ["info", "lying_reach@1.0.0"])
@@ -363,7 +363,7 @@ def test_publishing_over_http_queues_the_job_and_returns_before_the_certificate_
         while view_of("lying_reach").status == "missing":  # the worker runs it (pytest's timeout bounds a hang)
             time.sleep(0.2)
         assert view_of("lying_reach").claims[0]["supported"] is False
-        monkeypatch.setenv("AGENTPKG_TOKEN", service.create_token(["admin"], "admin")["token"])
+        monkeypatch.setenv("AGENTPKG_TOKEN", service.create_token(["admin"], "admin").token)
         result = RUNNER.invoke(cli_app.app, ["certify", "lying_reach@1.0.0", "--wait", "60"])
         assert result.exit_code == 0, result.output
         assert "claimed within_5mm 1.00, certified 0.00 ✗" in result.output
@@ -385,7 +385,7 @@ def test_queued_jobs_survive_a_restart_and_a_job_left_running_is_queued_again(tm
     restarted = RegistryService(RegistryConfig.for_folder(folder))
     assert certify.run_pending(restarted) == 2
     for name in ("lying_reach", "liar_two"):
-        assert certify.certificate(restarted, name, "1.0.0")["certificate"]["status"] == "measured"
+        assert certify.certificate(restarted, name, "1.0.0").certificate.status == "measured"
     restarted.close()
 
 

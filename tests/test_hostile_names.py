@@ -227,7 +227,7 @@ def test_a_stored_manifest_whose_robot_is_a_path_is_never_opened_at_certificatio
     try:
         store_old_version(service, manifest_toml, {**files, "robot.toml": robot_file})
         assert certify.run_pending(service) == 1
-        found = certify.certificate(service, "sneaky_reach", "1.0.0")["certificate"]
+        found = certify.certificate(service, "sneaky_reach", "1.0.0").model_dump()["certificate"]
     finally:
         service.close()
     assert found["status"] == "failed" and found["evaluations"] == []
@@ -272,7 +272,7 @@ def test_a_failed_evaluation_is_worded_by_the_registry_never_copied_from_the_wor
     try:
         service.publish(pack_files(load_package(write_agent(tmp_path / "agent", data)).files))
         assert certify.run_pending(service) == 1
-        found = certify.certificate(service, "reach_test", "1.0.0")["certificate"]
+        found = certify.certificate(service, "reach_test", "1.0.0").model_dump()["certificate"]
     finally:
         service.close()
     assert found["status"] == "failed"
@@ -332,7 +332,7 @@ def test_the_confined_worker_still_measures_a_shipped_agent(tmp_path):
             service.publish(pack_files(load_package(ROOT / "agents" / agent).files))
         assert certify.run_pending(service) == 2
         reach, high = (certify.certificate(service, agent, tomllib.loads(
-            (ROOT / "agents" / agent / "agent.toml").read_text())["version"])["certificate"]
+            (ROOT / "agents" / agent / "agent.toml").read_text())["version"]).model_dump()["certificate"]
             for agent in ("low_reach_ur5e", "high_stacking"))
     finally:
         service.close()

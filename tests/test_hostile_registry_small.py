@@ -185,15 +185,15 @@ def _too_many(answer: httpx.Response) -> str:
 def test_a_token_may_queue_only_so_many_certifications_and_asking_again_answers_the_queued_job(queue_env):
     _publish_claiming(queue_env, ["1.0.0", "1.1.0", "1.2.0"])
     first = queue_env.service.create_token(["admin"], "ci")
-    one, two = _ask(queue_env, "1.0.0", first["token"]), _ask(queue_env, "1.1.0", first["token"])
+    one, two = _ask(queue_env, "1.0.0", first.token), _ask(queue_env, "1.1.0", first.token)
     assert (one.status_code, two.status_code) == (202, 202)
-    message = _too_many(_ask(queue_env, "1.2.0", first["token"]))
-    assert message == (f"token {first['id']} has 2 certification jobs queued, the most one token may have "
+    message = _too_many(_ask(queue_env, "1.2.0", first.token))
+    assert message == (f"token {first.id} has 2 certification jobs queued, the most one token may have "
                        "(certify_queue_per_token = 2); nothing was queued")
-    again = _ask(queue_env, "1.0.0", first["token"])  # idempotent, even at the limit
+    again = _ask(queue_env, "1.0.0", first.token)  # idempotent, even at the limit
     assert again.status_code == 202 and again.json()["id"] == one.json()["id"]
     # the client turns it back into the same error, with the registry's Retry-After
-    queue_env.use_token(first["token"])
+    queue_env.use_token(first.token)
     with open_registry() as opened:
         error = refused(lambda: opened.backend.certify("reach_test", "1.2.0"), TooManyRequests,
                         r"certify_queue_per_token = 2\); nothing was queued")
@@ -201,16 +201,16 @@ def test_a_token_may_queue_only_so_many_certifications_and_asking_again_answers_
     result = queue_env.cli("certify", "reach_test@1.2.0")
     assert result.exit_code == 1 and "certify_queue_per_token" in str(result.exception)
     # another token has its own share
-    other = queue_env.service.create_token(["admin"], "other")["token"]
+    other = queue_env.service.create_token(["admin"], "other").token
     assert _ask(queue_env, "1.2.0", other).status_code == 202
-    assert _queued(queue_env) == [("1.0.0", f"token {first['id']}"), ("1.1.0", f"token {first['id']}"),
+    assert _queued(queue_env) == [("1.0.0", f"token {first.id}"), ("1.1.0", f"token {first.id}"),
                                   ("1.2.0", f"token {queue_env.service.authenticate(other).token_id}")]
 
 
 def test_the_whole_queue_is_bounded_across_tokens(queue_env):
     versions = ["1.0.0", "1.1.0", "1.2.0", "1.3.0", "1.4.0"]
     _publish_claiming(queue_env, versions)
-    tokens = [queue_env.service.create_token(["admin"], f"t{i}")["token"] for i in range(3)]
+    tokens = [queue_env.service.create_token(["admin"], f"t{i}").token for i in range(3)]
     for token, asked in ((tokens[0], versions[:2]), (tokens[1], versions[2:4])):
         assert [_ask(queue_env, v, token).status_code for v in asked] == [202, 202]
     message = _too_many(_ask(queue_env, "1.4.0", tokens[2]))
@@ -254,7 +254,7 @@ def test_the_embedded_registry_obeys_the_same_queue_limits(tmp_path):
             session.commit()
         local = Principal(token_id=None, scopes=("admin",))
         job = certify.request(service, "reach_test", "1.0.0", local)
-        assert certify.request(service, "reach_test", "1.0.0", local)["id"] == job["id"]
+        assert certify.request(service, "reach_test", "1.0.0", local).id == job.id
         refused(lambda: certify.request(service, "reach_test", "1.1.0", local), TooManyRequests,
                 r"^local has 1 certification job queued, the most one token may have \(certify_queue_per_token = 1\)")
     finally:
@@ -274,7 +274,7 @@ def test_a_job_left_running_is_queued_again_unless_its_version_was_queued_again_
         assert certify.requeue_stale(service) == 2
         with service.sessions() as session:
             jobs = [(r.id, r.version, r.state) for r in session.scalars(select(CertifyJobRow).order_by(CertifyJobRow.id))]
-        assert jobs == [(1, "1.0.0", "done"), (2, "1.1.0", "queued"), (again["id"], "1.0.0", "queued")]
+        assert jobs == [(1, "1.0.0", "done"), (2, "1.1.0", "queued"), (again.id, "1.0.0", "queued")]
     finally:
         service.close()
 

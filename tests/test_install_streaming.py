@@ -325,7 +325,7 @@ def test_a_hostile_upload_is_refused_from_its_temp_file_and_leaves_nothing(http_
     assert answer.status_code == status, answer.text
     assert re.search(message, answer.json()["error"]["message"] + " ".join(answer.json()["error"]["problems"]))
     assert_unchanged(before, blobs)  # no blob, no `.upload-*.tmp`
-    assert http_env.service.health()["versions"] == 0
+    assert http_env.service.health().versions == 0
 
 
 # One package-size limit ----------------------------------------------------------------------------
@@ -351,11 +351,11 @@ def test_the_registry_limit_is_announced_and_honoured_on_both_sides(mode, tmp_pa
         monkeypatch.setenv("AGENTPKG_REGISTRY", server.url if server else str(data))
         if server:
             assert httpx.get(f"{server.url}{API}/limits").json() == {"max_package_bytes": limit}
-            monkeypatch.setenv("AGENTPKG_TOKEN", service.create_token(["admin"])["token"])
+            monkeypatch.setenv("AGENTPKG_TOKEN", service.create_token(["admin"]).token)
         other = _archive(tmp_path / "src2", "reach_test", "1.1.0")
         before = snapshot(tmp_path)
         with open_registry() as registry:
-            assert registry.backend.limits() == {"max_package_bytes": limit}
+            assert registry.backend.limits().max_package_bytes == limit
             refused(lambda: registry.install("reach_test"), InvalidAnswer,
                     f"promised an archive of {len(archive):,} bytes, over its own package limit of {limit:,} bytes "
                     r"\(the client takes up to 4,294,967,296, AGENTPKG_MAX_ARCHIVE_BYTES\)")

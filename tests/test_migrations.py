@@ -126,9 +126,10 @@ def test_a_registry_at_revision_0001_upgrades_in_place_keeping_its_data(database
         assert _revision(database) == head_revision() != BASELINE
         assert NEW_TABLES <= set(inspect(service.engine).get_table_names())
         found = service.resolve("reach_test")
-        assert (found["version"], found["sha256"], found["signatures"]) == ("1.0.0", sha256, [])
+        assert (found.version, found.sha256, found.signatures) == ("1.0.0", sha256, [])
+        assert found.kind == "agent" and service.search(kind="agent")[0].name == "reach_test"  # 0005's default
         assert service.authenticate(OLD_TOKEN).scopes == ("admin",)
-        assert service.search(observation="joint_positions")[0]["name"] == "reach_test"  # the port facets
+        assert service.search(observation="joint_positions")[0].name == "reach_test"  # the port facets
         service.register_key(sig.public_key_text(sig.generate_keypair()[0]), "after the upgrade")  # a new table
     finally:
         service.close()
@@ -150,7 +151,7 @@ def test_a_registry_from_before_migrations_is_taken_as_0001_and_upgraded(tmp_pat
     service = RegistryService(RegistryConfig.for_folder(folder))
     try:
         assert _revision(url) == head_revision()
-        assert service.resolve("reach_test")["sha256"] == sha256
+        assert service.resolve("reach_test").sha256 == sha256
         with service.engine.connect() as connection:
             assert compare_metadata(MigrationContext.configure(connection), Base.metadata) == []
     finally:

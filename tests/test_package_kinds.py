@@ -3,8 +3,8 @@ kind is refused naming the kinds there are; the registry of kinds is open (a new
 `register_kind` call) and refuses a second, different kind of one name."""
 from __future__ import annotations
 
-import tomli_w
 import pytest
+import tomli_w
 
 from manifests.errors import ManifestError
 from manifests.kinds import DEFAULT_KIND, KINDS, PackageKind, get_kind, register_kind, unregister_kind

@@ -29,7 +29,7 @@ def test_unknown_and_revoked_tokens_are_unauthorized(http_env):
     assert caught.value.message == "the token is not known to this registry"
     assert "apk_not" not in str(caught.value)
     token = http_env.token("publish:*")
-    http_env.service.revoke_token(http_env.service.list_tokens()[-1]["id"])
+    http_env.service.revoke_token(http_env.service.list_tokens()[-1].id)
     http_env.use_token(token)
     with pytest.raises(Unauthorized) as caught:
         open_registry().publish(http_env.agent())

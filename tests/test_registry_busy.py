@@ -110,7 +110,7 @@ def test_the_client_retries_a_busy_publish_says_so_and_publishes_once_the_regist
     held.close()  # room again: the next try gets in
     publishing.join()
     client.close()
-    assert done["result"]["created"] is True and done["result"]["name"] == "reach_test"
+    assert done["result"].created is True and done["result"].name == "reach_test"
     assert lines[0].startswith("registry busy (503), retrying in ")
     assert lines[0].endswith(" s (attempt 2 of 20)")
 

@@ -31,7 +31,7 @@ def test_login_makes_the_url_the_default_registry_for_token_create(http_env, iso
     result = http_env.cli("token", "create", "--scope", "publish:reach_*", "--description", "after login")
     assert result.exit_code == 0, result.output
     assert f"created on {http_env.url}: apk_" in result.output
-    assert "after login" in [t["description"] for t in http_env.service.list_tokens()]
+    assert "after login" in [t.description for t in http_env.service.list_tokens()]
     assert not (isolated_home / "registry").exists()  # the local embedded registry was never touched
 
 
@@ -49,7 +49,7 @@ def test_environment_and_option_win_over_the_login_default(http_env, isolated_ho
     result = http_env.cli("publish", http_env.agent(version="1.1.0"), "--registry", http_env.url)
     assert result.exit_code == 0, result.output
     assert f"published reach_test 1.1.0 to {http_env.url}" in result.output
-    assert [v["version"] for v in http_env.service.agent("reach_test")["versions"]] == ["1.1.0"]
+    assert [v.version for v in http_env.service.agent("reach_test").versions] == ["1.1.0"]
 
     result = http_env.cli("install", "reach_test", "--registry", http_env.url, "--json")
     assert json.loads(result.stdout)[0]["version"] == "1.1.0"

@@ -86,7 +86,7 @@ def test_the_latest_version_and_the_version_list_keep_their_meaning(registry_env
     versions = TRICKY[:]
     random.Random(5).shuffle(versions)
     _add_versions(registry_env.service, _manifest(tmp_path), "deep", versions, YANKED)
-    agent = registry_env.service.agent("deep")
+    agent = registry_env.service.agent("deep").model_dump()
     assert agent["latest"] == Requirement("deep").best([v for v in TRICKY if v not in YANKED]) == "10.0.0"
     assert [v["version"] for v in agent["versions"]] == versions  # publish order, as before
     with registry_env.open() as registry:
@@ -99,7 +99,7 @@ def test_info_lists_the_newest_versions_in_semver_order_and_how_many_there_are(r
     versions = [f"{major}.{minor}.0" for major in range(1, 4) for minor in range(10)] + ["3.9.0-rc.1", "3.9.0-rc.10"]
     random.Random(7).shuffle(versions)
     _add_versions(registry_env.service, _manifest(tmp_path), "deep", versions, {"3.9.0"})
-    newest = registry_env.service.agent("deep", newest=5)
+    newest = registry_env.service.agent("deep", newest=5).model_dump()
     assert [v["version"] for v in newest["versions"]] == ["3.9.0", "3.9.0-rc.10", "3.9.0-rc.1", "3.8.0", "3.7.0"]
     assert (newest["count"], newest["latest"]) == (32, "3.8.0")  # 3.9.0 is yanked
     with registry_env.open() as registry:
@@ -152,7 +152,7 @@ def test_resolve_info_and_search_run_the_same_statements_at_1000_versions_as_at_
         assert shapes["deep"] == shapes["shallow"]
         # no manifest is read to resolve or list versions (search reads its hits' only, one per agent)
         assert not any("manifest_toml" in statement for statement in lookups["deep"])
-        assert service.resolve("deep")["version"] == "10.99.0" and service.resolve("deep@^1")["version"] == "1.99.0"
+        assert service.resolve("deep").version == "10.99.0" and service.resolve("deep@^1").version == "1.99.0"
     finally:
         service.close()
 
@@ -174,7 +174,7 @@ def test_search_reads_each_agent_through_the_version_index_not_every_version(tmp
                     where=where)), params)]
             assert not any(re.match(r"SCAN (versions|later)\b", step) or "TEMP B-TREE" in step for step in plan), plan
             assert any("USING INDEX ix_versions_name_order (name=?)" in step for step in plan), plan
-        assert [(hit["name"], hit["version"]) for hit in service.search()] == [("deep", "3.49.0")]
+        assert [(hit.name, hit.version) for hit in service.search()] == [("deep", "3.49.0")]
     finally:
         service.close()
 
@@ -191,7 +191,7 @@ def test_embedded_search_reads_a_head_database_without_the_service_and_migrates_
     service.close()
     backend = EmbeddedBackend(folder)
     try:
-        assert backend.search(text="dee") == expected and [h["version"] for h in expected] == ["1.2.0"]
+        assert backend.search(text="dee") == expected and [h.version for h in expected] == ["1.2.0"]
         assert "service" not in backend.__dict__  # read with sqlite3, nothing opened through SQLAlchemy
     finally:
         backend.close()

@@ -25,7 +25,7 @@ def test_upload_over_the_size_limit_is_refused(small_limit_env):
     assert caught.value.message.endswith(f"bytes, over the package limit of 4,096 bytes of the registry at "
                                          f"{env.location}; nothing was uploaded")
     assert caught.value.status == 413
-    assert env.service.health()["versions"] == 0
+    assert env.service.health().versions == 0
 
 
 @pytest.mark.parametrize("small_limit_env", ["http"], indirect=True)
@@ -102,8 +102,8 @@ def test_concurrent_publishes_of_one_version_store_exactly_one(registry_env, mon
     assert len(winners) == 1 and winners[0].created, outcomes
     losers = [o for o in outcomes if isinstance(o, Exception)]
     assert all(isinstance(o, Conflict) and "already published with other content" in o.message for o in losers)
-    rows = env.service.agent("reach_test")["versions"]
-    assert [r["sha256"] for r in rows] == [winners[0].sha256]
+    rows = env.service.agent("reach_test").versions
+    assert [r.sha256 for r in rows] == [winners[0].sha256]
 
 
 def test_concurrent_identical_publishes_all_succeed_once(registry_env, monkeypatch):
@@ -111,7 +111,7 @@ def test_concurrent_identical_publishes_all_succeed_once(registry_env, monkeypat
     outcomes = _race(6, lambda i: open_registry().publish(folder), monkeypatch)
     assert not [o for o in outcomes if isinstance(o, Exception)], outcomes
     assert sum(o.created for o in outcomes) == 1
-    assert len(registry_env.service.agent("reach_test")["versions"]) == 1
+    assert len(registry_env.service.agent("reach_test").versions) == 1
 
 
 def test_gc_collects_orphaned_blobs_and_temp_files(registry_env):

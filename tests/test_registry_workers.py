@@ -213,7 +213,7 @@ def test_a_registry_backed_up_with_pg_dump_and_its_folder_restores_and_installs_
     data, backup, new_data = tmp_path / "registry", tmp_path / "backup", tmp_path / "restored"
     service = RegistryService(RegistryConfig.for_folder(data, database_url=database))
     published = service.publish(_archive(tmp_path, "restore_me"))
-    admin = service.create_token(["admin"], "team admin")["token"]
+    admin = service.create_token(["admin"], "team admin").token
     service.close()
     port = free_port()
     bins = str(postgres_cluster.bin_dir)
@@ -245,7 +245,7 @@ def test_a_registry_backed_up_with_pg_dump_and_its_folder_restores_and_installs_
         postgres_cluster.drop_database(restored)
     assert "restore_me" in out
     installed = store.installed("restore_me", "1.0.0", Settings(home=tmp_path / "client_home"))
-    assert installed is not None and installed.sha256 == published["sha256"]  # the same bytes as before the loss
+    assert installed is not None and installed.sha256 == published.sha256  # the same bytes as before the loss
     with capsys.disabled():  # `pytest -s -k backed_up` prints what docs/deploy.md shows
         if os.environ.get("AGENTPKG_SHOW_TRANSCRIPT") == "1":
             print("\n" + "\n".join(transcript).replace(str(tmp_path), "/srv"))

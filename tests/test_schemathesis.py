@@ -84,7 +84,7 @@ def seeded(http_env):
     for scope in ("publish:a", "yank:reach_*"):
         http_env.token(scope)
     CURRENT["token"] = http_env.token("admin")
-    CURRENT["token_id"] = http_env.service.list_tokens()[-1]["id"]
+    CURRENT["token_id"] = http_env.service.list_tokens()[-1].id
     yield http_env
     CURRENT.clear()
 

@@ -177,7 +177,7 @@ def test_signing_a_published_version_later_checks_the_registry_has_these_bytes(r
 
 def test_an_archive_changed_on_the_registry_fails_the_digest_check(signed):
     row = signed.service.resolve("reach_test@1.0.0")
-    blob = signed.service.blobs.path(row["sha256"])
+    blob = signed.service.blobs.path(row.sha256)
     blob.chmod(0o644)
     data = bytearray(blob.read_bytes())
     data[len(data) // 2] ^= 0xFF  # one byte changed on the registry's disk
@@ -450,7 +450,7 @@ def test_an_older_registry_database_gains_the_signing_tables_when_opened(tmp_pat
     reopened = RegistryService(RegistryConfig.for_folder(folder))
     try:
         assert {"signatures", "publisher_keys"} <= set(inspect(reopened.engine).get_table_names())
-        assert reopened.resolve("reach_test")["signatures"] == []
+        assert reopened.resolve("reach_test").signatures == []
     finally:
         reopened.close()
 

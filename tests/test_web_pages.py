@@ -110,15 +110,15 @@ def _certified(service) -> None:
     private, public = generate_keypair()
     service.register_key(public, "release key")
     service.add_signature("certified_reach", "1.0.0", key_id(public),
-                          sign(private, package_payload("certified_reach", "1.0.0", result["sha256"])))
+                          sign(private, package_payload("certified_reach", "1.0.0", result.sha256)))
     key = registry_key(service)
-    fields = {"name": "certified_reach", "version": "1.0.0", "sha256": result["sha256"], "job": 1,
+    fields = {"name": "certified_reach", "version": "1.0.0", "sha256": result.sha256, "job": 1,
               "status": "measured", "reason": None, "agentpkg_version": "test", "issued_at": "2026-12-15T12:00:00+00:00",
               "key_id": key.key_id,
               "evaluations": [{"evaluator": "reach_pybullet", "revision": 1, "status": "measured", "reason": None,
                                "robot": "toy", "episodes": 50, "seed": 7, "metrics": {"within_5mm": 0.5}}]}
     with service.sessions() as session:
-        session.add(CertificateRow(name="certified_reach", version="1.0.0", sha256=result["sha256"],
+        session.add(CertificateRow(name="certified_reach", version="1.0.0", sha256=result.sha256,
                                    status="measured", body=json.dumps(fields), key_id=key.key_id,
                                    signature=key.sign(canonical_payload(CERTIFICATE_KIND, fields))))
         session.commit()
@@ -229,7 +229,7 @@ def test_the_index_pages_newest_first_and_keeps_the_filters_across_pages(site):
 
 
 def test_an_archive_changed_on_disk_is_a_500_page_that_says_so_not_a_traceback(registry):
-    sha256 = registry.service.version("tampered", "1.0.0")["sha256"]
+    sha256 = registry.service.version("tampered", "1.0.0").sha256
     registry.service.blobs.path(sha256).write_bytes(b"not the archive any more")
     for path in ("/agents/tampered", "/agents/tampered/1.0.0/files/README.md"):
         answer = get(registry.url, path)

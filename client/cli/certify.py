@@ -18,7 +18,7 @@ from client.cli.output import console, print_certificate, print_json
 from manifests.errors import AgentpkgError, ConfigError, InvalidAnswer
 
 if TYPE_CHECKING:
-    from client.answers import CertifyJobAnswer
+    from manifests.api_schema import CertifyJob
 
 POLL_S = 1.0
 MAX_WAIT_S = 24 * 3600.0
@@ -34,7 +34,6 @@ def certify(
     """Certify a version: the registry runs its claimed evaluations itself (admin)."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client.answers import CertifyJobAnswer, parse_answer
     from client.registry import open_registry
     from manifests.semver import Requirement
 
@@ -48,8 +47,7 @@ def certify(
     with open_registry(registry=registry) as opened:
         if opened.backend is None:
             raise ConfigError("certify needs the registry, and agentpkg is offline (--offline / AGENTPKG_OFFLINE)")
-        job = parse_answer(CertifyJobAnswer, opened.backend.certify(name, version), "the certify request",
-                           opened.location)
+        job = opened.backend.certify(name, version)  # checked by the backend (`manifests.api_schema.CertifyJob`)
         if (job.name, job.version) != (name, version):
             raise InvalidAnswer(f"the registry at {opened.location} answered the certification of {name} {version} "
                                 f"with a job for {job.name} {job.version}; refused")
@@ -69,13 +67,12 @@ def certify(
     print_certificate(view)
 
 
-def _wait_for(opened, name: str, version: str, job: CertifyJobAnswer, wait: float):
+def _wait_for(opened, name: str, version: str, job: CertifyJob, wait: float):
     """The checked certificate the job produced; polls a served registry for up to `wait` seconds."""
-    from client.answers import VersionDetail, parse_answer
     from client.certificates import certificate_view
     from manifests.manifest import parse_manifest
 
-    detail = parse_answer(VersionDetail, opened.backend.version(name, version), f"{name} {version}", opened.location)
+    detail = opened.backend.version(name, version)
     if (detail.name, detail.version, detail.sha256) != (name, version, job.sha256):
         raise InvalidAnswer(f"the registry at {opened.location} describes {name} {version} differently in two "
                             "answers; refused")

@@ -1,4 +1,4 @@
-"""`agentpkg search [TEXT] [--level] [--robot] [--goal] [--action] [--observation]`: find agents."""
+"""`agentpkg search [TEXT] [--level] [--robot] [--goal] [--action] [--observation] [--kind]`: find agents."""
 from __future__ import annotations
 
 import typer
@@ -16,6 +16,7 @@ def search(
     goal: str | None = typer.Option(None, "--goal", help="a goal port of this type, e.g. position3d"),
     action: str | None = typer.Option(None, "--action", help="an action port of this type, e.g. joint_velocities"),
     observation: str | None = typer.Option(None, "--observation", help="an observation port of this type"),
+    kind: str | None = typer.Option(None, "--kind", help="packages of this kind (agent)"),
     json_out: bool = typer.Option(False, "--json", help="print the hits as JSON"),
     registry_choice: RegistryOption = None,
 ) -> None:
@@ -25,7 +26,8 @@ def search(
     from client.registry import open_registry
 
     with open_registry(registry=registry_choice) as registry:
-        hits = registry.search(text, level=level, robot=robot, goal=goal, action=action, observation=observation)
+        hits = registry.search(text, level=level, robot=robot, goal=goal, action=action, observation=observation,
+                               kind=kind)
     if json_out:
         print_json(hits)
         return
