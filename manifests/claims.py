@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import math
 
-from manifests.manifest import FRACTION_METRICS, AgentManifest
+from manifests.evaluators import METRICS
+from manifests.manifest import AgentManifest
 
-HIGHER_IS_BETTER = FRACTION_METRICS  # every fraction of episodes that reach or solve
-LOWER_IS_BETTER = ("median_time_s", "plan_length_ratio")
 RELATIVE_TOLERANCE = 0.2  # for times and ratios, which have no binomial noise model
-TICK_S = 1 / 40  # median_time_s is counted in 40 Hz control ticks
+
+
+def higher_is_better(metric: str) -> bool:
+    """A fraction of episodes that reach or solve (`manifests.evaluators`); the rest are better lower."""
+    known = METRICS.get(metric)
+    return known is not None and known.higher_is_better
 
 
 def tolerance(metric: str, claimed: float, episodes: int) -> float:
@@ -24,10 +28,11 @@ def tolerance(metric: str, claimed: float, episodes: int) -> float:
     40 Hz control tick for median_time_s).
     """
     n = max(episodes, 1)
-    if metric in HIGHER_IS_BETTER:
+    if higher_is_better(metric):
         p = min(max(claimed, 0.0), 1.0)
         return max(2.0 / n, 3.0 * math.sqrt(p * (1 - p) / n))
-    return RELATIVE_TOLERANCE * abs(claimed) + (TICK_S if metric == "median_time_s" else 0.0)
+    known = METRICS.get(metric)
+    return RELATIVE_TOLERANCE * abs(claimed) + (known.resolution if known is not None else 0.0)
 
 
 def compare_claims(manifest: AgentManifest, fields: dict | None) -> list[dict]:
@@ -42,7 +47,7 @@ def compare_claims(manifest: AgentManifest, fields: dict | None) -> list[dict]:
         supported = None
         if run is not None and certified is not None:  # certified comes from run
             slack = tolerance(entry.metric, entry.value, run["episodes"])
-            supported = certified >= entry.value - slack if entry.metric in HIGHER_IS_BETTER \
+            supported = certified >= entry.value - slack if higher_is_better(entry.metric) \
                 else certified <= entry.value + slack
         elif fields is not None:
             supported = False

@@ -18,6 +18,7 @@ from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from manifests.base import BoundedData, Finite, Hz, StrictModel, one_of, validate_or_raise
 from manifests.errors import ManifestError, did_you_mean
+from manifests.evaluators import EVALUATORS, FRACTION_METRICS, MAX_METRIC, METRICS  # noqa: F401 (read from here)
 from manifests.goals import GOAL_KINDS
 from manifests.identifiers import FilePath, Identifier, MetricName, RobotName, ShortText, Text, check_agent_name, show
 from manifests.kinds import DEFAULT_KIND, KINDS, check_kind
@@ -34,7 +35,6 @@ MAX_STEPS = 10**13
 MAX_WALL_TIME_S = 10**9
 MAX_SEED = 2**32 - 1
 MAX_EPISODES = 10**9
-MAX_METRIC = 1e15
 
 MANIFEST_FILE = "agent.toml"
 
@@ -211,26 +211,12 @@ class Training(StrictModel):
         return None if value is None else one_of(value, TRAINING_METHODS, "training method")
 
 
-# The evaluations a registry can run itself (docs/certificates.md), and the metrics each measures.
-# An `[[evaluation]]` entry that names one claims that the registry's run of it gives its value.
-EVALUATORS: dict[str, tuple[str, ...]] = {
-    "reach_pybullet": ("within_5mm", "within_10mm", "median_time_s"),  # the embodiment's robot, random goals
-    "grid_standard_starts": ("success_rate", "plan_length_ratio"),  # a high level on all 756 standard starts
-    "grid_arrange_starts": ("success_rate", "plan_length_ratio"),  # a high level on all 13,776 arrange starts
-}
-# The metrics that are fractions of episodes (0 .. 1, higher is better): the one list that claims,
-# the registry's evaluation reports, a stack's bars and the claim comparisons all read.
-FRACTION_METRICS = ("within_5mm", "within_10mm", "success_rate")
-
-
 def metric_range(metric: str) -> tuple[float, float]:
-    """The values a claimed `metric` may take: fractions 0 .. 1; the other metrics an evaluator measures
-    (times, ratios) 0 .. MAX_METRIC; a metric of the publisher's own (a reward) -MAX_METRIC .. MAX_METRIC."""
-    if metric in FRACTION_METRICS:
-        return 0.0, 1.0
-    if any(metric in measured for measured in EVALUATORS.values()):
-        return 0.0, MAX_METRIC
-    return -MAX_METRIC, MAX_METRIC
+    """The values a claimed `metric` may take: a metric an evaluator measures has its registered range
+    (`manifests.evaluators`: fractions 0 .. 1, times and ratios 0 .. MAX_METRIC); a metric of the
+    publisher's own (a reward) -MAX_METRIC .. MAX_METRIC."""
+    known = METRICS.get(metric)
+    return (known.low, known.high) if known is not None else (-MAX_METRIC, MAX_METRIC)
 
 
 class Evaluation(StrictModel):

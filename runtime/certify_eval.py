@@ -6,7 +6,7 @@
 
 The registry (`registry_server.certify`) runs this as a subprocess on a package it has unpacked into
 a private temporary folder, so the registry never imports the runtime; anyone can run it by hand to
-see what the registry would measure. Evaluators (`manifests.manifest.EVALUATORS`):
+see what the registry would measure. Evaluators (`manifests.evaluators`, run by `RUNNERS`):
 
 - `reach_pybullet`: the agent drives the robot of its `[embodiment]` in PyBullet (240 Hz physics,
   40 Hz control, `runtime.robots.reach_eval`, as `runtime reach`) on `--episodes` fresh goals drawn
@@ -189,7 +189,19 @@ def _grid_greedy(folder: Path, evaluator: str, chosen_starts: list[dict]):
             "details": {"solved": int(solved.sum())}}, solved
 
 
-GRID_EVALUATORS = {"grid_standard_starts": grid_standard_starts, "grid_arrange_starts": grid_arrange_starts}
+def _reach(args: argparse.Namespace) -> dict:
+    return {**reach_pybullet(args.folder, args.episodes, args.seed), "seed": args.seed}
+
+
+def _grid(run):
+    def evaluate(args: argparse.Namespace) -> dict:
+        return {**run(args.folder, args.starts), "seed": None}
+    return evaluate
+
+
+# Each evaluator of `manifests.evaluators` (its metrics and what they mean) and the run that measures it
+RUNNERS = {"reach_pybullet": _reach, "grid_standard_starts": _grid(grid_standard_starts),
+           "grid_arrange_starts": _grid(grid_arrange_starts)}
 # what a failure is reported as (the registry's certificate says it in its own words, by code)
 FAILURES = ("invalid_manifest", "unknown_robot", "interface_mismatch", "invalid_policy", "error")
 
@@ -228,9 +240,12 @@ def confine_to(folder: Path, work: Path) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # metadata only: nothing of a package is read yet
+    from manifests.evaluators import EVALUATORS
+
     parser = argparse.ArgumentParser(prog="python -m runtime.certify_eval", description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="an unpacked agent folder")
-    parser.add_argument("--evaluator", required=True, choices=list(GRID_EVALUATORS) + ["reach_pybullet"])
+    parser.add_argument("--evaluator", required=True, choices=[name for name in EVALUATORS if name in RUNNERS])
     parser.add_argument("--episodes", type=int, default=50, help="reach goals (reach_pybullet)")
     parser.add_argument("--seed", type=int, default=0, help="seeds the reach goals (reach_pybullet)")
     parser.add_argument("--starts", type=int, default=None, help="only the first K grid starts (quick checks)")
@@ -255,12 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     from manifests.errors import AgentpkgError
 
     try:
-        if args.evaluator == "reach_pybullet":
-            result = reach_pybullet(args.folder, args.episodes, args.seed)
-            result["seed"] = args.seed
-        else:
-            result = GRID_EVALUATORS[args.evaluator](args.folder, args.starts)
-            result["seed"] = None
+        result = RUNNERS[args.evaluator](args)
     except MemoryError:
         return EXIT_MEMORY
     except (AgentpkgError, UnknownRobot) as error:
