@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import BinaryIO, Callable, Iterator
 
 from manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
-from manifests.archive_stream import (MAX_MANIFEST_BYTES, Member, VerifiableFiles, keep_for_verify, member_from_file,
-                                      read_stream, write_archive)
+from manifests.archive_stream import (MAX_MANIFEST_BYTES, ByteSink, Member, VerifiableFiles, keep_for_verify,
+                                      member_from_file, read_stream, write_archive)
 from manifests.errors import AgentpkgError, ArchiveError, ManifestError, NotFound, PayloadTooLarge
 from manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic, write_atomic_stream
 from manifests.toml_safe import load_json
@@ -200,7 +200,7 @@ class _HashingWriter:
         self.digest = hashlib.sha256()
         self.size = 0
 
-    def write(self, data) -> int:
+    def write(self, data: bytes) -> int:
         self.digest.update(data)
         self.size += len(data)
         if self.handle is not None:
@@ -227,7 +227,7 @@ class _HashingReader:
         return data
 
 
-def _write_atomic_stream(target: Path, write: Callable[[BinaryIO], None]) -> tuple[str, int]:
+def _write_atomic_stream(target: Path, write: Callable[[ByteSink], None]) -> tuple[str, int]:
     """`write_atomic_stream` of `write(sink)` to `target`, hashed on the way; returns (sha256, size)."""
     sink = _HashingWriter(None)
 
@@ -245,12 +245,7 @@ class PackedArchive:
     manifest: AgentManifest
     sha256: str
     size: int
-    data: bytes | None = None
-    path: Path | None = None
-
-    @property
-    def upload(self) -> bytes | Path:
-        return self.data if self.data is not None else self.path
+    upload: bytes | Path  # the archive's bytes, or the file holding them
 
 
 @contextmanager
@@ -260,7 +255,7 @@ def packed(source: str | os.PathLike | bytes, limits: Limits) -> Iterator[Packed
     if isinstance(source, (bytes, bytearray)):
         data = bytes(source)
         verified = verify_files(read_archive(data, limits, source="archive").files, "archive")
-        yield PackedArchive(verified.manifest, sha256_hex(data), len(data), data=data)
+        yield PackedArchive(verified.manifest, sha256_hex(data), len(data), upload=data)
         return
     path = Path(source)
     if path.is_file():
@@ -272,7 +267,7 @@ def packed(source: str | os.PathLike | bytes, limits: Limits) -> Iterator[Packed
             reader = _HashingReader(handle)
             streamed = read_stream(reader, limits, str(path), keep=keep_for_verify())
         verified = verify_files(VerifiableFiles(streamed, str(path)), str(path))
-        yield PackedArchive(verified.manifest, reader.digest.hexdigest(), reader.size, path=path)
+        yield PackedArchive(verified.manifest, reader.digest.hexdigest(), reader.size, upload=path)
         return
     if not path.is_dir():
         load_package(path)  # says what is missing
@@ -280,7 +275,7 @@ def packed(source: str | os.PathLike | bytes, limits: Limits) -> Iterator[Packed
     with tempfile.TemporaryDirectory(prefix="agentpkg-publish-") as folder:
         target = Path(folder) / archive_name(verified.manifest)
         sha256, size = _write_atomic_stream(target, lambda sink: write_archive(sink, members))
-        yield PackedArchive(verified.manifest, sha256, size, path=target)
+        yield PackedArchive(verified.manifest, sha256, size, upload=target)
 
 
 def archive_digest(source: str | os.PathLike | bytes, limits: Limits) -> tuple[AgentManifest, str]:

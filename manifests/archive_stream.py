@@ -23,7 +23,7 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Callable
+from typing import BinaryIO, Callable, Protocol
 
 from manifests.archive import (_READ_ERRORS, _TAR_OVERHEAD, COMPRESS_LEVEL, INDEX_FILE, LEGACY_COMPRESS_LEVELS,
                                MAX_INDEX_BYTES, Limits,
@@ -45,6 +45,20 @@ try:
 except ImportError:  # pragma: no cover - isal is a dependency, but a platform without its wheel still installs
     _decompressobj, _inflate_error = zlib.decompressobj, zlib.error
 _INFLATE_ERRORS = (*_READ_ERRORS, _inflate_error)
+
+
+class ByteSink(Protocol):
+    """Where `write_archive` writes: a file, or a wrapper that hashes on the way."""
+
+    def write(self, data: bytes, /) -> object: ...
+
+    def flush(self) -> object: ...
+
+
+class ByteSource(Protocol):
+    """What `read_stream` reads: a file, or a wrapper that hashes on the way."""
+
+    def read(self, size: int, /) -> bytes: ...
 
 
 @dataclass(frozen=True)
@@ -71,7 +85,7 @@ def member_from_file(name: str, path: Path) -> Member:
     return Member(name, size, digest.hexdigest(), lambda: open(path, "rb"))
 
 
-def write_archive(sink: BinaryIO, members: list[Member], level: int = COMPRESS_LEVEL) -> None:
+def write_archive(sink: ByteSink, members: list[Member], level: int = COMPRESS_LEVEL) -> None:
     """Writes the archive of `members` into `sink`: the index first, then the files in sorted order,
     every varying header field fixed, gzip without a timestamp or name. Same members, same bytes."""
     clashes = NameSpace("pack")
@@ -115,7 +129,7 @@ class _Inflater(io.RawIOBase):
     non-zero byte handed out is enough to check that without keeping anything.
     """
 
-    def __init__(self, raw: BinaryIO, limit: int, source: str):
+    def __init__(self, raw: ByteSource, limit: int, source: str):
         self.raw, self.limit, self.source = raw, limit, source
         self.inflater = _decompressobj(wbits=31)
         self.pending, self.offset = memoryview(b""), 0  # inflated bytes not handed out yet: pending[offset:]
@@ -198,7 +212,7 @@ Keep = Callable[[str, int], bool]
 SinkFor = Callable[[str], BinaryIO]
 
 
-def read_stream(handle: BinaryIO, limits: Limits, source: str = "archive", *, keep: Keep | None = None,
+def read_stream(handle: ByteSource, limits: Limits, source: str = "archive", *, keep: Keep | None = None,
                 sink_for: SinkFor | None = None) -> StreamedArchive:
     """Reads and checks the archive in `handle` front to back (see the module docstring).
 
@@ -215,7 +229,7 @@ def read_stream(handle: BinaryIO, limits: Limits, source: str = "archive", *, ke
                            hint="The file may be truncated or not an .agent archive; pack it again.") from None
 
 
-def _read(handle: BinaryIO, limits: Limits, source: str, keep: Keep | None, sink_for: SinkFor | None):
+def _read(handle: ByteSource, limits: Limits, source: str, keep: Keep | None, sink_for: SinkFor | None):
     inflated = _Inflater(handle, limits.max_total_bytes + _TAR_OVERHEAD, source)
     members: dict[str, tuple[str, int]] = {}
     kept: dict[str, bytes] = {}
