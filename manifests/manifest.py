@@ -23,6 +23,7 @@ from manifests.goals import GOAL_KINDS
 from manifests.identifiers import FilePath, Identifier, MetricName, RobotName, ShortText, Text, check_agent_name, show
 from manifests.kinds import DEFAULT_KIND, KINDS, check_kind
 from manifests.ports import MAX_JOINTS, MAX_PORT_ELEMENTS, Port
+from manifests.problems import FieldPath, Problem, ProblemsFound, Where
 from manifests.semver import version_problem
 from manifests.toml_safe import load_toml, load_toml_file
 
@@ -321,75 +322,82 @@ class AgentManifest(StrictModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> "AgentManifest":
-        problems = []
+        problems: list[Problem] = []
+
+        def at(field: FieldPath, label: str, message: str, port: str | None = None) -> None:
+            problems.append(Problem(Where(field=field, port=port, label=label), message))
+
         names = [p.name for p in self.ports]
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
-            problems.append(f"ports: names repeat: {', '.join(duplicates)}")
+            at(("ports",), "ports", f"names repeat: {', '.join(duplicates)}")
         by_name = {p.name: p for p in self.ports}
         for i, policy_input in enumerate(self.policy.inputs):
+            field, label = ("policy", "inputs", i), f"policy.inputs[{i}] ({policy_input.name})"
             for port_name in policy_input.ports:
                 if port_name not in by_name:
-                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): no port named '{port_name}'{did_you_mean(port_name, by_name)}")
+                    at(field, label, f"no port named '{port_name}'{did_you_mean(port_name, by_name)}", port_name)
                 elif by_name[port_name].role == "action":
-                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): port '{port_name}' is an action, not an input")
+                    at(field, label, f"port '{port_name}' is an action, not an input", port_name)
                 else:
-                    problems += _input_port_problems(f"policy.inputs[{i}] ({policy_input.name})", policy_input,
-                                                     by_name[port_name])
+                    problems += [Problem(Where(field=field, port=port_name), line) for line in
+                                 _input_port_problems(label, policy_input, by_name[port_name])]
             if policy_input.mean is not None:
                 size = sum(by_name[p].size for p in policy_input.ports if p in by_name)
                 if len(policy_input.mean) != size or len(policy_input.std or []) != size:
-                    problems.append(f"policy.inputs[{i}] ({policy_input.name}): mean/std need {size} values")
-        problems += _state_problems(self.policy, by_name)
+                    at(field, label, f"mean/std need {size} values")
+        problems += [Problem(Where(field=("policy", "state")), line) for line in _state_problems(self.policy, by_name)]
         action = by_name.get(self.policy.action)
         if action is None:
-            problems.append(f"policy.action: no port named '{self.policy.action}'{did_you_mean(self.policy.action, by_name)}")
+            at(("policy", "action"), "policy.action",
+               f"no port named '{self.policy.action}'{did_you_mean(self.policy.action, by_name)}")
         elif action.role != "action":
-            problems.append(f"policy.action: port '{action.name}' has role '{action.role}', not 'action'")
+            at(("policy", "action"), "policy.action", f"port '{action.name}' has role '{action.role}', not 'action'",
+               action.name)
         else:
             if (self.policy.transform == "argmax") != (action.type == "discrete_action"):
-                problems.append(
-                    f"policy.transform: '{self.policy.transform}' does not fit a {action.type} action "
-                    "(use argmax for discrete_action, identity/clip/tanh for continuous actions)"
-                )
+                at(("policy", "transform"), "policy.transform",
+                   f"'{self.policy.transform}' does not fit a {action.type} action "
+                   "(use argmax for discrete_action, identity/clip/tanh for continuous actions)")
             if self.policy.scale is not None and len(self.policy.scale) != action.size:
-                problems.append(f"policy.scale: {len(self.policy.scale)} values for an action of size {action.size}")
+                at(("policy", "scale"), "policy.scale",
+                   f"{len(self.policy.scale)} values for an action of size {action.size}")
             else:
-                problems += transform_range_problems(self.policy, action)
+                problems += [Problem(Where(field=("policy",), port=action.name), line)
+                             for line in transform_range_problems(self.policy, action)]
         fed = {p for i in self.policy.inputs for p in i.ports}
         for port in self.ports:
             if port.role not in ("action", "state") and port.name not in fed:
-                problems.append(f"ports ({port.name}): an input port that feeds no policy input")
+                at(("ports",), f"ports ({port.name})", "an input port that feeds no policy input", port.name)
         if sum(p.role == "action" for p in self.ports) != 1:
-            problems.append("ports: declare exactly one action port")
+            at(("ports",), "ports", "declare exactly one action port")
         if self.goal_kinds is not None and self.level != "high":
-            problems.append("goal_kinds: only a high-level agent declares the goal kinds it solves; "
-                            f"this one is {self.level}-level (leave the field out)")
+            at(("goal_kinds",), "goal_kinds", "only a high-level agent declares the goal kinds it solves; "
+               f"this one is {self.level}-level (leave the field out)")
         if self.level == "low" and self.embodiment is None and self.environment is None:
-            problems.append("embodiment: a low-level agent must declare the robot it drives ([embodiment]) "
-                            "or the environment it acts in ([environment] id = \"Pendulum-v1\")")
+            at(("embodiment",), "embodiment", "a low-level agent must declare the robot it drives ([embodiment]) "
+               "or the environment it acts in ([environment] id = \"Pendulum-v1\")")
         for i, entry in enumerate(self.evaluation):
             if entry.evaluator == "reach_pybullet" and (self.level != "low" or self.embodiment is None):
-                problems.append(f"evaluation[{i}]: evaluator 'reach_pybullet' runs a low-level agent on the robot "
-                                "of its [embodiment]; this agent declares none")
+                at(("evaluation", i), f"evaluation[{i}]", "evaluator 'reach_pybullet' runs a low-level agent on the "
+                   "robot of its [embodiment]; this agent declares none")
             elif entry.evaluator in ("grid_standard_starts", "grid_arrange_starts") and self.level != "high":
-                problems.append(f"evaluation[{i}]: evaluator '{entry.evaluator}' runs a high-level agent; "
-                                f"this one is {self.level}-level")
+                at(("evaluation", i), f"evaluation[{i}]", f"evaluator '{entry.evaluator}' runs a high-level agent; "
+                   f"this one is {self.level}-level")
         if self.embodiment is not None:
             body = self.embodiment
             if body.description_file is not None and body.description_file not in self.files:
-                problems.append(f"embodiment.description_file: '{show(body.description_file)}' is not in files: "
-                                "list it there so that it is packed")
+                at(("embodiment", "description_file"), "embodiment.description_file",
+                   f"'{show(body.description_file)}' is not in files: list it there so that it is packed")
             if (body.description_file is None) != (body.description_sha256 is None):
-                problems.append("embodiment: description_sha256 and description_file go together (the digest of "
-                                "the robot description and the file holding its canonical form)")
+                at(("embodiment",), "embodiment", "description_sha256 and description_file go together (the digest "
+                   "of the robot description and the file holding its canonical form)")
             for port in self.ports:
                 if port.joints is not None and port.joints != self.embodiment.joints:
-                    problems.append(
-                        f"ports ({port.name}): joints {port.joints} differ from embodiment.joints {self.embodiment.joints}"
-                    )
+                    at(("ports",), f"ports ({port.name})",
+                       f"joints {port.joints} differ from embodiment.joints {self.embodiment.joints}", port.name)
         if problems:
-            raise ValueError("; ".join(problems))
+            raise ProblemsFound(problems)  # each its own line, in its own place (format_validation_error)
         return self
 
     # Convenience views -------------------------------------------------------------------------

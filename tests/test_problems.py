@@ -106,3 +106,24 @@ def test_a_construction_problem_that_names_its_node_is_shown_as_it_is(published_
     assert by_node["slow"] == "nodes.slow.logic: no logic node named 'planer' (did you mean 'planner'?)"
     assert by_node["high"].startswith("nodes.high.agent (high_tset@^1): no agent named 'high_tset'")
     assert by_node["high"].where.field == ("nodes", "high", "agent")
+
+
+def test_the_manifest_cross_check_gives_one_problem_per_field():
+    from manifests.errors import ManifestError
+    from manifests.manifest import parse_manifest
+    from tests.factory import manifest_dict
+
+    data = manifest_dict()
+    data["policy"]["scale"] = [2.0, 2.0, 2.0]
+    data["policy"]["inputs"][0]["ports"] = ["joint_positions"]  # goal now feeds nothing
+    with pytest.raises(ManifestError) as caught:
+        parse_manifest(tomli_w.dumps(data), "agent.toml")
+    error = caught.value
+    assert error.message == "agent.toml: invalid agent manifest (2 problems):"  # one line was two problems
+    assert [str(p) for p in error.problems] == [
+        "policy.scale: 3 values for an action of size 2",
+        "ports (goal): an input port that feeds no policy input",
+    ]
+    scale, unfed = error.problems
+    assert scale.where.field == ("policy", "scale") and scale.where.file == "agent.toml"
+    assert unfed.where.field == ("ports",) and unfed.where.port == "goal"
