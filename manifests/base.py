@@ -22,7 +22,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from manifests.errors import AgentpkgError, ManifestError, did_you_mean
 from manifests.identifiers import IDENTIFIER_MAX, check_text, show
-from manifests.problems import Path, Problem, ProblemsFound, Where, counted
+from manifests.problems import FieldPath, Problem, ProblemsFound, Where, counted
 
 MAX_ABS = 1e9
 MAX_HZ = 10_000.0
@@ -122,7 +122,7 @@ def format_validation_error(error: ValidationError, data: Any, file: str | None 
     return problems
 
 
-def _node(path: Path) -> str | None:
+def _node(path: FieldPath) -> str | None:
     """The node a field belongs to: `nodes.<name>...` in a stack file."""
     return path[1] if len(path) > 1 and path[0] == "nodes" and isinstance(path[1], str) else None
 
@@ -130,7 +130,7 @@ def _node(path: Path) -> str | None:
 _UNION_TAGS = {"constrained-float", "constrained-int", "constrained-str", "float", "int", "str", "bool", "none"}
 
 
-def _location(loc: tuple, data: Any) -> tuple[Path, str]:
+def _location(loc: tuple, data: Any) -> tuple[FieldPath, str]:
     """The field's path, and how a line shows it."""
     parts: list[str] = []
     path: list[str | int] = []

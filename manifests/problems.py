@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterable
 
-Path = tuple[str | int, ...]
+FieldPath = tuple[str | int, ...]
 
 
 @dataclass(frozen=True)
@@ -26,7 +26,7 @@ class Where:
 
     file: str | None = None
     node: str | None = None
-    field: Path = ()  # the field's path in the file: ("nodes", "high", "rate_hz"), ("wires", 0, "to")
+    field: FieldPath = ()  # the field's path in the file: ("nodes", "high", "rate_hz"), ("wires", 0, "to")
     port: str | None = None
     label: str = ""
 
