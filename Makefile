@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # the stack `make demo` runs: any example works (make demo DEMO_STACK=examples/xarm6_stack.toml)
 DEMO_STACK ?= examples/panda_stack.toml
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,12 @@ demo: install
 
 test: install
 	$(BIN)/python -m pytest -q
+
+# ruff (lint and import order), mypy (the data model and the client) and vulture (dead code), as CI runs them
+lint: install
+	$(BIN)/ruff check manifests registry_server client runtime agents agentpkg bench tests
+	$(BIN)/mypy manifests client
+	$(BIN)/vulture manifests registry_server client runtime agents agentpkg tests/vulture_allow.py --min-confidence 80
 
 bench: install
 	$(BIN)/python -m bench

@@ -414,7 +414,7 @@ def plot_curve(curve: list[dict], path: Path, title: str, final: float | None = 
     ax.set_title(title)
     ax.grid(alpha=0.3)
     if lines:
-        ax.legend(lines, [l.get_label() for l in lines], loc="lower right", fontsize=8)
+        ax.legend(lines, [line.get_label() for line in lines], loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, metadata={"Software": None})
     plt.close(fig)

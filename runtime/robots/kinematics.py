@@ -57,7 +57,7 @@ class KinematicChain:
                  tip_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)):
         root = ET.parse(urdf_path).getroot()
         path, link = _path_to_root(urdf_path, root, tip_link)
-        if not path and tip_link not in {l.get("name") for l in root.findall("link")}:
+        if not path and tip_link not in {link.get("name") for link in root.findall("link")}:
             raise ValueError(f"{urdf_path}: no link named {tip_link!r}")
         self.root_link = link
         self.tip_link = tip_link

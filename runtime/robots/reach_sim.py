@@ -113,10 +113,10 @@ class BatchedReachSim:
         self.goal_low, self.goal_high = model.workspace.goal_box(self.task.goal_margin, self.task.goal_z_margin)
         self.library = start_library(model, 8192, 1, self.task.goal_margin, self.task.goal_z_margin)
         d = self.dof
-        self.q = np.zeros((n, d)); self.qd = np.zeros((n, d)); self.goal = np.zeros((n, 3))
-        self.target = np.zeros((n, d)); self.t = np.zeros(n, dtype=np.int64)
+        self.q, self.qd, self.goal = np.zeros((n, d)), np.zeros((n, d)), np.zeros((n, 3))
+        self.target, self.t = np.zeros((n, d)), np.zeros(n, dtype=np.int64)
         self.older = np.zeros((3, n, d))  # the targets 1, 2 and 3 periods back, for delays past a period
-        self.tau = np.zeros((n, d)); self.vmax = np.zeros((n, d)); self.delay = np.zeros(n, dtype=np.int64)
+        self.tau, self.vmax, self.delay = np.zeros((n, d)), np.zeros((n, d)), np.zeros(n, dtype=np.int64)
         self.dt_obs = np.full(n, self.period)
         self._fk, self._stale = None, np.zeros(0, dtype=np.int64)
         self.reset_envs(np.arange(n))

@@ -24,6 +24,9 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import pybullet_data
+
+from runtime.robots.models import RobotModel
 
 
 @contextlib.contextmanager
@@ -51,10 +54,6 @@ def connect(mode: int | None = None) -> int:
     """A new PyBullet client (DIRECT by default)."""
     return p.connect(p.DIRECT if mode is None else mode)
 
-
-import pybullet_data  # noqa: E402
-
-from runtime.robots.models import RobotModel
 
 PHYSICS_HZ = 240.0
 VISUALS = ("full", "none", "collision")

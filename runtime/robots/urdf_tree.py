@@ -99,7 +99,7 @@ def _cycles(parent_of: dict[str, Edge], links: list[str]) -> list[str]:
             link = parent_of[link].parent
         if state.get(link) == "walking":
             ring = path[path.index(link):]
-            names = [show(parent_of[l].name) for l in reversed(ring)]
+            names = [show(parent_of[ring_link].name) for ring_link in reversed(ring)]
             shown = " -> ".join(names[:SHOWN_MAX]) + (f" -> ... ({len(names)} joints)" if len(names) > SHOWN_MAX else "")
             problems.append(f"urdf: the joints {shown} form a cycle (link {show(link)} is its own ancestor): a URDF "
                             "is a tree; remove one of these joints or give it another child link")
@@ -118,7 +118,7 @@ def _depth_problems(parent_of: dict[str, Edge], links: list[str], root: str) -> 
         for walked in reversed(path):
             depth[walked] = depth[link] + 1
             link = walked
-    deepest = max(links, key=lambda l: depth[l])
+    deepest = max(links, key=lambda name: depth[name])
     if depth[deepest] <= DEPTH_MAX:
         return []
     return [f"urdf: the chain from {show(root)} to {show(deepest)} is {depth[deepest]} joints deep, over the limit "
