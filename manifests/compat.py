@@ -35,8 +35,9 @@ def compatibility_line(version: str) -> tuple[int, ...]:
 def breaking_changes(old: AgentManifest, new: AgentManifest) -> list[str]:
     """Every interface change from `old` to `new` that can break a stack wired for `old`."""
     changes = _agent_changes(old, new)
-    old_ports = {p.name: p for p in old.ports}
-    new_ports = {p.name: p for p in new.ports}
+    # recurrent states are the policy's own: nothing is wired to them
+    old_ports = {p.name: p for p in old.ports if p.role != "state"}
+    new_ports = {p.name: p for p in new.ports if p.role != "state"}
     for name, port in old_ports.items():
         if name not in new_ports:
             changes.append(f"{port.role} port '{name}' was removed")

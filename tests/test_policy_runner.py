@@ -218,3 +218,33 @@ def test_the_fast_path_gives_the_checked_paths_feeds(tmp_path, strict):
     assert fast is not None and batch is None and problems == []
     checked = policy.inputs(values, 1)
     assert {k: (v.dtype, v.tobytes()) for k, v in fast.items()} == {k: (v.dtype, v.tobytes()) for k, v in checked.items()}
+
+
+# --- the rest of the project sees the new ports -----------------------------------------------------
+
+def test_info_shows_image_and_state_ports(tmp_path):
+    from typer.testing import CliRunner
+
+    from client.cli.app import _register, app
+
+    _register()
+    cli = CliRunner()
+    for name, manifest, model, line in [
+            ("image", image_manifest(), image_onnx(), "obs    camera  image [6x8x3] uint8 1 @ camera encoding=rgb8 layout=HWC"),
+            ("state", state_manifest(), state_onnx(), "state  memory  recurrent_state [4] float32 1 initial=1.0")]:
+        result = cli.invoke(app, ["info", str(write(tmp_path / name, manifest, model))])
+        assert result.exit_code == 0, result.output
+        assert line in result.output
+
+
+def test_a_recurrent_state_is_not_part_of_the_interface_a_new_version_must_keep():
+    from manifests.compat import breaking_changes
+    from manifests.manifest import AgentManifest
+
+    old = AgentManifest.model_validate(state_manifest())
+    wider = state_manifest()
+    wider["ports"][1]["shape"] = [8]
+    assert breaking_changes(old, AgentManifest.model_validate(wider)) == []
+    moved = state_manifest()
+    moved["ports"][0]["shape"] = [3]
+    assert breaking_changes(old, AgentManifest.model_validate(moved))  # an input still is

@@ -48,7 +48,7 @@ def print_json(data: Any) -> None:
     print(json.dumps(data, indent=2, sort_keys=True, default=str))
 
 
-ROLE_SHORT = {"observation": "obs", "goal": "goal", "action": "action"}
+ROLE_SHORT = {"observation": "obs", "goal": "goal", "action": "action", "state": "state"}
 
 
 def _range_text(port) -> str:
