@@ -29,6 +29,7 @@ from starlette.routing import Match
 
 from manifests.api_schema import API_PREFIX as API
 from manifests.errors import AgentpkgError, NotFound, PayloadTooLarge
+from manifests.problems import Problem, Where
 from registry_server import verification, web
 from registry_server.middleware import BodyLimit, LastResort
 from registry_server.routes import agents, archives, certification, keys, publish, registry, signatures, tokens
@@ -84,9 +85,15 @@ def _error(error: AgentpkgError, headers: dict | None = None) -> JSONResponse:
     return JSONResponse({"error": error.to_dict()}, status_code=error.status, headers=headers)
 
 
-def _problem(error: dict) -> str:
-    where = ".".join(str(p) for p in error["loc"])
-    return f"{where}: {error['msg']}"[:PROBLEM_CHARS]
+def _problem(error: dict) -> Problem:
+    """The request field pydantic names (`body.name`, `query.limit`), and what is wrong with it; the
+    line is cut at PROBLEM_CHARS (a hostile request's keys can be long), the field kept whole."""
+    loc = tuple(p if isinstance(p, int) else str(p) for p in error["loc"])
+    label = ".".join(str(p) for p in loc)
+    line = f"{label}: {error['msg']}"
+    if len(line) <= PROBLEM_CHARS:
+        return Problem(Where(field=loc, label=label), str(error["msg"]))
+    return Problem(Where(field=loc), line[:PROBLEM_CHARS])
 
 
 def _add_error_handlers(app: FastAPI) -> None:
