@@ -127,3 +127,18 @@ def test_the_manifest_cross_check_gives_one_problem_per_field():
     scale, unfed = error.problems
     assert scale.where.field == ("policy", "scale") and scale.where.file == "agent.toml"
     assert unfed.where.field == ("ports",) and unfed.where.port == "goal"
+
+
+def test_a_robot_files_name_problems_name_their_fields(tmp_path):
+    from manifests.errors import ManifestError
+    from runtime.robots.lookup import get_robot
+    from tests.test_robot_descriptions import ur5e_data, write_robot
+
+    data = ur5e_data()
+    data["arm"]["joints"][2] = "elbow_jiont"
+    data["tcp"]["link"] = "tpc"
+    with pytest.raises(ManifestError) as caught:
+        get_robot(str(write_robot(tmp_path / "myarm", data)))
+    fields = {p.where.field: p for p in caught.value.problems}
+    assert fields[("arm", "joints", 2)].startswith("arm.joints[2]: no joint 'elbow_jiont'")
+    assert fields[("tcp", "link")] == "tcp.link: no link 'tpc' in ur5e_2f85.urdf (did you mean 'tcp'?)"

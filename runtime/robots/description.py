@@ -189,6 +189,11 @@ def _where(i: int, joints: list[str]) -> str:
     return f"[{i}] ({show(joints[i])})"
 
 
+def _at(field: tuple[str | int, ...], label: str, message: str) -> Problem:
+    """A robot file's problem at `field`, shown as `label: message`."""
+    return Problem(Where(field=field, label=label), message)
+
+
 def _limit(i: int, spec: RobotFile, urdf: Urdf, key: str, override: list[float] | None, bound: float,
            problems: list[str]) -> float:
     """One joint's limit: the robot file's override, else the URDF's; nan (and a problem) if neither."""
@@ -199,50 +204,51 @@ def _limit(i: int, spec: RobotFile, urdf: Urdf, key: str, override: list[float] 
         value = override[i]
         if theirs is not None and key in ("lower", "upper") and joint.kind != "continuous" and \
                 (value < theirs - 1e-9 if key == "lower" else value > theirs + 1e-9):
-            problems.append(f"arm.{key}{_where(i, spec.arm.joints)}: {value:g} is outside the URDF's own limit "
-                            f"{theirs:g}: a robot file may narrow a joint's range, not widen it")
+            problems.append(_at(("arm", key, i), f"arm.{key}{_where(i, spec.arm.joints)}",
+                                f"{value:g} is outside the URDF's own limit {theirs:g}: a robot file may narrow a "
+                                "joint's range, not widen it"))
         return value
     field = {"lower": "arm.lower", "upper": "arm.upper", "velocity": "arm.velocity", "effort": "arm.effort"}[key]
     bad = [u for u in joint.unparsable if u.startswith(key + "=")]
+    at, label = ("arm", "joints", i), f"arm.joints{_where(i, spec.arm.joints)}"
     if bad:
-        problems.append(f"arm.joints{_where(i, spec.arm.joints)}: the URDF's <limit {bad[0]}> is not a number: "
-                        f"fix the URDF or set {field}")
+        problems.append(_at(at, label, f"the URDF's <limit {bad[0]}> is not a number: fix the URDF or set {field}"))
     elif joint.kind == "continuous" and key in ("lower", "upper"):
         # a continuous joint turns freely: URDF ignores its <limit lower/upper>, but keeps velocity and effort
-        problems.append(f"arm.joints{_where(i, spec.arm.joints)}: '{show(name)}' is a continuous joint, which has "
+        problems.append(_at(at, label, f"'{show(name)}' is a continuous joint, which has "
                         f"no {key} position limit in the URDF: set {field} (one value per joint; for example "
-                        f"{'-' if key == 'lower' else ''}6.283 for a full turn each way)")
+                        f"{'-' if key == 'lower' else ''}6.283 for a full turn each way)"))
     elif theirs is None or (key in ("velocity", "effort") and theirs <= 0):
-        problems.append(f"arm.joints{_where(i, spec.arm.joints)}: the URDF gives no {key} limit: set {field} "
-                        "(one value per joint)")
+        problems.append(_at(at, label, f"the URDF gives no {key} limit: set {field} (one value per joint)"))
     elif abs(theirs) > bound:
-        problems.append(f"arm.joints{_where(i, spec.arm.joints)}: the URDF's {key} limit {theirs:g} is beyond "
-                        f"{bound:g}: set {field}")
+        problems.append(_at(at, label, f"the URDF's {key} limit {theirs:g} is beyond {bound:g}: set {field}"))
     else:
         return theirs
     return math.nan
 
 
-def _names_problems(spec: RobotFile, urdf: Urdf) -> list[str]:
+def _names_problems(spec: RobotFile, urdf: Urdf) -> list[Problem]:
     problems = []
     movable = [n for n, j in urdf.joints.items() if j.kind in ("revolute", "continuous", "prismatic")]
-    groups = [("arm.joints", spec.arm.joints)] + ([("gripper.joints", spec.gripper.joints)] if spec.gripper else [])
-    for field, names in groups:
+    groups = [("arm", spec.arm.joints)] + ([("gripper", spec.gripper.joints)] if spec.gripper else [])
+    for table, names in groups:
         for i, name in enumerate(names):
             joint = urdf.joints.get(name)
             if joint is None:
-                problems.append(f"{field}[{i}]: no joint '{show(name)}' in {urdf.path.name}"
-                                f"{did_you_mean(name, urdf.joints)}")
+                problems.append(_at((table, "joints", i), f"{table}.joints[{i}]", f"no joint '{show(name)}' in "
+                                    f"{urdf.path.name}{did_you_mean(name, urdf.joints)}"))
             elif name not in movable:
-                problems.append(f"{field}[{i}]: '{show(name)}' is a {show(joint.kind)} joint, it cannot move "
-                                f"(movable joints: {', '.join(movable[:12])})")
+                problems.append(_at((table, "joints", i), f"{table}.joints[{i}]", f"'{show(name)}' is a "
+                                    f"{show(joint.kind)} joint, it cannot move "
+                                    f"(movable joints: {', '.join(movable[:12])})"))
     if spec.gripper:
         shared = set(spec.gripper.joints) & set(spec.arm.joints)
         if shared:
-            problems.append(f"gripper.joints: {', '.join(sorted(shared))} also listed in arm.joints")
+            problems.append(_at(("gripper", "joints"), "gripper.joints",
+                                f"{', '.join(sorted(shared))} also listed in arm.joints"))
     if spec.tcp.link not in urdf.links:
-        problems.append(f"tcp.link: no link '{show(spec.tcp.link)}' in {urdf.path.name}"
-                        f"{did_you_mean(spec.tcp.link, urdf.links)}")
+        problems.append(_at(("tcp", "link"), "tcp.link", f"no link '{show(spec.tcp.link)}' in {urdf.path.name}"
+                            f"{did_you_mean(spec.tcp.link, urdf.links)}"))
     return problems
 
 
@@ -347,7 +353,7 @@ def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems
     if spec.arm.ready is None and check_ready:
         problems.append(f"arm.ready: required field is missing: `runtime robot ready {show(source, 120)}` finds a pose "
                         "with the tool pointing down over the workspace, to paste into [arm]")
-    if any(p.startswith(("arm.joints", "tcp.link")) for p in names):
+    if any(p.where.field[:2] in (("arm", "joints"), ("tcp", "link")) for p in names):
         return None  # without the chain's joints and tip there is no FK to check the rest with
     chain = _chain(spec, urdf, problems)
     if chain is None:
