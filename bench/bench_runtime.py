@@ -35,7 +35,7 @@ if os.environ.get("BENCH_RUNTIME_STACKS"):  # a subset, for a quick look
 GIF_STACK = "panda_stack"
 AGENTS = ["high_stacking", "low_reach_panda", "low_reach_ur5e"]
 REPEATS = 5
-TAPED_MODULES = ("runtime.worlds.pybullet_world", "runtime.worlds.scene", "runtime.robots.sim")
+TAPED_MODULES = ("runtime.worlds.pybullet_world", "runtime.worlds.scene", "runtime.worlds.grasp_assist", "runtime.robots.sim")
 
 
 class _Tape:
