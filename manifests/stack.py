@@ -21,9 +21,9 @@ from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, field_v
 from manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_raise
 from manifests.errors import ManifestError, StackError, did_you_mean
 from manifests.evaluators import EVALUATORS, FRACTION_METRICS
+from manifests.identifiers import Identifier, LogicName, NodeName, ShortText, Text, check_identifier, check_node_name
 from manifests.manifest import check_sha256_hex as _hex_digest
 from manifests.problems import Problem, ProblemsFound, Where
-from manifests.identifiers import Identifier, LogicName, NodeName, ShortText, Text, check_identifier, check_node_name
 from manifests.semver import Requirement, version_problem
 from manifests.toml_safe import load_toml_file
 

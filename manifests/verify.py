@@ -20,7 +20,6 @@ from manifests.errors import AgentpkgError, ManifestError, VerificationError
 from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
 from manifests.problems import Problem, Where, problems_of
 
-
 # Raised whenever verify refuses more than it did: a record of an earlier verification (an installed
 # package's) then no longer counts, and the package is verified in full again.
 VERIFY_RULES = 1

@@ -17,8 +17,7 @@ from pydantic import TypeAdapter, ValidationError
 from manifests.base import BoundedData, format_validation_error
 from manifests.errors import AgentpkgError, InterfaceMismatch, StackError, did_you_mean
 from manifests.problems import Problem, Where, counted, problems_of
-from manifests.stack import (MAX_NODES, MAX_WIRES, WORLD, NodeSpec, StackFile, Wire, WorldSpec,
-                             load_stack, name_problems)
+from manifests.stack import MAX_NODES, MAX_WIRES, WORLD, NodeSpec, StackFile, Wire, WorldSpec, load_stack, name_problems
 from manifests.toml_safe import load_toml_file
 from runtime.checks import check_all
 from runtime.graph import BuiltStack, build_stack

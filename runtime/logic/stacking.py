@@ -35,12 +35,12 @@ import numpy as np
 from manifests.errors import ConfigError
 from manifests.ports import Port
 from manifests.problems import Where
-from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.logic.high_ports import ACTION, STEP_DONE
+from runtime.logic.perception import nearest_cell
 from runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
 from runtime.robots.reach_policy import position_goal_port, tcp_position_port
+from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.worlds import grid
-from runtime.logic.perception import nearest_cell
 from runtime.worlds.pybullet_world import cube_positions_port, gripper_port
 from runtime.worlds.scene import params_with_defaults
 
