@@ -15,8 +15,8 @@ import pytest
 from client.registry import open_registry
 from manifests.stack import load_stack
 from runtime import session
-from runtime.tasks.stacking.trial import Trial
 from runtime.scheduler import Scheduler
+from runtime.tasks.stacking.trial import Trial
 from runtime.trials import episodes
 
 ROOT = Path(__file__).resolve().parent.parent

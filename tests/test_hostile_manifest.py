@@ -19,10 +19,10 @@ from manifests.errors import ManifestError, StackError, VerificationError
 from manifests.manifest import AgentManifest, parse_manifest
 from manifests.semver import Requirement, parse_version
 from manifests.stack import load_stack
-from runtime.tasks import task_of
-from runtime.tasks.stacking.schema import load_trials
 from manifests.toml_safe import load_toml
 from runtime.lock import read_lock
+from runtime.tasks import task_of
+from runtime.tasks.stacking.schema import load_trials
 from runtime.trials import trials_from_file
 from tests.factory import high_manifest_dict, manifest_dict, mlp_onnx, write_agent
 from tests.hostile import assert_unchanged, refused, snapshot

@@ -30,8 +30,8 @@ from typer.testing import CliRunner
 
 from manifests.errors import AgentpkgError, ConfigError, StackError
 from manifests.stack import MAX_NODES, MAX_TRIALS, MAX_WIRES, load_stack
-from runtime.tasks.stacking.schema import load_trials
 from runtime.cli.app import _register, app
+from runtime.tasks.stacking.schema import load_trials
 from tests.hostile import assert_unchanged, bounded, refused, snapshot
 
 _register()

@@ -16,14 +16,14 @@ from typer.testing import CliRunner
 
 from client.registry import open_registry
 from manifests.errors import AgentpkgError, ConfigError
-from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime import perturb, session
 from runtime.cli.app import _register, app
 from runtime.logic.perception import Perception
 from runtime.nodes.base import Episode, NodeContext
-from runtime.tasks.stacking.trial import Trial
 from runtime.robots.sim import p
 from runtime.scheduler import Scheduler
+from runtime.tasks.stacking.schema import WorkspaceSpec
+from runtime.tasks.stacking.trial import Trial
 from runtime.worlds import scene
 from runtime.worlds.pybullet_world import PyBulletWorld
 from tests.hostile import refused

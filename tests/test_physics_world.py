@@ -6,10 +6,10 @@ import pybullet as p
 import pytest
 
 from manifests.errors import ConfigError
-from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.nodes.base import Episode, NodeContext
-from runtime.tasks.stacking.trial import Trial
 from runtime.robots.lookup import get_robot
+from runtime.tasks.stacking.schema import WorkspaceSpec
+from runtime.tasks.stacking.trial import Trial
 from runtime.worlds.pybullet_world import PyBulletWorld, make
 
 WS = WorkspaceSpec()

@@ -7,14 +7,14 @@ import pybullet as p
 import pytest
 
 from manifests.ports import Port, port_differences
-from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.logic.ik_node import IKNode
 from runtime.logic.perception import Perception
 from runtime.logic.stacking import StackingMiddle, format_point, make
 from runtime.nodes.base import Episode, EpisodeFailure, NodeContext
-from runtime.tasks.stacking.trial import Trial
 from runtime.robots.lookup import get_robot
 from runtime.robots.reach_policy import goal_port
+from runtime.tasks.stacking.schema import WorkspaceSpec
+from runtime.tasks.stacking.trial import Trial
 from runtime.worlds import grid
 from runtime.worlds.pybullet_world import PyBulletWorld
 

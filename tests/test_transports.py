@@ -15,14 +15,14 @@ import pytest
 from typer.testing import CliRunner
 
 from manifests.errors import ConfigError
-from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime import perturb, session
 from runtime.cli.app import _register, app
 from runtime.cli.run import run_loaded
 from runtime.nodes.base import Episode, NodeContext
-from runtime.tasks.stacking.trial import Trial
 from runtime.registry_nodes import WORLD_GROUP, make_node
 from runtime.robots.sim import p
+from runtime.tasks.stacking.schema import WorkspaceSpec
+from runtime.tasks.stacking.trial import Trial
 from runtime.transport import base as transports
 from runtime.transport.clock import SimulatedClock, WallClock
 from runtime.trials import random_trials

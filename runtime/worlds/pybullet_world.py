@@ -14,19 +14,18 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from runtime.robots.sim import connect, p  # pybullet without its build-time banner on stdout
 
 from manifests.errors import ConfigError
 from manifests.ports import Port
 from manifests.problems import Where
-from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.nodes.base import Episode, Layout, NodeContext, WorldNode
 from runtime.robots.ik_solver import solve_ik
-from runtime.robots.models import RobotModel
 from runtime.robots.lookup import get_robot
+from runtime.robots.models import RobotModel
 from runtime.robots.reach_policy import action_port, reach_ports
-from runtime.robots.sim import RobotSim
+from runtime.robots.sim import RobotSim, connect, p  # pybullet without its build-time banner on stdout
 from runtime.tasks.stacking.judge import JUDGE_DEFAULTS, StackingJudge
+from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.worlds import scene
 from runtime.worlds.grasp_assist import GraspAssist
 

@@ -10,15 +10,14 @@ laminated table ~0.46, rubber finger pad on wood ~0.9.
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
-from pathlib import Path
-
 import numpy as np
-from runtime.robots.sim import connect, description_variant, p  # pybullet without its build-time banner
 
 from manifests.errors import ConfigError, did_you_mean
 from manifests.problems import Problem, Where
+from runtime.robots.sim import connect, description_variant, p  # pybullet without its build-time banner
 
 TABLE_SIZE = (1.2, 1.0, 0.75)  # x, y, height (m); top at z = 0
 TABLE_CENTER_XY = (0.3, 0.0)  # the base sits 0.3 m from the table's back edge
