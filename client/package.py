@@ -26,8 +26,16 @@ from pathlib import Path
 from typing import BinaryIO, Callable, Iterator
 
 from manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
-from manifests.archive_stream import (MAX_MANIFEST_BYTES, ByteSink, Member, VerifiableFiles, keep_for_verify,
-                                      member_from_file, read_stream, write_archive)
+from manifests.archive_stream import (
+    MAX_MANIFEST_BYTES,
+    ByteSink,
+    Member,
+    VerifiableFiles,
+    keep_for_verify,
+    member_from_file,
+    read_stream,
+    write_archive,
+)
 from manifests.errors import AgentpkgError, ArchiveError, ManifestError, NotFound, PayloadTooLarge
 from manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic, write_atomic_stream
 from manifests.toml_safe import load_json

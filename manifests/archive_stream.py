@@ -25,10 +25,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Callable, Protocol
 
-from manifests.archive import (_READ_ERRORS, _TAR_OVERHEAD, COMPRESS_LEVEL, INDEX_FILE, LEGACY_COMPRESS_LEVELS,
-                               MAX_INDEX_BYTES, Limits,
-                               NameSpace, check_against_index, check_member, check_member_name, index_json,
-                               parse_index, sha256_hex, trailing_tar_bytes)
+from manifests.archive import (
+    _READ_ERRORS,
+    _TAR_OVERHEAD,
+    COMPRESS_LEVEL,
+    INDEX_FILE,
+    LEGACY_COMPRESS_LEVELS,
+    MAX_INDEX_BYTES,
+    Limits,
+    NameSpace,
+    check_against_index,
+    check_member,
+    check_member_name,
+    index_json,
+    parse_index,
+    sha256_hex,
+    trailing_tar_bytes,
+)
 from manifests.errors import AgentpkgError, ArchiveError, PayloadTooLarge, VerificationError
 from manifests.identifiers import show
 

@@ -52,7 +52,8 @@ def import_commands(package: str, names: list[str], argv: list[str] | None = Non
 
 
 def package_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version as dist_version  # only for --version
+    from importlib.metadata import PackageNotFoundError  # only for --version
+    from importlib.metadata import version as dist_version
 
     try:
         return dist_version(DISTRIBUTION)
