@@ -298,7 +298,7 @@ def _movable_path(urdf: Urdf, tip: str) -> tuple[str, list[str]]:
 
 def _chain(spec: RobotFile, urdf: Urdf, problems: list[str]):
     """The kinematic chain root -> TCP over the arm joints, or None with the reason in `problems`."""
-    from runtime.robots.kinematics import KinematicChain
+    from runtime.robots.kinematics import JointsMismatch, KinematicChain
 
     root, movable = _movable_path(urdf, spec.tcp.link)
     if movable != list(spec.arm.joints):
@@ -308,12 +308,12 @@ def _chain(spec: RobotFile, urdf: Urdf, problems: list[str]):
         return None
     try:
         chain = KinematicChain(urdf.path, spec.tcp.link, list(spec.arm.joints), tip_offset=spec.tcp.offset)
+    except JointsMismatch as error:
+        problems.append(f"arm.joints: {error.detail}: list exactly the movable joints from the URDF's root to the TCP "
+                        "link, in that order")
+        return None
     except ValueError as error:
-        if "movable joints from" not in str(error):
-            problems.append(f"urdf: the joints between the root and {show(spec.tcp.link)} cannot be read ({error})")
-        else:
-            problems.append(f"arm.joints: {str(error).split(': ', 1)[-1]}: list exactly the movable joints from the "
-                            "URDF's root to the TCP link, in that order")
+        problems.append(f"urdf: the joints between the root and {show(spec.tcp.link)} cannot be read ({error})")
         return None
     except (TypeError, AttributeError, IndexError) as error:
         problems.append(f"urdf: the joints between the root and {show(spec.tcp.link)} cannot be read "

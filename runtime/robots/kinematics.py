@@ -31,6 +31,14 @@ def _floats(text: str | None, default: str) -> np.ndarray:
     return np.array([float(v) for v in (text or default).split()])
 
 
+class JointsMismatch(ValueError):
+    """The URDF's movable joints between the root and the tip are not the ones asked for; `detail` says how."""
+
+    def __init__(self, urdf_path, detail: str):
+        super().__init__(f"{urdf_path}: {detail}")
+        self.detail = detail
+
+
 @dataclass(frozen=True)
 class ChainJoint:
     name: str
@@ -64,7 +72,7 @@ class KinematicChain:
         self.joints: list[ChainJoint] = [self._parse_joint(j) for j in reversed(path)]
         movable = [j.name for j in self.joints if j.moves]
         if movable != list(active):
-            raise ValueError(f"{urdf_path}: movable joints from {link} to {tip_link} are {movable}, expected {active}")
+            raise JointsMismatch(urdf_path, f"movable joints from {link} to {tip_link} are {movable}, expected {active}")
         self.active = list(active)
         self.dof = len(active)
         self._origins = np.stack([j.origin for j in self.joints])
