@@ -90,7 +90,7 @@ class ReachVecEnv(VecEnv):
 
     Time-limit truncation is bootstrapped here, in one batched critic call per step
     (`value_fn`, set by `BootstrapCallback`), and reported to SB3 as a plain termination: SB3's own
-    per-env bootstrapping costs ~0.1 s per rollout with 1024 envs (MEASURED.md).
+    per-env bootstrapping costs ~0.1 s per rollout with 1024 envs (measured on 2 cores).
     """
 
     def __init__(self, model: RobotModel, n_envs: int, task: ReachTask, norm: ReachFeatures, seed: int = 0, gamma: float = 0.99):

@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 
 QFunction = Callable[[np.ndarray], np.ndarray]
 
@@ -62,7 +62,7 @@ def onnx_q_function(path: str) -> QFunction:
     import onnxruntime as ort
 
     options = ort.SessionOptions()
-    options.intra_op_num_threads = 1  # the machines are 2-core and shared (MEASURED.md)
+    options.intra_op_num_threads = 1  # the machines are 2-core and shared: one thread per session
     session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     return lambda obs: session.run(["q"], {"obs": obs.astype(np.float32)})[0]
 

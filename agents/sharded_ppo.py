@@ -3,7 +3,7 @@
 The reach recipe spends most of its time in PPO's update (20 gradient steps on minibatches of
 8192 per rollout, ~85% of a run; the batched kinematic simulation is cheap). Torch's own intra-op
 threads do not pay on the shared 2-core machines: every matmul of a 128-wide MLP is a fork and a
-join, and a thread that the scheduler takes away stalls the others (MEASURED.md). A probe of this
+join, and a thread that the scheduler takes away stalls the others. A probe of this
 update's 20 steps with other jobs on the cores took 1.0-1.8 s with one intra-op thread, 1.5-6.9 s
 with two, and 0.5-0.6 s as two shards on two Python threads. Here each gradient step cuts the minibatch
 into `threads` contiguous shards, and each shard's forward and backward runs whole on its own

@@ -57,7 +57,7 @@ class Limits:
 
 
 DEFAULT_LIMITS = Limits()
-# packing: level 6 is 2.4x faster than 9 on 100 MB for < 1% more bytes (MEASURED.md); changing it
+# packing: level 6 is 2.4x faster than 9 on 100 MB for < 1% more bytes (measured on 2 cores); changing it
 # changes every archive's digest, so it is fixed here for reproducibility
 COMPRESS_LEVEL = 6
 # what agentpkg packed with before: the same files gave other bytes, so a digest of then is honoured

@@ -3,7 +3,7 @@
 This module is the whole of what training sees: standard starts (the world's own list), the batch
 world's `reset`/`step` and its reward, and greedy evaluations of the current network made by
 stepping the same world. It imports no planner, no transition tables, no demonstrations; the test
-tests/test_high_arrange_training.py checks that `runtime.logic.planner` is never imported while it
+tests/test_high_arrange_training.py checks that `runtime.tasks.stacking.planner` is never imported while it
 runs. The start curriculum: every `eval_every` env steps the current greedy policy is run from every
 standard start (in the batch world), and resets draw the starts it failed on `1 / solved_weight`
 times as often as the ones it solved.
@@ -122,7 +122,7 @@ class Curriculum(BaseCallback):
 def learn(cfg: Config, starts: list[dict[str, Any]], shapes: list[str], time_limit_s: float | None = None,
           log: Callable[[str], None] | None = None) -> tuple[DoubleDQN, dict[str, Any]]:
     """Train from reward on the given standard starts; returns the model and the training facts."""
-    torch.set_num_threads(1)  # 2 shared cores (MEASURED.md)
+    torch.set_num_threads(1)  # 2 shared cores: a second torch thread stalls every forward pass
     log = log or (lambda line: print(line, flush=True))
     start, cpu_start = time.perf_counter(), time.process_time()
     env = ArrangeVecEnv(starts, n_envs=cfg.n_envs, seed=cfg.seed)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-torch.set_num_threads(1)  # 2 shared cores: a second thread makes every forward pass stall (MEASURED.md)
+torch.set_num_threads(1)  # 2 shared cores: a second thread makes every forward pass stall (measured)
 
 import gymnasium  # noqa: E402
 import stable_baselines3  # noqa: E402
@@ -32,7 +32,7 @@ from agents.high_arrange import card  # noqa: E402
 from agents.high_arrange.learn import Config, learn, torch_q_function  # noqa: E402
 from agents.high_arrange.vecenv import BatchGrid, start_arrays  # noqa: E402
 from agents.high_stacking.network import export_onnx  # noqa: E402
-from runtime.worlds import grid  # noqa: E402
+from runtime.tasks.stacking import grid  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -83,7 +83,7 @@ def train(cfg: Config, out: Path, starts: list[dict], time_limit_s: float | None
     parity = onnx_parity(model, policy, starts)
     began = time.perf_counter()
     result = evaluate(onnx_q_function(str(policy)), starts)  # what ships is judged through onnxruntime
-    from runtime.logic.planner import optimum_summary
+    from runtime.tasks.stacking.planner import optimum_summary
 
     metrics = {"config": asdict(cfg), **facts, "onnx_parity": parity, "evaluation": result,
                "evaluation_s": time.perf_counter() - began, "optimum": optimum_summary(starts),

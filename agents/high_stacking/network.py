@@ -1,6 +1,6 @@
 """The high-level Q-network's end-effector-centred view, and ONNX export of an SB3 DQN's Q-network.
 
-MEASURED.md: a flat MLP on the raw grids does not learn this task in reasonable time, an
+Measured on this task: a flat MLP on the raw grids does not learn this task in reasonable time, an
 end-effector-centred view does. The view is built INSIDE the network from fixed ops (argmax to find
 the EE, a gather with a constant index table), so the ONNX still takes the raw observation
 obs [B,3,3,3,3] and returns q [B,29], and the runtime needs no feature code of its own.

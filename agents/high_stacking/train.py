@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-torch.set_num_threads(1)  # 2 shared cores: a second thread makes every forward pass stall (MEASURED.md)
+torch.set_num_threads(1)  # 2 shared cores: a second thread makes every forward pass stall (measured)
 
 import gymnasium  # noqa: E402
 import stable_baselines3  # noqa: E402
@@ -47,8 +47,8 @@ from agents.grid_package import hardware, onnx_q_function  # noqa: E402
 from agents.high_stacking.evaluate import evaluate  # noqa: E402
 from agents.high_stacking.network import EECentredExtractor, export_onnx  # noqa: E402
 from agents.high_stacking import card  # noqa: E402
-from runtime.logic.planner import TOWERS as GOALS, canonical, shared_planner  # noqa: E402  (the 9 tower goals)
-from runtime.worlds import grid  # noqa: E402
+from runtime.tasks.stacking.planner import TOWERS as GOALS, canonical, shared_planner  # noqa: E402  (the 9 tower goals)
+from runtime.tasks.stacking import grid  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 

@@ -36,11 +36,8 @@ def _tcp_text(robot: RobotModel) -> str:
 
 
 # The version a reach agent trained with today's recipe gets. A retrained policy is a new package, and
-# published versions are immutable: bump this whenever the recipe (and so the weights) changes.
-# 1.0.0: first recipe. 1.1.0: actuation delays up to 15 substeps (was 3), so 25 ms of added latency
-# each way no longer makes the reach oscillate (docs/robustness.md). 1.1.1: the same weights; the manifest
-# pins the robot description trained on (`[embodiment] description_sha256`, runtime/robots/pin.py) and the
-# package carries its canonical form (low_reach_xarm6, trained by recipe 1.0.0, became 1.0.1 likewise).
+# published versions are immutable: bump this whenever the recipe (and so the weights) or the manifest
+# it writes changes (each version's recipe: docs/robots.md).
 RECIPE_VERSION = "1.1.1"
 DESCRIPTION_FILE = "robot_description.json"  # the canonical form of the robot description trained on
 

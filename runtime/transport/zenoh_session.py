@@ -3,7 +3,8 @@
 No multicast or gossip scouting (both off unless asked): every process says where it listens and
 where it connects. A process that listens is a router (the coordinator always is), so the node
 processes connected to it, as clients, reach each other through it; routers connected to each other
-route between their hosts. MEASURED.md has the loopback findings this follows.
+route between their hosts. On a loopback-only machine the first messages after connecting are lost
+until a subscription has propagated: callers handshake before relying on delivery.
 """
 from __future__ import annotations
 
