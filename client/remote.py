@@ -32,13 +32,14 @@ import httpx
 from client.answers import MAX_JSON_BYTES, InvalidAnswer, announced_limit, parse_answer
 from client.backend import Progress, Served
 from client.retry import RetryPolicy
-from client.retry import notice as retry_notice
 from client.retry import kind as retry_kind
+from client.retry import notice as retry_notice
 from client.retry import why as retry_why
 from manifests import api_schema as api
 from manifests.api_schema import API_PREFIX as API
 from manifests.api_schema import LIMIT_HEADER, RESOLVED_HEADER, SIGNATURE_HEADER
 from manifests.errors import ERRORS_BY_CODE, AgentpkgError, IntegrityError, NotFound, RegistryUnavailable
+
 # the resolution with 16 signatures and a 1,000-character yank reason is ~12 KB; httpcore stops any
 # header block at 100 KiB before this is read
 MAX_RESOLVED_HEADER = 32 * 1024
@@ -190,16 +191,16 @@ class RemoteBackend:
                 time.sleep(wait)
         raise AssertionError("unreachable")  # pragma: no cover
 
-    def _call(self, method: str, path: str, model, what: str, body: Callable[[], object] | None = None,
-              safe: bool | None = None, **kwargs):
+    def _call(self, method: str, path: str, model, what: str,
+              body: Callable[[], bytes | Iterator[bytes]] | None = None, safe: bool | None = None, **kwargs):
         """One JSON exchange, its answer parsed as `model` (`what` names it in a refusal). `body()`
         gives the content for each try; `safe` (GET and HEAD unless told) lets a busy answer or a lost
         connection be retried."""
         deadline = time.monotonic() + self.deadline_s
 
         def attempt():
-            content = {"content": body()} if body is not None else {}
-            with self.http.stream(method, path, **content, **kwargs) as response:
+            content = body() if body is not None else None
+            with self.http.stream(method, path, content=content, **kwargs) as response:
                 data = _read_json_body(response, deadline)
             raise_for_status(response, data)
             return _parse_json(response, data)
