@@ -6,7 +6,7 @@ here: the manifest's claims and their ranges (`manifests.manifest.metric_range`)
 evaluation reports (`registry_server.certify`), a stack's certified bars (`manifests.stack`), the
 claim comparisons (`manifests.claims`) and the certifier's worker (`runtime.certify_eval`, which
 runs each by name). A new evaluator is one `register_evaluator` call here and its runner there,
-not a new list in each of them (docs/_architecture_tasks.md).
+not a new list in each of them (docs/architecture.md).
 """
 from __future__ import annotations
 

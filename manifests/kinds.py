@@ -5,7 +5,7 @@ kinds existed stay valid). A kind is registered here once, with what a user need
 it, like Gymnasium's `register(id, entry_point)`: the registry's rows carry it (a `kind` column,
 filterable in search), resolution is keyed on it (`install` takes agents; a name keeps its kind
 for all its versions), and a new kind (a stack, next) is a new `register_kind` call and the model
-of its manifest, not a new branch in the registry or the client. docs/_architecture_registry.md
+of its manifest, not a new branch in the registry or the client. docs/architecture.md
 says where a kind plugs in.
 
 Only `agent` is registered today. A registry may answer a kind this agentpkg does not know (a newer

@@ -6,7 +6,7 @@ fields only it takes (an image's `encoding` and `layout`, a recurrent state's `i
 `reset`), the further rules it checks and how `verify` samples its values. `Port`
 (`manifests/ports.py`) validates every port against its type's entry; nothing elsewhere branches
 on a type's name. A new type is one `register_port_type(PortType(...))` call
-(docs/_architecture_policy.md).
+(docs/architecture.md).
 
 Two kinds of types beyond plain numbers are declared here:
 
