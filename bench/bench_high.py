@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import Result, compare, in_rounds, interleaved
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 
 AGENT = Path(__file__).resolve().parents[1] / "agents" / "high_stacking"
 CHUNK = 2_000  # steps per timed sample

@@ -36,7 +36,7 @@ def refusal(error: ValidationError, what: str, where: str) -> InvalidAnswer:
                               "(--registry / AGENTPKG_REGISTRY).")
 
 
-def parse_answer(model: type[Model] | object, data: object, what: str, where: str) -> Model:
+def parse_answer(model: type[Model], data: object, what: str, where: str) -> Model:
     """`data` as `model` (a model class or a `list[...]` type), or `InvalidAnswer` naming every problem."""
     try:
         return TypeAdapter(model).validate_python(data, strict=True)

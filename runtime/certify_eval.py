@@ -12,7 +12,7 @@ see what the registry would measure. Evaluators (`manifests.evaluators`, run by 
   40 Hz control, `runtime.robots.reach_eval`, as `runtime reach`) on `--episodes` fresh goals drawn
   uniformly in the stacking region from `--seed`; measures within_5mm, within_10mm, median_time_s.
 - `grid_standard_starts`: a high-level agent, greedy, on every one of the 756 standard starts of the
-  grid world (`runtime.worlds.grid`, 50-step limit); measures success_rate and plan_length_ratio
+  grid world (`runtime.tasks.stacking.grid`, 50-step limit); measures success_rate and plan_length_ratio
   (summed episode lengths over summed shortest-plan lengths, solved starts only). Deterministic:
   `--episodes` and `--seed` are not used (`--starts K` takes the first K, for quick checks).
 - `grid_arrange_starts`: the same on every one of the 13,776 arrange starts (`grid.arrange_starts()`:
@@ -123,7 +123,7 @@ def reach_pybullet(folder: Path, episodes: int, seed: int) -> dict:
 
 
 def grid_standard_starts(folder: Path, starts: int | None = None) -> dict:
-    from runtime.worlds import grid
+    from runtime.tasks.stacking import grid
 
     return _grid_greedy(folder, "grid_standard_starts", grid.standard_starts()[:starts])[0]
 
@@ -131,7 +131,7 @@ def grid_standard_starts(folder: Path, starts: int | None = None) -> dict:
 def grid_arrange_starts(folder: Path, starts: int | None = None) -> dict:
     import numpy as np
 
-    from runtime.worlds import grid
+    from runtime.tasks.stacking import grid
 
     chosen = grid.arrange_starts()[:starts]
     result, solved = _grid_greedy(folder, "grid_arrange_starts", chosen)
@@ -149,9 +149,9 @@ def _grid_greedy(folder: Path, evaluator: str, chosen_starts: list[dict]):
     from manifests.errors import InterfaceMismatch
     from manifests.manifest import load_manifest
     from manifests.policy_runner import PolicyRunner
-    from runtime.logic.high_ports import ACTION, OCCUPANCY
-    from runtime.logic.planner import shared_planner
-    from runtime.worlds import grid
+    from runtime.tasks.stacking import grid
+    from runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY
+    from runtime.tasks.stacking.planner import shared_planner
 
     manifest = load_manifest(folder / "agent.toml")
     inputs = manifest.input_ports

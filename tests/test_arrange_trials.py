@@ -13,9 +13,9 @@ from typer.testing import CliRunner
 from client.registry import open_registry
 from manifests.errors import ConfigError, StackError
 from runtime.cli.app import _register, app
+from runtime.tasks.stacking import grid
 from runtime.tasks.stacking.trial import Trial
 from runtime.trials import random_trials, trials_from_file
-from runtime.worlds import grid
 from tests.hostile import refused
 
 ROOT = Path(__file__).resolve().parent.parent

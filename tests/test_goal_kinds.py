@@ -18,7 +18,7 @@ from manifests.compat import breaking_changes
 from manifests.errors import ConfigError, InterfaceMismatch, ManifestError
 from manifests.manifest import AgentManifest, load_manifest, parse_manifest
 from runtime.cli.app import _register, app
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 from tests.factory import manifest_dict
 
 ROOT = Path(__file__).resolve().parent.parent

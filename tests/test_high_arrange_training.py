@@ -12,11 +12,11 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from agents.high_arrange import learn, train
 from agents.grid_package import onnx_q_function
+from agents.high_arrange import learn, train
 from agents.high_arrange.vecenv import greedy_rollout, start_arrays
 from manifests.manifest import load_manifest
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents" / "high_arrange"
@@ -81,10 +81,10 @@ NO_PLANNER = """
 import sys
 from agents.high_arrange import learn, train
 from agents.high_arrange.evaluate import shapes_of
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 starts = grid.arrange_starts()[::200]
 learn.learn(train.CONFIGS["smoke"], starts, shapes_of(starts), log=lambda line: None)
-bad = sorted(m for m in sys.modules if m.startswith(("runtime.logic", "agents.high_stacking.train",
+bad = sorted(m for m in sys.modules if m.startswith(("runtime.tasks.stacking.planner", "agents.high_stacking.train",
                                                      "agents.high_stacking.evaluate")))
 print("MODULES", bad)
 """
@@ -92,7 +92,7 @@ print("MODULES", bad)
 
 def test_training_imports_no_planner():
     """The no-planner rule on the import graph: training (learn + train's imports) runs to the end
-    without runtime.logic (planner, transition tables) or high_stacking's value-iteration trainer
+    without runtime.tasks.stacking.planner (its transition tables) or high_stacking's value-iteration trainer
     ever being imported in the process."""
     proc = subprocess.run([sys.executable, "-c", NO_PLANNER], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]

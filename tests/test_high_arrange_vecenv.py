@@ -1,4 +1,4 @@
-"""The batch grid world of agents/high_arrange steps exactly like `runtime.worlds.grid.transition`.
+"""The batch grid world of agents/high_arrange steps exactly like `runtime.tasks.stacking.grid.transition`.
 
 Random action sequences (biased towards grasp and release so cubes actually move, fall and land in
 goal cells) from random standard starts of every goal shape: each step's observation, reward and
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agents.high_arrange.vecenv import ArrangeVecEnv, BatchGrid, start_arrays
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 
 
 def _random_actions(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime.logic.planner import PlannerPolicy, canonical, decode_observation, shared_planner, state_of
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
+from runtime.tasks.stacking.planner import PlannerPolicy, canonical, decode_observation, shared_planner, state_of
 
 
 @pytest.fixture(scope="module")

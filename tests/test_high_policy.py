@@ -6,14 +6,13 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
-
 from typer.testing import CliRunner
 
 from agents.grid_package import onnx_q_function
 from agents.high_stacking.evaluate import evaluate
 from client.cli.app import _register, app
 from manifests.manifest import load_manifest
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 
 AGENT = Path(__file__).resolve().parents[1] / "agents" / "high_stacking"
 

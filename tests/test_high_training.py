@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from agents.high_stacking import train
 from agents.grid_package import onnx_q_function
+from agents.high_stacking import train
 from manifests.manifest import load_manifest
-from runtime.logic.planner import shared_planner, state_of
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
+from runtime.tasks.stacking.planner import shared_planner, state_of
 
 
 @pytest.fixture(scope="module")

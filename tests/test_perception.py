@@ -6,12 +6,12 @@ import pytest
 
 from manifests.errors import ConfigError
 from manifests.ports import port_differences
-from runtime.logic.high_ports import OCCUPANCY
-from runtime.logic.perception import Perception, make, nearest_cell
 from runtime.nodes.base import Episode, NodeContext
+from runtime.tasks.stacking import grid
+from runtime.tasks.stacking.high_ports import OCCUPANCY
+from runtime.tasks.stacking.perception import Perception, make, nearest_cell
 from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.tasks.stacking.trial import Trial
-from runtime.worlds import grid
 from runtime.worlds.pybullet_world import PyBulletWorld
 
 WS = WorkspaceSpec()

@@ -18,10 +18,10 @@ from client.registry import open_registry
 from manifests.errors import AgentpkgError, ConfigError
 from runtime import perturb, session
 from runtime.cli.app import _register, app
-from runtime.logic.perception import Perception
 from runtime.nodes.base import Episode, NodeContext
 from runtime.robots.sim import p
 from runtime.scheduler import Scheduler
+from runtime.tasks.stacking.perception import Perception
 from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.tasks.stacking.trial import Trial
 from runtime.worlds import scene

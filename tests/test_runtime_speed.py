@@ -252,9 +252,9 @@ def test_perception_on_floats_sees_the_grid_the_array_functions_give():
     """Perception's float path against `held_cube` and `nearest_cell` on arrays (the old observe), on
     random scenes around the grid: cubes near the TCP, on cell borders, off the grid, grippers either side
     of the closed threshold. Both draw the same noise from their own seeded generators."""
-    from runtime.logic.perception import Perception, held_cube, nearest_cell
     from runtime.nodes.base import NodeContext
-    from runtime.worlds import grid
+    from runtime.tasks.stacking import grid
+    from runtime.tasks.stacking.perception import Perception, held_cube, nearest_cell
 
     fast, plain = Perception(NodeContext("perception")), Perception(NodeContext("perception"))
     fast.goal_cells = plain.goal_cells = grid.tower_cells((1, 2))

@@ -8,14 +8,14 @@ import pytest
 
 from manifests.ports import Port, port_differences
 from runtime.logic.ik_node import IKNode
-from runtime.logic.perception import Perception
-from runtime.logic.stacking import StackingMiddle, format_point, make
 from runtime.nodes.base import Episode, EpisodeFailure, NodeContext
 from runtime.robots.lookup import get_robot
 from runtime.robots.reach_policy import goal_port
+from runtime.tasks.stacking import grid
+from runtime.tasks.stacking.middle import StackingMiddle, format_point, make
+from runtime.tasks.stacking.perception import Perception
 from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.tasks.stacking.trial import Trial
-from runtime.worlds import grid
 from runtime.worlds.pybullet_world import PyBulletWorld
 
 WS = WorkspaceSpec()
@@ -32,7 +32,7 @@ def context(name, robot="panda", workspace=WS, **params):
 
 @pytest.fixture(scope="module")
 def planner():
-    from runtime.logic.planner import GridPlanner
+    from runtime.tasks.stacking.planner import GridPlanner
 
     return GridPlanner()
 

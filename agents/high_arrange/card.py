@@ -11,8 +11,7 @@ import sys
 from pathlib import Path
 
 from manifests.manifest import write_atomic
-from runtime.worlds import grid
-
+from runtime.tasks.stacking import grid
 
 # The goal kinds it solves (`goal_kinds` in agent.toml; manifests/goals.py): trained and evaluated on the
 # arrange starts of every kind.

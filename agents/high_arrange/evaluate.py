@@ -3,7 +3,7 @@
 `q_fn(obs[B,3,3,3,3]) -> q[B,29]` (torch network or onnxruntime session). The episodes run in the
 batch world (agents/high_arrange/vecenv.py, proven equal to `grid.transition` by its parity test),
 in lockstep, 50-step limit. The plan-length ratio compares with the BFS planner's shortest plans
-(`runtime.logic.planner`): evaluation and reporting only, imported here and never by training.
+(`runtime.tasks.stacking.planner`): evaluation and reporting only, imported here and never by training.
 """
 from __future__ import annotations
 
@@ -11,10 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from agents.high_arrange.vecenv import greedy_rollout, start_arrays
 from agents.grid_package import QFunction
-from runtime.worlds import grid
-
+from agents.high_arrange.vecenv import greedy_rollout, start_arrays
+from runtime.tasks.stacking import grid
 
 
 def shapes_of(starts: list[dict[str, Any]]) -> list[str]:
@@ -41,7 +40,7 @@ def evaluate(q_fn: QFunction, starts: list[dict[str, Any]] | None = None) -> dic
     plan_length_ratio is summed episode length over summed shortest-plan length (planner, no
     releases in the air) over the solved starts; mean_ratio the mean of the per-start ratios.
     """
-    from runtime.logic.planner import shared_planner  # evaluation only: the yardstick, not a teacher
+    from runtime.tasks.stacking.planner import shared_planner  # evaluation only: the yardstick, not a teacher
 
     starts = grid.arrange_starts() if starts is None else starts
     occ, goal, ee = start_arrays(starts)

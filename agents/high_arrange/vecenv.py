@@ -1,4 +1,4 @@
-"""A batch of N grid worlds stepped together in numpy: the same rules as `runtime.worlds.grid.transition`.
+"""A batch of N grid worlds stepped together in numpy: the same rules as `runtime.tasks.stacking.grid.transition`.
 
 Training from reward needs millions of env steps; the pure-Python `transition` (with its
 observation) runs ~34k steps/s here, this batch copy ~0.4M as a 64-world VecEnv, 2.3M with 4,096
@@ -22,7 +22,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 
 CELLS = [(r, c, h) for r in range(3) for c in range(3) for h in range(3)]
 

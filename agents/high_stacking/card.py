@@ -9,7 +9,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 
 # The goal kinds it solves (`goal_kinds` in agent.toml; manifests/goals.py): it is trained and evaluated
 # on the 756 tower starts only, so a stack with it draws tower episodes and refuses other trials.
@@ -274,7 +274,7 @@ def write(path: Path, metrics: dict) -> None:
     reward_run = path.parent / "reward_run.json"  # `train --config reward`, cited in the results
     if reward_run.is_file():
         metrics = {**metrics, "reward_run": json.loads(reward_run.read_text(encoding="utf-8"))}
-    from runtime.logic.planner import optimum_summary, shared_planner
+    from runtime.tasks.stacking.planner import optimum_summary, shared_planner
 
     optimum = optimum_summary(grid.standard_starts())
     text = TEMPLATE.format(

@@ -10,10 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from runtime.logic.planner import shared_planner
 from agents.grid_package import QFunction
-from runtime.worlds import grid
-
+from runtime.tasks.stacking import grid
+from runtime.tasks.stacking.planner import shared_planner
 
 
 def evaluate(q_fn: QFunction, starts: list[dict[str, Any]] | None = None) -> dict[str, Any]:

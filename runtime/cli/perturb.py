@@ -108,8 +108,8 @@ def perturb_suite(
     from manifests.manifest import write_atomic
     from manifests.stack import load_stack
     from runtime.tasks import task_of
+    from runtime.tasks.stacking import grid
     from runtime.trials import random_trials
-    from runtime.worlds import grid
 
     unknown = [s for s in drawn if s not in grid.SHAPES]
     if unknown or not drawn:

@@ -6,7 +6,7 @@ one trial (a trials file's `[[trial]]`, validated by its model, and the trial ob
 (`runtime.nodes.base`, `manifests.stack`, `runtime.session`, the scheduler) names none of these:
 a stack names its task (`task = "stacking"`, the default) and the core asks the plugin. A new task
 is a new `TaskInfo` under the entry-point group, like a world or a logic node
-(docs/_architecture_tasks.md); the stacking / arrange task is `runtime.tasks.stacking`.
+(docs/architecture.md); the stacking / arrange task is `runtime.tasks.stacking`.
 """
 from __future__ import annotations
 

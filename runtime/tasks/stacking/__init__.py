@@ -3,16 +3,15 @@
 Registered as the `stacking` task (`agentpkg.tasks` entry point, `TASK`). It owns the stack's
 `[workspace]` table and a trial's schema (`schema`), the trial object (`trial`), the trials' drawing
 and reading (`trials`) and the physics world's judge (`judge`). The discrete grid world it shares
-with the high level's training is `runtime.worlds.grid`; the PyBullet world's physics and grasp
+with the high level's training is `runtime.tasks.stacking.grid`; the PyBullet world's physics and grasp
 assist are `runtime.worlds.pybullet_world` and `runtime.worlds.grasp_assist`.
 """
 from __future__ import annotations
 
 from runtime.tasks import TaskInfo
-from runtime.tasks.stacking import trials
+from runtime.tasks.stacking import grid, trials
 from runtime.tasks.stacking.schema import TrialSpec, WorkspaceSpec
 from runtime.tasks.stacking.trial import Trial
-from runtime.worlds import grid
 
 TASK = TaskInfo(
     name="stacking",

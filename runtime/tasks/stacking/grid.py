@@ -1,7 +1,7 @@
 """The discrete 3x3x3 cube world of the high level, shared by training, planner and runtime.
 
 The rules live in one pure function, `transition(state, action)`, so the Gymnasium envs, the
-breadth-first planner (`runtime.logic.planner`) and the runtime's physics stack all use the same
+breadth-first planner (`runtime.tasks.stacking.planner`) and the runtime's physics stack all use the same
 rules. The envs only add the observation, the 50-step truncation and start-state sampling.
 
 Cells are `(r, c, h)` with r, c, h in {0, 1, 2}; h = 0 is the table. The observation is float32

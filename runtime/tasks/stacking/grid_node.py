@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.logic.high_ports import ACTION, OCCUPANCY, STEP_DONE
 from runtime.nodes.base import Episode, NodeContext, WorldNode
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
+from runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY, STEP_DONE
 
 _DONE = np.ones(1, dtype=np.float32)
 

@@ -6,7 +6,7 @@
 from __future__ import annotations
 
 from manifests.ports import Port
-from runtime.worlds.grid import CHANNELS, N_ACTIONS, action_labels
+from runtime.tasks.stacking.grid import CHANNELS, N_ACTIONS, action_labels
 
 OCCUPANCY = Port(name="occupancy", role="observation", type="occupancy_grid", shape=[3, 3, 3, 3], dtype="float32",
                  unit="1", frame="grid", range=(0.0, 1.0), channels=list(CHANNELS),

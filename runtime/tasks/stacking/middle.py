@@ -1,7 +1,7 @@
 """The stacking middle level: abstract grid actions -> TCP waypoints and gripper commands.
 
 On each new `action` (one of the grid world's 29) the node applies the grid rules
-(`runtime.worlds.grid.transition`) to its own belief of the grid state, seeded at reset from the
+(`runtime.tasks.stacking.grid.transition`) to its own belief of the grid state, seeded at reset from the
 trial, and turns the resulting change into a safe sequence: a move with a horizontal component
 lifts to `travel_height`, traverses and descends; a vertical move goes straight; a grasp settles
 at the cube, closes and waits; a release settles, opens, waits and lifts a little so the fingers
@@ -35,12 +35,12 @@ import numpy as np
 from manifests.errors import ConfigError
 from manifests.ports import Port
 from manifests.problems import Where
-from runtime.logic.high_ports import ACTION, STEP_DONE
-from runtime.logic.perception import nearest_cell
 from runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
 from runtime.robots.reach_policy import position_goal_port, tcp_position_port
+from runtime.tasks.stacking import grid
+from runtime.tasks.stacking.high_ports import ACTION, STEP_DONE
+from runtime.tasks.stacking.perception import nearest_cell
 from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.worlds import grid
 from runtime.worlds.pybullet_world import cube_positions_port, gripper_port
 from runtime.worlds.scene import params_with_defaults
 

@@ -14,11 +14,11 @@ import math
 import numpy as np
 
 from manifests.ports import Port
-from runtime.logic.high_ports import OCCUPANCY
 from runtime.nodes.base import Episode, Node, NodeContext
 from runtime.robots.reach_policy import tcp_position_port
+from runtime.tasks.stacking import grid
+from runtime.tasks.stacking.high_ports import OCCUPANCY
 from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.worlds import grid
 from runtime.worlds.pybullet_world import cube_positions_port, gripper_state_port
 from runtime.worlds.scene import params_with_defaults
 

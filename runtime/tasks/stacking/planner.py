@@ -2,7 +2,7 @@
 
 The planner enumerates every valid world state up to cube identity (5,580 of them: which cells
 hold resting cubes, where the EE is, whether it holds a cube), steps each one through every action
-with `runtime.worlds.grid.transition` (the same rules the env uses), then runs one backward BFS per
+with `runtime.tasks.stacking.grid.transition` (the same rules the env uses), then runs one backward BFS per
 goal: the 165 goals of the arrange task (`grid.arrange_goals()`; the first 9 are the towers). The
 transition table does not depend on the goal, so it is built once. That gives the exact number of
 steps to success from any state, hence the shortest plan from any start in microseconds. It is the test oracle of the env, the yardstick of plan
@@ -13,7 +13,7 @@ topple in the physics world. `GridPlanner(allow_air_release=True)` plans with th
 rules. Cubes are interchangeable for success, so forgetting their identity loses nothing, and the
 canonical state is exactly what the observation shows.
 
-Imports only numpy and runtime.worlds.grid.
+Imports only numpy and runtime.tasks.stacking.grid.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from runtime.worlds import grid
+from runtime.tasks.stacking import grid
 
 Key = tuple[tuple[grid.Cell, ...], grid.Cell, bool]  # (resting cube cells sorted, ee, holding)
 GOALS: list[grid.Goal] = grid.arrange_goals()

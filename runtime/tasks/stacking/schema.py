@@ -48,7 +48,7 @@ class WorkspaceSpec(StrictModel):
 class TrialSpec(StrictModel):
     """One trial: three cubes on distinct table cells and the goal, either `goal_cells` (three [r, c, h]
     cells forming a stable arrangement: a tower, a column of two plus one, or three on the table) or
-    the tower shorthand `goal = [r, c]`. The same check as `runtime.worlds.grid.goal_from_cells`,
+    the tower shorthand `goal = [r, c]`. The same check as `runtime.tasks.stacking.grid.goal_from_cells`,
     said as a trials file's field problems."""
 
     cubes: list[tuple[int, int]] = Field(min_length=3, max_length=3)

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from runtime.worlds import grid
+import runtime.tasks.stacking.grid as grid
 
 
 @dataclass(frozen=True)
 class Trial:
     """One episode's start: three table cells [r, c] for the cubes and the three goal cells [r, c, h].
 
-    The goal cells form any stable arrangement (`runtime.worlds.grid.arrange_goals()`); `goal=(gr, gc)`
+    The goal cells form any stable arrangement (`runtime.tasks.stacking.grid.arrange_goals()`); `goal=(gr, gc)`
     is the shorthand for the tower on that table cell. After construction `goal_cells` is always the
     sorted triple and `goal` is the tower's column for a tower goal, None otherwise.
     """
