@@ -113,9 +113,16 @@ def sample_binary(port: Port, batch: int, rng: np.random.Generator) -> np.ndarra
 
 
 # occupancy_grid ------------------------------------------------------------------------------------
+MAX_GRID_SIDE = 256  # cells along one of a grid's r, c, h axes
+
+
 def _check_grid(port: Port) -> None:
-    if port.shape[-3:] != [3, 3, 3]:
-        raise ValueError(f"an occupancy_grid port ends in [3, 3, 3] (r, c, h), not {port.shape}")
+    """The grid's dims are the port's to declare (the stacking task's are [3, 3, 3]): the last three
+    of its shape, each 1 to `MAX_GRID_SIDE`."""
+    grid = port.shape[-3:]
+    if len(grid) != 3 or not all(1 <= side <= MAX_GRID_SIDE for side in grid):
+        raise ValueError(f"an occupancy_grid port's shape ends in its grid's [r, c, h] dims, each 1 to "
+                         f"{MAX_GRID_SIDE}, not {port.shape}")
     if port.channels is not None and len(port.shape) == 4 and len(port.channels) != port.shape[0]:
         raise ValueError(f"{len(port.channels)} channel names for {port.shape[0]} channels")
 
@@ -206,7 +213,8 @@ def _check_state(port: Port) -> None:
 
 for _kind in [
     PortType("occupancy_grid", "dimensionless", None,
-             "boolean 3x3x3 grids, one per channel, indexed [channel, r, c, h]", check=_check_grid,
+             "boolean grids, one per channel, indexed [channel, r, c, h]; the shape declares the grid's dims",
+             check=_check_grid,
              sample=sample_binary),
     PortType("discrete_action", "dimensionless", (1,),
              "one integer in [0, n) with named actions", needs_n=True, dtypes=("int64", "int32")),

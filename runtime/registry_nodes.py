@@ -3,10 +3,12 @@
 Logic nodes are code, so they never come from the registry: they are callables that agentpkg ships
 or that a pip-installed package exposes under the entry-point group `agentpkg.nodes` (worlds under
 `agentpkg.worlds`). A stack names them (`logic = "ik"`, `kind = "pybullet"`); each entry point is a
-factory `make(context: NodeContext) -> Node`.
+factory `make(context: NodeContext) -> Node`. A world's may be a `WorldInfo`, a factory that also
+says what the world supports (`world_info`), so a command asks it rather than its kind's name.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Callable
 
@@ -16,6 +18,22 @@ from runtime.nodes.base import Node, NodeContext
 
 NODE_GROUP = "agentpkg.nodes"
 WORLD_GROUP = "agentpkg.worlds"
+
+
+@dataclass(frozen=True)
+class WorldInfo:
+    """A world kind's entry point: its factory, and what the world supports.
+
+    `perturbations`: the perturbations (keys of `runtime.perturb.STANDARD`) the world itself applies
+    to its bodies (a drop, a cube's mass, friction, a push); those on messages (noise, latency) are
+    the scheduler's and run with any world. A plain factory under the group supports none.
+    """
+
+    make: Callable[[NodeContext], Node]
+    perturbations: frozenset[str] = frozenset()
+
+    def __call__(self, context: NodeContext) -> Node:
+        return self.make(context)
 
 
 def _factories(group: str) -> dict[str, Callable[[NodeContext], Node]]:
@@ -32,6 +50,17 @@ def make_node(group: str, name: str, context: NodeContext, where: str) -> Node:
             where=Where(node=context.name),
         )
     return factories[name].load()(context)
+
+
+def world_info(kind: str) -> WorldInfo:
+    """What the world registered as `kind` supports (nothing beyond stepping for a plain factory)."""
+    factories = _factories(WORLD_GROUP)
+    if kind not in factories:
+        raise StackError(f"world: no world named '{kind}'{did_you_mean(kind, factories)}",
+                         hint=f"Known: {', '.join(sorted(factories))}. Packages add more under the entry-point "
+                              f"group '{WORLD_GROUP}'.")
+    found = factories[kind].load()
+    return found if isinstance(found, WorldInfo) else WorldInfo(found)
 
 
 def known(group: str) -> list[str]:

@@ -15,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 from client.registry import open_registry
-from manifests.errors import AgentpkgError, ConfigError
+from manifests.errors import AgentpkgError, ConfigError, StackError
 from runtime import perturb, session
 from runtime.cli.app import _register, app
 from runtime.nodes.base import Episode, NodeContext
@@ -330,3 +330,20 @@ def test_the_suite_runs_the_same_trials_per_row_and_prints_json(tmp_path):
         refusal(["perturb", str(EXAMPLES / "grid_stack.toml"), "--rows", "push,nope"])
     assert "drop needs a world that ends its episodes on time" in \
         refusal(["run", str(EXAMPLES / "grid_stack.toml"), "--perturb", "drop=0.1"])
+
+
+def test_the_suite_offers_the_physical_rows_only_to_a_world_that_says_it_applies_them():
+    from runtime.cli.perturb import conditions
+    from runtime.registry_nodes import WorldInfo, world_info
+
+    physics = [name for name, _ in conditions(0.1, world_info("pybullet").perturbations)]
+    assert physics == ["none", "obs_noise", "latency_ms", "drop", "cube_mass", "cube_friction", "push", "push_cell",
+                       "obs_noise+latency"]
+    assert [name for name, _ in conditions(0.1, world_info("grid").perturbations)] == \
+        ["none", "obs_noise", "latency_ms", "obs_noise+latency"]
+    pushes = WorldInfo(lambda context: None, perturbations=frozenset({"push"}))
+    assert [name for name, _ in conditions(0.1, pushes.perturbations)] == \
+        ["none", "obs_noise", "latency_ms", "push", "push_cell", "obs_noise+latency"]
+    with pytest.raises(StackError) as caught:
+        world_info("gird")
+    assert "no world named 'gird'" in str(caught.value) and "grid" in str(caught.value)

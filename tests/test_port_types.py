@@ -169,3 +169,19 @@ def test_an_image_is_an_input_of_its_own_and_is_never_normalised_by_the_manifest
 def test_older_manifests_dump_without_the_new_fields():
     text = parse_manifest(tomli_w.dumps(manifest_dict()), "x/agent.toml").to_toml()
     assert "encoding" not in text and "state" not in text and "initial" not in text
+
+
+def grid(shape: list[int]) -> dict:
+    return {"name": "occupancy", "type": "occupancy_grid", "shape": shape, "dtype": "float32", "unit": "1",
+            "frame": "grid", "range": [0.0, 1.0]}
+
+
+def test_an_occupancy_grid_declares_its_dims_and_a_grid_of_other_dims_does_not_wire_to_it():
+    from runtime.tasks.stacking.high_ports import OCCUPANCY
+
+    assert OCCUPANCY.shape == [3, 3, 3, 3]  # the stacking task's three channels over 3x3x3 cells
+    assert Port(**grid([2, 5, 4, 2])).size == 80
+    assert "shape differs" in " ".join(port_differences(OCCUPANCY, Port(**grid([3, 4, 4, 4]))))
+    assert "an occupancy_grid port's shape ends in its grid's [r, c, h] dims, each 1 to 256, not [3, 3]" \
+        in refusal(grid([3, 3]))
+    assert "not [1, 2, 300]" in refusal(grid([1, 2, 300]))

@@ -35,11 +35,13 @@ from runtime.cli.app import app
 TARGETS = {"none": 0.99, "obs_noise+latency": 0.95, "push": 0.90, "push_cell": 0.90}
 
 
-PHYSICAL = ("drop", "cube_mass", "cube_friction", "push")  # rows only a PyBullet world runs
+PHYSICAL = ("drop", "cube_mass", "cube_friction", "push")  # applied by the world to its bodies, if it can
 
 
-def conditions(pitch: float, physics: bool = True) -> list[tuple[str, dict[str, float]]]:
-    """The suite's rows for a stack (a grid world has no cubes to weigh or push, and no time limit)."""
+def conditions(pitch: float, supports: frozenset[str] = frozenset(PHYSICAL)) -> list[tuple[str, dict[str, float]]]:
+    """The suite's rows for a stack whose world applies the perturbations `supports` (its
+    `WorldInfo.perturbations`): a row needing a physical one it lacks is left out (a grid world has no
+    cubes to weigh or push, and no time limit)."""
     from runtime import perturb
 
     rows = [("none", {})]
@@ -47,7 +49,7 @@ def conditions(pitch: float, physics: bool = True) -> list[tuple[str, dict[str, 
     rows.insert(rows.index(("push", {"push": perturb.STANDARD["push"]})) + 1, ("push_cell", {"push": pitch}))
     rows.append(("obs_noise+latency", {"obs_noise": perturb.STANDARD["obs_noise"],
                                        "latency_ms": perturb.STANDARD["latency_ms"]}))
-    return rows if physics else [(name, v) for name, v in rows if not set(v) & set(PHYSICAL)]
+    return [(name, v) for name, v in rows if set(v) & set(PHYSICAL) <= set(supports)]
 
 
 def failure_kind(reason: str) -> str:
@@ -107,6 +109,7 @@ def perturb_suite(
     drawn = tuple(s.strip() for s in shapes.split(",") if s.strip())
     from manifests.manifest import write_atomic
     from manifests.stack import load_stack
+    from runtime.registry_nodes import world_info
     from runtime.tasks import task_of
     from runtime.tasks.stacking import grid
     from runtime.trials import random_trials
@@ -117,7 +120,8 @@ def perturb_suite(
     plans = []
     for stack in stacks:
         spec = load_stack(stack)[0]
-        rows = conditions(task_of(spec).workspace_of(spec, str(stack)).pitch, spec.world.kind == "pybullet")
+        pitch = task_of(spec).workspace_of(spec, str(stack)).pitch
+        rows = conditions(pitch, world_info(spec.world.kind).perturbations)
         if only:
             wanted = [w.strip() for w in only.split(",") if w.strip()]
             names = [name for name, _ in rows]

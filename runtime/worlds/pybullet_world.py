@@ -19,6 +19,7 @@ from manifests.errors import ConfigError
 from manifests.ports import Port
 from manifests.problems import Where
 from runtime.nodes.base import Episode, Layout, NodeContext, WorldNode
+from runtime.registry_nodes import WorldInfo
 from runtime.robots.ik_solver import solve_ik
 from runtime.robots.lookup import get_robot
 from runtime.robots.models import RobotModel
@@ -275,3 +276,7 @@ class PyBulletWorld(WorldNode):
 
 def make(context: NodeContext) -> PyBulletWorld:
     return PyBulletWorld(context)
+
+
+# a drop, a cube's mass and friction, a push: runtime.perturb applies them to this world's bodies
+WORLD = WorldInfo(make, perturbations=frozenset({"drop", "cube_mass", "cube_friction", "push"}))

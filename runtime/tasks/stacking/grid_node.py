@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from runtime.nodes.base import Episode, NodeContext, WorldNode
+from runtime.registry_nodes import WorldInfo
 from runtime.tasks.stacking import grid
 from runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY, STEP_DONE
 
@@ -47,3 +48,6 @@ class GridWorld(WorldNode):
 
 def make(context: NodeContext) -> GridWorld:
     return GridWorld(context)
+
+
+WORLD = WorldInfo(make)  # cells, not bodies: nothing to drop, weigh or push

@@ -6,9 +6,11 @@
 from __future__ import annotations
 
 from manifests.ports import Port
-from runtime.tasks.stacking.grid import CHANNELS, N_ACTIONS, action_labels
+from runtime.tasks.stacking.grid import CHANNELS, N_ACTIONS, SIZE, action_labels
 
-OCCUPANCY = Port(name="occupancy", role="observation", type="occupancy_grid", shape=[3, 3, 3, 3], dtype="float32",
+# the task's grid: its channels over SIZE x SIZE x SIZE cells (3x3x3)
+OCCUPANCY = Port(name="occupancy", role="observation", type="occupancy_grid",
+                 shape=[len(CHANNELS), SIZE, SIZE, SIZE], dtype="float32",
                  unit="1", frame="grid", range=(0.0, 1.0), channels=list(CHANNELS),
                  description="[channel, r, c, h]; the held cube shows only as the end-effector")
 ACTION = Port(name="action", role="action", type="discrete_action", shape=[1], dtype="int64", unit="1",
