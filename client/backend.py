@@ -20,12 +20,20 @@ from __future__ import annotations
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Callable, Protocol, runtime_checkable
+from typing import Callable, Protocol, runtime_checkable
 
 from manifests import api_schema as api
 
 Progress = Callable[[int, int], None]  # (bytes so far, bytes in all)
-Copy = Callable[[BinaryIO, int, "Progress | None"], int]
+
+
+class Sink(Protocol):
+    """Where an archive's body goes: a file, or `client.cache`'s sink that hashes and bounds it."""
+
+    def write(self, data: bytes, /) -> object: ...
+
+
+Copy = Callable[[Sink, int, "Progress | None"], int]
 
 
 @dataclass
@@ -71,7 +79,7 @@ class RegistryBackend(Protocol):
         """Install's one round trip: the resolution and, in the same answer, its archive's body."""
         ...
 
-    def download(self, name: str, version: str, sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
+    def download(self, name: str, version: str, sink: Sink, size: int, progress: Progress | None = None) -> int:
         """Streams exactly `size` bytes of the version's archive into `sink` (or raises IntegrityError)."""
         ...
 

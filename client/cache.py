@@ -24,6 +24,7 @@ from typing import BinaryIO, Callable
 from pydantic import ValidationError
 
 from client.answers import parse_answer
+from client.backend import Sink
 from manifests.api_schema import SignedVersion
 from manifests.errors import AgentpkgError, IntegrityError
 
@@ -66,7 +67,7 @@ def cached(cache_dir: Path, sha256: str) -> Path | None:
     return path
 
 
-def fill(cache_dir: Path, sha256: str, size: int, write: Callable[[BinaryIO], object], what: str) -> Path:
+def fill(cache_dir: Path, sha256: str, size: int, write: Callable[[Sink], object], what: str) -> Path:
     """Runs `write(sink)` into a temp file and keeps it as `<sha256>` only if size and digest match."""
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)

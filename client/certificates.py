@@ -159,20 +159,21 @@ def certificate_problems(registry, agents: dict, certified_min: dict[str, float]
             problems.append(f"{who}: its certificate could not be checked: {error.message}")
             unread += 1
             continue
-        if view.status != "verified":
+        fields = view.fields
+        if view.status != "verified" or fields is None:  # a verified view has its fields
             what = "no certificate" if view.status == "missing" else "certificate refused"
             problems += [f"{who}: {what}: {p}" for p in view.problems]
             unread += 1
             continue
-        for run in view.fields["evaluations"]:
+        for run in fields["evaluations"]:
             if run["status"] != "measured":
                 problems.append(f"{who}: the registry's {run['evaluator']} evaluation failed: {run['reason']}")
-        if view.fields["status"] != "measured" and view.fields.get("reason"):
-            problems.append(f"{who}: the certificate failed: {view.fields['reason']}")
+        if fields["status"] != "measured" and fields.get("reason"):
+            problems.append(f"{who}: the certificate failed: {fields['reason']}")
         for row in view.claims:
             if row["supported"] is False:
                 problems.append(f"{who}: {claim_text(row)} (the certificate does not support the claim)")
-        figures = {m: (v, run["evaluator"], run["episodes"]) for run in view.fields["evaluations"]
+        figures = {m: (v, run["evaluator"], run["episodes"]) for run in fields["evaluations"]
                    if run["status"] == "measured" for m, v in run["metrics"].items()}
         measured_anywhere |= set(figures)
         for metric, bar, sense in bars:

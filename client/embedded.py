@@ -13,12 +13,12 @@ import sqlite3
 from contextlib import contextmanager
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, BinaryIO, Callable, Iterator, TypeVar
+from typing import TYPE_CHECKING, Callable, Iterator, TypeVar
 
 from pydantic import ValidationError
 
 from client.answers import refusal
-from client.backend import Progress, Served
+from client.backend import Progress, Served, Sink
 from manifests import api_schema as api
 from registry_server.config import RegistryConfig
 
@@ -90,7 +90,7 @@ class EmbeddedBackend:
         """Like `RemoteBackend.resolve_archive`: the resolution, this folder's limit, and a copy of its blob."""
         found = self.resolve(requirement, kind)
 
-        def copy(sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
+        def copy(sink: Sink, size: int, progress: Progress | None = None) -> int:
             return self._copy(found.sha256, sink, size, progress)
         yield Served(found, self.limits(), copy)
 
@@ -157,11 +157,11 @@ class EmbeddedBackend:
         return self._answer(f"the certificate of {name} {version}", lambda: certify.certificate(self.service, name,
                                                                                                version))
 
-    def download(self, name: str, version: str, sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
+    def download(self, name: str, version: str, sink: Sink, size: int, progress: Progress | None = None) -> int:
         """Copies the blob into `sink`; the sink (client.cache) stops it past `size` bytes."""
         return self._copy(self.service.archive(name, version)["sha256"], sink, size, progress)
 
-    def _copy(self, sha256: str, sink: BinaryIO, size: int, progress: Progress | None) -> int:
+    def _copy(self, sha256: str, sink: Sink, size: int, progress: Progress | None) -> int:
         received = 0
         for chunk in self.service.blobs.chunks(sha256):
             sink.write(chunk)

@@ -254,7 +254,7 @@ class Registry:
                 self._warn_yanked(installed.name, installed.version, installed.yank_reason)
             self.notify(f"{why}: using the installed {installed.name} {installed.version}")
             return dataclasses.replace(installed, signer=signer)
-        if take_cache:
+        if take_cache and best_cached is not None:  # take_cache implies the second: spelled out for mypy
             record = cached[best_cached]
             path = cache.cached(self.settings.cache_dir, record.sha256)
             if path is not None:

@@ -25,12 +25,12 @@ import time
 from collections import Counter
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO, Callable, Iterator, TypeVar
+from typing import Callable, Iterator, TypeVar
 
 import httpx
 
 from client.answers import MAX_JSON_BYTES, InvalidAnswer, announced_limit, parse_answer
-from client.backend import Progress, Served
+from client.backend import Progress, Served, Sink
 from client.retry import RetryPolicy
 from client.retry import kind as retry_kind
 from client.retry import notice as retry_notice
@@ -291,7 +291,7 @@ class RemoteBackend:
                 answer: api.SignedVersion = parse_answer(api.SignedVersion, _resolved_header(response), what, self.url)
                 limit = announced_limit(response.headers.get(LIMIT_HEADER), self.url)
 
-                def copy(sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
+                def copy(sink: Sink, size: int, progress: Progress | None = None) -> int:
                     return self._copy_body(response, f"the download of {answer.name} {answer.version}", sink, size,
                                            progress, deadline)
                 yield Served(answer, limit, copy)
@@ -349,7 +349,7 @@ class RemoteBackend:
         return self._call("GET", f"/agents/{name}/versions/{version}/certificate", api.Certificate,
                           f"the certificate of {name} {version}")
 
-    def download(self, name: str, version: str, sink: BinaryIO, size: int, progress: Progress | None = None) -> int:
+    def download(self, name: str, version: str, sink: Sink, size: int, progress: Progress | None = None) -> int:
         """Streams exactly `size` bytes (what /resolve promised) into `sink`, or raises IntegrityError.
 
         More bytes than promised, a Content-Length that disagrees, a read that waits over
@@ -370,7 +370,7 @@ class RemoteBackend:
         except (_TooSlow, httpx.TransportError) as error:
             raise self._cut_short(what, error, 0, size) from None
 
-    def _copy_body(self, response: httpx.Response, what: str, sink: BinaryIO, size: int, progress: Progress | None,
+    def _copy_body(self, response: httpx.Response, what: str, sink: Sink, size: int, progress: Progress | None,
                    deadline: float) -> int:
         """Streams exactly `size` bytes of an archive answer into `sink`, or raises IntegrityError."""
         received = 0
