@@ -58,8 +58,8 @@ from client.package import archive_digest, packed
 from client.settings import Settings, get_settings
 from client.trust import assess, enforce, load_trust
 from manifests import signatures as sig
-from manifests.archive import Limits, package_limits
 from manifests.api_schema import SignedVersion
+from manifests.archive import Limits, package_limits
 from manifests.errors import ConfigError, IntegrityError, NotFound, PayloadTooLarge, RegistryUnavailable
 from manifests.kinds import DEFAULT_KIND
 from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
