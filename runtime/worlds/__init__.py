@@ -1,1 +1,3 @@
-"""Worlds the runtime can run a stack in: the discrete grid world of the high level."""
+"""Worlds the runtime can run a stack in that are not one task's: the PyBullet world and its scene.
+
+A task's own worlds live in its package (the stacking task's grid world in `runtime.tasks.stacking`)."""

@@ -2,9 +2,11 @@
 
 Registered as the `stacking` task (`agentpkg.tasks` entry point, `TASK`). It owns the stack's
 `[workspace]` table and a trial's schema (`schema`), the trial object (`trial`), the trials' drawing
-and reading (`trials`) and the physics world's judge (`judge`). The discrete grid world it shares
-with the high level's training is `runtime.tasks.stacking.grid`; the PyBullet world's physics and grasp
-assist are `runtime.worlds.pybullet_world` and `runtime.worlds.grasp_assist`.
+and reading (`trials`) and the physics world's judge (`judge`); the discrete grid world it shares
+with the high level's training (`grid`) and its stack world (`grid_node`, world kind `grid`); the
+high level's ports (`high_ports`) and the logic nodes `perception`, `stacking_middle` (`middle`) and
+`planner` (`planner`, `planner_node`). The PyBullet world's physics and grasp assist, which any task
+with bodies could use, are `runtime.worlds.pybullet_world` and `runtime.worlds.grasp_assist`.
 """
 from __future__ import annotations
 
