@@ -438,7 +438,7 @@ def test_the_shipped_agents_claim_the_evaluations_the_registry_runs():
     ({"certified_min": {"within_5mm": 95}}, "within_5mm is a fraction (0 to 1), so a bar of 95 can never be met"),
     ({"certified": "yes"}, "requirements.certified: Input should be a valid boolean"),
     ({"certifed": True}, "unknown field 'certifed' (did you mean 'certified'?)"),
-    ({"certified_min": {f"m{i}": 0.5 for i in range(100)}}, "at most 16 items"),
+    ({"certified_min": {f"m{i}": 0.5 for i in range(100)}}, "100 bars, over the limit of 16 a stack may set"),
 ])
 def test_a_stack_s_requirements_are_strict_and_bounded(tmp_path, requirements, message):
     with pytest.raises(StackError) as caught:
