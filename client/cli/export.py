@@ -55,7 +55,9 @@ def export(
     # one's dependencies (torch, onnx, stable-baselines3) would make every one of them slow to start
     from client.export import export_sb3, export_torch
 
-    outputs = check_outputs({}, folders={"FOLDER": folder})  # before any model is loaded
+    # refused before any model is loaded; the folder itself is made only once the model has loaded
+    # (client/export/folder.py), so a refused model leaves nothing behind
+    check_outputs({}, folders={"FOLDER": folder})
     if torchscript and vecnormalize is not None:
         raise ConfigError("--vecnormalize is for Stable-Baselines3 models; fold a TorchScript model's "
                           "normalisation into the model itself")
@@ -68,7 +70,6 @@ def export(
     if torchscript or trust_pickles:
         err_console.print(f"loading {files} runs {'TorchScript' if torchscript else 'pickled'} code from "
                           f"{'them' if vecnormalize else 'it'}: only export models you made yourself")
-    outputs.create_folders(lambda text: err_console.print(escape(text)))
     if torchscript:
         result = export_torch(model, folder, input_specs=inputs, action=action, env_id=env, name=name,
                               parity_samples=samples, seed=seed, force=force, rate_hz=rate)
