@@ -12,10 +12,17 @@ code lives. See docs/python-api.md.
 from __future__ import annotations
 
 from client.agent import Agent, load
-from client.gym_policy import as_gymnasium_policy
 from client.evaluate import EvalResult, evaluate
-from manifests.errors import (AgentpkgError, ArchiveError, IntegrityError, InterfaceMismatch, ManifestError,
-                              NotFound, VerificationError)
+from client.gym_policy import as_gymnasium_policy
+from manifests.errors import (
+                              AgentpkgError,
+                              ArchiveError,
+                              IntegrityError,
+                              InterfaceMismatch,
+                              ManifestError,
+                              NotFound,
+                              VerificationError,
+)
 from manifests.manifest import AgentManifest
 from manifests.ports import Port
 

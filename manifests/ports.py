@@ -24,8 +24,17 @@ from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from manifests.base import Finite, StrictModel, one_of
 from manifests.identifiers import Identifier, Label, Text
-from manifests.port_types import (DTYPES, MAX_PORT_ELEMENTS, PORT_TYPES, ROLES, TYPE_FIELDS, UNITS, PortType,
-                                  article, register_port_type)
+from manifests.port_types import (
+    DTYPES,
+    MAX_PORT_ELEMENTS,
+    PORT_TYPES,
+    ROLES,
+    TYPE_FIELDS,
+    UNITS,
+    PortType,
+    article,
+    register_port_type,
+)
 
 if TYPE_CHECKING:  # numpy is imported where ranges are checked: `agentpkg search` and `list` never load it
     import numpy as np

@@ -40,11 +40,13 @@ import sys
 import tempfile
 import threading
 from datetime import datetime, timedelta, timezone
-from importlib.metadata import PackageNotFoundError, version as dist_version
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as dist_version
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
-from sqlalchemy import exc as sa_exc, func, select, update
+from sqlalchemy import exc as sa_exc
+from sqlalchemy import func, select, update
 
 from manifests import api_schema as api
 from manifests.archive import package_limits, read_archive

@@ -39,12 +39,25 @@ import re
 import sqlite3
 import time
 from datetime import datetime, timezone
-from importlib.metadata import PackageNotFoundError, version as dist_version
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as dist_version
 from pathlib import Path
 from urllib.parse import unquote
 
-from sqlalchemy import (Boolean, DateTime, ForeignKey, Index, Integer, String, Text, UniqueConstraint,
-                        create_engine, event, inspect, text)
+from sqlalchemy import (
+    Boolean,
+    DateTime,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+    create_engine,
+    event,
+    inspect,
+    text,
+)
 from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship, sessionmaker, validates
@@ -52,7 +65,6 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship,
 from manifests.errors import ConfigError, RegistryUnavailable
 from manifests.kinds import DEFAULT_KIND
 from manifests.semver import VERSION_RE
-
 from registry_server.reading import HEAD_REVISION, SQLITE_BUSY_S  # noqa: F401 (HEAD_REVISION: read here too)
 
 MIGRATIONS = Path(__file__).with_name("migrations")

@@ -17,8 +17,15 @@ from pathlib import Path
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from manifests.api_schema import RegistryKeyAnswer
-from manifests.signatures import (PRIVATE_KEY_MAX, generate_keypair, key_id, load_private_key,
-                                  private_key_to_pem, public_key_text, sign)
+from manifests.signatures import (
+    PRIVATE_KEY_MAX,
+    generate_keypair,
+    key_id,
+    load_private_key,
+    private_key_to_pem,
+    public_key_text,
+    sign,
+)
 
 
 @dataclass(frozen=True)

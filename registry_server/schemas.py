@@ -14,8 +14,19 @@ from typing import Annotated
 from fastapi import Header, Path, Query
 
 from manifests import identifiers, semver
-from manifests.api_schema import (ID_MAX, KEY_ID_PATTERN, NAME_MAX, NAME_PATTERN, SIGNATURE_HEADER, SIGNED_BY_PATTERN,
-                                  TEXT_PATTERN, VERSION_MAX, VERSION_PATTERN, ErrorResponse, anchored)
+from manifests.api_schema import (
+    ID_MAX,
+    KEY_ID_PATTERN,
+    NAME_MAX,
+    NAME_PATTERN,
+    SIGNATURE_HEADER,
+    SIGNED_BY_PATTERN,
+    TEXT_PATTERN,
+    VERSION_MAX,
+    VERSION_PATTERN,
+    ErrorResponse,
+    anchored,
+)
 from manifests.kinds import KIND_MAX, KIND_PATTERN, KINDS
 from manifests.ports import PORT_TYPES
 from registry_server.search import LIMIT_MAX, TEXT_MAX

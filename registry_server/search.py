@@ -26,12 +26,11 @@ from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping
 
 from manifests.api_schema import SearchHit
-from manifests.errors import AgentpkgError
-from manifests.ports import PORT_TYPES
-from manifests.errors import did_you_mean
+from manifests.errors import AgentpkgError, did_you_mean
 from manifests.identifiers import IDENTIFIER_MAX, IDENTIFIER_RE, show
 from manifests.kinds import KINDS
 from manifests.manifest import TRAINING_METHODS
+from manifests.ports import PORT_TYPES
 
 # a search hit's columns (`versions`), never the manifest text
 SUMMARY_COLUMNS = ("name", "version", "level", "robot", "description", "sha256", "size", "kind")

@@ -28,18 +28,25 @@ from sqlalchemy import func, select
 from manifests import api_schema as api
 from manifests.archive_stream import CHUNK
 from manifests.compat import breaking_changes, compatibility_line
-from manifests.errors import AgentpkgError, BreakingChange, Conflict, NotFound, PayloadTooLarge, Unauthorized, \
-    did_you_mean
+from manifests.errors import (
+    AgentpkgError,
+    BreakingChange,
+    Conflict,
+    NotFound,
+    PayloadTooLarge,
+    Unauthorized,
+    did_you_mean,
+)
 from manifests.manifest import AgentManifest, parse_manifest
 from manifests.semver import Requirement, check_name, parse_version
+from registry_server import certify, signing
+from registry_server import versions as ordered
 from registry_server.auth import LOCAL, TOKEN_MAX_LENGTH, Principal, check_scope, hash_token, new_token
 from registry_server.blobs import BlobStore, Incoming
 from registry_server.config import RegistryConfig
-from registry_server import certify, signing
 from registry_server.db import PortRow, TokenRow, VersionRow, open_database
 from registry_server.search import SearchQuery, search, session_runner
 from registry_server.verification import check_upload, manifest_of
-from registry_server import versions as ordered
 
 
 def summary_fields(row: VersionRow) -> dict:

@@ -21,12 +21,11 @@ from sqlalchemy import select, update
 from typer.testing import CliRunner
 
 from client.certificates import certificate_view
-from manifests.claims import tolerance
 from client.registry import open_registry
+from manifests.claims import tolerance
 from manifests.errors import ManifestError, StackError
 from manifests.manifest import load_manifest, parse_manifest
-from manifests.signatures import CERTIFICATE_KIND, canonical_payload, generate_keypair, private_key_to_pem, sign, \
-    verify
+from manifests.signatures import CERTIFICATE_KIND, canonical_payload, generate_keypair, private_key_to_pem, sign, verify
 from manifests.stack import load_stack
 from registry_server import certify
 from registry_server.config import RegistryConfig

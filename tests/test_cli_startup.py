@@ -94,7 +94,10 @@ def test_a_misspelt_command_still_gets_did_you_mean(env):
 
 
 def test_the_numbers_copied_into_help_texts_match_their_sources():
-    from client.cli import eval as eval_cli, export as export_cli, init as init_cli, serve as serve_cli
+    from client.cli import eval as eval_cli
+    from client.cli import export as export_cli
+    from client.cli import init as init_cli
+    from client.cli import serve as serve_cli
     from client.evaluate import MAX_EPISODES
     from client.export.parity import MAX_SAMPLES
     from client.spaces import SPACE_GRAMMAR

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import json
 import sys
+import tomllib
 import zipfile
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
-import tomllib
 from typer.testing import CliRunner
 
 torch = pytest.importorskip("torch")

@@ -40,8 +40,8 @@ from registry_server.config import RegistryConfig
 from registry_server.db import CertifyJobRow, VersionRow
 from registry_server.service import RegistryService
 from runtime.landlock import abi_version
-from runtime.robots.models import SHIPPED_DIR
 from runtime.robots.lookup import get_robot
+from runtime.robots.models import SHIPPED_DIR
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import refused
 from tests.registry_fixtures import RUNNER, cli_app

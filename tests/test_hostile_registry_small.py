@@ -30,10 +30,9 @@ from manifests.archive_stream import pack_files
 from manifests.claims import compare_claims
 from manifests.errors import AgentpkgError, ConfigError, ManifestError, TooManyRequests, VerificationError
 from manifests.manifest import parse_manifest
-from registry_server import certify
+from registry_server import certify, db
 from registry_server.auth import Principal
 from registry_server.config import RegistryConfig
-from registry_server import db
 from registry_server.db import CertifyJobRow
 from registry_server.service import RegistryService
 from tests.factory import manifest_dict, write_agent

@@ -413,8 +413,8 @@ def test_a_mistyped_registry_toml_is_one_config_error_naming_file_and_keys(tmp_p
     settings.write_text('max_upload_bytes = "64MB"\ngc_grace_s = -5\ndatabase_url = "mongodb://u:secret@h/db"\n'
                         "max_uploads = 3\n")
     monkeypatch.setenv("AGENTPKG_REGISTRY", str(folder))
-    from tests.registry_fixtures import RUNNER
     from client.cli import app as cli_app
+    from tests.registry_fixtures import RUNNER
     for args in (["search"], ["serve", "--data", str(folder), "--port", "0"]):
         result = RUNNER.invoke(cli_app.app, args)
         text = str(result.exception) if result.exception else result.output

@@ -22,8 +22,8 @@ import tomli_w
 from client.registry import open_registry
 from manifests.errors import ManifestError
 from runtime.robots.kinematics import KinematicChain
-from runtime.robots.models import SHIPPED_DIR
 from runtime.robots.lookup import get_robot
+from runtime.robots.models import SHIPPED_DIR
 from runtime.robots.urdf_tree import DEPTH_MAX, JOINTS_MAX, LINKS_MAX
 from tests.hostile import no_hang, refused, run_capped
 

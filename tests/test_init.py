@@ -11,8 +11,8 @@ import tomli_w
 from typer.testing import CliRunner
 
 from client.cli.app import _register, app
-from client.spaces import UnsupportedSpace, check_spaces, ports_for_spaces
 from client.registry import open_registry
+from client.spaces import UnsupportedSpace, check_spaces, ports_for_spaces
 from manifests.errors import InterfaceMismatch, ManifestError
 from manifests.manifest import AgentManifest, load_manifest, parse_manifest
 from runtime import session

@@ -26,10 +26,9 @@ from hypothesis import given
 
 from client.registry import open_registry
 from client.store import installed_path
-from manifests.archive import COMPRESS_LEVEL, DEFAULT_LIMITS, read_archive, sha256_hex
-from manifests.archive_stream import pack_files, packs_to
 from manifests import archive_stream
-from manifests.archive_stream import read_stream
+from manifests.archive import COMPRESS_LEVEL, DEFAULT_LIMITS, read_archive, sha256_hex
+from manifests.archive_stream import pack_files, packs_to, read_stream
 from manifests.errors import AgentpkgError, IntegrityError, InvalidAnswer, PayloadTooLarge
 from registry_server.config import RegistryConfig
 from registry_server.serve import ThreadedServer

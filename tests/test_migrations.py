@@ -29,8 +29,18 @@ from manifests.manifest import MANIFEST_FILE, parse_manifest
 from registry_server.auth import LOCAL, hash_token
 from registry_server.blobs import BlobStore
 from registry_server.config import RegistryConfig
-from registry_server.db import (BASELINE, MIGRATIONS, Base, PortRow, TokenRow, VersionRow, engine_url, head_revision,
-                                open_database, schema_revision)
+from registry_server.db import (
+    BASELINE,
+    MIGRATIONS,
+    Base,
+    PortRow,
+    TokenRow,
+    VersionRow,
+    engine_url,
+    head_revision,
+    open_database,
+    schema_revision,
+)
 from registry_server.service import RegistryService
 from tests.factory import write_agent
 from tests.hostile import refused

@@ -10,11 +10,11 @@ import io
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 import tomli_w
-import tomllib
 from rich.console import Console
 from sqlalchemy import select
 

@@ -12,11 +12,10 @@ import pytest
 import torch
 
 from agents.low_reach import train as recipe
+from agents.low_reach.manifest import rewrite_reach_manifest
 from client.package import verify_path
-from manifests.errors import ConfigError
 from manifests.manifest import load_manifest
 from runtime.robots import get_robot
-from agents.low_reach.manifest import rewrite_reach_manifest
 
 torch.set_num_threads(1)
 

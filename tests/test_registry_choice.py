@@ -128,7 +128,8 @@ def test_a_corrupt_credentials_file_is_a_clear_error(isolated_home, content, say
 
 
 def test_runtime_lock_resolves_from_the_registry_option(tmp_path, monkeypatch):
-    from runtime.cli.app import _register, app as runtime_app
+    from runtime.cli.app import _register
+    from runtime.cli.app import app as runtime_app
     from tests.factory import high_manifest_dict, write_high_agent
     from tests.registry_fixtures import RUNNER
     from tests.test_runtime_checks import stack, write_stack

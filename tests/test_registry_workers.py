@@ -28,10 +28,10 @@ from pathlib import Path
 import httpx
 import pytest
 
-from client.package import load_package
-from client.retry import RetryPolicy
-from client.registry import open_registry
 from client import store
+from client.package import load_package
+from client.registry import open_registry
+from client.retry import RetryPolicy
 from client.settings import Settings
 from manifests.archive_stream import pack_files
 from manifests.errors import ConfigError

@@ -22,8 +22,8 @@ from manifests.stack import load_stack
 from runtime import session
 from runtime.cli.app import _register, app
 from runtime.robots.description_checks import pybullet_fk_error
-from runtime.robots.models import SHIPPED_DIR
 from runtime.robots.lookup import get_robot, list_robots, robot_names
+from runtime.robots.models import SHIPPED_DIR
 from runtime.robots.sim import RobotSim
 from tests.hostile import refused
 

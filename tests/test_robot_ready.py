@@ -18,8 +18,8 @@ from typer.testing import CliRunner
 from manifests.errors import AgentpkgError, ManifestError
 from runtime.cli.app import _register, app
 from runtime.robots.description import load_robot_file
-from runtime.robots.models import SHIPPED_DIR
 from runtime.robots.lookup import get_robot
+from runtime.robots.models import SHIPPED_DIR
 from runtime.robots.ready_pose import CLEARANCE
 
 _register()

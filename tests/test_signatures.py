@@ -32,7 +32,6 @@ from tests.factory import write_agent
 from tests.hostile import assert_unchanged, refused, snapshot
 from tests.test_malicious_registry import LyingRegistry, _archive, send_bytes
 
-
 # ---- primitives ---------------------------------------------------------------------------------
 
 def test_a_signature_verifies_only_for_its_payload_and_key():

@@ -15,10 +15,9 @@ import time
 from pathlib import Path
 
 import pytest
-
-from client.registry import open_registry
 import tomli_w
 
+from client.registry import open_registry
 from manifests.errors import RuntimeFailure
 from runtime import session
 from runtime.cli.run import run_loaded

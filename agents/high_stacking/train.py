@@ -44,11 +44,12 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
 from agents import grid_package  # noqa: E402
 from agents.grid_package import hardware, onnx_q_function  # noqa: E402
+from agents.high_stacking import card  # noqa: E402
 from agents.high_stacking.evaluate import evaluate  # noqa: E402
 from agents.high_stacking.network import EECentredExtractor, export_onnx  # noqa: E402
-from agents.high_stacking import card  # noqa: E402
-from runtime.tasks.stacking.planner import TOWERS as GOALS, canonical, shared_planner  # noqa: E402  (the 9 tower goals)
 from runtime.tasks.stacking import grid  # noqa: E402
+from runtime.tasks.stacking.planner import TOWERS as GOALS  # noqa: E402  (the 9 tower goals)
+from runtime.tasks.stacking.planner import canonical, shared_planner  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 

@@ -7,7 +7,6 @@ here, inline, in the same limited worker process a server uses. See docs/certifi
 from __future__ import annotations
 
 import time
-
 from typing import TYPE_CHECKING
 
 import typer

@@ -34,7 +34,8 @@ def serve(
     # one's dependencies (uvicorn, FastAPI) would make every one of them slow to start
     from client.settings import get_settings
     from registry_server.config import RegistryConfig
-    from registry_server.serve import Started, serve as run_server
+    from registry_server.serve import Started
+    from registry_server.serve import serve as run_server
 
     settings = get_settings()
     if data is None:

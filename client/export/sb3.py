@@ -23,12 +23,19 @@ from typing import Any
 import numpy as np
 
 from client.export import ExportError, ExportResult
-from client.export.folder import (DEFAULT_RATE_HZ, check_target, existing_manifest, explicit_keys, exported_manifest,
-                                  write_folder)
+from client.export.folder import (
+    DEFAULT_RATE_HZ,
+    check_target,
+    existing_manifest,
+    explicit_keys,
+    exported_manifest,
+    write_folder,
+)
 from client.export.parity import MAX_SAMPLES, compare, onnx_feeds, sample_space
 from client.export.sb3_zip import LoadedModel, load_rebuilt, load_trusting, read_zip_facts
 from client.export.vecnormalize import load_vecnormalize
 from client.spaces import ports_for_spaces
+
 
 def _normalisers(vecnorm, observation_space) -> dict[str | None, Any]:
     from gymnasium import spaces

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import typer
 
-from client.cli.options import RegistryOption, RequireSignedOption
 from client.cli.errors import err_console
+from client.cli.options import RegistryOption, RequireSignedOption
 from client.cli.output import console, print_json, safe_text
 from manifests.errors import StackError
 from runtime.cli.app import app

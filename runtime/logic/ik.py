@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from runtime.robots.ik_solver import solve_ik
-from runtime.robots.models import RobotModel
 from runtime.robots.lookup import get_robot
+from runtime.robots.models import RobotModel
 from runtime.robots.reach_policy import INPUT_PORTS, RATE_HZ, action_port, goal_port, reach_ports
 
 

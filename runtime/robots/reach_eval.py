@@ -20,7 +20,6 @@ from runtime.robots.models import RobotModel
 from runtime.robots.reach_policy import RATE_HZ
 from runtime.robots.sim import PHYSICS_HZ, RobotSim
 
-
 PHYSICS_WHERE = "pybullet 240 Hz physics, random goals in the stacking region"
 
 class ReachNode(Protocol):

@@ -179,8 +179,7 @@ def _report(line: str) -> None:
 def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
     """A forked node process: its log, its own Zenoh session, its node served until `quit`."""
     from manifests.errors import AgentpkgError
-    from runtime.transport.node_process import NodeProcess
-    from runtime.transport.node_process import die_with_parent
+    from runtime.transport.node_process import NodeProcess, die_with_parent
     from runtime.transport.zenoh_session import open_session
 
     die_with_parent()
