@@ -32,7 +32,7 @@ def smoke(tmp_path_factory):
 def test_smoke_run_writes_policy_manifest_card_and_curve(smoke):
     out, metrics = smoke
     manifest = load_manifest(out)
-    assert manifest.name == "high_arrange" and manifest.version == "1.0.0" and manifest.level == "high"
+    assert manifest.name == "high_arrange" and manifest.version == train.VERSION and manifest.level == "high"
     assert manifest.training.method == "reward"
     assert manifest.training.steps == metrics["steps"] > 0 and manifest.training.config == "smoke"
     assert metrics["gradient_steps"] > 0 and metrics["curve"][-1]["steps"] == metrics["steps"]
