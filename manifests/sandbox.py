@@ -34,6 +34,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -145,53 +146,51 @@ class _Helper:
         self.proc.wait()  # reaped: no zombie
 
 
-class _Pool:
-    """Idle helpers, handed to one caller at a time; a semaphore caps how many exist."""
+class Helper(Protocol):
+    """A helper process a `HelperPool` hands out: its process, and how it ends."""
 
-    def __init__(self):
+    proc: subprocess.Popen
+
+    def close(self, kill: bool = False) -> None: ...
+
+
+H = TypeVar("H", bound=Helper)
+
+
+class HelperPool(Generic[H]):
+    """Idle helper processes, each handed to one caller at a time; `slots` caps how many exist.
+
+    Shared by the sandbox's helpers (below) and the registry's verifier processes
+    (`registry_server.verification`): `take` gives an idle one or starts one with `make`,
+    `give_back` keeps it for the next caller, `drop` kills it (it died, hung or answered garbage)."""
+
+    def __init__(self, make: Callable[[], H], size: int):
+        self._make = make
         self._lock = threading.Lock()
-        self._idle: list[_Helper] = []
-        self._live: set[_Helper] = set()  # idle and busy: for `helper_pids` and for closing at exit
-        self._slots = threading.BoundedSemaphore(MAX_HELPERS)
+        self._idle: list[H] = []
+        self._live: set[H] = set()  # idle and busy: for `pids` and for closing at exit
+        self.slots = threading.BoundedSemaphore(size)
         self._pid = os.getpid()
 
-    def run(self, frames: list[bytes], seconds: float) -> tuple[dict, bytes] | None:
-        with self._slots:
-            for _ in range(2):
-                helper = None
-                try:
-                    helper = self._take()
-                    helper.send(frames)
-                    answer = helper.receive(time.monotonic() + seconds + _GRACE)
-                except (OSError, EOFError):
-                    # it died (killed while idle, out of memory) or could not start: a fresh one tries, once
-                    if helper is not None:
-                        self._drop(helper)
-                    continue
-                except (TimeoutError, ValueError, struct.error):
-                    if helper is not None:
-                        self._drop(helper)  # it hung or answered garbage: refused, not retried
-                    return None
-                with self._lock:
-                    self._idle.append(helper)
-                return answer
-            return None
-
-    def _drop(self, helper: _Helper) -> None:
-        helper.close(kill=True)
-        with self._lock:
-            self._live.discard(helper)
-
-    def _take(self) -> _Helper:
+    def take(self) -> H:
         with self._lock:
             if self._pid != os.getpid():  # a forked copy of the caller must not share the parent's pipes
                 self._idle, self._live, self._pid = [], set(), os.getpid()
             if self._idle:
                 return self._idle.pop()
-        helper = _Helper()
+        helper = self._make()
         with self._lock:
             self._live.add(helper)
         return helper
+
+    def give_back(self, helper: H) -> None:
+        with self._lock:
+            self._idle.append(helper)
+
+    def drop(self, helper: H) -> None:
+        helper.close(kill=True)
+        with self._lock:
+            self._live.discard(helper)
 
     def pids(self) -> list[int]:
         with self._lock:
@@ -203,6 +202,34 @@ class _Pool:
             self._live.difference_update(idle)
         for helper in idle:
             helper.close()
+
+
+class _Pool(HelperPool[_Helper]):
+    """The sandbox's helpers: at most MAX_HELPERS at once."""
+
+    def __init__(self):
+        super().__init__(_Helper, MAX_HELPERS)
+
+    def run(self, frames: list[bytes], seconds: float) -> tuple[dict, bytes] | None:
+        with self.slots:
+            for _ in range(2):
+                helper = None
+                try:
+                    helper = self.take()
+                    helper.send(frames)
+                    answer = helper.receive(time.monotonic() + seconds + _GRACE)
+                except (OSError, EOFError):
+                    # it died (killed while idle, out of memory) or could not start: a fresh one tries, once
+                    if helper is not None:
+                        self.drop(helper)
+                    continue
+                except (TimeoutError, ValueError, struct.error):
+                    if helper is not None:
+                        self.drop(helper)  # it hung or answered garbage: refused, not retried
+                    return None
+                self.give_back(helper)
+                return answer
+            return None
 
 
 _pool = _Pool()

@@ -41,6 +41,7 @@ from manifests.archive import package_limits
 from manifests.archive_stream import VerifiableFiles, keep_for_verify, read_stream
 from manifests.errors import ERRORS_BY_CODE, AgentpkgError, RegistryBusy, VerificationError
 from manifests.manifest import MANIFEST_FILE, parse_manifest
+from manifests.sandbox import HelperPool
 from manifests.verify import verify_files
 from registry_server.auth import Principal
 
@@ -142,23 +143,20 @@ class Verifiers:
 
     def __init__(self, processes: int):
         self.processes = processes
+        self._pool: HelperPool[_Helper] = HelperPool(_Helper, processes)
         self._lock = threading.Lock()
-        self._idle: list[_Helper] = []
-        self._live: set[_Helper] = set()
         self._busy: set[_Helper] = set()  # those an upload has been sent to and not yet answered
-        self._slots = threading.BoundedSemaphore(processes)
-        self._pid = os.getpid()
 
     def check(self, path: Path, limit: int, principal: Principal) -> str:
         """`check_upload` in a helper process (blocking; call it from a thread)."""
         request = {"path": str(path), "limit": limit, "token_id": principal.token_id, "scopes": list(principal.scopes)}
-        with self._slots:
+        with self._pool.slots:
             for _ in range(2):
-                helper = self._take()
+                helper = self._pool.take()
                 try:
                     helper.send(request)
                 except OSError:  # it had died while idle, before this upload reached it: a fresh one, once
-                    self._drop(helper)
+                    self._pool.drop(helper)
                     continue
                 with self._lock:
                     self._busy.add(helper)
@@ -177,7 +175,7 @@ class Verifiers:
                                             "s; refused", hint="Check the package with `agentpkg verify`.") from None
                 with self._lock:
                     self._busy.discard(helper)
-                    self._idle.append(helper)
+                self._pool.give_back(helper)
                 return _answer(answer)
         raise VerificationError(f"{SOURCE}: the registry could not start a verifier process; nothing was published",
                                 hint="Tell the registry admin (the server log has the details).")
@@ -187,33 +185,16 @@ class Verifiers:
         with self._lock:
             return [h.proc.pid for h in self._busy]
 
-    def _take(self) -> _Helper:
-        with self._lock:
-            if self._pid != os.getpid():  # a forked copy must not share the parent's pipes
-                self._idle, self._live, self._pid = [], set(), os.getpid()
-            if self._idle:
-                return self._idle.pop()
-        helper = _Helper()
-        with self._lock:
-            self._live.add(helper)
-        return helper
-
     def _drop(self, helper: _Helper) -> None:
-        helper.close(kill=True)
+        self._pool.drop(helper)
         with self._lock:
-            self._live.discard(helper)
             self._busy.discard(helper)
 
     def pids(self) -> list[int]:
-        with self._lock:
-            return [h.proc.pid for h in self._live]
+        return self._pool.pids()
 
     def close(self) -> None:
-        with self._lock:
-            idle, self._idle = self._idle, []
-            self._live.difference_update(idle)
-        for helper in idle:
-            helper.close()
+        self._pool.close()
 
 
 def _answer(answer: dict) -> str:
