@@ -56,11 +56,7 @@ FRACTION_METRICS: list[str] = []
 
 
 def register_metric(metric: Metric) -> Metric:
-    known = METRICS.get(metric.name)
-    if known is not None and known != metric:
-        raise ValueError(f"metric '{metric.name}' is registered already, as {known}")
-    METRICS[metric.name] = metric
-    _refresh()
+    _add(METRICS, "metric", metric.name, metric)
     return metric
 
 
@@ -69,12 +65,17 @@ def register_evaluator(evaluator: Evaluator) -> Evaluator:
     unknown = [m for m in evaluator.metrics if m not in METRICS]
     if unknown:
         raise ValueError(f"evaluator '{evaluator.name}' measures unregistered metrics: {', '.join(unknown)}")
-    known = EVALUATOR_INFO.get(evaluator.name)
-    if known is not None and known != evaluator:
-        raise ValueError(f"evaluator '{evaluator.name}' is registered already, as {known}")
-    EVALUATOR_INFO[evaluator.name] = evaluator
-    _refresh()
+    _add(EVALUATOR_INFO, "evaluator", evaluator.name, evaluator)
     return evaluator
+
+
+def _add(table: dict, what: str, name: str, entry: object) -> None:
+    """Registers `entry` under `name`; a name once registered keeps its metadata."""
+    known = table.get(name)
+    if known is not None and known != entry:
+        raise ValueError(f"{what} '{name}' is registered already, as {known}")
+    table[name] = entry
+    _refresh()
 
 
 def _refresh() -> None:

@@ -267,6 +267,15 @@ def _leaves(data: Any, path: tuple) -> dict[tuple, Any]:
     return {path: data}
 
 
+def _changed_leaves(old: Any, new: Any):
+    """(path, old value, new value) for each leaf that differs, in the old form's order, then the new's."""
+    olds, news = _leaves(old, ()), _leaves(new, ())
+    for path in list(olds) + [p for p in news if p not in olds]:
+        a, b = olds.get(path), news.get(path)
+        if a != b:
+            yield path, a, b
+
+
 def _path_text(path: tuple) -> str:
     return " ".join(str(part).lstrip("@") for part in path)
 
@@ -297,12 +306,8 @@ def _close(old: Any, new: Any) -> bool:
 def _element_changes(kind: str, name: str, old: dict | None, new: dict | None, label: str) -> list[Change]:
     if old is None or new is None:
         return [Change(f"{kind} {name}", old, new)]
-    olds, news = _leaves(old, ()), _leaves(new, ())
     changes = []
-    for path in list(olds) + [p for p in news if p not in olds]:
-        a, b = olds.get(path), news.get(path)
-        if a == b:
-            continue
+    for path, a, b in _changed_leaves(old, new):
         head = str(path[0]) if path else ""
         if kind == "joint":
             unit, harmless = _joint_unit(str(old.get("@type", "")), path), False
@@ -318,12 +323,8 @@ def _robot_file_changes(old: dict, new: dict) -> list[Change]:
     arm = old.get("arm")
     joints = [str(j) for j in arm.get("joints") or []] if isinstance(arm, dict) and isinstance(arm.get("joints"), list) \
         else []
-    olds, news = _leaves(old, ()), _leaves(new, ())
     changes = []
-    for path in list(olds) + [p for p in news if p not in olds]:
-        a, b = olds.get(path), news.get(path)
-        if a == b:
-            continue
+    for path, a, b in _changed_leaves(old, new):
         field = ".".join(str(p) for p in path)
         per_joint = path[:1] == ("arm",) and path[-1] in ("ready", "lower", "upper", "velocity", "effort")
         if per_joint and isinstance(a, list) and isinstance(b, list) and len(a) == len(b) == len(joints):
