@@ -35,10 +35,10 @@ from client.retry import RetryPolicy
 from client.settings import Settings
 from manifests.archive_stream import pack_files
 from manifests.errors import ConfigError
-from registry_server.asgi import WORKER_HEADER_VARIABLE
 from registry_server.config import RegistryConfig
 from registry_server.service import RegistryService
 from tests.factory import manifest_dict, write_agent
+from tests.load import serve_workers
 from tests.registry_fixtures import RUNNER, cli_app, free_port
 
 WORKERS = 4
@@ -84,25 +84,9 @@ class Workers:
 def workers(postgres_cluster, tmp_path_factory):
     root = tmp_path_factory.mktemp("workers")
     database = postgres_cluster.new_database(template=None)  # empty: the parent migrates it on start
-    port = free_port()
-    log = root / "serve.log"
-    env = {**os.environ, "AGENTPKG_HOME": str(root / "home"), WORKER_HEADER_VARIABLE: "1"}
-    env.pop("AGENTPKG_REGISTRY", None)
-    with open(log, "wb") as out:
-        process = subprocess.Popen(
-            [str(Path(sys.executable).with_name("agentpkg")), "serve", "--data", str(root / "data"), "--port", str(port),
-             "--database", database.replace("postgresql+psycopg://", "postgresql://"), "--workers", str(WORKERS)],
-            env=env, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    _wait_healthy(url, process, log)
-    server = Workers(url, (root / "data" / "admin-token").read_text().strip(), process, log)
-    yield server
-    process.terminate()
-    try:
-        process.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
+    url = database.replace("postgresql+psycopg://", "postgresql://")
+    with serve_workers(root, url, WORKERS, free_port()) as served:
+        yield Workers(served.url, served.admin_token, served.process, served.log)
     postgres_cluster.drop_database(database)
 
 

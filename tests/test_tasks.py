@@ -11,30 +11,17 @@ import tomllib
 from pathlib import Path
 
 import pytest
-import tomli_w
 
 from manifests.errors import StackError
 from manifests.stack import DEFAULT_TASK, load_stack
-from runtime import session
 from runtime.tasks import get_task, known, task_of
 from runtime.tasks.stacking.schema import WorkspaceSpec
 from runtime.tasks.stacking.trial import Trial
 from runtime.trials import random_trials
 from tests.factory import GRID_STACK as GRID
+from tests.test_stack_problems import refusal, write
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def write(folder: Path, data: dict) -> Path:
-    path = folder / "stack.toml"
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
-def refusal(path: Path) -> str:
-    with pytest.raises(StackError) as caught:
-        session.load(path)
-    return str(caught.value)
 
 
 def test_stacking_is_a_registered_task_and_every_stack_without_a_task_is_one():
