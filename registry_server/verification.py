@@ -40,8 +40,8 @@ from typing import AsyncIterator
 from manifests.archive import package_limits
 from manifests.archive_stream import VerifiableFiles, keep_for_verify, read_stream
 from manifests.errors import ERRORS_BY_CODE, AgentpkgError, RegistryBusy, VerificationError
+from manifests.helper_pool import HelperPool
 from manifests.manifest import MANIFEST_FILE, parse_manifest
-from manifests.sandbox import HelperPool
 from manifests.verify import verify_files
 from registry_server.auth import Principal
 
