@@ -11,10 +11,10 @@ code lives. See docs/python-api.md.
 """
 from __future__ import annotations
 
-from client.agent import Agent, load
-from client.evaluate import EvalResult, evaluate
-from client.gym_policy import as_gymnasium_policy
-from manifests.errors import (
+from agentpkg.client.agent import Agent, load
+from agentpkg.client.evaluate import EvalResult, evaluate
+from agentpkg.client.gym_policy import as_gymnasium_policy
+from agentpkg.manifests.errors import (
                               AgentpkgError,
                               ArchiveError,
                               IntegrityError,
@@ -23,8 +23,8 @@ from manifests.errors import (
                               NotFound,
                               VerificationError,
 )
-from manifests.manifest import AgentManifest
-from manifests.ports import Port
+from agentpkg.manifests.manifest import AgentManifest
+from agentpkg.manifests.ports import Port
 
 __all__ = [
     "Agent", "AgentManifest", "AgentpkgError", "ArchiveError", "EvalResult", "IntegrityError", "InterfaceMismatch",

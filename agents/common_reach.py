@@ -1,4 +1,4 @@
-"""The reach recipe's training code (`python -m agents.low_reach.train --robot NAME_OR_FILE`): SB3
+"""The reach recipe's training code (`python -m agentpkg.agents.low_reach.train --robot NAME_OR_FILE`): SB3
 PPO on the batched kinematic simulation, ONNX export with the feature normalisation folded in, and
 the manifest, metrics and training curve written from what the run measured. Generic over
 `RobotModel`: the same configuration trains every arm; nothing here names one.
@@ -25,9 +25,9 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from agents.sharded_ppo import ShardedPPO
-from runtime.robots.models import RobotModel
-from runtime.robots.reach_sim import FINE_SCALE, BatchedReachSim, ReachFeatures, ReachTask
+from agentpkg.agents.sharded_ppo import ShardedPPO
+from agentpkg.runtime.robots.models import RobotModel
+from agentpkg.runtime.robots.reach_sim import FINE_SCALE, BatchedReachSim, ReachFeatures, ReachTask
 
 # -- configuration ---------------------------------------------------------------------------------
 
@@ -333,7 +333,7 @@ def train(robot: RobotModel, cfg: PPOConfig, out: Path, seed: int = 0, log=print
     load_end = _load_average()
     export_onnx(model, norm, robot, out / "policy.onnx")
 
-    from runtime.robots.reach_policy import ReachPolicy
+    from agentpkg.runtime.robots.reach_policy import ReachPolicy
 
     onnx_policy = ReachPolicy(out / "policy.onnx", robot)
     parity = onnx_parity(model, norm, onnx_policy, robot, cfg.task, seed)
@@ -350,7 +350,7 @@ def train(robot: RobotModel, cfg: PPOConfig, out: Path, seed: int = 0, log=print
     }
     (out / "metrics.json").write_text(json.dumps(facts, indent=1) + "\n")
     plot_curve(callback.curve, out / "training_curve.png", f"{robot_name} ({cfg.name})", sim_eval["within_5mm"])
-    from agents.low_reach.manifest import write_reach_manifest
+    from agentpkg.agents.low_reach.manifest import write_reach_manifest
 
     write_reach_manifest(out, robot, facts)
     return facts

@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking import grid
 
 QFunction = Callable[[np.ndarray], np.ndarray]
 
@@ -49,7 +49,7 @@ def repackage(folder: Path, fields: dict) -> Path:
     """`folder/agent.toml` written again with `fields` (name, version, description, interface...) and the
     training and evaluation facts the manifest there records: what changes a package without
     changing its weights (published versions are immutable, so `fields` carries a new version)."""
-    from manifests.manifest import AgentManifest, dump_manifest, load_manifest
+    from agentpkg.manifests.manifest import AgentManifest, dump_manifest, load_manifest
 
     path = Path(folder) / "agent.toml"
     recorded = load_manifest(path).model_dump(mode="json", exclude_none=True, include={"training", "evaluation"})

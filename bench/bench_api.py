@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from agentpkg.client.agent import Agent, load
+from agentpkg.manifests.onnx_policy import sample_inputs
 from bench.common import Result, compare, in_rounds
-from client.agent import Agent, load
-from manifests.onnx_policy import sample_inputs
 
 ROOT = Path(__file__).resolve().parent.parent
 AGENTS = ["low_reach_ur5e", "high_stacking"]

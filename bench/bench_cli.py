@@ -19,10 +19,10 @@ from pathlib import Path
 
 import tomli_w
 
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 from bench.common import Result, compare, interleaved, median
-from manifests.archive_stream import pack_files
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
 from tests.factory import manifest_dict, mlp_onnx
 
 ROUNDS = 10
@@ -37,7 +37,7 @@ def _script(name: str) -> list[str]:
     installed = Path(sys.executable).with_name(name)
     if installed.is_file():
         return [str(installed)]
-    module = "client.cli.app" if name == "agentpkg" else "runtime.cli.app"
+    module = "agentpkg.client.cli.app" if name == "agentpkg" else "agentpkg.runtime.cli.app"
     return [sys.executable, "-c", f"from {module} import main; main()"]
 
 

@@ -60,7 +60,7 @@ def _first_action_s(code: str, env: dict[str, str]) -> float:
 
 
 def run() -> list[Result]:
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     with tempfile.TemporaryDirectory() as home:
         env = {**os.environ, "AGENTPKG_HOME": home}

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agentpkg.runtime.tasks.stacking import grid
 from bench.common import Result, compare, in_rounds, interleaved
-from runtime.tasks.stacking import grid
 
 AGENT = Path(__file__).resolve().parents[1] / "agents" / "high_stacking"
 CHUNK = 2_000  # steps per timed sample
@@ -55,9 +55,9 @@ def _latency() -> list[Result]:
     torch.set_num_threads(1)
     from stable_baselines3 import DQN
 
-    from agents.grid_package import onnx_q_function
-    from agents.high_stacking.network import EECentredExtractor
-    from manifests.manifest import load_manifest
+    from agentpkg.agents.grid_package import onnx_q_function
+    from agentpkg.agents.high_stacking.network import EECentredExtractor
+    from agentpkg.manifests.manifest import load_manifest
 
     manifest = load_manifest(AGENT)
     hyper = manifest.training.hyperparameters
@@ -94,7 +94,7 @@ def _latency() -> list[Result]:
 
 
 def _print_training_facts() -> None:
-    from manifests.manifest import load_manifest
+    from agentpkg.manifests.manifest import load_manifest
 
     training = load_manifest(AGENT).training
     print(f"# high_stacking training, as recorded in agent.toml (not measured here, no baseline): "

@@ -31,12 +31,12 @@ from pathlib import Path
 import httpx
 import tomli_w
 
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests import archive_stream
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 from bench.bench_registry import HIDDEN_FOR_1MB, Homes, _archive, _free_port, _start_server
 from bench.common import Result, compare, in_rounds, interleaved, median
-from client.registry import open_registry
-from manifests import archive_stream
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
 from tests.factory import manifest_dict, mlp_onnx
 
 ROUNDS = 30
@@ -257,7 +257,7 @@ def _big(root: Path) -> list[Result]:
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
     server = _start_server(data, port)
-    cli = [sys.executable, "-c", "from client.cli.app import main; main()"]
+    cli = [sys.executable, "-c", "from agentpkg.client.cli.app import main; main()"]
     try:
         env = {**os.environ, "AGENTPKG_HOME": str(root / "home"), "AGENTPKG_REGISTRY": url,
                "AGENTPKG_TOKEN": (data / "admin-token").read_text().strip()}

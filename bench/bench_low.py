@@ -22,8 +22,8 @@ AGENTS = Path(__file__).resolve().parent.parent / "agents"
 
 
 def _env_throughput(robot_name: str) -> Result:
-    from runtime.robots import get_robot
-    from runtime.robots.reach_sim import BatchedReachSim, ReachTask
+    from agentpkg.runtime.robots import get_robot
+    from agentpkg.runtime.robots.reach_sim import BatchedReachSim, ReachTask
 
     robot = get_robot(robot_name)
     batched = BatchedReachSim(robot, 1024, ReachTask())
@@ -47,12 +47,12 @@ def _env_throughput(robot_name: str) -> Result:
 def _latency(robot_name: str) -> list[Result]:
     import torch
 
-    from agents.common_reach import PPOConfig, ReachVecEnv, export_onnx, make_model
-    from runtime.logic.ik import IKController
-    from runtime.robots import get_robot
-    from runtime.robots.reach_policy import ReachPolicy
-    from runtime.robots.reach_sim import BatchedReachSim, ReachFeatures
-    from runtime.robots.sim import RobotSim
+    from agentpkg.agents.common_reach import PPOConfig, ReachVecEnv, export_onnx, make_model
+    from agentpkg.runtime.logic.ik import IKController
+    from agentpkg.runtime.robots import get_robot
+    from agentpkg.runtime.robots.reach_policy import ReachPolicy
+    from agentpkg.runtime.robots.reach_sim import BatchedReachSim, ReachFeatures
+    from agentpkg.runtime.robots.sim import RobotSim
 
     torch.set_num_threads(1)
     robot = get_robot(robot_name)
@@ -94,7 +94,7 @@ def _print_training_facts(robot_name: str) -> None:
     the CPU time says what the run itself cost). Recorded by the recipe, not re-measured here."""
     import json
 
-    from manifests.manifest import load_manifest
+    from agentpkg.manifests.manifest import load_manifest
 
     folder = AGENTS / f"low_reach_{robot_name}"
     if not (folder / "agent.toml").is_file():
@@ -111,11 +111,11 @@ PHYSICS_GOALS = 20  # per arm: ~1 s of DIRECT physics each for the agent and for
 
 def _physics_success(robot_name: str) -> list[Result]:
     """The shipped agent's within-5-mm rate in PyBullet vs the IK node's on the same goals."""
-    from manifests.manifest import load_manifest
-    from runtime.logic.ik import IKController
-    from runtime.robots import get_robot
-    from runtime.robots.reach_eval import evaluate_reach, stacking_goals
-    from runtime.robots.reach_policy import ReachPolicy
+    from agentpkg.manifests.manifest import load_manifest
+    from agentpkg.runtime.logic.ik import IKController
+    from agentpkg.runtime.robots import get_robot
+    from agentpkg.runtime.robots.reach_eval import evaluate_reach, stacking_goals
+    from agentpkg.runtime.robots.reach_policy import ReachPolicy
 
     folder = AGENTS / f"low_reach_{robot_name}"
     if not (folder / "agent.toml").is_file():
@@ -131,7 +131,7 @@ def _physics_success(robot_name: str) -> list[Result]:
 
 def shipped_arms() -> list[str]:
     """Every arm in the shipped robots folder (a user's robots are not benchmarked)."""
-    from runtime.robots.models import SHIPPED_DIR
+    from agentpkg.runtime.robots.models import SHIPPED_DIR
 
     return sorted(path.parent.name for path in SHIPPED_DIR.glob("*/robot.toml"))
 

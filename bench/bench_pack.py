@@ -5,8 +5,8 @@ import tarfile
 import tempfile
 from pathlib import Path
 
+from agentpkg.client.package import pack_folder, verify_path
 from bench.common import Result, compare, interleaved
-from client.package import pack_folder, verify_path
 from tests.factory import mlp_onnx, write_agent
 
 

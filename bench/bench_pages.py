@@ -19,11 +19,11 @@ from pathlib import Path
 import httpx
 import tomli_w
 
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.serve import ThreadedServer
+from agentpkg.registry_server.service import RegistryService
 from bench.common import Result, compare, in_rounds
-from manifests.archive_stream import pack_files
-from registry_server.config import RegistryConfig
-from registry_server.serve import ThreadedServer
-from registry_server.service import RegistryService
 from tests.factory import manifest_dict, mlp_onnx
 
 ROUNDS = 200

@@ -2,7 +2,7 @@
 (PPO's update on every core, `agents/sharded_ppo.py`) against the old single-thread recipe, same run.
 
 The arm is the hand-written Kinova Gen3-like 7-DoF description of `tests/robots/gen3` (a test/bench
-robot, not a product arm). Each run is the real command, `python -m agents.low_reach.train --robot
+robot, not a product arm). Each run is the real command, `python -m agentpkg.agents.low_reach.train --robot
 tests/robots/gen3/robot.toml`, in its own process, with `--threads 1` for the old recipe (its
 update is SB3's bit for bit: tests/test_reach_recipe_threads.py) and the default threads for the
 new; the figures are the ones the recipe itself writes into metrics.json and agent.toml (wall and
@@ -42,7 +42,7 @@ def _load() -> float:
 
 def train_once(threads: int | None, steps: int | None, physics_episodes: int, folder: Path) -> dict:
     """One recipe run in a fresh process; its own recorded facts, the load around it."""
-    command = [sys.executable, "-m", "agents.low_reach.train", "--robot", str(GEN3), "--out", str(folder),
+    command = [sys.executable, "-m", "agentpkg.agents.low_reach.train", "--robot", str(GEN3), "--out", str(folder),
                "--physics-episodes", str(physics_episodes)]
     if threads is not None:
         command += ["--threads", str(threads)]
@@ -53,7 +53,7 @@ def train_once(threads: int | None, steps: int | None, physics_episodes: int, fo
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{done.stderr[-2000:]}")
     metrics = json.loads((folder / "metrics.json").read_text())
-    from manifests.manifest import load_manifest
+    from agentpkg.manifests.manifest import load_manifest
 
     physics = {e.metric: e.value for e in load_manifest(folder).evaluation if "pybullet" in e.where}
     return {"wall_s": metrics["wall_time_s"], "cpu_s": metrics["cpu_time_s"], "threads": metrics["threads"],

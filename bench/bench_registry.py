@@ -21,14 +21,14 @@ from pathlib import Path
 import httpx
 import tomli_w
 
+from agentpkg.client.registry import open_registry
+from agentpkg.client.settings import Settings
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.manifest import parse_manifest
+from agentpkg.registry_server.auth import LOCAL
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 from bench.common import Result, compare, interleaved
-from client.registry import open_registry
-from client.settings import Settings
-from manifests.archive_stream import pack_files
-from manifests.manifest import parse_manifest
-from registry_server.auth import LOCAL
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
 from tests.factory import manifest_dict, mlp_onnx
 
 HIDDEN_FOR_1MB = 37_000  # (5 + 2) floats per hidden unit: ~1 MB of weights
@@ -44,7 +44,7 @@ def _archive(name: str, version: str, onnx: bytes, robot: str = "toy") -> bytes:
 def _start_server(data: Path, port: int) -> subprocess.Popen:
     # its output goes to a file: an undrained pipe fills with access-log lines and stalls the server
     log = data.parent / "server.log"
-    server = subprocess.Popen([sys.executable, "-c", "from client.cli.app import main; main()", "serve",
+    server = subprocess.Popen([sys.executable, "-c", "from agentpkg.client.cli.app import main; main()", "serve",
                                "--port", str(port), "--data", str(data)], stdout=log.open("w"),
                               stderr=subprocess.STDOUT, env={**os.environ, "AGENTPKG_HOME": str(data.parent)})
     for _ in range(600):

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import pybullet
 
+from agentpkg.runtime import session
+from agentpkg.runtime.gif import GifRecorder
+from agentpkg.runtime.scheduler import Scheduler
+from agentpkg.runtime.trials import episodes, trials_from_file
 from bench.common import Result, median, percentile
-from runtime import session
-from runtime.gif import GifRecorder
-from runtime.scheduler import Scheduler
-from runtime.trials import episodes, trials_from_file
 
 ROOT = Path(__file__).resolve().parent.parent
 STACKS = ["panda_stack", "ur5e_stack", "panda_ik_stack", "ur5e_ik_stack"]
@@ -35,7 +35,7 @@ if os.environ.get("BENCH_RUNTIME_STACKS"):  # a subset, for a quick look
 GIF_STACK = "panda_stack"
 AGENTS = ["high_stacking", "low_reach_panda", "low_reach_ur5e"]
 REPEATS = 5
-TAPED_MODULES = ("runtime.worlds.pybullet_world", "runtime.worlds.scene", "runtime.worlds.grasp_assist", "runtime.robots.sim")
+TAPED_MODULES = ("agentpkg.runtime.worlds.pybullet_world", "agentpkg.runtime.worlds.scene", "agentpkg.runtime.worlds.grasp_assist", "agentpkg.runtime.robots.sim")
 
 
 class _Tape:
@@ -157,7 +157,7 @@ def run() -> list[Result]:
     with tempfile.TemporaryDirectory() as home:
         os.environ["AGENTPKG_HOME"] = home
         os.environ.pop("AGENTPKG_REGISTRY", None)
-        from client.registry import open_registry
+        from agentpkg.client.registry import open_registry
 
         with open_registry() as registry:
             for name in AGENTS:
@@ -175,7 +175,7 @@ def sections(name: str, repeats: int = 5) -> dict[str, float]:
     import importlib
     import sys
 
-    from runtime.scheduler import Bus
+    from agentpkg.runtime.scheduler import Bus
 
     clock, spent = time.process_time, {}
 
@@ -196,7 +196,7 @@ def sections(name: str, repeats: int = 5) -> dict[str, float]:
     episode = episodes(trial, seed=0)[0]
     with tempfile.TemporaryDirectory() as home:
         os.environ["AGENTPKG_HOME"] = home
-        from client.registry import open_registry
+        from agentpkg.client.registry import open_registry
 
         with open_registry() as registry:
             for agent in AGENTS:

@@ -15,17 +15,17 @@ import tempfile
 import time
 from pathlib import Path
 
+from agentpkg.client.keys import generate
+from agentpkg.client.package import load_package
+from agentpkg.client.registry import open_registry
+from agentpkg.client.settings import get_settings
+from agentpkg.client.trust import trust_key
+from agentpkg.manifests.archive import sha256_hex
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.registry_server import certify
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 from bench.common import Result, compare
-from client.keys import generate
-from client.package import load_package
-from client.registry import open_registry
-from client.settings import get_settings
-from client.trust import trust_key
-from manifests.archive import sha256_hex
-from manifests.archive_stream import pack_files
-from registry_server import certify
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
 
 ROOT = Path(__file__).resolve().parent.parent
 UR5E = ROOT / "agents" / "low_reach_ur5e"
@@ -74,7 +74,7 @@ def _renamed(files: dict[str, bytes], name: str) -> bytes:
 
 
 def _certificate_figures(folder: Path) -> list[Result]:
-    from runtime.certify_eval import reach_pybullet
+    from agentpkg.runtime.certify_eval import reach_pybullet
 
     folder.mkdir(parents=True)
     (folder / "registry.toml").write_text(f"certify_episodes = {GOALS}\n")

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from agentpkg.manifests import sandbox
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.manifests.onnx_policy import inspect_onnx_graph
 from bench.common import Result, compare, interleaved
-from manifests import sandbox
-from manifests.manifest import load_manifest
-from manifests.onnx_policy import inspect_onnx_graph
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 

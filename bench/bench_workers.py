@@ -24,12 +24,12 @@ from pathlib import Path
 
 import httpx
 
+from agentpkg.client.registry import open_registry
+from agentpkg.registry_server.asgi import WORKER_HEADER_VARIABLE
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 from bench.bench_registry import Homes, _archive, _free_port
 from bench.common import Result, median, percentile
-from client.registry import open_registry
-from registry_server.asgi import WORKER_HEADER_VARIABLE
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
 from tests import postgres
 from tests.factory import mlp_onnx
 

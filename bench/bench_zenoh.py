@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agentpkg.manifests.ports import Port
 from bench.common import Result, compare, median, percentile
-from manifests.ports import Port
 
 ROOT = Path(__file__).resolve().parent.parent
 ROUNDS = 2000
@@ -31,8 +31,8 @@ def port(size: int) -> Port:
 
 def _echo(endpoint: str, size: int) -> None:
     """The far end: echo every ping back (decoding and re-encoding in wire mode)."""
-    from runtime.transport import wire
-    from runtime.transport.zenoh_session import open_session
+    from agentpkg.runtime.transport import wire
+    from agentpkg.runtime.transport.zenoh_session import open_session
 
     session = open_session(connect=[endpoint])
     pong = session.declare_publisher("bench/pong")
@@ -50,8 +50,8 @@ def _echo(endpoint: str, size: int) -> None:
 
 
 def round_trips(size: int) -> tuple[list[float], list[float]]:
-    from runtime.transport import wire
-    from runtime.transport.zenoh_session import free_loopback_endpoint, open_session
+    from agentpkg.runtime.transport import wire
+    from agentpkg.runtime.transport.zenoh_session import free_loopback_endpoint, open_session
 
     endpoint = free_loopback_endpoint()
     router = open_session(listen=[endpoint])
@@ -93,10 +93,10 @@ def round_trips(size: int) -> tuple[list[float], list[float]]:
 def episodes_interleaved(stack: Path, trials, rounds: int) -> tuple[list[float], list[float], float]:
     """Wall seconds per episode, zenoh and in-process, the same trials and seed, one of each per
     round (ABBA), on one started coordinator and one scheduler; and whether the results agreed."""
-    from runtime import session
-    from runtime.scheduler import Scheduler
-    from runtime.transport.coordinator import zenoh_coordinator
-    from runtime.trials import episodes
+    from agentpkg.runtime import session
+    from agentpkg.runtime.scheduler import Scheduler
+    from agentpkg.runtime.transport.coordinator import zenoh_coordinator
+    from agentpkg.runtime.trials import episodes
 
     runs = episodes(trials, seed=0)
     inprocess = session.load(stack)
@@ -122,10 +122,10 @@ def episodes_interleaved(stack: Path, trials, rounds: int) -> tuple[list[float],
 def startup_interleaved(stack: Path, rounds: int) -> tuple[list[float], list[float]]:
     """Seconds to be ready to run the first episode: zenoh (prestart, load, checks, every node
     process up) vs in-process (load, checks, the scheduler), one of each per round (ABBA)."""
-    from runtime import session
-    from runtime.scheduler import Scheduler
-    from runtime.transport import launcher
-    from runtime.transport.coordinator import zenoh_coordinator
+    from agentpkg.runtime import session
+    from agentpkg.runtime.scheduler import Scheduler
+    from agentpkg.runtime.transport import launcher
+    from agentpkg.runtime.transport.coordinator import zenoh_coordinator
 
     def zenoh():
         launcher.prestart(stack, False)
@@ -156,7 +156,7 @@ def startup_interleaved(stack: Path, rounds: int) -> tuple[list[float], list[flo
 def command_ready(stack: Path, trials_file: Path, rounds: int) -> tuple[list[float], list[float]]:
     """`runtime run --transport zenoh` from its process start to every node ready (the report's
     ready_s), vs `python -c pass` run once per node process (a floor no start-up can beat), ABBA."""
-    nodes = 1 + len(__import__("manifests.stack", fromlist=["load_stack"]).load_stack(stack)[0].nodes)
+    nodes = 1 + len(__import__("agentpkg.manifests.stack", fromlist=["load_stack"]).load_stack(stack)[0].nodes)
     subject, baseline = [], []
     cpu: list[tuple[float, float]] = []
 
@@ -186,8 +186,8 @@ def run() -> list[Result]:
         results.append(compare(f"zenoh round trip {size} floats (header + checks)", framed, bare, "bare zenoh",
                                scale=1e6, unit="us", goal="<= 1.2x",
                                note=f"p99 {percentile(framed, 99) * 1e6:.0f} vs {percentile(bare, 99) * 1e6:.0f} us"))
-    from client.registry import open_registry
-    from runtime.trials import random_trials, trials_from_file
+    from agentpkg.client.registry import open_registry
+    from agentpkg.runtime.trials import random_trials, trials_from_file
 
     with tempfile.TemporaryDirectory() as home:
         os.environ["AGENTPKG_HOME"] = home  # a scratch registry for the shipped high-level agent

@@ -24,15 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
-from client.package import LoadedPackage, load_installed, verify_path
-from manifests.archive import ARCHIVE_SUFFIX, sha256_hex
-from manifests.archive_stream import pack_files
-from manifests.errors import ManifestError, NotFound
-from manifests.manifest import AgentManifest
-from manifests.policy_runner import PolicyRunner
-from manifests.ports import Port
-from manifests.semver import Requirement
-from manifests.verify import VerifiedPackage
+from agentpkg.client.package import LoadedPackage, load_installed, verify_path
+from agentpkg.manifests.archive import ARCHIVE_SUFFIX, sha256_hex
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.errors import ManifestError, NotFound
+from agentpkg.manifests.manifest import AgentManifest
+from agentpkg.manifests.policy_runner import PolicyRunner
+from agentpkg.manifests.ports import Port
+from agentpkg.manifests.semver import Requirement
+from agentpkg.manifests.verify import VerifiedPackage
 
 
 class Agent:
@@ -139,7 +139,7 @@ def load(source: str | os.PathLike, *, strict: bool = False, registry: str | Non
         raise NotFound(f"'{text}' is neither a requirement (NAME or NAME@REQ) nor an agent path: {error.message}",
                        hint="Agent names are lowercase letters, digits and underscores; give a folder as ./NAME.") \
             from None
-    from client.registry import open_registry  # the registry (and its backends) only when one is needed
+    from agentpkg.client.registry import open_registry  # the registry (and its backends) only when one is needed
 
     notes: list[str] = []  # e.g. a yanked exact pin: kept as the agent's warnings
     try:

@@ -16,9 +16,9 @@ from typing import TypeVar
 
 from pydantic import TypeAdapter, ValidationError
 
-from manifests.api_schema import MAX_JSON_BYTES, RegistryLimits, SignedVersion  # noqa: F401 (MAX_JSON_BYTES: re-exported)
-from manifests.errors import InvalidAnswer, NotFound
-from manifests.semver import Requirement
+from agentpkg.manifests.api_schema import MAX_JSON_BYTES, RegistryLimits, SignedVersion  # noqa: F401 (MAX_JSON_BYTES: re-exported)
+from agentpkg.manifests.errors import InvalidAnswer, NotFound
+from agentpkg.manifests.semver import Requirement
 
 # what a registry that announces no limit (older than /limits) is taken to accept: its old default
 UNANNOUNCED_PACKAGE_LIMIT = 64 * 1024 * 1024

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Protocol, runtime_checkable
 
-from manifests import api_schema as api
+from agentpkg.manifests import api_schema as api
 
 Progress = Callable[[int, int], None]  # (bytes so far, bytes in all)
 

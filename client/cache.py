@@ -23,10 +23,10 @@ from typing import BinaryIO, Callable
 
 from pydantic import ValidationError
 
-from client.answers import parse_answer
-from client.backend import Sink
-from manifests.api_schema import SignedVersion
-from manifests.errors import AgentpkgError, IntegrityError
+from agentpkg.client.answers import parse_answer
+from agentpkg.client.backend import Sink
+from agentpkg.manifests.api_schema import SignedVersion
+from agentpkg.manifests.errors import AgentpkgError, IntegrityError
 
 TMP_PREFIX = ".tmp-"
 RECORD_SUFFIX = ".json"

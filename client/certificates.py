@@ -22,12 +22,12 @@ from pathlib import Path
 
 import tomli_w
 
-from client.file_modes import TRUST_ANCHOR, check_mode
-from manifests.claims import compare_claims
-from manifests.errors import AgentpkgError, ConfigError, IntegrityError, NotFound
-from manifests.manifest import AgentManifest, write_atomic
-from manifests.signatures import CERTIFICATE_KIND, canonical_payload, check_public_key, key_id, verify
-from manifests.toml_safe import load_toml_file
+from agentpkg.client.file_modes import TRUST_ANCHOR, check_mode
+from agentpkg.manifests.claims import compare_claims
+from agentpkg.manifests.errors import AgentpkgError, ConfigError, IntegrityError, NotFound
+from agentpkg.manifests.manifest import AgentManifest, write_atomic
+from agentpkg.manifests.signatures import CERTIFICATE_KIND, canonical_payload, check_public_key, key_id, verify
+from agentpkg.manifests.toml_safe import load_toml_file
 
 PINS_FILE = "registry-keys.toml"
 MAX_PINS = 1000

@@ -16,12 +16,12 @@ from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from client.file_modes import SECRET, check_mode
-from manifests.errors import ConfigError
-from manifests.manifest import write_atomic
+from agentpkg.client.file_modes import SECRET, check_mode
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.manifests.manifest import write_atomic
 
 if TYPE_CHECKING:  # only a type here: settings reads the saved default registry through this module
-    from client.settings import Settings
+    from agentpkg.client.settings import Settings
 
 MAX_FILE_BYTES = 1024 * 1024
 

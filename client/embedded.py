@@ -17,13 +17,13 @@ from typing import TYPE_CHECKING, Callable, Iterator, TypeVar
 
 from pydantic import ValidationError
 
-from client.answers import refusal
-from client.backend import Progress, Served, Sink
-from manifests import api_schema as api
-from registry_server.config import RegistryConfig
+from agentpkg.client.answers import refusal
+from agentpkg.client.backend import Progress, Served, Sink
+from agentpkg.manifests import api_schema as api
+from agentpkg.registry_server.config import RegistryConfig
 
 if TYPE_CHECKING:
-    from registry_server.service import RegistryService
+    from agentpkg.registry_server.service import RegistryService
 
 T = TypeVar("T")
 
@@ -39,7 +39,7 @@ class EmbeddedBackend:
 
     @cached_property
     def service(self) -> RegistryService:
-        from registry_server.service import RegistryService  # SQLAlchemy: only where the service is needed
+        from agentpkg.registry_server.service import RegistryService  # SQLAlchemy: only where the service is needed
 
         return RegistryService(self.config)
 
@@ -103,8 +103,8 @@ class EmbeddedBackend:
     def search(self, *, text: str | None = None, level: str | None = None, robot: str | None = None,
                goal: str | None = None, action: str | None = None, observation: str | None = None,
                kind: str | None = None, limit: int = 100) -> list[api.SearchHit]:
-        from registry_server import reading
-        from registry_server.search import SearchQuery, search
+        from agentpkg.registry_server import reading
+        from agentpkg.registry_server.search import SearchQuery, search
 
         query = SearchQuery(text=text, level=level, robot=robot, goal=goal, action=action, observation=observation,
                             kind=kind, limit=limit)
@@ -139,20 +139,20 @@ class EmbeddedBackend:
         return self._answer("gc", lambda: self.service.gc(grace_s=grace_s))
 
     def registry_key(self) -> api.RegistryKeyAnswer:
-        from registry_server import certify
+        from agentpkg.registry_server import certify
 
         return self._answer("/registry-key", lambda: certify.registry_key(self.service).public())
 
     def certify(self, name: str, version: str) -> api.CertifyJob:
         """Queues a certification and runs it now, in the worker process it always runs in: no server
         runs an embedded registry's queue, so `agentpkg certify` does."""
-        from registry_server import certify
+        from agentpkg.registry_server import certify
 
         job = self._answer("the certify request", lambda: certify.request(self.service, name, version))
         return self._answer("the certify request", lambda: certify.run_job(self.service, job.id))
 
     def certificate(self, name: str, version: str) -> api.Certificate:
-        from registry_server import certify
+        from agentpkg.registry_server import certify
 
         return self._answer(f"the certificate of {name} {version}", lambda: certify.certificate(self.service, name,
                                                                                                version))

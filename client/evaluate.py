@@ -18,10 +18,10 @@ from typing import Any, Callable
 
 import tomli_w
 
-from client.agent import Agent
-from client.gym_policy import as_gymnasium_policy
-from manifests.errors import AgentpkgError, ConfigError, NotFound, RuntimeFailure
-from manifests.manifest import MANIFEST_FILE, Evaluation, load_manifest, parse_manifest, write_atomic
+from agentpkg.client.agent import Agent
+from agentpkg.client.gym_policy import as_gymnasium_policy
+from agentpkg.manifests.errors import AgentpkgError, ConfigError, NotFound, RuntimeFailure
+from agentpkg.manifests.manifest import MANIFEST_FILE, Evaluation, load_manifest, parse_manifest, write_atomic
 
 MAX_EPISODES = 100_000
 MAX_STEPS = 1_000_000  # the largest --max-steps accepted

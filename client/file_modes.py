@@ -11,7 +11,7 @@ from __future__ import annotations
 import stat
 from pathlib import Path
 
-from manifests.errors import ConfigError
+from agentpkg.manifests.errors import ConfigError
 
 SECRET = 0o077
 TRUST_ANCHOR = 0o022

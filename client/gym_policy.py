@@ -11,13 +11,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from client.agent import Agent
-from manifests.errors import InterfaceMismatch
+from agentpkg.client.agent import Agent
+from agentpkg.manifests.errors import InterfaceMismatch
 
 
 def check_env_fits(agent: Agent, env: Any, env_name: str | None = None) -> None:
     """Raises InterfaceMismatch listing every way the env's spaces differ from the agent's ports."""
-    from client.spaces import check_spaces
+    from agentpkg.client.spaces import check_spaces
 
     problems = check_spaces(agent.manifest, env.observation_space, env.action_space)
     if problems:

@@ -16,11 +16,11 @@ from pathlib import Path
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from client.file_modes import SECRET, check_mode
-from client.settings import Settings
-from manifests import signatures as sig
-from manifests.errors import ConfigError
-from manifests.manifest import write_atomic
+from agentpkg.client.file_modes import SECRET, check_mode
+from agentpkg.client.settings import Settings
+from agentpkg.manifests import signatures as sig
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.manifests.manifest import write_atomic
 
 
 @dataclass(frozen=True)

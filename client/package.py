@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Callable, Iterator
 
-from manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
-from manifests.archive_stream import (
+from agentpkg.manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
+from agentpkg.manifests.archive_stream import (
     MAX_MANIFEST_BYTES,
     ByteSink,
     Member,
@@ -36,10 +36,10 @@ from manifests.archive_stream import (
     read_stream,
     write_archive,
 )
-from manifests.errors import AgentpkgError, ArchiveError, ManifestError, NotFound, PayloadTooLarge
-from manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic, write_atomic_stream
-from manifests.toml_safe import load_json
-from manifests.verify import VERIFY_RULES, VerifiedPackage, verify_files
+from agentpkg.manifests.errors import AgentpkgError, ArchiveError, ManifestError, NotFound, PayloadTooLarge
+from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic, write_atomic_stream
+from agentpkg.manifests.toml_safe import load_json
+from agentpkg.manifests.verify import VERIFY_RULES, VerifiedPackage, verify_files
 
 # Beside an installed agent's files: that its manifest and policy passed verify (`load_installed`).
 VERIFIED_RECORD = ".agentpkg-verified.json"

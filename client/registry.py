@@ -2,7 +2,7 @@
 
 Library API (the runtime and the CLI call these; nothing else is needed):
 
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
     registry = open_registry()                     # from AGENTPKG_REGISTRY / _HOME / _TOKEN / login's default
     registry = open_registry(registry="http://registry.lab:8000")   # what `--registry` passes
     registry.publish("agents/low_reach_ur5e")      # a folder, an .agent file or archive bytes -> PublishResult
@@ -50,21 +50,21 @@ from typing import Callable
 
 import semantic_version
 
-from client import cache, keys, store
-from client.answers import InvalidAnswer, check_kind, check_resolved, package_limit
-from client.backend import Progress, RegistryBackend
-from client.credentials import token_for
-from client.package import archive_digest, packed
-from client.settings import Settings, get_settings
-from client.trust import assess, enforce, load_trust
-from manifests import signatures as sig
-from manifests.api_schema import SignedVersion
-from manifests.archive import Limits, package_limits
-from manifests.errors import ConfigError, IntegrityError, NotFound, PayloadTooLarge, RegistryUnavailable
-from manifests.kinds import DEFAULT_KIND
-from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
-from manifests.semver import Requirement
-from manifests.toml_safe import load_toml
+from agentpkg.client import cache, keys, store
+from agentpkg.client.answers import InvalidAnswer, check_kind, check_resolved, package_limit
+from agentpkg.client.backend import Progress, RegistryBackend
+from agentpkg.client.credentials import token_for
+from agentpkg.client.package import archive_digest, packed
+from agentpkg.client.settings import Settings, get_settings
+from agentpkg.client.trust import assess, enforce, load_trust
+from agentpkg.manifests import signatures as sig
+from agentpkg.manifests.api_schema import SignedVersion
+from agentpkg.manifests.archive import Limits, package_limits
+from agentpkg.manifests.errors import ConfigError, IntegrityError, NotFound, PayloadTooLarge, RegistryUnavailable
+from agentpkg.manifests.kinds import DEFAULT_KIND
+from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
+from agentpkg.manifests.semver import Requirement
+from agentpkg.manifests.toml_safe import load_toml
 
 DOWNLOAD_ATTEMPTS = 3
 INFO_VERSIONS = 20  # `info` lists an agent's newest versions, and how many there are
@@ -389,12 +389,12 @@ def open_registry(settings: Settings | None = None, *, registry: str | None = No
     if offline:
         return Registry(None, settings, notify)
     if settings.registry_is_remote:
-        from client.remote import RemoteBackend
+        from agentpkg.client.remote import RemoteBackend
 
         backend = RemoteBackend(settings.registry, token_for(settings), settings.read_timeout_s,
                                 settings.download_deadline_s, settings.retry, notify or _to_stderr)
         return Registry(backend, settings, notify)
-    from client.embedded import EmbeddedBackend
+    from agentpkg.client.embedded import EmbeddedBackend
 
     return Registry(EmbeddedBackend(settings.registry), settings, notify)
 

@@ -29,16 +29,16 @@ from typing import Callable, Iterator, TypeVar
 
 import httpx
 
-from client.answers import MAX_JSON_BYTES, InvalidAnswer, announced_limit, parse_answer
-from client.backend import Progress, Served, Sink
-from client.retry import RetryPolicy
-from client.retry import kind as retry_kind
-from client.retry import notice as retry_notice
-from client.retry import why as retry_why
-from manifests import api_schema as api
-from manifests.api_schema import API_PREFIX as API
-from manifests.api_schema import LIMIT_HEADER, RESOLVED_HEADER, SIGNATURE_HEADER
-from manifests.errors import ERRORS_BY_CODE, AgentpkgError, IntegrityError, NotFound, RegistryUnavailable
+from agentpkg.client.answers import MAX_JSON_BYTES, InvalidAnswer, announced_limit, parse_answer
+from agentpkg.client.backend import Progress, Served, Sink
+from agentpkg.client.retry import RetryPolicy
+from agentpkg.client.retry import kind as retry_kind
+from agentpkg.client.retry import notice as retry_notice
+from agentpkg.client.retry import why as retry_why
+from agentpkg.manifests import api_schema as api
+from agentpkg.manifests.api_schema import API_PREFIX as API
+from agentpkg.manifests.api_schema import LIMIT_HEADER, RESOLVED_HEADER, SIGNATURE_HEADER
+from agentpkg.manifests.errors import ERRORS_BY_CODE, AgentpkgError, IntegrityError, NotFound, RegistryUnavailable
 
 # the resolution with 16 signatures and a 1,000-character yank reason is ~12 KB; httpcore stops any
 # header block at 100 KiB before this is read

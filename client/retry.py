@@ -17,7 +17,7 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass
 
-from manifests.errors import AgentpkgError, RegistryBusy
+from agentpkg.manifests.errors import AgentpkgError, RegistryBusy
 
 DEFAULT_ATTEMPTS = 5
 DEFAULT_TOTAL_S = 60.0

@@ -28,9 +28,9 @@ from pathlib import Path
 from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from client.credentials import default_registry
-from client.retry import DEFAULT_ATTEMPTS, DEFAULT_TOTAL_S, RetryPolicy
-from manifests.errors import ConfigError
+from agentpkg.client.credentials import default_registry
+from agentpkg.client.retry import DEFAULT_ATTEMPTS, DEFAULT_TOTAL_S, RetryPolicy
+from agentpkg.manifests.errors import ConfigError
 
 ENV_PREFIX = "AGENTPKG_"
 # a registry answer above this is refused whatever its Content-Length says: a stalled or

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
-from manifests.errors import ManifestError, did_you_mean
-from manifests.manifest import AgentManifest
-from manifests.numbers import parse_float, parse_int
+from agentpkg.manifests.errors import ManifestError, did_you_mean
+from agentpkg.manifests.manifest import AgentManifest
+from agentpkg.manifests.numbers import parse_float, parse_int
 
 # Bounds this large are gymnasium's way of writing "unbounded" in float32 (np.finfo(float32).max).
 UNBOUNDED = 1e30

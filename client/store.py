@@ -5,7 +5,7 @@ archive sha256, yank state and reason known at install, the signatures the regis
 written in the same atomic rename
 as the files, so a folder with a marker is always a complete install. The runtime finds agents here:
 
-    from client.store import installed_path, list_installed
+    from agentpkg.client.store import installed_path, list_installed
     installed_path("low_reach_ur5e", "1.2.0")   # Path or None
     list_installed()                             # [InstalledAgent(name, version, sha256, path), ...]
 
@@ -23,10 +23,10 @@ from pathlib import Path
 import semantic_version
 from pydantic import ValidationError
 
-from client.settings import Settings, get_settings
-from manifests.api_schema import SignedVersion
-from manifests.errors import AgentpkgError, ArchiveError
-from manifests.semver import Requirement
+from agentpkg.client.settings import Settings, get_settings
+from agentpkg.manifests.api_schema import SignedVersion
+from agentpkg.manifests.errors import AgentpkgError, ArchiveError
+from agentpkg.manifests.semver import Requirement
 
 # client.package and manifests.manifest (the manifest models, numpy) are imported where a file is
 # written: `agentpkg list` reads markers only and should start fast (tests/test_cli_startup.py)
@@ -133,7 +133,7 @@ def note_yank_state(agent: InstalledAgent, found: SignedVersion) -> InstalledAge
     known = (agent.yanked, agent.yank_reason, tuple(agent.signatures))
     if known == (found.yanked, found.yank_reason, tuple(found.signatures)) or agent.sha256 != found.sha256:
         return agent
-    from manifests.manifest import write_atomic
+    from agentpkg.manifests.manifest import write_atomic
 
     write_atomic(agent.path / MARKER, _marker(found))
     return InstalledAgent(agent.name, agent.version, agent.sha256, agent.path, found.yanked, found.yank_reason,
@@ -150,7 +150,7 @@ def install_archive(found: SignedVersion, archive: Path, limits, check, settings
         marker = _Marker.model_validate(found.model_dump())
     except ValidationError as error:
         raise ArchiveError(f"refusing to install {found.name} {found.version}: {error.errors()[0]['msg']}") from None
-    from client.package import extract_archive
+    from agentpkg.client.package import extract_archive
 
     extract_archive(archive, target, lambda existing: _replaceable(existing, marker), limits, source, check,
                     {MARKER: _marker(marker)})
@@ -176,7 +176,7 @@ def install_files(name: str, version: str, sha256: str, files: dict[str, bytes],
     except ValidationError as error:
         raise ArchiveError(f"refusing to install {name} {version}: {error.errors()[0]['msg']}") from None
 
-    from client.package import extract_files
+    from agentpkg.client.package import extract_files
 
     extract_files({**files, MARKER: _marker(found)}, target, lambda existing: _replaceable(existing, found))
     return InstalledAgent(found.name, found.version, found.sha256, target, found.yanked, found.yank_reason,

@@ -30,13 +30,13 @@ from typing import Annotated, Callable, Iterable
 import tomli_w
 from pydantic import AfterValidator, Field, model_validator
 
-from client.file_modes import TRUST_ANCHOR, check_mode
-from manifests import signatures as sig
-from manifests.base import StrictModel, validate_or_raise
-from manifests.errors import ConfigError, IntegrityError
-from manifests.identifiers import AGENT_NAME_MAX, ShortText, show
-from manifests.manifest import write_atomic
-from manifests.toml_safe import load_toml_file
+from agentpkg.client.file_modes import TRUST_ANCHOR, check_mode
+from agentpkg.manifests import signatures as sig
+from agentpkg.manifests.base import StrictModel, validate_or_raise
+from agentpkg.manifests.errors import ConfigError, IntegrityError
+from agentpkg.manifests.identifiers import AGENT_NAME_MAX, ShortText, show
+from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.toml_safe import load_toml_file
 
 MAX_TRUSTED_KEYS = 256
 MAX_PREFIXES = 32

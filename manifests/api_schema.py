@@ -44,10 +44,10 @@ from pydantic import (
     model_validator,
 )
 
-from manifests import identifiers, semver
-from manifests import signatures as sig
-from manifests.errors import AgentpkgError, ManifestError
-from manifests.kinds import DEFAULT_KIND, KIND_MAX, KIND_PATTERN
+from agentpkg.manifests import identifiers, semver
+from agentpkg.manifests import signatures as sig
+from agentpkg.manifests.errors import AgentpkgError, ManifestError
+from agentpkg.manifests.kinds import DEFAULT_KIND, KIND_MAX, KIND_PATTERN
 
 # search hits carry descriptions and info carries a manifest: a few MB is plenty for any of them
 MAX_JSON_BYTES = 4 * 1024 * 1024
@@ -341,7 +341,7 @@ MAX_METRICS = 8
 
 
 def _evaluator(value: str) -> str:
-    from manifests.manifest import EVALUATORS
+    from agentpkg.manifests.manifest import EVALUATORS
 
     if value not in EVALUATORS:
         raise ValueError(f"'{value[:64]}' is not an evaluator agentpkg knows ({', '.join(EVALUATORS)})")
@@ -351,7 +351,7 @@ def _evaluator(value: str) -> str:
 def _metrics(values: dict[str, float]) -> dict[str, float]:
     import math
 
-    from manifests.manifest import FRACTION_METRICS
+    from agentpkg.manifests.manifest import FRACTION_METRICS
 
     for name, value in values.items():
         high = 1.0 if name in FRACTION_METRICS else 1e6

@@ -32,9 +32,9 @@ import unicodedata
 import zlib
 from dataclasses import dataclass
 
-from manifests.errors import AgentpkgError, ArchiveError, IntegrityError, PayloadTooLarge
-from manifests.identifiers import check_file_path, show
-from manifests.toml_safe import load_json
+from agentpkg.manifests.errors import AgentpkgError, ArchiveError, IntegrityError, PayloadTooLarge
+from agentpkg.manifests.identifiers import check_file_path, show
+from agentpkg.manifests.toml_safe import load_json
 
 INDEX_FILE = "agentpkg-index.json"
 ARCHIVE_FORMAT = 1

@@ -20,9 +20,9 @@ from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from manifests.errors import AgentpkgError, ManifestError, did_you_mean
-from manifests.identifiers import IDENTIFIER_MAX, check_text, show
-from manifests.problems import FieldPath, Problem, ProblemsFound, Where, counted
+from agentpkg.manifests.errors import AgentpkgError, ManifestError, did_you_mean
+from agentpkg.manifests.identifiers import IDENTIFIER_MAX, check_text, show
+from agentpkg.manifests.problems import FieldPath, Problem, ProblemsFound, Where, counted
 
 MAX_ABS = 1e9
 MAX_HZ = 10_000.0

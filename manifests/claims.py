@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import math
 
-from manifests.evaluators import METRICS
-from manifests.manifest import AgentManifest
+from agentpkg.manifests.evaluators import METRICS
+from agentpkg.manifests.manifest import AgentManifest
 
 RELATIVE_TOLERANCE = 0.2  # for times and ratios, which have no binomial noise model
 

@@ -21,9 +21,9 @@ Pure functions on manifests: no I/O.
 """
 from __future__ import annotations
 
-from manifests.manifest import AgentManifest
-from manifests.ports import Port, port_differences
-from manifests.semver import parse_version
+from agentpkg.manifests.manifest import AgentManifest
+from agentpkg.manifests.ports import Port, port_differences
+from agentpkg.manifests.semver import parse_version
 
 
 def compatibility_line(version: str) -> tuple[int, ...]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import difflib
 from typing import Iterable
 
-from manifests.problems import NOWHERE, Problem, Where, problems_of
+from agentpkg.manifests.problems import NOWHERE, Problem, Where, problems_of
 
 
 class AgentpkgError(Exception):

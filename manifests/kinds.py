@@ -17,8 +17,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from manifests.errors import ManifestError, did_you_mean
-from manifests.identifiers import show
+from agentpkg.manifests.errors import ManifestError, did_you_mean
+from agentpkg.manifests.identifiers import show
 
 DEFAULT_KIND = "agent"  # what a manifest without `kind` is, and what a registry row without one holds
 KIND_MAX = 32

@@ -16,16 +16,25 @@ from typing import Annotated, Any, BinaryIO, Callable, Literal
 import tomli_w
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
-from manifests.base import BoundedData, Finite, Hz, StrictModel, one_of, validate_or_raise
-from manifests.errors import ManifestError, did_you_mean
-from manifests.evaluators import EVALUATORS, FRACTION_METRICS, MAX_METRIC, METRICS  # noqa: F401 (read from here)
-from manifests.goals import GOAL_KINDS
-from manifests.identifiers import FilePath, Identifier, MetricName, RobotName, ShortText, Text, check_agent_name, show
-from manifests.kinds import DEFAULT_KIND, KINDS, check_kind
-from manifests.ports import MAX_JOINTS, MAX_PORT_ELEMENTS, Port
-from manifests.problems import FieldPath, Problem, ProblemsFound, Where
-from manifests.semver import version_problem
-from manifests.toml_safe import load_toml, load_toml_file
+from agentpkg.manifests.base import BoundedData, Finite, Hz, StrictModel, one_of, validate_or_raise
+from agentpkg.manifests.errors import ManifestError, did_you_mean
+from agentpkg.manifests.evaluators import EVALUATORS, FRACTION_METRICS, MAX_METRIC, METRICS  # noqa: F401 (read from here)
+from agentpkg.manifests.goals import GOAL_KINDS
+from agentpkg.manifests.identifiers import (
+    FilePath,
+    Identifier,
+    MetricName,
+    RobotName,
+    ShortText,
+    Text,
+    check_agent_name,
+    show,
+)
+from agentpkg.manifests.kinds import DEFAULT_KIND, KINDS, check_kind
+from agentpkg.manifests.ports import MAX_JOINTS, MAX_PORT_ELEMENTS, Port
+from agentpkg.manifests.problems import FieldPath, Problem, ProblemsFound, Where
+from agentpkg.manifests.semver import version_problem
+from agentpkg.manifests.toml_safe import load_toml, load_toml_file
 
 # Limits beyond those of identifiers, ports and versions (see docs/manifest.md, "Limits")
 MAX_PORTS = 64

@@ -17,11 +17,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from manifests.errors import did_you_mean
-from manifests.manifest import AgentManifest
-from manifests.policy_runner import action_bounds, apply_transform, feeds_for, input_layout, output_layout
-from manifests.port_types import PORT_TYPES
-from manifests.sandbox import RunResult, run_untrusted
+from agentpkg.manifests.errors import did_you_mean
+from agentpkg.manifests.manifest import AgentManifest
+from agentpkg.manifests.policy_runner import action_bounds, apply_transform, feeds_for, input_layout, output_layout
+from agentpkg.manifests.port_types import PORT_TYPES
+from agentpkg.manifests.sandbox import RunResult, run_untrusted
 
 if TYPE_CHECKING:
     import onnx
@@ -72,7 +72,7 @@ def inspect_onnx_graph(manifest: AgentManifest, model_bytes: bytes, source: str,
     """
     import onnx
 
-    from manifests.onnx_rules import graph_problems
+    from agentpkg.manifests.onnx_rules import graph_problems
 
     where = f"{source}: {manifest.policy.file}"
     try:

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from manifests.policy_runner import PolicyRunner, StateSlot
+    from agentpkg.manifests.policy_runner import PolicyRunner, StateSlot
 
 # onnxruntime's type strings -> numpy, for the buffers the bound path allocates
 _ORT_DTYPES = {"tensor(float)": np.float32, "tensor(double)": np.float64, "tensor(int64)": np.int64,

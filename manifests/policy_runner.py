@@ -39,13 +39,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import onnxruntime as ort
 
-from manifests.errors import InterfaceMismatch
-from manifests.port_check import check_keys, check_range, convert, refuse
+from agentpkg.manifests.errors import InterfaceMismatch
+from agentpkg.manifests.port_check import check_keys, check_range, convert, refuse
 
 if TYPE_CHECKING:
-    from manifests.manifest import AgentManifest, PolicyInput, StateBinding
-    from manifests.policy_binding import BoundRunner
-    from manifests.ports import Port
+    from agentpkg.manifests.manifest import AgentManifest, PolicyInput, StateBinding
+    from agentpkg.manifests.policy_binding import BoundRunner
+    from agentpkg.manifests.ports import Port
 
 # A port without a range still refuses inf: the bounds are the largest finite float32.
 _FINITE = float(np.finfo(np.float32).max)
@@ -333,7 +333,7 @@ class PolicyRunner:
 
     def bind(self, first_values: Mapping[str, np.ndarray]) -> BoundRunner:
         """`act_one` on preallocated buffers (IO binding), set up from a first sample (`manifests/policy_binding.py`)."""
-        from manifests.policy_binding import BoundRunner
+        from agentpkg.manifests.policy_binding import BoundRunner
 
         return BoundRunner(self, first_values)
 

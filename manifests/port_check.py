@@ -15,8 +15,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from manifests.errors import InterfaceMismatch, did_you_mean
-from manifests.ports import Port
+from agentpkg.manifests.errors import InterfaceMismatch, did_you_mean
+from agentpkg.manifests.ports import Port
 
 
 def describe(port: Port) -> str:

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # numpy is imported where values are sampled: `agentpkg search` and `list` never load it
     import numpy as np
 
-    from manifests.ports import Port
+    from agentpkg.manifests.ports import Port
 
 MAX_PORT_ELEMENTS = 2**20
 MAX_IMAGE_ELEMENTS = 3 * 2**20  # 1024 x 1024 RGB; a manifest's ports hold at most 2^22 elements in all
@@ -156,7 +156,7 @@ DEPTH_SAMPLE_M = (0.0, 10.0)  # a float depth image without a declared range is 
 
 
 def _check_image(port: Port) -> None:
-    from manifests.base import one_of
+    from agentpkg.manifests.base import one_of
 
     if port.encoding is None or port.layout is None:
         raise ValueError(f"an image port declares its encoding ({', '.join(IMAGE_ENCODINGS)}) and its layout "

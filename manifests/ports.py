@@ -22,9 +22,9 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
-from manifests.base import Finite, StrictModel, one_of
-from manifests.identifiers import Identifier, Label, Text
-from manifests.port_types import (
+from agentpkg.manifests.base import Finite, StrictModel, one_of
+from agentpkg.manifests.identifiers import Identifier, Label, Text
+from agentpkg.manifests.port_types import (
     DTYPES,
     MAX_PORT_ELEMENTS,
     PORT_TYPES,

@@ -17,8 +17,8 @@ import re
 
 import semantic_version
 
-from manifests.errors import ManifestError
-from manifests.identifiers import NAME_RE, check_agent_name, show
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.identifiers import NAME_RE, check_agent_name, show
 
 VERSION_MAX = 64
 COMPONENT_MAX = 10**9

@@ -34,8 +34,8 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 from pydantic import AfterValidator
 
-from manifests.errors import ConfigError, IntegrityError
-from manifests.identifiers import show
+from agentpkg.manifests.errors import ConfigError, IntegrityError
+from agentpkg.manifests.identifiers import show
 
 PAYLOAD_FORMAT = "agentpkg-signature/1"
 PACKAGE_KIND = "package"

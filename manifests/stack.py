@@ -18,14 +18,22 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
-from manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_raise
-from manifests.errors import ManifestError, StackError, did_you_mean
-from manifests.evaluators import EVALUATORS, FRACTION_METRICS
-from manifests.identifiers import Identifier, LogicName, NodeName, ShortText, Text, check_identifier, check_node_name
-from manifests.manifest import check_sha256_hex as _hex_digest
-from manifests.problems import Problem, ProblemsFound, Where
-from manifests.semver import Requirement, version_problem
-from manifests.toml_safe import load_toml_file
+from agentpkg.manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_raise
+from agentpkg.manifests.errors import ManifestError, StackError, did_you_mean
+from agentpkg.manifests.evaluators import EVALUATORS, FRACTION_METRICS
+from agentpkg.manifests.identifiers import (
+    Identifier,
+    LogicName,
+    NodeName,
+    ShortText,
+    Text,
+    check_identifier,
+    check_node_name,
+)
+from agentpkg.manifests.manifest import check_sha256_hex as _hex_digest
+from agentpkg.manifests.problems import Problem, ProblemsFound, Where
+from agentpkg.manifests.semver import Requirement, version_problem
+from agentpkg.manifests.toml_safe import load_toml_file
 
 # Limits (docs/manifest.md, "Limits"): how much one stack may declare
 MAX_NODES = 256
@@ -233,7 +241,7 @@ def load_stack(path: str | Path) -> tuple[StackFile, str]:
 
 
 def _signer(value: str) -> str:
-    from manifests.signatures import KEY_ID_RE  # here: parsing a stack need not load cryptography
+    from agentpkg.manifests.signatures import KEY_ID_RE  # here: parsing a stack need not load cryptography
 
     if value != "unsigned" and not KEY_ID_RE.match(value):
         raise ValueError(f"'{value[:40]}' is not a signer: a key id (16 hex digits) or 'unsigned'")

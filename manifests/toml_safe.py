@@ -29,8 +29,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from manifests.errors import AgentpkgError, ManifestError
-from manifests.identifiers import show
+from agentpkg.manifests.errors import AgentpkgError, ManifestError
+from agentpkg.manifests.identifiers import show
 
 MAX_DOCUMENT_BYTES = 1024 * 1024
 MAX_DEPTH = 32

@@ -15,10 +15,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from manifests.archive import NameSpace, check_file_kind
-from manifests.errors import AgentpkgError, ManifestError, VerificationError
-from manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
-from manifests.problems import Problem, Where, problems_of
+from agentpkg.manifests.archive import NameSpace, check_file_kind
+from agentpkg.manifests.errors import AgentpkgError, ManifestError, VerificationError
+from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
+from agentpkg.manifests.problems import Problem, Where, problems_of
 
 # Raised whenever verify refuses more than it did: a record of an earlier verification (an installed
 # package's) then no longer counts, and the package is verified in full again.
@@ -70,7 +70,7 @@ def verify_files(files: Mapping[str, bytes], source: str, *, graph_warnings: lis
     elif manifest.policy.file in files:
         # onnx (with ml_dtypes) and onnxruntime take ~1 s to import: loaded when a graph is checked,
         # not by every module that imports this one (the CLI's start-up)
-        from manifests.onnx_policy import inspect_onnx_graph
+        from agentpkg.manifests.onnx_policy import inspect_onnx_graph
 
         report = inspect_onnx_graph(manifest, files[manifest.policy.file], source)
         problems += problems_of(report.problems)

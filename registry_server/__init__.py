@@ -16,7 +16,7 @@
              error answers; the bodies and answers are `manifests.api_schema`, shared with the client;
 - `middleware` the last-resort JSON error (500 / 503, quiet hang-ups) and the JSON body limit;
 - `certify`  behaviour certificates: the queue, the limited worker process that re-runs a package's
-             claimed evaluations (`python -m runtime.certify_eval`, never imported), signing;
+             claimed evaluations (`python -m agentpkg.runtime.certify_eval`, never imported), signing;
 - `keys`     the registry's own ed25519 key, which signs certificates;
 - `web`      the server-rendered pages (`/`, `/agents/{name}`, versions, diffs, `/docs` served
              offline) over the same service;

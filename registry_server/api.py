@@ -27,13 +27,13 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
-from manifests.api_schema import API_PREFIX as API
-from manifests.errors import AgentpkgError, NotFound, PayloadTooLarge
-from manifests.problems import Problem, Where
-from registry_server import verification, web
-from registry_server.middleware import BodyLimit, LastResort
-from registry_server.routes import agents, archives, certification, keys, publish, registry, signatures, tokens
-from registry_server.service import RegistryService
+from agentpkg.manifests.api_schema import API_PREFIX as API
+from agentpkg.manifests.errors import AgentpkgError, NotFound, PayloadTooLarge
+from agentpkg.manifests.problems import Problem, Where
+from agentpkg.registry_server import verification, web
+from agentpkg.registry_server.middleware import BodyLimit, LastResort
+from agentpkg.registry_server.routes import agents, archives, certification, keys, publish, registry, signatures, tokens
+from agentpkg.registry_server.service import RegistryService
 
 MAX_PROBLEMS = 20
 PROBLEM_CHARS = 300

@@ -22,10 +22,10 @@ from pathlib import Path
 
 from fastapi import FastAPI
 
-from manifests.errors import ConfigError
-from registry_server.api import create_app
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.registry_server.api import create_app
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 
 CONFIG_VARIABLE = "AGENTPKG_SERVE_CONFIG"
 WORKER_HEADER_VARIABLE = "AGENTPKG_SERVE_WORKER_HEADER"

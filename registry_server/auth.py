@@ -17,8 +17,8 @@ import re
 import secrets
 from dataclasses import dataclass
 
-from manifests.api_schema import SCOPE_PATTERN  # admin, or an action and a name, a prefix* or `*`
-from manifests.errors import AgentpkgError, Forbidden, Unauthorized
+from agentpkg.manifests.api_schema import SCOPE_PATTERN  # admin, or an action and a name, a prefix* or `*`
+from agentpkg.manifests.errors import AgentpkgError, Forbidden, Unauthorized
 
 TOKEN_PREFIX = "apk_"
 # `secrets.token_urlsafe(32)` is 43 characters; anything much longer is not one of ours, and is

@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 from typing import Callable, Iterator
 
-from manifests.errors import AgentpkgError, IntegrityError, NotFound
-from manifests.manifest import write_atomic
+from agentpkg.manifests.errors import AgentpkgError, IntegrityError, NotFound
+from agentpkg.manifests.manifest import write_atomic
 
 SHA_RE = re.compile(r"^[0-9a-f]{64}$")
 TMP_PREFIX = ".tmp-"

@@ -11,7 +11,7 @@ Per job the stored manifest is parsed by today's rules first (one written by an 
 say with a robot named by a path, fails the certificate and nothing of it runs); then the archive
 is read from the blob store (digest checked), unpacked into a private temporary folder (0700) and
 each claimed evaluator runs in a separate process:
-`python -I -B -m runtime.certify_eval FOLDER --evaluator E --episodes N --seed S --json --confine`
+`python -I -B -m agentpkg.runtime.certify_eval FOLDER --evaluator E --episodes N --seed S --json --confine`
 (the runtime is a subprocess, never imported here), in its own session, with a minimal environment,
 its working folder, HOME and TMPDIR a private empty folder beside the package, its own rlimits
 (`certify_cpu_s` CPU seconds, `certify_memory_mb` address space, 64 MiB of output), Landlock
@@ -48,15 +48,15 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from sqlalchemy import exc as sa_exc
 from sqlalchemy import func, select, update
 
-from manifests import api_schema as api
-from manifests.archive import package_limits, read_archive
-from manifests.errors import Conflict, ManifestError, NotFound, TooManyRequests
-from manifests.identifiers import REFERENCE_MAX, REFERENCE_RE
-from manifests.manifest import EVALUATORS, FRACTION_METRICS, AgentManifest, parse_manifest
-from manifests.signatures import CERTIFICATE_KIND, canonical_payload
-from registry_server.auth import LOCAL, Principal
-from registry_server.db import CertificateRow, CertifyJobRow, VersionRow, utcnow
-from registry_server.keys import RegistryKey, load_or_create
+from agentpkg.manifests import api_schema as api
+from agentpkg.manifests.archive import package_limits, read_archive
+from agentpkg.manifests.errors import Conflict, ManifestError, NotFound, TooManyRequests
+from agentpkg.manifests.identifiers import REFERENCE_MAX, REFERENCE_RE
+from agentpkg.manifests.manifest import EVALUATORS, FRACTION_METRICS, AgentManifest, parse_manifest
+from agentpkg.manifests.signatures import CERTIFICATE_KIND, canonical_payload
+from agentpkg.registry_server.auth import LOCAL, Principal
+from agentpkg.registry_server.db import CertificateRow, CertifyJobRow, VersionRow, utcnow
+from agentpkg.registry_server.keys import RegistryKey, load_or_create
 
 MAX_REPORT_BYTES = 1024 * 1024  # of the evaluator's stdout
 REASON_CHARS = 500
@@ -326,7 +326,7 @@ def _clean(text: str) -> str:
 
 def _evaluate(config, folder: Path, work: Path, evaluator: str, seed: int) -> dict:
     """One evaluator in its own limited process, in the private folder `work`; the certificate's entry for it."""
-    command = [sys.executable, "-I", "-B", "-m", "runtime.certify_eval", str(folder), "--evaluator", evaluator,
+    command = [sys.executable, "-I", "-B", "-m", "agentpkg.runtime.certify_eval", str(folder), "--evaluator", evaluator,
                "--episodes", str(config.certify_episodes), "--seed", str(seed), "--cpu-s", f"{config.certify_cpu_s:g}",
                "--memory-mb", str(config.certify_memory_mb), "--json", "--confine"]
     env = {**_ENV, "HOME": str(work), "TMPDIR": str(work)}

@@ -29,9 +29,9 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, field_validator
 
-from manifests.base import format_validation_error
-from manifests.errors import ConfigError
-from manifests.toml_safe import load_toml_file
+from agentpkg.manifests.base import format_validation_error
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.manifests.toml_safe import load_toml_file
 
 DEFAULT_MAX_UPLOAD = 64 * 1024 * 1024
 MIN_MAX_UPLOAD = 1024

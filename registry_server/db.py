@@ -62,10 +62,10 @@ from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship, sessionmaker, validates
 
-from manifests.errors import ConfigError, RegistryUnavailable
-from manifests.kinds import DEFAULT_KIND
-from manifests.semver import VERSION_RE
-from registry_server.reading import HEAD_REVISION, SQLITE_BUSY_S  # noqa: F401 (HEAD_REVISION: read here too)
+from agentpkg.manifests.errors import ConfigError, RegistryUnavailable
+from agentpkg.manifests.kinds import DEFAULT_KIND
+from agentpkg.manifests.semver import VERSION_RE
+from agentpkg.registry_server.reading import HEAD_REVISION, SQLITE_BUSY_S  # noqa: F401 (HEAD_REVISION: read here too)
 
 MIGRATIONS = Path(__file__).with_name("migrations")
 BASELINE = "0001"  # the schema of registries made before migrations existed, at the least

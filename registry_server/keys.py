@@ -16,8 +16,8 @@ from pathlib import Path
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from manifests.api_schema import RegistryKeyAnswer
-from manifests.signatures import (
+from agentpkg.manifests.api_schema import RegistryKeyAnswer
+from agentpkg.manifests.signatures import (
     PRIVATE_KEY_MAX,
     generate_keypair,
     key_id,

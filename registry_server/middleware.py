@@ -26,7 +26,7 @@ from starlette.requests import ClientDisconnect
 from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from registry_server.db import UNAVAILABLE
+from agentpkg.registry_server.db import UNAVAILABLE
 
 # uvicorn's own error logger: its lines come out where, and formatted as, the server's do
 log = logging.getLogger("uvicorn.error")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import sqlite3
 
-from registry_server.config import DB_FILE, RegistryConfig
+from agentpkg.registry_server.config import DB_FILE, RegistryConfig
 
 HEAD_REVISION = "0005"  # the newest file in migrations/versions/ (checked by tests/test_registry_depth.py)
 SQLITE_BUSY_S = 30.0  # how long an SQLite connection waits for another one's lock

@@ -13,8 +13,8 @@ from typing import Annotated
 
 from fastapi import Header, Path, Query
 
-from manifests import identifiers, semver
-from manifests.api_schema import (
+from agentpkg.manifests import identifiers, semver
+from agentpkg.manifests.api_schema import (
     ID_MAX,
     KEY_ID_PATTERN,
     NAME_MAX,
@@ -27,9 +27,9 @@ from manifests.api_schema import (
     ErrorResponse,
     anchored,
 )
-from manifests.kinds import KIND_MAX, KIND_PATTERN, KINDS
-from manifests.ports import PORT_TYPES
-from registry_server.search import LIMIT_MAX, TEXT_MAX
+from agentpkg.manifests.kinds import KIND_MAX, KIND_PATTERN, KINDS
+from agentpkg.manifests.ports import PORT_TYPES
+from agentpkg.registry_server.search import LIMIT_MAX, TEXT_MAX
 
 # a requirement is `name@spec`; the spec's grammar (carets, ranges) is the service's to check
 REQUIREMENT_MAX = NAME_MAX + 1 + semver.REQUIREMENT_MAX

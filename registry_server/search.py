@@ -25,12 +25,12 @@ import re
 from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping
 
-from manifests.api_schema import SearchHit
-from manifests.errors import AgentpkgError, did_you_mean
-from manifests.identifiers import IDENTIFIER_MAX, IDENTIFIER_RE, show
-from manifests.kinds import KINDS
-from manifests.manifest import TRAINING_METHODS
-from manifests.ports import PORT_TYPES
+from agentpkg.manifests.api_schema import SearchHit
+from agentpkg.manifests.errors import AgentpkgError, did_you_mean
+from agentpkg.manifests.identifiers import IDENTIFIER_MAX, IDENTIFIER_RE, show
+from agentpkg.manifests.kinds import KINDS
+from agentpkg.manifests.manifest import TRAINING_METHODS
+from agentpkg.manifests.ports import PORT_TYPES
 
 # a search hit's columns (`versions`), never the manifest text
 SUMMARY_COLUMNS = ("name", "version", "level", "robot", "description", "sha256", "size", "kind")

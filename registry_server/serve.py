@@ -26,12 +26,12 @@ from typing import Callable
 import uvicorn
 from uvicorn.supervisors import Multiprocess
 
-from manifests.errors import ConfigError
-from registry_server import asgi
-from registry_server.api import create_app
-from registry_server.certify import CertifyWorker, registry_key
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.registry_server import asgi
+from agentpkg.registry_server.api import create_app
+from agentpkg.registry_server.certify import CertifyWorker, registry_key
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 
 
 @dataclass
@@ -86,7 +86,7 @@ def serve(config: RegistryConfig, host: str, port: int, announce: Callable[[Star
         os.environ[asgi.CONFIG_VARIABLE] = asgi.config_to_env(config)  # inherited by the spawned workers
         # the supervisor kills a worker that does not answer its health ping within this (with every
         # request the worker holds): uvicorn's 5 s is too short for a busy machine (docs/deploy.md)
-        server_config = uvicorn.Config("registry_server.asgi:create", factory=True, host=host, port=port,
+        server_config = uvicorn.Config("agentpkg.registry_server.asgi:create", factory=True, host=host, port=port,
                                        workers=workers, log_level=workers_log, lifespan="off",
                                        timeout_graceful_shutdown=2, timeout_keep_alive=KEEP_ALIVE_S,
                                        timeout_worker_healthcheck=config.worker_healthcheck_s)

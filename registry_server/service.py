@@ -25,10 +25,10 @@ import semantic_version
 from sqlalchemy import exc as sa_exc
 from sqlalchemy import func, select
 
-from manifests import api_schema as api
-from manifests.archive_stream import CHUNK
-from manifests.compat import breaking_changes, compatibility_line
-from manifests.errors import (
+from agentpkg.manifests import api_schema as api
+from agentpkg.manifests.archive_stream import CHUNK
+from agentpkg.manifests.compat import breaking_changes, compatibility_line
+from agentpkg.manifests.errors import (
     AgentpkgError,
     BreakingChange,
     Conflict,
@@ -37,16 +37,16 @@ from manifests.errors import (
     Unauthorized,
     did_you_mean,
 )
-from manifests.manifest import AgentManifest, parse_manifest
-from manifests.semver import Requirement, check_name, parse_version
-from registry_server import certify, signing
-from registry_server import versions as ordered
-from registry_server.auth import LOCAL, TOKEN_MAX_LENGTH, Principal, check_scope, hash_token, new_token
-from registry_server.blobs import BlobStore, Incoming
-from registry_server.config import RegistryConfig
-from registry_server.db import PortRow, TokenRow, VersionRow, open_database
-from registry_server.search import SearchQuery, search, session_runner
-from registry_server.verification import check_upload, manifest_of
+from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.semver import Requirement, check_name, parse_version
+from agentpkg.registry_server import certify, signing
+from agentpkg.registry_server import versions as ordered
+from agentpkg.registry_server.auth import LOCAL, TOKEN_MAX_LENGTH, Principal, check_scope, hash_token, new_token
+from agentpkg.registry_server.blobs import BlobStore, Incoming
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.db import PortRow, TokenRow, VersionRow, open_database
+from agentpkg.registry_server.search import SearchQuery, search, session_runner
+from agentpkg.registry_server.verification import check_upload, manifest_of
 
 
 def summary_fields(row: VersionRow) -> dict:

@@ -17,11 +17,11 @@ from datetime import datetime, timezone
 
 from sqlalchemy import func, select
 
-from manifests import api_schema as api
-from manifests import signatures as sig
-from manifests.errors import AgentpkgError, Conflict, Forbidden, IntegrityError, NotFound
-from registry_server.auth import Principal
-from registry_server.db import PublisherKeyRow, SignatureRow
+from agentpkg.manifests import api_schema as api
+from agentpkg.manifests import signatures as sig
+from agentpkg.manifests.errors import AgentpkgError, Conflict, Forbidden, IntegrityError, NotFound
+from agentpkg.registry_server.auth import Principal
+from agentpkg.registry_server.db import PublisherKeyRow, SignatureRow
 
 MAX_KEYS_PER_TOKEN = 32
 MAX_SIGNATURES = 16

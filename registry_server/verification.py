@@ -37,13 +37,13 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import AsyncIterator
 
-from manifests.archive import package_limits
-from manifests.archive_stream import VerifiableFiles, keep_for_verify, read_stream
-from manifests.errors import ERRORS_BY_CODE, AgentpkgError, RegistryBusy, VerificationError
-from manifests.helper_pool import HelperPool
-from manifests.manifest import MANIFEST_FILE, parse_manifest
-from manifests.verify import verify_files
-from registry_server.auth import Principal
+from agentpkg.manifests.archive import package_limits
+from agentpkg.manifests.archive_stream import VerifiableFiles, keep_for_verify, read_stream
+from agentpkg.manifests.errors import ERRORS_BY_CODE, AgentpkgError, RegistryBusy, VerificationError
+from agentpkg.manifests.helper_pool import HelperPool
+from agentpkg.manifests.manifest import MANIFEST_FILE, parse_manifest
+from agentpkg.manifests.verify import verify_files
+from agentpkg.registry_server.auth import Principal
 
 SOURCE = "upload"
 # a liveness bound, not a performance one: a verification needs about a second (the sandbox stops
@@ -233,7 +233,7 @@ def _serve() -> None:
     import traceback
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C in the server's terminal is the server's
-    import manifests.onnx_policy  # noqa: F401  (onnx and onnxruntime, ~1 s: imported before the first upload)
+    import agentpkg.manifests.onnx_policy  # noqa: F401  (onnx and onnxruntime, ~1 s: imported before the first upload)
 
     # the answers' own stream: whatever a library prints goes to stderr, never into the protocol
     out = os.fdopen(os.dup(1), "wb")

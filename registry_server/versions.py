@@ -18,8 +18,8 @@ from typing import Callable, Iterable
 from semantic_version.base import AllOf, AnyOf, Never, Range
 from sqlalchemy import and_, false, func, or_, select, tuple_
 
-from manifests.semver import Requirement
-from registry_server.db import NEWEST_FIRST, VersionRow
+from agentpkg.manifests.semver import Requirement
+from agentpkg.registry_server.db import NEWEST_FIRST, VersionRow
 
 STREAM_BATCH = 16
 NUMBERS = tuple_(VersionRow.major, VersionRow.minor, VersionRow.patch)

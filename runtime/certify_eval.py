@@ -1,8 +1,8 @@
 """The evaluations a registry certifies, run on one unpacked agent folder: the certifier's worker.
 
-    python -m runtime.certify_eval FOLDER --evaluator reach_pybullet --episodes 50 --seed 7 --json
-    python -m runtime.certify_eval FOLDER --evaluator grid_standard_starts --json
-    python -m runtime.certify_eval FOLDER --evaluator grid_arrange_starts --json
+    python -m agentpkg.runtime.certify_eval FOLDER --evaluator reach_pybullet --episodes 50 --seed 7 --json
+    python -m agentpkg.runtime.certify_eval FOLDER --evaluator grid_standard_starts --json
+    python -m agentpkg.runtime.certify_eval FOLDER --evaluator grid_arrange_starts --json
 
 The registry (`registry_server.certify`) runs this as a subprocess on a package it has unpacked into
 a private temporary folder, so the registry never imports the runtime; anyone can run it by hand to
@@ -90,9 +90,9 @@ class UnknownRobot(Exception):
 def shipped_robot(name: str):
     """The shipped robot `name` (runtime/robots/descriptions/<name>/robot.toml) and nothing else: no
     user folder, no path. `name` has passed the manifest's robot-name rule; checked again here."""
-    from manifests.identifiers import REFERENCE_RE
-    from runtime.robots import get_robot
-    from runtime.robots.models import ROBOT_FILE, SHIPPED_DIR
+    from agentpkg.manifests.identifiers import REFERENCE_RE
+    from agentpkg.runtime.robots import get_robot
+    from agentpkg.runtime.robots.models import ROBOT_FILE, SHIPPED_DIR
 
     path = SHIPPED_DIR / name / ROBOT_FILE
     if not REFERENCE_RE.match(name) or not path.is_file():
@@ -101,10 +101,10 @@ def shipped_robot(name: str):
 
 
 def reach_pybullet(folder: Path, episodes: int, seed: int) -> dict:
-    from manifests.errors import InterfaceMismatch
-    from manifests.manifest import load_manifest
-    from runtime.robots.reach_eval import evaluate_reach
-    from runtime.robots.reach_policy import ReachPolicy
+    from agentpkg.manifests.errors import InterfaceMismatch
+    from agentpkg.manifests.manifest import load_manifest
+    from agentpkg.runtime.robots.reach_eval import evaluate_reach
+    from agentpkg.runtime.robots.reach_policy import ReachPolicy
 
     manifest = load_manifest(folder / "agent.toml")
     if manifest.level != "low" or manifest.embodiment is None:
@@ -123,7 +123,7 @@ def reach_pybullet(folder: Path, episodes: int, seed: int) -> dict:
 
 
 def grid_standard_starts(folder: Path, starts: int | None = None) -> dict:
-    from runtime.tasks.stacking import grid
+    from agentpkg.runtime.tasks.stacking import grid
 
     return _grid_greedy(folder, "grid_standard_starts", grid.standard_starts()[:starts])[0]
 
@@ -131,7 +131,7 @@ def grid_standard_starts(folder: Path, starts: int | None = None) -> dict:
 def grid_arrange_starts(folder: Path, starts: int | None = None) -> dict:
     import numpy as np
 
-    from runtime.tasks.stacking import grid
+    from agentpkg.runtime.tasks.stacking import grid
 
     chosen = grid.arrange_starts()[:starts]
     result, solved = _grid_greedy(folder, "grid_arrange_starts", chosen)
@@ -146,12 +146,12 @@ def _grid_greedy(folder: Path, evaluator: str, chosen_starts: list[dict]):
     step): the evaluator's report and which starts were solved."""
     import numpy as np
 
-    from manifests.errors import InterfaceMismatch
-    from manifests.manifest import load_manifest
-    from manifests.policy_runner import PolicyRunner
-    from runtime.tasks.stacking import grid
-    from runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY
-    from runtime.tasks.stacking.planner import shared_planner
+    from agentpkg.manifests.errors import InterfaceMismatch
+    from agentpkg.manifests.manifest import load_manifest
+    from agentpkg.manifests.policy_runner import PolicyRunner
+    from agentpkg.runtime.tasks.stacking import grid
+    from agentpkg.runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY
+    from agentpkg.runtime.tasks.stacking.planner import shared_planner
 
     manifest = load_manifest(folder / "agent.toml")
     inputs = manifest.input_ports
@@ -207,7 +207,7 @@ FAILURES = ("invalid_manifest", "unknown_robot", "interface_mismatch", "invalid_
 
 
 def failure_code(error: Exception) -> str:
-    from manifests.errors import InterfaceMismatch, ManifestError, VerificationError
+    from agentpkg.manifests.errors import InterfaceMismatch, ManifestError, VerificationError
 
     if isinstance(error, UnknownRobot):
         return "unknown_robot"
@@ -225,7 +225,7 @@ def confine_to(folder: Path, work: Path) -> int:
     only (see the module docstring). Returns the Landlock ABI used, 0 where there is none."""
     import importlib.util
 
-    from runtime.landlock import confine
+    from agentpkg.runtime.landlock import confine
 
     code = {Path(sys.prefix), Path(sys.base_prefix), Path(sys.exec_prefix), Path(sys.base_exec_prefix)}
     code |= {Path(entry) for entry in sys.path if entry and os.path.isabs(entry)}
@@ -241,9 +241,9 @@ def confine_to(folder: Path, work: Path) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     # metadata only: nothing of a package is read yet
-    from manifests.evaluators import EVALUATORS
+    from agentpkg.manifests.evaluators import EVALUATORS
 
-    parser = argparse.ArgumentParser(prog="python -m runtime.certify_eval", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m agentpkg.runtime.certify_eval", description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="an unpacked agent folder")
     parser.add_argument("--evaluator", required=True, choices=[name for name in EVALUATORS if name in RUNNERS])
     parser.add_argument("--episodes", type=int, default=50, help="reach goals (reach_pybullet)")
@@ -267,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     # native libraries (PyBullet's banner) print to fd 1: it stays the report's alone
     report_fd = os.dup(1)
     os.dup2(2, 1)
-    from manifests.errors import AgentpkgError
+    from agentpkg.manifests.errors import AgentpkgError
 
     try:
         result = RUNNERS[args.evaluator](args)

@@ -9,13 +9,13 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 
-from client.package import verify_path
-from manifests.archive import sha256_hex
-from manifests.archive_stream import pack_files, packs_to
-from manifests.errors import AgentpkgError, did_you_mean
-from manifests.ports import port_differences
-from manifests.problems import Problem, Where
-from runtime.graph import BuiltStack
+from agentpkg.client.package import verify_path
+from agentpkg.manifests.archive import sha256_hex
+from agentpkg.manifests.archive_stream import pack_files, packs_to
+from agentpkg.manifests.errors import AgentpkgError, did_you_mean
+from agentpkg.manifests.ports import port_differences
+from agentpkg.manifests.problems import Problem, Where
+from agentpkg.runtime.graph import BuiltStack
 
 
 def _port(built: BuiltStack, node: str, port: str, direction: str) -> tuple[object, str | None]:

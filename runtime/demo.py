@@ -1,6 +1,6 @@
 """`make demo`: publish the shipped agents to the embedded registry, then run a stack on the demo trials.
 
-    python -m runtime.demo STACK.toml     # `make demo` passes the Makefile's DEMO_STACK
+    python -m agentpkg.runtime.demo STACK.toml     # `make demo` passes the Makefile's DEMO_STACK
 
 Which stack (and so which arm) is the Makefile's choice, not this module's: no robot is named here.
 
@@ -12,13 +12,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from client.cli.errors import run_app
-from client.cli.output import console
-from client.registry import open_registry
-from runtime import session
-from runtime.cli.run import run_loaded
-from runtime.report import summary_table, write_report
-from runtime.trials import trials_from_file
+from agentpkg.client.cli.errors import run_app
+from agentpkg.client.cli.output import console
+from agentpkg.client.registry import open_registry
+from agentpkg.runtime import session
+from agentpkg.runtime.cli.run import run_loaded
+from agentpkg.runtime.report import summary_table, write_report
+from agentpkg.runtime.trials import trials_from_file
 
 ROOT = Path(__file__).resolve().parent.parent
 # the high levels (tower; arrange, learned from reward) and every shipped reach agent (one per shipped arm)
@@ -53,7 +53,7 @@ def demo(stack: Path) -> None:
 def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        print("usage: python -m runtime.demo STACK.toml   (`make demo` passes the Makefile's DEMO_STACK)", file=sys.stderr)
+        print("usage: python -m agentpkg.runtime.demo STACK.toml   (`make demo` passes the Makefile's DEMO_STACK)", file=sys.stderr)
         sys.exit(2)
     run_app(lambda standalone_mode=False: demo(Path(args[0])))
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from manifests.manifest import write_atomic
+from agentpkg.manifests.manifest import write_atomic
 
 PALETTE_COLOURS = 96
 
@@ -59,7 +59,7 @@ class GifRecorder:
         return self.count
 
     def _draw(self) -> list[Image.Image]:
-        from runtime.worlds import scene
+        from agentpkg.runtime.worlds import scene
 
         mirror = scene.Mirror(*self.spec)
         try:

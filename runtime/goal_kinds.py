@@ -12,12 +12,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from manifests.errors import ConfigError, InterfaceMismatch
-from manifests.goals import GOAL_KINDS
+from agentpkg.manifests.errors import ConfigError, InterfaceMismatch
+from agentpkg.manifests.goals import GOAL_KINDS
 
 if TYPE_CHECKING:
-    from runtime.nodes.agent_node import ResolvedAgent
-    from runtime.tasks.stacking.trial import Trial
+    from agentpkg.runtime.nodes.agent_node import ResolvedAgent
+    from agentpkg.runtime.tasks.stacking.trial import Trial
 
 FIX = ("or use a high level whose manifest declares those kinds (`agentpkg info NAME` shows its goal kinds; "
        "high_arrange solves tower, column and table goals).")

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from manifests.errors import AgentpkgError
-from manifests.stack import WORLD, StackFile
-from runtime.nodes.agent_node import AgentNode, ResolvedAgent
-from runtime.nodes.base import Node, NodeContext, WorldNode
-from runtime.registry_nodes import NODE_GROUP, WORLD_GROUP, make_node
-from runtime.tasks import task_of
+from agentpkg.manifests.errors import AgentpkgError
+from agentpkg.manifests.stack import WORLD, StackFile
+from agentpkg.runtime.nodes.agent_node import AgentNode, ResolvedAgent
+from agentpkg.runtime.nodes.base import Node, NodeContext, WorldNode
+from agentpkg.runtime.registry_nodes import NODE_GROUP, WORLD_GROUP, make_node
+from agentpkg.runtime.tasks import task_of
 
 
 @dataclass

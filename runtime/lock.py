@@ -17,14 +17,14 @@ from pathlib import Path
 
 import tomli_w
 
-from client.registry import open_registry
-from manifests.archive import sha256_hex
-from manifests.base import validate_or_raise
-from manifests.errors import AgentpkgError, IntegrityError, RegistryUnavailable, StackError
-from manifests.manifest import write_atomic
-from manifests.stack import LockedAgent, LockedRobot, LockFile, StackFile
-from manifests.toml_safe import load_toml_file
-from runtime.nodes.agent_node import ResolvedAgent
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.archive import sha256_hex
+from agentpkg.manifests.base import validate_or_raise
+from agentpkg.manifests.errors import AgentpkgError, IntegrityError, RegistryUnavailable, StackError
+from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.stack import LockedAgent, LockedRobot, LockFile, StackFile
+from agentpkg.manifests.toml_safe import load_toml_file
+from agentpkg.runtime.nodes.agent_node import ResolvedAgent
 
 
 def lock_path(stack_path: Path) -> Path:

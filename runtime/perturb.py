@@ -28,12 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manifests.errors import ConfigError, did_you_mean
-from manifests.identifiers import show
-from manifests.numbers import parse_float
-from manifests.stack import WORLD
-from runtime.nodes.base import Episode
-from runtime.scheduler import Bus, Key, TickPlan, check_value
+from agentpkg.manifests.errors import ConfigError, did_you_mean
+from agentpkg.manifests.identifiers import show
+from agentpkg.manifests.numbers import parse_float
+from agentpkg.manifests.stack import WORLD
+from agentpkg.runtime.nodes.base import Episode
+from agentpkg.runtime.scheduler import Bus, Key, TickPlan, check_value
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,7 @@ def latency_ticks(latency_ms: float, physics_hz: float) -> int:
 
 def training_noise(built) -> dict[str, float]:
     """Per world output port, the training noise of the reach agent that observes it (std)."""
-    from runtime.robots.reach_sim import Randomization
+    from agentpkg.runtime.robots.reach_sim import Randomization
 
     nominal = Randomization()
     noise: dict[str, float] = {}
@@ -183,7 +183,7 @@ def prepare(built, perturbations: dict[str, float]) -> tuple[Hooks | None, dict]
     if P["cube_mass"] != 1.0 or P["cube_friction"] != 1.0:
         if not hasattr(world, "push"):  # the PyBullet world's hook: a world with cubes
             raise ConfigError(f"--perturb cube_mass / cube_friction need a physics world, not '{built.stack.world.kind}'")
-        from runtime.worlds import scene
+        from agentpkg.runtime.worlds import scene
 
         base_mass = world.params["cube_mass"] or scene.cube_mass(world.workspace.cube_size)
         world.params["cube_mass"] = base_mass * P["cube_mass"]
@@ -320,7 +320,7 @@ class Push:
     def __call__(self, world) -> None:
         if self.done or world.time < self.at_s or world.closed or world.holding is not None:
             return
-        from runtime.robots.sim import p
+        from agentpkg.runtime.robots.sim import p
 
         ws = world.workspace
         c = world.client

@@ -18,12 +18,18 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from manifests.errors import AgentpkgError
-from manifests.manifest import MANIFEST_FILE, load_manifest
-from manifests.problems import Problem, Where
-from manifests.stack import WORLD, LockedRobot, LockFile, StackFile
-from runtime.nodes.agent_node import ResolvedAgent
-from runtime.robots.pin import Change, canonical_description, description_changes, form_digest, is_canonical_form
+from agentpkg.manifests.errors import AgentpkgError
+from agentpkg.manifests.manifest import MANIFEST_FILE, load_manifest
+from agentpkg.manifests.problems import Problem, Where
+from agentpkg.manifests.stack import WORLD, LockedRobot, LockFile, StackFile
+from agentpkg.runtime.nodes.agent_node import ResolvedAgent
+from agentpkg.runtime.robots.pin import (
+    Change,
+    canonical_description,
+    description_changes,
+    form_digest,
+    is_canonical_form,
+)
 
 MAX_CHANGES_SHOWN = 8
 FORM_MAX_BYTES = 4 * 1024 ** 2  # a canonical form is tens of kilobytes

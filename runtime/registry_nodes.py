@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Callable
 
-from manifests.errors import StackError, did_you_mean
-from manifests.problems import Where
-from runtime.nodes.base import Node, NodeContext
+from agentpkg.manifests.errors import StackError, did_you_mean
+from agentpkg.manifests.problems import Where
+from agentpkg.runtime.nodes.base import Node, NodeContext
 
 NODE_GROUP = "agentpkg.nodes"
 WORLD_GROUP = "agentpkg.worlds"

@@ -18,15 +18,15 @@ from typing import TYPE_CHECKING
 
 from rich.table import Table
 
-from client.cli.output import safe_text
-from manifests.errors import ConfigError, StackError
-from manifests.manifest import write_atomic
-from manifests.stack import load_stack
-from manifests.toml_safe import load_json, read_bounded
-from runtime.scheduler import EpisodeResult
+from agentpkg.client.cli.output import safe_text
+from agentpkg.manifests.errors import ConfigError, StackError
+from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.stack import load_stack
+from agentpkg.manifests.toml_safe import load_json, read_bounded
+from agentpkg.runtime.scheduler import EpisodeResult
 
 if TYPE_CHECKING:
-    from runtime.tasks.stacking.trial import Trial
+    from agentpkg.runtime.tasks.stacking.trial import Trial
 
 
 def build_report(stack_name: str, lock: dict, results: list[EpisodeResult], extra: dict | None = None) -> dict:
@@ -61,8 +61,8 @@ def read_report_run(path: Path, stack_path: Path) -> tuple[list[Trial], int, dic
     `load_json`'s bounds (nesting, finite numbers, 64-bit integers), its trials validated by the
     trials file's model (`runtime.trials.trials_from_report`) and its perturbations by `perturb.resolve`.
     """
-    from runtime import perturb
-    from runtime.trials import trials_from_report
+    from agentpkg.runtime import perturb
+    from agentpkg.runtime.trials import trials_from_report
 
     fix = f"Give a report that `runtime run --report FILE` wrote for {stack_path}."
     try:

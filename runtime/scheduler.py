@@ -33,14 +33,14 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from manifests.ports import Port
-from manifests.stack import WORLD, StackFile
-from runtime.graph import BuiltStack
-from runtime.nodes.base import Episode, EpisodeFailure, Packed
-from runtime.transport.clock import clock_for
+from agentpkg.manifests.ports import Port
+from agentpkg.manifests.stack import WORLD, StackFile
+from agentpkg.runtime.graph import BuiltStack
+from agentpkg.runtime.nodes.base import Episode, EpisodeFailure, Packed
+from agentpkg.runtime.transport.clock import clock_for
 
 if TYPE_CHECKING:
-    from runtime.transport.base import Clock
+    from agentpkg.runtime.transport.base import Clock
 
 Key = tuple[str, str]  # (node, port)
 _NOTHING_NEW: frozenset[str] = frozenset()

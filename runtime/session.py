@@ -14,15 +14,25 @@ from typing import Any
 
 from pydantic import TypeAdapter, ValidationError
 
-from manifests.base import BoundedData, format_validation_error
-from manifests.errors import AgentpkgError, InterfaceMismatch, StackError, did_you_mean
-from manifests.problems import Problem, Where, counted, problems_of
-from manifests.stack import MAX_NODES, MAX_WIRES, WORLD, NodeSpec, StackFile, Wire, WorldSpec, load_stack, name_problems
-from manifests.toml_safe import load_toml_file
-from runtime.checks import check_all
-from runtime.graph import BuiltStack, build_stack
-from runtime.lock import lock_summary, resolve_agents
-from runtime.nodes.agent_node import ResolvedAgent
+from agentpkg.manifests.base import BoundedData, format_validation_error
+from agentpkg.manifests.errors import AgentpkgError, InterfaceMismatch, StackError, did_you_mean
+from agentpkg.manifests.problems import Problem, Where, counted, problems_of
+from agentpkg.manifests.stack import (
+    MAX_NODES,
+    MAX_WIRES,
+    WORLD,
+    NodeSpec,
+    StackFile,
+    Wire,
+    WorldSpec,
+    load_stack,
+    name_problems,
+)
+from agentpkg.manifests.toml_safe import load_toml_file
+from agentpkg.runtime.checks import check_all
+from agentpkg.runtime.graph import BuiltStack, build_stack
+from agentpkg.runtime.lock import lock_summary, resolve_agents
+from agentpkg.runtime.nodes.agent_node import ResolvedAgent
 
 NOTHING_STARTED = "Nothing was started. Fix the stack (or the agents) and check again."
 
@@ -123,8 +133,8 @@ def _certificate_stage(stack: StackFile, agents: dict[str, ResolvedAgent], regis
     wanted = getattr(stack, "requirements", None)  # a partial (broken) stack may not have it
     if not agents or not (required or (wanted is not None and wanted.wants_certificates)):
         return []
-    from client.certificates import certificate_problems
-    from client.registry import open_registry
+    from agentpkg.client.certificates import certificate_problems
+    from agentpkg.client.registry import open_registry
 
     try:
         with open_registry(registry=registry) as opened:
@@ -137,8 +147,8 @@ def _certificate_stage(stack: StackFile, agents: dict[str, ResolvedAgent], regis
 def _pin_stage(stack: StackFile, path: Path, agents: dict[str, ResolvedAgent], built: BuiltStack | None,
                used_lock: bool):
     """The world's robot description against the agents' and the lock's (runtime/pins.py)."""
-    from runtime.lock import lock_path, read_lock
-    from runtime.pins import PinReport, pin_report
+    from agentpkg.runtime.lock import lock_path, read_lock
+    from agentpkg.runtime.pins import PinReport, pin_report
 
     model = getattr(built.world, "model", None) if built is not None else None
     try:
@@ -153,9 +163,9 @@ def lock_pins(stack: StackFile, path: Path, agents: dict[str, ResolvedAgent], re
 
     The lock being replaced is consulted even when the stack text changed since: a change that
     `--repin` accepted for the same description and agents stays accepted."""
-    from runtime.lock import lock_path, read_lock
-    from runtime.pins import pin_report
-    from runtime.robots.lookup import get_robot
+    from agentpkg.runtime.lock import lock_path, read_lock
+    from agentpkg.runtime.pins import pin_report
+    from agentpkg.runtime.robots.lookup import get_robot
 
     model = get_robot(stack.world.robot) if stack.world is not None and stack.world.robot else None
     return pin_report(stack, path, agents, model, read_lock(lock_path(path)), repin=repin)
@@ -203,7 +213,7 @@ def _task_tables(path: Path, stack: StackFile, stack_error: AgentpkgError | None
                  lines: list[Problem]) -> tuple[AgentpkgError | None, list[Problem]]:
     """The stack file's stage with its task's tables (the workspace) checked by the task's own model:
     their problems are the stack file's, beside the fields' (`runtime.tasks.TaskInfo.workspace_of`)."""
-    from runtime.tasks import task_of
+    from agentpkg.runtime.tasks import task_of
 
     try:
         task_of(stack).workspace_of(stack, str(path))

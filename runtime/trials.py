@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from manifests.stack import DEFAULT_TASK
-from runtime.nodes.base import Episode
-from runtime.tasks import TaskInfo, get_task
+from agentpkg.manifests.stack import DEFAULT_TASK
+from agentpkg.runtime.nodes.base import Episode
+from agentpkg.runtime.tasks import TaskInfo, get_task
 
 
 def _task(task: TaskInfo | None) -> TaskInfo:

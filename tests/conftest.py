@@ -28,7 +28,7 @@ def agent_dir(tmp_path):
 @pytest.fixture
 def published_high(tmp_path):
     """high_test 1.0.0 in the embedded registry of this test's AGENTPKG_HOME (for `GRID_STACK`)."""
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     with open_registry() as registry:
         registry.publish(write_high_agent(tmp_path / "high_test"))

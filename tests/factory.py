@@ -120,7 +120,7 @@ def high_onnx(seed: int = 0) -> bytes:
 
 
 def high_manifest_dict(**overrides) -> dict:
-    from runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY
+    from agentpkg.runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY
 
     data = {
         "name": "high_test", "version": "1.0.0", "level": "high", "description": "A tiny high level for tests.",

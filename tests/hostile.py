@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
-from manifests.errors import AgentpkgError
+from agentpkg.manifests.errors import AgentpkgError
 
 DEFAULT_SECONDS = 60.0
 DEFAULT_MEGABYTES = 256.0

@@ -32,13 +32,13 @@ from typing import Iterator
 import httpx
 import tomli_w
 
-from client.registry import open_registry
-from client.remote import RemoteBackend
-from client.retry import RetryPolicy
-from client.settings import Settings
-from manifests.archive_stream import pack_files
-from manifests.errors import AgentpkgError, RegistryBusy
-from registry_server.asgi import WORKER_HEADER_VARIABLE
+from agentpkg.client.registry import open_registry
+from agentpkg.client.remote import RemoteBackend
+from agentpkg.client.retry import RetryPolicy
+from agentpkg.client.settings import Settings
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.errors import AgentpkgError, RegistryBusy
+from agentpkg.registry_server.asgi import WORKER_HEADER_VARIABLE
 from tests.factory import manifest_dict, mlp_onnx
 
 API = "/api/v1"

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import contextlib
 
-from runtime.transport.base import RunOptions, TransportInfo
+from agentpkg.runtime.transport.base import RunOptions, TransportInfo
 
 
 class CountingClock:
@@ -33,7 +33,7 @@ class CountingClock:
 
 class Counted:
     def __init__(self, loaded, clock: CountingClock):
-        from runtime.scheduler import Scheduler
+        from agentpkg.runtime.scheduler import Scheduler
 
         self.clock = clock
         self.scheduler = Scheduler(loaded.built, clock=clock)

@@ -92,7 +92,7 @@ class Cluster:
         self._admin = psycopg.connect(host=str(self.sockets), user=USER, password=self.password, dbname="postgres",
                                       autocommit=True)
         self._admin.execute(f"CREATE DATABASE {TEMPLATE}")
-        from registry_server.db import open_database
+        from agentpkg.registry_server.db import open_database
 
         engine, _sessions = open_database(self.url(TEMPLATE))  # the real migrations, once
         engine.dispose()

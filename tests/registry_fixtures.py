@@ -20,11 +20,11 @@ import httpx
 import pytest
 from typer.testing import CliRunner
 
-from client.cli import app as cli_app
-from client.registry import Registry, open_registry
-from registry_server.config import RegistryConfig
-from registry_server.serve import ThreadedServer
-from registry_server.service import RegistryService
+from agentpkg.client.cli import app as cli_app
+from agentpkg.client.registry import Registry, open_registry
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.serve import ThreadedServer
+from agentpkg.registry_server.service import RegistryService
 from tests import postgres
 from tests.factory import manifest_dict, write_agent
 

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import agentpkg
-from client.package import pack_folder
-from manifests.archive import read_archive
-from manifests.errors import IntegrityError, InterfaceMismatch, NotFound, VerificationError
-from manifests.manifest import load_manifest
-from manifests.onnx_policy import sample_inputs
-from manifests.policy_runner import PolicyRunner
+from agentpkg.client.package import pack_folder
+from agentpkg.manifests.archive import read_archive
+from agentpkg.manifests.errors import IntegrityError, InterfaceMismatch, NotFound, VerificationError
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.manifests.onnx_policy import sample_inputs
+from agentpkg.manifests.policy_runner import PolicyRunner
 from tests.factory import mlp_onnx, write_agent, write_high_agent
 from tests.hostile import refused
 

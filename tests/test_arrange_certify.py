@@ -1,7 +1,7 @@
 """The registry certifies high_arrange's claims: `grid_arrange_starts`, greedy on all 13,776 arrange starts.
 
 Real parts: an embedded registry in a temporary folder, the real `agentpkg certify` CLI, the limited
-worker process (`python -I -m runtime.certify_eval` under rlimits), onnxruntime and the grid world.
+worker process (`python -I -m agentpkg.runtime.certify_eval` under rlimits), onnxruntime and the grid world.
 The arrange evaluation is deterministic (no seed), so the certificate must reproduce the figures
 the training script wrote into the manifest exactly. About 5-10 s on the shared 2-core machines.
 """
@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from client.certificates import certificate_view
-from client.registry import open_registry
-from manifests.errors import ManifestError
-from manifests.manifest import load_manifest, parse_manifest
+from agentpkg.client.certificates import certificate_view
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.manifest import load_manifest, parse_manifest
 from tests.factory import write_agent
 from tests.registry_fixtures import RUNNER, cli_app
 
@@ -59,7 +59,7 @@ def test_agentpkg_certify_measures_high_arrange_on_every_arrange_start_and_suppo
 
 def test_the_arrange_evaluator_reports_success_per_goal_shape_by_hand():
     """What a user running the worker by hand sees: the registry's figures and each shape's success."""
-    done = subprocess.run([sys.executable, "-m", "runtime.certify_eval", str(HIGH_ARRANGE), "--evaluator",
+    done = subprocess.run([sys.executable, "-m", "agentpkg.runtime.certify_eval", str(HIGH_ARRANGE), "--evaluator",
                            "grid_arrange_starts", "--starts", "400", "--json"],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert done.returncode == 0, done.stderr
@@ -71,7 +71,7 @@ def test_the_arrange_evaluator_reports_success_per_goal_shape_by_hand():
 
 
 def test_the_arrange_evaluator_refuses_an_agent_that_is_not_a_grid_high_level(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "runtime.certify_eval", str(write_agent(tmp_path / "reach")),
+    done = subprocess.run([sys.executable, "-m", "agentpkg.runtime.certify_eval", str(write_agent(tmp_path / "reach")),
                            "--evaluator", "grid_arrange_starts", "--json"],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert done.returncode == 1

@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from client.registry import open_registry
-from manifests.stack import load_stack
-from runtime import session
-from runtime.scheduler import Scheduler
-from runtime.tasks.stacking.trial import Trial
-from runtime.trials import episodes
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.stack import load_stack
+from agentpkg.runtime import session
+from agentpkg.runtime.scheduler import Scheduler
+from agentpkg.runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.trials import episodes
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"

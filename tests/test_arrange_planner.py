@@ -7,8 +7,8 @@ from collections import deque
 import numpy as np
 import pytest
 
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.planner import GOALS, PlannerPolicy, optimum_summary, shared_planner
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.planner import GOALS, PlannerPolicy, optimum_summary, shared_planner
 
 
 def plain_bfs(start: grid.GridState) -> int:

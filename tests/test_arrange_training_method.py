@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from client.cli.app import _register, app
-from client.registry import open_registry
-from manifests.errors import ManifestError
-from manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.client.cli.app import _register, app
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.manifest import AgentManifest, parse_manifest
 from tests.factory import high_manifest_dict, write_high_agent
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -10,12 +10,12 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from client.registry import open_registry
-from manifests.errors import ConfigError, StackError
-from runtime.cli.app import _register, app
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.trial import Trial
-from runtime.trials import random_trials, trials_from_file
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import ConfigError, StackError
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.trials import random_trials, trials_from_file
 from tests.hostile import refused
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.grid import GRASP, RELEASE, STAY, GridState, move_index, transition
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.grid import GRASP, RELEASE, STAY, GridState, move_index, transition
 
 COLUMN = ((0, 0, 0), (0, 0, 1), (2, 2, 0))  # two stacked on (0, 0), one on (2, 2)
 TABLE_GOAL = ((0, 0, 0), (1, 1, 0), (2, 2, 0))

@@ -21,11 +21,11 @@ from gymnasium import spaces
 from typer.testing import CliRunner
 
 import agentpkg
-from client.cli import app as cli_app
-from client.package import read_folder
-from manifests.archive import check_file_kind, read_archive
-from manifests.archive_stream import pack_files
-from manifests.verify import verify_files
+from agentpkg.client.cli import app as cli_app
+from agentpkg.client.package import read_folder
+from agentpkg.manifests.archive import check_file_kind, read_archive
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.verify import verify_files
 
 torch = pytest.importorskip("torch")
 sb3 = pytest.importorskip("stable_baselines3")

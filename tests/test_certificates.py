@@ -1,6 +1,6 @@
 """Behaviour certificates: the registry re-runs what a package claims, signs what it measured, and stacks can require it.
 
-Real parts throughout: the registry's queue and worker process (`python -m runtime.certify_eval`
+Real parts throughout: the registry's queue and worker process (`python -m agentpkg.runtime.certify_eval`
 under rlimits), PyBullet for reach agents, the grid world for the high level, real ed25519 keys,
 the real CLIs, and a real uvicorn server for the queue over HTTP. Reach certifications use a few
 goals (`certify_episodes`) to keep the module fast; the full numbers are in docs/certificates.md.
@@ -20,21 +20,28 @@ from onnx import TensorProto, helper, numpy_helper
 from sqlalchemy import select, update
 from typer.testing import CliRunner
 
-from client.certificates import certificate_view
-from client.registry import open_registry
-from manifests.claims import tolerance
-from manifests.errors import ManifestError, StackError
-from manifests.manifest import load_manifest, parse_manifest
-from manifests.signatures import CERTIFICATE_KIND, canonical_payload, generate_keypair, private_key_to_pem, sign, verify
-from manifests.stack import load_stack
-from registry_server import certify
-from registry_server.config import RegistryConfig
-from registry_server.db import CertificateRow, CertifyJobRow
-from registry_server.serve import ThreadedServer
-from registry_server.service import RegistryService
-from runtime.cli.app import _register as register_runtime
-from runtime.cli.app import app as runtime_app
-from runtime.robots.reach_policy import obs_size
+from agentpkg.client.certificates import certificate_view
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.claims import tolerance
+from agentpkg.manifests.errors import ManifestError, StackError
+from agentpkg.manifests.manifest import load_manifest, parse_manifest
+from agentpkg.manifests.signatures import (
+    CERTIFICATE_KIND,
+    canonical_payload,
+    generate_keypair,
+    private_key_to_pem,
+    sign,
+    verify,
+)
+from agentpkg.manifests.stack import load_stack
+from agentpkg.registry_server import certify
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.db import CertificateRow, CertifyJobRow
+from agentpkg.registry_server.serve import ThreadedServer
+from agentpkg.registry_server.service import RegistryService
+from agentpkg.runtime.cli.app import _register as register_runtime
+from agentpkg.runtime.cli.app import app as runtime_app
+from agentpkg.runtime.robots.reach_policy import obs_size
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import bounded
 from tests.registry_fixtures import RUNNER, cli_app
@@ -76,8 +83,8 @@ def make_service(folder: Path, **settings) -> RegistryService:
 
 
 def publish(service: RegistryService, folder: Path) -> dict:
-    from client.package import load_package
-    from manifests.archive_stream import pack_files
+    from agentpkg.client.package import load_package
+    from agentpkg.manifests.archive_stream import pack_files
 
     return service.publish(pack_files(load_package(folder).files))
 
@@ -235,7 +242,7 @@ def test_a_certificate_that_is_changed_misdirected_or_signed_by_another_key_is_r
         signature = registry_key.sign(canonical_payload(CERTIFICATE_KIND, fields))
     elif case == "other_key":
         other, other_public = generate_keypair()
-        from manifests.signatures import key_id
+        from agentpkg.manifests.signatures import key_id
 
         fields["key_id"] = key_id(other_public)
         signature = sign(other, canonical_payload(CERTIFICATE_KIND, fields))

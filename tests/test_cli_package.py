@@ -7,7 +7,7 @@ import sys
 
 from typer.testing import CliRunner
 
-from client.cli.app import _register, app
+from agentpkg.client.cli.app import _register, app
 from tests.factory import manifest_dict, write_agent
 
 _register()
@@ -32,7 +32,7 @@ def test_verify_subprocess_reports_problems_without_traceback(tmp_path):
     data = manifest_dict()
     data["ports"][1]["type"] = "positon3d"
     folder = write_agent(tmp_path / "bad", data)
-    proc = subprocess.run([sys.executable, "-c", "from client.cli.app import main; main()", "verify", str(folder)],
+    proc = subprocess.run([sys.executable, "-c", "from agentpkg.client.cli.app import main; main()", "verify", str(folder)],
                           capture_output=True, text=True)
     assert proc.returncode == 1
     assert "did you mean 'position3d'?" in proc.stderr
@@ -40,12 +40,12 @@ def test_verify_subprocess_reports_problems_without_traceback(tmp_path):
 
 
 def test_debug_env_shows_the_traceback(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from client.cli.app import main; main()", "verify", str(tmp_path / "nope")],
+    proc = subprocess.run([sys.executable, "-c", "from agentpkg.client.cli.app import main; main()", "verify", str(tmp_path / "nope")],
                           capture_output=True, text=True, env={**__import__("os").environ, "AGENTPKG_DEBUG": "1"})
     assert proc.returncode != 0 and "Traceback" in proc.stderr
 
 
 def test_missing_path_gives_a_clear_error(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from client.cli.app import main; main()", "verify", str(tmp_path / "nope")],
+    proc = subprocess.run([sys.executable, "-c", "from agentpkg.client.cli.app import main; main()", "verify", str(tmp_path / "nope")],
                           capture_output=True, text=True)
     assert proc.returncode == 1 and "no such agent folder or archive" in proc.stderr

@@ -27,9 +27,9 @@ import atexit, json, sys
 atexit.register(lambda: print("\\nMODULES " + json.dumps(sorted({m.split('.')[0] for m in sys.modules}))))
 script = sys.argv.pop(1)
 if script == "agentpkg":
-    from client.cli.app import main
+    from agentpkg.client.cli.app import main
 else:
-    from runtime.cli.app import main
+    from agentpkg.runtime.cli.app import main
 main()
 """
 
@@ -50,7 +50,7 @@ def env(tmp_path_factory) -> dict:
     environ.pop("AGENTPKG_DEBUG", None)
     folder = write_agent(root / "agent")
     for command in (["publish", str(folder)], ["install", "reach_test"]):
-        done = subprocess.run([sys.executable, "-c", "from client.cli.app import main; main()", *command],
+        done = subprocess.run([sys.executable, "-c", "from agentpkg.client.cli.app import main; main()", *command],
                               capture_output=True, text=True, env=environ, timeout=300)
         assert done.returncode == 0, done.stderr
     return environ
@@ -80,7 +80,7 @@ def test_help_and_version_import_neither_libraries_nor_the_registry(env, script,
 
 
 def test_top_level_help_still_lists_every_command(env):
-    from client.cli.app import COMMANDS
+    from agentpkg.client.cli.app import COMMANDS
 
     _loaded_modules, done = _loaded("agentpkg", "--help", env=env)
     for command in COMMANDS:
@@ -94,15 +94,15 @@ def test_a_misspelt_command_still_gets_did_you_mean(env):
 
 
 def test_the_numbers_copied_into_help_texts_match_their_sources():
-    from client.cli import eval as eval_cli
-    from client.cli import export as export_cli
-    from client.cli import init as init_cli
-    from client.cli import serve as serve_cli
-    from client.evaluate import MAX_EPISODES
-    from client.export.parity import MAX_SAMPLES
-    from client.spaces import SPACE_GRAMMAR
-    from registry_server.config import DEFAULT_MAX_UPLOAD
-    from registry_server.serve import MAX_WORKERS
+    from agentpkg.client.cli import eval as eval_cli
+    from agentpkg.client.cli import export as export_cli
+    from agentpkg.client.cli import init as init_cli
+    from agentpkg.client.cli import serve as serve_cli
+    from agentpkg.client.evaluate import MAX_EPISODES
+    from agentpkg.client.export.parity import MAX_SAMPLES
+    from agentpkg.client.spaces import SPACE_GRAMMAR
+    from agentpkg.registry_server.config import DEFAULT_MAX_UPLOAD
+    from agentpkg.registry_server.serve import MAX_WORKERS
 
     assert eval_cli.MAX_EPISODES == MAX_EPISODES
     assert export_cli.MAX_SAMPLES == MAX_SAMPLES
@@ -111,8 +111,8 @@ def test_the_numbers_copied_into_help_texts_match_their_sources():
 
 
 def test_the_runtime_constants_copied_into_its_cli_match_their_sources():
-    from manifests.stack import WORLD
-    from runtime.cli import node as node_cli
-    from runtime.transport.zenoh_session import DEFAULT_PORT
+    from agentpkg.manifests.stack import WORLD
+    from agentpkg.runtime.cli import node as node_cli
+    from agentpkg.runtime.transport.zenoh_session import DEFAULT_PORT
 
     assert (node_cli.WORLD, node_cli.DEFAULT_PORT) == (WORLD, DEFAULT_PORT)

@@ -11,9 +11,9 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from client.cli import app as agentpkg_cli
-from client.cli.errors import new_app, run_app
-from runtime.cli import app as runtime_cli
+from agentpkg.client.cli import app as agentpkg_cli
+from agentpkg.client.cli.errors import new_app, run_app
+from agentpkg.runtime.cli import app as runtime_cli
 
 agentpkg_cli._register()
 runtime_cli._register()
@@ -120,7 +120,7 @@ def test_runtime_run_exits_1_when_an_episode_fails_and_still_writes_the_report(t
 
     import tomli_w
 
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
     from tests.factory import write_high_agent
 
     with open_registry() as registry:

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from client.package import VERIFIED_RECORD
-from manifests.verify import VERIFY_RULES
+from agentpkg.client.package import VERIFIED_RECORD
+from agentpkg.manifests.verify import VERIFY_RULES
 from tests.factory import manifest_dict, mlp_onnx, write_agent
 
-NOT_ON_THE_LOAD_PATH = ["onnx", "ml_dtypes", "manifests.onnx_policy", "manifests.onnx_rules", "manifests.sandbox"]
+NOT_ON_THE_LOAD_PATH = ["onnx", "ml_dtypes", "agentpkg.manifests.onnx_policy", "agentpkg.manifests.onnx_rules", "agentpkg.manifests.sandbox"]
 
 _LOAD = """
 import json, sys
@@ -64,7 +64,7 @@ def home(tmp_path) -> tuple[dict, Path]:
     data["policy"]["transform"] = "identity"
     data["policy"].pop("scale")
     folder = write_agent(tmp_path / "agent", data, constant_onnx([0.5, 3.0]))  # 3.0: off range, a warning
-    done = subprocess.run([sys.executable, "-c", "from client.cli.app import main; main()", "publish", str(folder)],
+    done = subprocess.run([sys.executable, "-c", "from agentpkg.client.cli.app import main; main()", "publish", str(folder)],
                           capture_output=True, text=True, env=env, timeout=300, check=False)
     assert done.returncode == 0, done.stderr
     return env, tmp_path / "home" / "agents" / "reach_test" / "1.0.0"
@@ -73,7 +73,7 @@ def home(tmp_path) -> tuple[dict, Path]:
 def test_the_first_load_verifies_in_full_and_later_loads_need_neither_onnx_nor_the_sandbox(home):
     env, store = home
     first = load_in_a_new_process(env)
-    assert "onnx" in first["imported"] and "manifests.sandbox" in first["imported"]  # installed, verified in full
+    assert "onnx" in first["imported"] and "agentpkg.manifests.sandbox" in first["imported"]  # installed, verified in full
     record = json.loads((store / VERIFIED_RECORD).read_text())
     assert set(record["files"]) == {"agent.toml", "policy.onnx"} and record["warnings"] == first["warnings"]
     assert any("fall outside its declared range" in w for w in first["warnings"])

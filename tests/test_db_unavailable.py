@@ -19,8 +19,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from client.registry import open_registry
-from manifests.errors import RegistryUnavailable
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import RegistryUnavailable
 from tests import postgres
 from tests.hostile import refused
 
@@ -110,7 +110,7 @@ def test_serve_with_the_wrong_database_password_says_the_registry_is_unavailable
 
 def test_the_right_password_opens_the_same_cluster(tmp_path, password_cluster):
     # the control for the test above: the cluster is reachable, only the password was wrong
-    from registry_server.db import open_database
+    from agentpkg.registry_server.db import open_database
 
     engine, _ = open_database(password_cluster.new_database(template=None))
     engine.dispose()

@@ -18,10 +18,10 @@ from onnx import TensorProto, helper, numpy_helper
 from typer.testing import CliRunner
 
 import agentpkg
-from client.cli import app as cli_app
-from client.package import pack_folder
-from client.spaces import ports_for_spaces
-from manifests.errors import ConfigError, InterfaceMismatch, NotFound, RuntimeFailure
+from agentpkg.client.cli import app as cli_app
+from agentpkg.client.package import pack_folder
+from agentpkg.client.spaces import ports_for_spaces
+from agentpkg.manifests.errors import ConfigError, InterfaceMismatch, NotFound, RuntimeFailure
 from tests.factory import mlp_onnx, write_agent
 from tests.hostile import refused
 

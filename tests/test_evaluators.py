@@ -7,17 +7,17 @@ from __future__ import annotations
 
 import pytest
 
-from manifests import evaluators
-from manifests.claims import higher_is_better, tolerance
-from manifests.evaluators import (
+from agentpkg.manifests import evaluators
+from agentpkg.manifests.claims import higher_is_better, tolerance
+from agentpkg.manifests.evaluators import (
     EVALUATORS,
     FRACTION_METRICS,
     METRICS,
     Evaluator,
     Metric,
 )
-from manifests.manifest import metric_range
-from runtime.certify_eval import RUNNERS
+from agentpkg.manifests.manifest import metric_range
+from agentpkg.runtime.certify_eval import RUNNERS
 
 
 def test_the_shipped_evaluators_and_their_metrics():

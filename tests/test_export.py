@@ -23,12 +23,12 @@ sb3 = pytest.importorskip("stable_baselines3")
 
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: E402
 
-from client.cli.app import _register, app  # noqa: E402
-from client.export import ExportError, export_sb3, export_torch  # noqa: E402
-from client.export.parity import compare, sample_space  # noqa: E402
-from manifests.errors import AgentpkgError  # noqa: E402
-from manifests.manifest import load_manifest  # noqa: E402
-from manifests.policy_runner import PolicyRunner  # noqa: E402
+from agentpkg.client.cli.app import _register, app  # noqa: E402
+from agentpkg.client.export import ExportError, export_sb3, export_torch  # noqa: E402
+from agentpkg.client.export.parity import compare, sample_space  # noqa: E402
+from agentpkg.manifests.errors import AgentpkgError  # noqa: E402
+from agentpkg.manifests.manifest import load_manifest  # noqa: E402
+from agentpkg.manifests.policy_runner import PolicyRunner  # noqa: E402
 
 torch.set_num_threads(1)
 _register()
@@ -335,7 +335,7 @@ def test_parity_sample_count_is_bounded(dqn_cartpole, tmp_path):
 def test_the_core_cli_never_imports_torch():
     import subprocess
 
-    code = ("from client.cli.app import _register; _register(); import sys; "
+    code = ("from agentpkg.client.cli.app import _register; _register(); import sys; "
             "print('torch' in sys.modules, 'stable_baselines3' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]

@@ -16,10 +16,10 @@ sb3 = pytest.importorskip("stable_baselines3")
 
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
-from client.export import export_sb3  # noqa: E402
-from client.export.parity import sample_space  # noqa: E402
-from manifests.manifest import load_manifest  # noqa: E402
-from manifests.policy_runner import PolicyRunner  # noqa: E402
+from agentpkg.client.export import export_sb3  # noqa: E402
+from agentpkg.client.export.parity import sample_space  # noqa: E402
+from agentpkg.manifests.manifest import load_manifest  # noqa: E402
+from agentpkg.manifests.policy_runner import PolicyRunner  # noqa: E402
 
 torch.set_num_threads(1)
 N = 1000

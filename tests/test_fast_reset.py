@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from client.registry import open_registry
-from runtime import session
-from runtime.nodes.base import EpisodeFailure, Packed
-from runtime.scheduler import Bus, PortCheck, Scheduler, check_value
-from runtime.trials import episodes, trials_from_file
+from agentpkg.client.registry import open_registry
+from agentpkg.runtime import session
+from agentpkg.runtime.nodes.base import EpisodeFailure, Packed
+from agentpkg.runtime.scheduler import Bus, PortCheck, Scheduler, check_value
+from agentpkg.runtime.trials import episodes, trials_from_file
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -85,7 +85,7 @@ def test_loading_the_visual_meshes_changes_no_trajectory(shipped_agents, tmp_pat
 
 
 def test_a_bad_value_in_a_packed_publish_still_names_its_port():
-    from manifests.ports import Port
+    from agentpkg.manifests.ports import Port
 
     ports = {"a": Port(name="a", type="vector", shape=[2], dtype="float32", unit="m", range=[-1.0, 1.0]),
              "b": Port(name="b", type="vector", shape=[3], dtype="float32", unit="m", range=[0.0, 2.0])}

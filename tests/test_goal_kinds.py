@@ -12,13 +12,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from agents import grid_package
-from client.registry import open_registry
-from manifests.compat import breaking_changes
-from manifests.errors import ConfigError, InterfaceMismatch, ManifestError
-from manifests.manifest import AgentManifest, load_manifest, parse_manifest
-from runtime.cli.app import _register, app
-from runtime.tasks.stacking import grid
+from agentpkg.agents import grid_package
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.compat import breaking_changes
+from agentpkg.manifests.errors import ConfigError, InterfaceMismatch, ManifestError
+from agentpkg.manifests.manifest import AgentManifest, load_manifest, parse_manifest
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.tasks.stacking import grid
 from tests.factory import manifest_dict
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.grid import GRASP, RELEASE, STAY, GridState, move_index, transition
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.grid import GRASP, RELEASE, STAY, GridState, move_index, transition
 
 
 def state(cubes, ee, held=-1, goal=(2, 2)) -> GridState:

@@ -12,11 +12,11 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from agents.grid_package import onnx_q_function
-from agents.high_arrange import learn, train
-from agents.high_arrange.vecenv import greedy_rollout, start_arrays
-from manifests.manifest import load_manifest
-from runtime.tasks.stacking import grid
+from agentpkg.agents.grid_package import onnx_q_function
+from agentpkg.agents.high_arrange import learn, train
+from agentpkg.agents.high_arrange.vecenv import greedy_rollout, start_arrays
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.runtime.tasks.stacking import grid
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents" / "high_arrange"
@@ -79,9 +79,9 @@ def test_exported_onnx_matches_torch_on_random_observations(tmp_path):
 
 NO_PLANNER = """
 import sys
-from agents.high_arrange import learn, train
-from agents.high_arrange.evaluate import shapes_of
-from runtime.tasks.stacking import grid
+from agentpkg.agents.high_arrange import learn, train
+from agentpkg.agents.high_arrange.evaluate import shapes_of
+from agentpkg.runtime.tasks.stacking import grid
 starts = grid.arrange_starts()[::200]
 learn.learn(train.CONFIGS["smoke"], starts, shapes_of(starts), log=lambda line: None)
 bad = sorted(m for m in sys.modules if m.startswith(("runtime.tasks.stacking.planner", "agents.high_stacking.train",
@@ -106,7 +106,7 @@ def test_smoke_refuses_to_write_into_the_shipped_folder(capsys):
 
 
 def test_shipped_policy_verifies_and_solves_what_its_manifest_says():
-    from client.cli.app import app
+    from agentpkg.client.cli.app import app
 
     result = CliRunner().invoke(app, ["verify", str(AGENT)])
     assert result.exit_code == 0, result.output

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.high_arrange.vecenv import ArrangeVecEnv, BatchGrid, start_arrays
-from runtime.tasks.stacking import grid
+from agentpkg.agents.high_arrange.vecenv import ArrangeVecEnv, BatchGrid, start_arrays
+from agentpkg.runtime.tasks.stacking import grid
 
 
 def _random_actions(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:

@@ -4,8 +4,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.planner import PlannerPolicy, canonical, decode_observation, shared_planner, state_of
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.planner import (
+    PlannerPolicy,
+    canonical,
+    decode_observation,
+    shared_planner,
+    state_of,
+)
 
 
 @pytest.fixture(scope="module")

@@ -8,11 +8,11 @@ import onnx
 import pytest
 from typer.testing import CliRunner
 
-from agents.grid_package import onnx_q_function
-from agents.high_stacking.evaluate import evaluate
-from client.cli.app import _register, app
-from manifests.manifest import load_manifest
-from runtime.tasks.stacking import grid
+from agentpkg.agents.grid_package import onnx_q_function
+from agentpkg.agents.high_stacking.evaluate import evaluate
+from agentpkg.client.cli.app import _register, app
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.runtime.tasks.stacking import grid
 
 AGENT = Path(__file__).resolve().parents[1] / "agents" / "high_stacking"
 

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from agents.grid_package import onnx_q_function
-from agents.high_stacking import train
-from manifests.manifest import load_manifest
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.planner import shared_planner, state_of
+from agentpkg.agents.grid_package import onnx_q_function
+from agentpkg.agents.high_stacking import train
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.planner import shared_planner, state_of
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +78,7 @@ def test_cli_rejects_an_unknown_config(capsys):
 
 
 def test_seed_summary_refuses_a_run_too_short_to_measure_throughput(smoke):
-    from agents.high_stacking import card
+    from agentpkg.agents.high_stacking import card
 
     out, _ = smoke
     with pytest.raises(ValueError, match="too few steps past learning_starts"):

@@ -16,14 +16,14 @@ import tomllib
 import pytest
 from typer.testing import CliRunner
 
-from client.certificates import pins_file, read_pins
-from client.cli.app import _register, app
-from client.credentials import save_token, token_for
-from client.export.scaffold import toml_comment, toml_text
-from client.settings import get_settings
-from client.trust import load_trust, trust_key
-from manifests import signatures as sig
-from manifests.errors import ConfigError
+from agentpkg.client.certificates import pins_file, read_pins
+from agentpkg.client.cli.app import _register, app
+from agentpkg.client.credentials import save_token, token_for
+from agentpkg.client.export.scaffold import toml_comment, toml_text
+from agentpkg.client.settings import get_settings
+from agentpkg.client.trust import load_trust, trust_key
+from agentpkg.manifests import signatures as sig
+from agentpkg.manifests.errors import ConfigError
 from tests.hostile import refused
 
 _register()

@@ -30,10 +30,10 @@ sb3 = pytest.importorskip("stable_baselines3")
 
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: E402
 
-from client.cli.app import _register, app  # noqa: E402
-from client.export import ExportError, export_sb3  # noqa: E402
-from manifests.manifest import load_manifest  # noqa: E402
-from manifests.policy_runner import PolicyRunner  # noqa: E402
+from agentpkg.client.cli.app import _register, app  # noqa: E402
+from agentpkg.client.export import ExportError, export_sb3  # noqa: E402
+from agentpkg.manifests.manifest import load_manifest  # noqa: E402
+from agentpkg.manifests.policy_runner import PolicyRunner  # noqa: E402
 from tests.hostile import refused  # noqa: E402
 
 torch.set_num_threads(1)

@@ -13,17 +13,17 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from manifests.archive_stream import pack_files
-from manifests.base import validate_or_raise
-from manifests.errors import ManifestError, StackError, VerificationError
-from manifests.manifest import AgentManifest, parse_manifest
-from manifests.semver import Requirement, parse_version
-from manifests.stack import load_stack
-from manifests.toml_safe import load_toml
-from runtime.lock import read_lock
-from runtime.tasks import task_of
-from runtime.tasks.stacking.schema import load_trials
-from runtime.trials import trials_from_file
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.base import validate_or_raise
+from agentpkg.manifests.errors import ManifestError, StackError, VerificationError
+from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.semver import Requirement, parse_version
+from agentpkg.manifests.stack import load_stack
+from agentpkg.manifests.toml_safe import load_toml
+from agentpkg.runtime.lock import read_lock
+from agentpkg.runtime.tasks import task_of
+from agentpkg.runtime.tasks.stacking.schema import load_trials
+from agentpkg.runtime.trials import trials_from_file
 from tests.factory import high_manifest_dict, manifest_dict, mlp_onnx, write_agent
 from tests.hostile import assert_unchanged, refused, snapshot
 
@@ -86,7 +86,7 @@ def test_oversize_manifest_file_is_not_read_whole(tmp_path):
     folder = write_agent(tmp_path / "big")
     with (folder / "agent.toml").open("a") as handle:
         handle.write("# " + "x" * (4 * 1024 * 1024) + "\n")
-    from manifests.manifest import load_manifest
+    from agentpkg.manifests.manifest import load_manifest
     refused(lambda: load_manifest(folder), ManifestError, r"over the size limit of 1048576 bytes", megabytes=8)
 
 

@@ -30,18 +30,18 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from client.package import load_package
-from manifests.archive_stream import pack_files
-from manifests.errors import ManifestError, NotFound, StackError, VerificationError
-from manifests.manifest import parse_manifest
-from manifests.stack import load_stack
-from registry_server import certify
-from registry_server.config import RegistryConfig
-from registry_server.db import CertifyJobRow, VersionRow
-from registry_server.service import RegistryService
-from runtime.landlock import abi_version
-from runtime.robots.lookup import get_robot
-from runtime.robots.models import SHIPPED_DIR
+from agentpkg.client.package import load_package
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.errors import ManifestError, NotFound, StackError, VerificationError
+from agentpkg.manifests.manifest import parse_manifest
+from agentpkg.manifests.stack import load_stack
+from agentpkg.registry_server import certify
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.db import CertifyJobRow, VersionRow
+from agentpkg.registry_server.service import RegistryService
+from agentpkg.runtime.landlock import abi_version
+from agentpkg.runtime.robots.lookup import get_robot
+from agentpkg.runtime.robots.models import SHIPPED_DIR
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import refused
 from tests.registry_fixtures import RUNNER, cli_app
@@ -249,7 +249,7 @@ def test_the_worker_certifies_on_shipped_robots_only_never_a_users_folder(tmp_pa
     for name, data in {"agent.toml": manifest_toml.encode(), **files}.items():
         (folder / name).write_bytes(data)
     env = {**os.environ, "AGENTPKG_HOME": str(home), "AGENTPKG_ROBOTS": str(home / "robots")}
-    done = subprocess.run([sys.executable, "-m", "runtime.certify_eval", str(folder), "--evaluator", "reach_pybullet",
+    done = subprocess.run([sys.executable, "-m", "agentpkg.runtime.certify_eval", str(folder), "--evaluator", "reach_pybullet",
                            "--episodes", "1", "--json"], capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
     assert done.returncode == 1, done.stdout
     assert json.loads(done.stdout) == {"evaluator": "reach_pybullet", "revision": 1, "failed": "unknown_robot",
@@ -297,7 +297,7 @@ def test_the_confined_worker_reads_its_package_and_the_code_and_nothing_else(tmp
     probe = f"""
 import sys
 from pathlib import Path
-from runtime.certify_eval import confine_to
+from agentpkg.runtime.certify_eval import confine_to
 assert confine_to(Path({str(package)!r}), Path({str(work)!r})) >= 1
 Path({str(package)!r}, "agent.toml").read_text()
 Path({str(SHIPPED_DIR / "ur5e" / "robot.toml")!r}).read_text()

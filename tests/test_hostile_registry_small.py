@@ -24,17 +24,17 @@ import sqlalchemy as sa
 import tomli_w
 from sqlalchemy import select, update
 
-from client.package import load_package
-from client.registry import open_registry
-from manifests.archive_stream import pack_files
-from manifests.claims import compare_claims
-from manifests.errors import AgentpkgError, ConfigError, ManifestError, TooManyRequests, VerificationError
-from manifests.manifest import parse_manifest
-from registry_server import certify, db
-from registry_server.auth import Principal
-from registry_server.config import RegistryConfig
-from registry_server.db import CertifyJobRow
-from registry_server.service import RegistryService
+from agentpkg.client.package import load_package
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.claims import compare_claims
+from agentpkg.manifests.errors import AgentpkgError, ConfigError, ManifestError, TooManyRequests, VerificationError
+from agentpkg.manifests.manifest import parse_manifest
+from agentpkg.registry_server import certify, db
+from agentpkg.registry_server.auth import Principal
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.db import CertifyJobRow
+from agentpkg.registry_server.service import RegistryService
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import refused
 from tests.registry_fixtures import _backend_config, _make_env

@@ -28,10 +28,10 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from manifests.errors import AgentpkgError, ConfigError, StackError
-from manifests.stack import MAX_NODES, MAX_TRIALS, MAX_WIRES, load_stack
-from runtime.cli.app import _register, app
-from runtime.tasks.stacking.schema import load_trials
+from agentpkg.manifests.errors import AgentpkgError, ConfigError, StackError
+from agentpkg.manifests.stack import MAX_NODES, MAX_TRIALS, MAX_WIRES, load_stack
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.tasks.stacking.schema import load_trials
 from tests.hostile import assert_unchanged, bounded, refused, snapshot
 
 _register()
@@ -94,7 +94,7 @@ def test_from_report_a_fifo_is_refused_without_waiting_for_a_writer(tmp_path):
 
 
 def test_from_report_a_huge_file_is_refused_before_it_is_read(tmp_path):
-    from runtime.report import MAX_REPORT_BYTES, read_report_run
+    from agentpkg.runtime.report import MAX_REPORT_BYTES, read_report_run
 
     huge = tmp_path / "huge.json"
     with huge.open("wb") as handle:  # sparse: 10 GB that take no disk
@@ -105,20 +105,20 @@ def test_from_report_a_huge_file_is_refused_before_it_is_read(tmp_path):
 
 
 def test_from_report_a_directory_is_refused(tmp_path):
-    from runtime.report import read_report_run
+    from agentpkg.runtime.report import read_report_run
 
     refused(lambda: read_report_run(tmp_path, Path(GRID)), ConfigError, "not a regular file")
 
 
 def test_from_report_nested_json_is_refused_by_the_json_bounds(tmp_path):
-    from runtime.report import read_report_run
+    from agentpkg.runtime.report import read_report_run
 
     path = write_report(tmp_path, "[" * 5000 + "]" * 5000)
     refused(lambda: read_report_run(path, Path(GRID)), ConfigError, "nests more than 32 deep")
 
 
 def test_from_report_nan_is_refused_by_the_json_bounds(tmp_path):
-    from runtime.report import read_report_run
+    from agentpkg.runtime.report import read_report_run
 
     data = good_report(tmp_path)
     text = json.dumps(data).replace('"drop": 0.0', '"drop": NaN')
@@ -138,7 +138,7 @@ def test_from_report_nan_is_refused_by_the_json_bounds(tmp_path):
     (lambda t: t.clear(), r"episodes\[0\]\.trial\.cubes: required field is missing"),
 ])
 def test_a_report_trial_is_validated_like_a_trials_file(tmp_path, change, message):
-    from runtime.report import read_report_run
+    from agentpkg.runtime.report import read_report_run
 
     data = good_report(tmp_path)
     change(data["episodes"][0]["trial"])
@@ -147,7 +147,7 @@ def test_a_report_trial_is_validated_like_a_trials_file(tmp_path, change, messag
 
 
 def test_a_report_whose_episodes_are_not_a_list_is_refused(tmp_path):
-    from runtime.report import read_report_run
+    from agentpkg.runtime.report import read_report_run
 
     data = good_report(tmp_path)
     data["episodes"] = {"0": data["episodes"][0]}
@@ -156,7 +156,7 @@ def test_a_report_whose_episodes_are_not_a_list_is_refused(tmp_path):
 
 
 def test_a_report_with_more_episodes_than_a_trials_file_may_hold_is_refused(tmp_path):
-    from runtime.report import read_report_run
+    from agentpkg.runtime.report import read_report_run
 
     data = good_report(tmp_path)
     data["episodes"] = [data["episodes"][0]] * (MAX_TRIALS + 1)
@@ -300,7 +300,7 @@ def test_a_trials_file_with_more_trials_than_allowed_is_one_problem(tmp_path):
 
 
 def test_a_lock_with_2000_agents_is_one_problem(tmp_path):
-    from runtime.lock import read_lock
+    from agentpkg.runtime.lock import read_lock
 
     lock = tmp_path / "stack.lock"
     entry = {"requirement": "a@^1", "version": "1.0.0", "sha256": "0" * 64}
@@ -313,7 +313,7 @@ def test_a_lock_with_2000_agents_is_one_problem(tmp_path):
 
 @pytest.mark.parametrize("value", ["1_0", "\uff12", "\u0662", "nan", "inf", "0x10", "1e999", " ", "2.", "+-1"])
 def test_perturb_values_take_only_plain_ascii_numbers(value):
-    from runtime.perturb import parse
+    from agentpkg.runtime.perturb import parse
 
     error = refused(lambda: parse(f"obs_noise={value}"), ConfigError, "is not a number")
     assert "obs_noise" in error.message
@@ -321,7 +321,7 @@ def test_perturb_values_take_only_plain_ascii_numbers(value):
 
 @pytest.mark.parametrize("value, number", [("2", 2.0), ("0.05", 0.05), (".5", 0.5), ("1e-3", 0.001), ("-0", 0.0)])
 def test_perturb_values_in_plain_ascii_still_parse(value, number):
-    from runtime.perturb import parse
+    from agentpkg.runtime.perturb import parse
 
     key = "obs_noise" if number >= 0 else "drop"
     assert parse(f"{key}={value}")[key] == number
@@ -344,13 +344,13 @@ def test_runtime_run_integer_options_take_only_ascii_digits(option, value):
     ("box:1:nan,1", None, "bounds are LOW,HIGH"),
 ])
 def test_spaces_and_ranges_take_only_ascii_numbers(spec, bounds, message):
-    from client.spaces import parse_space
+    from agentpkg.client.spaces import parse_space
 
     refused(lambda: parse_space(spec, bounds), AgentpkgError, message)
 
 
 def test_ranges_in_plain_ascii_still_parse():
-    from client.spaces import parse_space
+    from agentpkg.client.spaces import parse_space
 
     space = parse_space("box:2x3", "-2.5,1e1")
     assert space.shape == (2, 3) and float(space.low.min()) == -2.5 and float(space.high.max()) == 10.0
@@ -363,7 +363,7 @@ def test_ranges_in_plain_ascii_still_parse():
                                   ["serve", "--port", "8_000", "--database", "mongodb://nowhere"],
                                   ["serve", "--workers", "\uff12", "--database", "mongodb://nowhere"], ["certify", "x@1.0.0", "--wait", "inf"]])
 def test_agentpkg_number_options_take_only_plain_ascii_numbers(args):
-    from client.cli import app as cli_app
+    from agentpkg.client.cli import app as cli_app
 
     cli_app._register()
     result = CliRunner().invoke(cli_app.app, args)
@@ -374,7 +374,7 @@ def test_agentpkg_number_options_take_only_plain_ascii_numbers(args):
 # ---- agentpkg export's folder: checked before the model is loaded -------------------------------------
 
 def export(*args: str):
-    from client.cli import app as cli_app
+    from agentpkg.client.cli import app as cli_app
 
     cli_app._register()
     return CliRunner().invoke(cli_app.app, ["export", *args])

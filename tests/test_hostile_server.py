@@ -19,8 +19,8 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from manifests.archive_stream import pack_files
-from registry_server.db import VersionRow
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.registry_server.db import VersionRow
 from tests.hostile import assert_unchanged, bounded, snapshot
 from tests.registry_fixtures import _make_env
 
@@ -413,7 +413,7 @@ def test_a_mistyped_registry_toml_is_one_config_error_naming_file_and_keys(tmp_p
     settings.write_text('max_upload_bytes = "64MB"\ngc_grace_s = -5\ndatabase_url = "mongodb://u:secret@h/db"\n'
                         "max_uploads = 3\n")
     monkeypatch.setenv("AGENTPKG_REGISTRY", str(folder))
-    from client.cli import app as cli_app
+    from agentpkg.client.cli import app as cli_app
     from tests.registry_fixtures import RUNNER
     for args in (["search"], ["serve", "--data", str(folder), "--port", "0"]):
         result = RUNNER.invoke(cli_app.app, args)

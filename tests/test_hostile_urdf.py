@@ -19,12 +19,12 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from client.registry import open_registry
-from manifests.errors import ManifestError
-from runtime.robots.kinematics import KinematicChain
-from runtime.robots.lookup import get_robot
-from runtime.robots.models import SHIPPED_DIR
-from runtime.robots.urdf_tree import DEPTH_MAX, JOINTS_MAX, LINKS_MAX
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.runtime.robots.kinematics import KinematicChain
+from agentpkg.runtime.robots.lookup import get_robot
+from agentpkg.runtime.robots.models import SHIPPED_DIR
+from agentpkg.runtime.robots.urdf_tree import DEPTH_MAX, JOINTS_MAX, LINKS_MAX
 from tests.hostile import no_hang, refused, run_capped
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -151,7 +151,7 @@ def assert_refused(proc, *, status: int = 1) -> None:
 
 
 def runtime_cli(*args: str, **kwargs):
-    return run_capped([sys.executable, "-c", "from runtime.cli.app import main; main()", *args], **kwargs)
+    return run_capped([sys.executable, "-c", "from agentpkg.runtime.cli.app import main; main()", *args], **kwargs)
 
 
 def test_runtime_robot_check_refuses_a_cycle(tmp_path):
@@ -181,7 +181,7 @@ def test_runtime_check_and_run_refuse_a_stack_on_a_cycle(tmp_path, command):
 
 
 def test_the_training_recipe_refuses_a_cycle(tmp_path):
-    proc = run_capped([sys.executable, "-m", "agents.low_reach.train", "--robot", str(cyclic_robot(tmp_path)),
+    proc = run_capped([sys.executable, "-m", "agentpkg.agents.low_reach.train", "--robot", str(cyclic_robot(tmp_path)),
                        "--steps", "1", "--out", str(tmp_path / "out")], megabytes=4096, cwd=ROOT)
     assert_refused(proc, status=2)
     assert not (tmp_path / "out").exists()

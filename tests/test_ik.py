@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from manifests.manifest import load_manifest
-from manifests.ports import Port
-from runtime.cli.app import _register, app
-from runtime.logic.ik import IKController, ik_goal_and_action_ports, ik_ports
-from runtime.robots import get_robot
-from runtime.robots.reach_eval import evaluate_reach
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.manifests.ports import Port
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.logic.ik import IKController, ik_goal_and_action_ports, ik_ports
+from agentpkg.runtime.robots import get_robot
+from agentpkg.runtime.robots.reach_eval import evaluate_reach
 from tests.test_reach_policy import AGENTS, FIXED_GOALS
 
 _register()

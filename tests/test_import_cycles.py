@@ -17,13 +17,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("manifests", "registry_server", "client", "runtime", "agents", "agentpkg")
 
-# each left for issue 26 ("no import cycles between modules"): the web pages' router and the
-# export package's __init__, which its own modules import
-KNOWN = {
-    frozenset({"registry_server.web", "registry_server.web.routes", "registry_server.web.views"}),
-    frozenset({"client.export", "client.export.folder", "client.export.parity", "client.export.sb3",
-               "client.export.sb3_zip", "client.export.torch_module", "client.export.vecnormalize"}),
-}
+# cycles still left, each with the restructuring that removes it (none today)
+KNOWN: set[frozenset[str]] = set()
 
 
 def project_modules() -> dict[str, Path]:
@@ -33,6 +28,8 @@ def project_modules() -> dict[str, Path]:
             parts = list(path.relative_to(ROOT).with_suffix("").parts)
             if parts[-1] == "__init__":
                 parts.pop()
+            if package != "agentpkg":  # installed as agentpkg.<folder> (pyproject's package-dir)
+                parts.insert(0, "agentpkg")
             modules[".".join(parts)] = path
     return modules
 

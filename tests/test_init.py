@@ -10,12 +10,12 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from client.cli.app import _register, app
-from client.registry import open_registry
-from client.spaces import UnsupportedSpace, check_spaces, ports_for_spaces
-from manifests.errors import InterfaceMismatch, ManifestError
-from manifests.manifest import AgentManifest, load_manifest, parse_manifest
-from runtime import session
+from agentpkg.client.cli.app import _register, app
+from agentpkg.client.registry import open_registry
+from agentpkg.client.spaces import UnsupportedSpace, check_spaces, ports_for_spaces
+from agentpkg.manifests.errors import InterfaceMismatch, ManifestError
+from agentpkg.manifests.manifest import AgentManifest, load_manifest, parse_manifest
+from agentpkg.runtime import session
 from tests.factory import manifest_dict, write_agent, write_high_agent
 
 _register()

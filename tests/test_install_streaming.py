@@ -24,15 +24,15 @@ import httpx
 import pytest
 from hypothesis import given
 
-from client.registry import open_registry
-from client.store import installed_path
-from manifests import archive_stream
-from manifests.archive import COMPRESS_LEVEL, DEFAULT_LIMITS, read_archive, sha256_hex
-from manifests.archive_stream import pack_files, packs_to, read_stream
-from manifests.errors import AgentpkgError, IntegrityError, InvalidAnswer, PayloadTooLarge
-from registry_server.config import RegistryConfig
-from registry_server.serve import ThreadedServer
-from registry_server.service import RegistryService
+from agentpkg.client.registry import open_registry
+from agentpkg.client.store import installed_path
+from agentpkg.manifests import archive_stream
+from agentpkg.manifests.archive import COMPRESS_LEVEL, DEFAULT_LIMITS, read_archive, sha256_hex
+from agentpkg.manifests.archive_stream import pack_files, packs_to, read_stream
+from agentpkg.manifests.errors import AgentpkgError, IntegrityError, InvalidAnswer, PayloadTooLarge
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.serve import ThreadedServer
+from agentpkg.registry_server.service import RegistryService
 from tests.hostile import assert_unchanged, refused, snapshot
 from tests.test_properties import SETTINGS, SMALL, mutated_archives, mutated_tars, random_tars
 
@@ -268,7 +268,7 @@ def test_an_honest_one_request_answer_installs(liar):
 def test_a_30_mb_package_publishes_and_installs_streaming(registry_env, tmp_path):
     folder = big_agent(registry_env, 30)
     archive = tmp_path / "big.agent"
-    from client.package import pack_folder
+    from agentpkg.client.package import pack_folder
 
     packed = pack_folder(folder, archive)
     tracemalloc.start()
@@ -290,7 +290,7 @@ def test_a_30_mb_package_publishes_and_installs_streaming(registry_env, tmp_path
 @pytest.mark.parametrize("registry_env", SQLITE, indirect=True)
 def test_publishing_a_folder_streams_the_same_bytes_as_pack(registry_env, tmp_path):
     folder = registry_env.agent()
-    from client.package import pack_folder, read_folder
+    from agentpkg.client.package import pack_folder, read_folder
 
     packed = pack_folder(folder, tmp_path / "a.agent")
     assert (tmp_path / "a.agent").read_bytes() == pack_files(read_folder(folder).files)

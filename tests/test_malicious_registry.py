@@ -16,12 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from client.package import load_package
-from client.registry import open_registry
-from client.store import MARKER, installed_path
-from manifests.archive import read_archive, sha256_hex
-from manifests.archive_stream import pack_files
-from manifests.errors import AgentpkgError, ArchiveError, IntegrityError
+from agentpkg.client.package import load_package
+from agentpkg.client.registry import open_registry
+from agentpkg.client.store import MARKER, installed_path
+from agentpkg.manifests.archive import read_archive, sha256_hex
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.errors import AgentpkgError, ArchiveError, IntegrityError
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import assert_unchanged, refused, snapshot
 
@@ -285,7 +285,7 @@ def test_install_refuses_a_store_folder_that_leads_outside_the_store(lying, tmp_
 
 
 def test_cli_reports_a_lying_registry_in_one_paragraph(lying, tmp_path):
-    from client.cli import app as cli_app
+    from agentpkg.client.cli import app as cli_app
     from tests.registry_fixtures import RUNNER
 
     lying.answer(**honest(lying, name="../../etc"))

@@ -4,8 +4,8 @@ from __future__ import annotations
 import pytest
 import tomli_w
 
-from manifests.errors import ManifestError
-from manifests.manifest import AgentManifest, dump_manifest, load_manifest, parse_manifest
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.manifest import AgentManifest, dump_manifest, load_manifest, parse_manifest
 from tests.factory import manifest_dict
 
 

@@ -18,18 +18,18 @@ from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import create_engine, inspect, text
 
-from client.package import load_package
-from client.registry import open_registry
-from client.settings import Settings
-from manifests import signatures as sig
-from manifests.archive import sha256_hex
-from manifests.archive_stream import pack_files
-from manifests.errors import ConfigError
-from manifests.manifest import MANIFEST_FILE, parse_manifest
-from registry_server.auth import LOCAL, hash_token
-from registry_server.blobs import BlobStore
-from registry_server.config import RegistryConfig
-from registry_server.db import (
+from agentpkg.client.package import load_package
+from agentpkg.client.registry import open_registry
+from agentpkg.client.settings import Settings
+from agentpkg.manifests import signatures as sig
+from agentpkg.manifests.archive import sha256_hex
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.manifests.manifest import MANIFEST_FILE, parse_manifest
+from agentpkg.registry_server.auth import LOCAL, hash_token
+from agentpkg.registry_server.blobs import BlobStore
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.db import (
     BASELINE,
     MIGRATIONS,
     Base,
@@ -41,7 +41,7 @@ from registry_server.db import (
     open_database,
     schema_revision,
 )
-from registry_server.service import RegistryService
+from agentpkg.registry_server.service import RegistryService
 from tests.factory import write_agent
 from tests.hostile import refused
 from tests.registry_fixtures import RUNNER, cli_app

@@ -11,9 +11,9 @@ import shutil
 
 import pytest
 
-from client.registry import open_registry
-from client.store import installed_path
-from manifests.errors import IntegrityError, NotFound, RegistryUnavailable
+from agentpkg.client.registry import open_registry
+from agentpkg.client.store import installed_path
+from agentpkg.manifests.errors import IntegrityError, NotFound, RegistryUnavailable
 from tests.registry_fixtures import free_port
 
 

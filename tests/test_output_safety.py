@@ -18,12 +18,12 @@ import tomli_w
 from rich.console import Console
 from sqlalchemy import select
 
-from client.cli.output import safe_text
-from client.settings import get_settings
-from client.store import MARKER
-from registry_server.config import RegistryConfig
-from registry_server.db import TokenRow, VersionRow
-from registry_server.service import RegistryService
+from agentpkg.client.cli.output import safe_text
+from agentpkg.client.settings import get_settings
+from agentpkg.client.store import MARKER
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.db import TokenRow, VersionRow
+from agentpkg.registry_server.service import RegistryService
 from tests.factory import write_high_agent
 
 BIN = Path(sys.executable).parent
@@ -128,7 +128,7 @@ def test_token_list_shows_a_hostile_token_description_as_text(tmp_path, monkeypa
 
 def test_list_shows_hostile_store_text_as_text(tmp_path, monkeypatch):
     """A store path with escape codes and markup, and a forged install marker: all shown inert."""
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     monkeypatch.setenv("AGENTPKG_HOME", str(tmp_path / "home\u001b]0;PWNED\u0007[bold]x"))
     with open_registry() as registry:
@@ -145,7 +145,7 @@ def test_list_shows_hostile_store_text_as_text(tmp_path, monkeypatch):
 
 
 def test_runtime_error_echoing_hostile_text_is_escaped(tmp_path):
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     with open_registry() as registry:
         registry.publish(write_high_agent(tmp_path / "high_test"))

@@ -6,9 +6,9 @@ from __future__ import annotations
 import pytest
 import tomli_w
 
-from manifests.errors import ManifestError
-from manifests.kinds import DEFAULT_KIND, KINDS, PackageKind, get_kind, register_kind, unregister_kind
-from manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.kinds import DEFAULT_KIND, KINDS, PackageKind, get_kind, register_kind, unregister_kind
+from agentpkg.manifests.manifest import AgentManifest, parse_manifest
 from tests.factory import manifest_dict
 from tests.hostile import refused
 

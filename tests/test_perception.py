@@ -4,15 +4,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from manifests.errors import ConfigError
-from manifests.ports import port_differences
-from runtime.nodes.base import Episode, NodeContext
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.high_ports import OCCUPANCY
-from runtime.tasks.stacking.perception import Perception, make, nearest_cell
-from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.tasks.stacking.trial import Trial
-from runtime.worlds.pybullet_world import PyBulletWorld
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.manifests.ports import port_differences
+from agentpkg.runtime.nodes.base import Episode, NodeContext
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.high_ports import OCCUPANCY
+from agentpkg.runtime.tasks.stacking.perception import Perception, make, nearest_cell
+from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
+from agentpkg.runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.worlds.pybullet_world import PyBulletWorld
 
 WS = WorkspaceSpec()
 TRIAL = Trial(cubes=((0, 0), (1, 2), (2, 1)), goal=(2, 2))

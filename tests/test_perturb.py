@@ -14,18 +14,18 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from client.registry import open_registry
-from manifests.errors import AgentpkgError, ConfigError, StackError
-from runtime import perturb, session
-from runtime.cli.app import _register, app
-from runtime.nodes.base import Episode, NodeContext
-from runtime.robots.sim import p
-from runtime.scheduler import Scheduler
-from runtime.tasks.stacking.perception import Perception
-from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.tasks.stacking.trial import Trial
-from runtime.worlds import scene
-from runtime.worlds.pybullet_world import PyBulletWorld
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import AgentpkgError, ConfigError, StackError
+from agentpkg.runtime import perturb, session
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.nodes.base import Episode, NodeContext
+from agentpkg.runtime.robots.sim import p
+from agentpkg.runtime.scheduler import Scheduler
+from agentpkg.runtime.tasks.stacking.perception import Perception
+from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
+from agentpkg.runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.worlds import scene
+from agentpkg.runtime.worlds.pybullet_world import PyBulletWorld
 from tests.hostile import refused
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -296,7 +296,7 @@ def test_from_report_refuses_other_stacks_damaged_reports_and_mixed_options(tmp_
     assert "leave out --perturb" in refusal(["run", grid_stack, "--from-report", str(report), "--perturb", "drop=0.1"])
     report.write_text(json.dumps({"stack": "grid_stack", "episodes": [{"trial": {"cubes": [[0, 0]]}}],
                                   "perturbations": {"seed": 0, "drop": 7}}))
-    from runtime.report import read_report_run
+    from agentpkg.runtime.report import read_report_run
 
     refused(lambda: read_report_run(report, EXAMPLES / "grid_stack.toml"), ConfigError,
             r"perturbations: --perturb drop=7: must be a number in \[0, 0\.5\]")
@@ -333,8 +333,8 @@ def test_the_suite_runs_the_same_trials_per_row_and_prints_json(tmp_path):
 
 
 def test_the_suite_offers_the_physical_rows_only_to_a_world_that_says_it_applies_them():
-    from runtime.cli.perturb import conditions
-    from runtime.registry_nodes import WorldInfo, world_info
+    from agentpkg.runtime.cli.perturb import conditions
+    from agentpkg.runtime.registry_nodes import WorldInfo, world_info
 
     physics = [name for name, _ in conditions(0.1, world_info("pybullet").perturbations)]
     assert physics == ["none", "obs_noise", "latency_ms", "drop", "cube_mass", "cube_friction", "push", "push_cell",

@@ -5,12 +5,12 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from manifests.errors import ConfigError
-from runtime.nodes.base import Episode, NodeContext
-from runtime.robots.lookup import get_robot
-from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.tasks.stacking.trial import Trial
-from runtime.worlds.pybullet_world import PyBulletWorld, make
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.runtime.nodes.base import Episode, NodeContext
+from agentpkg.runtime.robots.lookup import get_robot
+from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
+from agentpkg.runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.worlds.pybullet_world import PyBulletWorld, make
 
 WS = WorkspaceSpec()
 TRIAL = Trial(cubes=((0, 0), (1, 2), (2, 1)), goal=(1, 1))

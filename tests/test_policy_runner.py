@@ -16,12 +16,12 @@ import tomli_w
 from onnx import TensorProto, helper, numpy_helper
 
 import agentpkg
-from client.package import verify_path
-from manifests.errors import InterfaceMismatch, VerificationError
-from manifests.manifest import load_manifest
-from manifests.policy_runner import PolicyRunner
-from runtime.nodes.agent_node import AgentNode, ResolvedAgent
-from runtime.nodes.base import Episode, NodeContext
+from agentpkg.client.package import verify_path
+from agentpkg.manifests.errors import InterfaceMismatch, VerificationError
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.manifests.policy_runner import PolicyRunner
+from agentpkg.runtime.nodes.agent_node import AgentNode, ResolvedAgent
+from agentpkg.runtime.nodes.base import Episode, NodeContext
 from tests.hostile import refused
 
 H, W = 6, 8
@@ -225,7 +225,7 @@ def test_the_fast_path_gives_the_checked_paths_feeds(tmp_path, strict):
 def test_info_shows_image_and_state_ports(tmp_path):
     from typer.testing import CliRunner
 
-    from client.cli.app import _register, app
+    from agentpkg.client.cli.app import _register, app
 
     _register()
     cli = CliRunner()
@@ -238,8 +238,8 @@ def test_info_shows_image_and_state_ports(tmp_path):
 
 
 def test_a_recurrent_state_is_not_part_of_the_interface_a_new_version_must_keep():
-    from manifests.compat import breaking_changes
-    from manifests.manifest import AgentManifest
+    from agentpkg.manifests.compat import breaking_changes
+    from agentpkg.manifests.manifest import AgentManifest
 
     old = AgentManifest.model_validate(state_manifest())
     wider = state_manifest()

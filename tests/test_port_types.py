@@ -8,10 +8,10 @@ import pytest
 import tomli_w
 from pydantic import ValidationError
 
-from manifests.errors import ManifestError
-from manifests.manifest import parse_manifest
-from manifests.port_types import IMAGE_ENCODINGS, MAX_IMAGE_ELEMENTS, PORT_TYPES, PortType, register_port_type
-from manifests.ports import Port, port_differences
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.manifest import parse_manifest
+from agentpkg.manifests.port_types import IMAGE_ENCODINGS, MAX_IMAGE_ELEMENTS, PORT_TYPES, PortType, register_port_type
+from agentpkg.manifests.ports import Port, port_differences
 from tests.factory import manifest_dict
 
 
@@ -177,7 +177,7 @@ def grid(shape: list[int]) -> dict:
 
 
 def test_an_occupancy_grid_declares_its_dims_and_a_grid_of_other_dims_does_not_wire_to_it():
-    from runtime.tasks.stacking.high_ports import OCCUPANCY
+    from agentpkg.runtime.tasks.stacking.high_ports import OCCUPANCY
 
     assert OCCUPANCY.shape == [3, 3, 3, 3]  # the stacking task's three channels over 3x3x3 cells
     assert Port(**grid([2, 5, 4, 2])).size == 80

@@ -1,7 +1,7 @@
 """Port compatibility: every difference is listed, naming both ends and the field."""
 from __future__ import annotations
 
-from manifests.ports import Port, port_differences
+from agentpkg.manifests.ports import Port, port_differences
 
 
 def position(**kw) -> Port:

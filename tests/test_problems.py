@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from manifests.errors import InterfaceMismatch, StackError
-from manifests.problems import Problem, Where
-from manifests.stack import StackFile, load_stack
-from runtime import session
+from agentpkg.manifests.errors import InterfaceMismatch, StackError
+from agentpkg.manifests.problems import Problem, Where
+from agentpkg.manifests.stack import StackFile, load_stack
+from agentpkg.runtime import session
 from tests.factory import GRID_STACK
 
 
@@ -66,7 +66,7 @@ def test_the_stack_cross_check_gives_one_problem_per_bad_name(tmp_path):
     data["nodes"]["high"]["trigger"] = "hihg.step_done"
     with pytest.raises(Exception) as caught:
         StackFile.model_validate(data)
-    from manifests.base import format_validation_error
+    from agentpkg.manifests.base import format_validation_error
 
     problems = format_validation_error(caught.value, data, file="stack.toml")
     assert [p.where.field for p in problems] == [("wires", 0, "from"), ("wires", 1, "to"),
@@ -109,8 +109,8 @@ def test_a_construction_problem_that_names_its_node_is_shown_as_it_is(published_
 
 
 def test_the_manifest_cross_check_gives_one_problem_per_field():
-    from manifests.errors import ManifestError
-    from manifests.manifest import parse_manifest
+    from agentpkg.manifests.errors import ManifestError
+    from agentpkg.manifests.manifest import parse_manifest
     from tests.factory import manifest_dict
 
     data = manifest_dict()
@@ -130,8 +130,8 @@ def test_the_manifest_cross_check_gives_one_problem_per_field():
 
 
 def test_a_robot_files_name_problems_name_their_fields(tmp_path):
-    from manifests.errors import ManifestError
-    from runtime.robots.lookup import get_robot
+    from agentpkg.manifests.errors import ManifestError
+    from agentpkg.runtime.robots.lookup import get_robot
     from tests.test_robot_descriptions import ur5e_data, write_robot
 
     data = ur5e_data()

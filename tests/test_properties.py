@@ -16,14 +16,14 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from manifests.archive import INDEX_FILE, Limits, build_index, read_archive
-from manifests.archive_stream import pack_files
-from manifests.base import validate_or_raise
-from manifests.errors import AgentpkgError
-from manifests.manifest import AgentManifest, parse_manifest
-from manifests.semver import Requirement, parse_version
-from manifests.stack import StackFile
-from manifests.toml_safe import load_json, load_toml
+from agentpkg.manifests.archive import INDEX_FILE, Limits, build_index, read_archive
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.base import validate_or_raise
+from agentpkg.manifests.errors import AgentpkgError
+from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.semver import Requirement, parse_version
+from agentpkg.manifests.stack import StackFile
+from agentpkg.manifests.toml_safe import load_json, load_toml
 from tests.factory import manifest_dict
 
 SETTINGS = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])

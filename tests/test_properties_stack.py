@@ -17,9 +17,9 @@ import tomli_w
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from client.registry import open_registry
-from manifests.errors import AgentpkgError
-from runtime import session
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import AgentpkgError
+from agentpkg.runtime import session
 from tests.factory import write_high_agent
 
 BASE = {

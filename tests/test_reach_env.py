@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.common_reach import PPOConfig, ReachVecEnv
-from runtime.robots import get_robot
-from runtime.robots.reach_policy import obs_size
-from runtime.robots.reach_sim import BatchedReachSim, Randomization, ReachFeatures, ReachTask
+from agentpkg.agents.common_reach import PPOConfig, ReachVecEnv
+from agentpkg.runtime.robots import get_robot
+from agentpkg.runtime.robots.reach_policy import obs_size
+from agentpkg.runtime.robots.reach_sim import BatchedReachSim, Randomization, ReachFeatures, ReachTask
 
 
 @pytest.fixture(scope="module", params=["panda", "ur5e"])

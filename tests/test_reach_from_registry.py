@@ -8,10 +8,10 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from client.registry import open_registry
-from client.store import list_installed
-from manifests.errors import ConfigError, NotFound
-from runtime.cli.app import _register, app
+from agentpkg.client.registry import open_registry
+from agentpkg.client.store import list_installed
+from agentpkg.manifests.errors import ConfigError, NotFound
+from agentpkg.runtime.cli.app import _register, app
 
 ROOT = Path(__file__).resolve().parent.parent
 XARM6 = ROOT / "agents" / "low_reach_xarm6"

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from manifests.manifest import load_manifest
-from manifests.ports import Port
-from runtime.cli.app import _register, app
-from runtime.robots import get_robot
-from runtime.robots.reach_eval import evaluate_reach
-from runtime.robots.reach_policy import ReachPolicy, reach_ports
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.manifests.ports import Port
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.robots import get_robot
+from agentpkg.runtime.robots.reach_eval import evaluate_reach
+from agentpkg.runtime.robots.reach_policy import ReachPolicy, reach_ports
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 FIXED_GOALS = {  # cell centres on the table and mid-stack, a corner at lift height
@@ -58,7 +58,7 @@ def test_reach_cli_writes_the_report_fields(tmp_path):
 
 
 def test_reach_cli_runs_a_packed_archive(tmp_path):
-    from client.package import pack_folder
+    from agentpkg.client.package import pack_folder
 
     archive = pack_folder(AGENTS / "low_reach_panda", tmp_path).path
     result = runner.invoke(app, ["reach", "--robot", "panda", "--low", str(archive), "--episodes", "1"])
@@ -88,7 +88,7 @@ def test_reach_cli_unknown_agent_name_says_the_registry_has_none(tmp_path, monke
 
 @pytest.mark.parametrize("name", ["panda", "ur5e"])
 def test_shipped_policy_holds_the_goal_long_after_reaching_it(name):
-    from runtime.robots.sim import RobotSim
+    from agentpkg.runtime.robots.sim import RobotSim
 
     folder = AGENTS / f"low_reach_{name}"
     model = get_robot(name)
@@ -109,8 +109,8 @@ def test_shipped_policy_holds_the_goal_long_after_reaching_it(name):
 
 
 def test_reach_cli_finds_an_installed_agent_by_name_offline(tmp_path, monkeypatch):
-    from client.package import load_package, pack_folder
-    from client.store import install_files
+    from agentpkg.client.package import load_package, pack_folder
+    from agentpkg.client.store import install_files
 
     monkeypatch.setenv("AGENTPKG_HOME", str(tmp_path / "home"))
     monkeypatch.setenv("AGENTPKG_OFFLINE", "1")  # as `runtime run`: offline, the installed versions
@@ -128,10 +128,10 @@ def test_the_runtime_path_never_imports_torch():
     import sys
 
     code = ("import sys, numpy as np\n"
-            "from runtime.robots import get_robot\n"
-            "from runtime.robots.reach_policy import ReachPolicy\n"
-            "from runtime.robots.reach_eval import evaluate_reach\n"
-            "import runtime.cli.reach, runtime.logic.ik\n"
+            "from agentpkg.runtime.robots import get_robot\n"
+            "from agentpkg.runtime.robots.reach_policy import ReachPolicy\n"
+            "from agentpkg.runtime.robots.reach_eval import evaluate_reach\n"
+            "import agentpkg.runtime.cli.reach, runtime.logic.ik\n"
             f"m = get_robot('ur5e'); p = ReachPolicy(r'{AGENTS / 'low_reach_ur5e' / 'policy.onnx'}', m)\n"
             "evaluate_reach(p, m, episodes=1, episode_s=0.1)\n"
             "print('torch' in sys.modules, 'stable_baselines3' in sys.modules)\n")

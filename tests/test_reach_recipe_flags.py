@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from agents.low_reach import train as recipe
-from agents.low_reach.manifest import rewrite_reach_manifest
-from client.package import verify_path
-from manifests.manifest import load_manifest
-from runtime.robots import get_robot
+from agentpkg.agents.low_reach import train as recipe
+from agentpkg.agents.low_reach.manifest import rewrite_reach_manifest
+from agentpkg.client.package import verify_path
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.runtime.robots import get_robot
 
 torch.set_num_threads(1)
 

@@ -7,10 +7,10 @@ import pytest
 import torch
 from stable_baselines3 import PPO
 
-from agents.common_reach import PPOConfig, ReachVecEnv, TrainingCallback, default_threads, make_model
-from agents.sharded_ppo import ShardedPPO
-from runtime.robots import get_robot
-from runtime.robots.reach_sim import ReachFeatures
+from agentpkg.agents.common_reach import PPOConfig, ReachVecEnv, TrainingCallback, default_threads, make_model
+from agentpkg.agents.sharded_ppo import ShardedPPO
+from agentpkg.runtime.robots import get_robot
+from agentpkg.runtime.robots.reach_sim import ReachFeatures
 
 torch.set_num_threads(1)
 

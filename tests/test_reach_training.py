@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-from agents.common_reach import PPOConfig, ReachVecEnv, export_onnx, hyperparameters, make_model, onnx_parity
-from agents.low_reach import train as recipe
-from client.package import verify_path
-from manifests.errors import ConfigError
-from manifests.manifest import load_manifest
-from runtime.robots import get_robot, robot_names
-from runtime.robots.models import SHIPPED_DIR
-from runtime.robots.reach_policy import INPUT_PORTS, ReachPolicy, obs_size
-from runtime.robots.reach_sim import BatchedReachSim, ReachFeatures
+from agentpkg.agents.common_reach import PPOConfig, ReachVecEnv, export_onnx, hyperparameters, make_model, onnx_parity
+from agentpkg.agents.low_reach import train as recipe
+from agentpkg.client.package import verify_path
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.runtime.robots import get_robot, robot_names
+from agentpkg.runtime.robots.models import SHIPPED_DIR
+from agentpkg.runtime.robots.reach_policy import INPUT_PORTS, ReachPolicy, obs_size
+from agentpkg.runtime.robots.reach_sim import BatchedReachSim, ReachFeatures
 
 torch.set_num_threads(1)
 
@@ -43,7 +43,7 @@ def test_recipe_smoke_run_for_every_shipped_arm(tmp_path, robot_name):
     manifest = load_manifest(out / "agent.toml")
     assert manifest.name == f"low_reach_{robot_name}" and manifest.embodiment.robot == robot_name
     assert manifest.embodiment.dof == robot.dof and manifest.embodiment.joints == list(robot.arm_joints)
-    assert f"python -m agents.low_reach.train --robot {robot_name}" in (out / "README.md").read_text()
+    assert f"python -m agentpkg.agents.low_reach.train --robot {robot_name}" in (out / "README.md").read_text()
     verify_path(out)
 
 

@@ -7,8 +7,8 @@ import stat
 
 import pytest
 
-from client.registry import open_registry
-from manifests.errors import Forbidden, Unauthorized
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import Forbidden, Unauthorized
 
 
 def test_publishing_without_a_token_is_unauthorized(http_env):

@@ -14,22 +14,22 @@ import json
 
 import pytest
 
-from client.backend import RegistryBackend, Served
-from client.embedded import EmbeddedBackend
-from client.keys import sign_package
-from client.package import load_package
-from client.registry import Registry
-from client.remote import RemoteBackend
-from client.settings import Settings
-from manifests import api_schema as api
-from manifests import signatures as sig
-from manifests.archive import sha256_hex
-from manifests.archive_stream import pack_files
-from manifests.errors import AgentpkgError, Conflict, NotFound
-from manifests.kinds import PackageKind, register_kind, unregister_kind
-from registry_server.config import RegistryConfig
-from registry_server.serve import ThreadedServer
-from registry_server.service import RegistryService
+from agentpkg.client.backend import RegistryBackend, Served
+from agentpkg.client.embedded import EmbeddedBackend
+from agentpkg.client.keys import sign_package
+from agentpkg.client.package import load_package
+from agentpkg.client.registry import Registry
+from agentpkg.client.remote import RemoteBackend
+from agentpkg.client.settings import Settings
+from agentpkg.manifests import api_schema as api
+from agentpkg.manifests import signatures as sig
+from agentpkg.manifests.archive import sha256_hex
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.errors import AgentpkgError, Conflict, NotFound
+from agentpkg.manifests.kinds import PackageKind, register_kind, unregister_kind
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.serve import ThreadedServer
+from agentpkg.registry_server.service import RegistryService
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import refused
 

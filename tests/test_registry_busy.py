@@ -20,11 +20,11 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from client.remote import RemoteBackend
-from client.retry import RetryPolicy
-from manifests.archive_stream import pack_files
-from manifests.errors import RegistryBusy
-from registry_server.verification import Admission
+from agentpkg.client.remote import RemoteBackend
+from agentpkg.client.retry import RetryPolicy
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.errors import RegistryBusy
+from agentpkg.registry_server.verification import Admission
 from tests.factory import manifest_dict, write_agent
 from tests.registry_fixtures import _make_env
 from tests.test_hostile_onnx import cpu_bomb

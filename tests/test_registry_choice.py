@@ -12,9 +12,9 @@ import sys
 
 import pytest
 
-from client.registry import open_registry
-from client.settings import get_settings
-from manifests.errors import ConfigError
+from agentpkg.client.registry import open_registry
+from agentpkg.client.settings import get_settings
+from agentpkg.manifests.errors import ConfigError
 
 REGISTRY_COMMANDS = [["publish"], ["install"], ["search"], ["info"], ["yank"], ["gc"],
                      ["token", "create"], ["token", "list"], ["token", "revoke"]]
@@ -104,7 +104,7 @@ def test_a_bad_setting_is_a_config_error_naming_the_variable(monkeypatch, variab
 
 def test_a_bad_setting_is_one_paragraph_from_the_console_script(isolated_home):
     env = {**os.environ, "AGENTPKG_HOME": str(isolated_home), "AGENTPKG_OFFLINE": "maybe"}
-    done = subprocess.run([sys.executable, "-c", "from client.cli.app import main; main()", "install", "x"],
+    done = subprocess.run([sys.executable, "-c", "from agentpkg.client.cli.app import main; main()", "install", "x"],
                           env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 1
     assert "error: agentpkg's settings are not valid: AGENTPKG_OFFLINE='maybe'" in done.stderr
@@ -128,8 +128,8 @@ def test_a_corrupt_credentials_file_is_a_clear_error(isolated_home, content, say
 
 
 def test_runtime_lock_resolves_from_the_registry_option(tmp_path, monkeypatch):
-    from runtime.cli.app import _register
-    from runtime.cli.app import app as runtime_app
+    from agentpkg.runtime.cli.app import _register
+    from agentpkg.runtime.cli.app import app as runtime_app
     from tests.factory import high_manifest_dict, write_high_agent
     from tests.registry_fixtures import RUNNER
     from tests.test_runtime_checks import stack, write_stack

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import copy
 
-from manifests.base import validate_or_raise
-from manifests.compat import breaking_changes, compatibility_line
-from manifests.manifest import AgentManifest
+from agentpkg.manifests.base import validate_or_raise
+from agentpkg.manifests.compat import breaking_changes, compatibility_line
+from agentpkg.manifests.manifest import AgentManifest
 from tests.factory import manifest_dict
 
 

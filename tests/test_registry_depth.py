@@ -21,14 +21,14 @@ import pytest
 import sqlalchemy as sa
 from sqlalchemy import create_engine, event, inspect
 
-from client.package import load_package
-from manifests.errors import NotFound
-from manifests.manifest import MANIFEST_FILE, parse_manifest
-from manifests.semver import Requirement
-from registry_server import db
-from registry_server.auth import LOCAL
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
+from agentpkg.client.package import load_package
+from agentpkg.manifests.errors import NotFound
+from agentpkg.manifests.manifest import MANIFEST_FILE, parse_manifest
+from agentpkg.manifests.semver import Requirement
+from agentpkg.registry_server import db
+from agentpkg.registry_server.auth import LOCAL
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 from tests.factory import write_agent
 from tests.hostile import refused
 from tests.test_migrations import _migrate, database  # noqa: F401 (a fixture)
@@ -161,7 +161,7 @@ def test_search_reads_each_agent_through_the_version_index_not_every_version(tmp
     """Search's best version per agent is one index read per agent (a loose scan of the names, then
     each agent's versions newest first up to the first match): SQLite's plan never scans the
     versions table nor sorts its rows, whatever the filters."""
-    from registry_server.search import BEST_PER_AGENT, SearchQuery, conditions, session_runner
+    from agentpkg.registry_server.search import BEST_PER_AGENT, SearchQuery, conditions, session_runner
 
     service = RegistryService(RegistryConfig.for_folder(tmp_path / "registry"))
     try:
@@ -182,7 +182,7 @@ def test_search_reads_each_agent_through_the_version_index_not_every_version(tmp
 def test_embedded_search_reads_a_head_database_without_the_service_and_migrates_an_older_one_first(tmp_path):
     """At the head revision search needs no `RegistryService` (nor SQLAlchemy); a registry at an older
     revision is searched through the service, which upgrades it, and both give the service's hits."""
-    from client.embedded import EmbeddedBackend
+    from agentpkg.client.embedded import EmbeddedBackend
 
     folder = tmp_path / "registry"
     service = RegistryService(RegistryConfig.for_folder(folder))
@@ -211,7 +211,7 @@ def test_embedded_search_reads_a_head_database_without_the_service_and_migrates_
 
 def test_the_sqlite3_reader_opens_only_a_database_at_the_head_revision(tmp_path):
     """Anything it cannot read as-is goes to the service (which migrates, refuses or reports it)."""
-    from registry_server.reading import open_reader
+    from agentpkg.registry_server.reading import open_reader
 
     folder = tmp_path / "registry"
     config = RegistryConfig.for_folder(folder)

@@ -8,10 +8,10 @@ import threading
 import httpx
 import pytest
 
-from client.registry import open_registry
-from client.store import installed_path
-from manifests.errors import Conflict, IntegrityError, PayloadTooLarge
-from registry_server.service import RegistryService
+from agentpkg.client.registry import open_registry
+from agentpkg.client.store import installed_path
+from agentpkg.manifests.errors import Conflict, IntegrityError, PayloadTooLarge
+from agentpkg.registry_server.service import RegistryService
 from tests.registry_fixtures import TruncatingProxy
 
 

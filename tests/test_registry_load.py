@@ -13,7 +13,7 @@ done depends on the machine. The clients are patient (many tries over minutes) b
 """
 from __future__ import annotations
 
-from client.retry import RetryPolicy
+from agentpkg.client.retry import RetryPolicy
 from tests import load
 from tests.registry_fixtures import free_port
 

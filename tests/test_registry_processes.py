@@ -11,13 +11,13 @@ from pathlib import Path
 
 import httpx
 
-from client.package import load_package
-from client.registry import open_registry
-from manifests.archive_stream import pack_files
+from agentpkg.client.package import load_package
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.archive_stream import pack_files
 from tests.factory import write_agent
 from tests.registry_fixtures import free_port
 
-AGENTPKG = [sys.executable, "-c", "from client.cli.app import main; main()"]
+AGENTPKG = [sys.executable, "-c", "from agentpkg.client.cli.app import main; main()"]
 
 SLOW_UPLOAD = """
 import sys, time, httpx

@@ -6,8 +6,8 @@ import shutil
 
 import pytest
 
-from client.store import installed_path, list_installed
-from manifests.errors import BreakingChange, Conflict, IntegrityError, NotFound
+from agentpkg.client.store import installed_path, list_installed
+from agentpkg.manifests.errors import BreakingChange, Conflict, IntegrityError, NotFound
 from tests.factory import manifest_dict, mlp_onnx
 
 

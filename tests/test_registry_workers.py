@@ -28,15 +28,15 @@ from pathlib import Path
 import httpx
 import pytest
 
-from client import store
-from client.package import load_package
-from client.registry import open_registry
-from client.retry import RetryPolicy
-from client.settings import Settings
-from manifests.archive_stream import pack_files
-from manifests.errors import ConfigError
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
+from agentpkg.client import store
+from agentpkg.client.package import load_package
+from agentpkg.client.registry import open_registry
+from agentpkg.client.retry import RetryPolicy
+from agentpkg.client.settings import Settings
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 from tests.factory import manifest_dict, write_agent
 from tests.load import serve_workers
 from tests.registry_fixtures import RUNNER, cli_app, free_port

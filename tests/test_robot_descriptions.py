@@ -16,15 +16,15 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from client.registry import open_registry
-from manifests.errors import AgentpkgError, InterfaceMismatch, ManifestError, NotFound
-from manifests.stack import load_stack
-from runtime import session
-from runtime.cli.app import _register, app
-from runtime.robots.description_checks import pybullet_fk_error
-from runtime.robots.lookup import get_robot, list_robots, robot_names
-from runtime.robots.models import SHIPPED_DIR
-from runtime.robots.sim import RobotSim
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import AgentpkgError, InterfaceMismatch, ManifestError, NotFound
+from agentpkg.manifests.stack import load_stack
+from agentpkg.runtime import session
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.robots.description_checks import pybullet_fk_error
+from agentpkg.runtime.robots.lookup import get_robot, list_robots, robot_names
+from agentpkg.runtime.robots.models import SHIPPED_DIR
+from agentpkg.runtime.robots.sim import RobotSim
 from tests.hostile import refused
 
 _register()
@@ -319,7 +319,7 @@ def test_robot_check_prints_what_the_file_describes():
 
 def runtime_cli(*args: str) -> subprocess.CompletedProcess:
     """The real console script's error handling (one paragraph on stderr, exit 1), as a subprocess."""
-    return subprocess.run([sys.executable, "-c", "from runtime.cli.app import main; main()", *args],
+    return subprocess.run([sys.executable, "-c", "from agentpkg.runtime.cli.app import main; main()", *args],
                           capture_output=True, text=True, timeout=120)
 
 

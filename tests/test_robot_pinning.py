@@ -18,15 +18,21 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from agents.low_reach.manifest import DESCRIPTION_FILE, RECIPE_VERSION, rewrite_reach_manifest
-from agents.low_reach.manifest import main as reach_manifest_main
-from client.registry import open_registry
-from manifests.errors import AgentpkgError, ManifestError
-from manifests.manifest import dump_manifest, load_manifest, parse_manifest
-from runtime.cli.app import _register, app
-from runtime.robots.lookup import get_robot
-from runtime.robots.models import SHIPPED_DIR
-from runtime.robots.pin import HARMLESS, canonical_description, description_changes, description_digest, form_digest
+from agentpkg.agents.low_reach.manifest import DESCRIPTION_FILE, RECIPE_VERSION, rewrite_reach_manifest
+from agentpkg.agents.low_reach.manifest import main as reach_manifest_main
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import AgentpkgError, ManifestError
+from agentpkg.manifests.manifest import dump_manifest, load_manifest, parse_manifest
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.robots.lookup import get_robot
+from agentpkg.runtime.robots.models import SHIPPED_DIR
+from agentpkg.runtime.robots.pin import (
+    HARMLESS,
+    canonical_description,
+    description_changes,
+    description_digest,
+    form_digest,
+)
 
 _register()
 runner = CliRunner()

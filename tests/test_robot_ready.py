@@ -15,12 +15,12 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from manifests.errors import AgentpkgError, ManifestError
-from runtime.cli.app import _register, app
-from runtime.robots.description import load_robot_file
-from runtime.robots.lookup import get_robot
-from runtime.robots.models import SHIPPED_DIR
-from runtime.robots.ready_pose import CLEARANCE
+from agentpkg.manifests.errors import AgentpkgError, ManifestError
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.robots.description import load_robot_file
+from agentpkg.runtime.robots.lookup import get_robot
+from agentpkg.runtime.robots.models import SHIPPED_DIR
+from agentpkg.runtime.robots.ready_pose import CLEARANCE
 
 _register()
 runner = CliRunner()

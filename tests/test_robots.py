@@ -6,11 +6,11 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from manifests.errors import NotFound
-from runtime.logic.ik import IKController
-from runtime.robots import get_robot
-from runtime.robots.kinematics import KinematicChain, ur_dh_forward
-from runtime.robots.sim import RobotSim
+from agentpkg.manifests.errors import NotFound
+from agentpkg.runtime.logic.ik import IKController
+from agentpkg.runtime.robots import get_robot
+from agentpkg.runtime.robots.kinematics import KinematicChain, ur_dh_forward
+from agentpkg.runtime.robots.sim import RobotSim
 
 UR5E_VECTORS = [  # q, flange position in base_link, tool z axis (ROBOTS.md)
     ([0, -1.5708, 1.5708, -1.5708, -1.5708, 0], (0.4919, 0.1333, 0.4879), (0, 0, -1)),
@@ -88,7 +88,7 @@ def test_ur5e_tcp_sits_015_m_beyond_tool0_and_points_down_at_ready(ur5e):
 
 
 def test_workspace_cells_are_reachable_with_the_gripper_down(panda, ur5e):
-    from runtime.robots.ik_solver import solve_ik
+    from agentpkg.runtime.robots.ik_solver import solve_ik
 
     for model in (panda, ur5e):
         ws = model.workspace

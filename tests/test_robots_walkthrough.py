@@ -22,7 +22,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "robots.md"
 SECTION = "## Add your arm, step by step"
-TRAIN = "python -m agents.low_reach.train --robot gen3"
+TRAIN = "python -m agentpkg.agents.low_reach.train --robot gen3"
 SMOKE = {  # printed command (start) -> what the test appends or replaces
     TRAIN: (TRAIN, f"{TRAIN} --steps 2048 --envs 64 --physics-episodes 2"),
     "runtime reach": ("--episodes 200", "--episodes 2"),

@@ -7,10 +7,10 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from client.registry import open_registry
-from manifests.errors import InterfaceMismatch, StackError
-from runtime import session
-from runtime.cli.app import _register, app
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import InterfaceMismatch, StackError
+from agentpkg.runtime import session
+from agentpkg.runtime.cli.app import _register, app
 from tests.factory import GRID_STACK, high_manifest_dict, manifest_dict, write_agent, write_high_agent
 
 _register()
@@ -130,7 +130,7 @@ def test_check_cli_prints_every_problem_and_exits_1(published_high):
     import sys
 
     path = write_stack(published_high, stack(wires=[{"from": "high.action", "to": "world.action"}]))
-    proc = subprocess.run([sys.executable, "-c", "from runtime.cli.app import main; main()", "check", str(path)],
+    proc = subprocess.run([sys.executable, "-c", "from agentpkg.runtime.cli.app import main; main()", "check", str(path)],
                           capture_output=True, text=True)
     assert proc.returncode == 1
     assert "is not wired" in proc.stderr and "Traceback" not in proc.stderr

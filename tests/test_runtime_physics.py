@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from client.registry import open_registry
-from manifests.errors import InterfaceMismatch
-from manifests.stack import load_stack
-from runtime import session
-from runtime.graph import build_stack
-from runtime.nodes.agent_node import ResolvedAgent
-from runtime.robots.lookup import get_robot
-from runtime.robots.reach_policy import reach_ports
-from runtime.scheduler import Scheduler
-from runtime.trials import episodes, trials_from_file
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import InterfaceMismatch
+from agentpkg.manifests.stack import load_stack
+from agentpkg.runtime import session
+from agentpkg.runtime.graph import build_stack
+from agentpkg.runtime.nodes.agent_node import ResolvedAgent
+from agentpkg.runtime.robots.lookup import get_robot
+from agentpkg.runtime.robots.reach_policy import reach_ports
+from agentpkg.runtime.scheduler import Scheduler
+from agentpkg.runtime.trials import episodes, trials_from_file
 from tests.factory import mlp_onnx, write_agent
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -110,7 +110,7 @@ def test_run_writes_report_and_an_animated_gif(tmp_path):
     from PIL import Image
     from typer.testing import CliRunner
 
-    from runtime.cli.app import _register, app
+    from agentpkg.runtime.cli.app import _register, app
 
     _register()
     gif, report = tmp_path / "run.gif", tmp_path / "run.json"

@@ -7,12 +7,12 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from client.registry import open_registry
-from manifests.errors import IntegrityError, StackError
-from runtime import session
-from runtime.cli.app import _register, app
-from runtime.lock import lock_path, read_lock
-from runtime.trials import random_trials, trials_from_file
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import IntegrityError, StackError
+from agentpkg.runtime import session
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.lock import lock_path, read_lock
+from agentpkg.runtime.trials import random_trials, trials_from_file
 from tests.factory import high_manifest_dict, write_high_agent
 from tests.test_runtime_checks import stack, write_stack
 

@@ -17,16 +17,16 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from client.registry import open_registry
-from manifests.stack import WORLD
-from runtime import session
-from runtime.gif import GifRecorder
-from runtime.logic.ik_node import IKNode
-from runtime.nodes.agent_node import AgentNode
-from runtime.nodes.base import EpisodeFailure
-from runtime.robots.sim import p
-from runtime.scheduler import Bus, PackedCheck, PortCheck, Scheduler, TickPlan, _float32_inside, check_value
-from runtime.trials import episodes, trials_from_file
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.stack import WORLD
+from agentpkg.runtime import session
+from agentpkg.runtime.gif import GifRecorder
+from agentpkg.runtime.logic.ik_node import IKNode
+from agentpkg.runtime.nodes.agent_node import AgentNode
+from agentpkg.runtime.nodes.base import EpisodeFailure
+from agentpkg.runtime.robots.sim import p
+from agentpkg.runtime.scheduler import Bus, PackedCheck, PortCheck, Scheduler, TickPlan, _float32_inside, check_value
+from agentpkg.runtime.trials import episodes, trials_from_file
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -208,7 +208,7 @@ def test_float32_bounds_give_the_float64_verdicts():
 
 
 def test_a_small_port_still_names_nan_and_out_of_range_values():
-    from manifests.ports import Port
+    from agentpkg.manifests.ports import Port
 
     port = Port(name="v", type="vector", shape=[7], dtype="float32", unit="rad/s", range=[-2.0, 2.0])
     check = PortCheck(port)
@@ -252,9 +252,9 @@ def test_perception_on_floats_sees_the_grid_the_array_functions_give():
     """Perception's float path against `held_cube` and `nearest_cell` on arrays (the old observe), on
     random scenes around the grid: cubes near the TCP, on cell borders, off the grid, grippers either side
     of the closed threshold. Both draw the same noise from their own seeded generators."""
-    from runtime.nodes.base import NodeContext
-    from runtime.tasks.stacking import grid
-    from runtime.tasks.stacking.perception import Perception, held_cube, nearest_cell
+    from agentpkg.runtime.nodes.base import NodeContext
+    from agentpkg.runtime.tasks.stacking import grid
+    from agentpkg.runtime.tasks.stacking.perception import Perception, held_cube, nearest_cell
 
     fast, plain = Perception(NodeContext("perception")), Perception(NodeContext("perception"))
     fast.goal_cells = plain.goal_cells = grid.tower_cells((1, 2))

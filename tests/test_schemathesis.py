@@ -23,9 +23,9 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 
-from registry_server.api import create_app
-from registry_server.config import RegistryConfig
-from registry_server.service import RegistryService
+from agentpkg.registry_server.api import create_app
+from agentpkg.registry_server.config import RegistryConfig
+from agentpkg.registry_server.service import RegistryService
 
 MAX_EXAMPLES = 40
 ACCEPTED = ["2xx", "3xx", "401", "403", "404", "409", "429"]

@@ -16,18 +16,18 @@ from pathlib import Path
 import pytest
 from sqlalchemy import update
 
-from client import keys
-from client.answers import InvalidAnswer
-from client.package import load_package
-from client.registry import open_registry
-from client.settings import get_settings
-from client.store import MARKER, installed_path
-from client.trust import TrustFile, assess, load_trust, revoke_key, trust_key, untrust_key
-from manifests import signatures as sig
-from manifests.archive import sha256_hex
-from manifests.archive_stream import pack_files
-from manifests.errors import ConfigError, Conflict, Forbidden, IntegrityError, NotFound
-from registry_server.db import VersionRow
+from agentpkg.client import keys
+from agentpkg.client.answers import InvalidAnswer
+from agentpkg.client.package import load_package
+from agentpkg.client.registry import open_registry
+from agentpkg.client.settings import get_settings
+from agentpkg.client.store import MARKER, installed_path
+from agentpkg.client.trust import TrustFile, assess, load_trust, revoke_key, trust_key, untrust_key
+from agentpkg.manifests import signatures as sig
+from agentpkg.manifests.archive import sha256_hex
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.errors import ConfigError, Conflict, Forbidden, IntegrityError, NotFound
+from agentpkg.registry_server.db import VersionRow
 from tests.factory import write_agent
 from tests.hostile import assert_unchanged, refused, snapshot
 from tests.test_malicious_registry import LyingRegistry, _archive, send_bytes
@@ -432,8 +432,8 @@ def test_the_key_file_is_private_and_never_overwritten_without_force(tmp_path):
 def test_an_older_registry_database_gains_the_signing_tables_when_opened(tmp_path):
     from sqlalchemy import create_engine, inspect, text
 
-    from registry_server.config import RegistryConfig
-    from registry_server.service import RegistryService
+    from agentpkg.registry_server.config import RegistryConfig
+    from agentpkg.registry_server.service import RegistryService
 
     folder = tmp_path / "old_registry"
     service = RegistryService(RegistryConfig.for_folder(folder))

@@ -12,11 +12,11 @@ import re
 
 from typer.testing import CliRunner
 
-from client.settings import get_settings
-from manifests.errors import AgentpkgError
-from runtime.cli.app import _register as register_runtime
-from runtime.cli.app import app as runtime_app
-from runtime.lock import lock_path, read_lock
+from agentpkg.client.settings import get_settings
+from agentpkg.manifests.errors import AgentpkgError
+from agentpkg.runtime.cli.app import _register as register_runtime
+from agentpkg.runtime.cli.app import app as runtime_app
+from agentpkg.runtime.lock import lock_path, read_lock
 from tests.factory import high_manifest_dict, write_high_agent
 from tests.test_runtime_checks import stack, write_stack
 

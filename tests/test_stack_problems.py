@@ -14,9 +14,9 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from manifests.errors import NotFound, StackError
-from runtime import session
-from runtime.cli.app import _register, app
+from agentpkg.manifests.errors import NotFound, StackError
+from agentpkg.runtime import session
+from agentpkg.runtime.cli.app import _register, app
 from tests.factory import GRID_STACK as GRID
 
 _register()

@@ -6,17 +6,17 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from manifests.ports import Port, port_differences
-from runtime.logic.ik_node import IKNode
-from runtime.nodes.base import Episode, EpisodeFailure, NodeContext
-from runtime.robots.lookup import get_robot
-from runtime.robots.reach_policy import goal_port
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.middle import StackingMiddle, format_point, make
-from runtime.tasks.stacking.perception import Perception
-from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.tasks.stacking.trial import Trial
-from runtime.worlds.pybullet_world import PyBulletWorld
+from agentpkg.manifests.ports import Port, port_differences
+from agentpkg.runtime.logic.ik_node import IKNode
+from agentpkg.runtime.nodes.base import Episode, EpisodeFailure, NodeContext
+from agentpkg.runtime.robots.lookup import get_robot
+from agentpkg.runtime.robots.reach_policy import goal_port
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.middle import StackingMiddle, format_point, make
+from agentpkg.runtime.tasks.stacking.perception import Perception
+from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
+from agentpkg.runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.worlds.pybullet_world import PyBulletWorld
 
 WS = WorkspaceSpec()
 mv = grid.move_index
@@ -32,7 +32,7 @@ def context(name, robot="panda", workspace=WS, **params):
 
 @pytest.fixture(scope="module")
 def planner():
-    from runtime.tasks.stacking.planner import GridPlanner
+    from agentpkg.runtime.tasks.stacking.planner import GridPlanner
 
     return GridPlanner()
 

@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from manifests.errors import StackError
-from manifests.stack import DEFAULT_TASK, load_stack
-from runtime.tasks import get_task, known, task_of
-from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.tasks.stacking.trial import Trial
-from runtime.trials import random_trials
+from agentpkg.manifests.errors import StackError
+from agentpkg.manifests.stack import DEFAULT_TASK, load_stack
+from agentpkg.runtime.tasks import get_task, known, task_of
+from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
+from agentpkg.runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.trials import random_trials
 from tests.factory import GRID_STACK as GRID
 from tests.test_stack_problems import refusal, write
 

@@ -14,18 +14,18 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from manifests.errors import ConfigError
-from runtime import perturb, session
-from runtime.cli.app import _register, app
-from runtime.cli.run import run_loaded
-from runtime.nodes.base import Episode, NodeContext
-from runtime.registry_nodes import WORLD_GROUP, make_node
-from runtime.robots.sim import p
-from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.tasks.stacking.trial import Trial
-from runtime.transport import base as transports
-from runtime.transport.clock import SimulatedClock, WallClock
-from runtime.trials import random_trials
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.runtime import perturb, session
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.cli.run import run_loaded
+from agentpkg.runtime.nodes.base import Episode, NodeContext
+from agentpkg.runtime.registry_nodes import WORLD_GROUP, make_node
+from agentpkg.runtime.robots.sim import p
+from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
+from agentpkg.runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.transport import base as transports
+from agentpkg.runtime.transport.clock import SimulatedClock, WallClock
+from agentpkg.runtime.trials import random_trials
 
 ROOT = Path(__file__).resolve().parent.parent
 GRID = str(ROOT / "examples" / "grid_planner_stack.toml")
@@ -176,7 +176,7 @@ def test_a_world_without_joint_velocities_has_nothing_to_stop():
 
 
 def test_the_watchdog_reports_an_ended_process_a_lost_session_a_silent_node_and_a_late_reply():
-    from runtime.transport.watchdog import HEARTBEAT_TIMEOUT_S, Watchdog
+    from agentpkg.runtime.transport.watchdog import HEARTBEAT_TIMEOUT_S, Watchdog
 
     found: list[tuple[str, str]] = []
     ended = [("low", "its process 42 ended (killed by signal 9)")]

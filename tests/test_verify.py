@@ -8,10 +8,10 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 from typer.testing import CliRunner
 
-from client.cli.app import _register, app
-from client.package import verify_path
-from manifests.errors import ManifestError, VerificationError
-from manifests.policy_runner import PolicyRunner
+from agentpkg.client.cli.app import _register, app
+from agentpkg.client.package import verify_path
+from agentpkg.manifests.errors import ManifestError, VerificationError
+from agentpkg.manifests.policy_runner import PolicyRunner
 from tests.factory import manifest_dict, mlp_onnx, onnx_with_external_data, write_agent
 
 _register()

@@ -24,10 +24,17 @@ import pytest
 import tomli_w
 from PIL import Image, ImageDraw
 
-from manifests.archive_stream import pack_files
-from manifests.signatures import CERTIFICATE_KIND, canonical_payload, generate_keypair, key_id, package_payload, sign
-from registry_server.certify import registry_key
-from registry_server.db import CertificateRow
+from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.signatures import (
+    CERTIFICATE_KIND,
+    canonical_payload,
+    generate_keypair,
+    key_id,
+    package_payload,
+    sign,
+)
+from agentpkg.registry_server.certify import registry_key
+from agentpkg.registry_server.db import CertificateRow
 from tests.factory import high_manifest_dict, high_onnx, manifest_dict, mlp_onnx
 from tests.registry_fixtures import _backend_config, _make_env
 
@@ -240,7 +247,7 @@ def test_an_archive_changed_on_disk_is_a_500_page_that_says_so_not_a_traceback(r
 
 
 def test_a_long_versions_table_shows_the_highest_and_links_to_all(site, monkeypatch):
-    from registry_server.web import views
+    from agentpkg.registry_server.web import views
 
     monkeypatch.setattr(views, "VERSIONS_SHOWN", 2)  # reach_test has 4 versions
     page = get(site, "/agents/reach_test/1.0.0").text

@@ -12,15 +12,15 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from client.package import verify_path
-from client.registry import open_registry
-from manifests.manifest import load_manifest
-from manifests.stack import load_stack
-from runtime import session
-from runtime.robots import get_robot
-from runtime.robots.sim import RobotSim
-from runtime.scheduler import Scheduler
-from runtime.trials import episodes, trials_from_file
+from agentpkg.client.package import verify_path
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.manifest import load_manifest
+from agentpkg.manifests.stack import load_stack
+from agentpkg.runtime import session
+from agentpkg.runtime.robots import get_robot
+from agentpkg.runtime.robots.sim import RobotSim
+from agentpkg.runtime.scheduler import Scheduler
+from agentpkg.runtime.trials import episodes, trials_from_file
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -73,7 +73,7 @@ def test_the_shipped_reach_agent_verifies_and_was_trained_by_the_recipe():
     assert manifest.embodiment.robot == "xarm6" and manifest.embodiment.joints == list(get_robot("xarm6").arm_joints)
     physics = {e.metric: e.value for e in manifest.evaluation if "pybullet" in e.where}
     assert physics["within_5mm"] >= 0.99
-    assert "python -m agents.low_reach.train --robot xarm6" in (AGENT / "README.md").read_text()
+    assert "python -m agentpkg.agents.low_reach.train --robot xarm6" in (AGENT / "README.md").read_text()
 
 
 @pytest.mark.parametrize("stack_name", ["xarm6_stack", "xarm6_ik_stack"])
@@ -91,7 +91,7 @@ def test_the_stacks_check_and_build_the_tower(shipped_agents, stack_name):
 def test_runtime_check_passes_on_the_cli(shipped_agents):
     from typer.testing import CliRunner
 
-    from runtime.cli.app import _register, app
+    from agentpkg.runtime.cli.app import _register, app
 
     _register()
     result = CliRunner().invoke(app, ["check", str(EXAMPLES / "xarm6_stack.toml")])

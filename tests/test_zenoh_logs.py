@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from manifests.errors import RuntimeFailure
-from runtime import session
-from runtime.cli.run import run_loaded
-from runtime.transport.coordinator import zenoh_coordinator
-from runtime.trials import episodes, random_trials
+from agentpkg.manifests.errors import RuntimeFailure
+from agentpkg.runtime import session
+from agentpkg.runtime.cli.run import run_loaded
+from agentpkg.runtime.transport.coordinator import zenoh_coordinator
+from agentpkg.runtime.trials import episodes, random_trials
 
 GRID = Path(__file__).resolve().parent.parent / "examples" / "grid_planner_stack.toml"
 

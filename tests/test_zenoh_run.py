@@ -17,14 +17,14 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from client.registry import open_registry
-from manifests.errors import RuntimeFailure
-from runtime import session
-from runtime.cli.run import run_loaded
-from runtime.transport.coordinator import zenoh_coordinator
-from runtime.transport.node_process import NodeProcess
-from runtime.transport.zenoh_session import free_loopback_endpoint, open_session
-from runtime.trials import episodes, random_trials, trials_from_file
+from agentpkg.client.registry import open_registry
+from agentpkg.manifests.errors import RuntimeFailure
+from agentpkg.runtime import session
+from agentpkg.runtime.cli.run import run_loaded
+from agentpkg.runtime.transport.coordinator import zenoh_coordinator
+from agentpkg.runtime.transport.node_process import NodeProcess
+from agentpkg.runtime.transport.zenoh_session import free_loopback_endpoint, open_session
+from agentpkg.runtime.trials import episodes, random_trials, trials_from_file
 from tests.factory import GRID_STACK
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -65,7 +65,7 @@ def node_children() -> list[int]:
         return False
 
     return [pid for pid, (_, state, cmdline) in table.items()
-            if state != "Z" and b"runtime.transport" in cmdline and descends(pid)]
+            if state != "Z" and b"agentpkg.runtime.transport" in cmdline and descends(pid)]
 
 
 def same_episodes(stack_path: Path, trials) -> tuple[dict, dict]:
@@ -208,7 +208,7 @@ def test_a_node_refuses_a_hostile_control_frame_and_the_run_stops_naming_it():
 def test_runtime_run_over_zenoh_shows_each_node_ready_and_paces_with_realtime(tmp_path):
     from typer.testing import CliRunner
 
-    from runtime.cli.app import _register, app
+    from agentpkg.runtime.cli.app import _register, app
 
     _register()
     text = GRID.read_text().replace("physics_hz = 1.0", "physics_hz = 40.0")

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from manifests.errors import ConfigError, InterfaceMismatch
-from manifests.ports import Port
-from runtime import session
-from runtime.cli.app import _register, app
-from runtime.transport import control, wire
-from runtime.transport.coordinator import Coordinator
-from runtime.transport.zenoh_session import free_loopback_endpoint, open_session
+from agentpkg.manifests.errors import ConfigError, InterfaceMismatch
+from agentpkg.manifests.ports import Port
+from agentpkg.runtime import session
+from agentpkg.runtime.cli.app import _register, app
+from agentpkg.runtime.transport import control, wire
+from agentpkg.runtime.transport.coordinator import Coordinator
+from agentpkg.runtime.transport.zenoh_session import free_loopback_endpoint, open_session
 
 _register()
 runner = CliRunner()

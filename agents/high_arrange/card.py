@@ -1,7 +1,7 @@
 """The agent card (README.md) and training curve of high_arrange, generated from the run's metrics.
 
 Fixed text about the task and the recipe, the figures filled in from `metrics.json`, so the card
-always describes the run that produced the shipped policy. `python -m agents.high_arrange.card`
+always describes the run that produced the shipped policy. `python -m agentpkg.agents.high_arrange.card`
 re-renders README.md and the curve from metrics.json.
 """
 from __future__ import annotations
@@ -10,8 +10,8 @@ import json
 import sys
 from pathlib import Path
 
-from manifests.manifest import write_atomic
-from runtime.tasks.stacking import grid
+from agentpkg.manifests.manifest import write_atomic
+from agentpkg.runtime.tasks.stacking import grid
 
 # The goal kinds it solves (`goal_kinds` in agent.toml; manifests/goals.py): trained and evaluated on the
 # arrange starts of every kind.
@@ -36,7 +36,7 @@ line; the tower goals are `high_stacking`'s task.
 
 - policy: `policy.onnx`, input `obs` float32 `[B,3,3,3,3]` → output `q` float32 `[B,29]`;
   the action is `argmax(q)` (manifest: `transform = "argmax"`).
-- trained by `python -m agents.high_arrange.train` (config `{config}`, seed {seed}); facts in
+- trained by `python -m agentpkg.agents.high_arrange.train` (config `{config}`, seed {seed}); facts in
   `agent.toml`, the full evaluation in `metrics.json`, the curve in `training_curve.png`.
 - goal kinds: {goal_kinds} (`goal_kinds` in `agent.toml`), so `runtime run --episodes N` on its
   stacks draws every kind.
@@ -158,7 +158,7 @@ def write(path: Path, m: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m agents.high_arrange.card [--agent DIR]`: re-render README.md and the curve from metrics.json."""
+    """`python -m agentpkg.agents.high_arrange.card [--agent DIR]`: re-render README.md and the curve from metrics.json."""
     import argparse
 
     parser = argparse.ArgumentParser(description=main.__doc__)

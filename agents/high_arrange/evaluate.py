@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from agents.grid_package import QFunction
-from agents.high_arrange.vecenv import greedy_rollout, start_arrays
-from runtime.tasks.stacking import grid
+from agentpkg.agents.grid_package import QFunction
+from agentpkg.agents.high_arrange.vecenv import greedy_rollout, start_arrays
+from agentpkg.runtime.tasks.stacking import grid
 
 
 def shapes_of(starts: list[dict[str, Any]]) -> list[str]:
@@ -40,7 +40,7 @@ def evaluate(q_fn: QFunction, starts: list[dict[str, Any]] | None = None) -> dic
     plan_length_ratio is summed episode length over summed shortest-plan length (planner, no
     releases in the air) over the solved starts; mean_ratio the mean of the per-start ratios.
     """
-    from runtime.tasks.stacking.planner import shared_planner  # evaluation only: the yardstick, not a teacher
+    from agentpkg.runtime.tasks.stacking.planner import shared_planner  # evaluation only: the yardstick, not a teacher
 
     starts = grid.arrange_starts() if starts is None else starts
     occ, goal, ee = start_arrays(starts)

@@ -22,9 +22,9 @@ import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
-from agents.high_arrange.dqn import DoubleDQN
-from agents.high_arrange.network import ArrangeExtractor
-from agents.high_arrange.vecenv import ArrangeVecEnv, greedy_rollout
+from agentpkg.agents.high_arrange.dqn import DoubleDQN
+from agentpkg.agents.high_arrange.network import ArrangeExtractor
+from agentpkg.agents.high_arrange.vecenv import ArrangeVecEnv, greedy_rollout
 
 
 @dataclass

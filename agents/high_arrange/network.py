@@ -13,7 +13,7 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-from agents.high_stacking.network import OFFSETS, _window_tables
+from agentpkg.agents.high_stacking.network import OFFSETS, _window_tables
 
 WINDOW = len(OFFSETS)
 

@@ -1,8 +1,8 @@
 """Train high_arrange from reward alone, evaluate it on every arrange start, export it, write its manifest and card.
 
-    python -m agents.high_arrange.train                    # the shipped recipe -> agents/high_arrange/
-    python -m agents.high_arrange.train --smoke --out /tmp/smoke   # seconds: a tiny run for tests
-    python -m agents.high_arrange.train --steps 500000 --seed 1 --out /tmp/run
+    python -m agentpkg.agents.high_arrange.train                    # the shipped recipe -> agents/high_arrange/
+    python -m agentpkg.agents.high_arrange.train --smoke --out /tmp/smoke   # seconds: a tiny run for tests
+    python -m agentpkg.agents.high_arrange.train --steps 500000 --seed 1 --out /tmp/run
 
 Training (`agents.high_arrange.learn`) sees only the world's standard starts, its reset/step and its
 reward; the planner is imported afterwards, by the evaluation, to report plan lengths against the
@@ -26,13 +26,13 @@ torch.set_num_threads(1)  # 2 shared cores: a second thread makes every forward 
 import gymnasium  # noqa: E402
 import stable_baselines3  # noqa: E402
 
-from agents import grid_package  # noqa: E402
-from agents.grid_package import hardware  # noqa: E402
-from agents.high_arrange import card  # noqa: E402
-from agents.high_arrange.learn import Config, learn, torch_q_function  # noqa: E402
-from agents.high_arrange.vecenv import BatchGrid, start_arrays  # noqa: E402
-from agents.high_stacking.network import export_onnx  # noqa: E402
-from runtime.tasks.stacking import grid  # noqa: E402
+from agentpkg.agents import grid_package  # noqa: E402
+from agentpkg.agents.grid_package import hardware  # noqa: E402
+from agentpkg.agents.high_arrange import card  # noqa: E402
+from agentpkg.agents.high_arrange.learn import Config, learn, torch_q_function  # noqa: E402
+from agentpkg.agents.high_arrange.vecenv import BatchGrid, start_arrays  # noqa: E402
+from agentpkg.agents.high_stacking.network import export_onnx  # noqa: E402
+from agentpkg.runtime.tasks.stacking import grid  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -60,7 +60,7 @@ def parity_observations(starts: list[dict], n: int = 2048, seed: int = 0) -> np.
 
 def onnx_parity(model, policy: Path, starts: list[dict], tolerance: float = 1e-4) -> dict:
     """Exported ONNX vs the torch Q-network on observations from random walks, and greedy actions."""
-    from agents.grid_package import onnx_q_function
+    from agentpkg.agents.grid_package import onnx_q_function
 
     obs = parity_observations(starts)
     onnx_q, torch_q = onnx_q_function(str(policy))(obs), torch_q_function(model)(obs)
@@ -72,8 +72,8 @@ def onnx_parity(model, policy: Path, starts: list[dict], tolerance: float = 1e-4
 
 
 def train(cfg: Config, out: Path, starts: list[dict], time_limit_s: float | None = None) -> dict:
-    from agents.grid_package import onnx_q_function
-    from agents.high_arrange.evaluate import evaluate, shapes_of
+    from agentpkg.agents.grid_package import onnx_q_function
+    from agentpkg.agents.high_arrange.evaluate import evaluate, shapes_of
 
     out.mkdir(parents=True, exist_ok=True)
     model, facts = learn(cfg, starts, shapes_of(starts), time_limit_s)
@@ -83,7 +83,7 @@ def train(cfg: Config, out: Path, starts: list[dict], time_limit_s: float | None
     parity = onnx_parity(model, policy, starts)
     began = time.perf_counter()
     result = evaluate(onnx_q_function(str(policy)), starts)  # what ships is judged through onnxruntime
-    from runtime.tasks.stacking.planner import optimum_summary
+    from agentpkg.runtime.tasks.stacking.planner import optimum_summary
 
     metrics = {"config": asdict(cfg), **facts, "onnx_parity": parity, "evaluation": result,
                "evaluation_s": time.perf_counter() - began, "optimum": optimum_summary(starts),
@@ -113,7 +113,7 @@ def package_fields() -> dict:
 
 
 def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
-    from manifests.manifest import AgentManifest, dump_manifest
+    from agentpkg.manifests.manifest import AgentManifest, dump_manifest
 
     result = metrics["evaluation"]
     where = (f"grid world (runtime.worlds.grid), {result['episodes']} arrange starts (every goal shape), "

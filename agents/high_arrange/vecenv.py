@@ -22,7 +22,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking import grid
 
 CELLS = [(r, c, h) for r in range(3) for c in range(3) for h in range(3)]
 

@@ -9,7 +9,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking import grid
 
 # The goal kinds it solves (`goal_kinds` in agent.toml; manifests/goals.py): it is trained and evaluated
 # on the 756 tower starts only, so a stack with it draws tower episodes and refuses other trials.
@@ -38,7 +38,7 @@ middle level turns that step into motion and reports when it is done (`rate.mode
 
 - policy: `policy.onnx`, input `obs` float32 `[B,3,3,3,3]` → output `q` float32 `[B,29]`;
   the action is `argmax(q)` (manifest: `transform = "argmax"`).
-- trained by `python -m agents.high_stacking.train` (config `{config}`); facts in `agent.toml`,
+- trained by `python -m agentpkg.agents.high_stacking.train` (config `{config}`); facts in `agent.toml`,
   the full evaluation in `metrics.json`, the curve in `training_curve.png`.
 - goal kinds: {goal_kinds} only (`goal_kinds` in `agent.toml`): it was trained and evaluated on tower
   starts, so `runtime run --episodes N` on its stacks draws {goal_kinds} goals and refuses trials
@@ -46,10 +46,10 @@ middle level turns that step into motion and reports when it is done (`rate.mode
 
 ## Commands
 
-    python -m agents.high_stacking.train                 # default config: trains, exports, writes this folder
+    python -m agentpkg.agents.high_stacking.train                 # default config: trains, exports, writes this folder
     agentpkg verify agents/high_stacking                 # manifest, files, ONNX graph vs ports
-    python -m agents.high_stacking.train --config seed --steps 50000 --time-limit-s 3300 --out /tmp/seed_run
-    python -m agents.high_stacking.card --seed-run /tmp/seed_run   # adds that run's summary to this card
+    python -m agentpkg.agents.high_stacking.train --config seed --steps 50000 --time-limit-s 3300 --out /tmp/seed_run
+    python -m agentpkg.agents.high_stacking.card --seed-run /tmp/seed_run   # adds that run's summary to this card
     python -m bench high                                 # step rate, decision latency, training time
 
 ## The world (`runtime/worlds/grid.py`) — other parts rely on it, keep it stable
@@ -243,7 +243,7 @@ def seed_summary(run: Path) -> dict:
     if first is None or m["steps"] <= first["steps"]:
         raise ValueError(f"{run}: the seed run has too few steps past learning_starts to measure throughput")
     rate = (m["steps"] - first["steps"]) / (m["dqn_s"] + m["warm_start_s"] - first["wall_s"])
-    from manifests.manifest import load_manifest
+    from agentpkg.manifests.manifest import load_manifest
 
     return {
         "requested_steps": cfg["total_timesteps"], "steps": m["steps"], "dqn_s": m["dqn_s"],
@@ -254,7 +254,7 @@ def seed_summary(run: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m agents.high_stacking.card [--seed-run DIR]`: re-render README.md from metrics.json."""
+    """`python -m agentpkg.agents.high_stacking.card [--seed-run DIR]`: re-render README.md from metrics.json."""
     import argparse
 
     parser = argparse.ArgumentParser(description=main.__doc__)
@@ -274,7 +274,7 @@ def write(path: Path, metrics: dict) -> None:
     reward_run = path.parent / "reward_run.json"  # `train --config reward`, cited in the results
     if reward_run.is_file():
         metrics = {**metrics, "reward_run": json.loads(reward_run.read_text(encoding="utf-8"))}
-    from runtime.tasks.stacking.planner import optimum_summary, shared_planner
+    from agentpkg.runtime.tasks.stacking.planner import optimum_summary, shared_planner
 
     optimum = optimum_summary(grid.standard_starts())
     text = TEMPLATE.format(

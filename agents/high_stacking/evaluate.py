@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from agents.grid_package import QFunction
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.planner import shared_planner
+from agentpkg.agents.grid_package import QFunction
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.planner import shared_planner
 
 
 def evaluate(q_fn: QFunction, starts: list[dict[str, Any]] | None = None) -> dict[str, Any]:

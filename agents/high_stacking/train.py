@@ -1,8 +1,8 @@
 """Train the high-level stacking agent (SB3 DQN on the grid world), export it, write its manifest.
 
-    python -m agents.high_stacking.train                   # the default config -> agents/high_stacking/
-    python -m agents.high_stacking.train --config seed --steps 50000 --out /tmp/seed
-    python -m agents.high_stacking.train --steps 300 --out /tmp/smoke   # smoke run
+    python -m agentpkg.agents.high_stacking.train                   # the default config -> agents/high_stacking/
+    python -m agentpkg.agents.high_stacking.train --config seed --steps 50000 --out /tmp/seed
+    python -m agentpkg.agents.high_stacking.train --steps 300 --out /tmp/smoke   # smoke run
 
 Two configs, hyperparameters in one dataclass (CleanRL style):
 - `seed`: the seed paper's Table 2 exactly (flat MLP on the raw grids, 199 gradient steps per
@@ -42,14 +42,14 @@ import stable_baselines3  # noqa: E402
 from stable_baselines3 import DQN  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
-from agents import grid_package  # noqa: E402
-from agents.grid_package import hardware, onnx_q_function  # noqa: E402
-from agents.high_stacking import card  # noqa: E402
-from agents.high_stacking.evaluate import evaluate  # noqa: E402
-from agents.high_stacking.network import EECentredExtractor, export_onnx  # noqa: E402
-from runtime.tasks.stacking import grid  # noqa: E402
-from runtime.tasks.stacking.planner import TOWERS as GOALS  # noqa: E402  (the 9 tower goals)
-from runtime.tasks.stacking.planner import canonical, shared_planner  # noqa: E402
+from agentpkg.agents import grid_package  # noqa: E402
+from agentpkg.agents.grid_package import hardware, onnx_q_function  # noqa: E402
+from agentpkg.agents.high_stacking import card  # noqa: E402
+from agentpkg.agents.high_stacking.evaluate import evaluate  # noqa: E402
+from agentpkg.agents.high_stacking.network import EECentredExtractor, export_onnx  # noqa: E402
+from agentpkg.runtime.tasks.stacking import grid  # noqa: E402
+from agentpkg.runtime.tasks.stacking.planner import TOWERS as GOALS  # noqa: E402  (the 9 tower goals)
+from agentpkg.runtime.tasks.stacking.planner import canonical, shared_planner  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -473,7 +473,7 @@ def package_fields() -> dict:
 
 
 def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
-    from manifests.manifest import AgentManifest, dump_manifest
+    from agentpkg.manifests.manifest import AgentManifest, dump_manifest
 
     result = metrics["evaluation"]
     hyper = {k: v for k, v in asdict(cfg).items() if k not in ("name", "seed")}
@@ -517,7 +517,7 @@ def reward_run(args: argparse.Namespace) -> int:
     Only the greedy evaluations on the starts inform training (the curriculum); the planner
     measures plan lengths after training. Writes reward_run.json (to --out, else beside the card).
     """
-    from agents.high_arrange import learn as reward
+    from agentpkg.agents.high_arrange import learn as reward
 
     cfg = replace(reward.Config(), name="reward-tower", eval_every=20_000)  # finer curve: 756 starts are cheap
     if args.steps is not None:

@@ -37,7 +37,7 @@ def folder_text(folder: Path) -> str:
 
 def write_card(folder: Path) -> None:
     """`README.md` from the manifest and metrics.json: every figure in it comes from the run."""
-    from manifests.manifest import load_manifest
+    from agentpkg.manifests.manifest import load_manifest
 
     folder = Path(folder)
     where = folder_text(folder)
@@ -65,8 +65,8 @@ arm's state and a goal position and returns joint velocity targets in rad/s for
     runtime reach --robot {robot} --low {m.name} --episodes 200   # published: installed from the registry
 
 ```python
-from runtime.robots import get_robot
-from runtime.robots.reach_policy import ReachPolicy
+from agentpkg.runtime.robots import get_robot
+from agentpkg.runtime.robots.reach_policy import ReachPolicy
 policy = ReachPolicy("{where}/policy.onnx", get_robot("{robot}"))
 velocities = policy.act(observation)   # dict: joint_positions, joint_velocities, tcp_position, tcp_z_axis, dt, goal
 ```
@@ -98,7 +98,7 @@ Time to reach is the first time within 5 mm. ONNX vs SB3 deterministic predict: 
 
 ## Training
 
-`python -m agents.low_reach.train --robot {robot}` (the reach recipe, the same for every arm; `--config seed`
+`python -m agentpkg.agents.low_reach.train --robot {robot}` (the reach recipe, the same for every arm; `--config seed`
 for the seed's Table 3). Config `{t.config}`:
 {t.algorithm} ({t.library} {t.library_version}), {t.steps:,} environment steps in {t.wall_time_s:.0f} s
 on {t.hardware}; learned from {t.method or 'reward'}; seed {t.seed}; {', '.join(f'{k} {v}' for k, v in t.versions.items())}.

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.robots.models import RobotModel
-from runtime.robots.reach_policy import ACTION_PORT, INPUT_PORTS, RATE_HZ, reach_ports
+from agentpkg.runtime.robots.models import RobotModel
+from agentpkg.runtime.robots.reach_policy import ACTION_PORT, INPUT_PORTS, RATE_HZ, reach_ports
 
 SIM_WHERE = "training simulation, random goals"
 
@@ -57,7 +57,7 @@ def default_name(robot: RobotModel) -> str:
 def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] | None = None,
                         version: str | None = None) -> dict:
     """`version`: None takes the run's `--version` (facts["package"]), else `RECIPE_VERSION`."""
-    from runtime.robots.pin import description_digest
+    from agentpkg.runtime.robots.pin import description_digest
 
     package = facts.get("package") or {}
     name = package.get("name") or default_name(robot)
@@ -105,8 +105,8 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
 def write_reach_manifest(folder: Path, robot: RobotModel, facts: dict, version: str | None = None) -> None:
     """Writes `folder/agent.toml` and the robot description's canonical form beside it, keeping
     physics evaluations already recorded there."""
-    from manifests.manifest import AgentManifest, dump_manifest, load_manifest, write_atomic
-    from runtime.robots.pin import canonical_description, canonical_json
+    from agentpkg.manifests.manifest import AgentManifest, dump_manifest, load_manifest, write_atomic
+    from agentpkg.runtime.robots.pin import canonical_description, canonical_json
 
     path = Path(folder) / "agent.toml"
     previous = []
@@ -123,7 +123,7 @@ def rewrite_reach_manifest(folder: Path, robot: RobotModel, version: str | None)
     changing its weights (published versions are immutable)."""
     import json
 
-    from agents.low_reach.card import write_card
+    from agentpkg.agents.low_reach.card import write_card
 
     facts = json.loads((Path(folder) / "metrics.json").read_text())
     write_reach_manifest(folder, robot, facts, version)
@@ -131,10 +131,10 @@ def rewrite_reach_manifest(folder: Path, robot: RobotModel, version: str | None)
 
 
 def main(argv: list[str] | None = None) -> None:
-    """`python -m agents.low_reach.manifest FOLDER --robot NAME --version X.Y.Z`: `rewrite_reach_manifest`."""
+    """`python -m agentpkg.agents.low_reach.manifest FOLDER --robot NAME --version X.Y.Z`: `rewrite_reach_manifest`."""
     import argparse
 
-    from runtime.robots.lookup import get_robot
+    from agentpkg.runtime.robots.lookup import get_robot
 
     args = argparse.ArgumentParser(description=rewrite_reach_manifest.__doc__)
     args.add_argument("folder", type=Path)

@@ -1,11 +1,11 @@
 """Train the reach agent of any described arm: SB3 PPO on the batched kinematic simulation, ONNX
 export, evaluation in PyBullet physics, the agent folder and its card.
 
-    python -m agents.low_reach.train --robot NAME                   # a shipped or user robot, by name
-    python -m agents.low_reach.train --robot ./my_arm/robot.toml    # a robot file
-    python -m agents.low_reach.train --robot NAME --config seed     # the seed's Table 3
-    python -m agents.low_reach.train --robot NAME --out /tmp/x --steps 100000
-    python -m agents.low_reach.train --robot NAME --name my_reach --version 0.1.0 --author "A. Person" --license MIT
+    python -m agentpkg.agents.low_reach.train --robot NAME                   # a shipped or user robot, by name
+    python -m agentpkg.agents.low_reach.train --robot ./my_arm/robot.toml    # a robot file
+    python -m agentpkg.agents.low_reach.train --robot NAME --config seed     # the seed's Table 3
+    python -m agentpkg.agents.low_reach.train --robot NAME --out /tmp/x --steps 100000
+    python -m agentpkg.agents.low_reach.train --robot NAME --name my_reach --version 0.1.0 --author "A. Person" --license MIT
 
 One recipe for every arm: nothing here or in `agents.common_reach` depends on which arm it is.
 Everything robot-specific (URDF, joints, limits, TCP, ready pose, workspace) comes from the robot
@@ -26,7 +26,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from manifests.errors import AgentpkgError, ConfigError
+from agentpkg.manifests.errors import AgentpkgError, ConfigError
 
 AGENTS = Path(__file__).resolve().parent.parent
 DOF_RANGE = (6, 7)
@@ -35,13 +35,13 @@ REVOLUTE = {"revolute", "continuous"}
 
 def resolve_robot(spec: str, robots_dir: Path | None = None):
     """The validated `RobotModel` for a robot name (shipped folder, then user folders) or file."""
-    from runtime.robots import get_robot
+    from agentpkg.runtime.robots import get_robot
 
     return get_robot(spec, robots_dir)
 
 
 def is_shipped(model) -> bool:
-    from runtime.robots.models import SHIPPED_DIR
+    from agentpkg.runtime.robots.models import SHIPPED_DIR
 
     return model.source is not None and model.source.resolve().is_relative_to(SHIPPED_DIR.resolve())
 
@@ -69,8 +69,8 @@ def default_out(model) -> Path:
 
 def parser(robot: str | None = None) -> argparse.ArgumentParser:
     what = f"the {robot} reach agent" if robot else "a reach agent for any described arm"
-    ap = argparse.ArgumentParser(prog="python -m agents.low_reach.train", description=f"Train {what} with PPO.")
-    from agents.common_reach import CONFIGS
+    ap = argparse.ArgumentParser(prog="python -m agentpkg.agents.low_reach.train", description=f"Train {what} with PPO.")
+    from agentpkg.agents.common_reach import CONFIGS
 
     if robot is None:
         ap.add_argument("--robot", required=True, help="robot name (shipped or in a user folder) or a robot.toml path")
@@ -93,8 +93,8 @@ def parser(robot: str | None = None) -> argparse.ArgumentParser:
 
 def package_identity(args: argparse.Namespace) -> dict:
     """The manifest fields the flags set, validated as the manifest validates them (ConfigError naming the flag)."""
-    from manifests.identifiers import check_agent_name, check_short_text
-    from manifests.semver import version_problem
+    from agentpkg.manifests.identifiers import check_agent_name, check_short_text
+    from agentpkg.manifests.semver import version_problem
 
     given = {}
     try:
@@ -129,8 +129,8 @@ def run(argv: list[str] | None = None, robot: str | None = None, log=print) -> P
         raise ConfigError(f"--threads must be positive, not {args.threads}")
     package = package_identity(args)
 
-    from agents.common_reach import CONFIGS, default_threads, train
-    from agents.low_reach.card import folder_text, write_card
+    from agentpkg.agents.common_reach import CONFIGS, default_threads, train
+    from agentpkg.agents.low_reach.card import folder_text, write_card
 
     cfg = CONFIGS[args.config]()
     if args.steps is not None:
@@ -141,7 +141,7 @@ def run(argv: list[str] | None = None, robot: str | None = None, log=print) -> P
     out = args.out or default_out(model)
     train(model, cfg, out, seed=args.seed, log=log, threads=args.threads or default_threads(), package=package)
     if not args.no_physics_eval:
-        from runtime.robots.reach_eval import evaluate_agent_folder
+        from agentpkg.runtime.robots.reach_eval import evaluate_agent_folder
 
         evaluate_agent_folder(out, episodes=args.physics_episodes, seed=args.seed, log=log, model=model)
     write_card(out)

@@ -1,10 +1,10 @@
 """Train `low_reach_ur5e`: an alias of the one reach recipe with the robot fixed.
 
-    python -m agents.low_reach_ur5e.train          # = python -m agents.low_reach.train --robot ur5e
+    python -m agentpkg.agents.low_reach_ur5e.train          # = python -m agentpkg.agents.low_reach.train --robot ur5e
 
 Every option of `agents.low_reach.train` but `--robot` works here too.
 """
-from agents.low_reach.train import main
+from agentpkg.agents.low_reach.train import main
 
 if __name__ == "__main__":
     main(robot="ur5e")

@@ -1,10 +1,10 @@
 """Train `low_reach_xarm6`: an alias of the one reach recipe with the robot fixed.
 
-    python -m agents.low_reach_xarm6.train          # = python -m agents.low_reach.train --robot xarm6
+    python -m agentpkg.agents.low_reach_xarm6.train          # = python -m agentpkg.agents.low_reach.train --robot xarm6
 
 Every option of `agents.low_reach.train` but `--robot` works here too.
 """
-from agents.low_reach.train import main
+from agentpkg.agents.low_reach.train import main
 
 if __name__ == "__main__":
     main(robot="xarm6")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sys
 
-from client.cli.errors import import_commands, new_app, run_app
+from agentpkg.client.cli.errors import import_commands, new_app, run_app
 
 app = new_app("agentpkg", "Package, publish, install and inspect reinforcement-learning agents.")
 
@@ -16,7 +16,7 @@ COMMANDS = [
 
 def _register(argv: list[str] | None = None) -> None:
     """All commands; with `argv`, only the one it runs (see `import_commands`)."""
-    import_commands("client.cli", COMMANDS, argv)
+    import_commands("agentpkg.client.cli", COMMANDS, argv)
 
 
 def main() -> None:

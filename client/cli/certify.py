@@ -11,13 +11,13 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from client.cli.app import app
-from client.cli.options import RegistryOption, decimal_number
-from client.cli.output import console, print_certificate, print_json
-from manifests.errors import AgentpkgError, ConfigError, InvalidAnswer
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import RegistryOption, decimal_number
+from agentpkg.client.cli.output import console, print_certificate, print_json
+from agentpkg.manifests.errors import AgentpkgError, ConfigError, InvalidAnswer
 
 if TYPE_CHECKING:
-    from manifests.api_schema import CertifyJob
+    from agentpkg.manifests.api_schema import CertifyJob
 
 POLL_S = 1.0
 MAX_WAIT_S = 24 * 3600.0
@@ -33,8 +33,8 @@ def certify(
     """Certify a version: the registry runs its claimed evaluations itself (admin)."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client.registry import open_registry
-    from manifests.semver import Requirement
+    from agentpkg.client.registry import open_registry
+    from agentpkg.manifests.semver import Requirement
 
     wanted = Requirement.parse(ref)
     if wanted.exact is None:
@@ -68,8 +68,8 @@ def certify(
 
 def _wait_for(opened, name: str, version: str, job: CertifyJob, wait: float):
     """The checked certificate the job produced; polls a served registry for up to `wait` seconds."""
-    from client.certificates import certificate_view
-    from manifests.manifest import parse_manifest
+    from agentpkg.client.certificates import certificate_view
+    from agentpkg.manifests.manifest import parse_manifest
 
     detail = opened.backend.version(name, version)
     if (detail.name, detail.version, detail.sha256) != (name, version, job.sha256):

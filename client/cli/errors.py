@@ -12,8 +12,8 @@ from typing import Any, Callable
 import typer
 from rich.console import Console
 
-from client.cli.output import safe_text
-from manifests.errors import AgentpkgError
+from agentpkg.client.cli.output import safe_text
+from agentpkg.manifests.errors import AgentpkgError
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
@@ -24,7 +24,7 @@ HELP_OPTIONS = ["-h", "--help"]
 def debug_enabled() -> bool:
     # pydantic-settings is imported only when there is an error to report: `--help` and `--version`
     # never read the settings
-    from client.settings import debug_enabled as enabled
+    from agentpkg.client.settings import debug_enabled as enabled
 
     return enabled()
 

@@ -5,11 +5,11 @@ from pathlib import Path
 
 import typer
 
-from client.cli.app import app
-from client.cli.errors import err_console
-from client.cli.options import OfflineOption, RegistryOption, whole_number
-from client.cli.output import console, print_json, safe_text
-from manifests.errors import ConfigError
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.errors import err_console
+from agentpkg.client.cli.options import OfflineOption, RegistryOption, whole_number
+from agentpkg.client.cli.output import console, print_json, safe_text
+from agentpkg.manifests.errors import ConfigError
 
 # client.evaluate's limit, for the help text; not imported from there because client.evaluate
 # loads onnxruntime and gymnasium (tests/test_cli_startup.py checks that the two agree)
@@ -33,8 +33,8 @@ def eval_(
     # one's dependencies would make every one of them slow to start
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from client.agent import load
-    from client.evaluate import environment_of, evaluate, write_evaluation
+    from agentpkg.client.agent import load
+    from agentpkg.client.evaluate import environment_of, evaluate, write_evaluation
 
     folder = Path(agent)
     if write and not folder.is_dir():

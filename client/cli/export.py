@@ -16,12 +16,12 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from client.cli.app import app
-from client.cli.errors import err_console
-from client.cli.options import decimal_number, whole_number
-from client.cli.output import console, print_json
-from client.cli.output_paths import check_outputs
-from manifests.errors import ConfigError
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.errors import err_console
+from agentpkg.client.cli.options import decimal_number, whole_number
+from agentpkg.client.cli.output import console, print_json
+from agentpkg.client.cli.output_paths import check_outputs
+from agentpkg.manifests.errors import ConfigError
 
 # client.export.parity's limit, for the help text; not imported from there because it loads numpy
 # and gymnasium (tests/test_cli_startup.py checks that the two agree)
@@ -53,7 +53,7 @@ def export(
     """Export a trained model to ONNX with its manifest and card, checked against the model."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (torch, onnx, stable-baselines3) would make every one of them slow to start
-    from client.export import export_sb3, export_torch
+    from agentpkg.client.export import export_sb3, export_torch
 
     # refused before any model is loaded; the folder itself is made only once the model has loaded
     # (client/export/folder.py), so a refused model leaves nothing behind

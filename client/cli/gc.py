@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.app import app
-from client.cli.options import RegistryOption, decimal_number
-from client.cli.output import console, print_json
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import RegistryOption, decimal_number
+from agentpkg.client.cli.output import console, print_json
 
 
 @app.command()
@@ -17,8 +17,8 @@ def gc(
     """Collect garbage in the registry (admin, for a served one) and in the download cache."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client import cache
-    from client.registry import open_registry
+    from agentpkg.client import cache
+    from agentpkg.client.registry import open_registry
 
     with open_registry(registry=registry) as opened:
         removed = opened.gc(grace)["removed"]

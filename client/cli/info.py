@@ -6,20 +6,20 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from client.cli.app import app
-from client.cli.options import RegistryOption
-from client.cli.output import print_certificate, print_json, print_manifest_summary
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import RegistryOption
+from agentpkg.client.cli.output import print_certificate, print_json, print_manifest_summary
 
 if TYPE_CHECKING:
-    from client.certificates import CertificateView
-    from manifests.manifest import AgentManifest
+    from agentpkg.client.certificates import CertificateView
+    from agentpkg.manifests.manifest import AgentManifest
 
 
 def _local_info(path: str) -> tuple[AgentManifest, str | None, dict]:
     # imported here: reading a package loads the manifest models, which every other command's
     # start-up (this module is imported for `--help`) would otherwise pay for
-    from client.package import load_package
-    from manifests.manifest import MANIFEST_FILE, parse_manifest
+    from agentpkg.client.package import load_package
+    from agentpkg.manifests.manifest import MANIFEST_FILE, parse_manifest
 
     package = load_package(path)
     manifest = parse_manifest(package.files[MANIFEST_FILE].decode(), f"{package.source}/{MANIFEST_FILE}")
@@ -27,8 +27,8 @@ def _local_info(path: str) -> tuple[AgentManifest, str | None, dict]:
 
 
 def _registry_info(ref: str, registry: str | None = None) -> tuple[AgentManifest, str, dict, CertificateView | None]:
-    from client.certificates import certificate_view
-    from client.registry import open_registry
+    from agentpkg.client.certificates import certificate_view
+    from agentpkg.client.registry import open_registry
 
     with open_registry(registry=registry) as opened:
         manifest, digest, extra = opened.info(ref)

@@ -16,15 +16,15 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from client.cli.app import app
-from client.cli.options import decimal_number
-from client.cli.output import console, print_json
-from manifests.errors import ConfigError, ManifestError
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import decimal_number
+from agentpkg.client.cli.output import console, print_json
+from agentpkg.manifests.errors import ConfigError, ManifestError
 
 if TYPE_CHECKING:
     from gymnasium.spaces import Space
 
-    from manifests.manifest import AgentManifest
+    from agentpkg.manifests.manifest import AgentManifest
 
 # gymnasium, the space rules and the manifest models are imported inside the functions below, not
 # here: `--help` and every other command import this module, and they would slow each start-up.
@@ -43,7 +43,7 @@ def _observation_space(specs: list[str]) -> Space:
     """One `--observation SPACE`, or several `--observation NAME=SPACE` making a Dict."""
     from gymnasium import spaces as gym_spaces
 
-    from client.spaces import parse_space
+    from agentpkg.client.spaces import parse_space
 
     named = [s.partition("=") for s in specs]
     if len(specs) == 1 and not named[0][1]:
@@ -58,7 +58,7 @@ def _observation_space(specs: list[str]) -> Space:
 
 
 def _check_robot_name(robot: str) -> None:
-    from manifests.identifiers import check_reference, show
+    from agentpkg.manifests.identifiers import check_reference, show
 
     try:
         check_reference(robot, "robot name")
@@ -72,10 +72,10 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
                    action_range: str | None, name: str | None, level: str, rate: float | None,
                    robot: str | None, joints: str | None) -> tuple[str, AgentManifest]:
     """(agent.toml text, manifest) for `init`; nothing is written here."""
-    from client.export.scaffold import Comments, chosen_name, default_author, manifest_text
-    from client.spaces import env_facts, env_version, parse_space, ports_for_spaces
-    from manifests.kinds import DEFAULT_KIND
-    from manifests.manifest import MANIFEST_FILE
+    from agentpkg.client.export.scaffold import Comments, chosen_name, default_author, manifest_text
+    from agentpkg.client.spaces import env_facts, env_version, parse_space, ports_for_spaces
+    from agentpkg.manifests.kinds import DEFAULT_KIND
+    from agentpkg.manifests.manifest import MANIFEST_FILE
 
     explicit = bool(observation) or action is not None
     if explicit and not (observation and action):
@@ -156,7 +156,7 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
 
 
 def card_skeleton(manifest) -> str:
-    from client.export.scaffold import card_text
+    from agentpkg.client.export.scaffold import card_text
 
     env = manifest.environment
     return card_text(manifest, sections={
@@ -186,7 +186,7 @@ def init(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """Start an agent folder: agent.toml with ports from the spaces, and a card skeleton."""
-    from manifests.manifest import MANIFEST_FILE, write_atomic
+    from agentpkg.manifests.manifest import MANIFEST_FILE, write_atomic
 
     if level not in ("low", "high"):
         raise ConfigError(f"--level {level}: choose low or high")

@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.app import app
-from client.cli.errors import err_console
-from client.cli.options import OfflineOption, RegistryOption, RequireSignedOption
-from client.cli.output import console, print_json, safe_text
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.errors import err_console
+from agentpkg.client.cli.options import OfflineOption, RegistryOption, RequireSignedOption
+from agentpkg.client.cli.output import console, print_json, safe_text
 
 
 @app.command()
@@ -22,7 +22,7 @@ def install(
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
     from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TransferSpeedColumn
 
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     done = []
     progress = Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(), TransferSpeedColumn(),

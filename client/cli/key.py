@@ -18,9 +18,9 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from client.cli.app import app
-from client.cli.options import RegistryOption
-from client.cli.output import console, print_json, safe_text
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import RegistryOption
+from agentpkg.client.cli.output import console, print_json, safe_text
 
 key_app = typer.Typer(help="Signing keys: yours (generate, register, sign) and those you trust (trust, revoke).",
                       no_args_is_help=True)
@@ -32,25 +32,25 @@ JsonOption = typer.Option(False, "--json", help="print the result as JSON")
 # The keys, trust-file and registry modules are imported when a key command runs, not with this
 # module: `agentpkg --help` imports every command module, and they would slow every start-up.
 def _settings(registry: str | None = None):
-    from client.settings import get_settings
+    from agentpkg.client.settings import get_settings
 
     return get_settings(registry)
 
 
 def _registry(registry: str | None):
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     return open_registry(registry=registry)
 
 
 def _keys():
-    from client import keys
+    from agentpkg.client import keys
 
     return keys
 
 
 def _trust():
-    from client import trust
+    from agentpkg.client import trust
 
     return trust
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.app import app
-from client.cli.output import console, print_json, safe_text
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.output import console, print_json, safe_text
 
 
 @app.command(name="list")
@@ -12,7 +12,7 @@ def list_command(json_out: bool = typer.Option(False, "--json", help="print the 
     """List installed agents."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client.store import list_installed
+    from agentpkg.client.store import list_installed
 
     agents = list_installed()
     if json_out:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.app import app
-from client.cli.output import console, print_json
-from manifests.errors import ConfigError
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.output import console, print_json
+from agentpkg.manifests.errors import ConfigError
 
 
 @app.command()
@@ -18,10 +18,10 @@ def login(
     """Save a registry token and make that registry the default (AGENTPKG_TOKEN still wins)."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client.credentials import save_token
-    from client.registry import Registry
-    from client.remote import RemoteBackend
-    from client.settings import get_settings
+    from agentpkg.client.credentials import save_token
+    from agentpkg.client.registry import Registry
+    from agentpkg.client.remote import RemoteBackend
+    from agentpkg.client.settings import get_settings
 
     if not url.startswith(("http://", "https://")):
         raise ConfigError(f"login: '{url}' is not an http(s):// URL",

@@ -5,7 +5,7 @@ from typing import Annotated, Callable, TypeVar
 
 import typer
 
-from manifests.numbers import parse_float, parse_int
+from agentpkg.manifests.numbers import parse_float, parse_int
 
 RegistryOption = Annotated[str | None, typer.Option(
     "--registry", metavar="URL_OR_DIR",

@@ -15,7 +15,7 @@ from rich.markup import escape
 from rich.table import Table
 
 if TYPE_CHECKING:  # only for annotations: importing the manifest models costs every command start-up
-    from manifests.manifest import AgentManifest
+    from agentpkg.manifests.manifest import AgentManifest
 
 console = Console(highlight=False, emoji=False)
 
@@ -119,7 +119,7 @@ def print_manifest_summary(manifest: AgentManifest, digest: str | None = None, e
 
 def print_certificate(view) -> None:
     """A `client.certificates.CertificateView`: what the registry measured, and the claims set against it."""
-    from client.certificates import claim_text
+    from agentpkg.client.certificates import claim_text
 
     def line(text: str) -> None:
         console.print(safe_text(text), soft_wrap=True)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
-from manifests.errors import ConfigError
+from agentpkg.manifests.errors import ConfigError
 
 NOTHING_RAN = "Nothing was run."
 

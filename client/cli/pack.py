@@ -5,8 +5,8 @@ from pathlib import Path
 
 import typer
 
-from client.cli.app import app
-from client.cli.output import console, print_json
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.output import console, print_json
 
 
 @app.command()
@@ -18,7 +18,7 @@ def pack(
     """Verify an agent folder and write its archive (same files, same bytes)."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client.package import pack_folder
+    from agentpkg.client.package import pack_folder
 
     result = pack_folder(folder, output)
     if json_out:

@@ -5,9 +5,9 @@ from pathlib import Path
 
 import typer
 
-from client.cli.app import app
-from client.cli.options import RegistryOption
-from client.cli.output import console, print_json
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import RegistryOption
+from agentpkg.client.cli.output import console, print_json
 
 
 @app.command()
@@ -20,7 +20,7 @@ def publish(
     """Publish an agent version (verified here and again by the registry)."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     with open_registry(registry=registry) as opened:
         result = opened.publish(source, sign=sign)

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.app import app
-from client.cli.options import RegistryOption
-from client.cli.output import console, print_json, safe_text
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import RegistryOption
+from agentpkg.client.cli.output import console, print_json, safe_text
 
 
 @app.command()
@@ -23,7 +23,7 @@ def search(
     """Search the registry by name, level, robot and port types."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     with open_registry(registry=registry_choice) as registry:
         hits = registry.search(text, level=level, robot=robot, goal=goal, action=action, observation=observation,

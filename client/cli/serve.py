@@ -5,8 +5,8 @@ from pathlib import Path
 
 import typer
 
-from client.cli.app import app
-from client.cli.options import decimal_number, whole_number
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import decimal_number, whole_number
 
 # registry_server's defaults, for the help text; not imported from there because the server's
 # modules load uvicorn and FastAPI (tests/test_cli_startup.py checks that they agree)
@@ -32,10 +32,10 @@ def serve(
     """Serve a registry folder over HTTP (API under /api/v1, docs at /docs)."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (uvicorn, FastAPI) would make every one of them slow to start
-    from client.settings import get_settings
-    from registry_server.config import RegistryConfig
-    from registry_server.serve import Started
-    from registry_server.serve import serve as run_server
+    from agentpkg.client.settings import get_settings
+    from agentpkg.registry_server.config import RegistryConfig
+    from agentpkg.registry_server.serve import Started
+    from agentpkg.registry_server.serve import serve as run_server
 
     settings = get_settings()
     if data is None:

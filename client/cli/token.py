@@ -4,9 +4,9 @@ from __future__ import annotations
 import typer
 from rich.table import Table
 
-from client.cli.app import app
-from client.cli.options import RegistryOption, whole_number
-from client.cli.output import console, print_json, safe_text
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import RegistryOption, whole_number
+from agentpkg.client.cli.output import console, print_json, safe_text
 
 token_app = typer.Typer(help="Create, list and revoke registry tokens (admin).", no_args_is_help=True)
 app.add_typer(token_app, name="token")
@@ -15,7 +15,7 @@ app.add_typer(token_app, name="token")
 def _registry(registry: str | None):
     # the registry client is imported when a token command runs, not with this module: `--help`
     # imports every command module
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     return open_registry(registry=registry)
 

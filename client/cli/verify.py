@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.app import app
-from client.cli.output import console, print_json, safe_text
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.output import console, print_json, safe_text
 
 
 @app.command()
@@ -15,7 +15,7 @@ def verify(
     """Check the manifest, digests and the ONNX graph against the declared ports."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client.package import verify_path
+    from agentpkg.client.package import verify_path
 
     package, verified = verify_path(path)
     m = verified.manifest

@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.app import app
-from client.cli.options import RegistryOption
-from client.cli.output import console, print_json, safe_text
-from manifests.errors import AgentpkgError
+from agentpkg.client.cli.app import app
+from agentpkg.client.cli.options import RegistryOption
+from agentpkg.client.cli.output import console, print_json, safe_text
+from agentpkg.manifests.errors import AgentpkgError
 
 
 @app.command()
@@ -20,8 +20,8 @@ def yank(
     """Yank a version: exact pins still install it, ranges never pick it."""
     # imported here, not at the top: `--help` and the other commands import this module, and this
     # one's dependencies (pydantic models, the registry) would make every one of them slow to start
-    from client.registry import open_registry
-    from manifests.semver import Requirement
+    from agentpkg.client.registry import open_registry
+    from agentpkg.manifests.semver import Requirement
 
     wanted = Requirement.parse(ref)
     if wanted.exact is None:

@@ -12,15 +12,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from client.export import ExportError
-from client.export.scaffold import Comments, card_text, chosen_name, default_author, manifest_text
-from client.spaces import env_version
-from manifests.errors import AgentpkgError
-from manifests.kinds import DEFAULT_KIND
-from manifests.manifest import MANIFEST_FILE, AgentManifest, write_atomic
-from manifests.ports import PORT_TYPES
-from manifests.toml_safe import load_toml_file
-from manifests.verify import verify_files
+from agentpkg.client.export.base import ExportError
+from agentpkg.client.export.scaffold import Comments, card_text, chosen_name, default_author, manifest_text
+from agentpkg.client.spaces import env_version
+from agentpkg.manifests.errors import AgentpkgError
+from agentpkg.manifests.kinds import DEFAULT_KIND
+from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, write_atomic
+from agentpkg.manifests.ports import PORT_TYPES
+from agentpkg.manifests.toml_safe import load_toml_file
+from agentpkg.manifests.verify import verify_files
 
 CARD_FILE = "README.md"
 DEFAULT_RATE_HZ = 10.0  # a placeholder where neither --rate nor the env's render_fps gives one

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
-from client.export import ExportError
-from client.spaces import UNBOUNDED
+from agentpkg.client.export.base import ExportError
+from agentpkg.client.spaces import UNBOUNDED
 
 ATOL = 1e-4
 RTOL = 1e-4
@@ -52,8 +52,8 @@ def sample_space(space: object, n: int, rng: np.random.Generator):
 def onnx_feeds(observations, observation_space: object, inputs: list[dict], ports: list[dict]) -> dict:
     """Sampled observations -> the ONNX inputs, built as the installed agent's will be: by the policy
     runner's input layouts (`manifests.policy_runner.InputLayout`; each port's dtype and shape, batch first)."""
-    from manifests.policy_runner import InputLayout
-    from manifests.ports import Port
+    from agentpkg.manifests.policy_runner import InputLayout
+    from agentpkg.manifests.ports import Port
 
     by_name = {p["name"]: Port.model_validate(p) for p in ports}
     values = observations if isinstance(observation_space, spaces.Dict) else {inputs[0]["ports"][0]: observations}

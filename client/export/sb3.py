@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from client.export import ExportError, ExportResult
-from client.export.folder import (
+from agentpkg.client.export.base import ExportError, ExportResult
+from agentpkg.client.export.folder import (
     DEFAULT_RATE_HZ,
     check_target,
     existing_manifest,
@@ -31,16 +31,16 @@ from client.export.folder import (
     exported_manifest,
     write_folder,
 )
-from client.export.parity import MAX_SAMPLES, compare, onnx_feeds, sample_space
-from client.export.sb3_zip import LoadedModel, load_rebuilt, load_trusting, read_zip_facts
-from client.export.vecnormalize import load_vecnormalize
-from client.spaces import ports_for_spaces
+from agentpkg.client.export.parity import MAX_SAMPLES, compare, onnx_feeds, sample_space
+from agentpkg.client.export.sb3_zip import LoadedModel, load_rebuilt, load_trusting, read_zip_facts
+from agentpkg.client.export.vecnormalize import load_vecnormalize
+from agentpkg.client.spaces import ports_for_spaces
 
 
 def _normalisers(vecnorm, observation_space) -> dict[str | None, Any]:
     from gymnasium import spaces
 
-    from client.export.graph import Normalise
+    from agentpkg.client.export.graph import Normalise
 
     if vecnorm is None or not vecnorm.norm_obs:
         return {}
@@ -75,7 +75,7 @@ def build_module(model, algorithm: str, vecnorm, keys: list[str] | None):
     from gymnasium import spaces
     from torch import nn
 
-    from client.export.graph import ActionBounds, Preprocess
+    from agentpkg.client.export.graph import ActionBounds, Preprocess
 
     policy = model.policy
     obs_space, act_space = model.observation_space, model.action_space
@@ -177,8 +177,8 @@ def export_sb3(model_path, out_dir, *, vecnormalize=None, env_id: str | None = N
     """
     from gymnasium import spaces
 
-    from client.export.graph import example_input, onnx_ops, to_onnx
-    from manifests.policy_runner import session_from_bytes
+    from agentpkg.client.export.graph import example_input, onnx_ops, to_onnx
+    from agentpkg.manifests.policy_runner import session_from_bytes
 
     path, out_dir = Path(model_path), Path(out_dir)
     if not path.is_file():
@@ -250,8 +250,8 @@ def _environment(env_id: str | None, *, quiet: bool = False):
     """(the env's facts, warnings) where it can be made here; its spaces give exact bounds, its render_fps the rate."""
     if not env_id:
         return None, []
-    from client.spaces import env_facts
-    from manifests.errors import AgentpkgError
+    from agentpkg.client.spaces import env_facts
+    from agentpkg.manifests.errors import AgentpkgError
 
     try:
         return env_facts(env_id), []

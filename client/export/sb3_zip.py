@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from client.export import ExportError, require
-from client.export.space_text import UnreadableSpace, space_from_fields
+from agentpkg.client.export.base import ExportError, require
+from agentpkg.client.export.space_text import UnreadableSpace, space_from_fields
 
 ALGORITHMS = ("PPO", "A2C", "SAC", "TD3", "DQN", "DDPG")
 TRUST_FLAG = "--trust-pickles"

@@ -18,9 +18,9 @@ from typing import Any
 
 import tomli_w
 
-from manifests.errors import ManifestError
-from manifests.manifest import AgentManifest, parse_manifest
-from manifests.semver import NAME_RE, check_name
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.semver import NAME_RE, check_name
 
 # (path, comment): a path is a tuple of keys and list indices, e.g. ("ports", 0, "unit").
 Comments = dict[tuple, str]

@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from client.export import ExportError, ExportResult, require
-from client.export.folder import DEFAULT_RATE_HZ, check_target, explicit_keys, exported_manifest, write_folder
-from client.export.parity import MAX_SAMPLES, compare, onnx_feeds, sample_space
-from client.spaces import OBSERVATION_INPUT, env_facts, parse_space, ports_for_spaces
+from agentpkg.client.export.base import ExportError, ExportResult, require
+from agentpkg.client.export.folder import DEFAULT_RATE_HZ, check_target, explicit_keys, exported_manifest, write_folder
+from agentpkg.client.export.parity import MAX_SAMPLES, compare, onnx_feeds, sample_space
+from agentpkg.client.spaces import OBSERVATION_INPUT, env_facts, parse_space, ports_for_spaces
 
 NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_")
 
@@ -65,8 +65,8 @@ def export_torch(module_or_torchscript_path, out_dir, *, input_names: list[str] 
     from gymnasium import spaces
 
     torch = require("torch")
-    from client.export.graph import example_input, onnx_ops, to_onnx
-    from manifests.policy_runner import session_from_bytes
+    from agentpkg.client.export.graph import example_input, onnx_ops, to_onnx
+    from agentpkg.manifests.policy_runner import session_from_bytes
 
     if not 1 <= parity_samples <= MAX_SAMPLES:
         raise ExportError(f"parity samples must be 1..{MAX_SAMPLES:,}, not {parity_samples}")

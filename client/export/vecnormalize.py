@@ -20,8 +20,8 @@ from typing import Any, TypeGuard
 
 import numpy as np
 
-from client.export import ExportError
-from client.export.sb3_zip import TRUST_FLAG
+from agentpkg.client.export.base import ExportError
+from agentpkg.client.export.sb3_zip import TRUST_FLAG
 
 MAX_BYTES = 64 * 1024 * 1024
 _DATA = {  # constructors of data: arrays, dtypes and numpy scalars from their bytes, a Dict space's dict

@@ -10,7 +10,7 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy import create_engine
 
-from registry_server.db import Base, engine_url
+from agentpkg.registry_server.db import Base, engine_url
 
 config = context.config
 

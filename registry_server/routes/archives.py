@@ -12,10 +12,10 @@ import json
 from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse, StreamingResponse
 
-from manifests import api_schema as api
-from registry_server import schemas as s
-from registry_server.routes.deps import Service
-from registry_server.service import RegistryService
+from agentpkg.manifests import api_schema as api
+from agentpkg.registry_server import schemas as s
+from agentpkg.registry_server.routes.deps import Service
+from agentpkg.registry_server.service import RegistryService
 
 router = APIRouter()
 BINARY = {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}

@@ -5,11 +5,11 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request
 
-from manifests import api_schema as api
-from registry_server import certify
-from registry_server import schemas as s
-from registry_server.auth import Principal
-from registry_server.routes.deps import Service, required
+from agentpkg.manifests import api_schema as api
+from agentpkg.registry_server import certify
+from agentpkg.registry_server import schemas as s
+from agentpkg.registry_server.auth import Principal
+from agentpkg.registry_server.routes.deps import Service, required
 
 router = APIRouter()
 

@@ -10,9 +10,9 @@ from typing import Annotated
 from fastapi import Depends, Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from manifests.errors import Unauthorized
-from registry_server.auth import Principal, missing_token
-from registry_server.service import RegistryService
+from agentpkg.manifests.errors import Unauthorized
+from agentpkg.registry_server.auth import Principal, missing_token
+from agentpkg.registry_server.service import RegistryService
 
 
 def registry_service(request: Request) -> RegistryService:

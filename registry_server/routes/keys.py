@@ -5,10 +5,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends
 
-from manifests import api_schema as api
-from registry_server import schemas as s
-from registry_server.auth import Principal
-from registry_server.routes.deps import Service, required
+from agentpkg.manifests import api_schema as api
+from agentpkg.registry_server import schemas as s
+from agentpkg.registry_server.auth import Principal
+from agentpkg.registry_server.routes.deps import Service, required
 
 router = APIRouter()
 

@@ -19,13 +19,13 @@ from fastapi import APIRouter, Depends, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
-from manifests import api_schema as api
-from manifests.errors import RequestTimeout
-from registry_server import schemas as s
-from registry_server.auth import Principal
-from registry_server.blobs import Incoming
-from registry_server.routes.deps import Service, required
-from registry_server.service import too_large
+from agentpkg.manifests import api_schema as api
+from agentpkg.manifests.errors import RequestTimeout
+from agentpkg.registry_server import schemas as s
+from agentpkg.registry_server.auth import Principal
+from agentpkg.registry_server.blobs import Incoming
+from agentpkg.registry_server.routes.deps import Service, required
+from agentpkg.registry_server.service import too_large
 
 router = APIRouter()
 PATH = "/agents"  # exempt from the app's body limit (`middleware.BodyLimit`): uploads have their own

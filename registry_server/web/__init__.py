@@ -24,7 +24,8 @@ from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from registry_server.web.routes import error_page, not_found_page, router, wants_html
+from agentpkg.registry_server.web.render import swagger_folder
+from agentpkg.registry_server.web.routes import error_page, not_found_page, router, wants_html
 
 STATIC = Path(__file__).parent / "static"
 SWAGGER_FILES = ("swagger-ui-bundle.js", "swagger-ui.css")
@@ -83,13 +84,3 @@ def page_for_error(scope: Scope, status: int, title: str, message: str, hint: st
     if not wants_html(Request(scope)):
         return None
     return error_page(status, title, message, hint)
-
-
-def swagger_folder() -> Path | None:
-    """Swagger UI's assets as the `swagger-ui-bundle` package ships them; None where it is missing
-    (then /docs says so, and /openapi.json is still there)."""
-    try:
-        from swagger_ui_bundle import swagger_ui_path
-    except ImportError:
-        return None
-    return Path(str(swagger_ui_path))

@@ -17,13 +17,13 @@ from dataclasses import dataclass
 
 from sqlalchemy import func, select
 
-from manifests.archive import read_archive
-from manifests.errors import NotFound
-from manifests.manifest import AgentManifest, parse_manifest
-from manifests.semver import check_name
-from registry_server.db import CertificateRow, CertifyJobRow, PublisherKeyRow, SignatureRow, VersionRow
-from registry_server.search import SUMMARY_COLUMNS, SearchQuery, best_versions, filtered
-from registry_server.versions import latest_release, newest_first
+from agentpkg.manifests.archive import read_archive
+from agentpkg.manifests.errors import NotFound
+from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.semver import check_name
+from agentpkg.registry_server.db import CertificateRow, CertifyJobRow, PublisherKeyRow, SignatureRow, VersionRow
+from agentpkg.registry_server.search import SUMMARY_COLUMNS, SearchQuery, best_versions, filtered
+from agentpkg.registry_server.versions import latest_release, newest_first
 
 PAGE_SIZE = 20
 MAX_PAGE = 10_000

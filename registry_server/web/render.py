@@ -78,3 +78,13 @@ def card_html(markdown: str, image_url) -> str:
     rendered = parser.render(markdown[:CARD_MAX_CHARS])
     return nh3.clean(rendered, tags=CARD_TAGS, attributes=CARD_ATTRIBUTES, url_schemes={"http", "https"},
                      link_rel="nofollow noopener", strip_comments=True)
+
+
+def swagger_folder() -> Path | None:
+    """Swagger UI's assets as the `swagger-ui-bundle` package ships them; None where it is missing
+    (then /docs says so, and /openapi.json is still there)."""
+    try:
+        from swagger_ui_bundle import swagger_ui_path
+    except ImportError:
+        return None
+    return Path(str(swagger_ui_path))

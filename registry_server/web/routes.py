@@ -17,13 +17,14 @@ from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, Response
 
-from manifests import identifiers, semver
-from manifests.errors import AgentpkgError, IntegrityError, NotFound
-from manifests.ports import PORT_TYPES
-from registry_server import schemas as s
-from registry_server.search import SearchQuery
-from registry_server.web import queries, views
-from registry_server.web.render import IMAGE_TYPES, environment, is_image
+import agentpkg.registry_server.web.queries as queries
+import agentpkg.registry_server.web.views as views
+from agentpkg.manifests import identifiers, semver
+from agentpkg.manifests.errors import AgentpkgError, IntegrityError, NotFound
+from agentpkg.manifests.ports import PORT_TYPES
+from agentpkg.registry_server import schemas as s
+from agentpkg.registry_server.search import SearchQuery
+from agentpkg.registry_server.web.render import IMAGE_TYPES, environment, is_image, swagger_folder
 
 TEMPLATES = environment()
 FILTERS = ("level", "robot", "goal", "observation", "action", "tag")
@@ -171,8 +172,6 @@ def router(service) -> APIRouter:
 
     @web.get("/docs", response_class=HTMLResponse)
     async def docs() -> Response:
-        from registry_server.web import swagger_folder
-
         if swagger_folder() is None:
             return error_page(503, "API documentation", "Swagger UI is not installed beside this registry.",
                               "Install the swagger-ui-bundle package; the OpenAPI document is at /openapi.json.")

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 from pathlib import PurePosixPath
 
-from manifests.claims import compare_claims
-from manifests.compat import breaking_changes, compatibility_line
-from manifests.manifest import AgentManifest
-from manifests.ports import Port
-from registry_server.web import queries
-from registry_server.web.render import IMAGE_TYPES, card_html, is_image
+import agentpkg.registry_server.web.queries as queries
+from agentpkg.manifests.claims import compare_claims
+from agentpkg.manifests.compat import breaking_changes, compatibility_line
+from agentpkg.manifests.manifest import AgentManifest
+from agentpkg.manifests.ports import Port
+from agentpkg.registry_server.web.render import IMAGE_TYPES, card_html, is_image
 
 CARD_FILE = "README.md"
 VERSIONS_SHOWN = 100  # the versions table of an agent page; `?versions=all` lists every one

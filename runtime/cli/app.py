@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sys
 
-from client.cli.errors import import_commands, new_app, run_app
+from agentpkg.client.cli.errors import import_commands, new_app, run_app
 
 app = new_app("runtime", "Check, lock and run stacks of agents and logic nodes; evaluate reach agents.")
 
@@ -13,7 +13,7 @@ COMMANDS = ["reach", "check", "lock", "run", "perturb", "node", "robot"]
 
 def _register(argv: list[str] | None = None) -> None:
     """All commands; with `argv`, only the one it runs (see `import_commands`)."""
-    import_commands("runtime.cli", COMMANDS, argv)
+    import_commands("agentpkg.runtime.cli", COMMANDS, argv)
 
 
 def main() -> None:

@@ -5,11 +5,11 @@ from pathlib import Path
 
 import typer
 
-from client.cli.errors import err_console
-from client.cli.options import RegistryOption, RequireSignedOption
-from client.cli.output import console, print_json, safe_text
-from manifests.errors import ConfigError
-from runtime.cli.app import app
+from agentpkg.client.cli.errors import err_console
+from agentpkg.client.cli.options import RegistryOption, RequireSignedOption
+from agentpkg.client.cli.output import console, print_json, safe_text
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.runtime.cli.app import app
 
 
 @app.command()
@@ -28,17 +28,17 @@ def check(
     """Check wiring, port types, embodiment, rates and the installed agents (and trials, if given)."""
     # imported here, not at the top: `runtime --help` imports every command module, and the
     # session brings the registry client, the worlds and onnxruntime
-    from runtime import goal_kinds, session
+    from agentpkg.runtime import goal_kinds, session
 
     trials, source = None, str(trials_file or from_report)
     if trials_file and from_report:
         raise ConfigError("give --trials FILE or --from-report REPORT, not both")
     if trials_file:
-        from runtime.trials import trials_from_file
+        from agentpkg.runtime.trials import trials_from_file
 
         trials = trials_from_file(trials_file)
     elif from_report:
-        from runtime.report import read_report_run
+        from agentpkg.runtime.report import read_report_run
 
         trials = read_report_run(from_report, stack)[0]
     loaded = session.load(stack, registry=registry, require_certified=require_certified,

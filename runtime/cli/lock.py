@@ -5,11 +5,11 @@ from pathlib import Path
 
 import typer
 
-from client.cli.errors import err_console
-from client.cli.options import RegistryOption, RequireSignedOption
-from client.cli.output import console, print_json, safe_text
-from manifests.errors import StackError
-from runtime.cli.app import app
+from agentpkg.client.cli.errors import err_console
+from agentpkg.client.cli.options import RegistryOption, RequireSignedOption
+from agentpkg.client.cli.output import console, print_json, safe_text
+from agentpkg.manifests.errors import StackError
+from agentpkg.runtime.cli.app import app
 
 
 @app.command()
@@ -25,9 +25,9 @@ def lock(
     """Pin the exact version, sha256 and signer of every agent the stack uses, and the robot's description."""
     # imported here, not at the top: `runtime --help` imports every command module, and the
     # session brings the registry client, the worlds and onnxruntime
-    from manifests.stack import load_stack
-    from runtime import session
-    from runtime.lock import lock_path, lock_summary, write_lock
+    from agentpkg.manifests.stack import load_stack
+    from agentpkg.runtime import session
+    from agentpkg.runtime.lock import lock_path, lock_summary, write_lock
 
     parsed, text = load_stack(stack)
     # every missing agent named at once

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import typer
 
-from client.cli.options import whole_number
-from runtime.cli.app import app
+from agentpkg.client.cli.options import whole_number
+from agentpkg.runtime.cli.app import app
 
 # manifests.stack.WORLD and runtime.transport.zenoh_session.DEFAULT_PORT, for the help text and the
 # default endpoint; not imported from there because those load numpy and zenoh
@@ -25,8 +25,8 @@ def node(
     parent: int | None = typer.Option(None, "--parent", hidden=True, parser=whole_number(), help="exit when this process is gone"),
 ) -> None:
     """Run one node; it waits for the run's coordinator (`runtime run --transport zenoh`) to drive it."""
-    from manifests.stack import load_stack
-    from runtime.transport.node_process import run_node
+    from agentpkg.manifests.stack import load_stack
+    from agentpkg.runtime.transport.node_process import run_node
 
     if not connect and not listen:
         spec = load_stack(stack)[0].nodes.get(name)

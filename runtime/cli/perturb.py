@@ -21,12 +21,12 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from client.cli.errors import err_console
-from client.cli.options import RegistryOption, whole_number
-from client.cli.output import console, print_json, safe_text
-from client.cli.output_paths import check_outputs
-from manifests.errors import ConfigError
-from runtime.cli.app import app
+from agentpkg.client.cli.errors import err_console
+from agentpkg.client.cli.options import RegistryOption, whole_number
+from agentpkg.client.cli.output import console, print_json, safe_text
+from agentpkg.client.cli.output_paths import check_outputs
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.runtime.cli.app import app
 
 # The runtime's modules (the session with the registry client, the worlds, onnxruntime) are imported
 # inside the functions: `runtime --help` imports every command module (tests/test_cli_startup.py).
@@ -42,7 +42,7 @@ def conditions(pitch: float, supports: frozenset[str] = frozenset(PHYSICAL)) -> 
     """The suite's rows for a stack whose world applies the perturbations `supports` (its
     `WorldInfo.perturbations`): a row needing a physical one it lacks is left out (a grid world has no
     cubes to weigh or push, and no time limit)."""
-    from runtime import perturb
+    from agentpkg.runtime import perturb
 
     rows = [("none", {})]
     rows += [(key, {key: value}) for key, value in perturb.STANDARD.items()]
@@ -58,8 +58,8 @@ def failure_kind(reason: str) -> str:
 
 
 def run_row(stack: Path, condition: str, values: dict, trials, seed: int, registry, advance) -> dict:
-    from runtime import perturb, session
-    from runtime.cli.run import run_loaded
+    from agentpkg.runtime import perturb, session
+    from agentpkg.runtime.cli.run import run_loaded
 
     loaded = session.load(stack, registry=registry)
     session.check(loaded)
@@ -107,12 +107,12 @@ def perturb_suite(
     if not 1 <= jobs <= 64:
         raise ConfigError(f"--jobs must be in [1, 64], not {jobs}")
     drawn = tuple(s.strip() for s in shapes.split(",") if s.strip())
-    from manifests.manifest import write_atomic
-    from manifests.stack import load_stack
-    from runtime.registry_nodes import world_info
-    from runtime.tasks import task_of
-    from runtime.tasks.stacking import grid
-    from runtime.trials import random_trials
+    from agentpkg.manifests.manifest import write_atomic
+    from agentpkg.manifests.stack import load_stack
+    from agentpkg.runtime.registry_nodes import world_info
+    from agentpkg.runtime.tasks import task_of
+    from agentpkg.runtime.tasks.stacking import grid
+    from agentpkg.runtime.trials import random_trials
 
     unknown = [s for s in drawn if s not in grid.SHAPES]
     if unknown or not drawn:

@@ -21,17 +21,17 @@ from typing import Optional
 
 import typer
 
-from client.cli.options import RegistryOption, RequireSignedOption, whole_number
-from client.cli.output import safe_text
-from client.cli.output_paths import check_outputs
-from manifests.errors import AgentpkgError, ConfigError, InterfaceMismatch
-from runtime.cli.app import app
+from agentpkg.client.cli.options import RegistryOption, RequireSignedOption, whole_number
+from agentpkg.client.cli.output import safe_text
+from agentpkg.client.cli.output_paths import check_outputs
+from agentpkg.manifests.errors import AgentpkgError, ConfigError, InterfaceMismatch
+from agentpkg.runtime.cli.app import app
 
 
 def _registry_folder(spec: str, registry: str | None, require_signed: bool) -> Path:
     """The installed folder of the agent `spec` requires: resolved and installed as `runtime run` does
     (`runtime.lock.resolve_agents`), with the registry's own messages, prefixed by where it was asked."""
-    from client.registry import open_registry
+    from agentpkg.client.registry import open_registry
 
     if "/" in spec or "\\" in spec or spec.endswith((".agent", ".toml")):
         raise ConfigError(f"--low '{safe_text(spec, markup=False)}': no such agent folder or .agent archive",
@@ -47,16 +47,16 @@ def _registry_folder(spec: str, registry: str | None, require_signed: bool) -> P
 
 def load_reach_node(low: str, robot: str, workdir: Path, registry: str | None = None, require_signed: bool = False):
     """The node `--low` names, checked against `--robot`: (node, label)."""
-    from runtime.robots import get_robot
+    from agentpkg.runtime.robots import get_robot
 
     model = get_robot(robot)
     if low == "ik":
-        from runtime.logic.ik import IKController
+        from agentpkg.runtime.logic.ik import IKController
 
         return IKController(model), "ik"
-    from client.package import extract_files, load_package
-    from manifests.manifest import load_manifest
-    from runtime.robots.reach_policy import ReachPolicy
+    from agentpkg.client.package import extract_files, load_package
+    from agentpkg.manifests.manifest import load_manifest
+    from agentpkg.runtime.robots.reach_policy import ReachPolicy
 
     path = Path(low)
     if path.is_dir():
@@ -93,8 +93,8 @@ def reach(
     require_signed: RequireSignedOption = False,
 ) -> None:
     """Run a reach node on random goals in PyBullet and report how many it reaches within 5 / 10 mm."""
-    from runtime.robots import get_robot
-    from runtime.robots.reach_eval import evaluate_reach
+    from agentpkg.runtime.robots import get_robot
+    from agentpkg.runtime.robots.reach_eval import evaluate_reach
 
     outputs = check_outputs({"--report": report})
     if episodes < 1:
@@ -106,7 +106,7 @@ def reach(
     result = {"robot": model.name, "low": label, **{k: v for k, v in result.items() if k != "robot"}}
     text = json.dumps(result, indent=1)
     if report is not None:
-        from manifests.manifest import write_atomic
+        from agentpkg.manifests.manifest import write_atomic
 
         outputs.create_folders(lambda line: typer.echo(safe_text(line, markup=False), err=True))
         write_atomic(report, (text + "\n").encode())

@@ -13,11 +13,11 @@ from typing import Optional
 
 import typer
 
-from client.cli.output import print_json
-from manifests.errors import AgentpkgError, ManifestError
-from runtime.cli.app import app
-from runtime.cli.robot_common import RobotsOption, _numbers, _say
-from runtime.cli.robot_ready import ready
+from agentpkg.client.cli.output import print_json
+from agentpkg.manifests.errors import AgentpkgError, ManifestError
+from agentpkg.runtime.cli.app import app
+from agentpkg.runtime.cli.robot_common import RobotsOption, _numbers, _say
+from agentpkg.runtime.cli.robot_ready import ready
 
 robot_app = typer.Typer(help="Robot descriptions: list them, check one, find its ready pose (docs/robots.md).",
                         no_args_is_help=True)
@@ -25,7 +25,7 @@ app.add_typer(robot_app, name="robot")
 robot_app.command("ready")(ready)
 
 def _where(path: Path) -> str:
-    from runtime.robots.models import SHIPPED_DIR
+    from agentpkg.runtime.robots.models import SHIPPED_DIR
 
     return "shipped" if path.resolve().is_relative_to(SHIPPED_DIR.resolve()) else "user"
 
@@ -39,8 +39,8 @@ def _relative(path: Path) -> str:
 
 def summary(model, fk: tuple[float, int]) -> dict:
     """What `check` prints (and `--json` gives), from a validated model."""
-    from runtime.robots.description_checks import workspace_goals
-    from runtime.robots.pin import description_digest
+    from agentpkg.runtime.robots.description_checks import workspace_goals
+    from agentpkg.runtime.robots.pin import description_digest
 
     pos, rot = model.fk(model.ready)
     ws = model.workspace
@@ -68,8 +68,8 @@ def check(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """Validate a robot description and say what it describes; every problem is listed at once."""
-    from runtime.robots.description_checks import pybullet_fk_error
-    from runtime.robots.lookup import find_robot_file, get_robot
+    from agentpkg.runtime.robots.description_checks import pybullet_fk_error
+    from agentpkg.runtime.robots.lookup import find_robot_file, get_robot
 
     path, _ = find_robot_file(robot, robots)
     model = get_robot(robot, robots)
@@ -113,7 +113,7 @@ def list_(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """The robots found by name: shipped ones first, then the user folders."""
-    from runtime.robots.lookup import get_robot, list_robots
+    from agentpkg.runtime.robots.lookup import get_robot, list_robots
 
     rows = []
     for found in list_robots(robots):

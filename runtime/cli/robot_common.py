@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from client.cli.output import console, safe_text
+from agentpkg.client.cli.output import console, safe_text
 
 RobotsOption = typer.Option(None, "--robots", help="a folder of <name>/robot.toml, searched after the shipped "
                                                    "robots (default: AGENTPKG_ROBOTS, then $AGENTPKG_HOME/robots)")

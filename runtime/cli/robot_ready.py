@@ -11,8 +11,8 @@ from typing import Optional
 
 import typer
 
-from client.cli.output import print_json
-from runtime.cli.robot_common import RobotsOption, _numbers, _say
+from agentpkg.client.cli.output import print_json
+from agentpkg.runtime.cli.robot_common import RobotsOption, _numbers, _say
 
 
 def ready(
@@ -24,9 +24,9 @@ def ready(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """Find a ready pose: the tool pointing down over the workspace centre, the joints away from their limits."""
-    from runtime.robots.description import load_robot_file
-    from runtime.robots.lookup import find_robot_file
-    from runtime.robots.ready_pose import find_ready_pose
+    from agentpkg.runtime.robots.description import load_robot_file
+    from agentpkg.runtime.robots.lookup import find_robot_file
+    from agentpkg.runtime.robots.ready_pose import find_ready_pose
 
     path, expected = find_robot_file(robot, robots)
     model = load_robot_file(path, expected_name=expected, check_workspace=False, check_ready=False)

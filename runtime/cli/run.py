@@ -7,16 +7,16 @@ from typing import TYPE_CHECKING
 import typer
 from typer.core import TyperCommand
 
-from client.cli.errors import err_console
-from client.cli.options import RegistryOption, RequireSignedOption, whole_number
-from client.cli.output import console, print_json, safe_text
-from client.cli.output_paths import check_outputs
-from manifests.errors import ConfigError, RuntimeFailure
-from runtime.cli.app import app
-from runtime.transport import base as transports
+from agentpkg.client.cli.errors import err_console
+from agentpkg.client.cli.options import RegistryOption, RequireSignedOption, whole_number
+from agentpkg.client.cli.output import console, print_json, safe_text
+from agentpkg.client.cli.output_paths import check_outputs
+from agentpkg.manifests.errors import ConfigError, RuntimeFailure
+from agentpkg.runtime.cli.app import app
+from agentpkg.runtime.transport import base as transports
 
 if TYPE_CHECKING:
-    from runtime import session
+    from agentpkg.runtime import session
 
 # The runtime's own modules (the session, the scheduler, the world with PyBullet and onnxruntime)
 # are imported inside the functions: `runtime --help` imports every command module. How the nodes
@@ -30,8 +30,8 @@ def run_loaded(loaded: session.LoadedStack, trials, seed: int, realtime: bool = 
                on_episode=None) -> dict:
     """The report of the episodes; `perturbations` (resolved, `runtime.perturb`) are recorded in it
     with the seed, perturbed or not, so that `--from-report` can run it again."""
-    from runtime import perturb
-    from runtime.transport.clock import clock_for
+    from agentpkg.runtime import perturb
+    from agentpkg.runtime.transport.clock import clock_for
 
     chosen = transports.get(transport)
     perturbations = perturbations or perturb.resolve({})
@@ -55,9 +55,9 @@ def _run_episodes(loaded: session.LoadedStack, running: transports.Transport, tr
                   show_progress: bool, hooks=None, on_episode=None) -> dict:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from runtime.gif import GifRecorder
-    from runtime.report import build_report
-    from runtime.trials import episodes
+    from agentpkg.runtime.gif import GifRecorder
+    from agentpkg.runtime.report import build_report
+    from agentpkg.runtime.trials import episodes
 
     recorder = GifRecorder(loaded.built.world) if gif else None
     results, records = [], []
@@ -127,9 +127,9 @@ def run(
     outputs = check_outputs({"--report": report_file, "--gif": gif}, inputs=(stack, trials_file, from_report))
     if chosen.prestart is not None:  # e.g. zenoh's node launcher imports and loads while this process does
         chosen.prestart(stack, gui)
-    from runtime import perturb, session
-    from runtime.report import read_report_run, summary_table, write_report
-    from runtime.trials import parse_shapes, trials_from_file
+    from agentpkg.runtime import perturb, session
+    from agentpkg.runtime.report import read_report_run, summary_table, write_report
+    from agentpkg.runtime.trials import parse_shapes, trials_from_file
 
     if trials_file and n_episodes:
         raise ConfigError("give --trials FILE or --episodes N, not both")
@@ -177,8 +177,8 @@ def stack_trials(loaded: session.LoadedStack, trials, source: str, n_episodes: i
     """The episodes' trials, checked against the goal kinds the stack's high level declares
     (`runtime.goal_kinds`): `trials` (from `source`, a trials file or report) as given, else
     `n_episodes` drawn from `shapes` (default: the declared kinds)."""
-    from runtime import goal_kinds
-    from runtime.trials import random_trials
+    from agentpkg.runtime import goal_kinds
+    from agentpkg.runtime.trials import random_trials
 
     declared = goal_kinds.declarations(loaded.agents)
     if trials is None:

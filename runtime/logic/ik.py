@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.robots.ik_solver import solve_ik
-from runtime.robots.lookup import get_robot
-from runtime.robots.models import RobotModel
-from runtime.robots.reach_policy import INPUT_PORTS, RATE_HZ, action_port, goal_port, reach_ports
+from agentpkg.runtime.robots.ik_solver import solve_ik
+from agentpkg.runtime.robots.lookup import get_robot
+from agentpkg.runtime.robots.models import RobotModel
+from agentpkg.runtime.robots.reach_policy import INPUT_PORTS, RATE_HZ, action_port, goal_port, reach_ports
 
 
 def ik_ports(robot: str | RobotModel) -> list[dict]:

@@ -5,11 +5,11 @@ ports are the same (`runtime.robots.reach_policy.reach_ports`) and so are the wi
 """
 from __future__ import annotations
 
-from manifests.errors import StackError
-from manifests.ports import Port
-from manifests.problems import Where
-from runtime.logic.ik import IKController, ik_ports
-from runtime.nodes.base import Node, NodeContext
+from agentpkg.manifests.errors import StackError
+from agentpkg.manifests.ports import Port
+from agentpkg.manifests.problems import Where
+from agentpkg.runtime.logic.ik import IKController, ik_ports
+from agentpkg.runtime.nodes.base import Node, NodeContext
 
 
 class IKNode(Node):

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from manifests.manifest import AgentManifest, load_manifest
-from manifests.policy_binding import BoundRunner
-from manifests.policy_runner import PolicyRunner
-from runtime.nodes.base import Episode, Node, NodeContext
+from agentpkg.manifests.manifest import AgentManifest, load_manifest
+from agentpkg.manifests.policy_binding import BoundRunner
+from agentpkg.manifests.policy_runner import PolicyRunner
+from agentpkg.runtime.nodes.base import Episode, Node, NodeContext
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from manifests.ports import Port
+from agentpkg.manifests.ports import Port
 
 
 class Packed(dict):

@@ -6,7 +6,7 @@ base placement, workspace) of a robot description, `robot.toml` beside a URDF
 `runtime.robots.kinematics` computes batched FK from the same URDF. numpy and pybullet only: no
 torch on this path.
 """
-from runtime.robots.lookup import get_robot, robot_names
-from runtime.robots.models import RobotModel, Workspace
+from agentpkg.runtime.robots.lookup import get_robot, robot_names
+from agentpkg.runtime.robots.models import RobotModel, Workspace
 
 __all__ = ["RobotModel", "Workspace", "get_robot", "robot_names"]

@@ -75,14 +75,14 @@ from typing import Annotated, Literal, get_args
 import numpy as np
 from pydantic import Field, ValidationError, model_validator
 
-from manifests.base import StrictModel, format_validation_error
-from manifests.errors import ManifestError, did_you_mean
-from manifests.identifiers import Identifier, Text, check_file_path, show
-from manifests.ports import MAX_JOINTS
-from manifests.problems import Problem, Where
-from manifests.toml_safe import load_toml_file
-from runtime.robots.description_checks import DOWN_TOLERANCE, workspace_problems
-from runtime.robots.urdf_read import PYBULLET_DATA, Urdf, mesh_problems, read_urdf, urdf_location
+from agentpkg.manifests.base import StrictModel, format_validation_error
+from agentpkg.manifests.errors import ManifestError, did_you_mean
+from agentpkg.manifests.identifiers import Identifier, Text, check_file_path, show
+from agentpkg.manifests.ports import MAX_JOINTS
+from agentpkg.manifests.problems import Problem, Where
+from agentpkg.manifests.toml_safe import load_toml_file
+from agentpkg.runtime.robots.description_checks import DOWN_TOLERANCE, workspace_problems
+from agentpkg.runtime.robots.urdf_read import PYBULLET_DATA, Urdf, mesh_problems, read_urdf, urdf_location
 
 ROBOT_FILE = "robot.toml"
 ANGLE_MAX = 4 * math.pi
@@ -298,7 +298,7 @@ def _movable_path(urdf: Urdf, tip: str) -> tuple[str, list[str]]:
 
 def _chain(spec: RobotFile, urdf: Urdf, problems: list[str]):
     """The kinematic chain root -> TCP over the arm joints, or None with the reason in `problems`."""
-    from runtime.robots.kinematics import JointsMismatch, KinematicChain
+    from agentpkg.runtime.robots.kinematics import JointsMismatch, KinematicChain
 
     root, movable = _movable_path(urdf, spec.tcp.link)
     if movable != list(spec.arm.joints):
@@ -341,7 +341,7 @@ def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems
 
     Without `check_ready` (`runtime robot ready`, which finds one) the ready pose is neither required
     nor checked: a missing one is the joint values nearest 0 within the limits."""
-    from runtime.robots.models import RobotModel, Workspace
+    from agentpkg.runtime.robots.models import RobotModel, Workspace
 
     names = _names_problems(spec, urdf)
     problems += names + _gripper_problems(spec, urdf)

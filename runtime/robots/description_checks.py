@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from manifests.problems import Problem, Where
+from agentpkg.manifests.problems import Problem, Where
 
 DOWN_TOLERANCE = 1e-3  # 1 - cos(angle) between the tool axis and straight down: about 2.6 degrees
 IK_TOLERANCE = 1e-3  # m: a workspace goal the gripper-down IK misses by more is unreachable
@@ -19,7 +19,7 @@ URDF = Where(field=("urdf",), label="urdf")
 def training_region(model) -> tuple[np.ndarray, np.ndarray]:
     """The box the reach recipe draws its goals from (`reach_sim.ReachTask`'s margins around the stacking
     region), which the reach agents also declare their goal port valid over."""
-    from runtime.robots.reach_sim import ReachTask
+    from agentpkg.runtime.robots.reach_sim import ReachTask
 
     task = ReachTask()
     return model.workspace.goal_box(task.goal_margin, task.goal_z_margin)
@@ -49,7 +49,7 @@ def workspace_problems(model, seeds: int = 4, restarts: int = 48) -> list[Proble
     """Gripper-down IK at every goal of `workspace_goals`, re-seeded near the ready pose where its seed
     fails, then from `restarts` random configurations where those fail too: a goal is unreachable only
     when none of them reaches it."""
-    from runtime.robots.ik_solver import solve_ik, solve_ik_restarts
+    from agentpkg.runtime.robots.ik_solver import solve_ik, solve_ik_restarts
 
     labels, points = zip(*workspace_goals(model))
     points = np.array(points)
@@ -93,7 +93,7 @@ def pybullet_fk_error(model, samples: int = 20, seed: int = 0) -> tuple[list[Pro
 
     PyBullet must load the URDF, have every named joint and link, and its link state must equal
     our FK (within 1e-6 m) at the ready pose and on `samples` random configurations."""
-    from runtime.robots.sim import RobotSim, p
+    from agentpkg.runtime.robots.sim import RobotSim, p
 
     try:
         sim = RobotSim(model, table=False)

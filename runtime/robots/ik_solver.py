@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.robots.models import RobotModel
+from agentpkg.runtime.robots.models import RobotModel
 
 DOWN = np.array([0.0, 0.0, -1.0])
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.robots.urdf_tree import DEPTH_MAX
+from agentpkg.runtime.robots.urdf_tree import DEPTH_MAX
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -16,10 +16,10 @@ import functools
 from pathlib import Path
 from typing import NamedTuple
 
-from manifests.errors import ManifestError, NotFound, did_you_mean
-from manifests.identifiers import REFERENCE_RE, show
-from runtime.robots.description import load_robot_file
-from runtime.robots.models import ROBOT_FILE, SHIPPED_DIR, RobotModel
+from agentpkg.manifests.errors import ManifestError, NotFound, did_you_mean
+from agentpkg.manifests.identifiers import REFERENCE_RE, show
+from agentpkg.runtime.robots.description import load_robot_file
+from agentpkg.runtime.robots.models import ROBOT_FILE, SHIPPED_DIR, RobotModel
 
 
 def is_path(spec: str) -> bool:
@@ -29,7 +29,7 @@ def is_path(spec: str) -> bool:
 
 def user_dirs(robots_dir: str | Path | None = None) -> list[Path]:
     """The user folders searched by name after the shipped one: `--robots`/`AGENTPKG_ROBOTS`, then `$AGENTPKG_HOME/robots`."""
-    from client.settings import get_settings
+    from agentpkg.client.settings import get_settings
 
     settings = get_settings()
     chosen = robots_dir or settings.robots

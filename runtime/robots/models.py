@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.robots.kinematics import KinematicChain
+from agentpkg.runtime.robots.kinematics import KinematicChain
 
 SHIPPED_DIR = Path(__file__).parent / "descriptions"
 ROBOT_FILE = "robot.toml"

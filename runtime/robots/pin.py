@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from manifests.errors import ManifestError
-from manifests.identifiers import show
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.identifiers import show
 
 CANONICAL_FORMAT = 1
 SIGNIFICANT = 12  # digits a number keeps in the canonical form
@@ -119,7 +119,7 @@ def _numbers_normalised(data: Any) -> Any:
 
 def _urdf_root(path: Path) -> ET.Element:
     """The parsed URDF, read within the same bounds as `urdf_read.read_urdf` (the loaded model passed them)."""
-    from runtime.robots.urdf_read import URDF_MAX_BYTES
+    from agentpkg.runtime.robots.urdf_read import URDF_MAX_BYTES
 
     try:
         with Path(path).open("rb") as handle:
@@ -141,10 +141,10 @@ def _urdf_root(path: Path) -> ET.Element:
 
 def canonical_description(robot) -> dict:
     """The canonical form of a robot description: a `RobotModel`, a robot.toml path or its folder."""
-    from manifests.base import validate_or_raise
-    from manifests.toml_safe import load_toml_file
-    from runtime.robots.description import ROBOT_FILE, RobotFile
-    from runtime.robots.urdf_read import urdf_location
+    from agentpkg.manifests.base import validate_or_raise
+    from agentpkg.manifests.toml_safe import load_toml_file
+    from agentpkg.runtime.robots.description import ROBOT_FILE, RobotFile
+    from agentpkg.runtime.robots.urdf_read import urdf_location
 
     source = getattr(robot, "source", None)
     path = Path(source if source is not None else robot)

@@ -16,9 +16,9 @@ from typing import Protocol
 
 import numpy as np
 
-from runtime.robots.models import RobotModel
-from runtime.robots.reach_policy import RATE_HZ
-from runtime.robots.sim import PHYSICS_HZ, RobotSim
+from agentpkg.runtime.robots.models import RobotModel
+from agentpkg.runtime.robots.reach_policy import RATE_HZ
+from agentpkg.runtime.robots.sim import PHYSICS_HZ, RobotSim
 
 PHYSICS_WHERE = "pybullet 240 Hz physics, random goals in the stacking region"
 
@@ -97,9 +97,9 @@ def evaluate_agent_folder(folder, episodes: int = 200, seed: int = 0, log=print,
     """Evaluates the agent in `folder` in physics and records the result in its manifest. `model`:
     the robot it was trained for, when that came from a file (default: looked up by the
     manifest's `[embodiment].robot`)."""
-    from manifests.manifest import load_manifest
-    from runtime.robots.lookup import get_robot
-    from runtime.robots.reach_policy import ReachPolicy
+    from agentpkg.manifests.manifest import load_manifest
+    from agentpkg.runtime.robots.lookup import get_robot
+    from agentpkg.runtime.robots.reach_policy import ReachPolicy
 
     folder = Path(folder)
     manifest = load_manifest(folder / "agent.toml")
@@ -113,7 +113,7 @@ def evaluate_agent_folder(folder, episodes: int = 200, seed: int = 0, log=print,
 
 def record_evaluation(folder: Path, entries: list[dict]) -> None:
     """Replaces the manifest's evaluation entries that share a `where` and metric with `entries`."""
-    from manifests.manifest import Evaluation, dump_manifest, load_manifest
+    from agentpkg.manifests.manifest import Evaluation, dump_manifest, load_manifest
 
     path = Path(folder) / "agent.toml"
     manifest = load_manifest(path)

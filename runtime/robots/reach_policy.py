@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from manifests.errors import ManifestError, NotFound
-from manifests.policy_runner import action_bounds, apply_transform, session_from_bytes
-from runtime.robots.models import RobotModel
+from agentpkg.manifests.errors import ManifestError, NotFound
+from agentpkg.manifests.policy_runner import action_bounds, apply_transform, session_from_bytes
+from agentpkg.runtime.robots.models import RobotModel
 
 OBSERVATION_PORTS = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
 INPUT_PORTS = OBSERVATION_PORTS + ("goal",)

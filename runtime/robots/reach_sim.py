@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from runtime.robots.ik_solver import solve_ik
-from runtime.robots.models import RobotModel
-from runtime.robots.reach_policy import RATE_HZ, obs_size
+from agentpkg.runtime.robots.ik_solver import solve_ik
+from agentpkg.runtime.robots.models import RobotModel
+from agentpkg.runtime.robots.reach_policy import RATE_HZ, obs_size
 
 FINE_SCALE = 0.01  # m: the saturated error feature tanh(err / FINE_SCALE) resolves millimetres
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manifests.errors import ManifestError
-from manifests.identifiers import show
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.identifiers import show
 
 CLEARANCE = 0.05  # m above the lift height (workspace.z_max): the TCP's height at the ready pose
 RESTARTS = 64
@@ -61,7 +61,7 @@ def _axis_degrees(rot: np.ndarray) -> float:
 def find_ready_pose(model, height: float | None = None, restarts: int = RESTARTS, seed: int = 0) -> ReadyPose:
     """The ready pose with the largest limit margin among the restarts that reach `ready_target`;
     a `ManifestError` saying by how much the best restart missed when none does."""
-    from runtime.robots.ik_solver import solve_ik, solve_ik_restarts
+    from agentpkg.runtime.robots.ik_solver import solve_ik, solve_ik_restarts
 
     target = ready_target(model, height)
     q, err, axis = solve_ik_restarts(model, target, restarts, seed=seed)

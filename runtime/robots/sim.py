@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pybullet_data
 
-from runtime.robots.models import RobotModel
+from agentpkg.runtime.robots.models import RobotModel
 
 
 @contextlib.contextmanager

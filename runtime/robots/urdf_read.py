@@ -15,8 +15,8 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
-from manifests.identifiers import check_file_path, show
-from runtime.robots.urdf_tree import Edge, size_problems, tree_problems
+from agentpkg.manifests.identifiers import check_file_path, show
+from agentpkg.runtime.robots.urdf_tree import Edge, size_problems, tree_problems
 
 PYBULLET_DATA = "pybullet_data:"
 URDF_MAX_BYTES = 8 * 1024 * 1024

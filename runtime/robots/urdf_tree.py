@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from manifests.identifiers import show
+from agentpkg.manifests.identifiers import show
 
 LINKS_MAX = 256
 JOINTS_MAX = 256

@@ -19,9 +19,9 @@ from typing import Any
 
 from pydantic import BaseModel, create_model
 
-from manifests.base import validate_or_raise
-from manifests.errors import StackError, did_you_mean
-from manifests.stack import StackFile
+from agentpkg.manifests.base import validate_or_raise
+from agentpkg.manifests.errors import StackError, did_you_mean
+from agentpkg.manifests.stack import StackFile
 
 TASK_GROUP = "agentpkg.tasks"
 

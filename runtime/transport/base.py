@@ -25,12 +25,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Protocol
 
-from manifests.errors import ConfigError, did_you_mean
+from agentpkg.manifests.errors import ConfigError, did_you_mean
 
 if TYPE_CHECKING:
-    from runtime.nodes.base import Episode
-    from runtime.scheduler import EpisodeResult
-    from runtime.session import LoadedStack
+    from agentpkg.runtime.nodes.base import Episode
+    from agentpkg.runtime.scheduler import EpisodeResult
+    from agentpkg.runtime.session import LoadedStack
 
 GROUP = "agentpkg.transports"
 

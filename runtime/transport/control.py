@@ -46,7 +46,7 @@ class Tables:
 
     def __init__(self, built):
         stack = built.stack
-        from manifests.stack import WORLD
+        from agentpkg.manifests.stack import WORLD
 
         self.names = [WORLD, *stack.nodes]
         self.index = {name: i for i, name in enumerate(self.names)}

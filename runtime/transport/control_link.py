@@ -14,8 +14,8 @@ import time
 
 import zenoh
 
-from runtime.transport import control, wire
-from runtime.transport.zenoh_session import open_session
+from agentpkg.runtime.transport import control, wire
+from agentpkg.runtime.transport.zenoh_session import open_session
 
 
 class ControlLink:

@@ -28,23 +28,23 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Iterator
 
-from manifests.errors import ConfigError, RuntimeFailure
-from manifests.stack import WORLD
-from runtime.scheduler import EpisodeResult, TickPlan
-from runtime.session import LoadedStack
-from runtime.transport import control, wire
-from runtime.transport.clock import clock_for
-from runtime.transport.control_link import ControlLink
-from runtime.transport.launcher import Launcher, NodeHandle
-from runtime.transport.node_logs import NodeLogs
-from runtime.transport.rounds import Rounds
-from runtime.transport.supervisor import Supervisor, since_process_start
-from runtime.transport.watchdog import Watchdog
-from runtime.transport.zenoh_session import free_loopback_endpoint
+from agentpkg.manifests.errors import ConfigError, RuntimeFailure
+from agentpkg.manifests.stack import WORLD
+from agentpkg.runtime.scheduler import EpisodeResult, TickPlan
+from agentpkg.runtime.session import LoadedStack
+from agentpkg.runtime.transport import control, wire
+from agentpkg.runtime.transport.clock import clock_for
+from agentpkg.runtime.transport.control_link import ControlLink
+from agentpkg.runtime.transport.launcher import Launcher, NodeHandle
+from agentpkg.runtime.transport.node_logs import NodeLogs
+from agentpkg.runtime.transport.rounds import Rounds
+from agentpkg.runtime.transport.supervisor import Supervisor, since_process_start
+from agentpkg.runtime.transport.watchdog import Watchdog
+from agentpkg.runtime.transport.zenoh_session import free_loopback_endpoint
 
 if TYPE_CHECKING:
-    from runtime.nodes.base import Episode
-    from runtime.transport.base import Clock
+    from agentpkg.runtime.nodes.base import Episode
+    from agentpkg.runtime.transport.base import Clock
 
 START_TIMEOUT_S = 120.0
 STOP_CONFIRM_S = 1.0  # how long a failure waits for the world to confirm that the robot holds still

@@ -9,16 +9,16 @@ from __future__ import annotations
 import contextlib
 from typing import TYPE_CHECKING, Iterator
 
-from runtime.transport.base import RunOptions, TransportInfo
+from agentpkg.runtime.transport.base import RunOptions, TransportInfo
 
 if TYPE_CHECKING:
-    from runtime.scheduler import Scheduler
-    from runtime.session import LoadedStack
+    from agentpkg.runtime.scheduler import Scheduler
+    from agentpkg.runtime.session import LoadedStack
 
 
 @contextlib.contextmanager
 def open_inprocess(loaded: LoadedStack, options: RunOptions) -> Iterator[Scheduler]:
-    from runtime.scheduler import Scheduler
+    from agentpkg.runtime.scheduler import Scheduler
 
     yield Scheduler(loaded.built, clock=options.clock, perturbation=options.perturbation)
 

@@ -3,7 +3,7 @@
 Every node process needs the same imports (numpy, onnxruntime, pybullet, the runtime) and the same
 built stack; paying for them once per process cost most of the 20-24 s the five-node stack took to
 start on a 2-core machine. So `runtime run` starts one launcher (`python -m
-runtime.transport.launcher`) as it begins; it imports everything the stack's nodes need while the
+agentpkg.runtime.transport.launcher`) as it begins; it imports everything the stack's nodes need while the
 command loads and checks the stack, then (told by `go`) builds the stack once with the agents the
 command resolved and checked, and forks a child per node. Each child opens its own Zenoh session
 (the launcher never opens one, so no Zenoh runtime threads are lost in a fork) and serves its
@@ -64,7 +64,7 @@ class Launcher:
 
     def __init__(self, stack_path: Path, gui: bool):
         self.stack_path, self.gui = Path(stack_path).resolve(), gui
-        command = [sys.executable, "-m", "runtime.transport.launcher", str(self.stack_path), str(os.getpid()),
+        command = [sys.executable, "-m", "agentpkg.runtime.transport.launcher", str(self.stack_path), str(os.getpid()),
                    "1" if gui else "0"]
         self.process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, process_group=0)
@@ -164,9 +164,9 @@ class _Loaded:
 def _built(spec, agents: dict, gui: bool) -> _Loaded:
     """The stack built with exactly the agents the coordinator resolved and checked: no second
     registry lookup (it could resolve a version published in between)."""
-    from runtime.graph import build_stack
-    from runtime.lock import lock_summary
-    from runtime.nodes.agent_node import ResolvedAgent
+    from agentpkg.runtime.graph import build_stack
+    from agentpkg.runtime.lock import lock_summary
+    from agentpkg.runtime.nodes.agent_node import ResolvedAgent
 
     resolved = {name: ResolvedAgent(**{**fields, "path": Path(fields["path"])}) for name, fields in agents.items()}
     return _Loaded(build_stack(spec, resolved, gui=gui), lock_summary(resolved))
@@ -178,9 +178,9 @@ def _report(line: str) -> None:
 
 def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
     """A forked node process: its log, its own Zenoh session, its node served until `quit`."""
-    from manifests.errors import AgentpkgError
-    from runtime.transport.node_process import NodeProcess, die_with_parent
-    from runtime.transport.zenoh_session import open_session
+    from agentpkg.manifests.errors import AgentpkgError
+    from agentpkg.runtime.transport.node_process import NodeProcess, die_with_parent
+    from agentpkg.runtime.transport.zenoh_session import open_session
 
     die_with_parent()
     log = os.open(os.path.join(logdir, f"{name}.log"), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -206,15 +206,15 @@ def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
 
 
 def main(argv: list[str]) -> int:
-    from runtime.transport.node_process import die_with_parent
+    from agentpkg.runtime.transport.node_process import die_with_parent
 
     stack, parent, gui = argv
     die_with_parent()
     if os.getppid() != int(parent):
         return 0
     try:
-        from manifests.stack import load_stack
-        from runtime.graph import build_stack
+        from agentpkg.manifests.stack import load_stack
+        from agentpkg.runtime.graph import build_stack
 
         spec = load_stack(Path(stack))[0]
         build_stack(spec, {}, problems=[])  # imports every node's module now, while the coordinator checks

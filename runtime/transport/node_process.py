@@ -23,14 +23,14 @@ import traceback
 import numpy as np
 import zenoh
 
-from manifests.errors import AgentpkgError, InterfaceMismatch
-from manifests.stack import WORLD
-from runtime.graph import BuiltStack
-from runtime.nodes.agent_node import AgentNode
-from runtime.nodes.base import Episode, EpisodeFailure, WorldNode
-from runtime.scheduler import PortCheck, check_value
-from runtime.tasks import task_of
-from runtime.transport import control, wire
+from agentpkg.manifests.errors import AgentpkgError, InterfaceMismatch
+from agentpkg.manifests.stack import WORLD
+from agentpkg.runtime.graph import BuiltStack
+from agentpkg.runtime.nodes.agent_node import AgentNode
+from agentpkg.runtime.nodes.base import Episode, EpisodeFailure, WorldNode
+from agentpkg.runtime.scheduler import PortCheck, check_value
+from agentpkg.runtime.tasks import task_of
+from agentpkg.runtime.transport import control, wire
 
 HEARTBEAT_S = 0.1
 _DATA, _CONTROL, _ANNOUNCE = 0, 1, 2
@@ -412,8 +412,8 @@ def die_with_parent() -> None:
 def run_node(stack_path: str, name: str, listen: list[str], connect: list[str], parent_pid: int | None = None,
              gui: bool = False) -> None:
     """What `runtime node` and the coordinator's children run."""
-    from runtime import session as stack_session
-    from runtime.transport.zenoh_session import open_session
+    from agentpkg.runtime import session as stack_session
+    from agentpkg.runtime.transport.zenoh_session import open_session
 
     if parent_pid is not None:
         die_with_parent()
@@ -421,7 +421,7 @@ def run_node(stack_path: str, name: str, listen: list[str], connect: list[str], 
             return
     loaded = stack_session.load(stack_path, gui=gui and name == WORLD)
     if name != WORLD and name not in loaded.built.nodes:
-        from manifests.errors import StackError, did_you_mean
+        from agentpkg.manifests.errors import StackError, did_you_mean
         known = [WORLD, *loaded.built.nodes]
         raise StackError(f"{stack_path}: no node named '{name}'{did_you_mean(name, known)}",
                          hint=f"Nodes: {', '.join(known)}.")
@@ -435,6 +435,6 @@ def run_node(stack_path: str, name: str, listen: list[str], connect: list[str], 
 
 
 if __name__ == "__main__":  # the coordinator's children: `python -m runtime.transport.node_process node ...`
-    from runtime.cli.app import main
+    from agentpkg.runtime.cli.app import main
 
     main()

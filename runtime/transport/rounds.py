@@ -12,15 +12,15 @@ from __future__ import annotations
 import time
 from typing import TYPE_CHECKING, Callable
 
-from manifests.errors import RuntimeFailure
-from manifests.stack import WORLD
-from runtime.nodes.base import Episode, EpisodeFailure
-from runtime.scheduler import EpisodeResult, Key, TickPlan
-from runtime.transport import control
+from agentpkg.manifests.errors import RuntimeFailure
+from agentpkg.manifests.stack import WORLD
+from agentpkg.runtime.nodes.base import Episode, EpisodeFailure
+from agentpkg.runtime.scheduler import EpisodeResult, Key, TickPlan
+from agentpkg.runtime.transport import control
 
 if TYPE_CHECKING:
-    from manifests.stack import Wire
-    from runtime.transport.base import Clock
+    from agentpkg.manifests.stack import Wire
+    from agentpkg.runtime.transport.base import Clock
 
 
 class SeqBus:

@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from runtime.transport import launcher
-from runtime.transport.launcher import Launcher, NodeHandle
+from agentpkg.runtime.transport import launcher
+from agentpkg.runtime.transport.launcher import Launcher, NodeHandle
 
 STOP_GRACE_S = 2.0  # how long the nodes asked to quit get before the signals
 

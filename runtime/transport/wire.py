@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manifests.errors import ConfigError, InterfaceMismatch
-from manifests.ports import Port, port_differences
+from agentpkg.manifests.errors import ConfigError, InterfaceMismatch
+from agentpkg.manifests.ports import Port, port_differences
 
 MAGIC = b"AGPK"
 VERSION = 1

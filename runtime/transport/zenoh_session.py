@@ -13,7 +13,7 @@ import socket
 
 import zenoh
 
-from manifests.errors import ConfigError, RuntimeFailure
+from agentpkg.manifests.errors import ConfigError, RuntimeFailure
 
 DEFAULT_PORT = 7447
 

@@ -11,17 +11,17 @@ import contextlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterator
 
-from runtime.transport.base import RunOptions, TransportInfo
+from agentpkg.runtime.transport.base import RunOptions, TransportInfo
 
 if TYPE_CHECKING:
-    from runtime.session import LoadedStack
-    from runtime.transport.coordinator import Coordinator
+    from agentpkg.runtime.session import LoadedStack
+    from agentpkg.runtime.transport.coordinator import Coordinator
 
 
 @contextlib.contextmanager
 def open_zenoh(loaded: LoadedStack, options: RunOptions) -> Iterator[Coordinator]:
-    from runtime.transport.coordinator import zenoh_coordinator
-    from runtime.transport.startup_view import startup_view
+    from agentpkg.runtime.transport.coordinator import zenoh_coordinator
+    from agentpkg.runtime.transport.startup_view import startup_view
 
     with contextlib.ExitStack() as scope:
         shown = options.show_progress and options.console is not None
@@ -34,7 +34,7 @@ def open_zenoh(loaded: LoadedStack, options: RunOptions) -> Iterator[Coordinator
 
 def prestart(stack_path: Path, gui: bool) -> None:
     """The node launcher starts importing and loading while `runtime run` loads and checks the stack."""
-    from runtime.transport import launcher
+    from agentpkg.runtime.transport import launcher
 
     launcher.prestart(stack_path, gui)
 

@@ -6,7 +6,7 @@ nothing of the task: the world calls `update` at every publish and `let_go` when
 """
 from __future__ import annotations
 
-from runtime.robots.sim import RobotSim, p
+from agentpkg.runtime.robots.sim import RobotSim, p
 
 
 class GraspAssist:

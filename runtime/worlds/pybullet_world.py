@@ -15,20 +15,20 @@ import functools
 
 import numpy as np
 
-from manifests.errors import ConfigError
-from manifests.ports import Port
-from manifests.problems import Where
-from runtime.nodes.base import Episode, Layout, NodeContext, WorldNode
-from runtime.registry_nodes import WorldInfo
-from runtime.robots.ik_solver import solve_ik
-from runtime.robots.lookup import get_robot
-from runtime.robots.models import RobotModel
-from runtime.robots.reach_policy import action_port, reach_ports
-from runtime.robots.sim import RobotSim, connect, p  # pybullet without its build-time banner on stdout
-from runtime.tasks.stacking.judge import JUDGE_DEFAULTS, StackingJudge
-from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.worlds import scene
-from runtime.worlds.grasp_assist import GraspAssist
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.manifests.ports import Port
+from agentpkg.manifests.problems import Where
+from agentpkg.runtime.nodes.base import Episode, Layout, NodeContext, WorldNode
+from agentpkg.runtime.registry_nodes import WorldInfo
+from agentpkg.runtime.robots.ik_solver import solve_ik
+from agentpkg.runtime.robots.lookup import get_robot
+from agentpkg.runtime.robots.models import RobotModel
+from agentpkg.runtime.robots.reach_policy import action_port, reach_ports
+from agentpkg.runtime.robots.sim import RobotSim, connect, p  # pybullet without its build-time banner on stdout
+from agentpkg.runtime.tasks.stacking.judge import JUDGE_DEFAULTS, StackingJudge
+from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
+from agentpkg.runtime.worlds import scene
+from agentpkg.runtime.worlds.grasp_assist import GraspAssist
 
 DEFAULTS = {
     "sensor_hz": 40.0,

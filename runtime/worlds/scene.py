@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from manifests.errors import ConfigError, did_you_mean
-from manifests.problems import Problem, Where
-from runtime.robots.sim import connect, description_variant, p  # pybullet without its build-time banner
+from agentpkg.manifests.errors import ConfigError, did_you_mean
+from agentpkg.manifests.problems import Problem, Where
+from agentpkg.runtime.robots.sim import connect, description_variant, p  # pybullet without its build-time banner
 
 TABLE_SIZE = (1.2, 1.0, 0.75)  # x, y, height (m); top at z = 0
 TABLE_CENTER_XY = (0.3, 0.0)  # the base sits 0.3 m from the table's back edge

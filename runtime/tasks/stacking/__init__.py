@@ -10,10 +10,10 @@ with bodies could use, are `runtime.worlds.pybullet_world` and `runtime.worlds.g
 """
 from __future__ import annotations
 
-from runtime.tasks import TaskInfo
-from runtime.tasks.stacking import grid, trials
-from runtime.tasks.stacking.schema import TrialSpec, WorkspaceSpec
-from runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.tasks import TaskInfo
+from agentpkg.runtime.tasks.stacking import grid, trials
+from agentpkg.runtime.tasks.stacking.schema import TrialSpec, WorkspaceSpec
+from agentpkg.runtime.tasks.stacking.trial import Trial
 
 TASK = TaskInfo(
     name="stacking",

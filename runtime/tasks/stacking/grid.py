@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from manifests.goals import GOAL_KINDS
+from agentpkg.manifests.goals import GOAL_KINDS
 
 Cell = tuple[int, int, int]
 Goal = tuple[Cell, Cell, Cell]  # sorted

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.nodes.base import Episode, NodeContext, WorldNode
-from runtime.registry_nodes import WorldInfo
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY, STEP_DONE
+from agentpkg.runtime.nodes.base import Episode, NodeContext, WorldNode
+from agentpkg.runtime.registry_nodes import WorldInfo
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY, STEP_DONE
 
 _DONE = np.ones(1, dtype=np.float32)
 

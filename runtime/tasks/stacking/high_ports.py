@@ -5,8 +5,8 @@
 """
 from __future__ import annotations
 
-from manifests.ports import Port
-from runtime.tasks.stacking.grid import CHANNELS, N_ACTIONS, SIZE, action_labels
+from agentpkg.manifests.ports import Port
+from agentpkg.runtime.tasks.stacking.grid import CHANNELS, N_ACTIONS, SIZE, action_labels
 
 # the task's grid: its channels over SIZE x SIZE x SIZE cells (3x3x3)
 OCCUPANCY = Port(name="occupancy", role="observation", type="occupancy_grid",

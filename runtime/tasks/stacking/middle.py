@@ -32,17 +32,17 @@ from collections import deque
 
 import numpy as np
 
-from manifests.errors import ConfigError
-from manifests.ports import Port
-from manifests.problems import Where
-from runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
-from runtime.robots.reach_policy import position_goal_port, tcp_position_port
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.high_ports import ACTION, STEP_DONE
-from runtime.tasks.stacking.perception import nearest_cell
-from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.worlds.pybullet_world import cube_positions_port, gripper_port
-from runtime.worlds.scene import params_with_defaults
+from agentpkg.manifests.errors import ConfigError
+from agentpkg.manifests.ports import Port
+from agentpkg.manifests.problems import Where
+from agentpkg.runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
+from agentpkg.runtime.robots.reach_policy import position_goal_port, tcp_position_port
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.high_ports import ACTION, STEP_DONE
+from agentpkg.runtime.tasks.stacking.perception import nearest_cell
+from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
+from agentpkg.runtime.worlds.pybullet_world import cube_positions_port, gripper_port
+from agentpkg.runtime.worlds.scene import params_with_defaults
 
 DEFAULTS = {
     "reach_tolerance_m": 0.01,  # final waypoint of a step (where the gripper acts)

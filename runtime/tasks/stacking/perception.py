@@ -13,14 +13,14 @@ import math
 
 import numpy as np
 
-from manifests.ports import Port
-from runtime.nodes.base import Episode, Node, NodeContext
-from runtime.robots.reach_policy import tcp_position_port
-from runtime.tasks.stacking import grid
-from runtime.tasks.stacking.high_ports import OCCUPANCY
-from runtime.tasks.stacking.schema import WorkspaceSpec
-from runtime.worlds.pybullet_world import cube_positions_port, gripper_state_port
-from runtime.worlds.scene import params_with_defaults
+from agentpkg.manifests.ports import Port
+from agentpkg.runtime.nodes.base import Episode, Node, NodeContext
+from agentpkg.runtime.robots.reach_policy import tcp_position_port
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.high_ports import OCCUPANCY
+from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
+from agentpkg.runtime.worlds.pybullet_world import cube_positions_port, gripper_state_port
+from agentpkg.runtime.worlds.scene import params_with_defaults
 
 DEFAULTS = {
     "noise_m": 0.002,  # a good depth camera over a table; cells are 50 mm apart

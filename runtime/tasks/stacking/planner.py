@@ -22,7 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking import grid
 
 Key = tuple[tuple[grid.Cell, ...], grid.Cell, bool]  # (resting cube cells sorted, ee, holding)
 GOALS: list[grid.Goal] = grid.arrange_goals()

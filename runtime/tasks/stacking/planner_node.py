@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.nodes.base import Node, NodeContext
-from runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY
-from runtime.tasks.stacking.planner import PlannerPolicy
+from agentpkg.runtime.nodes.base import Node, NodeContext
+from agentpkg.runtime.tasks.stacking.high_ports import ACTION, OCCUPANCY
+from agentpkg.runtime.tasks.stacking.planner import PlannerPolicy
 
 
 class PlannerNode(Node):

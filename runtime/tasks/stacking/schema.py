@@ -11,10 +11,10 @@ from typing import Annotated
 
 from pydantic import Field, model_validator
 
-from manifests.base import StrictModel, validate_or_raise
-from manifests.errors import StackError
-from manifests.stack import MAX_TRIALS, at_most
-from manifests.toml_safe import load_toml_file
+from agentpkg.manifests.base import StrictModel, validate_or_raise
+from agentpkg.manifests.errors import StackError
+from agentpkg.manifests.stack import MAX_TRIALS, at_most
+from agentpkg.manifests.toml_safe import load_toml_file
 
 MAX_WORKSPACE_M = 100.0  # table coordinates, pitch, cube size and heights, in metres (docs/manifest.md, "Limits")
 Metres = Annotated[float, Field(ge=-MAX_WORKSPACE_M, le=MAX_WORKSPACE_M)]

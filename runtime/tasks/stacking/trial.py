@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import runtime.tasks.stacking.grid as grid
+import agentpkg.runtime.tasks.stacking.grid as grid
 
 
 @dataclass(frozen=True)

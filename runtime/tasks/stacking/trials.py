@@ -19,12 +19,12 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-import runtime.tasks.stacking.grid as grid
-from manifests.base import validate_or_raise
-from manifests.errors import ConfigError, StackError, did_you_mean
-from manifests.stack import MAX_TRIALS, at_most
-from runtime.tasks.stacking.schema import TrialSpec, load_trials
-from runtime.tasks.stacking.trial import Trial
+import agentpkg.runtime.tasks.stacking.grid as grid
+from agentpkg.manifests.base import validate_or_raise
+from agentpkg.manifests.errors import ConfigError, StackError, did_you_mean
+from agentpkg.manifests.stack import MAX_TRIALS, at_most
+from agentpkg.runtime.tasks.stacking.schema import TrialSpec, load_trials
+from agentpkg.runtime.tasks.stacking.trial import Trial
 
 TABLE = grid.TABLE
 _BY_SHAPE = {shape: [g for g in grid.arrange_goals() if grid.goal_shape(g) == shape] for shape in grid.SHAPES}
