@@ -21,18 +21,23 @@ import functools
 import os
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agentpkg.client.package import LoadedPackage, load_installed, verify_path
-from agentpkg.manifests.archive import ARCHIVE_SUFFIX, sha256_hex
-from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.client.settings import Settings
+from agentpkg.client.verified_record import on_record
 from agentpkg.manifests.errors import ManifestError, NotFound
-from agentpkg.manifests.manifest import AgentManifest
 from agentpkg.manifests.policy_runner import PolicyRunner
-from agentpkg.manifests.ports import Port
+from agentpkg.manifests.runner_plan import PortPlan, RunnerPlan
 from agentpkg.manifests.semver import Requirement
-from agentpkg.manifests.verify import VerifiedPackage
+
+if TYPE_CHECKING:
+    from agentpkg.client.package import LoadedPackage
+    from agentpkg.manifests.manifest import AgentManifest
+    from agentpkg.manifests.verify import VerifiedPackage
+
+ARCHIVE_SUFFIX = ".agent"  # manifests.archive's: that module is read only for a path (tests/test_runner_plan.py)
 
 
 class Agent:
@@ -40,37 +45,50 @@ class Agent:
 
     Non-finite inputs are always refused (InterfaceMismatch); `strict=True` also refuses values outside
     a port's declared range (by default they reach the policy as they are, as in the runtime).
+    An agent loaded from its verification record (an installed one, loaded again) parses its
+    manifest only when `manifest` is first asked for.
     """
 
-    def __init__(self, manifest: AgentManifest, model_bytes: bytes, *, source: str, strict: bool = False,
+    def __init__(self, spec: AgentManifest | RunnerPlan, model_bytes: bytes, *, source: str, strict: bool = False,
                  sha256: str | None = None, files: Mapping[str, bytes] | None = None,
-                 warnings: list[str] | None = None):
-        self.manifest = manifest
+                 warnings: list[str] | None = None, manifest_text: bytes | None = None):
+        self._manifest = None if isinstance(spec, RunnerPlan) else spec
+        self._manifest_text = manifest_text  # the verified manifest's bytes, parsed when first needed
         self.warnings = list(warnings or [])  # what verify found legal but suspicious (e.g. actions off range)
         self.source = source
         self.strict = strict
         self._sha256 = sha256
         self._files = files
         self._model_bytes = model_bytes
-        self._runner = PolicyRunner(manifest, model_bytes)
+        self._runner = PolicyRunner(spec, model_bytes)
+        self.plan = self._runner.plan
 
     # What it is ---------------------------------------------------------------------------------
     @property
+    def manifest(self) -> AgentManifest:
+        if self._manifest is None:
+            from agentpkg.manifests.manifest import parse_manifest
+
+            self._manifest = parse_manifest((self._manifest_text or b"").decode(), self.source)
+        return self._manifest
+
+    @property
     def name(self) -> str:
-        return self.manifest.name
+        return self.plan.name
 
     @property
     def version(self) -> str:
-        return self.manifest.version
+        return self.plan.version
 
     @property
-    def ports(self) -> dict[str, Port]:
-        """The input ports (observations and goals) by name, in the manifest's order."""
-        return {p.name: p for p in self.manifest.input_ports}
+    def ports(self) -> dict[str, PortPlan]:
+        """The input ports (observations and goals) by name, in the manifest's order: each its name,
+        shape, dtype, range and `summary()` (the whole `Port` is in `manifest.ports`)."""
+        return {p.name: p for p in self.plan.input_ports}
 
     @property
-    def action_port(self) -> Port:
-        return self.manifest.action_port
+    def action_port(self) -> PortPlan:
+        return self.plan.action_port
 
     @property
     def rate_hz(self) -> float:
@@ -80,18 +98,23 @@ class Agent:
     def sha256(self) -> str:
         """The package digest: the archive's sha256 (for a folder, of the archive `agentpkg pack` would write)."""
         if self._sha256 is None:
+            from agentpkg.manifests.archive import sha256_hex
+            from agentpkg.manifests.archive_stream import pack_files
+
             self._sha256 = sha256_hex(pack_files(dict(self._files or {})))
         return self._sha256
 
     @functools.cached_property
     def policy_sha256(self) -> str:
         """The ONNX policy file's sha256 (unchanged when only the manifest changes, e.g. an evaluation added)."""
-        return sha256_hex(self._model_bytes)
+        import hashlib
+
+        return hashlib.sha256(self._model_bytes).hexdigest()
 
     def __repr__(self) -> str:
-        inputs = ", ".join(f"{p.name} {p.shape}" for p in self.manifest.input_ports)
+        inputs = ", ".join(f"{p.name} {list(p.shape)}" for p in self.plan.input_ports)
         action = self.action_port
-        out = f"{action.name} n={action.n}" if action.n else f"{action.name} {action.shape}"
+        out = f"{action.name} n={action.n}" if action.n else f"{action.name} {list(action.shape)}"
         return (f"<Agent {self.name} {self.version} ({self.manifest.level} level, {self.rate_hz:g} Hz): "
                 f"{inputs} -> {out}>")
 
@@ -121,12 +144,19 @@ def load(source: str | os.PathLike, *, strict: bool = False, registry: str | Non
     """An `Agent` from a requirement (`NAME`, `NAME@^1`, `NAME@1.2.3`) or a folder / `.agent` archive.
 
     A `Path`, or a string with a `/` or ending in `.agent`, is a path; any other string is a
-    requirement, installed as `agentpkg install` does (from `registry`, else the configured one;
-    `offline` or an unreachable registry: the best match in the store and cache) unless it is
-    installed already. Either way the package is verified before use.
+    requirement. An installed version that matches it is used as it is (the highest; a range never
+    picks one yanked when it was installed), without asking a registry: `agentpkg install` is how
+    the store gets newer versions. Otherwise, or when `registry` is given, it is installed as
+    `agentpkg install` does (from `registry`, else the configured one; `offline` or an unreachable
+    registry: the best match in the store and cache). Either way the package is verified before
+    use; an installed one that was loaded before starts from its verification record
+    (`client/verified_record.py`), which needs neither the manifest models nor `onnx`.
+    Under AGENTPKG_REQUIRE_SIGNED every load goes through the install's signature check.
     """
     text = os.fspath(source)
     if isinstance(source, os.PathLike) or _looks_like_path(text):
+        from agentpkg.client.package import verify_path
+
         path = Path(text)
         if not path.exists():
             raise NotFound(f"{text}: no such agent folder or archive",
@@ -139,19 +169,30 @@ def load(source: str | os.PathLike, *, strict: bool = False, registry: str | Non
         raise NotFound(f"'{text}' is neither a requirement (NAME or NAME@REQ) nor an agent path: {error.message}",
                        hint="Agent names are lowercase letters, digits and underscores; give a folder as ./NAME.") \
             from None
-    from agentpkg.client.registry import open_registry  # the registry (and its backends) only when one is needed
+    from agentpkg.client.store import best_installed
 
+    settings = Settings()
+    found = best_installed(requirement, settings) if registry is None and not settings.require_signed else None
     notes: list[str] = []  # e.g. a yanked exact pin: kept as the agent's warnings
-    try:
-        with open_registry(registry=registry, offline=offline, notify=notes.append) as opened:
-            installed = opened.install(requirement)
-    except NotFound as error:
-        if Path(text).exists():
-            error.hint = f"A folder or file named '{text}' exists here: load it as ./{text}."
-        raise
-    package, verified = load_installed(installed.path, installed.sha256)  # verified once, then on record
+    if found is None or found.yanked:  # a yanked exact pin: the install path says so
+        from agentpkg.client.registry import open_registry  # the registry (and its backends) only when one is needed
+
+        try:
+            with open_registry(registry=registry, offline=offline, notify=notes.append) as opened:
+                found = opened.install(requirement)
+        except NotFound as error:
+            if Path(text).exists():
+                error.hint = f"A folder or file named '{text}' exists here: load it as ./{text}."
+            raise
+    kept = on_record(found.path, found.sha256)  # loaded before: no manifest models, no onnx
+    if kept is not None:
+        return Agent(kept.plan, kept.policy, source=str(found.path), strict=strict, sha256=found.sha256,
+                     warnings=[*notes, *kept.warnings], manifest_text=kept.manifest)
+    from agentpkg.client.package import load_installed
+
+    package, verified = load_installed(found.path, found.sha256)  # verified once, then on record
     verified.warnings[:0] = notes
-    return _agent(package, verified, strict, installed.sha256)
+    return _agent(package, verified, strict, found.sha256)
 
 
 def _agent(package: LoadedPackage, verified: VerifiedPackage, strict: bool, sha256: str | None) -> Agent:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Callable, Iterator
 
+from agentpkg.client.verified_record import VERIFIED_RECORD, read_record, record_facts, record_warnings
 from agentpkg.manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
 from agentpkg.manifests.archive_stream import (
     MAX_MANIFEST_BYTES,
@@ -36,14 +37,10 @@ from agentpkg.manifests.archive_stream import (
     read_stream,
     write_archive,
 )
-from agentpkg.manifests.errors import AgentpkgError, ArchiveError, ManifestError, NotFound, PayloadTooLarge
+from agentpkg.manifests.errors import ArchiveError, ManifestError, NotFound, PayloadTooLarge
 from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic, write_atomic_stream
-from agentpkg.manifests.toml_safe import load_json
-from agentpkg.manifests.verify import VERIFY_RULES, VerifiedPackage, verify_files
-
-# Beside an installed agent's files: that its manifest and policy passed verify (`load_installed`).
-VERIFIED_RECORD = ".agentpkg-verified.json"
-MAX_RECORD_BYTES = 256 * 1024
+from agentpkg.manifests.runner_plan import RunnerPlan
+from agentpkg.manifests.verify import VerifiedPackage, verify_files
 
 
 @dataclass
@@ -136,43 +133,35 @@ def verify_path(path: str | os.PathLike) -> tuple[LoadedPackage, VerifiedPackage
 def load_installed(folder: Path, sha256: str) -> tuple[LoadedPackage, VerifiedPackage]:
     """An installed agent (the store folder of archive `sha256`), verified as `verify_path` verifies it.
 
-    The first load runs every check and writes `VERIFIED_RECORD` beside the files: the verify rules
-    (`VERIFY_RULES`), the archive digest, the sha256 of the manifest and of the policy, and
-    verify's warnings. A later load reads and hashes the manifest and the policy and, when the
-    record matches them, checks everything again but the graph (`verify_files(graph_warnings=)`):
-    the graph inspection is what imports `onnx` and runs the model in the sandbox. A changed file,
-    a reinstall (a new folder) or stricter rules verify in full again. A store that cannot be
-    written is verified in full every time. Other files are read only when asked for.
+    The first load runs every check and writes the verification record beside the files
+    (`client/verified_record.py`: the verify rules, the archive digest, the sha256 of the manifest
+    and of the policy, verify's warnings and the runner's plan). A later load that finds the record
+    matching the files checks everything again but the graph (`verify_files(graph_warnings=)`): the
+    graph inspection is what imports `onnx` and runs the model in the sandbox; `client.agent.load`
+    does not even get here then (`on_record`). A changed file, a reinstall (a new folder) or stricter
+    rules verify in full again. A store that cannot be written is verified in full every time.
+    Other files are read only when asked for.
     """
     folder = Path(folder)
     manifest = load_manifest(folder)
     files = _FolderFiles(_declared_paths(folder, manifest))
     digests = {name: sha256_hex(files[name]) for name in (MANIFEST_FILE, manifest.policy.file) if name in files}
-    facts = {"format": 1, "rules": VERIFY_RULES, "sha256": sha256, "files": digests}
-    record = _read_record(folder / VERIFIED_RECORD)
-    warnings = record.get("warnings") if record is not None else None
-    on_record = (record is not None and {k: record.get(k) for k in facts} == facts and isinstance(warnings, list)
-                 and all(isinstance(w, str) for w in warnings))
+    facts = record_facts(sha256, digests)
+    record = read_record(folder / VERIFIED_RECORD)
+    warnings = record_warnings(record) if record is not None else None
+    on_record = record is not None and {k: record.get(k) for k in facts} == facts and warnings is not None
     source = str(folder)
     if on_record:
         verified = verify_files(files, source, graph_warnings=warnings)
     else:
         verified = verify_files(files, source)
+        kept = {**facts, "policy": manifest.policy.file, "warnings": verified.warnings,
+                "plan": RunnerPlan.of(verified.manifest).to_record()}
         try:
-            write_atomic(folder / VERIFIED_RECORD, json.dumps({**facts, "warnings": verified.warnings}).encode())
+            write_atomic(folder / VERIFIED_RECORD, json.dumps(kept).encode())
         except OSError:  # a read-only store: verified in full each time
             pass
     return LoadedPackage(files=files, source=source, archive_sha256=sha256), verified
-
-
-def _read_record(path: Path) -> dict | None:
-    try:
-        if path.is_symlink() or path.stat().st_size > MAX_RECORD_BYTES:
-            return None
-        data = load_json(path.read_bytes(), str(path), "verification record", max_bytes=MAX_RECORD_BYTES)
-    except (OSError, AgentpkgError):
-        return None
-    return data if isinstance(data, dict) else None
 
 
 def archive_name(manifest: AgentManifest) -> str:

@@ -15,18 +15,23 @@ of that same name and version is ever replaced.
 """
 from __future__ import annotations
 
+import functools
 import json
+import re
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import semantic_version
-from pydantic import ValidationError
 
 from agentpkg.client.settings import Settings, get_settings
-from agentpkg.manifests.api_schema import SignedVersion
 from agentpkg.manifests.errors import AgentpkgError, ArchiveError
-from agentpkg.manifests.semver import Requirement
+from agentpkg.manifests.identifiers import NAME_RE
+from agentpkg.manifests.semver import Requirement, version_problem
+
+if TYPE_CHECKING:
+    from agentpkg.manifests.api_schema import SignedVersion
 
 # client.package and manifests.manifest (the manifest models, numpy) are imported where a file is
 # written: `agentpkg list` reads markers only and should start fast (tests/test_cli_startup.py)
@@ -51,30 +56,66 @@ class InstalledAgent:
                 "signer": self.signer}
 
 
-class _Marker(SignedVersion):
-    size: int = 0  # markers written before the size was recorded lack it
-    yanked: bool = False  # ... and the yank state
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+@functools.cache
+def _marker_model() -> type[SignedVersion]:
+    """The marker's model, for writing one: the registry's answer, tolerant of markers written before
+    the size and the yank state were recorded. Made on first use: reading markers needs no pydantic."""
+    from agentpkg.manifests.api_schema import SignedVersion
+
+    class Marker(SignedVersion):
+        size: int = 0
+        yanked: bool = False
+
+    return Marker
+MAX_YANK_REASON = 1024
 
 
 def _read(folder: Path) -> InstalledAgent | None:
+    """The install in `folder` as its marker describes it, or None for no marker or one that does not hold.
+
+    Read with the standard library (an installed agent's start-up path, `client.agent.load`); a
+    marker with signatures has them validated by `SignatureInfo`, the model they were served as.
+    """
     path = folder / MARKER
     try:
         if folder.is_symlink() or path.is_symlink() or path.stat().st_size > MAX_MARKER_BYTES:
             return None
-        marker = _Marker.model_validate_json(path.read_bytes())
-    except (OSError, ValidationError):
+        marker = json.loads(path.read_bytes())
+    except (OSError, ValueError):
         return None
+    if not isinstance(marker, dict):
+        return None
+    name, version, sha256 = marker.get("name"), marker.get("version"), marker.get("sha256")
+    yanked, reason, signatures = marker.get("yanked", False), marker.get("yank_reason"), marker.get("signatures") or []
     # a marker describes the folder it sits in, nothing else
-    if (folder.parent.name, folder.name) != (marker.name, marker.version):
+    if ((folder.parent.name, folder.name) != (name, version) or not isinstance(name, str) or not NAME_RE.match(name)
+            or version_problem(version) is not None or not isinstance(sha256, str) or not _SHA256.fullmatch(sha256)
+            or not isinstance(yanked, bool) or not (reason is None or isinstance(reason, str)
+                                                    and len(reason) <= MAX_YANK_REASON)
+            or not isinstance(signatures, list)):
         return None
-    return InstalledAgent(marker.name, marker.version, marker.sha256, folder, marker.yanked, marker.yank_reason,
-                          tuple(marker.signatures))
+    checked: tuple = ()
+    if signatures:
+        from pydantic import TypeAdapter, ValidationError
+
+        from agentpkg.manifests.api_schema import SignatureInfo
+
+        try:
+            checked = tuple(TypeAdapter(list[SignatureInfo]).validate_python(signatures))
+        except ValidationError:
+            return None
+    return InstalledAgent(name, str(version), sha256, folder, yanked, reason, checked)
 
 
 def target_dir(name: str, version: str, settings: Settings) -> Path:
     """`<store>/<name>/<version>` for a valid name and version, checked to lie inside the store."""
+    from pydantic import ValidationError
+
     try:
-        checked = SignedVersion(name=name, version=version, sha256="0" * 64, size=0, yanked=False)
+        checked = _marker_model()(name=name, version=version, sha256="0" * 64, size=0, yanked=False)
     except ValidationError as error:
         raise ArchiveError(f"refusing to use '{name}' '{version}' as a store folder: "
                            f"{error.errors()[0]['msg']}") from None
@@ -146,8 +187,10 @@ def install_archive(found: SignedVersion, archive: Path, limits, check, settings
     its members into the store atomically; `check(kept)` sees the manifest before anything is visible."""
     settings = settings or get_settings()
     target = target_dir(found.name, found.version, settings)
+    from pydantic import ValidationError
+
     try:
-        marker = _Marker.model_validate(found.model_dump())
+        marker = _marker_model().model_validate(found.model_dump())
     except ValidationError as error:
         raise ArchiveError(f"refusing to install {found.name} {found.version}: {error.errors()[0]['msg']}") from None
     from agentpkg.client.package import extract_archive
@@ -170,8 +213,10 @@ def install_files(name: str, version: str, sha256: str, files: dict[str, bytes],
     """Installs a checked archive's files as `name` `version`, atomically (values validated first)."""
     settings = settings or get_settings()
     target = target_dir(name, version, settings)
+    from pydantic import ValidationError
+
     try:
-        found = _Marker(name=name, version=version, sha256=sha256, size=size, yanked=yanked, yank_reason=yank_reason,
+        found = _marker_model()(name=name, version=version, sha256=sha256, size=size, yanked=yanked, yank_reason=yank_reason,
                         signatures=list(signatures))
     except ValidationError as error:
         raise ArchiveError(f"refusing to install {name} {version}: {error.errors()[0]['msg']}") from None

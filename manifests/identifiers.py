@@ -32,9 +32,8 @@ from __future__ import annotations
 
 import re
 import unicodedata
-from typing import Annotated
-
-from pydantic import AfterValidator
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Annotated
 
 AGENT_NAME_MAX = 64
 IDENTIFIER_MAX = 128
@@ -143,13 +142,29 @@ def check_short_text(value: str, what: str = "text") -> str:
     return check_text(value, what, SHORT_TEXT_MAX, multiline=False)
 
 
-AgentName = Annotated[str, AfterValidator(lambda v: check_agent_name(v, "name"))]
-Identifier = Annotated[str, AfterValidator(check_identifier)]
-NodeName = Annotated[str, AfterValidator(check_node_name)]
-RobotName = Annotated[str, AfterValidator(check_robot_name)]
-MetricName = Annotated[str, AfterValidator(lambda v: check_reference(v, "metric name"))]
-LogicName = Annotated[str, AfterValidator(lambda v: check_reference(v, "logic node name"))]
-Label = Annotated[str, AfterValidator(check_label)]
-FilePath = Annotated[str, AfterValidator(check_file_path)]
-Text = Annotated[str, AfterValidator(lambda v: check_text(v, "text"))]
-ShortText = Annotated[str, AfterValidator(lambda v: check_short_text(v, "text"))]
+# The model field types: str with its check. Built on first use (PEP 562), so that the checks above
+# import without pydantic: `manifests.semver` and the start-up path of an installed agent use them.
+_FIELD_CHECKS: dict[str, Callable[[str], str]] = {
+    "AgentName": lambda v: check_agent_name(v, "name"),
+    "Identifier": check_identifier,
+    "NodeName": check_node_name,
+    "RobotName": check_robot_name,
+    "MetricName": lambda v: check_reference(v, "metric name"),
+    "LogicName": lambda v: check_reference(v, "logic node name"),
+    "Label": check_label,
+    "FilePath": check_file_path,
+    "Text": lambda v: check_text(v, "text"),
+    "ShortText": lambda v: check_short_text(v, "text"),
+}
+
+if TYPE_CHECKING:  # what mypy sees: Annotated[str, AfterValidator(check)] is a str
+    AgentName = Identifier = NodeName = RobotName = MetricName = LogicName = Label = FilePath = Text = ShortText = str
+else:
+    def __getattr__(name: str) -> object:
+        if name not in _FIELD_CHECKS:
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        from pydantic import AfterValidator
+
+        field_type = Annotated[str, AfterValidator(_FIELD_CHECKS[name])]
+        globals()[name] = field_type
+        return field_type

@@ -106,7 +106,7 @@ def _layout_problems(manifest: AgentManifest, model: onnx.ModelProto, where: str
             problems.append(f"{where}: the manifest feeds ONNX input '{policy_input.name}', which the graph does not "
                             f"have{did_you_mean(policy_input.name, graph_inputs)} (graph inputs: {', '.join(graph_inputs)})")
             continue
-        shape, dtype = input_layout(manifest, policy_input)
+        shape, dtype = input_layout(manifest, policy_input.name)
         problems += _compare_tensor(where, f"input '{policy_input.name}'", info, shape, dtype,
                                     f"ports {', '.join(policy_input.ports)}")
     for binding in states:

@@ -1,6 +1,8 @@
 """Running an agent's ONNX policy as its manifest declares: the one implementation every caller uses.
 
-`PolicyRunner(manifest, model_bytes)` is built once per agent with everything precomputed: per
+`PolicyRunner(plan, model_bytes)` is built once per agent with everything precomputed from its plan
+(`manifests/runner_plan.py`: the manifest's ports and policy table as plain data; a manifest is
+turned into one with `RunnerPlan.of`, which every function here does when given a manifest): per
 ONNX input an `InputLayout` (its ports, shape, dtype, flat bounds, normalisation), the action
 transform, and the recurrent states it carries (`StateSlot`). Its parts:
 
@@ -41,11 +43,14 @@ import onnxruntime as ort
 
 from agentpkg.manifests.errors import InterfaceMismatch
 from agentpkg.manifests.port_check import check_keys, check_range, convert, refuse
+from agentpkg.manifests.runner_plan import InputPlan, PortPlan, RunnerPlan, StatePlan
 
 if TYPE_CHECKING:
-    from agentpkg.manifests.manifest import AgentManifest, PolicyInput, StateBinding
+    from agentpkg.manifests.manifest import AgentManifest
     from agentpkg.manifests.policy_binding import BoundRunner
     from agentpkg.manifests.ports import Port
+
+    Spec = AgentManifest | RunnerPlan
 
 # A port without a range still refuses inf: the bounds are the largest finite float32.
 _FINITE = float(np.finfo(np.float32).max)
@@ -58,26 +63,35 @@ def session_from_bytes(model_bytes: bytes) -> ort.InferenceSession:
     return ort.InferenceSession(model_bytes, sess_options=options, providers=["CPUExecutionProvider"])
 
 
-def input_layout(manifest: AgentManifest, policy_input: PolicyInput) -> tuple[list[int], str]:
-    """The shape without batch and the dtype this ONNX input must have."""
-    return _layout_of([manifest.port(p) for p in policy_input.ports])
+def as_plan(spec: Spec) -> RunnerPlan:
+    """The runner's plan of a manifest (or the plan itself)."""
+    return spec if isinstance(spec, RunnerPlan) else RunnerPlan.of(spec)
 
 
-def _layout_of(ports: list[Port]) -> tuple[list[int], str]:
+def input_layout(spec: Spec, name: str) -> tuple[list[int], str]:
+    """The shape without batch and the dtype ONNX input `name` must have."""
+    plan = as_plan(spec)
+    policy_input = next(i for i in plan.inputs if i.name == name)
+    return _layout_of([plan.port(p) for p in policy_input.ports])
+
+
+def _layout_of(ports: list[Port] | list[PortPlan]) -> tuple[list[int], str]:
     if len(ports) == 1:
         return list(ports[0].shape), ports[0].dtype
     return [sum(p.size for p in ports)], ports[0].dtype
 
 
-def output_layout(manifest: AgentManifest) -> list[int]:
-    action = manifest.action_port
-    return [action.n or 0] if manifest.policy.transform == "argmax" else list(action.shape)
+def output_layout(spec: Spec) -> list[int]:
+    plan = as_plan(spec)
+    action = plan.action_port
+    return [action.n or 0] if plan.transform == "argmax" else list(action.shape)
 
 
-def action_bounds(manifest: AgentManifest) -> tuple[np.ndarray, np.ndarray] | None:
+def action_bounds(spec: Spec) -> tuple[np.ndarray, np.ndarray] | None:
     """The action port's declared (low, high) as float32 arrays of its shape; None without a range."""
-    action = manifest.action_port
-    bounds = action.bounds() if manifest.policy.transform != "argmax" else None
+    plan = as_plan(spec)
+    action = plan.action_port
+    bounds = action.bounds() if plan.transform != "argmax" else None
     if bounds is None:
         return None
     low, high = (np.asarray(b, dtype=np.float32).reshape(action.shape) for b in bounds)
@@ -110,7 +124,7 @@ class InputLayout:
     """One ONNX input: the ports that feed it and everything a call needs, precomputed."""
 
     name: str
-    ports: list[Port]
+    ports: list[Port] | list[PortPlan]
     shape: tuple[int, ...]  # without the batch axis
     dtype: np.dtype
     low: np.ndarray  # flat, one value per element of the concatenated ports
@@ -125,13 +139,13 @@ class InputLayout:
         self.all_true = b"\x01" * self.low.size
 
     @classmethod
-    def build(cls, manifest: AgentManifest, policy_input: PolicyInput) -> InputLayout:
-        return cls.of(policy_input.name, [manifest.port(p) for p in policy_input.ports], policy_input.mean,
+    def build(cls, plan: RunnerPlan, policy_input: InputPlan) -> InputLayout:
+        return cls.of(policy_input.name, [plan.port(p) for p in policy_input.ports], policy_input.mean,
                       policy_input.std)
 
     @classmethod
-    def of(cls, name: str, ports: list[Port], mean: list[float] | None = None,
-           std: list[float] | None = None) -> InputLayout:
+    def of(cls, name: str, ports: list[Port] | list[PortPlan], mean: tuple[float, ...] | list[float] | None = None,
+           std: tuple[float, ...] | list[float] | None = None) -> InputLayout:
         """The layout of ONNX input `name` fed by `ports` (a manifest's, or an export's before its manifest exists)."""
         shape, dtype = _layout_of(ports)
         lows, highs = [], []
@@ -176,14 +190,14 @@ class InputLayout:
 class StateSlot:
     """A recurrent state: its port, the ONNX input and output that carry it, its initial value [1, *shape]."""
 
-    port: Port
+    port: PortPlan
     input: str
     output: str
     initial: np.ndarray
 
     @classmethod
-    def build(cls, manifest: AgentManifest, binding: StateBinding) -> StateSlot:
-        port = manifest.port(binding.port)
+    def build(cls, plan: RunnerPlan, binding: StatePlan) -> StateSlot:
+        port = plan.port(binding.port)
         initial = port.initial_values().astype(port.dtype).reshape(1, *port.shape)
         return cls(port, binding.input, binding.output, initial)
 
@@ -191,32 +205,32 @@ class StateSlot:
         return np.repeat(self.initial, rows, axis=0)
 
 
-def feeds_for(manifest: AgentManifest, values: Mapping[str, object], rows: int) -> dict[str, np.ndarray]:
+def feeds_for(spec: Spec, values: Mapping[str, object], rows: int) -> dict[str, np.ndarray]:
     """Every ONNX input for `rows` samples of port values, recurrent states at their initial value, built
     without a session: verify's sampled run feeds these to the untrusted model in its sandbox."""
-    feeds = {i.name: InputLayout.build(manifest, i).feed(values, rows) for i in manifest.policy.inputs}
-    feeds.update({b.input: StateSlot.build(manifest, b).start(rows) for b in manifest.policy.state or []})
+    plan = as_plan(spec)
+    feeds = {i.name: InputLayout.build(plan, i).feed(values, rows) for i in plan.inputs}
+    feeds.update({b.input: StateSlot.build(plan, b).start(rows) for b in plan.states})
     return feeds
 
 
 class PolicyRunner:
     """An agent's policy as its manifest declares it: `act` for callers, `act_one` / `act_batch` for the runtime."""
 
-    def __init__(self, manifest: AgentManifest, model_bytes: bytes):
-        self.manifest = manifest
+    def __init__(self, spec: Spec, model_bytes: bytes):
+        plan = self.plan = as_plan(spec)
         self.session = session_from_bytes(model_bytes)
-        self.who = f"{manifest.name} {manifest.version}"
-        self.ports = manifest.input_ports
-        self.layouts = [InputLayout.build(manifest, i) for i in manifest.policy.inputs]
+        self.who = f"{plan.name} {plan.version}"
+        self.ports = plan.input_ports
+        self.layouts = [InputLayout.build(plan, i) for i in plan.inputs]
         self._dtype_of = {p.name: layout.dtype for layout in self.layouts for p in layout.ports}
-        policy = manifest.policy
-        self._transform = policy.transform
-        self._scale = None if policy.scale is None else np.asarray(policy.scale, dtype=np.float32)
-        self._bounds = action_bounds(manifest)  # float32, once: `clip` runs on the hot path
+        self._transform = plan.transform
+        self._scale = None if plan.scale is None else np.asarray(plan.scale, dtype=np.float32)
+        self._bounds = action_bounds(plan)  # float32, once: `clip` runs on the hot path
         # identity without scale changes nothing: skip the call (a tenth of the budget on a small policy)
-        self._plain = policy.transform == "identity" and policy.scale is None
-        self.states = [StateSlot.build(manifest, b) for b in policy.state or []]
-        self.outputs = [policy.output, *(s.output for s in self.states)]
+        self._plain = plan.transform == "identity" and plan.scale is None
+        self.states = [StateSlot.build(plan, b) for b in plan.states]
+        self.outputs = [plan.output, *(s.output for s in self.states)]
         self._carried: list[np.ndarray] | None = None  # per state [rows, *shape]; None: start from initial
         # the fast path, per ONNX input: (layout, a getter for its ports or None for one port, the first
         # port's name, the ports' shapes, the one-sample ONNX shape); several ports concatenate flat, so

@@ -12,14 +12,20 @@ of an agent's policy; the fast path there only decides whether they are needed.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agentpkg.manifests.errors import InterfaceMismatch, did_you_mean
-from agentpkg.manifests.ports import Port
+from agentpkg.manifests.runner_plan import PortPlan
+
+if TYPE_CHECKING:
+    from agentpkg.manifests.ports import Port
+
+    AnyPort = Port | PortPlan  # a manifest's port, or the runner's plain copy of it
 
 
-def describe(port: Port) -> str:
+def describe(port: AnyPort) -> str:
     """`goal (position3d [3] float32 m @ base_link, range [0.2..0.9, ...])`: what a port expects."""
     bounds = port.bounds()
     if bounds is None:
@@ -39,7 +45,7 @@ def _shown(value: object) -> str:
     return f"{type(value).__name__} {text[:60] + '...' if len(text) > 60 else text}"
 
 
-def convert(port: Port, value: object, dtype: np.dtype, problems: list[str]) -> tuple[np.ndarray, int | None] | None:
+def convert(port: AnyPort, value: object, dtype: np.dtype, problems: list[str]) -> tuple[np.ndarray, int | None] | None:
     """`value` as an array of `dtype` shaped (batch, *port.shape) or port.shape, with its batch size (None: one sample).
 
     Accepted: the port's shape, the flat `[size]`, a scalar for a size-1 port, and the same with a
@@ -115,7 +121,7 @@ def check_keys(names: list[str], keys: Iterable[object]) -> list[str]:
     return problems
 
 
-def check_range(port: Port, array: np.ndarray, problems: list[str]) -> None:
+def check_range(port: AnyPort, array: np.ndarray, problems: list[str]) -> None:
     """With `strict`: a value outside the port's declared range is a problem."""
     bounds = port.bounds()
     if bounds is None:
@@ -128,7 +134,7 @@ def check_range(port: Port, array: np.ndarray, problems: list[str]) -> None:
                         f"range ({count} value{'s' if count != 1 else ''} outside; strict=True refuses them)")
 
 
-def refuse(who: str, problems: list[str], ports: list[Port]) -> InterfaceMismatch:
+def refuse(who: str, problems: list[str], ports: list[AnyPort]) -> InterfaceMismatch:
     expected = ", ".join(f"{p.name} {list(p.shape)}" for p in ports)
     return InterfaceMismatch(
         f"{who}: act() got {len(problems)} wrong input{'s' if len(problems) != 1 else ''}:", problems=problems,

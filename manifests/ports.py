@@ -35,6 +35,7 @@ from agentpkg.manifests.port_types import (
     article,
     register_port_type,
 )
+from agentpkg.manifests.runner_plan import flat_bounds, flat_initial
 
 if TYPE_CHECKING:  # numpy is imported where ranges are checked: `agentpkg search` and `list` never load it
     import numpy as np
@@ -157,12 +158,7 @@ class Port(StrictModel):
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(low, high) as flat float arrays of `size`, or None when the port declares no range."""
-        if self.range is None:
-            return None
-        import numpy as np
-
-        low, high = (np.broadcast_to(np.asarray(b, dtype=float), (self.size,)).copy() for b in self.range)
-        return low, high
+        return flat_bounds(self.range, self.size)
 
     def summary(self) -> str:
         """`position3d [3] float32 m @ base_link`: the short form used in messages."""
@@ -174,10 +170,7 @@ class Port(StrictModel):
 
     def initial_values(self) -> np.ndarray:
         """A recurrent state's starting value as a flat float array of `size` (0 where none is declared)."""
-        import numpy as np
-
-        return np.broadcast_to(np.asarray(0.0 if self.initial is None else self.initial, dtype=float),
-                               (self.size,)).copy()
+        return flat_initial(self.initial, self.size)
 
     @property
     def resets_each_episode(self) -> bool:

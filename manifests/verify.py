@@ -19,10 +19,7 @@ from agentpkg.manifests.archive import NameSpace, check_file_kind
 from agentpkg.manifests.errors import AgentpkgError, ManifestError, VerificationError
 from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
 from agentpkg.manifests.problems import Problem, Where, problems_of
-
-# Raised whenever verify refuses more than it did: a record of an earlier verification (an installed
-# package's) then no longer counts, and the package is verified in full again.
-VERIFY_RULES = 1
+from agentpkg.manifests.rules import VERIFY_RULES  # noqa: F401 (read from here too)
 
 
 @dataclass

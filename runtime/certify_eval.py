@@ -229,7 +229,7 @@ def confine_to(folder: Path, work: Path) -> int:
 
     code = {Path(sys.prefix), Path(sys.base_prefix), Path(sys.exec_prefix), Path(sys.base_exec_prefix)}
     code |= {Path(entry) for entry in sys.path if entry and os.path.isabs(entry)}
-    for package in ("manifests", "runtime", "client", "agentpkg"):  # an editable install keeps them elsewhere
+    for package in ("agentpkg", "agentpkg.manifests", "agentpkg.runtime", "agentpkg.client"):  # an editable install maps them
         spec = importlib.util.find_spec(package)
         code |= {Path(p) for p in (spec.submodule_search_locations or [])} if spec is not None else set()
     system = [Path(p) for p in ("/usr/lib", "/usr/lib64", "/lib", "/lib64", "/usr/local/lib", "/etc/ld.so.cache",

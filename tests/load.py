@@ -236,7 +236,7 @@ def run_load(url: str, token: str, clients: int, seconds: float, workdir: Path, 
 
 def _install(installer, home: Path, wanted: tuple[str, str, str], mine: Tally) -> None:
     name, version, sha256 = wanted
-    installer.settings = installer.settings.model_copy(update={"home": home})  # cold: no store, no cache
+    installer.settings = installer.settings.replaced(home=home)  # cold: no store, no cache
     try:
         got = installer.install(f"{name}@{version}")
         cached = installer.settings.cache_dir / got.sha256

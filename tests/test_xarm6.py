@@ -6,6 +6,7 @@ Real PyBullet (DIRECT), real onnxruntime, the shipped agents published to this t
 registry; one fixed trial per stack (`runtime run ... --episodes 10` does more, see the report)."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +74,8 @@ def test_the_shipped_reach_agent_verifies_and_was_trained_by_the_recipe():
     assert manifest.embodiment.robot == "xarm6" and manifest.embodiment.joints == list(get_robot("xarm6").arm_joints)
     physics = {e.metric: e.value for e in manifest.evaluation if "pybullet" in e.where}
     assert physics["within_5mm"] >= 0.99
-    assert "python -m agentpkg.agents.low_reach.train --robot xarm6" in (AGENT / "README.md").read_text()
+    # the card names the recipe as it was run; cards written before the one installed name say `agents.low_reach`
+    assert re.search(r"python -m (agentpkg\.)?agents\.low_reach\.train --robot xarm6", (AGENT / "README.md").read_text())
 
 
 @pytest.mark.parametrize("stack_name", ["xarm6_stack", "xarm6_ik_stack"])

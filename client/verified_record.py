@@ -1,0 +1,102 @@
+"""The verification record beside an installed agent, and loading the agent from it.
+
+`client.package.load_installed` verifies an installed agent in full the first time it is loaded and
+writes `VERIFIED_RECORD` beside its files: the rules it was verified under (`VERIFY_RULES`), the
+archive digest, the sha256 of the manifest and of the policy, verify's warnings and the runner's
+plan (`manifests/runner_plan.py`). `on_record` is the start-up path of a later load: it reads the
+record, hashes the two files and, when everything matches, gives what `PolicyRunner` needs without
+parsing the manifest, so a new process imports neither pydantic and the manifest models nor `onnx`
+(`bench/bench_cold_start.py`). Anything that does not match (a changed file, another archive, other
+rules, a record it cannot read) gives None, and the caller verifies in full.
+
+The record is the store's own file, but it is read as data from outside: bounded in size, no link
+followed, every field checked (`RunnerPlan.from_record`), file names kept inside the agent's folder.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.rules import VERIFY_RULES
+from agentpkg.manifests.runner_plan import RunnerPlan
+
+VERIFIED_RECORD = ".agentpkg-verified.json"
+RECORD_FORMAT = 2
+MAX_RECORD_BYTES = 4 * 1024 * 1024  # the plan's port summaries make most of it
+MAX_WARNINGS = 1000
+_FILE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}(/[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}){0,7}")
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+def record_facts(sha256: str, digests: dict[str, str]) -> dict:
+    """What a record must say for these files: compared whole, key by key, with a record read back."""
+    return {"format": RECORD_FORMAT, "rules": VERIFY_RULES, "sha256": sha256, "files": digests}
+
+
+def read_record(path: Path) -> dict | None:
+    """The record at `path` as a dict, or None when there is none, it is a link, too big or not JSON."""
+    try:
+        if path.is_symlink() or path.stat().st_size > MAX_RECORD_BYTES:
+            return None
+        data = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def record_warnings(record: dict) -> list[str] | None:
+    warnings = record.get("warnings")
+    if (not isinstance(warnings, list) or len(warnings) > MAX_WARNINGS
+            or not all(isinstance(w, str) and len(w) <= 4096 for w in warnings)):
+        return None
+    return warnings
+
+
+@dataclass
+class OnRecord:
+    """An installed agent as its record gives it: the runner's plan, the policy's bytes, verify's warnings."""
+
+    plan: RunnerPlan
+    policy: bytes
+    manifest: bytes
+    warnings: list[str]
+
+
+def on_record(folder: Path, sha256: str) -> OnRecord | None:
+    """The agent installed in `folder` (from archive `sha256`) if its record holds for the files there now."""
+    record = read_record(folder / VERIFIED_RECORD)
+    files = record.get("files") if record is not None else None
+    policy_file = record.get("policy") if record is not None else None
+    if (record is None or not isinstance(files, dict) or len(files) != 2 or policy_file not in files
+            or record.get("format") != RECORD_FORMAT or record.get("rules") != VERIFY_RULES
+            or record.get("sha256") != sha256):
+        return None
+    warnings = record_warnings(record)
+    contents = {name: _read_inside(folder, name) for name in files}
+    if warnings is None or any(data is None or not isinstance(files[name], str) or not _SHA256.fullmatch(files[name])
+                               or hashlib.sha256(data).hexdigest() != files[name] for name, data in contents.items()):
+        return None
+    try:
+        plan = RunnerPlan.from_record(record.get("plan"))
+    except ManifestError:
+        return None
+    policy = contents[policy_file]
+    manifest = next(data for name, data in contents.items() if name != policy_file)
+    return None if policy is None or manifest is None else OnRecord(plan, policy, manifest, warnings)
+
+
+def _read_inside(folder: Path, name: object) -> bytes | None:
+    """The bytes of file `name` in `folder`, or None for a name that could leave it, a link or no file."""
+    if not isinstance(name, str) or not _FILE_NAME.fullmatch(name) or ".." in name.split("/"):
+        return None
+    path = folder / name
+    try:
+        if path.is_symlink() or not path.resolve().is_relative_to(folder.resolve()):
+            return None
+        return path.read_bytes()
+    except OSError:
+        return None
