@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Callable, Iterator
 
-from agentpkg.client.verified_record import VERIFIED_RECORD, read_record, record_facts, record_warnings
+from agentpkg.client.verified_record import VERIFIED_RECORD, plan_holds, read_record, record_facts, record_warnings
 from agentpkg.manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
 from agentpkg.manifests.archive_stream import (
     MAX_MANIFEST_BYTES,
@@ -149,7 +149,8 @@ def load_installed(folder: Path, sha256: str) -> tuple[LoadedPackage, VerifiedPa
     facts = record_facts(sha256, digests)
     record = read_record(folder / VERIFIED_RECORD)
     warnings = record_warnings(record) if record is not None else None
-    on_record = record is not None and {k: record.get(k) for k in facts} == facts and warnings is not None
+    on_record = (record is not None and {k: record.get(k) for k in facts} == facts and warnings is not None
+                 and record.get("policy") == manifest.policy.file and plan_holds(record.get("plan")))
     source = str(folder)
     if on_record:
         verified = verify_files(files, source, graph_warnings=warnings)

@@ -56,6 +56,14 @@ def record_warnings(record: dict) -> list[str] | None:
     return warnings
 
 
+def plan_holds(data: object) -> bool:
+    try:
+        RunnerPlan.from_record(data)
+    except ManifestError:
+        return False
+    return True
+
+
 @dataclass
 class OnRecord:
     """An installed agent as its record gives it: the runner's plan, the policy's bytes, verify's warnings."""

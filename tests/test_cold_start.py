@@ -20,7 +20,10 @@ from agentpkg.client.package import VERIFIED_RECORD
 from agentpkg.manifests.verify import VERIFY_RULES
 from tests.factory import manifest_dict, mlp_onnx, write_agent
 
-NOT_ON_THE_LOAD_PATH = ["onnx", "ml_dtypes", "agentpkg.manifests.onnx_policy", "agentpkg.manifests.onnx_rules", "agentpkg.manifests.sandbox"]
+NOT_ON_THE_LOAD_PATH = ["onnx", "ml_dtypes", "agentpkg.manifests.onnx_policy", "agentpkg.manifests.onnx_rules",
+                        "agentpkg.manifests.sandbox",
+                        # a load from the record: no manifest models, no registry client, no database
+                        "pydantic", "agentpkg.manifests.manifest", "agentpkg.client.registry", "sqlalchemy", "httpx"]
 
 _LOAD = """
 import json, sys
@@ -73,9 +76,11 @@ def home(tmp_path) -> tuple[dict, Path]:
 def test_the_first_load_verifies_in_full_and_later_loads_need_neither_onnx_nor_the_sandbox(home):
     env, store = home
     first = load_in_a_new_process(env)
-    assert "onnx" in first["imported"] and "agentpkg.manifests.sandbox" in first["imported"]  # installed, verified in full
+    assert {"onnx", "agentpkg.manifests.sandbox", "pydantic"} <= set(first["imported"])  # installed, verified in full
     record = json.loads((store / VERIFIED_RECORD).read_text())
     assert set(record["files"]) == {"agent.toml", "policy.onnx"} and record["warnings"] == first["warnings"]
+    assert record["policy"] == "policy.onnx" and [p["name"] for p in record["plan"]["ports"]] == [
+        "joint_positions", "goal", "joint_velocity_targets"]
     assert any("fall outside its declared range" in w for w in first["warnings"])
     for offline in (False, True):
         again = load_in_a_new_process(env, offline=offline)
@@ -95,7 +100,25 @@ def test_a_policy_changed_in_the_store_is_verified_again_and_refused(home):
     assert "input 'obs' has shape [batch, 4], but ports joint_positions, goal declare [B, 5]" in done.stderr
 
 
-@pytest.mark.parametrize("change", ["rules", "sha256", "warnings", "garbage"])
+# each a record the load must not use: other rules, another archive, bad warnings, not JSON, a plan out of
+# bounds, a policy name that leaves the folder, a third file, an older format
+CHANGES = {
+    "rules": lambda r: {**r, "rules": 0},
+    "sha256": lambda r: {**r, "sha256": "0" * 64},
+    "warnings": lambda r: {**r, "warnings": "not a list"},
+    "plan_shape": lambda r: {**r, "plan": {**r["plan"], "ports": [{**r["plan"]["ports"][0], "shape": [2**31]},
+                                                                 *r["plan"]["ports"][1:]]}},
+    "plan_nan": lambda r: {**r, "plan": {**r["plan"], "ports": [{**r["plan"]["ports"][0], "range": [float("nan"), 1]},
+                                                               *r["plan"]["ports"][1:]]}},
+    "plan_missing_port": lambda r: {**r, "plan": {**r["plan"], "inputs": [{"name": "obs", "ports": ["nope"]}]}},
+    "policy_outside": lambda r: {**r, "policy": "../../../etc/passwd",
+                                 "files": {"agent.toml": r["files"]["agent.toml"], "../../../etc/passwd": "0" * 64}},
+    "third_file": lambda r: {**r, "files": {**r["files"], "README.md": "0" * 64}},
+    "format": lambda r: {**r, "format": 1},
+}
+
+
+@pytest.mark.parametrize("change", [*CHANGES, "garbage"])
 def test_a_record_that_does_not_match_counts_for_nothing(home, change):
     env, store = home
     load_in_a_new_process(env)
@@ -104,8 +127,25 @@ def test_a_record_that_does_not_match_counts_for_nothing(home, change):
     if change == "garbage":
         path.write_text("{not json")
     else:
-        record[change] = {"rules": 0, "sha256": "0" * 64, "warnings": "not a list"}[change]
-        path.write_text(json.dumps(record))
+        path.write_text(json.dumps(CHANGES[change](record)))
     assert "onnx" in load_in_a_new_process(env)["imported"]  # verified in full again
     assert json.loads(path.read_text())["rules"] == VERIFY_RULES  # and recorded anew
     assert load_in_a_new_process(env)["imported"] == []
+
+
+def test_an_installed_match_is_used_without_asking_the_registry(home, tmp_path):
+    """`load(NAME)` takes the store's best match; a newer version comes with `agentpkg install`."""
+    env, store = home
+    assert load_in_a_new_process(env)["action"] == [0.5, 3.0]  # installs 1.0.0
+    data = manifest_dict()
+    data["version"], data["policy"]["transform"] = "1.1.0", "identity"
+    data["policy"].pop("scale")
+    newer = write_agent(tmp_path / "newer", data, constant_onnx([0.25, 0.75]))
+    cli = [sys.executable, "-c", "from agentpkg.client.cli.app import main; main()"]
+    assert subprocess.run([*cli, "publish", str(newer)], env=env, capture_output=True, timeout=300).returncode == 0
+    unreachable = {**env, "AGENTPKG_REGISTRY": "http://127.0.0.1:9"}  # nothing listens there
+    again = load_in_a_new_process(unreachable)
+    assert again["action"] == [0.5, 3.0] and not any("unreachable" in w for w in again["warnings"])
+    assert subprocess.run([*cli, "install", "reach_test"], env=env, capture_output=True, timeout=300).returncode == 0
+    assert load_in_a_new_process(env)["action"] == [0.25, 0.75]  # 1.1.0, verified in full on its first load
+    assert load_in_a_new_process(env, "reach_test@1.0.0")["action"] == [0.5, 3.0]
