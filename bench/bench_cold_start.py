@@ -7,11 +7,12 @@ the first call count, the child's exit does not. The baseline imports numpy and 
 creates an `InferenceSession` on the installed agent's `policy.onnx` (one thread, as agentpkg
 does) and runs it once on a prepared input. The subjects:
 
-- `agentpkg.load("low_reach_ur5e")` + `act`: the requirement resolved by the embedded registry of
-  a temporary AGENTPKG_HOME, where the agent is published and installed, and verified once
-  beforehand (the record `client.package.load_installed` keeps): the load of an installed
-  package, which needs neither `onnx` nor the verification sandbox (goal <= 1.5x);
-- the same with `offline=True`: the store only, no registry opened;
+- `agentpkg.load("low_reach_ur5e")` + `act`: the store of a temporary AGENTPKG_HOME holds it,
+  installed from its embedded registry and loaded once beforehand, so this load takes the store's
+  match and starts from its verification record (`client/verified_record.py`): numpy, onnxruntime
+  and the runner, no pydantic, no registry, no `onnx` (goal <= 1.5x);
+- the same with `registry=` the embedded registry: asked for the best match (SQLAlchemy, the
+  signature check), then the same record;
 - `agentpkg.load(<the store folder>)`: a path, so verified in full, graph and sandboxed run included
   (what every load cost before installed packages kept their verification).
 
@@ -80,7 +81,7 @@ def run() -> list[Result]:
         _first_action_s(load, env)  # installs it and verifies it once (the record)
         folder = next((Path(home) / "agents" / AGENT).iterdir())
         codes = {"raw": RAW.format(policy=str(folder / "policy.onnx")), "load": load,
-                 "offline": LOAD.format(source=AGENT, options=", offline=True"),
+                 "registry": LOAD.format(source=AGENT, options=f", registry={str(Path(home) / 'registry')!r}"),
                  "verified in full": LOAD.format(source=str(folder), options="")}
         calls: dict[str, Callable[[], object]] = {name: functools.partial(_first_action_s, code, env)
                                                    for name, code in codes.items()}
@@ -88,8 +89,9 @@ def run() -> list[Result]:
     base = samples["raw"]
     return [
         compare(f"load('{AGENT}') + act, installed", samples["load"], base, "raw session", goal="<= 1.5x",
-                note="registry: embedded"),
-        compare(f"load('{AGENT}', offline=True) + act", samples["offline"], base, "raw session"),
+                note="from the store's record"),
+        compare(f"load('{AGENT}', registry=...) + act", samples["registry"], base, "raw session",
+                note="the embedded registry asked"),
         compare("load(<store folder>) + act, verified in full", samples["verified in full"], base, "raw session",
                 note="graph check + sandboxed run"),
     ]
