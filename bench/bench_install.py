@@ -32,7 +32,7 @@ import httpx
 import tomli_w
 
 from agentpkg.client.registry import open_registry
-from agentpkg.manifests import archive_stream
+from agentpkg.manifests.package_io import archive_stream
 from agentpkg.registry_server.config import RegistryConfig
 from agentpkg.registry_server.service import RegistryService
 from bench.bench_registry import HIDDEN_FOR_1MB, Homes, _archive, _free_port, _start_server

@@ -19,7 +19,7 @@ from pathlib import Path
 import httpx
 import tomli_w
 
-from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server.config import RegistryConfig
 from agentpkg.registry_server.serve import ThreadedServer
 from agentpkg.registry_server.service import RegistryService

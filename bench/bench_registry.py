@@ -23,8 +23,8 @@ import tomli_w
 
 from agentpkg.client.registry import open_registry
 from agentpkg.client.settings import Settings
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.manifest import parse_manifest
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server.auth import LOCAL
 from agentpkg.registry_server.config import RegistryConfig
 from agentpkg.registry_server.service import RegistryService

@@ -20,8 +20,8 @@ from agentpkg.client.package import load_package
 from agentpkg.client.registry import open_registry
 from agentpkg.client.settings import get_settings
 from agentpkg.client.trust import trust_key
-from agentpkg.manifests.archive import sha256_hex
-from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.package_io.archive import sha256_hex
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server import certify
 from agentpkg.registry_server.config import RegistryConfig
 from agentpkg.registry_server.service import RegistryService

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agentpkg.manifests import sandbox
 from agentpkg.manifests.manifest import load_manifest
 from agentpkg.manifests.onnx_policy import inspect_onnx_graph
+from agentpkg.manifests.package_io import sandbox
 from bench.common import Result, compare, interleaved
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"

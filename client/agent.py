@@ -37,7 +37,7 @@ if TYPE_CHECKING:
     from agentpkg.manifests.manifest import AgentManifest
     from agentpkg.manifests.verify import VerifiedPackage
 
-ARCHIVE_SUFFIX = ".agent"  # manifests.archive's: that module is read only for a path (tests/test_runner_plan.py)
+ARCHIVE_SUFFIX = ".agent"  # manifests.package_io.archive's: that module is read only for a path (tests/test_runner_plan.py)
 
 
 class Agent:
@@ -98,8 +98,8 @@ class Agent:
     def sha256(self) -> str:
         """The package digest: the archive's sha256 (for a folder, of the archive `agentpkg pack` would write)."""
         if self._sha256 is None:
-            from agentpkg.manifests.archive import sha256_hex
-            from agentpkg.manifests.archive_stream import pack_files
+            from agentpkg.manifests.package_io.archive import sha256_hex
+            from agentpkg.manifests.package_io.archive_stream import pack_files
 
             self._sha256 = sha256_hex(pack_files(dict(self._files or {})))
         return self._sha256

@@ -25,7 +25,8 @@ import tomli_w
 from agentpkg.client.file_modes import TRUST_ANCHOR, check_mode
 from agentpkg.manifests.claims import compare_claims
 from agentpkg.manifests.errors import AgentpkgError, ConfigError, IntegrityError, NotFound
-from agentpkg.manifests.manifest import AgentManifest, write_atomic
+from agentpkg.manifests.manifest import AgentManifest
+from agentpkg.manifests.package_io.files import write_atomic
 from agentpkg.manifests.signatures import CERTIFICATE_KIND, canonical_payload, check_public_key, key_id, verify
 from agentpkg.manifests.toml_safe import load_toml_file
 

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from agentpkg.client.file_modes import SECRET, check_mode
 from agentpkg.manifests.errors import ConfigError
-from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.package_io.files import write_atomic
 
 if TYPE_CHECKING:  # only a type here: settings reads the saved default registry through this module
     from agentpkg.client.settings import Settings

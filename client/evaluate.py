@@ -21,7 +21,8 @@ import tomli_w
 from agentpkg.client.agent import Agent
 from agentpkg.client.gym_policy import as_gymnasium_policy
 from agentpkg.manifests.errors import AgentpkgError, ConfigError, NotFound, RuntimeFailure
-from agentpkg.manifests.manifest import MANIFEST_FILE, Evaluation, load_manifest, parse_manifest, write_atomic
+from agentpkg.manifests.manifest import MANIFEST_FILE, Evaluation, load_manifest, parse_manifest
+from agentpkg.manifests.package_io.files import write_atomic
 
 MAX_EPISODES = 100_000
 MAX_STEPS = 1_000_000  # the largest --max-steps accepted

@@ -20,7 +20,7 @@ from agentpkg.client.file_modes import SECRET, check_mode
 from agentpkg.client.settings import Settings
 from agentpkg.manifests import signatures as sig
 from agentpkg.manifests.errors import ConfigError
-from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.package_io.files import write_atomic
 
 
 @dataclass(frozen=True)

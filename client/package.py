@@ -4,7 +4,7 @@ A folder contributes only the files its manifest declares (agent.toml, the polic
 training code and logs beside them are never packed. Writes are atomic: a temp file or folder in
 the same parent, then a rename.
 
-Publishing, packing and installing stream (`manifests.archive_stream`): `packed` verifies a folder
+Publishing, packing and installing stream (`manifests.package_io.archive_stream`): `packed` verifies a folder
 or an archive file holding only its manifest and policy in memory and gives an archive file to
 upload; `pack_folder` writes the archive in chunks; `extract_archive` unpacks a verified archive
 file member by member into the store. Memory does not grow with the package.
@@ -26,8 +26,10 @@ from pathlib import Path
 from typing import BinaryIO, Callable, Iterator
 
 from agentpkg.client.verified_record import VERIFIED_RECORD, plan_holds, read_record, record_facts, record_warnings
-from agentpkg.manifests.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
-from agentpkg.manifests.archive_stream import (
+from agentpkg.manifests.errors import ArchiveError, ManifestError, NotFound, PayloadTooLarge
+from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest
+from agentpkg.manifests.package_io.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
+from agentpkg.manifests.package_io.archive_stream import (
     MAX_MANIFEST_BYTES,
     ByteSink,
     Member,
@@ -37,8 +39,7 @@ from agentpkg.manifests.archive_stream import (
     read_stream,
     write_archive,
 )
-from agentpkg.manifests.errors import ArchiveError, ManifestError, NotFound, PayloadTooLarge
-from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest, write_atomic, write_atomic_stream
+from agentpkg.manifests.package_io.files import write_atomic, write_atomic_stream
 from agentpkg.manifests.runner_plan import RunnerPlan
 from agentpkg.manifests.verify import VerifiedPackage, verify_files
 

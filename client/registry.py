@@ -59,10 +59,10 @@ from agentpkg.client.settings import Settings, get_settings
 from agentpkg.client.trust import assess, enforce, load_trust
 from agentpkg.manifests import signatures as sig
 from agentpkg.manifests.api_schema import SignedVersion
-from agentpkg.manifests.archive import Limits, package_limits
 from agentpkg.manifests.errors import ConfigError, IntegrityError, NotFound, PayloadTooLarge, RegistryUnavailable
 from agentpkg.manifests.kinds import DEFAULT_KIND
 from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
+from agentpkg.manifests.package_io.archive import Limits, package_limits
 from agentpkg.manifests.semver import Requirement
 from agentpkg.manifests.toml_safe import load_toml
 

@@ -174,7 +174,7 @@ def note_yank_state(agent: InstalledAgent, found: SignedVersion) -> InstalledAge
     known = (agent.yanked, agent.yank_reason, tuple(agent.signatures))
     if known == (found.yanked, found.yank_reason, tuple(found.signatures)) or agent.sha256 != found.sha256:
         return agent
-    from agentpkg.manifests.manifest import write_atomic
+    from agentpkg.manifests.package_io.files import write_atomic
 
     write_atomic(agent.path / MARKER, _marker(found))
     return InstalledAgent(agent.name, agent.version, agent.sha256, agent.path, found.yanked, found.yank_reason,

@@ -35,7 +35,7 @@ from agentpkg.manifests import signatures as sig
 from agentpkg.manifests.base import StrictModel, validate_or_raise
 from agentpkg.manifests.errors import ConfigError, IntegrityError
 from agentpkg.manifests.identifiers import AGENT_NAME_MAX, ShortText, show
-from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.package_io.files import write_atomic
 from agentpkg.manifests.toml_safe import load_toml_file
 
 MAX_TRUSTED_KEYS = 256

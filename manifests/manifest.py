@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from pathlib import Path
-from typing import Annotated, Any, BinaryIO, Callable, Literal
+from typing import Annotated, Any, Literal
 
 import tomli_w
 from pydantic import AfterValidator, Field, field_validator, model_validator
@@ -494,21 +493,6 @@ def _drop_empty(data: Any) -> Any:
     return data
 
 
-def _umask() -> int:
-    """The process umask, read without changing it where the OS allows (os.umask(0) then back is
-    a window in which other threads create world-writable files)."""
-    try:
-        with open("/proc/self/status", encoding="ascii") as status:
-            for line in status:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    current = os.umask(0o077)  # no /proc: the briefest, most private window
-    os.umask(current)
-    return current
-
-
 def parse_manifest(text: str, source: str = MANIFEST_FILE) -> AgentManifest:
     data = load_toml(text, source, "agent manifest")
     return validate_or_raise(AgentManifest, data, source, "agent manifest")
@@ -533,29 +517,8 @@ def dump_manifest(manifest: AgentManifest, path: str | os.PathLike) -> None:
     path = Path(path)
     if path.is_dir():
         path = path / MANIFEST_FILE
+    from agentpkg.manifests.package_io.files import write_atomic
+
     write_atomic(path, manifest.to_toml().encode())
 
 
-def write_atomic(path: Path, data: bytes, mode: int | None = None) -> None:
-    """Writes `data` to `path` whole or not at all: temp file beside it, fsync, rename.
-
-    `mode` defaults to 0o666 less the umask, as `open` would give; secrets pass 0o600, which the
-    temp file has from its creation, so the secret is never readable by others.
-    """
-    write_atomic_stream(path, lambda handle: handle.write(data), mode)
-
-
-def write_atomic_stream(path: Path, write: Callable[[BinaryIO], object], mode: int | None = None) -> None:
-    """`write_atomic` for content streamed by `write(handle)` (an archive packed member by member)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, mode if mode is not None else 0o666 & ~_umask())
-        with os.fdopen(fd, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

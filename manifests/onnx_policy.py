@@ -4,7 +4,7 @@
 runs), its real inputs and outputs (names, shapes with their batch dimension, dtypes; recurrent
 states in and out) against the declared ports, and a run on inputs sampled inside the declared
 ranges (each port type says how its values are sampled, `PortType.sample`) in a sandboxed child
-process (`manifests/sandbox.py`). The feeds and the action transform are the policy runner's
+process (`manifests/package_io/sandbox.py`). The feeds and the action transform are the policy runner's
 (`manifests/policy_runner.py`); only the run happens elsewhere, because the model is not trusted
 yet. This module is the one that imports `onnx`: loading an installed, verified package never
 does. No torch is needed on this path.
@@ -19,9 +19,9 @@ import numpy as np
 
 from agentpkg.manifests.errors import did_you_mean
 from agentpkg.manifests.manifest import AgentManifest
+from agentpkg.manifests.package_io.sandbox import RunResult, run_untrusted
 from agentpkg.manifests.policy_runner import action_bounds, apply_transform, feeds_for, input_layout, output_layout
 from agentpkg.manifests.port_types import PORT_TYPES
-from agentpkg.manifests.sandbox import RunResult, run_untrusted
 
 if TYPE_CHECKING:
     import onnx

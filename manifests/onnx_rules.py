@@ -8,7 +8,7 @@ opsets outside `OPSETS`, more than `MAX_NODES` nodes, initializers over `MAX_INI
 subgraphs, sparse or external tensors, an Expand or ConstantOfShape to a constant shape over
 `MAX_SHAPE_ELEMENTS`. What a graph of allowed operators can still cost at run time (a shape
 computed at run time, a long chain of big tensors) is bounded by the sandbox
-(`manifests/sandbox.py`), not here.
+(`manifests/package_io/sandbox.py`), not here.
 
 `ALLOWED_OPS` holds what the shipped agents use, what `torch.onnx.export(dynamo=False)` emits for
 Stable-Baselines3 MLP, CNN and MultiInput policies (PPO, A2C, SAC, TD3, DQN) with observation

@@ -28,7 +28,7 @@ transform, and the recurrent states it carries (`StateSlot`). Its parts:
 
 Callers: `client.agent.Agent` (the Python API, and `client.gym_policy` through it), the runtime's
 `AgentNode`, `agentpkg export`'s parity check, and verify's sampled run, whose feeds come from
-`inputs` while the run itself happens in `manifests/sandbox.py`'s child (the policy is untrusted
+`inputs` while the run itself happens in `manifests/package_io/sandbox.py`'s child (the policy is untrusted
 there). No torch and no `onnx` on this path.
 """
 from __future__ import annotations

@@ -3,7 +3,7 @@
 The client runs it before packing and publishing; the registry runs it again on every upload
 (never trust the client). Both call `verify_files`. The policy is untrusted: its graph is checked
 against an operator allow-list and size bounds before anything runs, and its sampled run happens
-in a sandboxed child process with limits on time and memory (`manifests/sandbox.py`), so a
+in a sandboxed child process with limits on time and memory (`manifests/package_io/sandbox.py`), so a
 hostile model is refused with a problem line instead of hanging or exhausting the verifier.
 
 An installed package whose verification is on record (`client.package.load_installed`: the same
@@ -15,9 +15,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from agentpkg.manifests.archive import NameSpace, check_file_kind
 from agentpkg.manifests.errors import AgentpkgError, ManifestError, VerificationError
 from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
+from agentpkg.manifests.package_io.archive import NameSpace, check_file_kind
 from agentpkg.manifests.problems import Problem, Where, problems_of
 from agentpkg.manifests.rules import VERIFY_RULES  # noqa: F401 (read from here too)
 

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 from agentpkg.manifests.errors import AgentpkgError, IntegrityError, NotFound
-from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.package_io.files import write_atomic
 
 SHA_RE = re.compile(r"^[0-9a-f]{64}$")
 TMP_PREFIX = ".tmp-"

@@ -49,10 +49,10 @@ from sqlalchemy import exc as sa_exc
 from sqlalchemy import func, select, update
 
 from agentpkg.manifests import api_schema as api
-from agentpkg.manifests.archive import package_limits, read_archive
 from agentpkg.manifests.errors import Conflict, ManifestError, NotFound, TooManyRequests
 from agentpkg.manifests.identifiers import REFERENCE_MAX, REFERENCE_RE
 from agentpkg.manifests.manifest import EVALUATORS, FRACTION_METRICS, AgentManifest, parse_manifest
+from agentpkg.manifests.package_io.archive import package_limits, read_archive
 from agentpkg.manifests.signatures import CERTIFICATE_KIND, canonical_payload
 from agentpkg.registry_server.auth import LOCAL, Principal
 from agentpkg.registry_server.db import CertificateRow, CertifyJobRow, VersionRow, utcnow

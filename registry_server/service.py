@@ -26,7 +26,6 @@ from sqlalchemy import exc as sa_exc
 from sqlalchemy import func, select
 
 from agentpkg.manifests import api_schema as api
-from agentpkg.manifests.archive_stream import CHUNK
 from agentpkg.manifests.compat import breaking_changes, compatibility_line
 from agentpkg.manifests.errors import (
     AgentpkgError,
@@ -38,6 +37,7 @@ from agentpkg.manifests.errors import (
     did_you_mean,
 )
 from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.package_io.archive_stream import CHUNK
 from agentpkg.manifests.semver import Requirement, check_name, parse_version
 from agentpkg.registry_server import certify, signing
 from agentpkg.registry_server import versions as ordered

@@ -1,7 +1,7 @@
 """Verifying an upload, the registry's CPU-heavy work, kept off the worker's event loop and GIL.
 
 A publish re-verifies the whole package: it inflates and hashes the archive, parses the manifest,
-loads and checks the ONNX graph and runs it on sampled inputs (`manifests.sandbox`). That is a
+loads and checks the ONNX graph and runs it on sampled inputs (`manifests.package_io.sandbox`). That is a
 second or more of CPU on a busy machine, mostly with the GIL held. Inside a worker of
 `agentpkg serve --workers N` it starved the thread that answers uvicorn's health ping, and the
 supervisor killed the worker with every request it held. So the server verifies elsewhere:
@@ -37,11 +37,11 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import AsyncIterator
 
-from agentpkg.manifests.archive import package_limits
-from agentpkg.manifests.archive_stream import VerifiableFiles, keep_for_verify, read_stream
 from agentpkg.manifests.errors import ERRORS_BY_CODE, AgentpkgError, RegistryBusy, VerificationError
-from agentpkg.manifests.helper_pool import HelperPool
 from agentpkg.manifests.manifest import MANIFEST_FILE, parse_manifest
+from agentpkg.manifests.package_io.archive import package_limits
+from agentpkg.manifests.package_io.archive_stream import VerifiableFiles, keep_for_verify, read_stream
+from agentpkg.manifests.package_io.helper_pool import HelperPool
 from agentpkg.manifests.verify import verify_files
 from agentpkg.registry_server.auth import Principal
 
@@ -58,7 +58,7 @@ def check_upload(path: Path, limit: int, principal: Principal) -> str:
     """Reads and verifies the archive at `path` (at most `limit` bytes); returns its manifest's text.
 
     The archive is read once, as a stream: every member checked against the index, only the
-    manifest and the policy held in memory (`manifests.archive_stream`). The token's scope is
+    manifest and the policy held in memory (`manifests.package_io.archive_stream`). The token's scope is
     checked on the manifest alone, before the expensive part (running the ONNX model): a token may
     not make the server work for names it cannot publish.
     """

@@ -10,9 +10,9 @@ import math
 from collections import defaultdict
 
 from agentpkg.client.package import verify_path
-from agentpkg.manifests.archive import sha256_hex
-from agentpkg.manifests.archive_stream import pack_files, packs_to
 from agentpkg.manifests.errors import AgentpkgError, did_you_mean
+from agentpkg.manifests.package_io.archive import sha256_hex
+from agentpkg.manifests.package_io.archive_stream import pack_files, packs_to
 from agentpkg.manifests.ports import port_differences
 from agentpkg.manifests.problems import Problem, Where
 from agentpkg.runtime.graph import BuiltStack

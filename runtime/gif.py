@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.package_io.files import write_atomic
 
 PALETTE_COLOURS = 96
 

@@ -18,10 +18,10 @@ from pathlib import Path
 import tomli_w
 
 from agentpkg.client.registry import open_registry
-from agentpkg.manifests.archive import sha256_hex
 from agentpkg.manifests.base import validate_or_raise
 from agentpkg.manifests.errors import AgentpkgError, IntegrityError, RegistryUnavailable, StackError
-from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.package_io.archive import sha256_hex
+from agentpkg.manifests.package_io.files import write_atomic
 from agentpkg.manifests.stack import LockedAgent, LockedRobot, LockFile, StackFile
 from agentpkg.manifests.toml_safe import load_toml_file
 from agentpkg.runtime.nodes.agent_node import ResolvedAgent

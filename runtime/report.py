@@ -20,7 +20,7 @@ from rich.table import Table
 
 from agentpkg.client.cli.output import safe_text
 from agentpkg.manifests.errors import ConfigError, StackError
-from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.package_io.files import write_atomic
 from agentpkg.manifests.stack import load_stack
 from agentpkg.manifests.toml_safe import load_json, read_bounded
 from agentpkg.runtime.scheduler import EpisodeResult

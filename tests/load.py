@@ -36,8 +36,8 @@ from agentpkg.client.registry import open_registry
 from agentpkg.client.remote import RemoteBackend
 from agentpkg.client.retry import RetryPolicy
 from agentpkg.client.settings import Settings
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import AgentpkgError, RegistryBusy
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server.asgi import WORKER_HEADER_VARIABLE
 from tests.factory import manifest_dict, mlp_onnx
 

@@ -12,10 +12,10 @@ import pytest
 
 import agentpkg
 from agentpkg.client.package import pack_folder
-from agentpkg.manifests.archive import read_archive
 from agentpkg.manifests.errors import IntegrityError, InterfaceMismatch, NotFound, VerificationError
 from agentpkg.manifests.manifest import load_manifest
 from agentpkg.manifests.onnx_policy import sample_inputs
+from agentpkg.manifests.package_io.archive import read_archive
 from agentpkg.manifests.policy_runner import PolicyRunner
 from tests.factory import mlp_onnx, write_agent, write_high_agent
 from tests.hostile import refused

@@ -8,9 +8,9 @@ import tarfile
 import pytest
 
 from agentpkg.client.package import extract_files, pack_folder, read_archive_file
-from agentpkg.manifests.archive import INDEX_FILE, Limits, build_index, read_archive
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import ArchiveError, IntegrityError, PayloadTooLarge
+from agentpkg.manifests.package_io.archive import INDEX_FILE, Limits, build_index, read_archive
+from agentpkg.manifests.package_io.archive_stream import pack_files
 
 
 def raw_tar(members: list[tuple[tarfile.TarInfo, bytes | None]]) -> bytes:
@@ -153,7 +153,7 @@ def test_packed_archive_is_readable_by_others_like_any_file(agent_dir, tmp_path)
 
 
 def test_secrets_are_written_owner_only(tmp_path):
-    from agentpkg.manifests.manifest import write_atomic
+    from agentpkg.manifests.package_io.files import write_atomic
 
     write_atomic(tmp_path / "token", b"secret", mode=0o600)
     assert (tmp_path / "token").stat().st_mode & 0o777 == 0o600

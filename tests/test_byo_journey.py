@@ -23,8 +23,8 @@ from typer.testing import CliRunner
 import agentpkg
 from agentpkg.client.cli import app as cli_app
 from agentpkg.client.package import read_folder
-from agentpkg.manifests.archive import check_file_kind, read_archive
-from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.package_io.archive import check_file_kind, read_archive
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.manifests.verify import verify_files
 
 torch = pytest.importorskip("torch")

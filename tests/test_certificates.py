@@ -84,7 +84,7 @@ def make_service(folder: Path, **settings) -> RegistryService:
 
 def publish(service: RegistryService, folder: Path) -> dict:
     from agentpkg.client.package import load_package
-    from agentpkg.manifests.archive_stream import pack_files
+    from agentpkg.manifests.package_io.archive_stream import pack_files
 
     return service.publish(pack_files(load_package(folder).files))
 

@@ -21,7 +21,7 @@ from agentpkg.manifests.verify import VERIFY_RULES
 from tests.factory import manifest_dict, mlp_onnx, write_agent
 
 NOT_ON_THE_LOAD_PATH = ["onnx", "ml_dtypes", "agentpkg.manifests.onnx_policy", "agentpkg.manifests.onnx_rules",
-                        "agentpkg.manifests.sandbox",
+                        "agentpkg.manifests.package_io.sandbox",
                         # a load from the record: no manifest models, no registry client, no database
                         "pydantic", "agentpkg.manifests.manifest", "agentpkg.client.registry", "sqlalchemy", "httpx"]
 
@@ -76,7 +76,7 @@ def home(tmp_path) -> tuple[dict, Path]:
 def test_the_first_load_verifies_in_full_and_later_loads_need_neither_onnx_nor_the_sandbox(home):
     env, store = home
     first = load_in_a_new_process(env)
-    assert {"onnx", "agentpkg.manifests.sandbox", "pydantic"} <= set(first["imported"])  # installed, verified in full
+    assert {"onnx", "agentpkg.manifests.package_io.sandbox", "pydantic"} <= set(first["imported"])  # installed, verified in full
     record = json.loads((store / VERIFIED_RECORD).read_text())
     assert set(record["files"]) == {"agent.toml", "policy.onnx"} and record["warnings"] == first["warnings"]
     assert record["policy"] == "policy.onnx" and [p["name"] for p in record["plan"]["ports"]] == [

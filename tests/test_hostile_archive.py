@@ -16,9 +16,9 @@ import zlib
 import pytest
 
 from agentpkg.client.package import verify_path
-from agentpkg.manifests.archive import INDEX_FILE, Limits, build_index, parse_index, read_archive
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import ArchiveError, IntegrityError, PayloadTooLarge
+from agentpkg.manifests.package_io.archive import INDEX_FILE, Limits, build_index, parse_index, read_archive
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from tests.factory import mlp_onnx, write_agent
 from tests.hostile import assert_unchanged, refused, snapshot
 from tests.test_archive import raw_tar, regular, with_index

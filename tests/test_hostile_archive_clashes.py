@@ -13,9 +13,16 @@ import pytest
 
 from agentpkg.client.package import pack_folder, verify_path
 from agentpkg.client.registry import open_registry
-from agentpkg.manifests.archive import DEFAULT_LIMITS, NameSpace, build_index, parse_index, read_archive, sha256_hex
-from agentpkg.manifests.archive_stream import pack_files, read_stream
 from agentpkg.manifests.errors import ArchiveError, VerificationError
+from agentpkg.manifests.package_io.archive import (
+    DEFAULT_LIMITS,
+    NameSpace,
+    build_index,
+    parse_index,
+    read_archive,
+    sha256_hex,
+)
+from agentpkg.manifests.package_io.archive_stream import pack_files, read_stream
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import assert_unchanged, refused, snapshot
 from tests.test_archive import with_index

@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.base import validate_or_raise
 from agentpkg.manifests.errors import ManifestError, StackError, VerificationError
 from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.manifests.semver import Requirement, parse_version
 from agentpkg.manifests.stack import load_stack
 from agentpkg.manifests.toml_safe import load_toml

@@ -31,9 +31,9 @@ import pytest
 import tomli_w
 
 from agentpkg.client.package import load_package
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import ManifestError, NotFound, StackError, VerificationError
 from agentpkg.manifests.manifest import parse_manifest
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.manifests.stack import load_stack
 from agentpkg.registry_server import certify
 from agentpkg.registry_server.config import RegistryConfig

@@ -20,11 +20,11 @@ import pytest
 import tomli_w
 from onnx import TensorProto, helper, numpy_helper
 
-from agentpkg.manifests import sandbox
 from agentpkg.manifests.errors import VerificationError
 from agentpkg.manifests.manifest import AgentManifest, load_manifest
 from agentpkg.manifests.onnx_policy import MAX_SAMPLE_ELEMENTS, inspect_onnx_graph, sample_batch
 from agentpkg.manifests.onnx_rules import MAX_NODES
+from agentpkg.manifests.package_io import sandbox
 from agentpkg.manifests.verify import verify_files
 from tests.factory import manifest_dict, mlp_onnx, onnx_with_external_data
 from tests.hostile import bounded, refused

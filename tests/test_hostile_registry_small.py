@@ -26,10 +26,10 @@ from sqlalchemy import select, update
 
 from agentpkg.client.package import load_package
 from agentpkg.client.registry import open_registry
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.claims import compare_claims
 from agentpkg.manifests.errors import AgentpkgError, ConfigError, ManifestError, TooManyRequests, VerificationError
 from agentpkg.manifests.manifest import parse_manifest
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server import certify, db
 from agentpkg.registry_server.auth import Principal
 from agentpkg.registry_server.config import RegistryConfig

@@ -19,7 +19,7 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server.db import VersionRow
 from tests.hostile import assert_unchanged, bounded, snapshot
 from tests.registry_fixtures import _make_env

@@ -3,7 +3,7 @@
 Against the real server (uvicorn on a loopback port, counted through its own access log) and the
 embedded registry; a small lying server stands in for a hostile registry's one-request answer
 (`GET /resolve?archive=true`: the archive, the resolution in `X-Agentpkg-Resolved`). The streaming
-reader (`manifests.archive_stream`) is held to the in-memory one by the property tests' archives.
+reader (`manifests.package_io.archive_stream`) is held to the in-memory one by the property tests' archives.
 """
 from __future__ import annotations
 
@@ -26,10 +26,10 @@ from hypothesis import given
 
 from agentpkg.client.registry import open_registry
 from agentpkg.client.store import installed_path
-from agentpkg.manifests import archive_stream
-from agentpkg.manifests.archive import COMPRESS_LEVEL, DEFAULT_LIMITS, read_archive, sha256_hex
-from agentpkg.manifests.archive_stream import pack_files, packs_to, read_stream
 from agentpkg.manifests.errors import AgentpkgError, IntegrityError, InvalidAnswer, PayloadTooLarge
+from agentpkg.manifests.package_io import archive_stream
+from agentpkg.manifests.package_io.archive import COMPRESS_LEVEL, DEFAULT_LIMITS, read_archive, sha256_hex
+from agentpkg.manifests.package_io.archive_stream import pack_files, packs_to, read_stream
 from agentpkg.registry_server.config import RegistryConfig
 from agentpkg.registry_server.serve import ThreadedServer
 from agentpkg.registry_server.service import RegistryService

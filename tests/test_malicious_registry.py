@@ -19,9 +19,9 @@ import pytest
 from agentpkg.client.package import load_package
 from agentpkg.client.registry import open_registry
 from agentpkg.client.store import MARKER, installed_path
-from agentpkg.manifests.archive import read_archive, sha256_hex
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import AgentpkgError, ArchiveError, IntegrityError
+from agentpkg.manifests.package_io.archive import read_archive, sha256_hex
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from tests.factory import manifest_dict, write_agent
 from tests.hostile import assert_unchanged, refused, snapshot
 

@@ -22,10 +22,10 @@ from agentpkg.client.package import load_package
 from agentpkg.client.registry import open_registry
 from agentpkg.client.settings import Settings
 from agentpkg.manifests import signatures as sig
-from agentpkg.manifests.archive import sha256_hex
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import ConfigError
 from agentpkg.manifests.manifest import MANIFEST_FILE, parse_manifest
+from agentpkg.manifests.package_io.archive import sha256_hex
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server.auth import LOCAL, hash_token
 from agentpkg.registry_server.blobs import BlobStore
 from agentpkg.registry_server.config import RegistryConfig

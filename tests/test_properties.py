@@ -16,11 +16,11 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agentpkg.manifests.archive import INDEX_FILE, Limits, build_index, read_archive
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.base import validate_or_raise
 from agentpkg.manifests.errors import AgentpkgError
 from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.package_io.archive import INDEX_FILE, Limits, build_index, read_archive
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.manifests.semver import Requirement, parse_version
 from agentpkg.manifests.stack import StackFile
 from agentpkg.manifests.toml_safe import load_json, load_toml

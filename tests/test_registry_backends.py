@@ -23,10 +23,10 @@ from agentpkg.client.remote import RemoteBackend
 from agentpkg.client.settings import Settings
 from agentpkg.manifests import api_schema as api
 from agentpkg.manifests import signatures as sig
-from agentpkg.manifests.archive import sha256_hex
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import AgentpkgError, Conflict, NotFound
 from agentpkg.manifests.kinds import PackageKind, register_kind, unregister_kind
+from agentpkg.manifests.package_io.archive import sha256_hex
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server.config import RegistryConfig
 from agentpkg.registry_server.serve import ThreadedServer
 from agentpkg.registry_server.service import RegistryService

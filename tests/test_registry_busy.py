@@ -22,8 +22,8 @@ import pytest
 
 from agentpkg.client.remote import RemoteBackend
 from agentpkg.client.retry import RetryPolicy
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import RegistryBusy
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server.verification import Admission
 from tests.factory import manifest_dict, write_agent
 from tests.registry_fixtures import _make_env

@@ -13,7 +13,7 @@ import httpx
 
 from agentpkg.client.package import load_package
 from agentpkg.client.registry import open_registry
-from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from tests.factory import write_agent
 from tests.registry_fixtures import free_port
 

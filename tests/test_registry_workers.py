@@ -33,8 +33,8 @@ from agentpkg.client.package import load_package
 from agentpkg.client.registry import open_registry
 from agentpkg.client.retry import RetryPolicy
 from agentpkg.client.settings import Settings
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import ConfigError
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server.config import RegistryConfig
 from agentpkg.registry_server.service import RegistryService
 from tests.factory import manifest_dict, write_agent

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 from agentpkg.client import agent as client_agent
-from agentpkg.manifests import archive, identifiers, manifest, ports, runner_plan
+from agentpkg.manifests import identifiers, manifest, ports, runner_plan
 from agentpkg.manifests.errors import ManifestError
 from agentpkg.manifests.manifest import load_manifest
+from agentpkg.manifests.package_io import archive
 from agentpkg.manifests.policy_runner import PolicyRunner
 from agentpkg.manifests.runner_plan import RunnerPlan
 from tests.test_policy_runner import image_manifest, image_onnx, state_manifest, state_onnx, write

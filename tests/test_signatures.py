@@ -24,9 +24,9 @@ from agentpkg.client.settings import get_settings
 from agentpkg.client.store import MARKER, installed_path
 from agentpkg.client.trust import TrustFile, assess, load_trust, revoke_key, trust_key, untrust_key
 from agentpkg.manifests import signatures as sig
-from agentpkg.manifests.archive import sha256_hex
-from agentpkg.manifests.archive_stream import pack_files
 from agentpkg.manifests.errors import ConfigError, Conflict, Forbidden, IntegrityError, NotFound
+from agentpkg.manifests.package_io.archive import sha256_hex
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.registry_server.db import VersionRow
 from tests.factory import write_agent
 from tests.hostile import assert_unchanged, refused, snapshot

@@ -24,7 +24,7 @@ import pytest
 import tomli_w
 from PIL import Image, ImageDraw
 
-from agentpkg.manifests.archive_stream import pack_files
+from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.manifests.signatures import (
     CERTIFICATE_KIND,
     canonical_payload,

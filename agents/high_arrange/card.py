@@ -10,7 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-from agentpkg.manifests.manifest import write_atomic
+from agentpkg.manifests.package_io.files import write_atomic
 from agentpkg.runtime.tasks.stacking import grid
 
 # The goal kinds it solves (`goal_kinds` in agent.toml; manifests/goals.py): trained and evaluated on the

@@ -105,7 +105,8 @@ def reach_manifest_dict(robot: RobotModel, facts: dict, evaluation: list[dict] |
 def write_reach_manifest(folder: Path, robot: RobotModel, facts: dict, version: str | None = None) -> None:
     """Writes `folder/agent.toml` and the robot description's canonical form beside it, keeping
     physics evaluations already recorded there."""
-    from agentpkg.manifests.manifest import AgentManifest, dump_manifest, load_manifest, write_atomic
+    from agentpkg.manifests.manifest import AgentManifest, dump_manifest, load_manifest
+    from agentpkg.manifests.package_io.files import write_atomic
     from agentpkg.runtime.robots.pin import canonical_description, canonical_json
 
     path = Path(folder) / "agent.toml"

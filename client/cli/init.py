@@ -186,7 +186,8 @@ def init(
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
     """Start an agent folder: agent.toml with ports from the spaces, and a card skeleton."""
-    from agentpkg.manifests.manifest import MANIFEST_FILE, write_atomic
+    from agentpkg.manifests.manifest import MANIFEST_FILE
+    from agentpkg.manifests.package_io.files import write_atomic
 
     if level not in ("low", "high"):
         raise ConfigError(f"--level {level}: choose low or high")

@@ -5,7 +5,7 @@ before anything runs, every output path that could not be written, each in one `
 naming the option, the path and what to do:
 
 - a path that is a folder, or a device, FIFO or socket (outputs are written to a temporary file
-  beside them and renamed over them: `manifests.manifest.write_atomic`, so a special file would
+  beside them and renamed over them: `manifests.package_io.files.write_atomic`, so a special file would
   be replaced, not written to);
 - a path under a file (`notes.txt/run.json`), or in a folder this process cannot create files in
   (tried, with a temporary file it removes at once);

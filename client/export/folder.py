@@ -17,7 +17,8 @@ from agentpkg.client.export.scaffold import Comments, card_text, chosen_name, de
 from agentpkg.client.spaces import env_version
 from agentpkg.manifests.errors import AgentpkgError
 from agentpkg.manifests.kinds import DEFAULT_KIND
-from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, write_atomic
+from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest
+from agentpkg.manifests.package_io.files import write_atomic
 from agentpkg.manifests.ports import PORT_TYPES
 from agentpkg.manifests.toml_safe import load_toml_file
 from agentpkg.manifests.verify import verify_files

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 from sqlalchemy import func, select
 
-from agentpkg.manifests.archive import read_archive
 from agentpkg.manifests.errors import NotFound
 from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.package_io.archive import read_archive
 from agentpkg.manifests.semver import check_name
 from agentpkg.registry_server.db import CertificateRow, CertifyJobRow, PublisherKeyRow, SignatureRow, VersionRow
 from agentpkg.registry_server.search import SUMMARY_COLUMNS, SearchQuery, best_versions, filtered

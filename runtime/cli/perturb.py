@@ -107,7 +107,7 @@ def perturb_suite(
     if not 1 <= jobs <= 64:
         raise ConfigError(f"--jobs must be in [1, 64], not {jobs}")
     drawn = tuple(s.strip() for s in shapes.split(",") if s.strip())
-    from agentpkg.manifests.manifest import write_atomic
+    from agentpkg.manifests.package_io.files import write_atomic
     from agentpkg.manifests.stack import load_stack
     from agentpkg.runtime.registry_nodes import world_info
     from agentpkg.runtime.tasks import task_of

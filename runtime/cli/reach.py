@@ -106,7 +106,7 @@ def reach(
     result = {"robot": model.name, "low": label, **{k: v for k, v in result.items() if k != "robot"}}
     text = json.dumps(result, indent=1)
     if report is not None:
-        from agentpkg.manifests.manifest import write_atomic
+        from agentpkg.manifests.package_io.files import write_atomic
 
         outputs.create_folders(lambda line: typer.echo(safe_text(line, markup=False), err=True))
         write_atomic(report, (text + "\n").encode())

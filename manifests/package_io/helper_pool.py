@@ -1,6 +1,6 @@
 """A pool of helper processes, each handed to one caller at a time.
 
-Used by the verification sandbox (`manifests.sandbox`) and the registry's verifier processes
+Used by the verification sandbox (`manifests.package_io.sandbox`) and the registry's verifier processes
 (`registry_server.verification`). Kept apart from both and free of heavy imports: the registry
 imports it on every start, and loading an installed agent must not pull in the sandbox.
 """

@@ -25,7 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Callable, Protocol
 
-from agentpkg.manifests.archive import (
+from agentpkg.manifests.errors import AgentpkgError, ArchiveError, PayloadTooLarge, VerificationError
+from agentpkg.manifests.identifiers import show
+from agentpkg.manifests.package_io.archive import (
     _READ_ERRORS,
     _TAR_OVERHEAD,
     COMPRESS_LEVEL,
@@ -42,8 +44,6 @@ from agentpkg.manifests.archive import (
     sha256_hex,
     trailing_tar_bytes,
 )
-from agentpkg.manifests.errors import AgentpkgError, ArchiveError, PayloadTooLarge, VerificationError
-from agentpkg.manifests.identifiers import show
 
 CHUNK = 1024 * 1024
 

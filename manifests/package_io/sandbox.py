@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agentpkg.manifests.helper_pool import HelperPool
+from agentpkg.manifests.package_io.helper_pool import HelperPool
 
 SECONDS = 20.0  # wall clock for session creation + one sampled run; a policy needs milliseconds
 MEMORY_MB = 1024  # address space a run may add to the child's start (numpy + onnxruntime loaded)
@@ -112,8 +112,8 @@ def _array(meta: dict, data: bytes) -> np.ndarray:
 # The caller's side ------------------------------------------------------------------------------
 class _Helper:
     def __init__(self):
-        root = str(Path(__file__).resolve().parent.parent)
-        bootstrap = f"import sys; sys.path.insert(0, {root!r}); from agentpkg.manifests.sandbox import _serve; _serve()"
+        # -I: no user site, no PYTHON* variables, not the current folder; agentpkg comes from where it is installed
+        bootstrap = "from agentpkg.manifests.package_io.sandbox import _serve; _serve()"
         self.proc = subprocess.Popen([sys.executable, "-I", "-c", bootstrap], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=_ENV, bufsize=0,
                                      cwd="/", close_fds=True)

@@ -15,7 +15,7 @@ unchecked payload), member names outside `manifests.identifiers.check_file_path`
 digits, `_ . -`, at most 255 characters and 8 parts: no control characters, no `..`), and an index
 that is not exactly format 1 (bounded like every JSON document: `manifests.toml_safe.load_json`).
 Every way reading can fail is an `ArchiveError` (or `IntegrityError` / `PayloadTooLarge`). This
-module works on bytes in memory; `manifests.archive_stream` packs and reads the same format as a
+module works on bytes in memory; `manifests.package_io.archive_stream` packs and reads the same format as a
 stream (memory independent of the package's size) with the same checks; putting files on disk is
 the client's job.
 """
