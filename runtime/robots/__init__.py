@@ -7,6 +7,6 @@ base placement, workspace) of a robot description, `robot.toml` beside a URDF
 torch on this path.
 """
 from agentpkg.runtime.robots.lookup import get_robot, robot_names
-from agentpkg.runtime.robots.models import RobotModel, Workspace
+from agentpkg.runtime.robots.models import RobotModel
 
-__all__ = ["RobotModel", "Workspace", "get_robot", "robot_names"]
+__all__ = ["RobotModel", "get_robot", "robot_names"]

@@ -36,7 +36,7 @@ width_closed = 0.0               # optional, default 0
 position = [0.0, 0.0, 0.0]       # m
 rpy = [0.0, 0.0, 0.0]            # rad
 
-[workspace]                      # the 3x3 stacking grid in base_link
+[workspace]                      # where the arm does its task: the stacking task's 3x3 grid in base_link
 center = [0.5, 0.0]              # m
 pitch = 0.1                      # m between cell centres
 cube_size = 0.05                 # optional, m
@@ -67,22 +67,25 @@ the URDF, knows the joints, gives the same FK); `runtime robot check` runs both.
 from __future__ import annotations
 
 import difflib
+import functools
 import hashlib
 import math
 from pathlib import Path
-from typing import Annotated, Literal, get_args
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, create_model, model_validator
 
-from agentpkg.manifests.base import StrictModel, format_validation_error
+from agentpkg.manifests.base import BoundedData, StrictModel, format_validation_error
 from agentpkg.manifests.errors import ManifestError, did_you_mean
 from agentpkg.manifests.identifiers import Identifier, Text, check_file_path, show
 from agentpkg.manifests.ports import MAX_JOINTS
 from agentpkg.manifests.problems import Problem, Where
+from agentpkg.manifests.stack import DEFAULT_TASK
 from agentpkg.manifests.toml_safe import load_toml_file
 from agentpkg.runtime.robots.description_checks import DOWN_TOLERANCE, workspace_problems
 from agentpkg.runtime.robots.urdf_read import PYBULLET_DATA, Urdf, mesh_problems, read_urdf, urdf_location
+from agentpkg.runtime.tasks import get_task
 
 ROBOT_FILE = "robot.toml"
 ANGLE_MAX = 4 * math.pi
@@ -150,20 +153,6 @@ class BaseSpec(StrictModel):
     rpy: tuple[Angle, Angle, Angle] = (0.0, 0.0, 0.0)
 
 
-class WorkspaceDesc(StrictModel):
-    center: tuple[Length, Length]
-    pitch: Annotated[float, Field(gt=0, le=2.0, allow_inf_nan=False)]
-    cube_size: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False)] = 0.05
-    levels: Annotated[int, Field(ge=1, le=10)] = 3
-    lift_clearance: Annotated[float, Field(ge=0, le=2.0, allow_inf_nan=False)] = 0.1
-
-    @model_validator(mode="after")
-    def _cubes_fit(self) -> "WorkspaceDesc":
-        if self.pitch < self.cube_size * 1.2:
-            raise ValueError(f"pitch {self.pitch:g} m leaves no gap between {self.cube_size:g} m cubes (use >= 1.2x)")
-        return self
-
-
 class RobotFile(StrictModel):
     """The schema of `robot.toml` (see the module docstring)."""
 
@@ -175,7 +164,9 @@ class RobotFile(StrictModel):
     tcp: TcpSpec
     gripper: GripperSpec | None = None
     base: BaseSpec = Field(default_factory=BaseSpec)
-    workspace: WorkspaceDesc
+    # its task's table (`task = NAME` in it, else the default task): validated by that task's model, which
+    # `robot_file_model` puts here (runtime.tasks; the stacking task's is runtime/tasks/stacking/workspace.py)
+    workspace: BoundedData
     notes: Text = ""
 
     @model_validator(mode="after")
@@ -341,7 +332,7 @@ def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems
 
     Without `check_ready` (`runtime robot ready`, which finds one) the ready pose is neither required
     nor checked: a missing one is the joint values nearest 0 within the limits."""
-    from agentpkg.runtime.robots.models import RobotModel, Workspace
+    from agentpkg.runtime.robots.models import RobotModel
 
     names = _names_problems(spec, urdf)
     problems += names + _gripper_problems(spec, urdf)
@@ -376,8 +367,7 @@ def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems
         finger_joints=tuple(g.joints) if g else (), finger_open=g.open if g else 0.0,
         finger_closed=g.closed if g else 0.0, gripper_width_open=g.width_open if g else 0.0,
         gripper_width_closed=g.width_closed if g else 0.0, finger_force=g.force if g else 0.0,
-        workspace=Workspace(center=tuple(ws.center), pitch=ws.pitch, cube_size=ws.cube_size, levels=ws.levels,
-                            lift_clearance=ws.lift_clearance),
+        workspace=workspace_from_robot(ws),
         base_position=tuple(spec.base.position),
         base_orientation=(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)),
         notes=spec.notes, tcp_offset=tuple(spec.tcp.offset), description=spec.description, source=source,
@@ -417,14 +407,43 @@ def _without_unknown_keys(model: type[StrictModel], data, where: str = "") -> tu
     return kept, problems, meant
 
 
+@functools.cache
+def robot_file_model(task_name: str) -> type[RobotFile]:
+    """`RobotFile` with `[workspace]` validated by task `task_name`'s model (StackError for an unknown
+    task, ManifestError for one that has no robot workspace)."""
+    task = get_task(task_name, "workspace.task")
+    if task.robot_workspace is None or task.workspace_from_robot is None:
+        raise ManifestError(f"workspace.task: the task '{task_name}' does not say where an arm does it "
+                            "(it registers no robot workspace)", hint="Name a task that does, or leave task out.")
+    return create_model(f"RobotFile_{task_name}", __base__=RobotFile, workspace=(task.robot_workspace, ...))
+
+
+def workspace_from_robot(table: Any) -> Any:
+    """The object a RobotModel holds for a validated `[workspace]` table: its task's."""
+    return get_task(getattr(table, "task", DEFAULT_TASK)).workspace_from_robot(table)  # type: ignore[misc]
+
+
+def task_name(data: object) -> str:
+    """The task a robot file's `[workspace]` names (`task = ...`), else the default task."""
+    table = data.get("workspace") if isinstance(data, dict) else None
+    name = table.get("task") if isinstance(table, dict) else None
+    return name if isinstance(name, str) else DEFAULT_TASK
+
+
 def _schema(data: dict) -> tuple[RobotFile | None, list[Problem]]:
     """The schema-valid file (unknown keys left out) or None, and every schema problem, unknown keys included.
 
     pydantic stops a table at its first unknown key; here every unknown key is named and the rest of
-    the file validated without them, so that one misspelt key does not hide the other problems."""
-    kept, problems, meant = _without_unknown_keys(RobotFile, data)
+    the file validated without them, so that one misspelt key does not hide the other problems. The
+    `[workspace]` table is its task's (`robot_file_model`)."""
     try:
-        return RobotFile.model_validate(kept), problems
+        model = robot_file_model(task_name(data))
+    except ManifestError as error:
+        return None, [Problem(Where(field=("workspace", "task"), label="workspace.task"),
+                              error.message.removeprefix("workspace.task: "), error.hint)]
+    kept, problems, meant = _without_unknown_keys(model, data)
+    try:
+        return model.model_validate(kept), problems
     except ValidationError as error:
         lines = format_validation_error(error, kept)
     # "arm.ready: required field is missing" after "arm: unknown field 'redy' (did you mean 'ready'?)" says it twice

@@ -17,7 +17,7 @@ URDF = Where(field=("urdf",), label="urdf")
 
 
 def training_region(model) -> tuple[np.ndarray, np.ndarray]:
-    """The box the reach recipe draws its goals from (`reach_sim.ReachTask`'s margins around the stacking
+    """The box the reach recipe draws its goals from (`reach_sim.ReachTask`'s margins around the task's
     region), which the reach agents also declare their goal port valid over."""
     from agentpkg.runtime.robots.reach_sim import ReachTask
 
@@ -26,17 +26,10 @@ def training_region(model) -> tuple[np.ndarray, np.ndarray]:
 
 
 def workspace_goals(model) -> list[tuple[str, np.ndarray]]:
-    """Every cube centre of every cell and level, the lift height above each cell, and the eight corners
-    of the region the reach agents are trained on."""
-    ws = model.workspace
-    goals = []
-    for i in range(3):
-        for j in range(3):
-            for k in range(ws.levels):
-                goals.append((f"cell ({i}, {j}) level {k}", ws.cell_position(i, j, k)))
-            top = ws.cell_position(i, j, 0)
-            top[2] = ws.z_max
-            goals.append((f"cell ({i}, {j}) lift height", top))
+    """The points the arm's task needs reached (its workspace's `goals()`: for stacking, every cube centre
+    of every cell and level and the lift height above each cell), and the eight corners of the region
+    the reach agents are trained on."""
+    goals = list(model.workspace.goals())
     low, high = training_region(model)
     for x, near in ((low[0], "near"), (high[0], "far")):
         for y, side in ((low[1], "right"), (high[1], "left")):

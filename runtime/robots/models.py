@@ -2,7 +2,7 @@
 
 A `RobotModel` (the URDF, the arm joints in order, limits, the TCP, the gripper joints and widths,
 the ready configuration with the gripper pointing down, where the base sits on the table and the
-stacking workspace) is built from a robot description, `robot.toml` beside a URDF
+workspace of its task, made by the task from the file's `[workspace]`) is built from a robot description, `robot.toml` beside a URDF
 (`runtime.robots.description`, docs/robots.md): no arm is written in Python. Link lengths are
 never repeated here: FK comes from the URDF (`RobotModel.chain`).
 
@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,45 +25,6 @@ from agentpkg.runtime.robots.kinematics import KinematicChain
 
 SHIPPED_DIR = Path(__file__).parent / "descriptions"
 ROBOT_FILE = "robot.toml"
-
-
-@dataclass(frozen=True)
-class Workspace:
-    """The 3x3 stacking grid in base_link: cell centres at centre + (i-1, j-1) * pitch, i, j in 0..2.
-
-    Cube centres on level k (0-based) are at z = (k + 0.5) * cube_size; the highest TCP goal the
-    task uses is the top of a 3-cube stack plus `lift_clearance`.
-    """
-
-    center: tuple[float, float]
-    pitch: float
-    cube_size: float = 0.05
-    levels: int = 3
-    lift_clearance: float = 0.1
-
-    def cell_position(self, i: int, j: int, level: int = 0) -> np.ndarray:
-        return np.array([
-            self.center[0] + (i - 1) * self.pitch,
-            self.center[1] + (j - 1) * self.pitch,
-            (level + 0.5) * self.cube_size,
-        ])
-
-    @property
-    def z_max(self) -> float:
-        return self.levels * self.cube_size + self.lift_clearance
-
-    def stacking_box(self) -> tuple[np.ndarray, np.ndarray]:
-        """The region TCP goals of the stacking task fall in: cell centres ± half a cube, cube-centre
-        height on the table up to the lift height."""
-        half = self.pitch + self.cube_size / 2
-        low = np.array([self.center[0] - half, self.center[1] - half, self.cube_size / 2])
-        high = np.array([self.center[0] + half, self.center[1] + half, self.z_max])
-        return low, high
-
-    def goal_box(self, margin: float = 0.05, z_margin: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
-        """The stacking box and a little beyond: where reach agents are trained and declared valid."""
-        low, high = self.stacking_box()
-        return low - np.array([margin, margin, 0.0]), high + np.array([margin, margin, z_margin])
 
 
 @dataclass(frozen=True, eq=False)  # compared and hashed by identity: get_robot caches one per file
@@ -82,7 +44,7 @@ class RobotModel:
     gripper_width_open: float  # m between the pads
     gripper_width_closed: float
     finger_force: float
-    workspace: Workspace
+    workspace: Any  # its task's, from robot.toml's [workspace] (runtime.tasks: goals(), task_box(), goal_box())
     # Where base_link sits in the world whose z = 0 is the table top.
     base_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     base_orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)

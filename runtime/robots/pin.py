@@ -142,8 +142,9 @@ def _urdf_root(path: Path) -> ET.Element:
 def canonical_description(robot) -> dict:
     """The canonical form of a robot description: a `RobotModel`, a robot.toml path or its folder."""
     from agentpkg.manifests.base import validate_or_raise
+    from agentpkg.manifests.stack import DEFAULT_TASK
     from agentpkg.manifests.toml_safe import load_toml_file
-    from agentpkg.runtime.robots.description import ROBOT_FILE, RobotFile
+    from agentpkg.runtime.robots.description import ROBOT_FILE, robot_file_model, task_name
     from agentpkg.runtime.robots.urdf_read import urdf_location
 
     source = getattr(robot, "source", None)
@@ -151,10 +152,12 @@ def canonical_description(robot) -> dict:
     if path.is_dir():
         path = path / ROBOT_FILE
     data, _ = load_toml_file(path, "robot file", ManifestError)
-    spec = validate_or_raise(RobotFile, data, str(path), "robot file")
+    spec = validate_or_raise(robot_file_model(task_name(data)), data, str(path), "robot file")
     urdf_path = getattr(robot, "urdf", None) or urdf_location(spec.urdf, path.parent)[0]
-    return {"format": CANONICAL_FORMAT, "robot": _numbers_normalised(spec.model_dump(mode="json")),
-            "urdf": canonical_urdf(_urdf_root(urdf_path))}
+    form = spec.model_dump(mode="json")
+    if form["workspace"].get("task") == DEFAULT_TASK:  # as written before a workspace named its task: same digest
+        del form["workspace"]["task"]
+    return {"format": CANONICAL_FORMAT, "robot": _numbers_normalised(form), "urdf": canonical_urdf(_urdf_root(urdf_path))}
 
 
 FORM_DEPTH_MAX = 32

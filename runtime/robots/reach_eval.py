@@ -27,7 +27,7 @@ class ReachNode(Protocol):
 
 
 def stacking_goals(model: RobotModel, episodes: int, seed: int) -> np.ndarray:
-    low, high = model.workspace.stacking_box()
+    low, high = model.workspace.task_box()
     return np.random.default_rng(seed).uniform(low, high, (episodes, 3))
 
 

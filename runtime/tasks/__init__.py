@@ -1,6 +1,7 @@
 """Tasks a stack can run: each a plugin, found by entry point under `agentpkg.tasks`.
 
-A task owns what the core passes on unread: the stack's `[workspace]` table (its pydantic model),
+A task owns what the core passes on unread: the stack's `[workspace]` table (its pydantic model)
+and a robot file's (where the arm does the task, `robot_workspace`),
 one trial (a trials file's `[[trial]]`, validated by its model, and the trial object every node's
 `reset` gets in `Episode.trial`), how trials are drawn, and the goal shapes it knows. The core
 (`runtime.nodes.base`, `manifests.stack`, `runtime.session`, the scheduler) names none of these:
@@ -41,6 +42,10 @@ class TaskInfo:
     random_trials: Callable[[int, int, tuple[str, ...]], list]  # (n, seed, shapes), reproducibly drawn
     parse_shapes: Callable[[str], tuple[str, ...]]  # `--shapes a,b` validated, or a ConfigError
     shapes: tuple[str, ...]  # the goal shapes `random_trials` can draw
+    # A robot file's [workspace] table (`runtime.robots.description`), and the object a RobotModel holds
+    # made from it: `goals()`, `task_box()` and `goal_box(margin, z_margin)` (runtime/tasks/stacking/workspace.py)
+    robot_workspace: type[BaseModel] | None = None
+    workspace_from_robot: Callable[[Any], Any] | None = None
 
     @functools.cached_property
     def _tables(self) -> type[BaseModel]:

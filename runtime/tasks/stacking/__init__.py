@@ -5,7 +5,7 @@ Registered as the `stacking` task (`agentpkg.tasks` entry point, `TASK`). It own
 and reading (`trials`) and the physics world's judge (`judge`); the discrete grid world it shares
 with the high level's training (`grid`) and its stack world (`grid_node`, world kind `grid`); the
 high level's ports (`high_ports`) and the logic nodes `perception`, `stacking_middle` (`middle`) and
-`planner` (`planner`, `planner_node`). The PyBullet world's physics and grasp assist, which any task
+`planner` (`planner`, `planner_node`); a robot file's `[workspace]` (`workspace`). The PyBullet world's physics and grasp assist, which any task
 with bodies could use, are `runtime.worlds.pybullet_world` and `runtime.worlds.grasp_assist`.
 """
 from __future__ import annotations
@@ -14,6 +14,7 @@ from agentpkg.runtime.tasks import TaskInfo
 from agentpkg.runtime.tasks.stacking import grid, trials
 from agentpkg.runtime.tasks.stacking.schema import TrialSpec, WorkspaceSpec
 from agentpkg.runtime.tasks.stacking.trial import Trial
+from agentpkg.runtime.tasks.stacking.workspace import RobotWorkspace, Workspace
 
 TASK = TaskInfo(
     name="stacking",
@@ -27,4 +28,6 @@ TASK = TaskInfo(
     random_trials=trials.random_trials,
     parse_shapes=trials.parse_shapes,
     shapes=grid.SHAPES,
+    robot_workspace=RobotWorkspace,
+    workspace_from_robot=Workspace.of,
 )
