@@ -33,7 +33,7 @@ from __future__ import annotations
 import re
 import unicodedata
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, TypeAlias
 
 AGENT_NAME_MAX = 64
 IDENTIFIER_MAX = 128
@@ -158,7 +158,16 @@ _FIELD_CHECKS: dict[str, Callable[[str], str]] = {
 }
 
 if TYPE_CHECKING:  # what mypy sees: Annotated[str, AfterValidator(check)] is a str
-    AgentName = Identifier = NodeName = RobotName = MetricName = LogicName = Label = FilePath = Text = ShortText = str
+    AgentName: TypeAlias = str
+    Identifier: TypeAlias = str
+    NodeName: TypeAlias = str
+    RobotName: TypeAlias = str
+    MetricName: TypeAlias = str
+    LogicName: TypeAlias = str
+    Label: TypeAlias = str
+    FilePath: TypeAlias = str
+    Text: TypeAlias = str
+    ShortText: TypeAlias = str
 else:
     def __getattr__(name: str) -> object:
         if name not in _FIELD_CHECKS:

@@ -22,6 +22,7 @@ from agentpkg.manifests.manifest import AgentManifest
 from agentpkg.manifests.package_io.sandbox import RunResult, run_untrusted
 from agentpkg.manifests.policy_runner import action_bounds, apply_transform, feeds_for, input_layout, output_layout
 from agentpkg.manifests.port_types import PORT_TYPES
+from agentpkg.manifests.problems import Problem, Where
 
 if TYPE_CHECKING:
     import onnx
@@ -52,14 +53,14 @@ def _show(dims: list) -> str:
 class GraphReport:
     """What verifying the graph found: `problems` refuse the package, `warnings` are shown."""
 
-    problems: list[str] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
+    problems: list[Problem] = field(default_factory=list)
+    warnings: list[Problem] = field(default_factory=list)
 
 
 Runner = Callable[[bytes, dict, str], RunResult]
 
 
-def check_onnx_graph(manifest: AgentManifest, model_bytes: bytes, source: str) -> list[str]:
+def check_onnx_graph(manifest: AgentManifest, model_bytes: bytes, source: str) -> list[Problem]:
     """Every disagreement between the ONNX graph and the manifest, as messages; [] if none."""
     return inspect_onnx_graph(manifest, model_bytes, source).problems
 
@@ -74,11 +75,11 @@ def inspect_onnx_graph(manifest: AgentManifest, model_bytes: bytes, source: str,
 
     from agentpkg.manifests.onnx_rules import graph_problems
 
-    where = f"{source}: {manifest.policy.file}"
+    where = Where(file=manifest.policy.file, label=f"{source}: {manifest.policy.file}")
     try:
         model = onnx.load_model_from_string(model_bytes)
     except Exception as error:  # onnx raises DecodeError and friends; any of them means unreadable
-        return GraphReport([f"{where}: not a readable ONNX model ({type(error).__name__})"])
+        return GraphReport([Problem(where, f"not a readable ONNX model ({type(error).__name__})")])
     problems = graph_problems(model, where)
     if any("external data" in p for p in problems):
         return GraphReport(problems)
@@ -86,14 +87,14 @@ def inspect_onnx_graph(manifest: AgentManifest, model_bytes: bytes, source: str,
         try:
             onnx.checker.check_model(model)
         except onnx.checker.ValidationError as error:
-            problems.append(f"{where}: the ONNX checker refuses the model: {str(error).splitlines()[0]}")
+            problems.append(Problem(where, f"the ONNX checker refuses the model: {str(error).splitlines()[0]}"))
     problems += _layout_problems(manifest, model, where)
     if problems:
         return GraphReport(problems)
     return _run_sampled(manifest, model_bytes, where, run)
 
 
-def _layout_problems(manifest: AgentManifest, model: onnx.ModelProto, where: str) -> list[str]:
+def _layout_problems(manifest: AgentManifest, model: onnx.ModelProto, where: Where) -> list[Problem]:
     problems = []
     initializers = {i.name for i in model.graph.initializer}
     graph_inputs = {i.name: i for i in model.graph.input if i.name not in initializers}
@@ -103,8 +104,8 @@ def _layout_problems(manifest: AgentManifest, model: onnx.ModelProto, where: str
     for policy_input in manifest.policy.inputs:
         info = graph_inputs.get(policy_input.name)
         if info is None:
-            problems.append(f"{where}: the manifest feeds ONNX input '{policy_input.name}', which the graph does not "
-                            f"have{did_you_mean(policy_input.name, graph_inputs)} (graph inputs: {', '.join(graph_inputs)})")
+            problems.append(Problem(where, f"the manifest feeds ONNX input '{policy_input.name}', which the graph does not "
+                            f"have{did_you_mean(policy_input.name, graph_inputs)} (graph inputs: {', '.join(graph_inputs)})"))
             continue
         shape, dtype = input_layout(manifest, policy_input.name)
         problems += _compare_tensor(where, f"input '{policy_input.name}'", info, shape, dtype,
@@ -114,37 +115,37 @@ def _layout_problems(manifest: AgentManifest, model: onnx.ModelProto, where: str
         for kind, name, found in (("input", binding.input, graph_inputs), ("output", binding.output, graph_outputs)):
             info = found.get(name)
             if info is None:
-                problems.append(f"{where}: policy.state feeds recurrent state '{port.name}' through ONNX {kind} "
+                problems.append(Problem(where, f"policy.state feeds recurrent state '{port.name}' through ONNX {kind} "
                                 f"'{name}', which the graph does not have{did_you_mean(name, found)} (graph "
-                                f"{kind}s: {', '.join(found)})")
+                                f"{kind}s: {', '.join(found)})"))
             else:
                 problems += _compare_tensor(where, f"{kind} '{name}'", info, list(port.shape), port.dtype,
                                             f"recurrent state {port.name}")
     for name in sorted(set(graph_inputs) - declared):
-        problems.append(f"{where}: the graph has input '{name}' that no manifest policy input feeds")
+        problems.append(Problem(where, f"the graph has input '{name}' that no manifest policy input feeds"))
     info = graph_outputs.get(manifest.policy.output)
     if info is None:
-        problems.append(f"{where}: no ONNX output named '{manifest.policy.output}'"
-                        f"{did_you_mean(manifest.policy.output, graph_outputs)} (graph outputs: {', '.join(graph_outputs)})")
+        problems.append(Problem(where, f"no ONNX output named '{manifest.policy.output}'"
+                        f"{did_you_mean(manifest.policy.output, graph_outputs)} (graph outputs: {', '.join(graph_outputs)})"))
     else:
         problems += _compare_tensor(where, f"output '{manifest.policy.output}'", info, output_layout(manifest),
                                     "float32", f"action port {manifest.policy.action} ({manifest.policy.transform})")
     return problems
 
 
-def _compare_tensor(where: str, what: str, info, shape: list[int], dtype: str, declared_by: str) -> list[str]:
+def _compare_tensor(where: Where, what: str, info, shape: list[int], dtype: str, declared_by: str) -> list[Problem]:
     problems = []
     dims = _dims(info)
     expected = ["B", *shape]
     got_dtype = _ONNX_DTYPES.get(info.type.tensor_type.elem_type, f"onnx type {info.type.tensor_type.elem_type}")
     if got_dtype != dtype:
-        problems.append(f"{where}: {what} has dtype {got_dtype}, but {declared_by} declare {dtype}")
+        problems.append(Problem(where, f"{what} has dtype {got_dtype}, but {declared_by} declare {dtype}"))
     if len(dims) != len(expected) or [d for d in dims[1:]] != shape:
-        problems.append(f"{where}: {what} has shape {_show(dims)}, but {declared_by} declare {_show(expected)} "
-                        "(batch first)")
+        problems.append(Problem(where, f"{what} has shape {_show(dims)}, but {declared_by} declare {_show(expected)} "
+                        "(batch first)"))
     elif isinstance(dims[0], int) and dims[0] != 0:
-        problems.append(f"{where}: {what} has a fixed batch size {dims[0]}; export it with a dynamic batch axis "
-                        "(dynamic_axes={'<name>': {0: 'batch'}})")
+        problems.append(Problem(where, f"{what} has a fixed batch size {dims[0]}; export it with a dynamic batch axis "
+                        "(dynamic_axes={'<name>': {0: 'batch'}})"))
     return problems
 
 
@@ -177,27 +178,27 @@ def sample_inputs(manifest: AgentManifest, batch: int, rng: np.random.Generator)
     return values
 
 
-def _run_sampled(manifest: AgentManifest, model_bytes: bytes, where: str, run: Runner) -> GraphReport:
+def _run_sampled(manifest: AgentManifest, model_bytes: bytes, where: Where, run: Runner) -> GraphReport:
     batch = sample_batch(manifest)
     if batch < 1:
         size = _sample_size(manifest)
-        return GraphReport([f"{where}: one sample of the declared ports holds {size} values, over the "
-                            f"verification limit of {MAX_SAMPLE_ELEMENTS}; refused (declare smaller ports)"])
+        return GraphReport([Problem(where, f"one sample of the declared ports holds {size} values, over the "
+                            f"verification limit of {MAX_SAMPLE_ELEMENTS}; refused (declare smaller ports)")])
     values = sample_inputs(manifest, batch, np.random.default_rng(0))
     result = run(model_bytes, feeds_for(manifest, values, batch), manifest.policy.output)
     raw = result.output
     if result.problem is not None or raw is None:  # a RunResult holds one or the other
-        return GraphReport([f"{where}: {result.problem}"])
+        return GraphReport([Problem(where, f"{result.problem}")])
     expected = (batch, *output_layout(manifest))
     if raw.shape != expected:
-        return GraphReport([f"{where}: on a batch of {batch} the model returned shape {list(raw.shape)}, "
-                            f"expected {list(expected)}"])
+        return GraphReport([Problem(where, f"on a batch of {batch} the model returned shape {list(raw.shape)}, "
+                            f"expected {list(expected)}")])
     if not np.all(np.isfinite(raw)):
-        return GraphReport([f"{where}: the model returned NaN or infinite values on inputs inside the declared ranges"])
+        return GraphReport([Problem(where, "the model returned NaN or infinite values on inputs inside the declared ranges")])
     return GraphReport(warnings=_range_warnings(manifest, raw, where))
 
 
-def _range_warnings(manifest: AgentManifest, raw: np.ndarray, where: str) -> list[str]:
+def _range_warnings(manifest: AgentManifest, raw: np.ndarray, where: Where) -> list[Problem]:
     """Actions outside the declared range on sampled inputs: legal, but a consumer may refuse them."""
     action = manifest.action_port
     bounds = action_bounds(manifest)
@@ -210,7 +211,7 @@ def _range_warnings(manifest: AgentManifest, raw: np.ndarray, where: str) -> lis
     outside = (actions < low - slack) | (actions > high + slack)
     if not outside.any():
         return []
-    return [f"{where}: on {raw.shape[0]} sampled inputs, {int(outside.sum())} of {outside.size} action values of "
+    return [Problem(where, f"on {raw.shape[0]} sampled inputs, {int(outside.sum())} of {outside.size} action values of "
             f"port '{action.name}' fall outside its declared range {list(action.range)} after the "
             f"'{manifest.policy.transform}' transform (seen {float(actions.min()):.3g} .. {float(actions.max()):.3g}); "
-            "clip them in the graph, or use transform = \"clip\""]
+            "clip them in the graph, or use transform = \"clip\"")]

@@ -22,6 +22,8 @@ import onnx
 import onnx.numpy_helper
 from onnx import external_data_helper
 
+from agentpkg.manifests.problems import Problem, Where
+
 # Why each group is here: see the module docstring. Anything not listed is refused by name.
 ALLOWED_OPS = frozenset({
     # linear layers and convolutions
@@ -53,19 +55,19 @@ MAX_SHAPE_ELEMENTS = 1 << 28  # a constant shape asking for more (1 GiB of float
 MAX_SUBGRAPH_DEPTH = 4  # how deep the walk goes to name what is inside; any subgraph is refused anyway
 
 
-def graph_problems(model: onnx.ModelProto, where: str) -> list[str]:
+def graph_problems(model: onnx.ModelProto, where: Where) -> list[Problem]:
     """Every way the parsed model leaves what a feed-forward policy needs, as messages; [] if none."""
     if any(external_data_helper.uses_external_data(t) for t in external_data_helper._get_all_tensors(model)):
-        return [f"{where}: the model keeps tensors in external data files; refused "
-                "(export with all weights inside the .onnx file)"]
+        return [Problem(where, "the model keeps tensors in external data files; refused "
+                "(export with all weights inside the .onnx file)")]
     problems = _opset_problems(model, where)
     if len(model.functions):
         names = ", ".join(f"{f.domain}.{f.name}" if f.domain else f.name for f in model.functions)
-        problems.append(f"{where}: the model defines local functions ({names}); refused "
-                        "(export without custom functions, e.g. torch.onnx.export(..., dynamo=False))")
+        problems.append(Problem(where, f"the model defines local functions ({names}); refused "
+                        "(export without custom functions, e.g. torch.onnx.export(..., dynamo=False))"))
     nodes = list(_walk(model.graph, where, problems))
     if len(nodes) > MAX_NODES:
-        problems.append(f"{where}: the graph has {len(nodes)} nodes, over the limit of {MAX_NODES}; refused")
+        problems.append(Problem(where, f"the graph has {len(nodes)} nodes, over the limit of {MAX_NODES}; refused"))
     seen = set()
     for node, depth in nodes:
         problem = _node_problem(node, depth)
@@ -74,26 +76,26 @@ def graph_problems(model: onnx.ModelProto, where: str) -> list[str]:
             seen.add((node.op_type, node.domain))
             count = sum(1 for n, _ in nodes if n.op_type == node.op_type and n.domain == node.domain)
             more = f" (and {count - 1} more)" if count > 1 else ""
-            problems.append(f"{where}: node '{_name(node)}'{more}: {problem}")
+            problems.append(Problem(where, f"node '{_name(node)}'{more}: {problem}"))
     problems += _initializer_problems(model, nodes, where)
     problems += _constant_shape_problems(model, nodes, where)
     return problems
 
 
-def _opset_problems(model: onnx.ModelProto, where: str) -> list[str]:
+def _opset_problems(model: onnx.ModelProto, where: Where) -> list[Problem]:
     problems = []
     low, high = OPSETS
     for opset in model.opset_import:
         if opset.domain not in ("", "ai.onnx"):
-            problems.append(f"{where}: the model imports the custom operator domain '{opset.domain}'; refused "
-                            "(only the standard ONNX operators are allowed)")
+            problems.append(Problem(where, f"the model imports the custom operator domain '{opset.domain}'; refused "
+                            "(only the standard ONNX operators are allowed)"))
         elif not low <= opset.version <= high:
-            problems.append(f"{where}: ONNX opset {opset.version} is outside the accepted {low}..{high} "
-                            f"(export with opset_version={min(max(opset.version, low), high)})")
+            problems.append(Problem(where, f"ONNX opset {opset.version} is outside the accepted {low}..{high} "
+                            f"(export with opset_version={min(max(opset.version, low), high)})"))
     return problems
 
 
-def _walk(graph: onnx.GraphProto, where: str, problems: list[str]):
+def _walk(graph: onnx.GraphProto, where: Where, problems: list[Problem]):
     """(node, depth) for the graph and the subgraphs in its nodes' attributes, without recursion."""
     stack = [(graph, 0)]
     too_deep = False
@@ -109,8 +111,8 @@ def _walk(graph: onnx.GraphProto, where: str, problems: list[str]):
                     else:
                         stack.append((sub, depth + 1))
     if too_deep:
-        problems.append(f"{where}: subgraphs nest deeper than {MAX_SUBGRAPH_DEPTH} levels; refused "
-                        "(a feed-forward policy has none)")
+        problems.append(Problem(where, f"subgraphs nest deeper than {MAX_SUBGRAPH_DEPTH} levels; refused "
+                        "(a feed-forward policy has none)"))
 
 
 def _node_problem(node: onnx.NodeProto, depth: int) -> str | None:
@@ -140,26 +142,26 @@ def _elements(tensor: onnx.TensorProto) -> int:
     return count
 
 
-def _initializer_problems(model: onnx.ModelProto, nodes, where: str) -> list[str]:
+def _initializer_problems(model: onnx.ModelProto, nodes, where: Where) -> list[Problem]:
     problems = []
     if len(model.graph.sparse_initializer):
-        problems.append(f"{where}: the model has sparse initializers; refused (store weights as dense tensors)")
+        problems.append(Problem(where, "the model has sparse initializers; refused (store weights as dense tensors)"))
     tensors = list(model.graph.initializer)
     for node, _ in nodes:
         for attribute in node.attribute:
             if attribute.type == onnx.AttributeProto.TENSOR:
                 tensors.append(attribute.t)
             elif attribute.type == onnx.AttributeProto.SPARSE_TENSOR:
-                problems.append(f"{where}: node '{_name(node)}' holds a sparse tensor; refused")
+                problems.append(Problem(where, f"node '{_name(node)}' holds a sparse tensor; refused"))
     total = sum(_elements(t) for t in tensors)
     if total > MAX_INITIALIZER_ELEMENTS:
         biggest = max(tensors, key=_elements)
-        problems.append(f"{where}: the weights and constants hold {total} elements, over the limit of "
-                        f"{MAX_INITIALIZER_ELEMENTS} (largest: '{biggest.name}', {_elements(biggest)} elements); refused")
+        problems.append(Problem(where, f"the weights and constants hold {total} elements, over the limit of "
+                        f"{MAX_INITIALIZER_ELEMENTS} (largest: '{biggest.name}', {_elements(biggest)} elements); refused"))
     return problems
 
 
-def _constant_shape_problems(model: onnx.ModelProto, nodes, where: str) -> list[str]:
+def _constant_shape_problems(model: onnx.ModelProto, nodes, where: Where) -> list[Problem]:
     """Expand / ConstantOfShape to a constant shape too big to ever run: refused by name, early.
 
     Shapes computed at run time are bounded by the sandbox's memory limit instead.
@@ -181,6 +183,6 @@ def _constant_shape_problems(model: onnx.ModelProto, nodes, where: str) -> list[
         for d in onnx.numpy_helper.to_array(shape).reshape(-1).tolist():
             count *= max(int(d), 1)
         if count > MAX_SHAPE_ELEMENTS:
-            problems.append(f"{where}: node '{_name(node)}' ({node.op_type}) asks for a tensor of {count} elements, "
-                            f"over the limit of {MAX_SHAPE_ELEMENTS}; refused")
+            problems.append(Problem(where, f"node '{_name(node)}' ({node.op_type}) asks for a tensor of {count} elements, "
+                            f"over the limit of {MAX_SHAPE_ELEMENTS}; refused"))
     return problems

@@ -43,6 +43,7 @@ import onnxruntime as ort
 
 from agentpkg.manifests.errors import InterfaceMismatch
 from agentpkg.manifests.port_check import check_keys, check_range, convert, refuse
+from agentpkg.manifests.problems import NOWHERE, Problem
 from agentpkg.manifests.runner_plan import InputPlan, PortPlan, RunnerPlan, StatePlan
 
 if TYPE_CHECKING:
@@ -253,21 +254,22 @@ class PolicyRunner:
         return {layout.name: layout.feed(values, rows) for layout in self.layouts}
 
     def check(self, observation: object, *, strict: bool = False
-              ) -> tuple[dict[str, np.ndarray], int | None, list[str]]:
+              ) -> tuple[dict[str, np.ndarray], int | None, list[Problem]]:
         """(the values as arrays of their ports' dtypes, the batch size or None for one sample, every problem).
 
         `observation` is a dict {input port: value} or, for an agent with one input port, the value;
         with `strict`, values outside a port's declared range are problems too.
         """
         ports, names = self.ports, [p.name for p in self.ports]
+        problems: list[Problem] = []
         if isinstance(observation, Mapping):
             problems = check_keys(names, observation.keys())
             values = {str(k): v for k, v in observation.items()}
         elif len(ports) == 1:
-            problems, values = [], {names[0]: observation}
+            values = {names[0]: observation}
         else:
-            return {}, None, [f"got {type(observation).__name__}, but this agent has {len(ports)} input ports "
-                              f"({', '.join(names)}): pass a dict {{port name: array}}"]
+            return {}, None, [Problem(NOWHERE, f"got {type(observation).__name__}, but this agent has {len(ports)} "
+                                      f"input ports ({', '.join(names)}): pass a dict {{port name: array}}")]
         arrays: dict[str, np.ndarray] = {}
         batches: dict[str, int | None] = {}
         for port in ports:
@@ -280,7 +282,8 @@ class PolicyRunner:
                     check_range(port, arrays[port.name], problems)
         if len(set(batches.values())) > 1:
             shown = ", ".join(f"{n}: {'one sample' if b is None else f'a batch of {b}'}" for n, b in batches.items())
-            problems.append(f"the ports disagree on the batch ({shown}); give every port the same leading axis")
+            problems.append(Problem(NOWHERE, f"the ports disagree on the batch ({shown}); give every port the same "
+                                    "leading axis"))
         return arrays, next(iter(batches.values()), None), problems
 
     def run(self, feeds: dict[str, np.ndarray]) -> np.ndarray:

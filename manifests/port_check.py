@@ -11,12 +11,13 @@ of an agent's policy; the fast path there only decides whether they are needed.
 """
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agentpkg.manifests.errors import InterfaceMismatch, did_you_mean
+from agentpkg.manifests.problems import Problem, Where
 from agentpkg.manifests.runner_plan import PortPlan
 
 if TYPE_CHECKING:
@@ -45,7 +46,7 @@ def _shown(value: object) -> str:
     return f"{type(value).__name__} {text[:60] + '...' if len(text) > 60 else text}"
 
 
-def convert(port: AnyPort, value: object, dtype: np.dtype, problems: list[str]) -> tuple[np.ndarray, int | None] | None:
+def convert(port: AnyPort, value: object, dtype: np.dtype, problems: list[Problem]) -> tuple[np.ndarray, int | None] | None:
     """`value` as an array of `dtype` shaped (batch, *port.shape) or port.shape, with its batch size (None: one sample).
 
     Accepted: the port's shape, the flat `[size]`, a scalar for a size-1 port, and the same with a
@@ -54,11 +55,11 @@ def convert(port: AnyPort, value: object, dtype: np.dtype, problems: list[str]) 
     try:
         array = np.asarray(value)
     except (ValueError, TypeError) as error:  # ragged nested lists
-        problems.append(f"{describe(port)}: got {_shown(value)}, which is not an array of numbers ({error})")
+        problems.append(Problem(Where(port=port.name), f"{describe(port)}: got {_shown(value)}, which is not an array of numbers ({error})"))
         return None
     # check the kind before casting: np.asarray("1.5", dtype=float32) would parse the string
     if array.dtype.kind not in "biuf":
-        problems.append(f"{describe(port)}: got {_shown(value)}; expected numbers ({port.dtype})")
+        problems.append(Problem(Where(port=port.name), f"{describe(port)}: got {_shown(value)}; expected numbers ({port.dtype})"))
         return None
     shape, size = tuple(port.shape), port.size
     batch: int | None
@@ -68,20 +69,20 @@ def convert(port: AnyPort, value: object, dtype: np.dtype, problems: list[str]) 
         batch = array.shape[0]
         array = array.reshape(batch, *shape)
     else:
-        problems.append(f"{describe(port)}: got shape {list(array.shape)}; expected {list(shape)} for one "
-                        f"sample or [B, {', '.join(map(str, shape))}] for a batch of B")
+        problems.append(Problem(Where(port=port.name), f"{describe(port)}: got shape {list(array.shape)}; expected {list(shape)} for one "
+                        f"sample or [B, {', '.join(map(str, shape))}] for a batch of B"))
         return None
     if batch == 0:
-        problems.append(f"{describe(port)}: got an empty batch (shape {list(array.shape)})")
+        problems.append(Problem(Where(port=port.name), f"{describe(port)}: got an empty batch (shape {list(array.shape)})"))
         return None
     if dtype.kind in "iu" and array.dtype.kind in "fc" and not np.all(np.isfinite(array) & (array == np.round(array))):
-        problems.append(f"{describe(port)}: got {_shown(value)}; expected integers ({port.dtype})")
+        problems.append(Problem(Where(port=port.name), f"{describe(port)}: got {_shown(value)}; expected integers ({port.dtype})"))
         return None
     if dtype.kind in "iu" and array.dtype != dtype and array.size and not _fits_integers(array, dtype):
         info = np.iinfo(dtype)
         bad = np.argwhere((array < info.min) | (array > info.max))[0].tolist()
-        problems.append(f"{describe(port)}: value {array[tuple(bad)]:g} at index {bad} does not fit {dtype} "
-                        f"({info.min}..{info.max})")
+        problems.append(Problem(Where(port=port.name), f"{describe(port)}: value {array[tuple(bad)]:g} at index {bad} does not fit {dtype} "
+                        f"({info.min}..{info.max})"))
         return None
     if array.dtype.kind == "f" and array.dtype.itemsize > dtype.itemsize:
         with np.errstate(over="ignore"):  # float64 beyond float32's range becomes inf, refused just below
@@ -93,8 +94,8 @@ def convert(port: AnyPort, value: object, dtype: np.dtype, problems: list[str]) 
     bad = ~np.isfinite(array)
     if bad.any():
         where = np.argwhere(bad)[0].tolist()
-        problems.append(f"{describe(port)}: value at index {where} is {array[tuple(where)]}; inputs must be finite "
-                        f"numbers")
+        problems.append(Problem(Where(port=port.name), f"{describe(port)}: value at index {where} is {array[tuple(where)]}; inputs must be finite "
+                        f"numbers"))
         return None
     return array, batch
 
@@ -107,21 +108,21 @@ def _fits_integers(array: np.ndarray, dtype: np.dtype) -> bool:
     return bool(array.min() >= info.min and array.max() <= info.max)
 
 
-def check_keys(names: list[str], keys: Iterable[object]) -> list[str]:
+def check_keys(names: list[str], keys: Iterable[object]) -> list[Problem]:
     """A missing port and a name that is not a port, each with a did-you-mean."""
     problems = []
     given = [str(k) for k in keys]
     for name in names:
         if name not in given:
             extra = [k for k in given if k not in names]
-            problems.append(f"input port '{name}' is missing{did_you_mean(name, extra)}")
+            problems.append(Problem(Where(port=name), f"input port '{name}' is missing{did_you_mean(name, extra)}"))
     for key in given:
         if key not in names:
-            problems.append(f"'{key}' is not an input port of this agent{did_you_mean(key, names)}")
+            problems.append(Problem(Where(port=str(key)), f"'{key}' is not an input port of this agent{did_you_mean(key, names)}"))
     return problems
 
 
-def check_range(port: AnyPort, array: np.ndarray, problems: list[str]) -> None:
+def check_range(port: AnyPort, array: np.ndarray, problems: list[Problem]) -> None:
     """With `strict`: a value outside the port's declared range is a problem."""
     bounds = port.bounds()
     if bounds is None:
@@ -130,11 +131,11 @@ def check_range(port: AnyPort, array: np.ndarray, problems: list[str]) -> None:
     if outside.any():
         where = np.argwhere(outside)[0].tolist()
         count = int(outside.sum())
-        problems.append(f"{describe(port)}: value {array[tuple(where)]:g} at index {where} is outside the declared "
-                        f"range ({count} value{'s' if count != 1 else ''} outside; strict=True refuses them)")
+        problems.append(Problem(Where(port=port.name), f"{describe(port)}: value {array[tuple(where)]:g} at index {where} is outside the declared "
+                        f"range ({count} value{'s' if count != 1 else ''} outside; strict=True refuses them)"))
 
 
-def refuse(who: str, problems: list[str], ports: list[AnyPort]) -> InterfaceMismatch:
+def refuse(who: str, problems: list[Problem], ports: Sequence[AnyPort]) -> InterfaceMismatch:
     expected = ", ".join(f"{p.name} {list(p.shape)}" for p in ports)
     return InterfaceMismatch(
         f"{who}: act() got {len(problems)} wrong input{'s' if len(problems) != 1 else ''}:", problems=problems,

@@ -62,7 +62,7 @@ class PortPlan:
     name: str
     shape: tuple[int, ...]
     dtype: str
-    range: tuple[Any, Any] | None
+    range: tuple[Any, ...] | None  # (low, high), each a number or one per element
     summary_text: str
     n: int | None = None
     initial: float | list[float] | None = None

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from agentpkg.manifests.errors import AgentpkgError, ManifestError, VerificationError
 from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
 from agentpkg.manifests.package_io.archive import NameSpace, check_file_kind
-from agentpkg.manifests.problems import Problem, Where, problems_of
+from agentpkg.manifests.problems import Problem, Where
 from agentpkg.manifests.rules import VERIFY_RULES  # noqa: F401 (read from here too)
 
 
@@ -70,8 +70,8 @@ def verify_files(files: Mapping[str, bytes], source: str, *, graph_warnings: lis
         from agentpkg.manifests.onnx_policy import inspect_onnx_graph
 
         report = inspect_onnx_graph(manifest, files[manifest.policy.file], source)
-        problems += problems_of(report.problems)
-        warnings = report.warnings
+        problems += report.problems
+        warnings = list(report.warnings)  # each its line (a Problem is a str)
     if problems:
         raise VerificationError(
             f"{source}: {manifest.name} {manifest.version} failed verification ({len(problems)} problem"

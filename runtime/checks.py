@@ -163,8 +163,9 @@ def check_archives(built: BuiltStack) -> list[Problem]:
         try:
             package, _ = verify_path(agent.path)
         except AgentpkgError as error:
-            # one line per agent: its verify problems are the detail of one cause
-            problems.append(Problem(where, f"{error.message} " + "; ".join(error.problems)))
+            # each verify problem in its own line, at this agent's node
+            problems += [Problem(where, f"{error.message} {p}") for p in error.problems] or \
+                [Problem(where, error.message)]
             continue
         if not packs_to(package.files, agent.sha256):  # (also as packed before gzip level 6)
             digest = sha256_hex(pack_files(package.files))

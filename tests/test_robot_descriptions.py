@@ -144,8 +144,8 @@ def test_a_broken_robot_file_lists_every_kinematic_problem_at_once(tmp_path):
     text, problems = str(error), error.problems
     assert "arm.upper[2] (elbow_joint): 3.5 is outside the URDF's own limit 3.14159" in text
     assert "a robot file may narrow a joint's range, not widen it" in text
-    assert "arm.ready is outside the joint limits: elbow_joint = 4 not in [-6.283, 3.5]" not in text  # 4 > 3.5:
-    assert "elbow_joint = 4 not in [-3.14159, 3.5]" in text
+    assert "arm.ready: outside the joint limits: elbow_joint = 4 not in [-6.283, 3.5]" not in text  # 4 > 3.5:
+    assert "arm.ready: outside the joint limits: elbow_joint = 4 not in [-3.14159, 3.5]" in text
     assert re.search(r"arm\.ready: the TCP's z axis is \(.*\) in base_link, [\d.]+ degrees from straight down", text)
     unreachable = [p for p in problems if p.startswith("workspace: cell")]
     assert unreachable and all("is out of reach: gripper-down IK misses it by" in p for p in unreachable)

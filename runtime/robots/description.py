@@ -85,6 +85,7 @@ from agentpkg.manifests.stack import DEFAULT_TASK
 from agentpkg.manifests.toml_safe import load_toml_file
 from agentpkg.runtime.robots.description_checks import DOWN_TOLERANCE, workspace_problems
 from agentpkg.runtime.robots.urdf_read import PYBULLET_DATA, Urdf, mesh_problems, read_urdf, urdf_location
+from agentpkg.runtime.robots.urdf_tree import URDF
 from agentpkg.runtime.tasks import get_task
 
 ROBOT_FILE = "robot.toml"
@@ -186,7 +187,7 @@ def _at(field: tuple[str | int, ...], label: str, message: str) -> Problem:
 
 
 def _limit(i: int, spec: RobotFile, urdf: Urdf, key: str, override: list[float] | None, bound: float,
-           problems: list[str]) -> float:
+           problems: list[Problem]) -> float:
     """One joint's limit: the robot file's override, else the URDF's; nan (and a problem) if neither."""
     name = spec.arm.joints[i]
     joint = urdf.joints[name]
@@ -243,7 +244,7 @@ def _names_problems(spec: RobotFile, urdf: Urdf) -> list[Problem]:
     return problems
 
 
-def _gripper_problems(spec: RobotFile, urdf: Urdf) -> list[str]:
+def _gripper_problems(spec: RobotFile, urdf: Urdf) -> list[Problem]:
     problems = []
     for name in spec.gripper.joints if spec.gripper else []:
         joint = urdf.joints.get(name)
@@ -251,12 +252,12 @@ def _gripper_problems(spec: RobotFile, urdf: Urdf) -> list[str]:
         for key in ("open", "closed"):
             value = getattr(spec.gripper, key)
             if lo is not None and hi is not None and not lo - 1e-9 <= value <= hi + 1e-9:
-                problems.append(f"gripper.{key}: {value:g} is outside {show(name)}'s limits [{lo:g}, {hi:g}] in "
-                                f"{urdf.path.name}")
+                problems.append(_at(("gripper", key), f"gripper.{key}", f"{value:g} is outside {show(name)}'s limits "
+                                    f"[{lo:g}, {hi:g}] in {urdf.path.name}"))
     return problems
 
 
-def _arm_limits(spec: RobotFile, urdf: Urdf, problems: list[str], check_ready: bool = True) -> dict[str, np.ndarray]:
+def _arm_limits(spec: RobotFile, urdf: Urdf, problems: list[Problem], check_ready: bool = True) -> dict[str, np.ndarray]:
     """lower, upper, velocity, effort per arm joint: nan where a joint is unknown or has no usable limit."""
     arm, n = spec.arm, len(spec.arm.joints)
     limits = {}
@@ -266,13 +267,13 @@ def _arm_limits(spec: RobotFile, urdf: Urdf, problems: list[str], check_ready: b
     lower, upper = limits["lower"], limits["upper"]
     inverted = [f"{arm.joints[i]} ({lower[i]:g} >= {upper[i]:g})" for i in range(n) if lower[i] >= upper[i]]
     if inverted:
-        problems.append(f"arm: lower limits must be below upper ones: {', '.join(inverted)}")
+        problems.append(_at(('arm',), "arm", f"lower limits must be below upper ones: {', '.join(inverted)}"))
     ready = np.array(arm.ready if arm.ready is not None and check_ready else [0.0] * n)
     outside = [f"{arm.joints[i]} = {ready[i]:g} not in [{lower[i]:g}, {upper[i]:g}]" for i in range(n)
                if check_ready and arm.ready is not None and not (np.isnan(lower[i]) or np.isnan(upper[i]))
                and not lower[i] - 1e-9 <= ready[i] <= upper[i] + 1e-9]
     if outside:
-        problems.append(f"arm.ready is outside the joint limits: {'; '.join(outside)}")
+        problems.append(_at(("arm", "ready"), "arm.ready", f"outside the joint limits: {', '.join(outside)}"))
     return limits
 
 
@@ -287,47 +288,47 @@ def _movable_path(urdf: Urdf, tip: str) -> tuple[str, list[str]]:
     return link, [joint.name for joint in reversed(path) if joint.kind != "fixed"]
 
 
-def _chain(spec: RobotFile, urdf: Urdf, problems: list[str]):
+def _chain(spec: RobotFile, urdf: Urdf, problems: list[Problem]):
     """The kinematic chain root -> TCP over the arm joints, or None with the reason in `problems`."""
     from agentpkg.runtime.robots.kinematics import JointsMismatch, KinematicChain
 
     root, movable = _movable_path(urdf, spec.tcp.link)
     if movable != list(spec.arm.joints):
-        problems.append(f"arm.joints: you listed [{', '.join(spec.arm.joints)}], but the URDF's movable joints from "
+        problems.append(_at(('arm', 'joints',), "arm.joints", f"you listed [{', '.join(spec.arm.joints)}], but the URDF's movable joints from "
                         f"{show(root)} to {show(spec.tcp.link)} are [{', '.join(map(show, movable))}]: list exactly "
-                        "the movable joints from the URDF's root to the TCP link, in that order")
+                        "the movable joints from the URDF's root to the TCP link, in that order"))
         return None
     try:
         chain = KinematicChain(urdf.path, spec.tcp.link, list(spec.arm.joints), tip_offset=spec.tcp.offset)
     except JointsMismatch as error:
-        problems.append(f"arm.joints: {error.detail}: list exactly the movable joints from the URDF's root to the TCP "
-                        "link, in that order")
+        problems.append(_at(('arm', 'joints',), "arm.joints", f"{error.detail}: list exactly the movable joints from the URDF's root to the TCP "
+                        "link, in that order"))
         return None
     except ValueError as error:
-        problems.append(f"urdf: the joints between the root and {show(spec.tcp.link)} cannot be read ({error})")
+        problems.append(Problem(URDF, f"the joints between the root and {show(spec.tcp.link)} cannot be read ({error})"))
         return None
     except (TypeError, AttributeError, IndexError) as error:
-        problems.append(f"urdf: the joints between the root and {show(spec.tcp.link)} cannot be read "
+        problems.append(Problem(URDF, f"the joints between the root and {show(spec.tcp.link)} cannot be read "
                         f"({type(error).__name__}: an <origin> or <axis> of the wrong length, or a joint without "
-                        "<parent>/<child>?)")
+                        "<parent>/<child>?)"))
         return None
     if not (np.isfinite(chain._origins).all() and np.isfinite(chain._axes).all()):
-        problems.append(f"urdf: a joint <origin> or <axis> between the root and {show(spec.tcp.link)} is not finite")
+        problems.append(Problem(URDF, f"a joint <origin> or <axis> between the root and {show(spec.tcp.link)} is not finite"))
         return None
     return chain
 
 
-def _ready_points_down(chain, ready: np.ndarray, problems: list[str]) -> None:
+def _ready_points_down(chain, ready: np.ndarray, problems: list[Problem]) -> None:
     _, rot = chain.forward(ready)
     z = rot[:, 2]
     if 1.0 + z[2] > DOWN_TOLERANCE:
         angle = math.degrees(math.acos(max(-1.0, min(1.0, -z[2]))))
-        problems.append(f"arm.ready: the TCP's z axis is ({z[0]:.3f}, {z[1]:.3f}, {z[2]:.3f}) in base_link, "
+        problems.append(_at(('arm', 'ready',), "arm.ready", f"the TCP's z axis is ({z[0]:.3f}, {z[1]:.3f}, {z[2]:.3f}) in base_link, "
                         f"{angle:.1f} degrees from straight down (0, 0, -1): give a ready pose with the tool pointing "
-                        f"down, or a tcp.link whose z axis leaves the tool")
+                        f"down, or a tcp.link whose z axis leaves the tool"))
 
 
-def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems: list[str], check_ready: bool = True):
+def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems: list[Problem], check_ready: bool = True):
     """The RobotModel for a schema-valid file, or None; every problem found is added to `problems`.
 
     Without `check_ready` (`runtime robot ready`, which finds one) the ready pose is neither required
@@ -338,12 +339,12 @@ def build_model(spec: RobotFile, urdf: Urdf, source: Path, sha256: str, problems
     problems += names + _gripper_problems(spec, urdf)
     roll, pitch, yaw = spec.base.rpy
     if roll or pitch:
-        problems.append(f"base.rpy: roll {roll:g} and pitch {pitch:g} must be 0: the base stands on the table "
-                        "(z = 0 of base_link is the table top); only the yaw may turn it")
+        problems.append(_at(('base', 'rpy',), "base.rpy", f"roll {roll:g} and pitch {pitch:g} must be 0: the base stands on the table "
+                        "(z = 0 of base_link is the table top); only the yaw may turn it"))
     limits = _arm_limits(spec, urdf, problems, check_ready)
     if spec.arm.ready is None and check_ready:
-        problems.append(f"arm.ready: required field is missing: `runtime robot ready {show(source, 120)}` finds a pose "
-                        "with the tool pointing down over the workspace, to paste into [arm]")
+        problems.append(_at(('arm', 'ready',), "arm.ready", f"required field is missing: `runtime robot ready {show(source, 120)}` finds a pose "
+                        "with the tool pointing down over the workspace, to paste into [arm]"))
     if any(p.where.field[:2] in (("arm", "joints"), ("tcp", "link")) for p in names):
         return None  # without the chain's joints and tip there is no FK to check the rest with
     chain = _chain(spec, urdf, problems)
@@ -460,13 +461,13 @@ def load_robot_file(path: str | Path, expected_name: str | None = None, check_wo
     data, text = load_toml_file(path, "robot file", ManifestError)
     sha256 = hashlib.sha256(text.encode("utf-8")).hexdigest()
     spec, found = _schema(data)
-    problems: list[str] = list(found)  # Problems, and the later stages' lines (a Problem is its line)
+    problems: list[Problem] = list(found)  # Problems, and the later stages' lines (a Problem is its line)
     if spec is None:
         raise ManifestError(f"{path}: invalid robot file ({len(problems)} problem{'s' if len(problems) != 1 else ''}):",
                             problems=problems, hint=f"Fix the fields above in {path} and try again.")
     if expected_name is not None and spec.name != expected_name:
-        problems.append(f"name: '{show(spec.name)}', but the file was found as '{show(expected_name)}': a robot's "
-                        "folder and its name must agree")
+        problems.append(_at(('name',), "name", f"'{show(spec.name)}', but the file was found as '{show(expected_name)}': a robot's "
+                        "folder and its name must agree"))
     urdf_path, inside = urdf_location(spec.urdf, path.parent)
     urdf = read_urdf(urdf_path, inside, problems)
     model = None

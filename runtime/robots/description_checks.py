@@ -9,11 +9,11 @@ import math
 import numpy as np
 
 from agentpkg.manifests.problems import Problem, Where
+from agentpkg.runtime.robots.urdf_tree import URDF
 
 DOWN_TOLERANCE = 1e-3  # 1 - cos(angle) between the tool axis and straight down: about 2.6 degrees
 IK_TOLERANCE = 1e-3  # m: a workspace goal the gripper-down IK misses by more is unreachable
 WORKSPACE = Where(field=("workspace",), label="workspace")
-URDF = Where(field=("urdf",), label="urdf")
 
 
 def training_region(model) -> tuple[np.ndarray, np.ndarray]:

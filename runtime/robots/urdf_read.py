@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agentpkg.manifests.identifiers import check_file_path, show
-from agentpkg.runtime.robots.urdf_tree import Edge, size_problems, tree_problems
+from agentpkg.manifests.problems import Problem
+from agentpkg.runtime.robots.urdf_tree import URDF, Edge, size_problems, tree_problems
 
 PYBULLET_DATA = "pybullet_data:"
 URDF_MAX_BYTES = 8 * 1024 * 1024
@@ -51,33 +52,33 @@ def urdf_location(urdf: str, folder: Path) -> tuple[Path, Path]:
     return folder / urdf, folder
 
 
-def read_urdf(path: Path, inside: Path, problems: list[str]) -> Urdf | None:
+def read_urdf(path: Path, inside: Path, problems: list[Problem]) -> Urdf | None:
     """The joints and links of the URDF at `path`, or None with the reasons added to `problems`."""
     try:
         real, root = path.resolve(), inside.resolve()
     except OSError as error:
-        problems.append(f"urdf: cannot resolve {show(path, 120)} ({error.strerror or error})")
+        problems.append(Problem(URDF, f"cannot resolve {show(path, 120)} ({error.strerror or error})"))
         return None
     if not real.is_relative_to(root):
-        problems.append(f"urdf: {show(path, 120)} leads outside the robot's folder {show(root, 120)} "
-                        "(a link?): keep the URDF beside robot.toml")
+        problems.append(Problem(URDF, f"{show(path, 120)} leads outside the robot's folder {show(root, 120)} "
+                        "(a link?): keep the URDF beside robot.toml"))
         return None
     if not real.is_file():
-        problems.append(f"urdf: no file at {show(path, 120)}: put the URDF there or fix the path")
+        problems.append(Problem(URDF, f"no file at {show(path, 120)}: put the URDF there or fix the path"))
         return None
     with real.open("rb") as handle:
         raw = handle.read(URDF_MAX_BYTES + 1)
     if len(raw) > URDF_MAX_BYTES:
-        problems.append(f"urdf: {show(path.name)} is over {URDF_MAX_BYTES // (1024 * 1024)} MiB; refused")
+        problems.append(Problem(URDF, f"{show(path.name)} is over {URDF_MAX_BYTES // (1024 * 1024)} MiB; refused"))
         return None
     if b"<!DOCTYPE" in raw or b"<!ENTITY" in raw:
         # entity expansion is how an XML file of a few kilobytes becomes gigabytes in memory
-        problems.append(f"urdf: {show(path.name)} declares a DOCTYPE or ENTITY; URDFs need neither: remove it")
+        problems.append(Problem(URDF, f"{show(path.name)} declares a DOCTYPE or ENTITY; URDFs need neither: remove it"))
         return None
     try:
         root_el = ET.fromstring(raw)
     except ET.ParseError as error:
-        problems.append(f"urdf: {show(path.name)} is not valid XML ({error})")
+        problems.append(Problem(URDF, f"{show(path.name)} is not valid XML ({error})"))
         return None
     joint_els, link_els = root_el.findall("joint"), root_el.findall("link")
     too_many = size_problems(path.name, len(link_els), len(joint_els))
@@ -114,7 +115,7 @@ def _link_of(joint: ET.Element, end: str) -> str:
     return found.get("link", "") if found is not None else ""
 
 
-def mesh_problems(urdf: Urdf, inside: Path) -> list[str]:
+def mesh_problems(urdf: Urdf, inside: Path) -> list[Problem]:
     """Mesh files must be relative paths inside the robot's folder: PyBullet opens whatever is named."""
     problems = []
     for name in sorted(set(urdf.meshes)):
@@ -123,10 +124,10 @@ def mesh_problems(urdf: Urdf, inside: Path) -> list[str]:
         try:
             check_file_path(name, "mesh file")
         except ValueError as error:
-            problems.append(f"urdf: {error}")
+            problems.append(Problem(URDF, f"{error}"))
             continue
         if not (urdf.path.parent / name).resolve().is_relative_to(inside.resolve()):
-            problems.append(f"urdf: mesh file '{show(name)}' leads outside the robot's folder")
+            problems.append(Problem(URDF, f"mesh file '{show(name)}' leads outside the robot's folder"))
     return problems[:20]
 
 

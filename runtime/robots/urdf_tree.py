@@ -20,6 +20,9 @@ from collections import Counter
 from dataclasses import dataclass
 
 from agentpkg.manifests.identifiers import show
+from agentpkg.manifests.problems import Problem, Where
+
+URDF = Where(field=("urdf",), label="urdf")  # the robot file's `urdf` field: where a URDF's problems are
 
 LINKS_MAX = 256
 JOINTS_MAX = 256
@@ -36,13 +39,13 @@ class Edge:
     child: str
 
 
-def size_problems(file: str, links: int, joints: int) -> list[str]:
+def size_problems(file: str, links: int, joints: int) -> list[Problem]:
     """The counts alone: checked before anything is built per joint."""
     return [f"urdf: {show(file)} has {n} {what}, over the limit of {limit}"
             for what, n, limit in (("links", links, LINKS_MAX), ("joints", joints, JOINTS_MAX)) if n > limit]
 
 
-def tree_problems(file: str, joints: list[Edge], links: list[str]) -> list[str]:
+def tree_problems(file: str, joints: list[Edge], links: list[str]) -> list[Problem]:
     """Everything that keeps `joints` over `links` (both in file order) from being one bounded tree."""
     counts = size_problems(file, len(links), len(joints))
     if counts:
@@ -52,25 +55,25 @@ def tree_problems(file: str, joints: list[Edge], links: list[str]) -> list[str]:
     parents: dict[str, list[Edge]] = {}
     for i, joint in enumerate(joints):
         if not joint.name:
-            problems.append(f"urdf: a joint without a name (joint {i + 1} in the file): give every joint a unique name")
+            problems.append(Problem(URDF, f"a joint without a name (joint {i + 1} in the file): give every joint a unique name"))
             continue
         ends = [(end, getattr(joint, end)) for end in ("parent", "child")]
         for end, value in ends:
             if not value:
-                problems.append(f"urdf: joint '{show(joint.name)}' has no <{end} link=\"...\"/>: give it one")
+                problems.append(Problem(URDF, f"joint '{show(joint.name)}' has no <{end} link=\"...\"/>: give it one"))
             elif value not in declared:
-                problems.append(f"urdf: joint '{show(joint.name)}' names {end} link '{show(value)}', which the URDF "
-                                "does not declare: add that <link> or fix the name")
+                problems.append(Problem(URDF, f"joint '{show(joint.name)}' names {end} link '{show(value)}', which the URDF "
+                                "does not declare: add that <link> or fix the name"))
         if joint.parent and joint.parent == joint.child:
-            problems.append(f"urdf: joint '{show(joint.name)}' has link '{show(joint.child)}' as both parent and "
-                            "child: a joint connects two links")
+            problems.append(Problem(URDF, f"joint '{show(joint.name)}' has link '{show(joint.child)}' as both parent and "
+                            "child: a joint connects two links"))
         elif joint.child:
             parents.setdefault(joint.child, []).append(joint)
     for child, edges in parents.items():
         if len(edges) > 1:
-            problems.append(f"urdf: link '{show(child)}' has {len(edges)} parent joints "
+            problems.append(Problem(URDF, f"link '{show(child)}' has {len(edges)} parent joints "
                             f"({', '.join(show(e.name) for e in edges[:8])}): a link hangs from one joint only; "
-                            "remove the others or give them their own child links")
+                            "remove the others or give them their own child links"))
     parent_of = {child: edges[0] for child, edges in parents.items()}
     problems += _cycles(parent_of, links)
     if problems:
@@ -83,12 +86,12 @@ def tree_problems(file: str, joints: list[Edge], links: list[str]) -> list[str]:
     return _depth_problems(parent_of, links, roots[0])
 
 
-def _duplicates(what: str, names: list[str]) -> list[str]:
+def _duplicates(what: str, names: list[str]) -> list[Problem]:
     return [f"urdf: {what} name '{show(name)}' is used {count} times: {what} names must be unique"
             for name, count in Counter(names).items() if count > 1 and name][:8]
 
 
-def _cycles(parent_of: dict[str, Edge], links: list[str]) -> list[str]:
+def _cycles(parent_of: dict[str, Edge], links: list[str]) -> list[Problem]:
     """Each cycle of parent links once, its joints named in order from parent to child."""
     problems, state = [], {}  # link -> "walking" (on the current walk up) or "done"
     for start in links:
@@ -101,14 +104,14 @@ def _cycles(parent_of: dict[str, Edge], links: list[str]) -> list[str]:
             ring = path[path.index(link):]
             names = [show(parent_of[ring_link].name) for ring_link in reversed(ring)]
             shown = " -> ".join(names[:SHOWN_MAX]) + (f" -> ... ({len(names)} joints)" if len(names) > SHOWN_MAX else "")
-            problems.append(f"urdf: the joints {shown} form a cycle (link {show(link)} is its own ancestor): a URDF "
-                            "is a tree; remove one of these joints or give it another child link")
+            problems.append(Problem(URDF, f"the joints {shown} form a cycle (link {show(link)} is its own ancestor): a URDF "
+                            "is a tree; remove one of these joints or give it another child link"))
         for walked in path:
             state[walked] = "done"
     return problems
 
 
-def _depth_problems(parent_of: dict[str, Edge], links: list[str], root: str) -> list[str]:
+def _depth_problems(parent_of: dict[str, Edge], links: list[str], root: str) -> list[Problem]:
     depth: dict[str, int] = {root: 0}
     for start in links:  # no cycles by now: each walk up stops at a link whose depth is known
         path, link = [], start
