@@ -27,6 +27,7 @@ from agentpkg.manifests.claims import compare_claims
 from agentpkg.manifests.errors import AgentpkgError, ConfigError, IntegrityError, NotFound
 from agentpkg.manifests.manifest import AgentManifest
 from agentpkg.manifests.package_io.files import write_atomic
+from agentpkg.manifests.problems import Problem, Where
 from agentpkg.manifests.signatures import CERTIFICATE_KIND, canonical_payload, check_public_key, key_id, verify
 from agentpkg.manifests.toml_safe import load_toml_file
 
@@ -143,37 +144,37 @@ def claim_text(row: dict) -> str:
 # ---- what a stack that requires certificates refuses --------------------------------------------
 
 def certificate_problems(registry, agents: dict, certified_min: dict[str, float] | None = None,
-                         certified_max: dict[str, float] | None = None) -> list[str]:
+                         certified_max: dict[str, float] | None = None) -> list[Problem]:
     """Every reason to refuse the stack's agents (`{node: ResolvedAgent}`): a certificate that is
     missing, failed, badly signed, for another digest, a claim it does not support, or a figure on
     the wrong side of a bar. One line per problem, naming the node and the agent."""
-    problems: list[str] = []
+    problems: list[Problem] = []
     bars = [(m, v, ">=") for m, v in (certified_min or {}).items()] + \
            [(m, v, "<=") for m, v in (certified_max or {}).items()]
     measured_anywhere: set[str] = set()
     unread = 0
     for node, agent in agents.items():
-        who = f"{node} ({agent.name} {agent.version})"
+        who = Where(node=node, label=f"{node} ({agent.name} {agent.version})")
         try:
             view = certificate_view(registry, agent.manifest, agent.sha256)
         except AgentpkgError as error:
-            problems.append(f"{who}: its certificate could not be checked: {error.message}")
+            problems.append(Problem(who, f"its certificate could not be checked: {error.message}"))
             unread += 1
             continue
         fields = view.fields
         if view.status != "verified" or fields is None:  # a verified view has its fields
             what = "no certificate" if view.status == "missing" else "certificate refused"
-            problems += [f"{who}: {what}: {p}" for p in view.problems]
+            problems += [Problem(who, f"{what}: {p}") for p in view.problems]
             unread += 1
             continue
         for run in fields["evaluations"]:
             if run["status"] != "measured":
-                problems.append(f"{who}: the registry's {run['evaluator']} evaluation failed: {run['reason']}")
+                problems.append(Problem(who, f"the registry's {run['evaluator']} evaluation failed: {run['reason']}"))
         if fields["status"] != "measured" and fields.get("reason"):
-            problems.append(f"{who}: the certificate failed: {fields['reason']}")
+            problems.append(Problem(who, f"the certificate failed: {fields['reason']}"))
         for row in view.claims:
             if row["supported"] is False:
-                problems.append(f"{who}: {claim_text(row)} (the certificate does not support the claim)")
+                problems.append(Problem(who, f"{claim_text(row)} (the certificate does not support the claim)"))
         figures = {m: (v, run["evaluator"], run["episodes"]) for run in fields["evaluations"]
                    if run["status"] == "measured" for m, v in run["metrics"].items()}
         measured_anywhere |= set(figures)
@@ -183,13 +184,13 @@ def certificate_problems(registry, agents: dict, certified_min: dict[str, float]
             value, evaluator, episodes = figures[metric]
             if (value < bar) if sense == ">=" else (value > bar):
                 side, key = ("below", "certified_min") if sense == ">=" else ("above", "certified_max")
-                problems.append(f"{who}: certified {metric} {value:.3g} ({evaluator}, {episodes} episodes) is {side} "
-                                f"the stack's [requirements] {key}.{metric} = {bar:g}")
+                problems.append(Problem(who, f"certified {metric} {value:.3g} ({evaluator}, {episodes} episodes) is {side} "
+                                f"the stack's [requirements] {key}.{metric} = {bar:g}"))
     for metric, bar, sense in bars:
         # a bar no certificate measures guards nothing (a typo'd node, the wrong agents): said once,
         # unless some certificates could not be read, whose problems are said already
         if metric not in measured_anywhere and unread == 0:
             key = "certified_min" if sense == ">=" else "certified_max"
-            problems.append(f"[requirements] {key}.{metric}: no agent of the stack has a certificate that "
-                            f"measures {metric}")
+            problems.append(Problem(Where(field=("requirements", key, metric), label=f"[requirements] {key}.{metric}"),
+                                    f"no agent of the stack has a certificate that measures {metric}"))
     return problems

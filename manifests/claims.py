@@ -11,7 +11,8 @@ import math
 from agentpkg.manifests.evaluators import METRICS
 from agentpkg.manifests.manifest import AgentManifest
 
-RELATIVE_TOLERANCE = 0.2  # for times and ratios, which have no binomial noise model
+RELATIVE_TOLERANCE = 0.2  # for times and ratios, which have no binomial noise model, at REFERENCE_EPISODES
+REFERENCE_EPISODES = 50  # a registry's default certification; fewer episodes, a noisier median
 
 
 def higher_is_better(metric: str) -> bool:
@@ -25,14 +26,16 @@ def tolerance(metric: str, claimed: float, episodes: int) -> float:
 
     Fractions: three binomial standard errors at the claimed rate, at least two episodes' worth
     (a claim of 1.00 on 50 goals is supported by 0.96). Times and ratios: 20 % of the claim (plus one
-    40 Hz control tick for median_time_s).
+    40 Hz control tick for median_time_s) at 50 episodes or more, widening as 1/sqrt(episodes) below
+    (a median of 6 episodes of random goals is about three times as noisy as one of 50).
     """
     n = max(episodes, 1)
     if higher_is_better(metric):
         p = min(max(claimed, 0.0), 1.0)
         return max(2.0 / n, 3.0 * math.sqrt(p * (1 - p) / n))
     known = METRICS.get(metric)
-    return RELATIVE_TOLERANCE * abs(claimed) + (known.resolution if known is not None else 0.0)
+    widening = max(1.0, math.sqrt(REFERENCE_EPISODES / n))
+    return RELATIVE_TOLERANCE * widening * abs(claimed) + (known.resolution if known is not None else 0.0)
 
 
 def compare_claims(manifest: AgentManifest, fields: dict | None) -> list[dict]:

@@ -348,13 +348,13 @@ class AgentManifest(StrictModel):
                 elif by_name[port_name].role == "action":
                     at(field, label, f"port '{port_name}' is an action, not an input", port_name)
                 else:
-                    problems += [Problem(Where(field=field, port=port_name), line) for line in
-                                 _input_port_problems(label, policy_input, by_name[port_name])]
+                    problems += _input_port_problems(Where(field=field, port=port_name, label=label), policy_input,
+                                                     by_name[port_name])
             if policy_input.mean is not None:
                 size = sum(by_name[p].size for p in policy_input.ports if p in by_name)
                 if len(policy_input.mean) != size or len(policy_input.std or []) != size:
                     at(field, label, f"mean/std need {size} values")
-        problems += [Problem(Where(field=("policy", "state")), line) for line in _state_problems(self.policy, by_name)]
+        problems += _state_problems(self.policy, by_name)
         action = by_name.get(self.policy.action)
         if action is None:
             at(("policy", "action"), "policy.action",
@@ -438,49 +438,50 @@ class AgentManifest(StrictModel):
         return tomli_w.dumps(_drop_empty(data))
 
 
-def _input_port_problems(where: str, policy_input: PolicyInput, port: Port) -> list[str]:
+def _input_port_problems(where: Where, policy_input: PolicyInput, port: Port) -> list[Problem]:
     """What a port may not do as (part of) an ONNX input: states are bound in policy.state, an image is an
     input of its own, and mean/std normalise float values only."""
     if port.role == "state":
-        return [f"{where}: port '{port.name}' is a recurrent state: bind it in policy.state (port, input, output), "
-                "not in inputs"]
+        return [Problem(where, f"port '{port.name}' is a recurrent state: bind it in policy.state (port, input, "
+                               "output), not in inputs")]
     problems = []
     if port.type == "image" and len(policy_input.ports) > 1:
-        problems.append(f"{where}: port '{port.name}' is an image: it feeds an ONNX input of its own, never "
-                        "concatenated with other ports")
+        problems.append(Problem(where, f"port '{port.name}' is an image: it feeds an ONNX input of its own, never "
+                        "concatenated with other ports"))
     if policy_input.mean is not None and port.dtype not in ("float32", "float64"):
-        problems.append(f"{where}: mean/std normalise float inputs, and port '{port.name}' is {port.dtype}: "
-                        "normalise inside the graph instead")
+        problems.append(Problem(where, f"mean/std normalise float inputs, and port '{port.name}' is {port.dtype}: "
+                        "normalise inside the graph instead"))
     return problems
 
 
-def _state_problems(policy: Policy, by_name: dict[str, Port]) -> list[str]:
+def _state_problems(policy: Policy, by_name: dict[str, Port]) -> list[Problem]:
     """Every recurrent state port bound once, to an ONNX input and an output of its own."""
     problems = []
     bound: list[str] = []
     inputs = [i.name for i in policy.inputs]
     outputs = [policy.output]
     for i, binding in enumerate(policy.state or []):
-        where = f"policy.state[{i}] ({binding.port})"
+        where = Where(field=("policy", "state", i), port=binding.port, label=f"policy.state[{i}] ({binding.port})")
         port = by_name.get(binding.port)
         if port is None:
-            problems.append(f"{where}: no port named '{binding.port}'{did_you_mean(binding.port, by_name)}")
+            problems.append(Problem(where, f"no port named '{binding.port}'{did_you_mean(binding.port, by_name)}"))
         elif port.role != "state":
-            problems.append(f"{where}: port '{binding.port}' has role '{port.role}'; a recurrent state is a "
-                            "recurrent_state port with role 'state'")
+            problems.append(Problem(where, f"port '{binding.port}' has role '{port.role}'; a recurrent state is a "
+                            "recurrent_state port with role 'state'"))
         if binding.port in bound:
-            problems.append(f"{where}: port '{binding.port}' is bound twice")
+            problems.append(Problem(where, f"port '{binding.port}' is bound twice"))
         if binding.input in inputs:
-            problems.append(f"{where}: ONNX input '{binding.input}' is fed by another entry already")
+            problems.append(Problem(where, f"ONNX input '{binding.input}' is fed by another entry already"))
         if binding.output in outputs:
-            problems.append(f"{where}: ONNX output '{binding.output}' is read already (the action, or another state)")
+            problems.append(Problem(where, f"ONNX output '{binding.output}' is read already (the action, or another state)"))
         bound.append(binding.port)
         inputs.append(binding.input)
         outputs.append(binding.output)
     for port in by_name.values():
         if port.role == "state" and port.name not in bound:
-            problems.append(f"ports ({port.name}): a recurrent state that policy.state does not bind (give "
-                            "[[policy.state]] port, input and output)")
+            problems.append(Problem(Where(field=("ports",), port=port.name, label=f"ports ({port.name})"),
+                                    "a recurrent state that policy.state does not bind (give [[policy.state]] port, "
+                                    "input and output)"))
     return problems
 
 

@@ -170,6 +170,9 @@ def test_a_claim_within_sampling_noise_is_supported_and_one_beyond_it_is_not():
     assert 0.96 >= 1.0 - tolerance("within_5mm", 1.0, 50) > 0.94
     assert 0.62 < 1.0 - tolerance("within_5mm", 1.0, 50)
     assert tolerance("median_time_s", 0.35, 50) == pytest.approx(0.095)
+    # a median of fewer episodes is noisier: 6 random goals measured a 0.475 s claim at 0.6125 s
+    assert tolerance("median_time_s", 0.475, 6) == pytest.approx(0.2 * (50 / 6) ** 0.5 * 0.475 + 0.025)
+    assert 0.475 + tolerance("median_time_s", 0.475, 6) > 0.6125 > 0.475 + tolerance("median_time_s", 0.475, 50)
 
 
 # ---- signatures ---------------------------------------------------------------------------------
