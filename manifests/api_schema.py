@@ -351,12 +351,12 @@ def _evaluator(value: str) -> str:
 def _metrics(values: dict[str, float]) -> dict[str, float]:
     import math
 
-    from agentpkg.manifests.manifest import FRACTION_METRICS
+    from agentpkg.manifests.evaluators import measured_range
 
     for name, value in values.items():
-        high = 1.0 if name in FRACTION_METRICS else 1e6
-        if not math.isfinite(value) or not 0.0 <= value <= high:
-            raise ValueError(f"metric {name[:64]} = {value} is not a finite number in 0..{high:g}")
+        low, high = measured_range(name)
+        if not math.isfinite(value) or not low <= value <= high:
+            raise ValueError(f"metric {name[:64]} = {value} is not a finite number in {low:g}..{high:g}")
     return values
 
 

@@ -53,6 +53,14 @@ EVALUATOR_INFO: dict[str, Evaluator] = {}
 # (kept up to date in place, so a module that imported them sees a later registration)
 EVALUATORS: dict[str, tuple[str, ...]] = {}
 FRACTION_METRICS: list[str] = []
+MAX_MEASURED = 1e6  # the largest figure a registry's evaluation reports (seconds, ratios) where a metric has no lower high
+
+
+def measured_range(name: str) -> tuple[float, float]:
+    """The range a registry's certified figure for metric `name` lies in: the metric's own, at most
+    MAX_MEASURED; for a metric this version does not know (a newer registry's), 0 .. MAX_MEASURED."""
+    metric = METRICS.get(name)
+    return (0.0, MAX_MEASURED) if metric is None else (metric.low, min(metric.high, MAX_MEASURED))
 
 
 def register_metric(metric: Metric) -> Metric:

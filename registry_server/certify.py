@@ -50,8 +50,9 @@ from sqlalchemy import func, select, update
 
 from agentpkg.manifests import api_schema as api
 from agentpkg.manifests.errors import Conflict, ManifestError, NotFound, TooManyRequests
+from agentpkg.manifests.evaluators import measured_range
 from agentpkg.manifests.identifiers import REFERENCE_MAX, REFERENCE_RE
-from agentpkg.manifests.manifest import EVALUATORS, FRACTION_METRICS, AgentManifest, parse_manifest
+from agentpkg.manifests.manifest import EVALUATORS, AgentManifest, parse_manifest
 from agentpkg.manifests.package_io.archive import package_limits, read_archive
 from agentpkg.manifests.signatures import CERTIFICATE_KIND, canonical_payload
 from agentpkg.registry_server.auth import LOCAL, Principal
@@ -406,9 +407,9 @@ class _Report(BaseModel):
     @classmethod
     def _bounded(cls, metrics: dict[str, float]) -> dict[str, float]:
         for name, value in metrics.items():
-            high = 1.0 if name in FRACTION_METRICS else 1e6
-            if not (math.isfinite(value) and 0.0 <= value <= high):
-                raise ValueError(f"{name} = {value} is outside 0..{high:g}")
+            low, high = measured_range(name)
+            if not (math.isfinite(value) and low <= value <= high):
+                raise ValueError(f"{name} = {value} is outside {low:g}..{high:g}")
         return metrics
 
 
