@@ -183,7 +183,10 @@ class InputLayout:
         """This input for `rows` samples of the ports' values (each cast to the input's dtype first)."""
         parts = [np.asarray(values[p.name], dtype=self.dtype) for p in self.ports]
         x = parts[0] if len(parts) == 1 else np.concatenate([a.reshape(rows, -1) for a in parts], axis=1)
-        x = x.reshape(rows, *self.shape)
+        return self.normalised(x.reshape(rows, *self.shape))
+
+    def normalised(self, x: np.ndarray) -> np.ndarray:
+        """`(x - mean) / std` where the manifest normalises this input, else x."""
         return x if self.mean is None else (x - self.mean) / self.std
 
 
@@ -343,6 +346,16 @@ class PolicyRunner:
     def act_one(self, values: Mapping[str, object]) -> np.ndarray:
         """The action for one sample of port values already checked (the runtime's path without IO binding)."""
         return self.transform(self.run(self.inputs(values, 1)))[0]
+
+    def act_input(self, x: object) -> np.ndarray:
+        """Actions for a batch given as the policy's one ONNX input, already laid out ([B, *input shape]: a
+        vectorised simulation's observation matrix), normalised as the manifest says; values checked already."""
+        if len(self.layouts) != 1 or self.states:
+            raise InterfaceMismatch(f"{self.who}: act_input takes a policy fed by one ONNX input and no "
+                                    "recurrent state", hint="Use act() with a dict of port values.")
+        layout = self.layouts[0]
+        feeds = {layout.name: layout.normalised(np.asarray(x, dtype=layout.dtype).reshape(-1, *layout.shape))}
+        return self.transform(self.run(feeds))
 
     def raw_batch(self, values: Mapping[str, object]) -> np.ndarray:
         """The ONNX output before the action transform (q-values, or the unscaled action) for a batch."""

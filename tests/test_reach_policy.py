@@ -137,3 +137,27 @@ def test_the_runtime_path_never_imports_torch():
             "print('torch' in sys.modules, 'stable_baselines3' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "False False"
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5e", "xarm6"])
+def test_the_reach_policy_is_the_policy_runner(name):
+    """The reach evaluation's batch path and `agentpkg.load().act` are one implementation: equal actions."""
+    import agentpkg
+    from agentpkg.manifests.errors import ManifestError
+    from agentpkg.runtime.robots.reach_policy import OBSERVATION_PORTS, port_sizes
+
+    folder, model = AGENTS / f"low_reach_{name}", get_robot(name)
+    batch = ReachPolicy.from_manifest(folder, load_manifest(folder), model)
+    plain, agent = ReachPolicy(folder / "policy.onnx", model), agentpkg.load(folder)
+    rng = np.random.default_rng(1)
+    observations = [{port: rng.uniform(-0.5, 0.5, size).astype(np.float32)
+                     for port, size in port_sizes(model.dof).items()} for _ in range(4)]
+    for obs in observations:
+        obs["dt"] = np.array([0.025], np.float32)
+    matrix = np.stack([np.concatenate([o[p] for p in (*OBSERVATION_PORTS, "goal")]) for o in observations])
+    together = batch.act_batch(matrix)
+    for i, obs in enumerate(observations):
+        np.testing.assert_allclose(together[i], agent.act(obs), rtol=0, atol=1e-6)  # a batch may round apart
+        np.testing.assert_array_equal(plain.act(obs), agent.act(obs))
+    with pytest.raises(ManifestError, match="a reach policy takes one ONNX input, 'x'; the graph's is 'obs'"):
+        ReachPolicy(folder / "policy.onnx", model, input_name="x")

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from agentpkg.manifests.errors import ManifestError, NotFound
-from agentpkg.manifests.policy_runner import action_bounds, apply_transform, session_from_bytes
+from agentpkg.manifests.policy_runner import PolicyRunner
+from agentpkg.manifests.runner_plan import InputPlan, PortPlan, RunnerPlan
 from agentpkg.runtime.robots.models import RobotModel
 
 OBSERVATION_PORTS = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
@@ -91,22 +92,27 @@ def reach_ports(model: RobotModel) -> list[dict]:
 
 
 class ReachPolicy:
-    """An exported reach agent run with onnxruntime: `act(observation) -> joint velocity targets (rad/s)`."""
+    """An exported reach agent run by the policy runner: `act(observation) -> joint velocity targets (rad/s)`,
+    `act_batch(obs)` for a vectorised simulation's [B, n] observation matrix.
+
+    `from_manifest` runs it as its manifest declares; `ReachPolicy(onnx_path, model)` (a policy just
+    exported by the reach recipe, before its manifest exists) as the reach ports of `model` declare
+    it, fed through the ONNX input `input_name` (the recipe's `obs`)."""
 
     def __init__(self, onnx_path: str | Path, model: RobotModel, output: str = "action",
-                 transform: str = "identity", scale: list[float] | None = None,
-                 bounds: tuple[np.ndarray, np.ndarray] | None = None):
+                 transform: str = "identity", scale: list[float] | None = None, input_name: str = "obs",
+                 plan: RunnerPlan | None = None):
         path = Path(onnx_path)
         if not path.is_file():
             raise NotFound(f"No policy file at {path}.", hint="Point at an agent folder or archive that holds its policy.")
-        self.session = session_from_bytes(path.read_bytes())
-        self.input_name = self.session.get_inputs()[0].name
-        self.output = output
         self.model = model
-        self.transform = transform
-        self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)
-        self.bounds = bounds  # the action port's declared range: what `clip` clips to
-        width = self.session.get_inputs()[0].shape[-1]
+        self.runner = PolicyRunner(plan or reach_plan(model, input_name, output, transform, scale), path.read_bytes())
+        graph_input = self.runner.session.get_inputs()[0]
+        self.input_name = self.runner.layouts[0].name
+        if len(self.runner.layouts) != 1 or graph_input.name != self.input_name:
+            raise ManifestError(f"{path}: a reach policy takes one ONNX input, '{self.input_name}'; the graph's is "
+                                f"'{graph_input.name}'")
+        width = graph_input.shape[-1]
         if isinstance(width, int) and width != obs_size(model.dof):
             raise ManifestError(
                 f"{path}: the policy takes {width} inputs, but a reach observation for {model.name} has "
@@ -122,12 +128,20 @@ class ReachPolicy:
                 f"{manifest.name}: a reach policy takes one input with the ports {list(INPUT_PORTS)} in this order; "
                 f"its manifest declares {[(i.name, i.ports) for i in policy.inputs]}."
             )
-        return cls(Path(folder) / policy.file, model, output=policy.output, transform=policy.transform, scale=policy.scale,
-                   bounds=action_bounds(manifest))
+        return cls(Path(folder) / policy.file, model, plan=RunnerPlan.of(manifest))
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
-        out = self.session.run([self.output], {self.input_name: np.asarray(obs, dtype=np.float32)})[0]
-        return apply_transform(out, self.transform, self.scale, self.bounds)
+        return self.runner.act_input(obs)
 
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         return self.act_batch(observation_vector(observation, self.model.dof)[None])[0]
+
+
+def reach_plan(model: RobotModel, input_name: str = "obs", output: str = "action", transform: str = "identity",
+               scale: list[float] | None = None) -> RunnerPlan:
+    """The runner's plan of a reach policy for `model` that has no manifest yet: its reach ports, one input."""
+    from agentpkg.manifests.ports import Port
+
+    ports = tuple(PortPlan.of(Port.model_validate(port)) for port in reach_ports(model))
+    return RunnerPlan(f"reach_{model.name}", "0.0.0", ports, (InputPlan(input_name, INPUT_PORTS),), output,
+                      ACTION_PORT, transform, None if scale is None else tuple(scale), ())
