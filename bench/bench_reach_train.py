@@ -29,7 +29,7 @@ from bench.common import Result
 
 ROOT = Path(__file__).resolve().parent.parent
 GEN3 = ROOT / "tests" / "robots" / "gen3" / "robot.toml"
-GOAL_WALL_S = 300.0  # issue 23: a 7-DoF arm that is not shipped trains in <= 5 min wall on 2 cores
+GOAL_WALL_S = 300.0  # a 7-DoF arm that is not shipped trains in <= 5 min wall on 2 cores (docs/robots.md, "3. Train its reach agent")
 GOAL_WITHIN_5MM = 0.99
 
 

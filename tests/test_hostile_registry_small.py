@@ -1,4 +1,4 @@
-"""The registry's small holes under load and under attack (issue 22): wildcards, claims, queues, bounds.
+"""The registry's small holes under load and under attack: wildcards, claims, queues, bounds.
 
 - Search text is matched literally: `%`, `_`, `\\` and the escape character itself are text, not
   LIKE wildcards, on SQLite and PostgreSQL, embedded and served (Python's `in` is the oracle).

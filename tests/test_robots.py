@@ -1,4 +1,4 @@
-"""Robot models: FK from the URDFs (batched numpy and PyBullet) against ROBOTS.md, the UR DH model,
+"""Robot models: FK from the URDFs (batched numpy and PyBullet) against the makers' published poses, the UR DH model,
 the registry's errors, and a real grasp of a 5 cm cube in PyBullet."""
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from agentpkg.runtime.robots import get_robot
 from agentpkg.runtime.robots.kinematics import KinematicChain, ur_dh_forward
 from agentpkg.runtime.robots.sim import RobotSim
 
-UR5E_VECTORS = [  # q, flange position in base_link, tool z axis (ROBOTS.md)
+UR5E_VECTORS = [  # q, flange position in base_link, tool z axis (Universal Robots' DH parameters)
     ([0, -1.5708, 1.5708, -1.5708, -1.5708, 0], (0.4919, 0.1333, 0.4879), (0, 0, -1)),
     ([0, 0, 0, 0, 0, 0], (0.8172, 0.2329, 0.0628), (0, 1, 0)),
     ([0, -1.5708, 0, -1.5708, 0, 0], (0.0000, 0.2329, 1.0794), (0, 1, 0)),

@@ -7,7 +7,7 @@ rules. The envs only add the observation, the 50-step truncation and start-state
 Cells are `(r, c, h)` with r, c, h in {0, 1, 2}; h = 0 is the table. The observation is float32
 `[channel, r, c, h]` with channels cubes, end_effector, goal. The cubes channel LEAVES OUT the held
 cube: a held cube shows only as the end-effector, which keeps "holding at a cell" and "just
-released there" apart (DESIGN.md). The card `agents/high_stacking/README.md` documents the rules.
+released there" apart. The card `agents/high_stacking/README.md` documents the rules.
 
 A goal is a sorted triple of cells the cubes must fill, any stable arrangement (every cube above
 the table rests on a cube): a tower (9 goals), a column of two plus one cube on the table (72) or
