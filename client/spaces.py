@@ -27,6 +27,7 @@ from gymnasium import spaces
 from agentpkg.manifests.errors import ManifestError, did_you_mean
 from agentpkg.manifests.manifest import AgentManifest
 from agentpkg.manifests.numbers import parse_float, parse_int
+from agentpkg.manifests.problems import Problem, Where
 
 # Bounds this large are gymnasium's way of writing "unbounded" in float32 (np.finfo(float32).max).
 UNBOUNDED = 1e30
@@ -177,7 +178,7 @@ _FLOATS = ("float32", "float64")
 _DISCRETE = ("index", "discrete_action")
 
 
-def _port_differences(port, expected: dict, what: str, *, action: bool) -> list[str]:
+def _port_differences(port, expected: dict, what: str, *, action: bool) -> list[Problem]:
     head = f"{what} ({port.summary()}) vs the environment's {expected['space']}"
     diffs = []
     if expected["type"] in _DISCRETE:
@@ -199,39 +200,39 @@ def _port_differences(port, expected: dict, what: str, *, action: bool) -> list[
             pass  # an observation port that promises nothing about its range accepts any values
         elif not _ranges_equal(declared, env, port.size):
             diffs.append(f"range differs: {_show_range(declared)} vs {_show_range(env)}")
-    return [f"{head}: {d}" for d in diffs]
+    return [Problem(Where(port=port.name, label=head), d) for d in diffs]
 
 
 def _expected(port_dict: dict, space: object) -> dict:
     return {**port_dict, "space": str(space)}
 
 
-def check_spaces(manifest: AgentManifest, observation_space: object, action_space: object) -> list[str]:
+def check_spaces(manifest: AgentManifest, observation_space: object, action_space: object) -> list[Problem]:
     """Every mismatch between an environment's spaces and the manifest's ports ([] if they fit).
 
     Shapes, dtypes (float vs integer), bounds, `n` and Dict keys are compared. Raises
     UnsupportedSpace for a space agentpkg cannot represent at all.
     """
-    problems = []
+    problems: list[Problem] = []
     inputs = {p.name: p for p in manifest.input_ports}
     env_obs = observation_ports(observation_space)
     if isinstance(observation_space, spaces.Dict):
         keys = {p["name"] for p in env_obs}
         for key in sorted(keys - set(inputs)):
-            problems.append(f"observation['{key}']: the environment observes it, but {manifest.name} has no port "
-                            f"'{key}' (its input ports: {', '.join(inputs)})")
+            problems.append(Problem(Where(port=key, label=f"observation['{key}']"), f"the environment observes it, "
+                                    f"but {manifest.name} has no port '{key}' (its input ports: {', '.join(inputs)})"))
         for name in sorted(set(inputs) - keys):
-            problems.append(f"port '{name}': {manifest.name} needs it, but the environment's Dict observation has no "
-                            f"key '{name}' (keys: {', '.join(sorted(keys))})")
+            problems.append(Problem(Where(port=name, label=f"port '{name}'"), f"{manifest.name} needs it, but the "
+                                    f"environment's Dict observation has no key '{name}' (keys: {', '.join(sorted(keys))})"))
         for expected in env_obs:
             if expected["name"] in inputs:
                 sub = observation_space.spaces[expected["name"]]
                 problems += _port_differences(inputs[expected["name"]], _expected(expected, sub),
                                               f"port '{expected['name']}'", action=False)
     elif len(inputs) != 1:
-        problems.append(f"observation: the environment gives one {type(observation_space).__name__} observation, "
-                        f"but {manifest.name} has {len(inputs)} input ports ({', '.join(inputs)}): a Dict "
-                        "observation with these keys would feed them")
+        problems.append(Problem(Where(label="observation"), f"the environment gives one "
+                                f"{type(observation_space).__name__} observation, but {manifest.name} has {len(inputs)} "
+                                f"input ports ({', '.join(inputs)}): a Dict observation with these keys would feed them"))
     else:
         port = next(iter(inputs.values()))
         problems += _port_differences(port, _expected(env_obs[0], observation_space), f"port '{port.name}'",

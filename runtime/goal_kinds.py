@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 from agentpkg.manifests.errors import ConfigError, InterfaceMismatch
 from agentpkg.manifests.goals import GOAL_KINDS
+from agentpkg.manifests.problems import Problem, Where
 
 if TYPE_CHECKING:
     from agentpkg.runtime.nodes.agent_node import ResolvedAgent
@@ -68,13 +69,14 @@ def check_shapes(shapes: tuple[str, ...], declared: list[Declared]) -> None:
                           hint=f"Leave --shapes out to draw {_kinds(solvable(declared))} goals, " + FIX)
 
 
-def trial_problems(trials: list[Trial], declared: list[Declared]) -> list[str]:
+def trial_problems(trials: list[Trial], declared: list[Declared]) -> list[Problem]:
     """One line per trial whose goal kind a declaring agent does not solve."""
     problems = []
     for i, trial in enumerate(trials):
         for d in _refusers(trial.shape, declared):
             cells = " ".join(str(list(c)) for c in trial.goal_cells)
-            problems.append(f"trial[{i}]: a {trial.shape} goal ({cells}), but {d.says()} (goal_kinds in its manifest)")
+            problems.append(Problem(Where(field=("trial", i), node=d.node, label=f"trial[{i}]"),
+                                    f"a {trial.shape} goal ({cells}), but {d.says()} (goal_kinds in its manifest)"))
     return problems
 
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 from agentpkg.manifests.errors import AgentpkgError, ArchiveError, IntegrityError, PayloadTooLarge
 from agentpkg.manifests.identifiers import check_file_path, show
+from agentpkg.manifests.problems import Problem, Where
 from agentpkg.manifests.toml_safe import load_json
 
 INDEX_FILE = "agentpkg-index.json"
@@ -221,14 +222,14 @@ def check_against_index(index: dict, found: dict[str, tuple[str, int]], source: 
     entries = {e["path"]: e for e in index["files"]}
     problems = []
     for name in sorted(set(found) - set(entries)):
-        problems.append(f"'{name}' is in the archive but not in its index")
+        problems.append(Problem(Where(file=name), f"'{name}' is in the archive but not in its index"))
     for name in sorted(set(entries) - set(found)):
-        problems.append(f"'{name}' is in the index but missing from the archive")
+        problems.append(Problem(Where(file=name), f"'{name}' is in the index but missing from the archive"))
     for name in sorted(set(found) & set(entries)):
         digest, size = found[name]
         if digest != entries[name]["sha256"] or size != entries[name]["size"]:
-            problems.append(f"'{name}': sha256 {digest[:12]}... does not match the index "
-                            f"({entries[name]['sha256'][:12]}...): the file was changed after packing")
+            problems.append(Problem(Where(file=name), f"'{name}': sha256 {digest[:12]}... does not match the index "
+                                    f"({entries[name]['sha256'][:12]}...): the file was changed after packing"))
     if problems:
         raise IntegrityError(f"{source}: the archive's contents do not match its index:", problems=problems,
                              hint="Do not use this archive; get it again from its source or pack it again.")
