@@ -23,12 +23,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import semantic_version
-
 from agentpkg.client.settings import Settings, get_settings
 from agentpkg.manifests.errors import AgentpkgError, ArchiveError
 from agentpkg.manifests.identifiers import NAME_RE
-from agentpkg.manifests.semver import Requirement, version_problem
+from agentpkg.manifests.semver import Requirement, version_key, version_problem
 
 if TYPE_CHECKING:
     from agentpkg.manifests.api_schema import SignedVersion
@@ -148,7 +146,7 @@ def list_installed(settings: Settings | None = None) -> list[InstalledAgent]:
     if not settings.store_dir.is_dir():
         return []
     found = [agent for folder in settings.store_dir.glob("*/*") if (agent := _read(folder))]
-    return sorted(found, key=lambda a: (a.name, semantic_version.Version(a.version)))
+    return sorted(found, key=lambda a: (a.name, version_key(a.version)))
 
 
 def best_installed(requirement: Requirement, settings: Settings | None = None) -> InstalledAgent | None:

@@ -14,8 +14,7 @@ A requirement is at most `REQUIREMENT_MAX` (128) characters.
 from __future__ import annotations
 
 import re
-
-import semantic_version
+from typing import TYPE_CHECKING
 
 from agentpkg.manifests.errors import ManifestError
 from agentpkg.manifests.identifiers import NAME_RE, check_agent_name, show
@@ -28,6 +27,9 @@ _NUMBER = r"(?:0|[1-9][0-9]{0,9})"
 _PRE_PART = r"(?:0|[1-9][0-9]{0,9}|[0-9]*[A-Za-z-][0-9A-Za-z-]*)"
 VERSION_RE = re.compile(rf"({_NUMBER})\.({_NUMBER})\.({_NUMBER})(?:-({_PRE_PART}(?:\.{_PRE_PART})*))?\Z")
 _SPEC_CHARS = re.compile(r"[0-9A-Za-z.*^~<>=!, -]*\Z")
+
+if TYPE_CHECKING:
+    import semantic_version
 
 __all__ = ["NAME_RE", "VERSION_MAX", "COMPONENT_MAX", "parse_version", "version_problem", "check_name",
            "Requirement"]
@@ -52,6 +54,22 @@ def version_problem(text: object) -> str | None:
     return None
 
 
+def version_key(text: str) -> tuple:
+    """A valid version's semver 2.0 precedence as a sortable key (semver.org, item 11): the numbers, then
+    any pre-release below the release, its identifiers compared in turn (numbers numerically and below
+    words, words in ASCII order), a longer list above its prefix. The same order as
+    `semantic_version.Version`, without importing it (tests/test_properties.py checks the two agree):
+    an installed agent's start-up orders the store's versions with it."""
+    found = VERSION_RE.match(text)
+    if found is None:
+        raise ValueError(f"'{show(text)}' is not a semantic version")
+    numbers = (int(found.group(1)), int(found.group(2)), int(found.group(3)))
+    if found.group(4) is None:
+        return (*numbers, 1, ())
+    parts = tuple((0, int(p), "") if p.isdigit() else (1, 0, p) for p in found.group(4).split("."))
+    return (*numbers, 0, parts)
+
+
 def parse_version(text: str, where: str = "version") -> semantic_version.Version:
     problem = version_problem(text)
     if problem is not None:
@@ -60,6 +78,8 @@ def parse_version(text: str, where: str = "version") -> semantic_version.Version
             hint="Use MAJOR.MINOR.PATCH, e.g. 1.0.0, optionally with a pre-release (2.0.0-rc.1), "
                  f"no build metadata, numbers up to {COMPONENT_MAX} (semver 2.0: https://semver.org).",
         )
+    import semantic_version
+
     return semantic_version.Version(text)
 
 
@@ -87,6 +107,11 @@ class Requirement:
             why = "build metadata ('+...') is not allowed" if "+" in text else \
                 f"use digits, letters, spaces and . * ^ ~ < > = ! , - only, at most {REQUIREMENT_MAX} characters, numbers up to {COMPONENT_MAX}"
             raise ManifestError(f"'{name}@{show(self.spec_text)}': not a version requirement ({why})", hint=hint)
+        self.spec: semantic_version.SimpleSpec | None = None
+        if text == "*":  # any release: an order is all it takes (version_key), not semantic_version's parser
+            return
+        import semantic_version
+
         if re.fullmatch(r"\d+\.\d+\.\d+(-[0-9A-Za-z.-]+)?", text):
             text = f"=={text}"
         try:
@@ -106,6 +131,10 @@ class Requirement:
     def exact(self) -> str | None:
         """The version when the requirement pins one exactly (so a yanked version may be used)."""
         text = self.spec_text.removeprefix("==")
+        if self.spec is None or VERSION_RE.match(text) is None:
+            return None
+        import semantic_version
+
         try:
             return str(semantic_version.Version(text))
         except ValueError:
@@ -115,6 +144,10 @@ class Requirement:
         return "-" in self.spec_text
 
     def matches(self, version: str) -> bool:
+        if self.spec is None:  # "*": any release
+            return version_key(version)[3] == 1
+        import semantic_version
+
         parsed = semantic_version.Version(version)
         if parsed.prerelease and not self.allows_prerelease():
             return False
@@ -122,8 +155,8 @@ class Requirement:
 
     def best(self, versions: list[str]) -> str | None:
         """The highest version that matches, or None."""
-        matching = [semantic_version.Version(v) for v in versions if self.matches(v)]
-        return str(max(matching)) if matching else None
+        matching = [v for v in versions if self.matches(v)]
+        return max(matching, key=version_key) if matching else None
 
     def __str__(self) -> str:
         return self.name if self.spec_text == "*" else f"{self.name}@{self.spec_text}"

@@ -32,7 +32,7 @@ SUMMARY_COLUMNS = (VersionRow.id, VersionRow.name, VersionRow.version, VersionRo
 
 def requirement_condition(requirement: Requirement):
     """A SQL condition on the version columns that every version matching `requirement` meets, or None."""
-    condition = _clause(requirement.spec.clause)
+    condition = None if requirement.spec is None else _clause(requirement.spec.clause)  # None: "*", any version
     if not requirement.allows_prerelease():
         release = VersionRow.prerelease == ""
         condition = release if condition is None else and_(condition, release)

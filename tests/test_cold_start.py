@@ -23,7 +23,8 @@ from tests.factory import manifest_dict, mlp_onnx, write_agent
 NOT_ON_THE_LOAD_PATH = ["onnx", "ml_dtypes", "agentpkg.manifests.onnx_policy", "agentpkg.manifests.onnx_rules",
                         "agentpkg.manifests.package_io.sandbox",
                         # a load from the record: no manifest models, no registry client, no database
-                        "pydantic", "agentpkg.manifests.manifest", "agentpkg.client.registry", "sqlalchemy", "httpx"]
+                        "pydantic", "agentpkg.manifests.manifest", "agentpkg.client.registry", "sqlalchemy", "httpx",
+                        "semantic_version"]  # a bare name needs only the order of versions (semver.version_key)
 
 _LOAD = """
 import json, sys

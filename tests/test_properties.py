@@ -233,3 +233,22 @@ def test_a_parsed_requirement_matches_any_valid_version_without_crashing(spec, v
         return
     best = requirement.best(versions)
     assert best is None or requirement.matches(best)
+
+
+# every pre-release shape semver allows: numbers, words with digits and hyphens, several identifiers
+VERSIONS = st.from_regex(r"(0|[1-9][0-9]{0,2})\.(0|[1-9][0-9]?)\.(0|[1-9])(-(0|[1-9][0-9]?|[0-9]*[a-zA-Z-][0-9a-zA-Z-]{0,3})"
+                         r"(\.(0|[1-9][0-9]?|[0-9]*[a-zA-Z-][0-9a-zA-Z-]{0,3})){0,3})?", fullmatch=True)
+
+
+@SETTINGS
+@given(st.lists(VERSIONS, min_size=1, max_size=12))
+def test_version_key_orders_versions_as_semantic_version_does(versions):
+    """`version_key` (an installed agent's start-up, without semantic_version) is semantic_version's order."""
+    import semantic_version
+
+    from agentpkg.manifests.semver import version_key
+
+    assert sorted(versions, key=version_key) == sorted(versions, key=semantic_version.Version)
+    releases = [v for v in versions if "-" not in v]
+    expected = str(max(semantic_version.Version(v) for v in releases)) if releases else None
+    assert Requirement.parse("x").best(versions) == expected  # "*": the highest release
