@@ -150,3 +150,17 @@ def test_an_installed_match_is_used_without_asking_the_registry(home, tmp_path):
     assert subprocess.run([*cli, "install", "reach_test"], env=env, capture_output=True, timeout=300).returncode == 0
     assert load_in_a_new_process(env)["action"] == [0.25, 0.75]  # 1.1.0, verified in full on its first load
     assert load_in_a_new_process(env, "reach_test@1.0.0")["action"] == [0.5, 3.0]
+
+
+def test_a_store_file_replaced_by_a_link_is_not_read_through_it(home, tmp_path):
+    """The same bytes behind a link: the record is not used, and the full check refuses the link."""
+    env, store = home
+    load_in_a_new_process(env)
+    elsewhere = tmp_path / "elsewhere.onnx"
+    elsewhere.write_bytes((store / "policy.onnx").read_bytes())
+    (store / "policy.onnx").unlink()
+    (store / "policy.onnx").symlink_to(elsewhere)
+    done = subprocess.run([sys.executable, "-c", _LOAD, "reach_test", "online"], capture_output=True, text=True,
+                          env=env, timeout=300, check=False)
+    assert done.returncode != 0  # the Python API raises ArchiveError
+    assert "policy.onnx: is a symbolic link; packages hold real files only" in done.stderr

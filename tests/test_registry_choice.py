@@ -92,6 +92,14 @@ def test_registry_option_names_a_folder_too(registry_env, tmp_path):
     ("AGENTPKG_MAX_ARCHIVE_BYTES", "lots", "AGENTPKG_MAX_ARCHIVE_BYTES='lots': Input should be a valid integer"),
     ("AGENTPKG_MAX_ARCHIVE_BYTES", "-5", "AGENTPKG_MAX_ARCHIVE_BYTES='-5': Input should be greater than or equal"),
     ("AGENTPKG_READ_TIMEOUT_S", "0", "AGENTPKG_READ_TIMEOUT_S='0': Input should be greater than 0"),
+    # no number slips through as a non-number: nan, inf, an overflow, a fraction or hex for an integer
+    ("AGENTPKG_READ_TIMEOUT_S", "nan", "AGENTPKG_READ_TIMEOUT_S='nan': Input should be a finite number"),
+    ("AGENTPKG_DOWNLOAD_DEADLINE_S", "inf", "AGENTPKG_DOWNLOAD_DEADLINE_S='inf': Input should be a finite number"),
+    ("AGENTPKG_RETRY_TOTAL_S", "1e400", "AGENTPKG_RETRY_TOTAL_S='1e400': Input should be a finite number"),
+    ("AGENTPKG_RETRY_ATTEMPTS", "5.5", "AGENTPKG_RETRY_ATTEMPTS='5.5': Input should be a valid integer"),
+    ("AGENTPKG_RETRY_ATTEMPTS", "0x10", "AGENTPKG_RETRY_ATTEMPTS='0x10': Input should be a valid integer"),
+    ("AGENTPKG_RETRY_ATTEMPTS", "101", "AGENTPKG_RETRY_ATTEMPTS='101': Input should be less than or equal to 100"),
+    ("AGENTPKG_REQUIRE_SIGNED", "yes please", "AGENTPKG_REQUIRE_SIGNED='yes please': Input should be a valid boolean"),
 ])
 def test_a_bad_setting_is_a_config_error_naming_the_variable(monkeypatch, variable, value, says):
     monkeypatch.setenv(variable, value)

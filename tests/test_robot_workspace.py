@@ -69,3 +69,13 @@ def test_the_stacking_workspace_still_names_its_own_fields(tmp_path):
     text = str(caught.value)
     assert "workspace: unknown field 'pich' (did you mean 'pitch'?)" in text
     assert "workspace: pitch 0.1 m leaves no gap between 0.2 m cubes (use >= 1.2x)" in text
+
+
+@pytest.mark.parametrize("name", ["\x1b[2Jstacking", "../../etc/passwd", "x" * 500])
+def test_a_hostile_task_name_is_refused_before_it_is_shown_or_looked_up(tmp_path, name):
+    data = ur5e_data()
+    data["workspace"]["task"] = name
+    with pytest.raises(ManifestError) as caught:
+        load_robot_file(write_robot(tmp_path / "a", data))
+    text = str(caught.value)
+    assert "workspace.task:" in text and "\x1b" not in text and len(text) < 2000

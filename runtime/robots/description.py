@@ -78,7 +78,7 @@ from pydantic import Field, ValidationError, create_model, model_validator
 
 from agentpkg.manifests.base import BoundedData, StrictModel, format_validation_error
 from agentpkg.manifests.errors import ManifestError, did_you_mean
-from agentpkg.manifests.identifiers import Identifier, Text, check_file_path, show
+from agentpkg.manifests.identifiers import Identifier, Text, check_file_path, check_identifier, show
 from agentpkg.manifests.ports import MAX_JOINTS
 from agentpkg.manifests.problems import Problem, Where
 from agentpkg.manifests.stack import DEFAULT_TASK
@@ -412,6 +412,10 @@ def _without_unknown_keys(model: type[StrictModel], data, where: str = "") -> tu
 def robot_file_model(task_name: str) -> type[RobotFile]:
     """`RobotFile` with `[workspace]` validated by task `task_name`'s model (StackError for an unknown
     task, ManifestError for one that has no robot workspace)."""
+    try:
+        check_identifier(task_name, "task name")  # named by a file from outside: matched whole before it is shown
+    except ValueError as error:
+        raise ManifestError(f"workspace.task: {error}", hint="Name an installed task, or leave task out.") from None
     task = get_task(task_name, "workspace.task")
     if task.robot_workspace is None or task.workspace_from_robot is None:
         raise ManifestError(f"workspace.task: the task '{task_name}' does not say where an arm does it "
