@@ -109,12 +109,21 @@ def _publish_all(workers: Workers, archives: list[bytes]) -> list[httpx.Response
 
 
 def test_the_same_version_published_by_16_clients_through_4_workers_is_created_once(workers, tmp_path):
-    answers = _publish_all(workers, [_archive(tmp_path, "race_same")] * 16)
-    statuses = sorted(a.status_code for a in answers)
-    assert statuses == [200] * 15 + [201], [a.text for a in answers if a.status_code not in (200, 201)]
-    assert len({a.json()["sha256"] for a in answers}) == 1
-    assert len({a.headers["x-agentpkg-worker"] for a in answers}) >= 2  # the race ran across processes
-    assert [v["version"] for v in workers.call("GET", "/agents/race_same").json()["versions"]] == ["1.0.0"]
+    # Which worker accepts a connection is the kernel's choice: on a busy machine one worker can take all
+    # 16. Each round races a fresh name; every round must create it once, and rounds go on until one
+    # has run across processes (at most 8).
+    workers_seen: set[str] = set()
+    for round_ in range(8):
+        name = f"race_same_{round_}"
+        answers = _publish_all(workers, [_archive(tmp_path, name)] * 16)
+        statuses = sorted(a.status_code for a in answers)
+        assert statuses == [200] * 15 + [201], [a.text for a in answers if a.status_code not in (200, 201)]
+        assert len({a.json()["sha256"] for a in answers}) == 1
+        assert [v["version"] for v in workers.call("GET", f"/agents/{name}").json()["versions"]] == ["1.0.0"]
+        workers_seen = {a.headers["x-agentpkg-worker"] for a in answers}
+        if len(workers_seen) >= 2:
+            break
+    assert len(workers_seen) >= 2, "eight rounds of 16 publishes were all answered by one worker process"
     # the verifications ran in helper processes: no worker went silent and was killed by the supervisor
     assert "died" not in workers.log.read_text()
 
