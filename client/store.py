@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import functools
 import json
-import re
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -25,8 +24,9 @@ from typing import TYPE_CHECKING
 
 from agentpkg.client.settings import Settings, get_settings
 from agentpkg.manifests.errors import AgentpkgError, ArchiveError
-from agentpkg.manifests.identifiers import NAME_RE
+from agentpkg.manifests.identifiers import NAME_RE, SHA256_RE
 from agentpkg.manifests.semver import Requirement, version_key, version_problem
+from agentpkg.manifests.toml_safe import load_json
 
 if TYPE_CHECKING:
     from agentpkg.manifests.api_schema import SignedVersion
@@ -54,7 +54,6 @@ class InstalledAgent:
                 "signer": self.signer}
 
 
-_SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 @functools.cache
@@ -68,7 +67,6 @@ def _marker_model() -> type[SignedVersion]:
         yanked: bool = False
 
     return Marker
-MAX_YANK_REASON = 1024
 
 
 def _read(folder: Path) -> InstalledAgent | None:
@@ -81,8 +79,8 @@ def _read(folder: Path) -> InstalledAgent | None:
     try:
         if folder.is_symlink() or path.is_symlink() or path.stat().st_size > MAX_MARKER_BYTES:
             return None
-        marker = json.loads(path.read_bytes())
-    except (OSError, ValueError):
+        marker = load_json(path.read_bytes(), str(path), "install marker", max_bytes=MAX_MARKER_BYTES)
+    except (OSError, AgentpkgError):
         return None
     if not isinstance(marker, dict):
         return None
@@ -90,10 +88,10 @@ def _read(folder: Path) -> InstalledAgent | None:
     yanked, reason, signatures = marker.get("yanked", False), marker.get("yank_reason"), marker.get("signatures") or []
     # a marker describes the folder it sits in, nothing else
     if ((folder.parent.name, folder.name) != (name, version) or not isinstance(name, str) or not NAME_RE.match(name)
-            or version_problem(version) is not None or not isinstance(sha256, str) or not _SHA256.fullmatch(sha256)
-            or not isinstance(yanked, bool) or not (reason is None or isinstance(reason, str)
-                                                    and len(reason) <= MAX_YANK_REASON)
-            or not isinstance(signatures, list)):
+            or version_problem(version) is not None or not isinstance(sha256, str) or not SHA256_RE.match(sha256)
+            or not isinstance(yanked, bool) or not isinstance(signatures, list)
+            # the wire's `Text` (at most 64 Ki characters) as served: the marker's own size bound holds it
+            or not (reason is None or isinstance(reason, str))):
         return None
     checked: tuple = ()
     if signatures:

@@ -15,21 +15,19 @@ followed, every field checked (`RunnerPlan.from_record`), file names kept inside
 from __future__ import annotations
 
 import hashlib
-import json
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.errors import AgentpkgError, ManifestError
+from agentpkg.manifests.identifiers import SHA256_RE, check_file_path
 from agentpkg.manifests.rules import VERIFY_RULES
 from agentpkg.manifests.runner_plan import RunnerPlan
+from agentpkg.manifests.toml_safe import load_json
 
 VERIFIED_RECORD = ".agentpkg-verified.json"
 RECORD_FORMAT = 2
 MAX_RECORD_BYTES = 4 * 1024 * 1024  # the plan's port summaries make most of it
 MAX_WARNINGS = 1000
-_FILE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}(/[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}){0,7}")
-_SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 def record_facts(sha256: str, digests: dict[str, str]) -> dict:
@@ -38,12 +36,12 @@ def record_facts(sha256: str, digests: dict[str, str]) -> dict:
 
 
 def read_record(path: Path) -> dict | None:
-    """The record at `path` as a dict, or None when there is none, it is a link, too big or not JSON."""
+    """The record at `path` as a dict, or None when there is none, it is a link, too big, too deep or not JSON."""
     try:
         if path.is_symlink() or path.stat().st_size > MAX_RECORD_BYTES:
             return None
-        data = json.loads(path.read_bytes())
-    except (OSError, ValueError):
+        data = load_json(path.read_bytes(), str(path), "verification record", max_bytes=MAX_RECORD_BYTES)
+    except (OSError, AgentpkgError):
         return None
     return data if isinstance(data, dict) else None
 
@@ -85,7 +83,7 @@ def on_record(folder: Path, sha256: str) -> OnRecord | None:
         return None
     warnings = record_warnings(record)
     contents = {name: _read_inside(folder, name) for name in files}
-    if warnings is None or any(data is None or not isinstance(files[name], str) or not _SHA256.fullmatch(files[name])
+    if warnings is None or any(data is None or not isinstance(files[name], str) or not SHA256_RE.match(files[name])
                                or hashlib.sha256(data).hexdigest() != files[name] for name, data in contents.items()):
         return None
     try:
@@ -99,7 +97,11 @@ def on_record(folder: Path, sha256: str) -> OnRecord | None:
 
 def _read_inside(folder: Path, name: object) -> bytes | None:
     """The bytes of file `name` in `folder`, or None for a name that could leave it, a link or no file."""
-    if not isinstance(name, str) or not _FILE_NAME.fullmatch(name) or ".." in name.split("/"):
+    if not isinstance(name, str):
+        return None
+    try:
+        check_file_path(name, "file name")  # the manifest's own rule for a declared file
+    except ValueError:
         return None
     path = folder / name
     try:

@@ -51,6 +51,7 @@ REFERENCE_RE = re.compile(rf"[a-z0-9][a-z0-9_-]{{0,{REFERENCE_MAX - 1}}}\Z")
 NODE_NAME_RE = re.compile(rf"[A-Za-z_][A-Za-z0-9_-]{{0,{NODE_NAME_MAX - 1}}}\Z")
 LABEL_RE = re.compile(rf"[A-Za-z0-9_.:/()+,=<>*-]{{1,{LABEL_MAX}}}\Z")
 PATH_PART_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*\Z")
+SHA256_RE = re.compile(r"[0-9a-f]{64}\Z")  # a digest as the project writes it: 64 lowercase hex digits
 
 # control, format (bidi overrides, zero-width), surrogates, private use, line/paragraph separators
 _HIDDEN_CATEGORIES = {"Cc", "Cf", "Cs", "Co", "Zl", "Zp"}
