@@ -28,6 +28,7 @@ import numpy as np
 from agentpkg.client.settings import Settings
 from agentpkg.client.verified_record import on_record
 from agentpkg.manifests.errors import ManifestError, NotFound
+from agentpkg.manifests.package_io import ARCHIVE_SUFFIX
 from agentpkg.manifests.policy_runner import PolicyRunner
 from agentpkg.manifests.runner_plan import PortPlan, RunnerPlan
 from agentpkg.manifests.semver import Requirement
@@ -37,7 +38,6 @@ if TYPE_CHECKING:
     from agentpkg.manifests.manifest import AgentManifest
     from agentpkg.manifests.verify import VerifiedPackage
 
-ARCHIVE_SUFFIX = ".agent"  # manifests.package_io.archive's: that module is read only for a path (tests/test_runner_plan.py)
 
 
 class Agent:

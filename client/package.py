@@ -28,7 +28,8 @@ from typing import BinaryIO, Callable, Iterator
 from agentpkg.client.verified_record import VERIFIED_RECORD, plan_holds, read_record, record_facts, record_warnings
 from agentpkg.manifests.errors import ArchiveError, ManifestError, NotFound, PayloadTooLarge
 from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest
-from agentpkg.manifests.package_io.archive import ARCHIVE_SUFFIX, DEFAULT_LIMITS, Limits, read_archive, sha256_hex
+from agentpkg.manifests.package_io import ARCHIVE_SUFFIX
+from agentpkg.manifests.package_io.archive import DEFAULT_LIMITS, Limits, read_archive, sha256_hex
 from agentpkg.manifests.package_io.archive_stream import (
     MAX_MANIFEST_BYTES,
     ByteSink,

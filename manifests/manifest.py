@@ -32,6 +32,7 @@ from agentpkg.manifests.identifiers import (
 from agentpkg.manifests.kinds import DEFAULT_KIND, KINDS, check_kind
 from agentpkg.manifests.ports import MAX_JOINTS, MAX_PORT_ELEMENTS, Port
 from agentpkg.manifests.problems import FieldPath, Problem, ProblemsFound, Where
+from agentpkg.manifests.runner_plan import TRANSFORMS  # noqa: F401 (read from here too)
 from agentpkg.manifests.semver import version_problem
 from agentpkg.manifests.toml_safe import load_toml, load_toml_file
 
@@ -125,7 +126,6 @@ class PolicyInput(StrictModel):
         return self
 
 
-TRANSFORMS = ("argmax", "identity", "clip", "tanh")
 
 
 class StateBinding(StrictModel):

@@ -31,6 +31,10 @@ if TYPE_CHECKING:  # numpy is imported where values are sampled: `agentpkg searc
     from agentpkg.manifests.ports import Port
 
 MAX_PORT_ELEMENTS = 2**20
+# a port's shape: 1 to MAX_NDIM dimensions of 1 to MAX_DIM each; a discrete port: at most MAX_ACTIONS choices
+MAX_NDIM = 8
+MAX_DIM = 2**20
+MAX_ACTIONS = 65536
 MAX_IMAGE_ELEMENTS = 3 * 2**20  # 1024 x 1024 RGB; a manifest's ports hold at most 2^22 elements in all
 
 # unit -> physical dimension. SI names are preferred; a few common non-SI units are known so that a

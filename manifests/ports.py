@@ -26,6 +26,9 @@ from agentpkg.manifests.base import Finite, StrictModel, one_of
 from agentpkg.manifests.identifiers import Identifier, Label, Text
 from agentpkg.manifests.port_types import (
     DTYPES,
+    MAX_ACTIONS,
+    MAX_DIM,
+    MAX_NDIM,
     MAX_PORT_ELEMENTS,
     PORT_TYPES,
     ROLES,
@@ -43,10 +46,7 @@ if TYPE_CHECKING:  # numpy is imported where ranges are checked: `agentpkg searc
 __all__ = ["DTYPES", "MAX_PORT_ELEMENTS", "PORT_TYPES", "ROLES", "UNITS", "Port", "PortType", "port_differences",
            "register_port_type"]
 
-MAX_NDIM = 8
-MAX_DIM = 2**20
 MAX_JOINTS = 64
-MAX_ACTIONS = 65536
 
 Bound = Finite | list[Finite]
 

@@ -16,12 +16,12 @@ Standard library only (numpy where bounds become arrays), so importing it costs 
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 from agentpkg.manifests.errors import ManifestError
-from agentpkg.manifests.port_types import DTYPES, PORT_TYPES
+from agentpkg.manifests.identifiers import IDENTIFIER_RE
+from agentpkg.manifests.port_types import DTYPES, MAX_ACTIONS, MAX_DIM, MAX_NDIM, PORT_TYPES
 
 if TYPE_CHECKING:
     import numpy as np
@@ -30,11 +30,10 @@ if TYPE_CHECKING:
     from agentpkg.manifests.ports import Port
 
 PLAN_FORMAT = 1
-# the manifest's own rules, repeated because their modules import pydantic; tests/test_runner_plan.py
-# checks that they agree: manifests.identifiers.IDENTIFIER_RE, manifests.manifest.TRANSFORMS, ports' limits
-_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:/-]{0,127}\Z")
-_TRANSFORMS = ("argmax", "identity", "clip", "tanh")
-_MAX_NDIM, _MAX_DIM, _MAX_PORTS, _MAX_BOUND = 8, 2**20, 256, 1e9
+TRANSFORMS = ("argmax", "identity", "clip", "tanh")  # the policy's action transforms (`apply_transform`)
+_NAME = IDENTIFIER_RE  # a port's, an input's or an output's name, as the manifest allows it
+# list lengths and number magnitudes a record may hold: the manifest's bounds (manifests.base.MAX_ABS) or looser
+_MAX_PORTS, _MAX_BOUND = 256, 1e9
 _MAX_ELEMENTS = max(t.max_elements for t in PORT_TYPES.values())
 
 
@@ -160,7 +159,7 @@ class RunnerPlan:
         states = tuple(_state(s, names) for s in _items(record.get("states"), "states", allow_empty=True))
         action = _name(record.get("action"), "action")
         transform = record.get("transform")
-        if action not in names or transform not in _TRANSFORMS or not inputs:
+        if action not in names or transform not in TRANSFORMS or not inputs:
             raise ManifestError("the plan's action or transform is not one it can run")
         return cls(_text(record.get("name"), "name"), _text(record.get("version"), "version"), ports, inputs,
                    _name(record.get("output"), "output"), action, str(transform),
@@ -222,8 +221,8 @@ def _port(value: object) -> PortPlan:
     port = _mapping(value, "port")
     name = _name(port.get("name"), "port name")
     shape = port.get("shape")
-    if (not isinstance(shape, list) or not 1 <= len(shape) <= _MAX_NDIM
-            or not all(type(d) is int and 1 <= d <= _MAX_DIM for d in shape) or math.prod(shape) > _MAX_ELEMENTS):
+    if (not isinstance(shape, list) or not 1 <= len(shape) <= MAX_NDIM
+            or not all(type(d) is int and 1 <= d <= MAX_DIM for d in shape) or math.prod(shape) > _MAX_ELEMENTS):
         raise ManifestError(f"the plan's port {name} has no valid shape")
     size = math.prod(shape)
     if port.get("dtype") not in DTYPES:
@@ -234,7 +233,7 @@ def _port(value: object) -> PortPlan:
             raise ManifestError(f"the plan's port {name} has no valid range")
         value_range = (_bound(value_range[0], size), _bound(value_range[1], size))
     n = port.get("n")
-    if n is not None and (type(n) is not int or not 1 <= n <= 65536):
+    if n is not None and (type(n) is not int or not 1 <= n <= MAX_ACTIONS):
         raise ManifestError(f"the plan's port {name} has no valid n")
     initial = port.get("initial")
     if initial is not None:

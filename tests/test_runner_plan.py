@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from agentpkg.client import agent as client_agent
+from agentpkg.client import package as client_package
 from agentpkg.manifests import identifiers, manifest, ports, runner_plan
 from agentpkg.manifests.errors import ManifestError
 from agentpkg.manifests.manifest import load_manifest
-from agentpkg.manifests.package_io import archive
 from agentpkg.manifests.policy_runner import PolicyRunner
 from agentpkg.manifests.runner_plan import RunnerPlan
 from tests.test_policy_runner import image_manifest, image_onnx, state_manifest, state_onnx, write
@@ -28,10 +28,10 @@ SHIPPED = sorted(p.parent.name for p in (ROOT / "agents").glob("*/agent.toml"))
 
 
 def test_the_plan_repeats_the_manifest_rules_exactly():
-    assert runner_plan._NAME.pattern == identifiers.IDENTIFIER_RE.pattern
-    assert runner_plan._TRANSFORMS == manifest.TRANSFORMS
-    assert (runner_plan._MAX_NDIM, runner_plan._MAX_DIM) == (ports.MAX_NDIM, ports.MAX_DIM)
-    assert client_agent.ARCHIVE_SUFFIX == archive.ARCHIVE_SUFFIX
+    assert runner_plan._NAME is identifiers.IDENTIFIER_RE
+    assert runner_plan.TRANSFORMS is manifest.TRANSFORMS
+    assert (runner_plan.MAX_NDIM, runner_plan.MAX_DIM) == (ports.MAX_NDIM, ports.MAX_DIM)
+    assert client_agent.ARCHIVE_SUFFIX is client_package.ARCHIVE_SUFFIX == ".agent"
 
 
 def _folders(tmp_path: Path) -> list[Path]:

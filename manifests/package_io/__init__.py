@@ -10,3 +10,5 @@ The rest of `agentpkg.manifests` is the data model, which reads a file only wher
 parse one (`load_manifest`, `toml_safe.load_toml_file`); the model imports from here only inside
 the functions that write (`manifest.dump_manifest`).
 """
+
+ARCHIVE_SUFFIX = ".agent"  # a packed agent's file name ends so; here, so that telling a path needs no archive code

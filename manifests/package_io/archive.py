@@ -39,7 +39,6 @@ from agentpkg.manifests.toml_safe import load_json
 
 INDEX_FILE = "agentpkg-index.json"
 ARCHIVE_FORMAT = 1
-ARCHIVE_SUFFIX = ".agent"
 
 # Data only: nothing in a package is ever executed or unpickled.
 ALLOWED_SUFFIXES = (".toml", ".onnx", ".md", ".json", ".png", ".gif", ".jpg", ".jpeg", ".txt", ".csv")
