@@ -143,3 +143,32 @@ def test_the_written_text_is_exactly_the_data(tmp_path):
     data = tomllib.loads((out / "agent.toml").read_text())
     assert data["embodiment"] == {"robot": "ur5e", "joints": ["a", "b"], "dof": 2}
     assert "extra" not in data and data["name"] == "agent"
+
+
+# ---- the store's install markers -----------------------------------------------------------------
+
+def _marker_of(tmp_path, **change):
+    import json
+
+    from agentpkg.client import store
+    from agentpkg.client.package import read_folder
+    from agentpkg.client.settings import Settings
+    from tests.factory import write_agent
+
+    settings = Settings(home=tmp_path / "home")
+    files = dict(read_folder(write_agent(tmp_path / "agent")).files)
+    found = store.install_files("reach_test", "1.0.0", "a" * 64, files, settings, yanked=True, yank_reason="old")
+    marker = found.path / store.MARKER
+    marker.write_text(json.dumps({**json.loads(marker.read_text()), **change}))
+    return store.installed("reach_test", "1.0.0", settings)
+
+
+def test_a_marker_is_read_with_any_yank_reason_the_wire_allows(tmp_path):
+    found = _marker_of(tmp_path, yank_reason="r" * 2000)  # the wire's Text holds up to 64 Ki characters
+    assert found is not None and found.yanked and found.yank_reason == "r" * 2000
+
+
+@pytest.mark.parametrize("change", [{"sha256": "A" * 64}, {"sha256": "a" * 64 + "\n"}, {"yanked": "yes"},
+                                    {"yank_reason": 5}, {"name": "other"}, {"signatures": "none"}])
+def test_a_marker_that_does_not_hold_counts_as_no_install(tmp_path, change):
+    assert _marker_of(tmp_path, **change) is None
