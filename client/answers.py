@@ -85,11 +85,12 @@ def check_resolved(found: SignedVersion, wanted: Requirement, max_bytes: int, wh
     return found
 
 
-def check_kind(found: SignedVersion, kind: str, where: str) -> SignedVersion:
-    """`NotFound` when the resolved package is of another kind than the one asked for (`install` takes
-    agents): an honest answer for a name that is another kind of package, not a lie."""
-    if found.kind != kind:
-        raise NotFound(f"{found.name} on the registry at {where} is a package of kind '{found.kind}', not '{kind}'; "
-                       "nothing was installed", hint=f"`agentpkg search --kind {kind}` lists the packages of kind "
-                                                     f"'{kind}'.")
+def check_kind(found: SignedVersion, kind: str | tuple[str, ...], where: str) -> SignedVersion:
+    """`NotFound` when the resolved package is of another kind than the one(s) asked for (a stack's
+    agent node takes agents or composites): an honest answer for another kind of package, not a lie."""
+    kinds = (kind,) if isinstance(kind, str) else kind
+    if found.kind not in kinds:
+        raise NotFound(f"{found.name} on the registry at {where} is a package of kind '{found.kind}', not "
+                       f"{' or '.join(repr(k) for k in kinds)}; nothing was installed",
+                       hint=f"`agentpkg search --kind {kinds[0]}` lists the packages of kind '{kinds[0]}'.")
     return found

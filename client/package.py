@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import BinaryIO, Callable, Iterator
 
 from agentpkg.client.verified_record import VERIFIED_RECORD, plan_holds, read_record, record_facts, record_warnings
+from agentpkg.manifests.composite import COMPOSITE_FILE, CompositeManifest
 from agentpkg.manifests.errors import ArchiveError, ManifestError, NotFound, PayloadTooLarge
 from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, load_manifest
 from agentpkg.manifests.package_io import ARCHIVE_SUFFIX
@@ -42,7 +43,10 @@ from agentpkg.manifests.package_io.archive_stream import (
 )
 from agentpkg.manifests.package_io.files import write_atomic, write_atomic_stream
 from agentpkg.manifests.runner_plan import RunnerPlan
-from agentpkg.manifests.verify import VerifiedPackage, verify_files
+from agentpkg.manifests.verify import VerifiedPackage, verify_files, verify_package
+
+
+ROOT_MANIFESTS = (MANIFEST_FILE, COMPOSITE_FILE)  # what install checks the identity of (an agent's, a composite's)
 
 
 @dataclass
@@ -242,7 +246,7 @@ def _write_atomic_stream(target: Path, write: Callable[[ByteSink], None]) -> tup
 class PackedArchive:
     """An archive ready to upload: verified, its sha256 and size known, as bytes or as a file."""
 
-    manifest: AgentManifest
+    manifest: AgentManifest | CompositeManifest
     sha256: str
     size: int
     upload: bytes | Path  # the archive's bytes, or the file holding them
@@ -254,7 +258,7 @@ def packed(source: str | os.PathLike | bytes, limits: Limits) -> Iterator[Packed
     (hashed on the way); a folder packed in chunks into a temp file, removed afterwards."""
     if isinstance(source, (bytes, bytearray)):
         data = bytes(source)
-        verified = verify_files(read_archive(data, limits, source="archive").files, "archive")
+        verified = verify_package(read_archive(data, limits, source="archive").files, "archive")
         yield PackedArchive(verified.manifest, sha256_hex(data), len(data), upload=data)
         return
     path = Path(source)
@@ -266,7 +270,7 @@ def packed(source: str | os.PathLike | bytes, limits: Limits) -> Iterator[Packed
         with open(path, "rb") as handle:
             reader = _HashingReader(handle)
             streamed = read_stream(reader, limits, str(path), keep=keep_for_verify())
-        verified = verify_files(VerifiableFiles(streamed, str(path)), str(path))
+        verified = verify_package(VerifiableFiles(streamed, str(path)), str(path))
         yield PackedArchive(verified.manifest, reader.digest.hexdigest(), reader.size, upload=path)
         return
     if not path.is_dir():
@@ -316,7 +320,7 @@ def extract_archive(archive: Path, target: Path, replaceable: Callable[[Path], b
     """
     with _staging(target, replaceable) as place, open(archive, "rb") as handle:
         streamed = read_stream(handle, limits, source, sink_for=lambda name: open(place(name), "wb"),
-                               keep=lambda name, size: name == MANIFEST_FILE and size <= MAX_MANIFEST_BYTES)
+                               keep=lambda name, size: name in ROOT_MANIFESTS and size <= MAX_MANIFEST_BYTES)
         check(streamed.kept)
         for name, data in extra.items():
             place(name).write_bytes(data)

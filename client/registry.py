@@ -60,7 +60,7 @@ from agentpkg.client.trust import assess, enforce, load_trust
 from agentpkg.manifests import signatures as sig
 from agentpkg.manifests.api_schema import SignedVersion
 from agentpkg.manifests.errors import ConfigError, IntegrityError, NotFound, PayloadTooLarge, RegistryUnavailable
-from agentpkg.manifests.kinds import DEFAULT_KIND
+from agentpkg.manifests.kinds import DEFAULT_KIND, KINDS
 from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
 from agentpkg.manifests.package_io.archive import Limits, package_limits
 from agentpkg.manifests.semver import Requirement
@@ -176,20 +176,24 @@ class Registry:
         return check_kind(found, kind, self.location)
 
     def install(self, requirement: str | Requirement, progress: Progress | None = None, *,
-                require_signed: bool | None = None) -> store.InstalledAgent:
-        """`require_signed`: refuse what no trusted key signed (default: AGENTPKG_REQUIRE_SIGNED)."""
+                require_signed: bool | None = None, kinds: tuple[str, ...] = (DEFAULT_KIND,)) -> store.InstalledAgent:
+        """`require_signed`: refuse what no trusted key signed (default: AGENTPKG_REQUIRE_SIGNED).
+        `kinds`: what may be installed (an agent; `client.dependencies` also takes composites, whose
+        pinned packages it then installs)."""
         wanted = Requirement.parse(str(requirement))
         require = self.settings.require_signed if require_signed is None else require_signed
         if self.backend is None:
-            return self._install_local(wanted, "offline", require=require)
+            return _of_kinds(self._install_local(wanted, "offline", require=require), kinds, "the store")
+        asked = _asked_kind(kinds[0]) if len(kinds) == 1 else None
         with contextlib.ExitStack() as stack:
             try:  # one round trip: the resolution, with the archive's body still unread behind it
-                served = stack.enter_context(self.backend.resolve_archive(str(wanted), _asked_kind(DEFAULT_KIND)))
+                served = stack.enter_context(self.backend.resolve_archive(str(wanted), asked))
             except RegistryUnavailable as error:
-                return self._install_local(wanted, "registry unreachable", error, require=require)
+                return _of_kinds(self._install_local(wanted, "registry unreachable", error, require=require),
+                                 kinds, "the store")
             found, limit = served.answer, package_limit(served.limit)
             check_resolved(found, wanted, self.settings.max_archive_bytes, self.location, limit)
-            check_kind(found, DEFAULT_KIND, self.location)  # the store holds agents
+            check_kind(found, kinds, self.location)
             signer = self._signer(found, require)  # before anything is downloaded or installed
             if found.yanked:  # only an exact pin gets here (check_resolved)
                 self._warn_yanked(found.name, found.version, found.yank_reason)
@@ -223,9 +227,10 @@ class Registry:
         def check_identity(kept: dict[str, bytes]) -> None:
             # the registry validated the manifest at publish; here only its identity must match
             # (the safe loader without the pydantic model: the full validation was a tenth of an install)
-            if MANIFEST_FILE not in kept:
-                raise IntegrityError(f"the archive for {found.name} {found.version} holds no {MANIFEST_FILE}; refused")
-            head = load_toml(kept[MANIFEST_FILE], f"{what}/{MANIFEST_FILE}", "agent manifest", IntegrityError)
+            manifest_file = KINDS[found.kind].manifest_file if found.kind in KINDS else MANIFEST_FILE
+            if manifest_file not in kept:
+                raise IntegrityError(f"the archive for {found.name} {found.version} holds no {manifest_file}; refused")
+            head = load_toml(kept[manifest_file], f"{what}/{manifest_file}", "manifest", IntegrityError)
             if (head.get("name"), head.get("version")) != (found.name, found.version):
                 raise IntegrityError(f"the archive for {found.name} {found.version} holds "
                                      f"{head.get('name')} {head.get('version')}; refused")
@@ -370,6 +375,11 @@ class Registry:
             raise InvalidAnswer(f"the registry at {self.location} answered the revocation of key {key_id} "
                                 f"with key {found.key_id}; refused")
         return found.model_dump()
+
+
+def _of_kinds(installed: store.InstalledAgent, kinds: tuple[str, ...], where: str) -> store.InstalledAgent:
+    check_kind(installed, kinds, where)
+    return installed
 
 
 def _asked_kind(kind: str) -> str | None:

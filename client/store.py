@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 from agentpkg.client.settings import Settings, get_settings
 from agentpkg.manifests.errors import AgentpkgError, ArchiveError
 from agentpkg.manifests.identifiers import NAME_RE, SHA256_RE
+from agentpkg.manifests.kinds import KIND_RE
 from agentpkg.manifests.semver import Requirement, version_key, version_problem
 from agentpkg.manifests.toml_safe import load_json
 
@@ -48,10 +49,11 @@ class InstalledAgent:
     yank_reason: str | None = None
     signatures: tuple = ()  # manifests.api_schema.SignatureInfo, as served: re-verified on every use
     signer: str = "unsigned"  # set by Registry.install: the trusted key id that signed it (client.trust)
+    kind: str = "agent"  # the package kind (manifests/kinds.py); markers written before kinds hold agents
 
     def to_dict(self) -> dict:
         return {"name": self.name, "version": self.version, "sha256": self.sha256, "path": str(self.path),
-                "signer": self.signer}
+                "signer": self.signer, "kind": self.kind}
 
 
 
@@ -86,12 +88,14 @@ def _read(folder: Path) -> InstalledAgent | None:
         return None
     name, version, sha256 = marker.get("name"), marker.get("version"), marker.get("sha256")
     yanked, reason, signatures = marker.get("yanked", False), marker.get("yank_reason"), marker.get("signatures") or []
+    kind = marker.get("kind", "agent")
     # a marker describes the folder it sits in, nothing else
     if ((folder.parent.name, folder.name) != (name, version) or not isinstance(name, str) or not NAME_RE.match(name)
             or version_problem(version) is not None or not isinstance(sha256, str) or not SHA256_RE.match(sha256)
             or not isinstance(yanked, bool) or not isinstance(signatures, list)
             # the wire's `Text` (at most 64 Ki characters) as served: the marker's own size bound holds it
-            or not (reason is None or isinstance(reason, str))):
+            or not (reason is None or isinstance(reason, str))
+            or not isinstance(kind, str) or not KIND_RE.match(kind)):
         return None
     checked: tuple = ()
     if signatures:
@@ -103,7 +107,7 @@ def _read(folder: Path) -> InstalledAgent | None:
             checked = tuple(TypeAdapter(list[SignatureInfo]).validate_python(signatures))
         except ValidationError:
             return None
-    return InstalledAgent(name, str(version), sha256, folder, yanked, reason, checked)
+    return InstalledAgent(name, str(version), sha256, folder, yanked, reason, checked, kind=kind)
 
 
 def target_dir(name: str, version: str, settings: Settings) -> Path:
@@ -159,7 +163,8 @@ def best_installed(requirement: Requirement, settings: Settings | None = None) -
 
 
 def _marker(found: SignedVersion) -> bytes:
-    data = {**found.model_dump(include={"name", "version", "sha256", "size", "yanked", "yank_reason", "signatures"}),
+    data = {**found.model_dump(include={"name", "version", "sha256", "size", "yanked", "yank_reason", "signatures",
+                                        "kind"}),
             "installed_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     return json.dumps(data, indent=2).encode()
 
@@ -174,7 +179,7 @@ def note_yank_state(agent: InstalledAgent, found: SignedVersion) -> InstalledAge
 
     write_atomic(agent.path / MARKER, _marker(found))
     return InstalledAgent(agent.name, agent.version, agent.sha256, agent.path, found.yanked, found.yank_reason,
-                          tuple(found.signatures))
+                          tuple(found.signatures), kind=agent.kind)
 
 
 def install_archive(found: SignedVersion, archive: Path, limits, check, settings: Settings | None = None,
@@ -194,7 +199,7 @@ def install_archive(found: SignedVersion, archive: Path, limits, check, settings
     extract_archive(archive, target, lambda existing: _replaceable(existing, marker), limits, source, check,
                     {MARKER: _marker(marker)})
     return InstalledAgent(marker.name, marker.version, marker.sha256, target, marker.yanked, marker.yank_reason,
-                          tuple(marker.signatures))
+                          tuple(marker.signatures), kind=marker.kind)
 
 
 def _replaceable(existing: Path, found: SignedVersion) -> bool:

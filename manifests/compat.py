@@ -32,20 +32,26 @@ def compatibility_line(version: str) -> tuple[int, ...]:
     return (0, parsed.minor) if parsed.major == 0 else (parsed.major,)
 
 
-def breaking_changes(old: AgentManifest, new: AgentManifest) -> list[str]:
-    """Every interface change from `old` to `new` that can break a stack wired for `old`."""
-    changes = _agent_changes(old, new)
+def breaking_changes(old, new) -> list[str]:
+    """Every interface change from `old` to `new` that can break a stack wired for `old`: an agent's
+    ports, rate and embodiment; a composite's exposed ports (the same rules), their rates and its robot."""
+    if old.kind != new.kind:
+        return [f"kind changed: {old.kind} -> {new.kind}"]
+    changes = _agent_changes(old, new) if isinstance(new, AgentManifest) else _composite_changes(old, new)
     # recurrent states are the policy's own: nothing is wired to them
     old_ports = {p.name: p for p in old.ports if p.role != "state"}
     new_ports = {p.name: p for p in new.ports if p.role != "state"}
+    old_out, new_out = _outputs(old), _outputs(new)
     for name, port in old_ports.items():
         if name not in new_ports:
-            changes.append(f"{port.role} port '{name}' was removed")
-            continue
-        changes += _port_changes(port, new_ports[name], old.version, new.version)
+            changes.append(f"{_what(old, port)} '{name}' was removed")
+        elif (name in old_out) != (name in new_out):
+            changes.append(f"exposed port '{name}' changed direction: {_what(old, port)} -> {_what(new, new_ports[name])}")
+        else:
+            changes += _port_changes(port, new_ports[name], old.version, new.version, output=name in old_out)
     for name, port in new_ports.items():
-        if name not in old_ports:
-            kind = "action port" if port.role == "action" else f"{port.role} port"
+        if name not in old_ports and not (name in new_out and not isinstance(new, AgentManifest)):
+            kind = _what(new, port)
             changes.append(f"{kind} '{name}' ({port.summary()}) was added: stacks wired for {old.version} "
                            "do not feed it")
     return changes
@@ -82,11 +88,41 @@ def _agent_changes(old: AgentManifest, new: AgentManifest) -> list[str]:
     return changes
 
 
-def _port_changes(old: Port, new: Port, old_version: str, new_version: str) -> list[str]:
+def _composite_changes(old, new) -> list[str]:
+    """What an embedding stack relies on besides the exposed ports' types: the task, the robot, and each
+    exposed port's direction and rate (an embedding stack's rate checks were made against them)."""
+    changes = []
+    if old.task != new.task:
+        changes.append(f"task changed: {old.task} -> {new.task}")
+    if old.robot != new.robot:
+        changes.append(f"robot changed: {old.robot or 'none'} -> {new.robot or 'none'}")
+    new_exposed = {e.name: e for e in new.exposes}
+    for entry in old.exposes:
+        newer = new_exposed.get(entry.name)
+        if newer is not None and newer.rate_hz != entry.rate_hz:
+            rate = (lambda hz: "event-driven" if hz is None else f"{hz:g} Hz")
+            changes.append(f"exposed port '{entry.name}' rate changed: {rate(entry.rate_hz)} -> {rate(newer.rate_hz)}")
+    return changes
+
+
+def _outputs(manifest) -> set[str]:
+    """The ports others read: an agent's action ports, a composite's exposed outputs."""
+    if isinstance(manifest, AgentManifest):
+        return {p.name for p in manifest.ports if p.role == "action"}
+    return {e.name for e in manifest.exposes if e.direction == "out"}
+
+
+def _what(manifest, port: Port) -> str:
+    if isinstance(manifest, AgentManifest):
+        return "action port" if port.role == "action" else f"{port.role} port"
+    return "exposed output" if port.name in _outputs(manifest) else "exposed input"
+
+
+def _port_changes(old: Port, new: Port, old_version: str, new_version: str, output: bool) -> list[str]:
     if old.role != new.role:
         return [f"port '{old.name}' changed role: {old.role} -> {new.role}"]
     old_name, new_name = f"{old.name}@{old_version}", f"{new.name}@{new_version}"
-    if old.role == "action":
+    if output:
         # consumers were built for the old output: the new output must fit where the old one went
         return port_differences(old, new, old_name, new_name)
     # producers were built to feed the old input: what fed the old port must fit the new one

@@ -4,11 +4,11 @@ Every manifest names its kind (`kind = "agent"`; absent means agent, so manifest
 kinds existed stay valid). A kind is registered here once, with what a user needs to know about
 it, like Gymnasium's `register(id, entry_point)`: the registry's rows carry it (a `kind` column,
 filterable in search), resolution is keyed on it (`install` takes agents; a name keeps its kind
-for all its versions), and a new kind (a stack, next) is a new `register_kind` call and the model
+for all its versions), and a new kind is a new `register_kind` call and the model
 of its manifest, not a new branch in the registry or the client. docs/architecture.md
 says where a kind plugs in.
 
-Only `agent` is registered today. A registry may answer a kind this agentpkg does not know (a newer
+Two kinds are registered: `agent` and `stack` (a composite, `manifests/composite.py`). A registry may answer a kind this agentpkg does not know (a newer
 registry's stack): its wire form is only bounded (`KIND_PATTERN`), and what to do with it is the
 caller's to decide (install refuses what is not the kind it asked for).
 """
@@ -83,4 +83,11 @@ register_kind(PackageKind(
     summary="a trained policy (ONNX) with typed ports, a rate and the robot or environment it acts in",
     manifest_file="agent.toml",
     runs_policy=True,
+))
+register_kind(PackageKind(
+    name="stack",
+    summary="a composed, interface-checked stack of agents and logic nodes, with its agents pinned and "
+            "the ports it exposes to whoever embeds it (manifests/composite.py)",
+    manifest_file="composite.toml",
+    runs_policy=False,
 ))

@@ -19,6 +19,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
 from agentpkg.manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_raise
+from agentpkg.manifests.composite import MAX_EXPOSED, Expose, PackageSpec, expose_problems
 from agentpkg.manifests.errors import ManifestError, StackError, did_you_mean
 from agentpkg.manifests.evaluators import EVALUATORS, FRACTION_METRICS
 from agentpkg.manifests.identifiers import (
@@ -201,12 +202,20 @@ class StackFile(StrictModel):
         Field(min_length=1, max_length=MAX_WIRES)
     episode: BoundedData = Field(default_factory=dict, description="time_limit_s, settle_s, ...")
     requirements: Requirements = Field(default_factory=Requirements)
+    # a composite (manifests/composite.py): publishable as a package, with the ports it leaves open
+    package: PackageSpec | None = None
+    expose: Annotated[list[Expose], at_most(MAX_EXPOSED, "exposed ports", "a stack may have")] = \
+        Field(default_factory=list, max_length=MAX_EXPOSED)
 
     @model_validator(mode="after")
     def _names(self) -> "StackFile":
         if WORLD in self.nodes:
             raise ValueError(f"'{WORLD}' is the world's name; give the node another name")
-        problems = name_problems(self.wires, self.nodes, [WORLD, *self.nodes])
+        if self.expose and self.package is None:
+            raise ValueError("[[expose]] declares a composite's open ports, and a composite is a package: add a "
+                             "[package] table (name, version, description, license)")
+        problems = name_problems(self.wires, self.nodes, [WORLD, *self.nodes]) + expose_problems(self.expose,
+                                                                                                 self.nodes)
         if problems:
             raise ProblemsFound(problems)
         return self
@@ -249,11 +258,15 @@ def _signer(value: str) -> str:
 
 
 class LockedAgent(StrictModel):
+    """One node's package as locked: an agent, or a composite (`kind = "stack"`, manifests/composite.py)
+    whose own lock pins its nodes'."""
+
     requirement: ShortText
     version: Annotated[str, AfterValidator(_version)]
     sha256: Sha256
     # the trusted key that signed the archive when it was locked (docs/signing.md); older locks lack it
     signer: Annotated[str, AfterValidator(_signer)] = "unsigned"
+    kind: Literal["agent", "stack"] = "agent"  # older locks pin agents only
 
 
 class LockedRobot(StrictModel):

@@ -22,6 +22,16 @@ from agentpkg.manifests.problems import Problem, Where
 from agentpkg.manifests.rules import VERIFY_RULES  # noqa: F401 (read from here too)
 
 
+def verify_package(files: Mapping[str, bytes], source: str):
+    """`verify_files` for an agent; for a composite (its `composite.toml` at the root, no `agent.toml`),
+    `manifests.composite.verify_composite`. What publish and the registry's upload check call."""
+    from agentpkg.manifests.composite import COMPOSITE_FILE, verify_composite
+
+    if MANIFEST_FILE not in files and COMPOSITE_FILE in files:
+        return verify_composite(files, source)
+    return verify_files(files, source)
+
+
 @dataclass
 class VerifiedPackage:
     manifest: AgentManifest

@@ -52,6 +52,7 @@ from agentpkg.manifests import api_schema as api
 from agentpkg.manifests.errors import Conflict, ManifestError, NotFound, TooManyRequests
 from agentpkg.manifests.evaluators import measured_range
 from agentpkg.manifests.identifiers import REFERENCE_MAX, REFERENCE_RE
+from agentpkg.manifests.kinds import DEFAULT_KIND
 from agentpkg.manifests.manifest import EVALUATORS, AgentManifest, parse_manifest
 from agentpkg.manifests.package_io.archive import package_limits, read_archive
 from agentpkg.manifests.signatures import CERTIFICATE_KIND, canonical_payload
@@ -88,7 +89,7 @@ def claimed_evaluators(manifest: AgentManifest) -> list[str]:
 
 def publish_job(manifest: AgentManifest, sha256: str) -> CertifyJobRow | None:
     """The job a publish queues (in its own transaction), or None when the manifest claims nothing."""
-    if not claimed_evaluators(manifest):
+    if not isinstance(manifest, AgentManifest) or not claimed_evaluators(manifest):  # a composite claims nothing
         return None
     return CertifyJobRow(name=manifest.name, version=manifest.version, sha256=sha256, requested_by="publish")
 
@@ -133,6 +134,9 @@ def request(service, name: str, version: str, principal: Principal = LOCAL) -> a
     principal.require_admin("request certifications")
     with service.sessions() as session:
         row = service._row(session, name, version)
+        if row.kind != DEFAULT_KIND:
+            raise Conflict(f"{name} {version} is a package of kind '{row.kind}'; certificates measure agents",
+                           hint="Certify the agents it uses (`agentpkg tree` lists them).")
         if not claimed_evaluators(parse_manifest(row.manifest_toml, f"{name}@{version}")):
             raise Conflict(f"{name} {version} claims no evaluation the registry can run, so there is nothing to "
                            "certify", hint=f"An [[evaluation]] entry claims one with evaluator = one of "

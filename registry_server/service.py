@@ -36,7 +36,8 @@ from agentpkg.manifests.errors import (
     Unauthorized,
     did_you_mean,
 )
-from agentpkg.manifests.manifest import AgentManifest, parse_manifest
+from agentpkg.manifests.composite import CompositeManifest, parse_any_manifest
+from agentpkg.manifests.manifest import AgentManifest
 from agentpkg.manifests.package_io.archive_stream import CHUNK
 from agentpkg.manifests.semver import Requirement, check_name, parse_version
 from agentpkg.registry_server import certify, signing
@@ -188,6 +189,8 @@ class RegistryService:
                 return self._published_already(session, existing, sha256, signed)
             self._check_kind_kept(session, manifest)
             self._check_semver(session, manifest)
+            if isinstance(manifest, CompositeManifest):
+                self._check_dependencies(session, manifest)
         # the blob is durable before the row exists: a crash in between leaves an orphan for gc,
         # never a version without its archive
         self.blobs.adopt(incoming)
@@ -227,11 +230,10 @@ class RegistryService:
         return api.PublishResult(**summary_fields(existing), created=False,
                                  signatures=signing.signatures_of(session, existing.id))
 
-    def _new_row(self, manifest: AgentManifest, sha256: str, size: int, principal: Principal) -> VersionRow:
+    def _new_row(self, manifest: AgentManifest | CompositeManifest, sha256: str, size: int, principal: Principal) -> VersionRow:
         return VersionRow(
             name=manifest.name, version=manifest.version, kind=manifest.kind, sha256=sha256, size=size,
-            level=manifest.level,
-            robot=manifest.embodiment.robot if manifest.embodiment else None, description=manifest.description,
+            level=manifest.level, robot=_robot_of(manifest), description=manifest.description,
             manifest_toml=manifest.to_toml(), published_by=principal.label,
             ports=[PortRow(name=p.name, role=p.role, type=p.type) for p in manifest.ports],
         )
@@ -244,13 +246,34 @@ class RegistryService:
                        "are immutable",
                        hint=f"Bump the version in agent.toml (e.g. to {_next_patch(existing.version)}) and publish again.")
 
-    def _check_kind_kept(self, session, manifest: AgentManifest) -> None:
+    def _check_kind_kept(self, session, manifest: AgentManifest | CompositeManifest) -> None:
         """A name is one kind of package for all its versions: resolution by name and kind relies on it."""
         kind = session.scalar(select(VersionRow.kind).where(VersionRow.name == manifest.name).limit(1))
         if kind is not None and kind != manifest.kind:
             raise Conflict(f"{manifest.name} is published as a package of kind '{kind}'; version {manifest.version} "
                            f"says kind '{manifest.kind}', and a name keeps its kind for all its versions",
                            hint=f"Publish the {manifest.kind} under a name of its own.")
+
+    def _check_dependencies(self, session, manifest: CompositeManifest) -> None:
+        """A composite is published only over what this registry holds: every pinned package, with the
+        pinned bytes and kind, not yanked (its installs would otherwise fail, or warn, for everyone)."""
+        problems = []
+        for dependency in manifest.dependencies:
+            what = f"nodes.{dependency.node}: {dependency.name} {dependency.version}"
+            row = self._find(session, dependency.name, dependency.version)
+            if row is None:
+                problems.append(f"{what} is not published on this registry")
+            elif row.sha256 != dependency.sha256:
+                problems.append(f"{what} is published here with sha256 {row.sha256[:12]}..., the lock pins "
+                                f"{dependency.sha256[:12]}...")
+            elif row.kind != dependency.kind:
+                problems.append(f"{what} is a package of kind '{row.kind}', the lock says '{dependency.kind}'")
+            elif row.yanked:
+                problems.append(f"{what} is yanked ({row.yank_reason or 'no reason given'})")
+        if problems:
+            raise NotFound(f"{manifest.name} {manifest.version} pins packages this registry cannot serve as pinned:",
+                           problems=problems, hint="Publish the agents first (or lock the stack against this "
+                                                   "registry: `runtime lock STACK.toml`), then publish the stack.")
 
     def _check_kind_of(self, session, name: str, kind: str) -> None:
         """NotFound when `name` is published as another kind than `kind` (resolution asked for one)."""
@@ -259,15 +282,15 @@ class RegistryService:
             raise NotFound(f"{name} is a package of kind '{found}', not '{kind}'",
                            hint=f"`agentpkg search --kind {kind}` lists the packages of kind '{kind}'.")
 
-    def _check_semver(self, session, manifest: AgentManifest) -> None:
+    def _check_semver(self, session, manifest: AgentManifest | CompositeManifest) -> None:
         new = parse_version(manifest.version)
         line = compatibility_line(manifest.version)
         same_line = sorted((semantic_version.Version(r.version), r) for r in self._rows(session, manifest.name, missing_ok=True)
                            if not r.yanked and compatibility_line(r.version) == line)
         before = [r for v, r in same_line if v < new]
         after = [r for v, r in same_line if v > new]
-        pairs = ([(parse_manifest(before[-1].manifest_toml), manifest)] if before else []) + \
-                ([(manifest, parse_manifest(after[0].manifest_toml))] if after else [])
+        pairs = ([(parse_any_manifest(before[-1].manifest_toml, "stored manifest"), manifest)] if before else []) + \
+                ([(manifest, parse_any_manifest(after[0].manifest_toml, "stored manifest"))] if after else [])
         for old, newer in pairs:
             changes = breaking_changes(old, newer)
             if changes:
@@ -430,3 +453,11 @@ def too_large(size: int, limit: int) -> PayloadTooLarge:
     return PayloadTooLarge(f"the upload is {size:,} bytes, over this registry's limit of {limit:,} bytes",
                            hint="Keep packages small (ONNX policies, a card, curves), or ask the registry "
                                 "admin to raise the limit (`agentpkg serve --max-upload-mb`).")
+
+
+def _robot_of(manifest) -> str | None:
+    """The robot a version is bound to, for the `robot` column: an agent's embodiment, a composite's robot."""
+    if isinstance(manifest, CompositeManifest):
+        return manifest.robot
+    return manifest.embodiment.robot if manifest.embodiment else None
+

@@ -38,11 +38,12 @@ from pathlib import Path
 from typing import AsyncIterator
 
 from agentpkg.manifests.errors import ERRORS_BY_CODE, AgentpkgError, RegistryBusy, VerificationError
-from agentpkg.manifests.manifest import MANIFEST_FILE, parse_manifest
+from agentpkg.manifests.composite import COMPOSITE_FILE, parse_any_manifest
+from agentpkg.manifests.manifest import MANIFEST_FILE
 from agentpkg.manifests.package_io.archive import package_limits
 from agentpkg.manifests.package_io.archive_stream import VerifiableFiles, keep_for_verify, read_stream
 from agentpkg.manifests.package_io.helper_pool import HelperPool
-from agentpkg.manifests.verify import verify_files
+from agentpkg.manifests.verify import verify_package
 from agentpkg.registry_server.auth import Principal
 
 SOURCE = "upload"
@@ -66,23 +67,27 @@ def check_upload(path: Path, limit: int, principal: Principal) -> str:
         streamed = read_stream(handle, package_limits(limit), SOURCE, keep=keep_for_verify())
     files = VerifiableFiles(streamed, SOURCE)
     principal.require("publish", _declared_name(files))
-    verify_files(files, SOURCE)
-    return files[MANIFEST_FILE].decode("utf-8", errors="replace")
+    verify_package(files, SOURCE)
+    return files[_manifest_file(files)].decode("utf-8", errors="replace")
+
+
+def _manifest_file(files) -> str:
+    return COMPOSITE_FILE if MANIFEST_FILE not in files and COMPOSITE_FILE in files else MANIFEST_FILE
 
 
 def manifest_of(text: str):
-    """The manifest `check_upload` returned, parsed as verification parsed it."""
-    return parse_manifest(text, f"{SOURCE}/{MANIFEST_FILE}")
+    """The manifest `check_upload` returned (an agent's or a composite's), parsed as verification parsed it."""
+    return parse_any_manifest(text, f"{SOURCE}/manifest")
 
 
 def _declared_name(files) -> str:
     """The agent name the upload's manifest declares, parsing nothing but the manifest."""
     try:
-        return manifest_of(files[MANIFEST_FILE].decode("utf-8", errors="replace")).name
+        return manifest_of(files[_manifest_file(files)].decode("utf-8", errors="replace")).name
     except (KeyError, AgentpkgError):
         # a missing or invalid manifest fails `verify_files` at its first step, before any model
         # runs: let it raise the error a full verification gives
-        verify_files(files, SOURCE)
+        verify_package(files, SOURCE)
         raise AgentpkgError(f"{SOURCE}: the manifest could not be read") from None
 
 

@@ -298,12 +298,17 @@ MAX_POLICY_BYTES = 128 * 1024 * 1024
 MAX_MANIFEST_BYTES = 4 * 1024 * 1024  # manifests.toml_safe refuses documents long before this
 
 
+# every kind's root files that verification reads whole (manifests/kinds.py, manifests/composite.py)
+MANIFEST_NAMES = frozenset({"agent.toml", "composite.toml", "stack.toml", "stack.lock"})
+
+
 def keep_for_verify() -> Keep:
-    """Keeps the manifest and `.onnx` members, these up to `MAX_POLICY_BYTES` in all."""
+    """Keeps the manifests (an agent's; a composite's three small files) and `.onnx` members, these up
+    to `MAX_POLICY_BYTES` in all."""
     held = [0]
 
     def keep(name: str, size: int) -> bool:
-        if name == "agent.toml":
+        if name in MANIFEST_NAMES:
             return size <= MAX_MANIFEST_BYTES
         if name.endswith(".onnx") and held[0] + size <= MAX_POLICY_BYTES:
             held[0] += size

@@ -1,0 +1,287 @@
+"""Composite packages: a stack that is itself a package (`kind = "stack"`), and what it exposes.
+
+A stack file becomes a package by declaring it (`[package]`: name, version, description, license)
+and the ports it leaves open for whoever embeds it (`[[expose]]`: an input feeding one or more of
+its nodes' inputs, or one node's output). The world is not part of a composite: the wires between
+its nodes and `world` are how it runs alone (`runtime run`), and each of them must cross the
+boundary through an exposed port, so that an embedding stack can take the world's place.
+
+`agentpkg publish STACK.toml` (runtime/composite/pack.py) checks the stack as `runtime check`
+does, pins every agent, and packs a data-only archive of three files:
+
+    composite.toml   this module's `CompositeManifest`: identity, the pinned dependencies, the
+                     exposed ports with their full types, rates and embodiment
+    stack.toml       the stack file as written (its digest is in the manifest)
+    stack.lock       its lock: the exact version and archive sha256 of every node's package
+
+`verify_composite` checks that the three agree, on both ends (the client before uploading, the
+registry on every upload). Nothing here imports the runtime or starts anything.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Annotated, Literal
+
+import tomli_w
+from pydantic import AfterValidator, Field, field_validator, model_validator
+
+from agentpkg.manifests.base import StrictModel, validate_or_raise
+from agentpkg.manifests.errors import ManifestError, VerificationError
+from agentpkg.manifests.identifiers import Identifier, NodeName, ShortText, Text, check_agent_name
+from agentpkg.manifests.kinds import KINDS
+from agentpkg.manifests.manifest import check_sha256_hex
+from agentpkg.manifests.ports import Port
+from agentpkg.manifests.problems import Problem, Where
+from agentpkg.manifests.semver import version_problem
+from agentpkg.manifests.toml_safe import load_toml
+
+STACK_KIND = "stack"
+COMPOSITE_FILE = "composite.toml"
+STACK_FILE = "stack.toml"
+LOCK_FILE = "stack.lock"
+PACKED_FILES = (COMPOSITE_FILE, STACK_FILE, LOCK_FILE)
+MAX_EXPOSED = 64
+MAX_TARGETS = 64  # inner inputs one exposed input may feed
+MAX_DEPENDENCIES = 256  # one per node (manifests.stack.MAX_NODES)
+
+KIND = KINDS[STACK_KIND]  # registered in manifests/kinds.py, so every part knows the kind without this module
+
+
+def _version(value: str) -> str:
+    problem = version_problem(value)
+    if problem is not None:
+        raise ValueError(problem)
+    return value
+
+
+def _node_port(value: str) -> str:
+    from agentpkg.manifests.stack import _node_port as check  # one rule for "node.port"
+
+    return check(value)
+
+
+Version = Annotated[str, AfterValidator(_version)]
+PackageName = Annotated[str, AfterValidator(lambda v: check_agent_name(v, "name"))]
+NodePort = Annotated[str, AfterValidator(_node_port)]
+Sha256 = Annotated[str, AfterValidator(check_sha256_hex)]
+
+
+class PackageSpec(StrictModel):
+    """A stack file's `[package]` table: the stack is publishable as a composite under this name."""
+
+    name: PackageName
+    version: Version
+    description: Text = ""
+    license: ShortText = "unlicensed"
+    authors: list[ShortText] = Field(default_factory=list, max_length=32)
+
+
+class Expose(StrictModel):
+    """One `[[expose]]` entry: an input (`to`: the inner inputs it feeds) or an output (`from`)."""
+
+    name: Identifier
+    to: list[NodePort] | None = Field(default=None, min_length=1, max_length=MAX_TARGETS)
+    from_: NodePort | None = Field(default=None, alias="from")
+    description: Text = ""
+
+    @model_validator(mode="after")
+    def _one_direction(self) -> "Expose":
+        if (self.to is None) == (self.from_ is None):
+            raise ValueError(f"expose '{self.name}': give exactly one of to = [\"node.port\", ...] (an input the "
+                             "embedding stack feeds) or from = \"node.port\" (an output it reads)")
+        if self.to is not None and len(set(self.to)) != len(self.to):
+            raise ValueError(f"expose '{self.name}': to names an inner port twice")
+        return self
+
+    @property
+    def direction(self) -> Literal["in", "out"]:
+        return "in" if self.to is not None else "out"
+
+    @property
+    def inner(self) -> list[str]:
+        """The inner `node.port`s behind it: the inputs it feeds, or the one output it is."""
+        return list(self.to) if self.to is not None else [str(self.from_)]
+
+
+def expose_problems(exposed: list[Expose], nodes: Mapping[str, object]) -> list[Problem]:
+    """Names the stack file's `[[expose]]` entries get wrong: repeated names, unknown nodes, the world."""
+    from agentpkg.manifests.errors import did_you_mean
+
+    problems, seen = [], set()
+    for i, entry in enumerate(exposed):
+        where = Where(field=("expose", i), label=f"expose[{i}] ({entry.name})")
+        if entry.name in seen:
+            problems.append(Problem(where, f"the name '{entry.name}' is exposed twice; each exposed port has its own"))
+        seen.add(entry.name)
+        for inner in entry.inner:
+            node = inner.partition(".")[0]
+            if node == "world":
+                problems.append(Problem(where, f"'{inner}' is the world's; a composite exposes its nodes' ports "
+                                               "(the world is the embedding stack's)"))
+            elif node not in nodes:
+                problems.append(Problem(where, f"no node named '{node}'{did_you_mean(node, list(nodes))}"))
+    return problems
+
+
+class Dependency(StrictModel):
+    """A package a composite's node uses, pinned as its lock pinned it."""
+
+    node: NodeName
+    name: PackageName
+    kind: Identifier = "agent"
+    requirement: ShortText  # as the stack file writes it
+    version: Version
+    sha256: Sha256
+
+
+class ExposedPort(StrictModel):
+    """An exposed port's place and timing: which inner ports it is, at what rate they run."""
+
+    name: Identifier
+    direction: Literal["in", "out"]
+    inner: list[NodePort] = Field(min_length=1, max_length=MAX_TARGETS)
+    rate_hz: float | None = Field(default=None, gt=0, le=1e6, allow_inf_nan=False,
+                                  description="the rate of the inner node (an output's), None if event-driven")
+    trigger: ShortText | None = None  # an event-driven inner node's trigger, as the stack file writes it
+    description: Text = ""
+
+
+class CompositeManifest(StrictModel):
+    """`composite.toml`: what a stack package is, needs and exposes."""
+
+    kind: Literal["stack"] = STACK_KIND
+    name: PackageName
+    version: Version
+    description: Text = ""
+    license: ShortText = "unlicensed"
+    authors: list[ShortText] = Field(default_factory=list, max_length=32)
+    task: Identifier
+    robot: Identifier | None = Field(default=None, description="the embodiment its low levels are bound to")
+    stack_sha256: Sha256  # of stack.toml as packed
+    dependencies: list[Dependency] = Field(default_factory=list, max_length=MAX_DEPENDENCIES)
+    exposes: list[ExposedPort] = Field(min_length=1, max_length=MAX_EXPOSED)
+    # the exposed ports' full types, named by their exposed names: search's facets and semver's diff
+    ports: list[Port] = Field(min_length=1, max_length=MAX_EXPOSED)
+
+    @field_validator("dependencies")
+    @classmethod
+    def _one_per_node(cls, value: list[Dependency]) -> list[Dependency]:
+        nodes = [d.node for d in value]
+        if len(set(nodes)) != len(nodes):
+            raise ValueError("a node has two dependencies; each node uses one package")
+        return value
+
+    @model_validator(mode="after")
+    def _ports_match(self) -> "CompositeManifest":
+        if [p.name for p in self.ports] != [e.name for e in self.exposes]:
+            raise ValueError("ports and exposes must name the same exposed ports in the same order")
+        return self
+
+    @property
+    def level(self) -> str:
+        return ""  # a composite spans levels; the registry's `level` column is an agent's
+
+    @property
+    def embodiment(self) -> None:
+        return None
+
+    def packed_files(self) -> list[str]:
+        return list(PACKED_FILES)
+
+    def to_toml(self) -> str:
+        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True, by_alias=True))
+
+
+def parse_composite(text: str, source: str = COMPOSITE_FILE) -> CompositeManifest:
+    data = load_toml(text, source, "composite manifest")
+    return validate_or_raise(CompositeManifest, data, source, "composite manifest")
+
+
+@dataclass
+class VerifiedComposite:
+    manifest: CompositeManifest
+    files: Mapping[str, bytes]
+    warnings: list[str]
+
+
+def verify_composite(files: Mapping[str, bytes], source: str) -> VerifiedComposite:
+    """The three files agree: the manifest parses, the stack file is the one it describes (digest,
+    name, version, exposed names, its agent nodes), the lock is that stack's and pins exactly the
+    manifest's dependencies; nothing else is packed. Raises `VerificationError` listing every problem."""
+    from agentpkg.manifests.package_io.archive import sha256_hex
+    from agentpkg.manifests.stack import LockFile, StackFile
+
+    def text(name: str) -> str:
+        return files[name].decode("utf-8", errors="replace")
+
+    missing = [name for name in PACKED_FILES if name not in files]
+    if missing:
+        raise VerificationError(f"{source}: a stack package holds {', '.join(PACKED_FILES)}; missing: "
+                                f"{', '.join(missing)}", hint="Publish the stack file with `agentpkg publish "
+                                                              "STACK.toml`, which packs all three.")
+    try:
+        manifest = parse_composite(text(COMPOSITE_FILE), f"{source}/{COMPOSITE_FILE}")
+        stack = validate_or_raise(StackFile, load_toml(text(STACK_FILE), f"{source}/{STACK_FILE}", "stack file"),
+                                  f"{source}/{STACK_FILE}", "stack file")
+        lock = validate_or_raise(LockFile, load_toml(text(LOCK_FILE), f"{source}/{LOCK_FILE}", "lock file"),
+                                 f"{source}/{LOCK_FILE}", "lock file")
+    except ManifestError as error:
+        raise VerificationError(error.message, problems=error.problems, hint=error.hint) from None
+    problems: list[Problem] = []
+
+    def problem(file: str, message: str) -> None:
+        problems.append(Problem(Where(file=file, label=f"{source}/{file}"), message))
+
+    extra = sorted(set(files) - set(PACKED_FILES))
+    if extra:
+        problem(COMPOSITE_FILE, f"files a stack package does not hold: {', '.join(extra)}")
+    if sha256_hex(files[STACK_FILE]) != manifest.stack_sha256:
+        problem(STACK_FILE, "is not the stack file the manifest describes (its sha256 differs)")
+    if lock.stack_sha256 != manifest.stack_sha256:
+        problem(LOCK_FILE, "locks another stack file than the one packed (stack_sha256 differs)")
+    package = stack.package
+    if package is None:
+        problem(STACK_FILE, "has no [package] table")
+    elif (package.name, package.version) != (manifest.name, manifest.version):
+        problem(STACK_FILE, f"[package] says {package.name} {package.version}, the manifest "
+                            f"{manifest.name} {manifest.version}")
+    if [e.name for e in stack.expose] != [e.name for e in manifest.exposes]:
+        problem(STACK_FILE, "exposes other ports than the manifest lists")
+    wanted = {node: spec.agent for node, spec in stack.agent_nodes().items()}
+    pinned = {d.node: d for d in manifest.dependencies}
+    if set(wanted) != set(pinned):
+        problem(COMPOSITE_FILE, f"dependencies are for nodes {sorted(pinned)}, the stack's agent nodes are "
+                                f"{sorted(wanted)}")
+    for node, dependency in pinned.items():
+        locked = lock.agents.get(node)
+        if wanted.get(node) not in (None, dependency.requirement):
+            problem(COMPOSITE_FILE, f"dependency of node {node} says '{dependency.requirement}', the stack "
+                                    f"'{wanted.get(node)}'")
+        if locked is None or (locked.version, locked.sha256) != (dependency.version, dependency.sha256):
+            problem(LOCK_FILE, f"does not pin node {node} to {dependency.name} {dependency.version} as the "
+                               "manifest does")
+    if problems:
+        raise VerificationError(f"{source}: the stack package does not hold together:", problems=problems,
+                                hint="Publish the stack file itself with `agentpkg publish STACK.toml`.")
+    return VerifiedComposite(manifest=manifest, files=files, warnings=[])
+
+
+def declared_kind(text: str) -> str:
+    """The `kind` a manifest's TOML text declares ("agent" when it says none), parsing nothing else."""
+    from agentpkg.manifests.kinds import DEFAULT_KIND
+
+    try:
+        kind = load_toml(text, "manifest", "manifest").get("kind", DEFAULT_KIND)
+    except ManifestError:
+        return DEFAULT_KIND  # the agent model reports what is wrong with it
+    return kind if isinstance(kind, str) else DEFAULT_KIND
+
+
+def parse_any_manifest(text: str, source: str):
+    """An agent's or a composite's manifest, by the kind it declares (what the registry stores)."""
+    if declared_kind(text) == STACK_KIND:
+        return parse_composite(text, source)
+    from agentpkg.manifests.manifest import parse_manifest
+
+    return parse_manifest(text, source)
