@@ -61,22 +61,27 @@ def _refusers(kind: str, declared: list[Declared]) -> list[Declared]:
 
 
 def check_shapes(shapes: tuple[str, ...], declared: list[Declared]) -> None:
-    """`--shapes` names only kinds the stack solves; else one ConfigError naming agent and kind."""
+    """`--shapes` names only kinds the stack solves (in every phase of a sequence, `tower>table>back`);
+    else one ConfigError naming agent and kind."""
+    from agentpkg.runtime.tasks.stacking.trials import phase_shapes
+
+    kinds = dict.fromkeys(kind for entry in shapes for kind in phase_shapes(entry))
     problems = [f"--shapes {kind}: {d.says()} (goal_kinds in its manifest)"
-                for kind in shapes for d in _refusers(kind, declared)]
+                for kind in kinds for d in _refusers(kind, declared)]
     if problems:
         raise ConfigError("--shapes names goal kinds the stack's high level does not solve:", problems=problems,
                           hint=f"Leave --shapes out to draw {_kinds(solvable(declared))} goals, " + FIX)
 
 
 def trial_problems(trials: list[Trial], declared: list[Declared]) -> list[Problem]:
-    """One line per trial whose goal kind a declaring agent does not solve."""
+    """One line per trial goal (any phase's) whose goal kind a declaring agent does not solve."""
     problems = []
     for i, trial in enumerate(trials):
-        for d in _refusers(trial.shape, declared):
-            cells = " ".join(str(list(c)) for c in trial.goal_cells)
-            problems.append(Problem(Where(field=("trial", i), node=d.node, label=f"trial[{i}]"),
-                                    f"a {trial.shape} goal ({cells}), but {d.says()} (goal_kinds in its manifest)"))
+        for goal, shape in zip(trial.goals, trial.shapes):
+            for d in _refusers(shape, declared):
+                cells = " ".join(str(list(c)) for c in goal)
+                problems.append(Problem(Where(field=("trial", i), node=d.node, label=f"trial[{i}]"),
+                                        f"a {shape} goal ({cells}), but {d.says()} (goal_kinds in its manifest)"))
     return problems
 
 

@@ -16,6 +16,7 @@ from agentpkg.manifests.errors import StackError
 from agentpkg.manifests.stack import MAX_TRIALS, at_most
 from agentpkg.manifests.toml_safe import load_toml_file
 
+MAX_PHASES = 8  # goals in one trial, the first and its `then`s (docs/tasks.md, "Goal sequences")
 MAX_WORKSPACE_M = 100.0  # table coordinates, pitch, cube size and heights, in metres (docs/manifest.md, "Limits")
 Metres = Annotated[float, Field(ge=-MAX_WORKSPACE_M, le=MAX_WORKSPACE_M)]
 
@@ -45,15 +46,36 @@ class WorkspaceSpec(StrictModel):
                 (h + 0.5) * self.cube_size)
 
 
+GoalCells = Annotated[list[tuple[int, int, int]], Field(min_length=3, max_length=3)]
+
+
+def goal_problem(goal: list[tuple[int, int, int]], whole: str, cell: str) -> str | None:
+    """What makes three [r, c, h] cells no goal (outside the grid, repeated, floating), or None;
+    `whole` and `cell` name the goal and one of its cells in the message."""
+    for at in goal:
+        if not all(0 <= v <= 2 for v in at):
+            return f"{cell} {list(at)} is outside the 3x3x3 grid (r, c and h in 0..2)"
+    if len(set(goal)) != 3:
+        return f"{whole} {[list(c) for c in goal]} must be three distinct cells"
+    for r, c, h in goal:
+        if h > 0 and (r, c, h - 1) not in goal:
+            return (f"{cell} {[r, c, h]} floats: a goal cell above the table needs a goal cell right "
+                    "under it (a tower, a column of two plus one, or three on the table)")
+    return None
+
+
 class TrialSpec(StrictModel):
     """One trial: three cubes on distinct table cells and the goal, either `goal_cells` (three [r, c, h]
     cells forming a stable arrangement: a tower, a column of two plus one, or three on the table) or
-    the tower shorthand `goal = [r, c]`. The same check as `runtime.tasks.stacking.grid.goal_from_cells`,
+    the tower shorthand `goal = [r, c]`; `then`, the goals of later phases, each different from the one
+    before (at most `MAX_PHASES` goals in all). The same check as `runtime.tasks.stacking.grid.goal_from_cells`,
     said as a trials file's field problems."""
 
     cubes: list[tuple[int, int]] = Field(min_length=3, max_length=3)
     goal: tuple[int, int] | None = None
-    goal_cells: list[tuple[int, int, int]] | None = Field(default=None, min_length=3, max_length=3)
+    goal_cells: GoalCells | None = None
+    then: Annotated[list[GoalCells], at_most(MAX_PHASES - 1, "goals in `then`", f"a trial may hold (at most "
+                                             f"{MAX_PHASES} phases in all)")] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _on_the_table(self) -> TrialSpec:
@@ -68,18 +90,23 @@ class TrialSpec(StrictModel):
                              "or goal = [r, c] (a tower)")
         if self.goal_cells is not None:
             goal = [tuple(c) for c in self.goal_cells]
-            for cell in goal:
-                if not all(0 <= v <= 2 for v in cell):
-                    raise ValueError(f"goal cell {list(cell)} is outside the 3x3x3 grid (r, c and h in 0..2)")
-            if len(set(goal)) != 3:
-                raise ValueError(f"goal_cells {[list(c) for c in goal]} must be three distinct cells")
-            for r, c, h in goal:
-                if h > 0 and (r, c, h - 1) not in goal:
-                    raise ValueError(f"goal cell {[r, c, h]} floats: a goal cell above the table needs a goal "
-                                     "cell right under it (a tower, a column of two plus one, or three on the table)")
+            problem = goal_problem(goal, "goal_cells", "goal cell")
+            if problem is not None:
+                raise ValueError(problem)
             if sorted(goal) == sorted((r, c, 0) for r, c in cells):
                 raise ValueError(f"goal_cells {[list(c) for c in goal]} are where the cubes start: "
                                  "the trial would be solved before it begins")
+        before = sorted(tuple(c) for c in self.goal_cells) if self.goal_cells is not None else \
+            [(*self.goal, h) for h in range(3)]  # type: ignore[misc]
+        for i, later in enumerate(self.then):
+            goal = [tuple(c) for c in later]
+            problem = goal_problem(goal, f"then[{i}]", f"then[{i}]: goal cell")
+            if problem is not None:
+                raise ValueError(problem)
+            if sorted(goal) == before:
+                raise ValueError(f"then[{i}] {[list(c) for c in sorted(goal)]} is the goal before it: each "
+                                 "phase's goal must differ from the one before (the phase would be done as it begins)")
+            before = sorted(goal)
         return self
 
 
