@@ -38,7 +38,7 @@ def test_building_the_world_declares_ports_without_connecting():
     w = world("ur5e")
     assert w.client is None
     assert set(w.outputs) == {"joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt",
-                              "cube_positions", "gripper_state"}
+                              "cube_positions", "gripper_state", "goal_cells"}
     assert set(w.inputs) == {"joint_velocity_targets", "gripper"}
     assert w.outputs["joint_positions"].joints == list(get_robot("ur5e").arm_joints)
     assert w.inputs["joint_velocity_targets"].unit == "rad/s"

@@ -25,6 +25,8 @@ from agentpkg.runtime.robots.lookup import get_robot
 from agentpkg.runtime.robots.models import RobotModel
 from agentpkg.runtime.robots.reach_policy import action_port, reach_ports
 from agentpkg.runtime.robots.sim import RobotSim, connect, p  # pybullet without its build-time banner on stdout
+from agentpkg.runtime.tasks.stacking import grid
+from agentpkg.runtime.tasks.stacking.high_ports import GOAL_CELLS
 from agentpkg.runtime.tasks.stacking.judge import JUDGE_DEFAULTS, StackingJudge
 from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
 from agentpkg.runtime.worlds import scene
@@ -102,6 +104,8 @@ class PyBulletWorld(WorldNode):
         self.outputs["cube_positions"] = Port(**cube_positions_port())
         self.outputs["gripper_state"] = Port(**gripper_state_port())
         self._layout = Layout({name: tuple(port.shape) for name, port in self.outputs.items()})
+        # published once, at reset (the trial's first goal): outside the packed buffer every publish sends
+        self.outputs["goal_cells"] = GOAL_CELLS
         self.inputs = {"joint_velocity_targets": Port(**action_port(self.model)), "gripper": Port(**gripper_port())}
         self.client: int | None = None
         self.sim: RobotSim | None = None
@@ -154,12 +158,13 @@ class PyBulletWorld(WorldNode):
         # What every publish reads and judges against, computed once per episode (plain floats: the
         # publish runs at the sensor rate between physics steps, where numpy's small-array calls cost most)
         self._joint_ids = self.sim.arm + self.sim.fingers
-        self.judge = StackingJudge(self.params, [tuple(float(v) for v in self.workspace.cell_position(*cell))
-                                                 for cell in episode.trial.goal_cells])
+        centres = [[tuple(float(v) for v in self.workspace.cell_position(*cell)) for cell in goal]
+                   for goal in episode.trial.goals]
+        self.judge = StackingJudge(self.params, centres[0], centres[1:], episode.trial.shapes)
         self.assist = GraspAssist(self.client, self.sim, self.cubes, self.model.finger_force, self.params["grasp_assist"])
         self.ticks = 0
         self.closed = False
-        return self._publish()
+        return {**self._publish(), "goal_cells": grid.goal_grid(episode.trial.goal_cells)}
 
     def close(self) -> None:
         if self._mirror is not None:

@@ -217,6 +217,22 @@ def build_observation(cubes: list[Cell] | tuple[Cell, ...], ee: Cell, held: int,
     return obs
 
 
+def goal_grid(goal: Any) -> np.ndarray:
+    """The float32 (3, 3, 3) grid `[r, c, h]` of a goal's cells: the observation's goal channel alone."""
+    out = np.zeros((SIZE, SIZE, SIZE), dtype=np.float32)
+    for cell in goal_of(goal):
+        out[cell] = 1.0
+    return out
+
+
+def goal_of_grid(values: Any) -> Goal:
+    """The goal cells marked (> 0.5) in a (3, 3, 3) grid, validated as `goal_from_cells` does."""
+    marked = np.argwhere(np.asarray(values, dtype=float).reshape(SIZE, SIZE, SIZE) > 0.5)
+    if len(marked) != N_CUBES:
+        raise ValueError(f"a goal grid marks three cells, not {len(marked)}")
+    return goal_from_cells(marked.tolist())
+
+
 def observation_of(state: GridState) -> np.ndarray:
     return build_observation(state.cubes, state.ee, state.held, state.goal_cells)
 

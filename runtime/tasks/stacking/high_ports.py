@@ -2,6 +2,8 @@
 
 `occupancy` (3 boolean 3x3x3 grids: cubes without the held one, end-effector, goal) in; `action`
 (one of 29: grasp, release, 27 moves) out. `step_done` is the flag that triggers a decision.
+`goal_cells` is a goal alone (one boolean 3x3x3 grid), as the worlds publish the trial's first goal
+and the task sequencer the current phase's; `done` says perception sees that goal built.
 """
 from __future__ import annotations
 
@@ -18,3 +20,8 @@ ACTION = Port(name="action", role="action", type="discrete_action", shape=[1], d
               description="0 grasp, 1 release, 2 + 9(dr+1) + 3(dc+1) + (dh+1) moves")
 STEP_DONE = Port(name="step_done", role="observation", type="flag", shape=[1], dtype="float32", unit="1",
                  range=(0.0, 1.0), description="1 when the last abstract step has been carried out")
+GOAL_CELLS = Port(name="goal_cells", role="observation", type="occupancy_grid", shape=[SIZE, SIZE, SIZE],
+                  dtype="float32", unit="1", frame="grid", range=(0.0, 1.0),
+                  description="[r, c, h]: 1 in each of the goal's three cells")
+DONE = Port(name="done", role="observation", type="flag", shape=[1], dtype="float32", unit="1", range=(0.0, 1.0),
+            description="1 when the cubes fill the goal cells, nothing is held and the gripper is open")

@@ -4,7 +4,10 @@ Pure Python on what the world measured at a publish (cube centres in base_link, 
 closure, whether it is commanded closed or holds a cube, the cubes' speeds): no simulator here, so
 any world that can say those things can be judged the same way. Success once a cube sits in every
 goal cell, the gripper has let go and everything has been still for `settle_s`; failure when a cube
-falls off the table or the time runs out (docs/physics.md, "Success").
+falls off the table or the time runs out (docs/physics.md, "Success"). A trial with a goal sequence
+is judged phase by phase: a phase is done as the success above, then the next phase's goal is
+judged, and the episode succeeds after the last; a failure names the phase it stopped in
+(docs/tasks.md, "Goal sequences").
 """
 from __future__ import annotations
 
@@ -30,18 +33,31 @@ def fell_off(xyz_base) -> bool:
     return xyz_base[2] < 0.0
 
 
+Centres = Sequence[tuple[float, float, float]]
+
+
 class StackingJudge:
     """One episode's verdict: `observe` at every publish, `status` None until the episode is over.
 
     `goal_centres`: each goal cell's centre (x, y, z) in base_link; `params` holds `JUDGE_DEFAULTS`'
-    names (the world's node params)."""
+    names (the world's node params). `then`: the centres of each later phase's goal, and `shapes`
+    every phase's goal shape (for the failure reason of a sequence). `phase` is the phase being
+    judged (0 first), `in_place` whether the last publish found its goal cells filled."""
 
-    def __init__(self, params: dict, goal_centres: Sequence[tuple[float, float, float]]):
+    def __init__(self, params: dict, goal_centres: Centres, then: Sequence[Centres] = (),
+                 shapes: Sequence[str] = ()):
         self.params = params
-        self.goal_centres = list(goal_centres)
+        self.phases = [list(goal_centres), *(list(c) for c in then)]
+        self.shapes = list(shapes)
+        self.phase = 0
+        self.goal_centres = self.phases[0]
         self.status: Verdict | None = None
         self.in_place = False
         self._ok_since: float | None = None
+
+    @property
+    def last_phase(self) -> bool:
+        return self.phase == len(self.phases) - 1
 
     def observe(self, now: float, cubes, closure: float, closed: bool, holding: bool,
                 speeds: Callable[[], list[float]]) -> None:
@@ -51,24 +67,35 @@ class StackingJudge:
             self.status = self._verdict(now, cubes, closure, closed, holding, speeds)
 
     def completing(self, closed: bool) -> bool:
-        """The cubes fill the goal cells and the gripper was told to let go: the settle time runs."""
-        return self.status is None and self.in_place is True and not closed
+        """The cubes fill the last phase's goal cells and the gripper was told to let go: the settle
+        time that ends the episode runs. Never in an earlier phase: the stack decides on after it."""
+        return self.status is None and self.in_place is True and not closed and self.last_phase
 
     def _verdict(self, now, cubes, closure, closed, holding, speeds) -> Verdict | None:
         for i, xyz in enumerate(cubes):
             if fell_off(xyz):
-                return False, f"cube {i} fell off the table"
+                return self._failed(f"cube {i} fell off the table")
         if self._done(cubes, closure, closed, holding, speeds):
             if self._ok_since is None:
                 self._ok_since = now
             if now - self._ok_since >= self.params["settle_s"] - 1e-9:
-                return True, None
+                if self.last_phase:
+                    return True, None
+                self.phase += 1  # judged from the next publish on, as if the episode began with it
+                self.goal_centres, self.in_place, self._ok_since = self.phases[self.phase], False, None
         else:
             self._ok_since = None
         limit = self.params["time_limit_s"]
         if now >= limit - 1e-9:
-            return False, f"episode time limit {limit:g} s"
+            return self._failed(f"episode time limit {limit:g} s")
         return None
+
+    def _failed(self, reason: str) -> Verdict:
+        """A failure; in a sequence, said with the phase it stopped in ("phase 2 of 3 (table) not done: ...")."""
+        if len(self.phases) == 1:
+            return False, reason
+        shape = f" ({self.shapes[self.phase]})" if self.phase < len(self.shapes) else ""
+        return False, f"phase {self.phase + 1} of {len(self.phases)}{shape} not done: {reason}"
 
     def cubes_in_place(self, cubes) -> bool:
         """Every goal cell holds its own cube within xy_tolerance_m horizontally and z_tolerance_m

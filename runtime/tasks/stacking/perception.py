@@ -6,6 +6,10 @@ rounds each to the nearest grid cell, and builds the observation with the grid w
 held-cube convention follows the grid world: a cube the gripper holds (gripper closed past
 `closed_threshold` and the cube centre within `held_radius_m` of the TCP) is left out of the
 cubes grid and shows only as the end-effector, whose cell comes from the TCP.
+
+The goal channel is the trial's goal, or with `goal_input = true` the goal on its `goal_cells`
+input (a task sequencer's, docs/tasks.md "Goal sequences"): then it also outputs `done`, 1 when the
+cubes grid equals that goal, nothing is held and the gripper is open.
 """
 from __future__ import annotations
 
@@ -14,10 +18,10 @@ import math
 import numpy as np
 
 from agentpkg.manifests.ports import Port
-from agentpkg.runtime.nodes.base import Episode, Node, NodeContext
+from agentpkg.runtime.nodes.base import Episode, EpisodeFailure, Node, NodeContext
 from agentpkg.runtime.robots.reach_policy import tcp_position_port
 from agentpkg.runtime.tasks.stacking import grid
-from agentpkg.runtime.tasks.stacking.high_ports import OCCUPANCY
+from agentpkg.runtime.tasks.stacking.high_ports import DONE, GOAL_CELLS, OCCUPANCY
 from agentpkg.runtime.tasks.stacking.schema import WorkspaceSpec
 from agentpkg.runtime.worlds.pybullet_world import cube_positions_port, gripper_state_port
 from agentpkg.runtime.worlds.scene import params_with_defaults
@@ -26,7 +30,9 @@ DEFAULTS = {
     "noise_m": 0.002,  # a good depth camera over a table; cells are 50 mm apart
     "closed_threshold": 0.1,  # measured closure: ~0 open; a 5 cm cube stops the fingers at 0.24 (Panda)
     "held_radius_m": 0.03,
+    "goal_input": False,  # the goal from the `goal_cells` input, not the trial; adds the `done` output
 }
+_DONE, _NOT_DONE = np.ones(1, dtype=np.float32), np.zeros(1, dtype=np.float32)
 
 
 def nearest_cell(xyz, workspace: WorkspaceSpec) -> grid.Cell:
@@ -55,11 +61,16 @@ class Perception(Node):
         self.inputs = {"cube_positions": Port(**cube_positions_port()), "tcp_position": Port(**tcp_position_port()),
                        "gripper_state": Port(**gripper_state_port())}
         self.outputs = {"occupancy": OCCUPANCY}
+        if self.params["goal_input"]:
+            self.inputs["goal_cells"] = GOAL_CELLS
+            self.outputs["done"] = DONE
         self.goal_cells: grid.Goal | None = None
+        self._goal_seen: bytes | None = None  # the goal_cells message `goal_cells` was read from
         self.rng = np.random.default_rng(0)
 
     def reset(self, episode: Episode) -> dict[str, np.ndarray]:
-        self.goal_cells = episode.trial.goal_cells
+        self.goal_cells = None if self.params["goal_input"] else episode.trial.goal_cells
+        self._goal_seen = None
         # Its own stream, apart from the world's noise that uses the same episode seed.
         self.rng = np.random.default_rng([episode.seed, 0x7E5C])
         return {}
@@ -92,11 +103,30 @@ class Perception(Node):
         h = round(z / ws.cube_size - 0.5)
         return min(max(r, 0), top), min(max(c, 0), top), min(max(h, 0), top)
 
+    def _wired_goal(self, value: np.ndarray) -> None:
+        """`goal_cells` from the goal input's grid (read again only when the message differs)."""
+        raw = np.asarray(value).tobytes()
+        if raw != self._goal_seen:
+            try:
+                self.goal_cells = grid.goal_of_grid(value)
+            except ValueError as error:
+                raise EpisodeFailure(f"{self.name}.goal_cells is no goal: {error}") from None
+            self._goal_seen = raw
+
     def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
         if "cube_positions" not in inputs or "tcp_position" not in inputs:
             return {}  # nothing seen yet
+        if self.params["goal_input"]:
+            if "goal_cells" not in inputs:
+                return {}  # no goal yet
+            self._wired_goal(inputs["goal_cells"])
         closure = float(np.asarray(inputs.get("gripper_state", [0.0])).reshape(-1)[0])
-        return {"occupancy": self.observe(inputs["cube_positions"], inputs["tcp_position"], closure)}
+        occupancy = self.observe(inputs["cube_positions"], inputs["tcp_position"], closure)
+        if not self.params["goal_input"]:
+            return {"occupancy": occupancy}
+        # an open gripper holds nothing (`observe`'s rule), so the cubes channel then shows all three
+        done = closure < self.params["closed_threshold"] and bool((occupancy[0] == occupancy[2]).all())
+        return {"occupancy": occupancy, "done": _DONE if done else _NOT_DONE}
 
 
 def make(context: NodeContext) -> Perception:
