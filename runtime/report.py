@@ -112,6 +112,6 @@ def summary_table(report: dict) -> Table:
     for e in report["episodes"]:
         result = "[green]success[/green]" if e["success"] else f"[red]{safe_text(e['failure'])}[/red]"
         table.add_row(str(e["index"]), str(e["trial"]["cubes"]), str(e["trial"]["goal_cells"]),
-                      str(e["trial"]["shape"]), result,
+                      str(e["trial"].get("shapes", e["trial"]["shape"])), result,  # a goal sequence: each phase's
                       str(e["high_steps"]), f"{e['sim_time_s']:.1f}", f"{e['wall_time_s']:.2f}")
     return table
