@@ -45,7 +45,6 @@ from agentpkg.manifests.package_io.files import write_atomic, write_atomic_strea
 from agentpkg.manifests.runner_plan import RunnerPlan
 from agentpkg.manifests.verify import VerifiedPackage, verify_files, verify_package
 
-
 ROOT_MANIFESTS = (MANIFEST_FILE, COMPOSITE_FILE)  # what install checks the identity of (an agent's, a composite's)
 
 

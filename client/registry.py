@@ -59,9 +59,10 @@ from agentpkg.client.settings import Settings, get_settings
 from agentpkg.client.trust import assess, enforce, load_trust
 from agentpkg.manifests import signatures as sig
 from agentpkg.manifests.api_schema import SignedVersion
+from agentpkg.manifests.composite import CompositeManifest, parse_any_manifest
 from agentpkg.manifests.errors import ConfigError, IntegrityError, NotFound, PayloadTooLarge, RegistryUnavailable
 from agentpkg.manifests.kinds import DEFAULT_KIND, KINDS
-from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, parse_manifest
+from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest
 from agentpkg.manifests.package_io.archive import Limits, package_limits
 from agentpkg.manifests.semver import Requirement
 from agentpkg.manifests.toml_safe import load_toml
@@ -168,10 +169,11 @@ class Registry:
                                 f"without the signature by key {key_id}; it did not store it",
                                 hint="Check that the registry supports signatures (docs/signing.md).")
 
-    def resolve(self, requirement: str | Requirement, kind: str = DEFAULT_KIND) -> ResolvedVersion:
-        """The version `install` would pick, of the package `kind` (an agent unless told)."""
+    def resolve(self, requirement: str | Requirement, kind: str | tuple[str, ...] = DEFAULT_KIND) -> ResolvedVersion:
+        """The version `install` would pick, of the package `kind` (an agent unless told; a tuple: any of them)."""
         wanted = Requirement.parse(str(requirement))
-        found = self._online("resolve").resolve(str(wanted), _asked_kind(kind))
+        asked = _asked_kind(kind) if isinstance(kind, str) else None
+        found = self._online("resolve").resolve(str(wanted), asked)
         check_resolved(found, wanted, self.settings.max_archive_bytes, self.location)
         return check_kind(found, kind, self.location)
 
@@ -307,9 +309,9 @@ class Registry:
                                              observation=observation, kind=kind, limit=limit)
         return [hit.model_dump() for hit in hits]
 
-    def info(self, ref: str) -> tuple[AgentManifest, str, dict]:
-        """`NAME[@REQ]` -> (manifest, archive sha256, {yanked, published_at, versions, ...})."""
-        resolved = self.resolve(ref)
+    def info(self, ref: str) -> tuple[AgentManifest | CompositeManifest, str, dict]:
+        """`NAME[@REQ]` -> (manifest, archive sha256, {yanked, published_at, versions, ...}), of any kind."""
+        resolved = self.resolve(ref, tuple(KINDS))
         backend = self._online("info")
         found = backend.version(resolved.name, resolved.version)
         # the newest few only: an agent's versions list grows without bound, `info` should not
@@ -329,7 +331,7 @@ class Registry:
         extra["signed_by"] = verdict.signer or "; ".join(verdict.findings)  # verified here, not by the registry
         if found.yanked:
             extra["yank_reason"] = found.yank_reason
-        return parse_manifest(found.manifest, f"{resolved.name}@{resolved.version}"), found.sha256, extra
+        return parse_any_manifest(found.manifest, f"{resolved.name}@{resolved.version}"), found.sha256, extra
 
     def yank(self, name: str, version: str, reason: str | None = None, undo: bool = False) -> dict:
         found = self._online("yank").yank(name, version, reason, undo)

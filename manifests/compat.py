@@ -100,9 +100,13 @@ def _composite_changes(old, new) -> list[str]:
     for entry in old.exposes:
         newer = new_exposed.get(entry.name)
         if newer is not None and newer.rate_hz != entry.rate_hz:
-            rate = (lambda hz: "event-driven" if hz is None else f"{hz:g} Hz")
-            changes.append(f"exposed port '{entry.name}' rate changed: {rate(entry.rate_hz)} -> {rate(newer.rate_hz)}")
+            changes.append(f"exposed port '{entry.name}' rate changed: {_rate(entry.rate_hz)} -> "
+                           f"{_rate(newer.rate_hz)}")
     return changes
+
+
+def _rate(hz: float | None) -> str:
+    return "event-driven" if hz is None else f"{hz:g} Hz"
 
 
 def _outputs(manifest) -> set[str]:

@@ -27,6 +27,7 @@ from sqlalchemy import func, select
 
 from agentpkg.manifests import api_schema as api
 from agentpkg.manifests.compat import breaking_changes, compatibility_line
+from agentpkg.manifests.composite import CompositeManifest, parse_any_manifest
 from agentpkg.manifests.errors import (
     AgentpkgError,
     BreakingChange,
@@ -36,7 +37,6 @@ from agentpkg.manifests.errors import (
     Unauthorized,
     did_you_mean,
 )
-from agentpkg.manifests.composite import CompositeManifest, parse_any_manifest
 from agentpkg.manifests.manifest import AgentManifest
 from agentpkg.manifests.package_io.archive_stream import CHUNK
 from agentpkg.manifests.semver import Requirement, check_name, parse_version

@@ -37,8 +37,8 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import AsyncIterator
 
-from agentpkg.manifests.errors import ERRORS_BY_CODE, AgentpkgError, RegistryBusy, VerificationError
 from agentpkg.manifests.composite import COMPOSITE_FILE, parse_any_manifest
+from agentpkg.manifests.errors import ERRORS_BY_CODE, AgentpkgError, RegistryBusy, VerificationError
 from agentpkg.manifests.manifest import MANIFEST_FILE
 from agentpkg.manifests.package_io.archive import package_limits
 from agentpkg.manifests.package_io.archive_stream import VerifiableFiles, keep_for_verify, read_stream

@@ -62,7 +62,9 @@ def resolve_agents(stack: StackFile, text: str, stack_path: Path, *, use_lock: b
         for name, spec in stack.agent_nodes().items():
             try:
                 requirement = f"{spec.requirement.name}@{lock.agents[name].version}" if locked else spec.agent
-                installed = opened.install(requirement, progress, require_signed=require_signed or None)
+                # a node's package is an agent or a composite (runtime/composite/expand.py expands it)
+                installed = opened.install(requirement, progress, require_signed=require_signed or None,
+                                           kinds=("agent", "stack"))
                 if locked and installed.sha256 != lock.agents[name].sha256:
                     raise IntegrityError(
                         f"{name}: {installed.name} {installed.version} has sha256 {installed.sha256[:12]}..., but "
@@ -72,7 +74,7 @@ def resolve_agents(stack: StackFile, text: str, stack_path: Path, *, use_lock: b
                     )
                 agents[name] = ResolvedAgent(requirement=spec.agent, name=installed.name, version=installed.version,
                                              sha256=installed.sha256, path=Path(installed.path),
-                                             signer=installed.signer)
+                                             signer=installed.signer, kind=installed.kind)
             except AgentpkgError as error:
                 if problems is None or isinstance(error, RegistryUnavailable):  # no use asking again per node
                     raise
@@ -84,7 +86,7 @@ def write_lock(stack_path: Path, text: str, agents: dict[str, ResolvedAgent],
                robots: dict[str, LockedRobot] | None = None) -> Path:
     lock = LockFile(stack_sha256=sha256_hex(text.encode()),
                     agents={n: LockedAgent(requirement=a.requirement, version=a.version, sha256=a.sha256,
-                                           signer=a.signer) for n, a in agents.items()},
+                                           signer=a.signer, kind=a.kind) for n, a in agents.items()},
                     robots=robots or {})
     path = lock_path(stack_path)
     header = ("# Written by `runtime lock`: exact agent versions, archive digests and signers, and the digest of "

@@ -48,6 +48,11 @@ class LoadedStack:
     certificate_problems: list[Problem] = field(default_factory=list)  # `check` raises them with its own
     pin_problems: list[Problem] = field(default_factory=list)  # the robot description vs the agents' (runtime/pins.py)
     notes: list[str] = field(default_factory=list)  # said, not refused: unpinned agents, accepted changes
+    expanded: Any = None  # runtime.composite.expand.Expanded when the stack nests composites
+    top_agents: dict[str, ResolvedAgent] = field(default_factory=dict)  # the stack's own nodes' packages (the lock's)
+
+    def relabel(self, problems: list[Problem]) -> list[Problem]:
+        return self.expanded.relabel(problems) if self.expanded is not None else problems
 
     @property
     def lock(self) -> dict:
@@ -66,18 +71,38 @@ def load(stack_path: str | Path, gui: bool = False, use_lock: bool = True, regis
     stack, text, stack_error, lines = _stack_or_partial(path)
     stack_error, lines = _task_tables(path, stack, stack_error, lines)
     failed: list[tuple[str, AgentpkgError]] = []
-    agents, used_lock = resolve_agents(stack, text, path, use_lock=use_lock, problems=failed, registry=registry,
-                                       require_signed=require_signed)
+    top_agents, used_lock = resolve_agents(stack, text, path, use_lock=use_lock, problems=failed, registry=registry,
+                                           require_signed=require_signed)
     resolved = len(failed)
+    written, agents, expanded, boundary = stack, top_agents, None, []
+    if any(agent.kind == "stack" for agent in top_agents.values()):
+        expanded = _expand(stack, top_agents, registry, require_signed, boundary)
+        stack, agents = expanded.stack, expanded.agents
+        lines = lines + boundary
     built = build_stack(stack, agents, gui=gui, problems=failed) if stack.world is not None else None
     certified = _certificate_stage(stack, agents, registry, require_certified)
     pins = _pin_stage(stack, path, agents, built, used_lock)
-    if stack_error is None and not failed:
-        return LoadedStack(path, stack, text, agents, used_lock, built, certified, pins.problems, pins.notes)
+    if stack_error is None and not failed and not boundary:
+        return LoadedStack(path, stack, text, agents, used_lock, built, certified, pins.problems, pins.notes,
+                           expanded, top_agents)
     checked = (check_all(built) if built is not None else []) + certified + pins.problems
+    if expanded is not None:
+        checked = expanded.relabel(checked)
     if built is not None:
         built.close()
-    _refuse(path, stack, stack_error, lines, failed, resolved, checked)
+    _refuse(path, written, stack_error, lines, failed, resolved, checked)
+
+
+def _expand(stack: StackFile, agents: dict[str, ResolvedAgent], registry: str | None, require_signed: bool,
+            problems: list[Problem]):
+    """The stack with its composite nodes expanded (runtime/composite/expand.py), each composite's
+    pinned packages installed exactly as its lock pins them."""
+    from agentpkg.client.registry import open_registry
+    from agentpkg.runtime.composite.expand import expand
+
+    with open_registry(registry=registry) as opened:
+        return expand(stack, agents, lambda requirement, kinds: opened.install(
+            requirement, require_signed=require_signed or None, kinds=kinds), problems)
 
 
 def resolve_all(stack: StackFile, text: str, path: Path, use_lock: bool = True,
@@ -110,7 +135,7 @@ def _refuse(path: Path, stack: StackFile, stack_error: AgentpkgError | None, lin
                 seen.add(raw)
                 found.append(shown)
     errors = ([stack_error] if stack_error else []) + [error for _, error in failed]
-    if len(errors) == 1 and not checked:
+    if len(errors) == 1 and not checked and (stack_error is not None or not lines):
         raise errors[0]
     problems = found + checked
     hints = dict.fromkeys([NOTHING_STARTED] + [error.hint for _, error in failed if error.hint])
@@ -120,11 +145,24 @@ def _refuse(path: Path, stack: StackFile, stack_error: AgentpkgError | None, lin
 
 def check(loaded: LoadedStack) -> None:
     """Raises InterfaceMismatch listing every problem, or returns quietly."""
-    problems = check_all(loaded.built) + loaded.certificate_problems + loaded.pin_problems
+    problems = loaded.relabel(check_all(loaded.built)) + loaded.certificate_problems + loaded.pin_problems
     if problems:
         raise InterfaceMismatch(
             f"{loaded.path}: {counted(len(problems))} found before running:",
             problems=problems, hint=NOTHING_STARTED)
+
+
+def pin_agents(stack: StackFile, agents: dict[str, ResolvedAgent], registry: str | None = None,
+               require_signed: bool = False) -> dict[str, ResolvedAgent]:
+    """The agents whose robot descriptions a lock pins: the stack's own, and its composites' (expanded)."""
+    if not any(agent.kind == "stack" for agent in agents.values()):
+        return agents
+    problems: list[Problem] = []
+    expanded = _expand(stack, agents, registry, require_signed, problems)
+    if problems:
+        raise StackError(f"stack '{stack.name}': its composites do not fit ({counted(len(problems))}):",
+                         problems=problems, hint=NOTHING_STARTED)
+    return expanded.agents
 
 
 def _certificate_stage(stack: StackFile, agents: dict[str, ResolvedAgent], registry: str | None,

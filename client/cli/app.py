@@ -10,7 +10,7 @@ app = new_app("agentpkg", "Package, publish, install and inspect reinforcement-l
 # Command modules register themselves on `app` when imported (one verb per file).
 COMMANDS = [
     "pack", "verify", "info", "publish", "install", "search", "list", "yank", "login",
-    "token", "serve", "gc", "eval", "init", "export", "key", "certify",
+    "token", "serve", "gc", "eval", "init", "export", "key", "certify", "tree", "uninstall",
 ]
 
 

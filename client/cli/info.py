@@ -32,6 +32,10 @@ def _registry_info(ref: str, registry: str | None = None) -> tuple[AgentManifest
 
     with open_registry(registry=registry) as opened:
         manifest, digest, extra = opened.info(ref)
+        if getattr(manifest, "kind", "agent") != "agent":  # a composite: its tree, not certificates
+            from agentpkg.client.dependencies import dependency_tree
+
+            return manifest, digest, {**extra, "tree": dependency_tree(opened, f"{manifest.name}@{manifest.version}")}, None
         if not any(entry.evaluator for entry in manifest.evaluation):
             return manifest, digest, extra, None  # it claims nothing a registry could certify
         # what the registry measured itself, checked against its pinned key, beside the claims
@@ -43,10 +47,25 @@ def info(
     ref: str = typer.Argument(..., help="an agent folder, an .agent archive, or NAME[@VERSION] in the registry"),
     json_out: bool = typer.Option(False, "--json", help="print the manifest as JSON"),
     registry: RegistryOption = None,
+    show_tree: bool = typer.Option(False, "--tree", help="for a composite, show only its dependency tree"),
 ) -> None:
-    """Show an agent's ports, rate, embodiment, training facts and evaluation."""
+    """Show an agent's ports, rate, embodiment, training facts and evaluation; a composite's exposed ports and
+    dependency tree."""
     manifest, digest, extra, certificate = (*_local_info(ref), None) if Path(ref).exists() else \
         _registry_info(ref, registry)
+    tree = extra.pop("tree", None)
+    if tree is not None:
+        from agentpkg.client.cli.tree import print_tree, tree_dict
+
+        if json_out:
+            print_json({"manifest": manifest.model_dump(mode="json", exclude_none=True, by_alias=True),
+                        "sha256": digest, **extra, "tree": tree_dict(tree)})
+        elif show_tree:
+            print_tree(tree)
+        else:
+            _print_composite(manifest, digest, extra)
+            print_tree(tree)
+        return
     if json_out:
         print_json({"manifest": manifest.model_dump(mode="json", exclude_none=True), "sha256": digest, **extra,
                     **({"certificate": certificate.to_dict()} if certificate is not None else {})})
@@ -54,3 +73,20 @@ def info(
     print_manifest_summary(manifest, digest, extra)
     if certificate is not None:
         print_certificate(certificate)
+
+
+def _print_composite(manifest, digest: str, extra: dict) -> None:
+    from agentpkg.client.cli.output import console, safe_text
+
+    lines = [f"{manifest.name} {manifest.version}  (stack: a composite)  sha256 {digest[:16]}...",
+             f"  {manifest.description}" if manifest.description else "",
+             f"  task {manifest.task}; robot {manifest.robot or 'none'}; license {manifest.license}",
+             f"  registry {extra.get('registry', '')}; versions {extra.get('versions', '')}",
+             "  exposes:"]
+    for entry, port in zip(manifest.exposes, manifest.ports):
+        rate = "event-driven" if entry.rate_hz is None else f"{entry.rate_hz:g} Hz"
+        arrow = "in " if entry.direction == "in" else "out"
+        lines.append(f"    {arrow} {entry.name}: {port.summary()}  ({', '.join(entry.inner)}; {rate})")
+    lines.append("  depends on:")
+    for line in filter(None, lines):
+        console.print(safe_text(line, markup=False), markup=False, highlight=False, soft_wrap=True)

@@ -32,7 +32,7 @@ def lock(
     parsed, text = load_stack(stack)
     # every missing agent named at once
     agents = session.resolve_all(parsed, text, stack, use_lock=False, registry=registry, require_signed=require_signed)
-    pins = session.lock_pins(parsed, stack, agents, repin=repin)
+    pins = session.lock_pins(parsed, stack, session.pin_agents(parsed, agents, registry, require_signed), repin=repin)
     if pins.problems:
         raise StackError(f"{stack}: the robot description differs from what the agents were trained on; "
                          f"{lock_path(stack).name} was not written:", problems=pins.problems,

@@ -34,6 +34,7 @@ class ResolvedAgent:
     sha256: str
     path: Path
     signer: str = "unsigned"  # the trusted key id that signed it, verified at install (client.trust)
+    kind: str = "agent"  # "stack": a composite (runtime/composite), expanded into its nodes before anything is built
 
     @property
     def manifest(self) -> AgentManifest:
