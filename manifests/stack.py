@@ -120,7 +120,9 @@ class NodeSpec(StrictModel):
                 Requirement.parse(self.agent)
             except ManifestError as error:  # a validation problem like the others, listed with them
                 raise ValueError(error.message) from None
-        if self.rate_hz is None and self.trigger is None:
+        # an agent node may be a composite, whose nodes keep their own rates: said once it is resolved
+        # (runtime/composite/expand.py:rate_problems)
+        if self.rate_hz is None and self.trigger is None and self.agent is None:
             raise ValueError("give rate_hz (periodic) or trigger = \"node.port\" (event-driven)")
         if self.trigger is not None and "." not in self.trigger:
             raise ValueError(f"trigger '{self.trigger}' must be 'node.port'")

@@ -74,8 +74,13 @@ def load(stack_path: str | Path, gui: bool = False, use_lock: bool = True, regis
     top_agents, used_lock = resolve_agents(stack, text, path, use_lock=use_lock, problems=failed, registry=registry,
                                            require_signed=require_signed)
     resolved = len(failed)
-    written, agents, expanded, boundary = stack, top_agents, None, []
-    if any(agent.kind == "stack" for agent in top_agents.values()):
+    from agentpkg.runtime.composite.expand import rate_problems
+
+    written, agents, expanded = stack, top_agents, None
+    boundary = rate_problems(stack, top_agents)
+    if boundary:
+        lines = lines + boundary
+    elif any(agent.kind == "stack" for agent in top_agents.values()):
         expanded = _expand(stack, top_agents, registry, require_signed, boundary)
         stack, agents = expanded.stack, expanded.agents
         lines = lines + boundary

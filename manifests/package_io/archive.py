@@ -41,7 +41,7 @@ INDEX_FILE = "agentpkg-index.json"
 ARCHIVE_FORMAT = 1
 
 # Data only: nothing in a package is ever executed or unpickled.
-ALLOWED_SUFFIXES = (".toml", ".onnx", ".md", ".json", ".png", ".gif", ".jpg", ".jpeg", ".txt", ".csv")
+ALLOWED_SUFFIXES = (".toml", ".onnx", ".md", ".json", ".png", ".gif", ".jpg", ".jpeg", ".txt", ".csv", ".lock")  # .lock: a composite's stack.lock (TOML)
 PICKLE_SUFFIXES = (".pkl", ".pickle", ".pt", ".pth", ".zip", ".ckpt", ".joblib", ".npy", ".npz", ".bin", ".h5")
 CODE_SUFFIXES = (".py", ".pyc", ".so", ".dll", ".dylib", ".sh", ".exe", ".js", ".bat")
 

@@ -14,7 +14,7 @@ from agentpkg.runtime.cli.app import app
 
 @app.command()
 def check(
-    stack: Path = typer.Argument(..., help="the stack file"),
+    stack: Path = typer.Argument(..., help="the stack file, or a composite: NAME[@REQ] (installed with what it pins)"),
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
     registry: RegistryOption = None,
     require_signed: RequireSignedOption = False,
@@ -29,6 +29,9 @@ def check(
     # imported here, not at the top: `runtime --help` imports every command module, and the
     # session brings the registry client, the worlds and onnxruntime
     from agentpkg.runtime import goal_kinds, session
+    from agentpkg.runtime.composite import stack_path
+
+    stack = stack_path(stack, registry, require_signed)
 
     trials, source = None, str(trials_file or from_report)
     if trials_file and from_report:

@@ -98,7 +98,7 @@ class _RunCommand(TyperCommand):
 
 @app.command(cls=_RunCommand)
 def run(
-    stack: Path = typer.Argument(..., help="the stack file"),
+    stack: Path = typer.Argument(..., help="the stack file, or a composite: NAME[@REQ] (installed with what it pins)"),
     trials_file: Path | None = typer.Option(None, "--trials", help="TOML with [[trial]] cubes / goal tables"),
     n_episodes: int | None = typer.Option(None, "--episodes", parser=whole_number(), help="draw N random starts instead"),
     shapes: str | None = typer.Option(None, "--shapes", help="--episodes draws goals of these kinds (docs/tasks.md; "
@@ -123,6 +123,9 @@ def run(
     """Run the stack's episodes (checks first; nothing moves if a check fails)."""
     chosen = transports.get(transport)  # an unknown name, or an option it cannot honour: refused at once
     transports.check_supported(chosen, gif=gif is not None, listen=listen is not None, external=bool(external))
+    from agentpkg.runtime.composite import stack_path
+
+    stack = stack_path(stack, registry, require_signed)
     # before anything starts (node processes, agent installs): a run must not end unwritable
     outputs = check_outputs({"--report": report_file, "--gif": gif}, inputs=(stack, trials_file, from_report))
     if chosen.prestart is not None:  # e.g. zenoh's node launcher imports and loads while this process does

@@ -297,6 +297,23 @@ class _Expander:
                 self.wires.append(Wire.model_validate({"from": source, "to": target}))
 
 
+def rate_problems(stack: StackFile, resolved: dict[str, ResolvedAgent]) -> list[Problem]:
+    """An agent node runs at the rate the stack gives it; a composite node's nodes run at their own."""
+    problems = []
+    for name, spec in stack.agent_nodes().items():
+        agent = resolved.get(name)
+        if agent is None:
+            continue  # its resolution failed, and says why
+        where = Where(node=name, field=("nodes", name), label=f"nodes.{name}")
+        timed = spec.rate_hz is not None or spec.trigger is not None
+        if agent.kind == "stack" and timed:
+            problems.append(Problem(where, f"{agent.name} is a composite: its nodes keep the rates it gives them, "
+                                           "so the node takes no rate_hz or trigger", "Remove them from the node."))
+        elif agent.kind != "stack" and not timed:
+            problems.append(Problem(where, "give rate_hz (periodic) or trigger = \"node.port\" (event-driven)"))
+    return problems
+
+
 def _boundary_problem(inner: _Composite, port: str, direction: str, text: str) -> str | None:
     """What is wrong with using `inner.node`.`port` as a wire's source ("out") or target ("in")."""
     package = f"{inner.manifest.name} {inner.manifest.version}"
