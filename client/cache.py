@@ -94,7 +94,8 @@ def fill(cache_dir: Path, sha256: str, size: int, write: Callable[[Sink], object
 
 def record(cache_dir: Path, found: SignedVersion) -> None:
     """Notes what the archive `<found.sha256>` is, for offline installs."""
-    data = found.model_dump(include={"name", "version", "sha256", "size", "yanked", "yank_reason", "signatures"})
+    data = found.model_dump(include={"name", "version", "sha256", "size", "yanked", "yank_reason", "signatures",
+                                     "kind"})  # the kind: an offline install reads the right manifest
     path = Path(cache_dir) / f"{found.sha256}{RECORD_SUFFIX}"
     text = json.dumps(data, indent=2, sort_keys=True).encode()
     try:

@@ -343,7 +343,7 @@ def expand(stack: StackFile, resolved: dict[str, ResolvedAgent], install: Instal
     installs a pinned package of the given kinds. What is wrong is appended to `problems`; the
     expansion goes on around it, so one refusal names everything."""
     expander = _Expander(stack, install, problems)
-    expander.level(stack, "", resolved, (), "")
+    expander.level(stack, "", resolved, (stack.package.name,) if stack.package else (), "")
     nodes, wires = expander.nodes, expander.wires
     if len(nodes) > MAX_NODES or len(wires) > MAX_WIRES:
         problems.append(Problem(Where(label=stack.name), f"expanded, the stack has {len(nodes):,} nodes and "
