@@ -6,18 +6,22 @@ level (tests/data/assistant_flat_panda.toml says why not the arrange DQN).
 """
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
 from agentpkg.client.registry import open_registry
 from agentpkg.runtime import session
+from agentpkg.runtime.cli.app import _register, app
 from agentpkg.runtime.scheduler import Scheduler
 from agentpkg.runtime.tasks.stacking.trial import Trial
 from agentpkg.runtime.trials import episodes, parse_shapes, random_trials
 
 ROOT = Path(__file__).resolve().parent.parent
 FLAT = ROOT / "tests" / "data" / "assistant_flat_panda.toml"
+_register()
 
 
 @pytest.fixture
@@ -63,3 +67,14 @@ def test_the_worlds_goal_feeds_perception_alone_and_the_judge_waits_for_every_ph
     assert alone.success, alone.failure
     # perception keeps the first goal, so the second phase never comes: the judge says which
     assert not sequence.success and sequence.failure == "phase 2 of 2 (tower) not done: episode time limit 40 s"
+
+
+def test_the_command_docs_tasks_md_shows_for_the_flat_assistant_runs(reach_agent, monkeypatch):
+    text = (ROOT / "docs" / "tasks.md").read_text()
+    section = text[text.index("## Goal sequences"):text.index("## Reuse")]
+    commands = [line.strip().removeprefix("$ ") for line in section.splitlines() if line.strip().startswith("$ ")]
+    assert commands == ["runtime run tests/data/assistant_flat_panda.toml --episodes 1 --shapes 'tower>table>back'"]
+    monkeypatch.chdir(ROOT)
+    result = CliRunner().invoke(app, shlex.split(commands[0])[1:])
+    assert result.exit_code == 0, result.output  # a failed episode exits 1
+    assert "assistant_flat_panda: 1/1 succeeded" in " ".join(result.output.split())  # the table wraps at 80

@@ -4,8 +4,9 @@ Registered as the `stacking` task (`agentpkg.tasks` entry point, `TASK`). It own
 `[workspace]` table and a trial's schema (`schema`), the trial object (`trial`), the trials' drawing
 and reading (`trials`) and the physics world's judge (`judge`); the discrete grid world it shares
 with the high level's training (`grid`) and its stack world (`grid_node`, world kind `grid`); the
-high level's ports (`high_ports`) and the logic nodes `perception`, `stacking_middle` (`middle`) and
-`planner` (`planner`, `planner_node`); a robot file's `[workspace]` (`workspace`). The PyBullet world's physics and grasp assist, which any task
+high level's ports (`high_ports`) and the logic nodes `perception`, `stacking_middle` (`middle`),
+`planner` (`planner`, `planner_node`) and `task_sequencer` (`sequencer`: a trial's goals one phase at a
+time); a robot file's `[workspace]` (`workspace`). The PyBullet world's physics and grasp assist, which any task
 with bodies could use, are `runtime.worlds.pybullet_world` and `runtime.worlds.grasp_assist`.
 """
 from __future__ import annotations
