@@ -56,7 +56,10 @@ class LoadedStack:
 
     @property
     def lock(self) -> dict:
-        return lock_summary(self.agents)
+        """The report's pins: every agent that runs, and each composite they came in (with its kind)."""
+        composites = {a.name: {"version": a.version, "sha256": a.sha256, "kind": a.kind}
+                      for a in (self.expanded.composites.values() if self.expanded is not None else ())}
+        return {**lock_summary(self.agents), **composites}
 
 
 def load(stack_path: str | Path, gui: bool = False, use_lock: bool = True, registry: str | None = None,

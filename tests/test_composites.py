@@ -149,10 +149,9 @@ def test_expansion_prefixes_names_pins_agents_and_takes_the_composites_wires(pub
 
 
 def test_runtime_lock_pins_the_composite_and_run_uses_it(published_high, tmp_path):
-    from tests.composites import runner
-
     from agentpkg.runtime.cli.app import _register as register_runtime
     from agentpkg.runtime.cli.app import app as runtime_app
+    from tests.composites import runner
 
     register_runtime()
     _published_skill(tmp_path)

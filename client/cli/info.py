@@ -63,8 +63,7 @@ def info(
         elif show_tree:
             print_tree(tree)
         else:
-            _print_composite(manifest, digest, extra)
-            print_tree(tree)
+            _print_composite(manifest, digest, extra, tree)
         return
     if json_out:
         print_json({"manifest": manifest.model_dump(mode="json", exclude_none=True), "sha256": digest, **extra,
@@ -75,8 +74,9 @@ def info(
         print_certificate(certificate)
 
 
-def _print_composite(manifest, digest: str, extra: dict) -> None:
+def _print_composite(manifest, digest: str, extra: dict, tree) -> None:
     from agentpkg.client.cli.output import console, safe_text
+    from agentpkg.client.cli.tree import tree_lines
 
     lines = [f"{manifest.name} {manifest.version}  (stack: a composite)  sha256 {digest[:16]}...",
              f"  {manifest.description}" if manifest.description else "",
@@ -88,5 +88,6 @@ def _print_composite(manifest, digest: str, extra: dict) -> None:
         arrow = "in " if entry.direction == "in" else "out"
         lines.append(f"    {arrow} {entry.name}: {port.summary()}  ({', '.join(entry.inner)}; {rate})")
     lines.append("  depends on:")
+    lines += [f"    {line.removeprefix('    ').removeprefix('└── ')}" for line in tree_lines(tree)[1:]]
     for line in filter(None, lines):
         console.print(safe_text(line, markup=False), markup=False, highlight=False, soft_wrap=True)
