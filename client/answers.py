@@ -12,7 +12,7 @@ compares a resolved version with what was asked for (`check_kind`: and its kind)
 """
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import Protocol, TypeVar
 
 from pydantic import TypeAdapter, ValidationError
 
@@ -85,7 +85,18 @@ def check_resolved(found: SignedVersion, wanted: Requirement, max_bytes: int, wh
     return found
 
 
-def check_kind(found: SignedVersion, kind: str | tuple[str, ...], where: str) -> SignedVersion:
+class _Kinded(Protocol):
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def kind(self) -> str: ...
+
+
+Kinded = TypeVar("Kinded", bound=_Kinded)
+
+
+def check_kind(found: Kinded, kind: str | tuple[str, ...], where: str) -> Kinded:
     """`NotFound` when the resolved package is of another kind than the one(s) asked for (a stack's
     agent node takes agents or composites): an honest answer for another kind of package, not a lie."""
     kinds = (kind,) if isinstance(kind, str) else kind

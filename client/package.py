@@ -281,7 +281,7 @@ def packed(source: str | os.PathLike | bytes, limits: Limits) -> Iterator[Packed
         yield PackedArchive(verified.manifest, sha256, size, upload=target)
 
 
-def archive_digest(source: str | os.PathLike | bytes, limits: Limits) -> tuple[AgentManifest, str]:
+def archive_digest(source: str | os.PathLike | bytes, limits: Limits) -> tuple[AgentManifest | CompositeManifest, str]:
     """The manifest and archive sha256 of a verified `source`, packing a folder only through a hash."""
     if isinstance(source, (bytes, bytearray)) or not Path(source).is_dir():
         with packed(source, limits) as archive:

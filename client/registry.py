@@ -411,7 +411,7 @@ def open_registry(settings: Settings | None = None, *, registry: str | None = No
     return Registry(EmbeddedBackend(settings.registry), settings, notify)
 
 
-def info_for(ref: str, registry: str | None = None) -> tuple[AgentManifest, str, dict]:
+def info_for(ref: str, registry: str | None = None) -> tuple[AgentManifest | CompositeManifest, str, dict]:
     """Used by `agentpkg info NAME[@VER]`."""
     with open_registry(registry=registry) as opened:
         return opened.info(ref)

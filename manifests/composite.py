@@ -14,21 +14,28 @@ does, pins every agent, and packs a data-only archive of three files:
     stack.toml       the stack file as written (its digest is in the manifest)
     stack.lock       its lock: the exact version and archive sha256 of every node's package
 
-`verify_composite` checks that the three agree, on both ends (the client before uploading, the
-registry on every upload). Nothing here imports the runtime or starts anything.
+`manifests/composite_verify.py` checks that the three agree, on both ends (the client before
+uploading, the registry on every upload). Nothing here imports the runtime or starts anything.
 """
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Annotated, Literal
+from typing import Annotated, Final, Literal
 
 import tomli_w
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from agentpkg.manifests.base import StrictModel, validate_or_raise
-from agentpkg.manifests.errors import ManifestError, VerificationError
-from agentpkg.manifests.identifiers import Identifier, NodeName, ShortText, Text, check_agent_name
+from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.identifiers import (
+    Identifier,
+    NodeName,
+    ShortText,
+    Text,
+    check_agent_name,
+    check_identifier,
+    check_node_name,
+)
 from agentpkg.manifests.kinds import KINDS
 from agentpkg.manifests.manifest import check_sha256_hex
 from agentpkg.manifests.ports import Port
@@ -36,7 +43,7 @@ from agentpkg.manifests.problems import Problem, Where
 from agentpkg.manifests.semver import version_problem
 from agentpkg.manifests.toml_safe import load_toml
 
-STACK_KIND = "stack"
+STACK_KIND: Final = "stack"
 COMPOSITE_FILE = "composite.toml"
 STACK_FILE = "stack.toml"
 LOCK_FILE = "stack.lock"
@@ -55,15 +62,19 @@ def _version(value: str) -> str:
     return value
 
 
-def _node_port(value: str) -> str:
-    from agentpkg.manifests.stack import _node_port as check  # one rule for "node.port"
-
-    return check(value)
+def node_port(value: str) -> str:
+    """`node.port`: a node name and a port name (the stack file's wire ends, manifests/stack.py)."""
+    node, dot, port = value.partition(".")
+    if not dot or not node or not port:
+        raise ValueError(f"'{value}' must be 'node.port'")
+    check_node_name(node, "node name")
+    check_identifier(port, "port name")
+    return value
 
 
 Version = Annotated[str, AfterValidator(_version)]
 PackageName = Annotated[str, AfterValidator(lambda v: check_agent_name(v, "name"))]
-NodePort = Annotated[str, AfterValidator(_node_port)]
+NodePort = Annotated[str, AfterValidator(node_port)]
 Sha256 = Annotated[str, AfterValidator(check_sha256_hex)]
 
 
@@ -196,75 +207,6 @@ class CompositeManifest(StrictModel):
 def parse_composite(text: str, source: str = COMPOSITE_FILE) -> CompositeManifest:
     data = load_toml(text, source, "composite manifest")
     return validate_or_raise(CompositeManifest, data, source, "composite manifest")
-
-
-@dataclass
-class VerifiedComposite:
-    manifest: CompositeManifest
-    files: Mapping[str, bytes]
-    warnings: list[str]
-
-
-def verify_composite(files: Mapping[str, bytes], source: str) -> VerifiedComposite:
-    """The three files agree: the manifest parses, the stack file is the one it describes (digest,
-    name, version, exposed names, its agent nodes), the lock is that stack's and pins exactly the
-    manifest's dependencies; nothing else is packed. Raises `VerificationError` listing every problem."""
-    from agentpkg.manifests.package_io.archive import sha256_hex
-    from agentpkg.manifests.stack import LockFile, StackFile
-
-    def text(name: str) -> str:
-        return files[name].decode("utf-8", errors="replace")
-
-    missing = [name for name in PACKED_FILES if name not in files]
-    if missing:
-        raise VerificationError(f"{source}: a stack package holds {', '.join(PACKED_FILES)}; missing: "
-                                f"{', '.join(missing)}", hint="Publish the stack file with `agentpkg publish "
-                                                              "STACK.toml`, which packs all three.")
-    try:
-        manifest = parse_composite(text(COMPOSITE_FILE), f"{source}/{COMPOSITE_FILE}")
-        stack = validate_or_raise(StackFile, load_toml(text(STACK_FILE), f"{source}/{STACK_FILE}", "stack file"),
-                                  f"{source}/{STACK_FILE}", "stack file")
-        lock = validate_or_raise(LockFile, load_toml(text(LOCK_FILE), f"{source}/{LOCK_FILE}", "lock file"),
-                                 f"{source}/{LOCK_FILE}", "lock file")
-    except ManifestError as error:
-        raise VerificationError(error.message, problems=error.problems, hint=error.hint) from None
-    problems: list[Problem] = []
-
-    def problem(file: str, message: str) -> None:
-        problems.append(Problem(Where(file=file, label=f"{source}/{file}"), message))
-
-    extra = sorted(set(files) - set(PACKED_FILES))
-    if extra:
-        problem(COMPOSITE_FILE, f"files a stack package does not hold: {', '.join(extra)}")
-    if sha256_hex(files[STACK_FILE]) != manifest.stack_sha256:
-        problem(STACK_FILE, "is not the stack file the manifest describes (its sha256 differs)")
-    if lock.stack_sha256 != manifest.stack_sha256:
-        problem(LOCK_FILE, "locks another stack file than the one packed (stack_sha256 differs)")
-    package = stack.package
-    if package is None:
-        problem(STACK_FILE, "has no [package] table")
-    elif (package.name, package.version) != (manifest.name, manifest.version):
-        problem(STACK_FILE, f"[package] says {package.name} {package.version}, the manifest "
-                            f"{manifest.name} {manifest.version}")
-    if [e.name for e in stack.expose] != [e.name for e in manifest.exposes]:
-        problem(STACK_FILE, "exposes other ports than the manifest lists")
-    wanted = {node: spec.agent for node, spec in stack.agent_nodes().items()}
-    pinned = {d.node: d for d in manifest.dependencies}
-    if set(wanted) != set(pinned):
-        problem(COMPOSITE_FILE, f"dependencies are for nodes {sorted(pinned)}, the stack's agent nodes are "
-                                f"{sorted(wanted)}")
-    for node, dependency in pinned.items():
-        locked = lock.agents.get(node)
-        if wanted.get(node) not in (None, dependency.requirement):
-            problem(COMPOSITE_FILE, f"dependency of node {node} says '{dependency.requirement}', the stack "
-                                    f"'{wanted.get(node)}'")
-        if locked is None or (locked.version, locked.sha256) != (dependency.version, dependency.sha256):
-            problem(LOCK_FILE, f"does not pin node {node} to {dependency.name} {dependency.version} as the "
-                               "manifest does")
-    if problems:
-        raise VerificationError(f"{source}: the stack package does not hold together:", problems=problems,
-                                hint="Publish the stack file itself with `agentpkg publish STACK.toml`.")
-    return VerifiedComposite(manifest=manifest, files=files, warnings=[])
 
 
 def declared_kind(text: str) -> str:

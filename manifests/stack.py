@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
 from agentpkg.manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_raise
-from agentpkg.manifests.composite import MAX_EXPOSED, Expose, PackageSpec, expose_problems
+from agentpkg.manifests.composite import MAX_EXPOSED, Expose, PackageSpec, expose_problems, node_port
 from agentpkg.manifests.errors import ManifestError, StackError, did_you_mean
 from agentpkg.manifests.evaluators import EVALUATORS, FRACTION_METRICS
 from agentpkg.manifests.identifiers import (
@@ -28,8 +28,6 @@ from agentpkg.manifests.identifiers import (
     NodeName,
     ShortText,
     Text,
-    check_identifier,
-    check_node_name,
 )
 from agentpkg.manifests.manifest import check_sha256_hex as _hex_digest
 from agentpkg.manifests.problems import Problem, ProblemsFound, Where
@@ -61,15 +59,6 @@ def _version(value: str) -> str:
     return value
 
 
-def _node_port(value: str) -> str:
-    node, dot, port = value.partition(".")
-    if not dot or not node or not port:
-        raise ValueError(f"'{value}' must be 'node.port'")
-    check_node_name(node, "node name")
-    check_identifier(port, "port name")
-    return value
-
-
 def registered(group: str, what: str):
     """A validator: the value is an entry-point name in `group` (what is installed, read from the
     packages' metadata without importing them), else a did-you-mean and the known names."""
@@ -83,7 +72,7 @@ def registered(group: str, what: str):
 
 
 Sha256 = Annotated[str, AfterValidator(_hex_digest)]
-NodePort = Annotated[str, AfterValidator(_node_port)]
+NodePort = Annotated[str, AfterValidator(node_port)]
 WorldKind = Annotated[Identifier, registered("agentpkg.worlds", "world")]
 TaskName = Annotated[Identifier, registered("agentpkg.tasks", "task")]
 
@@ -140,7 +129,7 @@ class Wire(StrictModel):
     @field_validator("from_", "to")
     @classmethod
     def _node_dot_port(cls, value: str) -> str:
-        return _node_port(value)
+        return node_port(value)
 
     @property
     def src(self) -> tuple[str, str]:

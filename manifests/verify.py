@@ -24,8 +24,9 @@ from agentpkg.manifests.rules import VERIFY_RULES  # noqa: F401 (read from here 
 
 def verify_package(files: Mapping[str, bytes], source: str):
     """`verify_files` for an agent; for a composite (its `composite.toml` at the root, no `agent.toml`),
-    `manifests.composite.verify_composite`. What publish and the registry's upload check call."""
-    from agentpkg.manifests.composite import COMPOSITE_FILE, verify_composite
+    `manifests.composite_verify.verify_composite`. What publish and the registry's upload check call."""
+    from agentpkg.manifests.composite import COMPOSITE_FILE
+    from agentpkg.manifests.composite_verify import verify_composite
 
     if MANIFEST_FILE not in files and COMPOSITE_FILE in files:
         return verify_composite(files, source)

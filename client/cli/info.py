@@ -12,6 +12,7 @@ from agentpkg.client.cli.output import print_certificate, print_json, print_mani
 
 if TYPE_CHECKING:
     from agentpkg.client.certificates import CertificateView
+    from agentpkg.manifests.composite import CompositeManifest
     from agentpkg.manifests.manifest import AgentManifest
 
 
@@ -26,13 +27,15 @@ def _local_info(path: str) -> tuple[AgentManifest, str | None, dict]:
     return manifest, package.archive_sha256, {}
 
 
-def _registry_info(ref: str, registry: str | None = None) -> tuple[AgentManifest, str, dict, CertificateView | None]:
+def _registry_info(ref: str, registry: str | None = None
+                   ) -> tuple[AgentManifest | CompositeManifest, str, dict, CertificateView | None]:
     from agentpkg.client.certificates import certificate_view
     from agentpkg.client.registry import open_registry
+    from agentpkg.manifests.composite import CompositeManifest
 
     with open_registry(registry=registry) as opened:
         manifest, digest, extra = opened.info(ref)
-        if getattr(manifest, "kind", "agent") != "agent":  # a composite: its tree, not certificates
+        if isinstance(manifest, CompositeManifest):  # a composite: its tree, not certificates
             from agentpkg.client.dependencies import dependency_tree
 
             return manifest, digest, {**extra, "tree": dependency_tree(opened, f"{manifest.name}@{manifest.version}")}, None
@@ -54,7 +57,9 @@ def info(
     manifest, digest, extra, certificate = (*_local_info(ref), None) if Path(ref).exists() else \
         _registry_info(ref, registry)
     tree = extra.pop("tree", None)
-    if tree is not None:
+    from agentpkg.manifests.composite import CompositeManifest
+
+    if isinstance(manifest, CompositeManifest):
         from agentpkg.client.cli.tree import print_tree, tree_dict
 
         if json_out:
@@ -63,7 +68,7 @@ def info(
         elif show_tree:
             print_tree(tree)
         else:
-            _print_composite(manifest, digest, extra, tree)
+            _print_composite(manifest, digest or "", extra, tree)
         return
     if json_out:
         print_json({"manifest": manifest.model_dump(mode="json", exclude_none=True), "sha256": digest, **extra,

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from agentpkg.manifests.composite import PACKED_FILES, STACK_FILE, CompositeManifest, verify_composite
+from agentpkg.manifests.composite import PACKED_FILES, STACK_FILE, CompositeManifest
+from agentpkg.manifests.composite_verify import verify_composite
 from agentpkg.manifests.errors import AgentpkgError, IntegrityError, StackError, did_you_mean
 from agentpkg.manifests.identifiers import check_node_name
 from agentpkg.manifests.problems import Problem, Where
@@ -90,7 +91,7 @@ class _Composite:
 
 def read_composite(path: Path, source: str) -> tuple[CompositeManifest, StackFile, str]:
     """An installed composite's manifest, stack and stack text, verified to hold together
-    (`manifests.composite.verify_composite`: the same check as at publish)."""
+    (`manifests.composite_verify.verify_composite`: the same check as at publish)."""
     files = {}
     for name in PACKED_FILES:
         file = Path(path) / name

@@ -24,8 +24,8 @@ from agentpkg.manifests.composite import (
     CompositeManifest,
     Dependency,
     ExposedPort,
-    verify_composite,
 )
+from agentpkg.manifests.composite_verify import verify_composite
 from agentpkg.manifests.errors import InterfaceMismatch, StackError
 from agentpkg.manifests.package_io.archive import sha256_hex
 from agentpkg.manifests.package_io.archive_stream import pack_files
