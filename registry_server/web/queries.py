@@ -14,11 +14,12 @@ import json
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any
 
 from sqlalchemy import func, select
 
+from agentpkg.manifests.composite import parse_any_manifest
 from agentpkg.manifests.errors import NotFound
-from agentpkg.manifests.manifest import AgentManifest, parse_manifest
 from agentpkg.manifests.package_io.archive import read_archive
 from agentpkg.manifests.semver import check_name
 from agentpkg.registry_server.db import CertificateRow, CertifyJobRow, PublisherKeyRow, SignatureRow, VersionRow
@@ -83,13 +84,19 @@ def shown_version(name: str, versions: list, wanted: str | None):
     raise NotFound(f"{name} has no version {wanted} (published: {known}{', ...' if len(versions) > 20 else ''})")
 
 
-def manifest_of(session, version_id: int) -> AgentManifest:
+def kind_of(session, name: str) -> str | None:
+    """The package kind of `name` (a name keeps its kind for all its versions), None if unpublished."""
+    return session.scalar(select(VersionRow.kind).where(VersionRow.name == name).limit(1))
+
+
+def manifest_of(session, version_id: int) -> Any:
+    """The stored manifest of a version: an `AgentManifest`, or a composite's `CompositeManifest`."""
     return _parsed(session.scalar(select(VersionRow.manifest_toml).where(VersionRow.id == version_id)))
 
 
 @functools.lru_cache(maxsize=512)
-def _parsed(manifest_toml: str) -> AgentManifest:
-    return parse_manifest(manifest_toml, "stored manifest")
+def _parsed(manifest_toml: str) -> Any:
+    return parse_any_manifest(manifest_toml, "stored manifest")
 
 
 def signers(session, version_id: int) -> list[dict]:

@@ -20,6 +20,7 @@ from fastapi.responses import HTMLResponse, Response
 import agentpkg.registry_server.web.queries as queries
 import agentpkg.registry_server.web.views as views
 from agentpkg.manifests import identifiers, semver
+from agentpkg.manifests.composite import STACK_KIND
 from agentpkg.manifests.errors import AgentpkgError, IntegrityError, NotFound
 from agentpkg.manifests.ports import PORT_TYPES
 from agentpkg.registry_server import schemas as s
@@ -120,8 +121,10 @@ def router(service) -> APIRouter:
     def agent(name: str, version: str | None, request: Request) -> HTMLResponse:
         every = request.query_params.get("versions") == "all"
         with service.sessions() as session:
-            return page("agent.html", **views.version_view(service, session, checked_name(name),
-                                                           None if version is None else checked_version(version), every))
+            wanted = None if version is None else checked_version(version)
+            if queries.kind_of(session, checked_name(name)) == STACK_KIND:  # a composite has a page of its own
+                return page("composite.html", **views.composite_view(service, session, name, wanted, every))
+            return page("agent.html", **views.version_view(service, session, checked_name(name), wanted, every))
 
     def diff(name: str, spec: str) -> HTMLResponse:
         old, dots, new = spec.partition("...")
@@ -137,9 +140,9 @@ def router(service) -> APIRouter:
             row = queries.shown_version(name, versions, checked_version(version))
             manifest = queries.manifest_of(session, row.id)
         kind = IMAGE_TYPES.get(PurePosixPath(path).suffix.lower())
-        if path not in manifest.files or kind is None:
+        if path not in getattr(manifest, "files", ()) or kind is None:  # a composite holds no images
             raise NotFound(f"{name} {version} has no image '{identifiers.show(path)}'",
-                           hint=f"Its files: {', '.join(manifest.files) or 'none'}.")
+                           hint=f"Its files: {', '.join(getattr(manifest, 'files', ())) or 'none'}.")
         data = queries.archive_file(service, row.sha256, path) or b""
         if not is_image(data, kind):
             raise NotFound(f"{name} {version}: '{path}' is not a {kind.split('/')[1].upper()} image")

@@ -10,6 +10,7 @@ from pathlib import PurePosixPath
 import agentpkg.registry_server.web.queries as queries
 from agentpkg.manifests.claims import compare_claims
 from agentpkg.manifests.compat import breaking_changes, compatibility_line
+from agentpkg.manifests.composite import CompositeManifest
 from agentpkg.manifests.manifest import AgentManifest
 from agentpkg.manifests.ports import Port
 from agentpkg.registry_server.web.render import IMAGE_TYPES, card_html, is_image
@@ -74,6 +75,22 @@ def version_view(service, session, name: str, wanted: str | None, all_versions: 
     }
 
 
+def composite_view(service, session, name: str, wanted: str | None, all_versions: bool = False) -> dict:
+    """A composite's page: its exposed ports with their types and rates, what it pins, its versions."""
+    versions = queries.versions_of(service, session, name)
+    row = queries.shown_version(name, versions, wanted)
+    shown = versions if all_versions else versions[:VERSIONS_SHOWN]
+    if row not in shown:
+        shown = [*shown, row]
+    manifest = queries.manifest_of(session, row.id)
+    exposed = [{"port": port_row(port), "direction": entry.direction, "inner": entry.inner,
+                "rate": "event-driven" if entry.rate_hz is None else f"{entry.rate_hz:g} Hz"}
+               for entry, port in zip(manifest.exposes, manifest.ports)]
+    return {"name": name, "row": row, "versions": versions, "shown_versions": shown, "manifest": manifest,
+            "previous": _previous(versions), "latest_shown": wanted is None, "exposed": exposed,
+            "install": f"agentpkg install {name}@{row.version}"}
+
+
 def _previous(versions: list) -> dict[str, str]:
     """Each version's next lower one (`versions` is highest first): its row's diff link."""
     return {higher.version: lower.version for higher, lower in zip(versions, versions[1:])}
@@ -90,9 +107,16 @@ def diff_view(service, session, name: str, old: str, new: str) -> dict:
         fields = [(f, before[f], after[f]) for f in PORT_FIELDS if before[f] != after[f]]
         if fields:
             changed.append({"name": port_name, "fields": fields})
-    facts = [("level", a.level, b.level), ("rate", f"{a.rate.hz:g} Hz {a.rate.mode}", f"{b.rate.hz:g} Hz {b.rate.mode}"),
-             ("rate tolerance", f"{a.rate.tolerance:g}", f"{b.rate.tolerance:g}"),
-             ("embodiment", _embodiment(a), _embodiment(b)), ("environment", _environment(a), _environment(b))]
+    if isinstance(a, CompositeManifest) and isinstance(b, CompositeManifest):
+        facts = [("task", a.task, b.task), ("robot", a.robot or "none", b.robot or "none"),
+                 ("pins", _pins(a), _pins(b))]
+    elif isinstance(a, AgentManifest) and isinstance(b, AgentManifest):
+        facts = [("level", a.level, b.level),
+                 ("rate", f"{a.rate.hz:g} Hz {a.rate.mode}", f"{b.rate.hz:g} Hz {b.rate.mode}"),
+                 ("rate tolerance", f"{a.rate.tolerance:g}", f"{b.rate.tolerance:g}"),
+                 ("embodiment", _embodiment(a), _embodiment(b)), ("environment", _environment(a), _environment(b))]
+    else:
+        facts = [("kind", a.kind, b.kind)]
     breaking = breaking_changes(a, b)
     return {
         "name": name, "old": rows[0], "new": rows[1],
@@ -115,6 +139,10 @@ def verdict(old: str, new: str, breaking: list[str]) -> dict:
     return {"kind": "refused", "text": f"breaking on the same compatibility line ({line}): the registry refuses "
                                        "such a version at publish; these two were not neighbours then "
                                        "(one was yanked, or a version between them was)"}
+
+
+def _pins(manifest: CompositeManifest) -> str:
+    return ", ".join(f"{d.node}: {d.name} {d.version}" for d in manifest.dependencies) or "none"
 
 
 def _embodiment(manifest: AgentManifest) -> str:

@@ -1,0 +1,42 @@
+"""A composite on every registry backend (embedded and HTTP, SQLite and PostgreSQL): published over
+the real wire, installed with its pin, found by kind and by its exposed ports' types, and shown by
+the web pages (its own page: exposed ports, dependencies, versions; the diff of two versions)."""
+from __future__ import annotations
+
+import json
+
+import httpx
+
+from agentpkg.client import store
+from tests.composites import agentpkg, publish_stack, skill
+from tests.factory import write_high_agent
+
+
+def test_a_composite_round_trips_through_every_registry_backend(registry_env, tmp_path):
+    assert agentpkg("publish", write_high_agent(tmp_path / "high_test")).exit_code == 0
+    published = publish_stack(tmp_path, skill())
+    assert published.exit_code == 0, published.output
+    installed = agentpkg("install", "grid_skill", "--json")
+    assert installed.exit_code == 0, installed.output
+    [closure] = json.loads(installed.output)
+    assert closure["kind"] == "stack" and [d["name"] for d in closure["dependencies"]] == ["high_test"]
+    assert {(a.name, a.kind) for a in store.list_installed()} == {("grid_skill", "stack"), ("high_test", "agent")}
+    by_kind = json.loads(agentpkg("search", "--kind", "stack", "--json").output)
+    by_port = json.loads(agentpkg("search", "--observation", "occupancy_grid", "--json").output)
+    assert [h["name"] for h in by_kind] == ["grid_skill"]
+    assert {h["name"] for h in by_port} == {"grid_skill", "high_test"}  # its exposed input is a facet too
+    breaking = skill(version="2.0.0", expose=[{"name": "grid", "to": ["high.occupancy"]},
+                                              {"name": "action", "from": "high.action"}])
+    assert publish_stack(tmp_path, breaking).exit_code == 0
+    if registry_env.url is None:
+        return
+    page = httpx.get(f"{registry_env.url}/agents/grid_skill/1.0.0")
+    assert page.status_code == 200, page.text
+    for text in ("stack (a composite)", "Exposed ports", "occupancy_grid", "high.occupancy", "Dependencies",
+                 'href="/agents/high_test/1.0.0"', "high_test@^1", "agentpkg install grid_skill@1.0.0"):
+        assert text in page.text, text
+    diff = httpx.get(f"{registry_env.url}/agents/grid_skill/diff/1.0.0...2.0.0")
+    assert diff.status_code == 200, diff.text
+    assert "exposed input &#39;occupancy&#39; was removed" in diff.text or "exposed input 'occupancy' was removed" \
+        in diff.text
+    assert httpx.get(f"{registry_env.url}/agents/grid_skill/1.0.0/files/x.png").status_code == 404
