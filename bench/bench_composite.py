@@ -23,7 +23,7 @@ from agentpkg.client.settings import get_settings
 from agentpkg.runtime import session
 from agentpkg.runtime.composite.pack import pack_stack
 from agentpkg.runtime.scheduler import Scheduler
-from agentpkg.runtime.tasks.stacking.trials import random_trials
+from agentpkg.runtime.tasks.stacking.trials import parse_shapes, random_trials
 from agentpkg.runtime.trials import episodes
 from bench.common import Result, compare, interleaved
 
@@ -45,7 +45,7 @@ def _load_and_check(path: Path) -> None:
 def _episode_runner(path: Path):
     loaded = session.load(path)
     session.check(loaded)
-    trial = random_trials(1, 0, ("tower", "table", "back"))
+    trial = random_trials(1, 0, parse_shapes("tower>table>back"))
     scheduler = Scheduler(loaded.built)
 
     def run_one() -> None:

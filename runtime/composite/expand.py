@@ -124,16 +124,20 @@ class _Expander:
     def level(self, stack: StackFile, prefix: str, resolved: dict[str, ResolvedAgent], chain: tuple[str, ...],
               label: str) -> dict[str, _Composite]:
         composites: dict[str, _Composite] = {}
-        for name, spec in stack.nodes.items():
+        placed: list[tuple[str, str, NodeSpec]] = []
+        for name, spec in stack.nodes.items():  # in the stack's order: a composite's nodes where it stood
             agent = resolved.get(name)
             if agent is not None and agent.kind == "stack":
                 inner = self.composite(name, agent, prefix, chain, label)
                 if inner is not None:
                     composites[name] = inner
-        for name, spec in stack.nodes.items():
-            if name in composites or (name in resolved and resolved[name].kind == "stack"):
                 continue
             flat = self.name(prefix, name, label)
+            self.nodes[flat] = spec  # its trigger is renamed below, once every composite of this level is known
+            placed.append((flat, name, spec))
+            if name in resolved:
+                self.agents[flat] = resolved[name]
+        for flat, name, spec in placed:
             trigger = None
             if spec.trigger:
                 found = composites.get(spec.trigger.partition(".")[0])
@@ -145,8 +149,6 @@ class _Expander:
                 else:
                     trigger = self.endpoint(spec.trigger, prefix, composites, "out")[0]
             self.nodes[flat] = spec.model_copy(update={"trigger": trigger})
-            if name in resolved:
-                self.agents[flat] = resolved[name]
         for index, wire in enumerate(stack.wires):
             self.wire(index, wire, prefix, composites, label, inner=bool(prefix))
         if not prefix:
