@@ -272,3 +272,20 @@ def test_a_composite_archive_that_does_not_hold_together_is_refused_by_the_regis
         }
         for message, tampered in cases.items():
             refused(lambda: registry.publish(pack_files(tampered)), VerificationError, message)
+
+
+def test_a_nested_composite_runs_over_zenoh_as_it_runs_in_process(published_high, tmp_path):
+    from agentpkg.runtime.cli.run import run_loaded
+    from agentpkg.runtime.tasks.stacking.trials import random_trials
+
+    _published_skill(tmp_path)
+    path = write_stack(tmp_path / "outer.toml", OUTER)
+    trials = random_trials(2, seed=4)
+    inprocess = run_loaded(session.load(path), trials, seed=0, show_progress=False)
+    zenoh = run_loaded(session.load(path), trials, seed=0, show_progress=False, transport="zenoh")
+    fixed = ("trial", "success", "high_steps", "failure")
+    assert [{k: e[k] for k in fixed} for e in zenoh["episodes"]] == [{k: e[k] for k in fixed}
+                                                                   for e in inprocess["episodes"]]
+    assert set(zenoh["transport"]["wires"]) == {"world.occupancy -> skill-high.occupancy",
+                                                "skill-high.action -> world.action"}
+    assert zenoh["lock"]["grid_skill"]["kind"] == "stack"

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Callable, Iterator
 
 from agentpkg.manifests.errors import ConfigError, RuntimeFailure
 from agentpkg.manifests.stack import WORLD
+from agentpkg.runtime.lock import lock_summary
 from agentpkg.runtime.scheduler import EpisodeResult, TickPlan
 from agentpkg.runtime.session import LoadedStack
 from agentpkg.runtime.transport import control, wire
@@ -119,8 +120,10 @@ class Coordinator:
         local = [name for name in self.names if name not in self.remote]
         logdir = self.logs.open(local)
         # `runtime run` prestarted the launcher while it loaded and checked the stack
+        expanded = self.loaded.stack.model_dump(mode="json", by_alias=True, exclude={"package", "expose"}) \
+            if getattr(self.loaded, "expanded", None) is not None else None  # composites: as expanded here
         self.supervisor.start(self.endpoint, logdir, self.loaded.agents, local,
-                              on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}))
+                              on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}), spec=expanded)
         self.link.open(self.endpoint)
         for name in sorted(self.remote):
             self.status(name, "waiting", "started by hand")
@@ -143,9 +146,10 @@ class Coordinator:
             if name not in waiting:
                 continue
             if reply["op"] == "hello":
-                if reply["lock"] != self.loaded.lock:
+                ours = lock_summary(self.loaded.agents)  # the agents every node runs (composites expanded)
+                if reply["lock"] != ours:
                     raise RuntimeFailure(f"node '{name}' on {reply['host']} resolved other agents than this run: "
-                                         f"{reply['lock']} vs {self.loaded.lock}",
+                                         f"{reply['lock']} vs {ours}",
                                          hint="Lock the stack (`runtime lock`) and install the same versions on every host.")
                 if name not in greeted:
                     greeted.add(name)

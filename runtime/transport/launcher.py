@@ -73,14 +73,17 @@ class Launcher:
         threading.Thread(target=self._drain, daemon=True).start()
 
     def go(self, endpoint: str, logdir: Path, agents: dict, names: list[str],
-           on_started: Callable[[NodeHandle], None], on_failed: Callable[[str], None]) -> None:
-        """Fork `names`, built with `agents` (node -> ResolvedAgent, as this process resolved them)."""
+           on_started: Callable[[NodeHandle], None], on_failed: Callable[[str], None],
+           spec: dict | None = None) -> None:
+        """Fork `names`, built with `agents` (node -> ResolvedAgent, as this process resolved them);
+        `spec`: the stack as this process expanded it (runtime/composite), when it nests composites."""
         self.callbacks = on_started, on_failed
         threading.Thread(target=self._read, daemon=True).start()
         resolved = json.dumps({name: {**dataclasses.asdict(agent), "path": str(agent.path)}
                                for name, agent in agents.items()})  # JSON escapes tabs and newlines
         try:
-            self.process.stdin.write(("\t".join([endpoint, str(logdir), resolved, *names]) + "\n").encode())
+            expanded = json.dumps(spec) if spec is not None else "{}"
+            self.process.stdin.write(("\t".join([endpoint, str(logdir), resolved, expanded, *names]) + "\n").encode())
             self.process.stdin.flush()
         except (BrokenPipeError, ValueError):
             pass  # it has ended: its report (or its exit) says why
@@ -227,8 +230,12 @@ def main(argv: list[str]) -> int:
     line = sys.stdin.readline().rstrip("\n")
     if not line:
         return 0
-    endpoint, logdir, agents_json, *names = line.split("\t")
+    endpoint, logdir, agents_json, expanded, *names = line.split("\t")
     try:
+        if expanded != "{}":  # the coordinator's expansion of the stack's composites, not the file as written
+            from agentpkg.manifests.stack import StackFile
+
+            spec = StackFile.model_validate(json.loads(expanded))
         loaded = _built(spec, json.loads(agents_json), gui == "1")
     except Exception as error:  # noqa: BLE001
         _report(f"failed could not build {stack}: {' '.join(str(error).split())}")
