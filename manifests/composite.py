@@ -37,7 +37,7 @@ from agentpkg.manifests.identifiers import (
     check_node_name,
 )
 from agentpkg.manifests.kinds import KINDS
-from agentpkg.manifests.manifest import check_sha256_hex
+from agentpkg.manifests.manifest import Embodiment, check_sha256_hex
 from agentpkg.manifests.ports import Port
 from agentpkg.manifests.problems import Problem, Where
 from agentpkg.manifests.semver import version_problem
@@ -95,6 +95,14 @@ class Expose(StrictModel):
     to: list[NodePort] | None = Field(default=None, min_length=1, max_length=MAX_TARGETS)
     from_: NodePort | None = Field(default=None, alias="from")
     description: Text = ""
+
+    @field_validator("to", mode="before")
+    @classmethod
+    def _bounded(cls, value: object) -> object:
+        # before the entries are validated: 5,000 targets were 5,000 validations before the limit was said
+        if isinstance(value, list) and len(value) > MAX_TARGETS:
+            raise ValueError(f"{len(value):,} inner ports, over the limit of {MAX_TARGETS} an exposed input may feed")
+        return value
 
     @model_validator(mode="after")
     def _one_direction(self) -> "Expose":
@@ -168,7 +176,8 @@ class CompositeManifest(StrictModel):
     license: ShortText = "unlicensed"
     authors: list[ShortText] = Field(default_factory=list, max_length=32)
     task: Identifier
-    robot: Identifier | None = Field(default=None, description="the embodiment its low levels are bound to")
+    robot: Identifier | None = Field(default=None, description="the robot its agents are bound to (else its world's)")
+    embodiment: Embodiment | None = Field(default=None, description="its first embodied agent's: robot, joints, DOF")
     stack_sha256: Sha256  # of stack.toml as packed
     dependencies: list[Dependency] = Field(default_factory=list, max_length=MAX_DEPENDENCIES)
     exposes: list[ExposedPort] = Field(min_length=1, max_length=MAX_EXPOSED)
@@ -192,10 +201,6 @@ class CompositeManifest(StrictModel):
     @property
     def level(self) -> str:
         return ""  # a composite spans levels; the registry's `level` column is an agent's
-
-    @property
-    def embodiment(self) -> None:
-        return None
 
     def packed_files(self) -> list[str]:
         return list(PACKED_FILES)

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from pydantic import ValidationError
+
 from agentpkg.manifests.composite import PACKED_FILES, STACK_FILE, CompositeManifest
 from agentpkg.manifests.composite_verify import verify_composite
 from agentpkg.manifests.errors import AgentpkgError, IntegrityError, StackError, did_you_mean
@@ -179,8 +181,8 @@ class _Expander:
             return None
         try:
             manifest, stack, _ = read_composite(agent.path, f"{agent.name} {agent.version}")
-        except AgentpkgError as error:
-            self.problems.append(Problem(where, error.message, error.hint))
+        except AgentpkgError as error:  # each of its problems, under this node
+            self.problems += [Problem(where, str(line), error.hint) for line in error.as_problems()]
             return None
         self.composites[prefix + name] = agent
         self.check_tables(name, manifest, stack, where)
@@ -297,7 +299,10 @@ class _Expander:
                     self.crossing[len(self.wires)] = BoundaryWire(
                         index, text, crossing_node, f"{found.manifest.name} {found.manifest.version}",
                         str(shown).removeprefix(crossing_node + SEPARATOR))
-                self.wires.append(Wire.model_validate({"from": source, "to": target}))
+                try:
+                    self.wires.append(Wire.model_validate({"from": source, "to": target}))
+                except ValidationError:
+                    continue  # an expanded name past the limit: said once, for its node (`name`)
 
 
 def rate_problems(stack: StackFile, resolved: dict[str, ResolvedAgent]) -> list[Problem]:
