@@ -289,3 +289,17 @@ def test_a_nested_composite_runs_over_zenoh_as_it_runs_in_process(published_high
     assert set(zenoh["transport"]["wires"]) == {"world.occupancy -> skill-high.occupancy",
                                                 "skill-high.action -> world.action"}
     assert zenoh["lock"]["grid_skill"]["kind"] == "stack"
+
+
+def test_a_composites_requirements_hold_for_its_agents_inside_an_embedding_stack(published_high, tmp_path):
+    demanding = skill(requirements={"certified_min": {"success_rate": 0.9}})
+    assert publish_stack(tmp_path, demanding).exit_code != 0  # high_test claims nothing certified: refused alone
+    assert publish_stack(tmp_path, GRID_SKILL).exit_code == 0
+    from agentpkg.manifests.stack import Requirements
+    from agentpkg.runtime.composite.expand import merged_requirements
+
+    ours = Requirements(certified_min={"success_rate": 0.5}, certified_max={"median_time_s": 10.0})
+    theirs = Requirements(certified_min={"success_rate": 0.8, "within_5mm": 0.9}, robot_changes="warn")
+    merged = merged_requirements(ours, theirs)
+    assert merged.certified_min == {"success_rate": 0.8, "within_5mm": 0.9} and merged.certified_max == {"median_time_s": 10.0}
+    assert merged.robot_changes == "refuse" and merged.wants_certificates

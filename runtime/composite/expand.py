@@ -120,6 +120,7 @@ class _Expander:
         self.crossing: dict[int, BoundaryWire] = {}
         self.hidden: set[tuple[str, str]] = set()
         self.ports: dict[str, list[str]] = {}
+        self.requirements = top.requirements
         self.workspace = dict(top.workspace)
 
     # ---- one level: a stack's nodes and wires, under a prefix ---------------------------------------
@@ -186,6 +187,7 @@ class _Expander:
             return None
         self.composites[prefix + name] = agent
         self.check_tables(name, manifest, stack, where)
+        self.requirements = merged_requirements(self.requirements, stack.requirements)
         inner_resolved: dict[str, ResolvedAgent] = {}
         for dependency in manifest.dependencies:
             try:
@@ -305,6 +307,18 @@ class _Expander:
                     continue  # an expanded name past the limit: said once, for its node (`name`)
 
 
+def merged_requirements(ours, theirs):
+    """What the embedding stack demands of its agents, and what a composite demanded of its own: both
+    hold for the expanded stack (certified if either says so; of two bars on one metric, the stricter)."""
+    if not theirs.wants_certificates and theirs.robot_changes == "refuse" == ours.robot_changes:
+        return ours
+    low = {**theirs.certified_min, **{m: max(v, theirs.certified_min.get(m, v)) for m, v in ours.certified_min.items()}}
+    high = {**theirs.certified_max, **{m: min(v, theirs.certified_max.get(m, v)) for m, v in ours.certified_max.items()}}
+    changes = "refuse" if "refuse" in (ours.robot_changes, theirs.robot_changes) else "warn"
+    return ours.model_copy(update={"certified": ours.certified or theirs.certified, "certified_min": low,
+                                   "certified_max": high, "robot_changes": changes})
+
+
 def rate_problems(stack: StackFile, resolved: dict[str, ResolvedAgent]) -> list[Problem]:
     """An agent node runs at the rate the stack gives it; a composite node's nodes run at their own."""
     problems = []
@@ -357,7 +371,8 @@ def expand(stack: StackFile, resolved: dict[str, ResolvedAgent], install: Instal
         problems.append(Problem(Where(label=stack.name), f"expanded, the stack has {len(nodes):,} nodes and "
                                                          f"{len(wires):,} wires, over the limits of {MAX_NODES:,} "
                                                          f"and {MAX_WIRES:,}"))
-    flat = StackFile.model_construct(**{**dict(stack), "nodes": nodes, "wires": wires,
-                                        "workspace": expander.workspace, "expose": [], "package": stack.package})
+    flat = StackFile.model_construct(**{**dict(stack), "nodes": nodes, "wires": wires, "workspace": expander.workspace,
+                                        "expose": [], "package": stack.package,
+                                        "requirements": expander.requirements})
     return Expanded(flat, expander.agents, expander.composites, expander.crossing, expander.hidden, expander.ports)
 
