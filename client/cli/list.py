@@ -24,10 +24,10 @@ def list_command(json_out: bool = typer.Option(False, "--json", help="print the 
     from rich.table import Table  # only for a table: `--json` and an empty answer need none
 
     table = Table()
-    for column in ("name", "version", "sha256", "path"):
+    for column in ("name", "version", "kind", "sha256", "path"):
         table.add_column(column)
     for agent in agents:
         # the install marker's fields are package text: shown as text, never as markup or escape codes
-        table.add_row(safe_text(agent.name), safe_text(agent.version), safe_text(agent.sha256[:12]),
-                      safe_text(agent.path))
+        table.add_row(safe_text(agent.name), safe_text(agent.version), safe_text(agent.kind),
+                      safe_text(agent.sha256[:12]), safe_text(agent.path))
     console.print(table)
