@@ -121,6 +121,21 @@ def test_an_exposed_port_change_is_breaking_without_a_major_version(published_hi
     assert "Publish it as 2.0.0" in result.output
     renamed["package"]["version"] = "2.0.0"
     assert publish_stack(tmp_path, renamed).exit_code == 0
+    # a new output breaks no embedding stack; a new input does (nothing feeds it)
+    more_out = skill(version="2.1.0", expose=[*renamed["expose"], {"name": "also", "from": "high.action"}])
+    assert publish_stack(tmp_path, more_out).exit_code == 0
+    twice = skill(version="2.2.0", expose=[*more_out["expose"], {"name": "again", "to": ["high.occupancy"]}])
+    result = publish_stack(tmp_path, twice)
+    assert result.exit_code != 0 and "high.occupancy is fed by the exposed input 'occupancy' already" in result.output
+    from agentpkg.manifests.compat import breaking_changes
+
+    with open_registry() as registry:
+        published, _, _ = registry.info("grid_skill@2.1.0")
+    extra = published.ports[0].model_copy(update={"name": "extra"})
+    entry = published.exposes[0].model_copy(update={"name": "extra"})
+    newer = published.model_copy(update={"version": "2.2.0", "ports": [*published.ports, extra],
+                                          "exposes": [*published.exposes, entry]})
+    assert any("exposed input 'extra'" in c and "was added" in c for c in breaking_changes(published, newer))
 
 
 def test_expansion_prefixes_names_pins_agents_and_takes_the_composites_wires(published_high, tmp_path):
@@ -146,6 +161,13 @@ def test_expansion_prefixes_names_pins_agents_and_takes_the_composites_wires(pub
         assert set(loaded.expanded.composites) == {"outer", "outer-inner"}
     finally:
         loaded.built.close()
+    # installing the outer composite brings the inner one and its agent, each for the node that needs it
+    _fresh_store()
+    installed = agentpkg("install", "wrapped")
+    assert installed.exit_code == 0, installed.output
+    assert "+ grid_skill 1.0.0 (stack)  for wrapped 1.0.0 (node inner)" in installed.output
+    assert "+ high_test 1.0.0  for grid_skill 1.0.0 (node high)" in installed.output
+    assert {a.name for a in store.list_installed()} == {"wrapped", "grid_skill", "high_test"}
 
 
 def test_runtime_lock_pins_the_composite_and_run_uses_it(published_high, tmp_path):

@@ -56,6 +56,7 @@ def pack_stack(path: str | Path, registry: str | None = None, require_signed: bo
         if problems:
             raise InterfaceMismatch(f"{path}: {counted(len(problems))} at the composite's boundary:",
                                     problems=problems, hint=NOT_PUBLISHED)
+        embodiment = _embodiment(loaded)
         lock = LockFile(stack_sha256=sha256_hex(text.encode()),
                         agents={n: LockedAgent(requirement=a.requirement, version=a.version, sha256=a.sha256,
                                                signer=a.signer, kind=a.kind) for n, a in loaded.top_agents.items()},
@@ -63,7 +64,8 @@ def pack_stack(path: str | Path, registry: str | None = None, require_signed: bo
         manifest = CompositeManifest(
             name=stack.package.name, version=stack.package.version, description=stack.package.description,
             license=stack.package.license, authors=stack.package.authors, task=stack.task,
-            robot=_robot(loaded), stack_sha256=sha256_hex(text.encode()),
+            robot=embodiment.robot if embodiment is not None else loaded.stack.world.robot,
+            embodiment=embodiment, stack_sha256=sha256_hex(text.encode()),
             dependencies=[Dependency(node=n, name=a.name, kind=a.kind, requirement=a.requirement, version=a.version,
                                      sha256=a.sha256) for n, a in loaded.top_agents.items()],
             exposes=exposes, ports=ports)
@@ -95,8 +97,14 @@ def _boundary(stack: StackFile, loaded) -> tuple[list[ExposedPort], list[Port], 
                                            f"{wire.from_} is not exposed", f"Add [[expose]] name = "
                                            f"\"{wire.dst[1]}\", from = \"{wire.from_}\"."))
     exposes, ports = [], []
+    fed: dict[str, str] = {}  # inner input -> the exposed input that feeds it
     for i, entry in enumerate(stack.expose):
         where = Where(field=("expose", i), label=f"expose[{i}] ({entry.name})")
+        for inner in entry.to or []:
+            if inner in fed:
+                problems.append(Problem(where, f"{inner} is fed by the exposed input '{fed[inner]}' already; an "
+                                               "input takes one wire, so one exposed input feeds it"))
+            fed.setdefault(inner, entry.name)
         direction = "inputs" if entry.to is not None else "outputs"
         found: list[tuple[str, Port]] = []
         for inner in entry.inner:
@@ -125,10 +133,9 @@ def _boundary(stack: StackFile, loaded) -> tuple[list[ExposedPort], list[Port], 
     return exposes, ports, problems
 
 
-def _robot(loaded) -> str | None:
-    """The robot the composite's agents are bound to (the first embodiment), else its world's."""
+def _embodiment(loaded):
+    """The embodiment of the composite's first agent bound to a robot (its low level), or None."""
     for agent in loaded.agents.values():
-        embodiment = agent.manifest.embodiment
-        if embodiment is not None:
-            return embodiment.robot
-    return loaded.stack.world.robot if loaded.stack.world is not None else None
+        if agent.manifest.embodiment is not None:
+            return agent.manifest.embodiment
+    return None
