@@ -173,6 +173,11 @@ def load(source: str | os.PathLike, *, strict: bool = False, registry: str | Non
 
     settings = Settings()
     found = best_installed(requirement, settings) if registry is None and not settings.require_signed else None
+    if found is not None and found.kind != "agent":  # a composite in the store: it runs, it is not loaded
+        raise NotFound(f"{found.name} {found.version} is installed as a package of kind '{found.kind}' (a composite "
+                       "stack), not an agent: `agentpkg.load` loads agents",
+                       hint=f"Run it with `runtime run {found.name}@{found.version}`; `agentpkg tree {found.name}` "
+                            "lists the agents it pins, which load by name.")
     notes: list[str] = []  # e.g. a yanked exact pin: kept as the agent's warnings
     if found is None or found.yanked:  # a yanked exact pin: the install path says so
         from agentpkg.client.registry import open_registry  # the registry (and its backends) only when one is needed

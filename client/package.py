@@ -124,6 +124,13 @@ def load_package(path: str | os.PathLike) -> LoadedPackage:
     path = Path(path)
     if path.is_dir():
         return read_folder(path)
+    if path.is_file() and path.name == MANIFEST_FILE:
+        raise ManifestError(f"{path}: the manifest alone; a package is the agent folder that holds it",
+                            hint=f"Give the folder: {path.parent}.")
+    if path.is_file() and path.suffix == ".toml":  # a stack file, say: not a package until it is published
+        raise ManifestError(f"{path}: a TOML file, not an agent folder or .agent archive",
+                            hint=f"A stack file with a [package] table is published as a composite with `agentpkg "
+                                 f"publish {path}` and checked with `runtime check {path}`.")
     if path.is_file():
         return read_archive_file(path)
     raise NotFound(f"{path}: no such agent folder or archive",

@@ -73,3 +73,26 @@ def test_expanded_names_past_the_limit_and_nesting_past_the_depth_are_refused(pu
         inner = wrapper
     assert refusal is not None and "composites nested more than 8 deep" in refusal, refusal
     assert "Traceback" not in refusal
+
+
+def test_a_stack_file_given_where_an_agent_package_goes_says_what_to_do_with_it(tmp_path):
+    path = write_stack(tmp_path / "skill.toml", GRID_SKILL)
+    for verb in ("verify", "pack", "info"):
+        result = agentpkg(verb, path)
+        assert result.exit_code == 1 and "a TOML file, not an agent folder or .agent archive" in result.output
+        assert f"agentpkg publish {path}" in result.output
+    manifest = tmp_path / "agent" / "agent.toml"
+    manifest.parent.mkdir()
+    manifest.write_text("name = 'x'\n")
+    assert f"Give the folder: {manifest.parent}." in agentpkg("verify", manifest).output
+
+
+def test_a_composite_in_the_store_is_not_loaded_as_an_agent(published_high, tmp_path):
+    import agentpkg as api
+    from agentpkg.manifests.errors import NotFound
+
+    assert publish_stack(tmp_path, GRID_SKILL).exit_code == 0
+    assert agentpkg("install", "grid_skill").exit_code == 0
+    refused(lambda: api.load("grid_skill"), NotFound,
+            r"(?s)grid_skill 1.0.0 is installed as a package of kind 'stack' .*Run it with `runtime run grid_skill@1.0.0`")
+    assert api.load("high_test").ports  # what it pins loads by name
