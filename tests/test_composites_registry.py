@@ -4,10 +4,13 @@ the web pages (its own page: exposed ports, dependencies, versions; the diff of 
 from __future__ import annotations
 
 import json
+import shutil
 
 import httpx
+import tomli_w
 
 from agentpkg.client import store
+from agentpkg.client.settings import get_settings
 from tests.composites import agentpkg, publish_stack, skill
 from tests.factory import write_high_agent
 
@@ -40,3 +43,26 @@ def test_a_composite_round_trips_through_every_registry_backend(registry_env, tm
     assert "exposed input &#39;occupancy&#39; was removed" in diff.text or "exposed input 'occupancy' was removed" \
         in diff.text
     assert httpx.get(f"{registry_env.url}/agents/grid_skill/1.0.0/files/x.png").status_code == 404
+
+
+def test_a_signed_composite_installs_under_require_signed_only_when_what_it_pins_is_signed(registry_env, tmp_path):
+    made = json.loads(agentpkg("key", "generate", "--json").output)
+    assert agentpkg("key", "register").exit_code == 0
+    assert agentpkg("key", "trust", made["public_key"], "--prefix", "grid_*").exit_code == 0
+    assert agentpkg("publish", write_high_agent(tmp_path / "high_test")).exit_code == 0  # unsigned
+    path = tmp_path / "skill.toml"
+    path.write_text(tomli_w.dumps(skill()))
+    signed = agentpkg("publish", "--sign", path)
+    assert signed.exit_code == 0 and f"signed with key {made['key_id']}" in signed.output
+    store_dir = get_settings().store_dir
+    shutil.rmtree(store_dir, ignore_errors=True)
+    refused = agentpkg("install", "grid_skill", "--require-signed")
+    assert refused.exit_code == 1
+    assert "high_test 1.0.0, needed by grid_skill 1.0.0 (node high):" in refused.output
+    assert "is not signed by a key trusted for 'high_test'" in refused.output
+    assert store.list_installed() == []  # the composite, signed and installed first, was removed again
+    assert agentpkg("key", "trust", made["public_key"], "--prefix", "high_*").exit_code == 0
+    assert agentpkg("publish", "--sign", tmp_path / "high_test").exit_code == 0  # signs the published bytes
+    installed = agentpkg("install", "grid_skill", "--require-signed", "--json")
+    assert installed.exit_code == 0, installed.output
+    assert json.loads(installed.output)[0]["signer"] == made["key_id"]
