@@ -46,6 +46,15 @@ def test_smoke_run_writes_policy_manifest_card_and_curve(smoke):
     assert "Start curriculum" in card and "No hindsight relabelling" in card
 
 
+def test_a_smoke_run_from_every_stable_placement_claims_the_table_starts_and_says_the_rest(tmp_path):
+    assert train.main(["--smoke", "--starts", "any", "--out", str(tmp_path)]) == 0
+    manifest = load_manifest(tmp_path)
+    claimed, every = [e for e in manifest.evaluation if e.metric == "success_rate"]
+    assert claimed.evaluator == "grid_arrange_starts" and claimed.episodes == len(grid.arrange_starts()[::50])
+    assert every.evaluator is None and every.episodes == len(grid.any_starts()[::50]) == 542
+    assert "stacked cubes included" in every.where
+
+
 def test_high_arrange_has_high_stacking_ports():
     """A stack swaps one for the other in one line: same ports (types, shapes, units), rate, policy IO."""
     arrange, stacking = load_manifest(AGENT), load_manifest(ROOT / "agents" / "high_stacking")

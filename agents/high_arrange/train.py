@@ -71,7 +71,9 @@ def onnx_parity(model, policy: Path, starts: list[dict], tolerance: float = 1e-4
     return {"observations": len(obs), "max_abs_dq": max_dq, "same_greedy": same}
 
 
-def train(cfg: Config, out: Path, starts: list[dict], time_limit_s: float | None = None) -> dict:
+def train(cfg: Config, out: Path, starts: list[dict], time_limit_s: float | None = None,
+          claimed: list[dict] | None = None) -> dict:
+    """`claimed`: the table starts the registry's evaluator measures, when training saw others too."""
     from agentpkg.agents.grid_package import onnx_q_function
     from agentpkg.agents.high_arrange.evaluate import evaluate, shapes_of
 
@@ -82,10 +84,14 @@ def train(cfg: Config, out: Path, starts: list[dict], time_limit_s: float | None
     export_onnx(model.q_net, policy)
     parity = onnx_parity(model, policy, starts)
     began = time.perf_counter()
-    result = evaluate(onnx_q_function(str(policy)), starts)  # what ships is judged through onnxruntime
+    q_fn = onnx_q_function(str(policy))
+    result = evaluate(q_fn, starts)  # what ships is judged through onnxruntime
+    # the registry's evaluator (grid_arrange_starts) measures the table starts: claimed on exactly those
+    on_arrange = result if claimed is None else evaluate(q_fn, claimed)
     from agentpkg.runtime.tasks.stacking.planner import optimum_summary
 
     metrics = {"config": asdict(cfg), **facts, "onnx_parity": parity, "evaluation": result,
+               "evaluation_arrange": on_arrange, "starts": "arrange" if claimed is None else "any",
                "evaluation_s": time.perf_counter() - began, "optimum": optimum_summary(starts),
                "hardware": hardware()}
     card.write_json(out / "metrics.json", metrics)
@@ -115,7 +121,7 @@ def package_fields() -> dict:
 def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
     from agentpkg.manifests.manifest import AgentManifest, dump_manifest
 
-    result = metrics["evaluation"]
+    result = metrics.get("evaluation_arrange", metrics["evaluation"])
     where = (f"grid world (runtime.worlds.grid), {result['episodes']} arrange starts (every goal shape), "
              "greedy argmax via onnxruntime, 50-step limit")
     evaluation = [{"metric": "success_rate", "value": result["success_rate"], "episodes": result["episodes"],
@@ -130,6 +136,13 @@ def write_manifest(out: Path, cfg: Config, metrics: dict) -> None:
             "details": {k: result[k] for k in ("mean_ratio", "worst_ratio", "optimal_plans", "mean_length",
                                                "mean_optimal_length")},
         })
+    if metrics.get("starts") == "any":  # also measured from every stable placement (stacked cubes too)
+        every = metrics["evaluation"]
+        evaluation.append({
+            "metric": "success_rate", "value": every["success_rate"], "episodes": every["episodes"],
+            "where": f"grid world, {every['episodes']} starts from every stable placement (stacked cubes "
+                     "included) to every other goal, greedy argmax via onnxruntime, 50-step limit",
+            "details": {s: r["success_rate"] for s, r in every["by_shape"].items()}})
     hyper = {k: v for k, v in asdict(cfg).items() if k not in ("name", "seed")}
     training = {
         "algorithm": "DQN", "library": "stable-baselines3", "library_version": stable_baselines3.__version__,
@@ -160,6 +173,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int)
     parser.add_argument("--time-limit-s", type=float, help="stop training after this much wall time")
     parser.add_argument("--out", type=Path, default=None, help="folder for policy, manifest, card, curve")
+    parser.add_argument("--starts", choices=("arrange", "any"), default="arrange",
+                        help="arrange: the 13,776 table starts; any: the 27,060 starts from every stable placement, "
+                             "stacked cubes too (what a goal sequence's later phases start from)")
     parser.add_argument("--repackage", action="store_true", help="no training: write the manifest (in --out, else "
                         "the shipped folder) again with this script's package fields, keeping its training facts")
     args = parser.parse_args(argv)
@@ -173,11 +189,12 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(cfg, total_timesteps=args.steps)
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
-    starts = grid.arrange_starts()
+    starts = grid.arrange_starts() if args.starts == "arrange" else grid.any_starts()
+    claimed = None if args.starts == "arrange" else grid.arrange_starts()
     if args.smoke:
-        starts = starts[::50]
+        starts, claimed = starts[::50], None if claimed is None else claimed[::50]
     out = args.out or HERE
-    metrics = train(cfg, out, starts, args.time_limit_s)
+    metrics = train(cfg, out, starts, args.time_limit_s, claimed)
     result = metrics["evaluation"]
     print(f"[done] {metrics['steps']} steps, {metrics['gradient_steps']} gradient steps in "
           f"{metrics['wall_time_s']:.1f} s; success {result['success_rate']:.4f}, plan length ratio "

@@ -265,6 +265,13 @@ def arrange_starts() -> list[dict[str, Any]]:
     return starts
 
 
+def any_starts() -> list[dict[str, Any]]:
+    """The 27,060 starts from every stable placement: the 165 stable arrangements (stacked ones too:
+    where a goal sequence's later phases start) x the 164 other goals, EE at home, fixed order."""
+    return [{"cubes": [list(c) for c in placed], "goal_cells": [list(c) for c in goal], "ee": list(HOME)}
+            for placed in _goals() for goal in _goals() if goal != placed]
+
+
 def _cell(value: Any, what: str) -> Cell:
     cell = tuple(int(x) for x in value)
     if len(cell) == 2:
