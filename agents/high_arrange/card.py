@@ -53,10 +53,9 @@ line; the tower goals are `high_stacking`'s task.
 observation `[channel, r, c, h]` with channels cubes (the held cube left out), end-effector, goal
 cells; 29 actions (grasp, release, 27 one-cell moves); reward {step} per step, {place:+} whenever a
 cube comes to rest in a goal cell and {neg_place} when one leaves it, {air} for a release in the air,
-{success:+} on success (the cubes fill the goal cells, the EE holds none). Standard starts
-(`grid.arrange_starts()`): the 84 placements of three cubes on distinct table cells × 165 goals, less
-the 84 already solved = {n_starts:,}, the EE at home. Shortest plans (BFS planner, no releases in the
-air; used for this report only): {opt_min}–{opt_max} steps, {opt_mean:.2f} on average.
+{success:+} on success (the cubes fill the goal cells, the EE holds none). {starts_text} Shortest plans
+(BFS planner, no releases in the air; used for this report only): {opt_min}–{opt_max} steps,
+{opt_mean:.2f} on average.
 
 ## How it was trained (`agents/high_arrange/learn.py`)
 
@@ -141,6 +140,22 @@ def plot_curve(path: Path, m: dict) -> None:
     plt.close(fig)
 
 
+TABLE_STARTS = ("Standard starts (`grid.arrange_starts()`): the 84 placements of three cubes on distinct table "
+                "cells × 165 goals, less the 84 already solved = {n:,}, the EE at home.")
+ANY_STARTS = ("Standard starts (`grid.any_starts()`, `train.py --starts any`): every one of the 165 stable "
+              "placements of the three cubes, stacked ones included (where a goal sequence's later phases "
+              "start), × the 164 other goals = {n:,}, the EE at home; the registry's evaluator "
+              "(`grid_arrange_starts`) measures the {table:,} table starts among them: {claimed:.4f} solved.")
+
+
+def _starts_text(m: dict) -> str:
+    if m.get("starts") == "any":
+        claimed = m["evaluation_arrange"]
+        return ANY_STARTS.format(n=m["evaluation"]["episodes"], table=claimed["episodes"],
+                                 claimed=claimed["success_rate"])
+    return TABLE_STARTS.format(n=m["evaluation"]["episodes"])
+
+
 def write(path: Path, m: dict) -> None:
     cfg, opt = m["config"], m["optimum"]
     text = TEMPLATE.format(
@@ -152,7 +167,7 @@ def write(path: Path, m: dict) -> None:
         lr=cfg["learning_rate"], lr_end=cfg["learning_rate"] * cfg["lr_final_fraction"], batch=cfg["batch_size"],
         gsteps=cfg["gradient_steps"], tui=cfg["target_update_interval"], eps0=cfg["exploration_initial_eps"],
         eps1=cfg["exploration_final_eps"], expfrac=cfg["exploration_fraction"], budget=cfg["total_timesteps"],
-        stop=cfg["stop_at_success"], goal_kinds=", ".join(GOAL_KINDS),
+        stop=cfg["stop_at_success"], goal_kinds=", ".join(GOAL_KINDS), starts_text=_starts_text(m),
     )
     write_atomic(path, text.encode("utf-8"))
 

@@ -85,7 +85,9 @@ def _print_composite(manifest, digest: str, extra: dict, tree) -> None:
 
     lines = [f"{manifest.name} {manifest.version}  (stack: a composite)  sha256 {digest[:16]}...",
              f"  {manifest.description}" if manifest.description else "",
-             f"  task {manifest.task}; robot {manifest.robot or 'none'}; license {manifest.license}",
+             f"  task {manifest.task}; robot {manifest.robot or 'none'}"
+             + (f" ({manifest.embodiment.dof} joints: {', '.join(manifest.embodiment.joints)})"
+                if manifest.embodiment else "") + f"; license {manifest.license}",
              f"  registry {extra.get('registry', '')}; versions {extra.get('versions', '')}",
              "  exposes:"]
     for entry, port in zip(manifest.exposes, manifest.ports):

@@ -111,6 +111,9 @@ def read_composite(path: Path, source: str) -> tuple[CompositeManifest, StackFil
 
 
 class _Expander:
+    """One expansion: the nodes, wires and agents of the expanded stack as they are found, level by level
+    (`level` for a stack's own nodes, `composite` for a composite node's, recursively)."""
+
     def __init__(self, top: StackFile, install: Install, problems: list[Problem]):
         self.top, self.install, self.problems = top, install, problems
         self.nodes: dict[str, NodeSpec] = {}
