@@ -58,7 +58,9 @@ def install(
         console.print(f"installed {agent.name} {agent.version}{kind} -> {agent.path}  "
                       f"(sha256 {agent.sha256[:12]}...{signed})",
                       markup=False, soft_wrap=True)
-        if agent.kind != "agent":
+        if agent.kind != "agent" and len(closure.added) == 1:
+            console.print("  it pins no packages (its nodes are logic nodes)", markup=False, soft_wrap=True)
+        elif agent.kind != "agent":
             fresh = sum(a.fresh for a in closure.added[1:])
             console.print(f"  with {len(closure.added) - 1} pinned packages ({fresh} added, "
                           f"{len(closure.added) - 1 - fresh} already installed):", markup=False, soft_wrap=True)
