@@ -135,10 +135,12 @@ def seen_by_perception(goal, cubes, closure=0.0):
 
 
 def test_perception_with_goal_input_sees_the_wired_goal_and_says_done():
-    out = seen_by_perception(TABLE, TABLE)
-    np.testing.assert_array_equal(out["occupancy"][2], grid.goal_grid(TABLE))  # not the trial's tower
-    assert out["done"].tolist() == [1.0]
-    assert seen_by_perception(TABLE, TOWER)["done"].tolist() == [0.0]
+    out = seen_by_perception(TABLE, TOWER)
+    np.testing.assert_array_equal(out["occupancy"][2], grid.goal_grid(TABLE))  # the wired goal, not the trial's
+    assert out["done"].tolist() == [0.0]
+    # while its goal stands it says done and shows the high level nothing new: no decision is taken on it
+    standing = seen_by_perception(TABLE, TABLE)
+    assert set(standing) == {"done"} and standing["done"].tolist() == [1.0]
     assert seen_by_perception(TABLE, TABLE, closure=0.5)["done"].tolist() == [0.0]  # gripper not open
     assert seen_by_perception(None, TABLE) == {}  # no goal yet: nothing to say
 

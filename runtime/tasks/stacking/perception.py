@@ -126,7 +126,13 @@ class Perception(Node):
             return {"occupancy": occupancy}
         # an open gripper holds nothing (`observe`'s rule), so the cubes channel then shows all three
         done = closure < self.params["closed_threshold"] and bool((occupancy[0] == occupancy[2]).all())
-        return {"occupancy": occupancy, "done": _DONE if done else _NOT_DONE}
+        if done:
+            # While its goal stands the high level is shown nothing new, so it takes no decision (a
+            # trigger waits for an observation made after it): a policy trained on episodes that end at
+            # their goal never learnt what to do there (the arrange DQN, asked on, took a finished tower
+            # apart). It decides again once the goal changes.
+            return {"done": _DONE}
+        return {"occupancy": occupancy, "done": _NOT_DONE}
 
 
 def make(context: NodeContext) -> Perception:
