@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from agentpkg.client.registry import open_registry
+from agentpkg.manifests.package_io.archive import read_archive
 from agentpkg.runtime import session
 from agentpkg.runtime.composite.pack import pack_stack
 from agentpkg.runtime.scheduler import Scheduler
@@ -36,7 +37,12 @@ def test_the_two_assistants_differ_only_in_the_composite_and_the_robot():
 def test_the_assistant_drives_the_stacker_composite_through_a_goal_sequence(robot):
     with open_registry() as registry:
         registry.publish(ROOT / "agents" / f"low_reach_{robot}")
-        registry.publish(pack_stack(EXAMPLES / "modules" / f"{robot}_stacker.toml"))
+        packed = pack_stack(EXAMPLES / "modules" / f"{robot}_stacker.toml")
+        registry.publish(packed)
+    # reproducible, and nothing of this machine in it: the lock pins the robot description by digest only
+    assert pack_stack(EXAMPLES / "modules" / f"{robot}_stacker.toml") == packed
+    lock = read_archive(packed).files["stack.lock"].decode()
+    assert f"[robots.{robot}]" in lock and str(ROOT) not in lock and "/" not in lock.split(f"[robots.{robot}]")[1]
     loaded = session.load(STACKS[robot])
     try:
         session.check(loaded)

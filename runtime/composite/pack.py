@@ -60,7 +60,9 @@ def pack_stack(path: str | Path, registry: str | None = None, require_signed: bo
         lock = LockFile(stack_sha256=sha256_hex(text.encode()),
                         agents={n: LockedAgent(requirement=a.requirement, version=a.version, sha256=a.sha256,
                                                signer=a.signer, kind=a.kind) for n, a in loaded.top_agents.items()},
-                        robots=pins.robots)
+                        # the digests only: where the description was found is this machine's, and a package's
+                        # bytes must not depend on the folder it was packed in
+                        robots={name: robot.model_copy(update={"file": ""}) for name, robot in pins.robots.items()})
         manifest = CompositeManifest(
             name=stack.package.name, version=stack.package.version, description=stack.package.description,
             license=stack.package.license, authors=stack.package.authors, task=stack.task,
