@@ -38,6 +38,9 @@ def test_a_composite_round_trips_through_every_registry_backend(registry_env, tm
     for text in ("stack (a composite)", "Exposed ports", "occupancy_grid", "high.occupancy", "Dependencies",
                  'href="/agents/high_test/1.0.0"', "high_test@^1", "agentpkg install grid_skill@1.0.0"):
         assert text in page.text, text
+    index = httpx.get(f"{registry_env.url}/?q=grid_skill")
+    assert index.status_code == 200 and 'href="/agents/grid_skill"' in index.text
+    assert "stack (a composite)" in index.text and "-level</span>" not in index.text.split("grid_skill")[1][:400]
     diff = httpx.get(f"{registry_env.url}/agents/grid_skill/diff/1.0.0...2.0.0")
     assert diff.status_code == 200, diff.text
     assert "exposed input &#39;occupancy&#39; was removed" in diff.text or "exposed input 'occupancy' was removed" \

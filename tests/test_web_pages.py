@@ -330,13 +330,29 @@ def visit(driver, url: str, missing: bool = False) -> None:
 def navigating(driver, action) -> None:
     """Does `action` (a click, a submit) and waits until the next page has replaced this one."""
     from selenium.webdriver.common.by import By
-    from selenium.webdriver.support import expected_conditions as seen
     from selenium.webdriver.support.ui import WebDriverWait
 
     old = driver.find_element(By.TAG_NAME, "html")
     action()
-    WebDriverWait(driver, 20).until(seen.staleness_of(old))
+    WebDriverWait(driver, 20).until(lambda _: gone(old))
     WebDriverWait(driver, 20).until(lambda d: d.execute_script("return document.readyState") == "complete")
+
+
+def gone(element) -> bool:
+    """Whether `element` left the document: selenium's `staleness_of`, plus the answer chromedriver
+    gives instead of a stale reference when the node goes while it is being asked about ("unknown
+    error: ... Node with given id does not belong to the document"), which `staleness_of` raises."""
+    from selenium.common.exceptions import StaleElementReferenceException, WebDriverException
+
+    try:
+        element.is_enabled()
+    except StaleElementReferenceException:
+        return True
+    except WebDriverException as error:
+        if "does not belong to the document" in str(error):
+            return True
+        raise
+    return False
 
 
 def console_errors(driver) -> list[str]:
