@@ -23,15 +23,14 @@ from agentpkg.client import store
 from agentpkg.client.settings import Settings, get_settings
 from agentpkg.manifests.composite import (
     COMPOSITE_FILE,
+    MAX_NESTING,
     STACK_KIND,
     CompositeManifest,
+    installed_files,
     parse_any_manifest,
     parse_composite,
 )
 from agentpkg.manifests.errors import AgentpkgError, ConfigError, IntegrityError, NotFound
-
-MAX_DEPTH = 8  # as deep as the runtime expands (runtime/composite/expand.py)
-MAX_MANIFEST_BYTES = 1 << 20
 
 
 @dataclass
@@ -59,11 +58,8 @@ class Closure:
 
 def installed_composite(path: Path, source: str) -> CompositeManifest:
     """The manifest of an installed composite (read bounded, validated)."""
-    file = Path(path) / COMPOSITE_FILE
-    if not file.is_file() or file.is_symlink() or file.stat().st_size > MAX_MANIFEST_BYTES:
-        raise IntegrityError(f"{source}: the installed composite has no readable {COMPOSITE_FILE}",
-                             hint="Install it again.")
-    return parse_composite(file.read_text(encoding="utf-8", errors="replace"), f"{source}/{COMPOSITE_FILE}")
+    text = installed_files(path, source, (COMPOSITE_FILE,))[COMPOSITE_FILE]
+    return parse_composite(text.decode("utf-8", errors="replace"), f"{source}/{COMPOSITE_FILE}")
 
 
 def install_closure(registry, requirement: str, progress=None, *, require_signed: bool | None = None) -> Closure:
@@ -94,8 +90,8 @@ def _pinned(registry, parent: store.InstalledAgent, chain: tuple[str, ...], clos
         if dependency.name in chain:
             raise ConfigError(f"{dependency.name} is pinned by {who}, which it contains itself: "
                               f"{' -> '.join([*chain, dependency.name])}", hint="A composite cannot nest itself.")
-        if len(chain) >= MAX_DEPTH:
-            raise ConfigError(f"composites nested more than {MAX_DEPTH} deep: {' -> '.join(chain)}")
+        if len(chain) >= MAX_NESTING:
+            raise ConfigError(f"composites nested more than {MAX_NESTING} deep: {' -> '.join(chain)}")
         try:
             got = registry.install(f"{dependency.name}@{dependency.version}", progress,
                                    require_signed=require_signed, kinds=(dependency.kind,))
@@ -145,7 +141,7 @@ def _tree(registry, name: str, version: str, node: str | None, chain: tuple[str,
     tree = TreeNode(found.name, found.version, found.kind, found.sha256, node, found.yanked)
     if found.kind != STACK_KIND:
         return tree
-    if name in chain or len(chain) >= MAX_DEPTH:
+    if name in chain or len(chain) >= MAX_NESTING:
         raise ConfigError(f"{name} nests itself or too deep: {' -> '.join([*chain, name])}")
     manifest = parse_any_manifest(found.manifest, f"{name}@{version}")
     for dependency in manifest.dependencies:
@@ -165,7 +161,7 @@ def installed_tree(installed: store.InstalledAgent, settings: Settings | None = 
                    chain: tuple[str, ...] = ()) -> TreeNode:
     """The closure of an installed package as the store holds it (offline)."""
     tree = TreeNode(installed.name, installed.version, installed.kind, installed.sha256, node, installed.yanked)
-    if installed.kind != STACK_KIND or installed.name in chain or len(chain) >= MAX_DEPTH:
+    if installed.kind != STACK_KIND or installed.name in chain or len(chain) >= MAX_NESTING:
         return tree
     for dependency in installed_composite(installed.path, f"{installed.name} {installed.version}").dependencies:
         present = store.installed(dependency.name, dependency.version, settings)

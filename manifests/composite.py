@@ -26,7 +26,7 @@ import tomli_w
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from agentpkg.manifests.base import StrictModel, validate_or_raise
-from agentpkg.manifests.errors import ManifestError
+from agentpkg.manifests.errors import IntegrityError, ManifestError, did_you_mean
 from agentpkg.manifests.identifiers import (
     Identifier,
     NodeName,
@@ -36,7 +36,6 @@ from agentpkg.manifests.identifiers import (
     check_identifier,
     check_node_name,
 )
-from agentpkg.manifests.kinds import KINDS
 from agentpkg.manifests.manifest import Embodiment, check_sha256_hex
 from agentpkg.manifests.ports import Port
 from agentpkg.manifests.problems import Problem, Where
@@ -51,8 +50,8 @@ PACKED_FILES = (COMPOSITE_FILE, STACK_FILE, LOCK_FILE)
 MAX_EXPOSED = 64
 MAX_TARGETS = 64  # inner inputs one exposed input may feed
 MAX_DEPENDENCIES = 256  # one per node (manifests.stack.MAX_NODES)
-
-KIND = KINDS[STACK_KIND]  # registered in manifests/kinds.py, so every part knows the kind without this module
+MAX_NESTING = 8  # composites inside composites: deeper is refused, at install and at expansion
+MAX_FILE_BYTES = 1 << 20  # each of an installed composite's three files, read back from the store
 
 
 def _version(value: str) -> str:
@@ -125,8 +124,6 @@ class Expose(StrictModel):
 
 def expose_problems(exposed: list[Expose], nodes: Mapping[str, object]) -> list[Problem]:
     """Names the stack file's `[[expose]]` entries get wrong: repeated names, unknown nodes, the world."""
-    from agentpkg.manifests.errors import did_you_mean
-
     problems, seen = [], set()
     for i, entry in enumerate(exposed):
         where = Where(field=("expose", i), label=f"expose[{i}] ({entry.name})")
@@ -232,3 +229,18 @@ def parse_any_manifest(text: str, source: str):
     from agentpkg.manifests.manifest import parse_manifest
 
     return parse_manifest(text, source)
+
+
+def installed_files(folder, source: str, names: tuple[str, ...] = PACKED_FILES) -> dict[str, bytes]:
+    """An installed composite's files, each a plain file of at most `MAX_FILE_BYTES`, read from its store
+    folder (the client's closure and uninstall read the manifest; the runtime's expansion all three)."""
+    from pathlib import Path
+
+    files = {}
+    for name in names:
+        file = Path(folder) / name
+        if not file.is_file() or file.is_symlink() or file.stat().st_size > MAX_FILE_BYTES:
+            raise IntegrityError(f"{source}: the installed composite lacks {name} (or it is not a plain file)",
+                                 hint="Install it again: `agentpkg install` replaces a damaged install.")
+        files[name] = file.read_bytes()
+    return files

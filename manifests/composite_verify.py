@@ -27,6 +27,7 @@ class VerifiedComposite:
     manifest: CompositeManifest
     files: Mapping[str, bytes]
     warnings: list[str]
+    stack: StackFile  # stack.toml as parsed here: whoever expands the composite reads it from this
 
 
 def verify_composite(files: Mapping[str, bytes], source: str) -> VerifiedComposite:
@@ -85,4 +86,4 @@ def verify_composite(files: Mapping[str, bytes], source: str) -> VerifiedComposi
     if problems:
         raise VerificationError(f"{source}: the stack package does not hold together:", problems=problems,
                                 hint="Publish the stack file itself with `agentpkg publish STACK.toml`.")
-    return VerifiedComposite(manifest=manifest, files=files, warnings=[])
+    return VerifiedComposite(manifest=manifest, files=files, warnings=[], stack=stack)

@@ -19,7 +19,16 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
 from agentpkg.manifests.base import BoundedData, Hz, StrictModel, one_of, validate_or_raise
-from agentpkg.manifests.composite import MAX_EXPOSED, Expose, PackageSpec, expose_problems, node_port
+from agentpkg.manifests.composite import (
+    MAX_EXPOSED,
+    Expose,
+    NodePort,
+    PackageSpec,
+    Sha256,
+    Version,
+    expose_problems,
+    node_port,
+)
 from agentpkg.manifests.errors import ManifestError, StackError, did_you_mean
 from agentpkg.manifests.evaluators import EVALUATORS, FRACTION_METRICS
 from agentpkg.manifests.identifiers import (
@@ -29,9 +38,8 @@ from agentpkg.manifests.identifiers import (
     ShortText,
     Text,
 )
-from agentpkg.manifests.manifest import check_sha256_hex as _hex_digest
 from agentpkg.manifests.problems import Problem, ProblemsFound, Where
-from agentpkg.manifests.semver import Requirement, version_problem
+from agentpkg.manifests.semver import Requirement
 from agentpkg.manifests.toml_safe import load_toml_file
 
 # Limits (docs/manifest.md, "Limits"): how much one stack may declare
@@ -52,13 +60,6 @@ def at_most(limit: int, items: str, holder: str) -> BeforeValidator:
     return BeforeValidator(check)
 
 
-def _version(value: str) -> str:
-    problem = version_problem(value)
-    if problem is not None:
-        raise ValueError(problem)
-    return value
-
-
 def registered(group: str, what: str):
     """A validator: the value is an entry-point name in `group` (what is installed, read from the
     packages' metadata without importing them), else a did-you-mean and the known names."""
@@ -71,8 +72,6 @@ def registered(group: str, what: str):
     return AfterValidator(check)
 
 
-Sha256 = Annotated[str, AfterValidator(_hex_digest)]
-NodePort = Annotated[str, AfterValidator(node_port)]
 WorldKind = Annotated[Identifier, registered("agentpkg.worlds", "world")]
 TaskName = Annotated[Identifier, registered("agentpkg.tasks", "task")]
 
@@ -253,7 +252,7 @@ class LockedAgent(StrictModel):
     whose own lock pins its nodes'."""
 
     requirement: ShortText
-    version: Annotated[str, AfterValidator(_version)]
+    version: Version
     sha256: Sha256
     # the trusted key that signed the archive when it was locked (docs/signing.md); older locks lack it
     signer: Annotated[str, AfterValidator(_signer)] = "unsigned"

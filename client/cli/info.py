@@ -95,6 +95,6 @@ def _print_composite(manifest, digest: str, extra: dict, tree) -> None:
         arrow = "in " if entry.direction == "in" else "out"
         lines.append(f"    {arrow} {entry.name}: {port.summary()}  ({', '.join(entry.inner)}; {rate})")
     lines.append("  depends on:")
-    lines += [f"    {line.removeprefix('    ').removeprefix('└── ')}" for line in tree_lines(tree)[1:]]
+    lines += [f"    {line}" for child in tree.children for line in tree_lines(child)]
     for line in filter(None, lines):
         console.print(safe_text(line, markup=False), markup=False, highlight=False, soft_wrap=True)

@@ -45,12 +45,18 @@ def file_url(name: str, version: str, path: str) -> str:
     return f"/agents/{name}/{version}/files/{path}"
 
 
-def version_view(service, session, name: str, wanted: str | None, all_versions: bool = False) -> dict:
+def _versions(service, session, name: str, wanted: str | None, all_versions: bool) -> tuple[list, object, list]:
+    """(every version, the page's own row, the versions its table shows): what both package pages list."""
     versions = queries.versions_of(service, session, name)
     row = queries.shown_version(name, versions, wanted)
     shown = versions if all_versions else versions[:VERSIONS_SHOWN]
     if row not in shown:  # the page's own version is always in its table
         shown = [*shown, row]
+    return versions, row, shown
+
+
+def version_view(service, session, name: str, wanted: str | None, all_versions: bool = False) -> dict:
+    versions, row, shown = _versions(service, session, name, wanted, all_versions)
     manifest = queries.manifest_of(session, row.id)
     certificate, pending = queries.certificate_of(session, name, row.version)
     # only files that are the images they claim to be (the files route refuses the others)
@@ -77,11 +83,7 @@ def version_view(service, session, name: str, wanted: str | None, all_versions: 
 
 def composite_view(service, session, name: str, wanted: str | None, all_versions: bool = False) -> dict:
     """A composite's page: its exposed ports with their types and rates, what it pins, its versions."""
-    versions = queries.versions_of(service, session, name)
-    row = queries.shown_version(name, versions, wanted)
-    shown = versions if all_versions else versions[:VERSIONS_SHOWN]
-    if row not in shown:
-        shown = [*shown, row]
+    versions, row, shown = _versions(service, session, name, wanted, all_versions)
     manifest = queries.manifest_of(session, row.id)
     exposed = [{"port": port_row(port), "direction": entry.direction, "inner": entry.inner,
                 "rate": "event-driven" if entry.rate_hz is None else f"{entry.rate_hz:g} Hz"}

@@ -23,18 +23,15 @@ from typing import Callable
 
 from pydantic import ValidationError
 
-from agentpkg.manifests.composite import PACKED_FILES, STACK_FILE, CompositeManifest
+from agentpkg.manifests.composite import MAX_NESTING, CompositeManifest, installed_files
 from agentpkg.manifests.composite_verify import verify_composite
-from agentpkg.manifests.errors import AgentpkgError, IntegrityError, StackError, did_you_mean
+from agentpkg.manifests.errors import AgentpkgError, did_you_mean
 from agentpkg.manifests.identifiers import check_node_name
 from agentpkg.manifests.problems import Problem, Where
 from agentpkg.manifests.stack import MAX_NODES, MAX_WIRES, WORLD, NodeSpec, StackFile, Wire
-from agentpkg.manifests.toml_safe import load_toml
 from agentpkg.runtime.nodes.agent_node import ResolvedAgent
 
 SEPARATOR = "-"  # between a composite node's name and its inner nodes' (node names may hold '-', never '.')
-MAX_DEPTH = 8  # composites inside composites; deeper is refused rather than followed
-MAX_PACKAGE_FILE_BYTES = 1 << 20
 
 Install = Callable[[str, tuple[str, ...]], "object"]  # (requirement, kinds) -> client.store.InstalledAgent
 
@@ -91,23 +88,11 @@ class _Composite:
     outputs: dict[str, str]  # exposed output -> the expanded inner output
 
 
-def read_composite(path: Path, source: str) -> tuple[CompositeManifest, StackFile, str]:
-    """An installed composite's manifest, stack and stack text, verified to hold together
+def read_composite(path: Path, source: str) -> tuple[CompositeManifest, StackFile]:
+    """An installed composite's manifest and stack, verified to hold together
     (`manifests.composite_verify.verify_composite`: the same check as at publish)."""
-    files = {}
-    for name in PACKED_FILES:
-        file = Path(path) / name
-        if not file.is_file() or file.is_symlink() or file.stat().st_size > MAX_PACKAGE_FILE_BYTES:
-            raise IntegrityError(f"{source}: the installed composite lacks {name} (or it is not a plain file)",
-                                 hint="Install it again: `agentpkg install` replaces a damaged install.")
-        files[name] = file.read_bytes()
-    verified = verify_composite(files, source)
-    from agentpkg.manifests.base import validate_or_raise
-
-    text = files[STACK_FILE].decode("utf-8", errors="replace")
-    stack = validate_or_raise(StackFile, load_toml(text, f"{source}/{STACK_FILE}", "stack file"),
-                              f"{source}/{STACK_FILE}", "stack file", StackError)
-    return verified.manifest, stack, text
+    verified = verify_composite(installed_files(path, source), source)
+    return verified.manifest, verified.stack
 
 
 class _Expander:
@@ -147,7 +132,7 @@ class _Expander:
             trigger = None
             if spec.trigger:
                 found = composites.get(spec.trigger.partition(".")[0])
-                problem = _boundary_problem(found, spec.trigger.partition(".")[2], "out", spec.trigger) \
+                problem = _boundary_problem(found, spec.trigger.partition(".")[2], "out") \
                     if found is not None else None
                 if problem:
                     self.problems.append(Problem(Where(node=name, field=("nodes", name, "trigger"),
@@ -180,11 +165,12 @@ class _Expander:
             self.problems.append(Problem(where, f"{agent.name} contains itself ({cycle}): a composite cannot nest "
                                                 "itself"))
             return None
-        if len(chain) >= MAX_DEPTH:
-            self.problems.append(Problem(where, f"composites nested more than {MAX_DEPTH} deep ({' -> '.join(chain)})"))
+        if len(chain) >= MAX_NESTING:
+            self.problems.append(Problem(where, f"composites nested more than {MAX_NESTING} deep "
+                                                f"({' -> '.join(chain)})"))
             return None
         try:
-            manifest, stack, _ = read_composite(agent.path, f"{agent.name} {agent.version}")
+            manifest, stack = read_composite(agent.path, f"{agent.name} {agent.version}")
         except AgentpkgError as error:  # each of its problems, under this node
             self.problems += [Problem(where, str(line), error.hint) for line in error.as_problems()]
             return None
@@ -288,7 +274,7 @@ class _Expander:
         for node, port, direction in ((sn, sp, "out"), (dn, dp, "in")):
             found = composites.get(node)
             if found is not None:
-                problem = _boundary_problem(found, port, direction, text)
+                problem = _boundary_problem(found, port, direction)
                 if problem:
                     self.problems.append(Problem(where, problem))
                     return
@@ -339,7 +325,7 @@ def rate_problems(stack: StackFile, resolved: dict[str, ResolvedAgent]) -> list[
     return problems
 
 
-def _boundary_problem(inner: _Composite, port: str, direction: str, text: str) -> str | None:
+def _boundary_problem(inner: _Composite, port: str, direction: str) -> str | None:
     """What is wrong with using `inner.node`.`port` as a wire's source ("out") or target ("in")."""
     package = f"{inner.manifest.name} {inner.manifest.version}"
     if direction == "out" and port in inner.outputs or direction == "in" and port in inner.inputs:

@@ -121,7 +121,7 @@ class Coordinator:
         logdir = self.logs.open(local)
         # `runtime run` prestarted the launcher while it loaded and checked the stack
         expanded = self.loaded.stack.model_dump(mode="json", by_alias=True, exclude={"package", "expose"}) \
-            if getattr(self.loaded, "expanded", None) is not None else None  # composites: as expanded here
+            if self.loaded.expanded is not None else None  # composites: as expanded here
         self.supervisor.start(self.endpoint, logdir, self.loaded.agents, local,
                               on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}), spec=expanded)
         self.link.open(self.endpoint)
