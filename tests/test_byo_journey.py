@@ -8,10 +8,16 @@ loaded with `agentpkg.load` and compared with the SB3 model on 1,000 observation
 observation space (max |Δ| printed: `pytest -s` shows it). The installed package must be data only
 and pass every archive check on its packed bytes. Models the exporter cannot handle are refused
 with a message saying what is not supported.
+
+README.md's "bring your own policy" block runs as printed, through bash, on the PPO model's files
+(tests/test_docs_console.py holds the runner and the register of which test runs which block), and so
+do the export commands of docs/manifest.md.
 """
 from __future__ import annotations
 
 import json
+import shlex
+import shutil
 from pathlib import Path
 
 import gymnasium
@@ -23,9 +29,11 @@ from typer.testing import CliRunner
 import agentpkg
 from agentpkg.client.cli import app as cli_app
 from agentpkg.client.package import read_folder
+from agentpkg.manifests.manifest import load_manifest
 from agentpkg.manifests.package_io.archive import check_file_kind, read_archive
 from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.manifests.verify import verify_files
+from tests.test_docs_console import Shell, Step, block, steps
 
 torch = pytest.importorskip("torch")
 sb3 = pytest.importorskip("stable_baselines3")
@@ -225,3 +233,46 @@ def test_export_refuses_what_it_cannot_handle_and_says_what(tmp_path):
     result = RUNNER.invoke(cli_app.app, ["export", str(tmp_path / "not_a_model.zip"), str(tmp_path / "out2"),
                                          "--env", "CartPole-v1"])
     assert result.exit_code == 1 and "not a Stable-Baselines3 model zip" in str(result.exception)
+
+
+def _pendulum_files(model: Trained, work: Path) -> Path:
+    """The zip and VecNormalize file under the names the pages give them."""
+    work.mkdir()
+    shutil.copy(model.zip, work / "ppo_pendulum.zip")
+    shutil.copy(model.vecnorm_file, work / "vecnormalize.pkl")
+    return work
+
+
+def test_the_readme_byo_journey_runs_as_printed(trained, tmp_path):
+    """Every command of the block, as printed, in order; then the other init the first line's comment
+    names (the spaces by hand) followed by the same export."""
+    found = block("README.md", "agentpkg init my_agent --env Pendulum-v1")
+    shell = Shell(_pendulum_files(trained("ppo_pendulum_vecnormalize"), tmp_path / "work"), tmp_path / "home")
+    shell.run_block(found, numbers=True)  # a tiny training's figures: its returns and actions are not the page's
+    init, _, by_hand = found.lines[0].partition("# or:")
+    assert init.strip() == "$ agentpkg init my_agent --env Pendulum-v1" and by_hand.strip()
+    shell.run(Step(f"agentpkg init by_hand {by_hand.strip()}"))
+    shell.run(Step("agentpkg export ppo_pendulum.zip by_hand --vecnormalize vecnormalize.pkl"))
+    manifest = load_manifest(tmp_path / "work" / "by_hand")
+    assert manifest.environment.id == "Pendulum-v1" and manifest.action_port.range == (-2.0, 2.0)
+
+
+class TinyTorchPolicy(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.linear = torch.nn.Linear(3, 1)
+
+    def forward(self, obs):
+        return 2.0 * torch.tanh(self.linear(obs))
+
+
+def test_the_export_commands_docs_manifest_shows_run(trained, tmp_path, monkeypatch):
+    found = block("docs/manifest.md",
+                  "agentpkg export ppo_pendulum.zip my_pendulum --env Pendulum-v1 --vecnormalize vecnormalize.pkl")
+    work = _pendulum_files(trained("ppo_pendulum_vecnormalize"), tmp_path / "work")
+    torch.jit.save(torch.jit.script(TinyTorchPolicy()), work / "policy.pt")
+    monkeypatch.chdir(work)
+    for step in steps(found.lines):
+        assert step.command.startswith("agentpkg export ")
+        cli(*shlex.split(step.command)[1:])
+        assert json.loads(cli("verify", shlex.split(step.command)[3], "--json"))["ok"]
