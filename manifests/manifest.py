@@ -84,16 +84,30 @@ class Embodiment(StrictModel):
         return self
 
 
-# A Gymnasium id: optional namespace, name, optional -vN. No ':' so that no "module:Class" entry point
-# (code to import) can ever be stored as an environment.
+# A Gymnasium id: optional namespace, name, optional -vN. No ':': the module to import, if any, is a
+# field of its own (`module`), never part of the id.
 ENV_ID_RE = re.compile(r"^(?:[A-Za-z0-9_.\-]+/)?[A-Za-z0-9_.\-]+?(?:-v(?P<version>\d+))?\Z")
+# A Python module as `import` names it (dotted ASCII identifiers): never a path, never a file.
+MODULE_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*")
+# `module:Class`, gymnasium's entry point form (one attribute of the module, as gymnasium looks it up).
+ENTRY_POINT_RE = re.compile(rf"(?P<module>{MODULE_RE.pattern}):(?P<attr>[A-Za-z_][A-Za-z0-9_]*)")
+ENV_TEXT_MAX = 200
+ENV_VERSION_RE = re.compile(r"[0-9]{1,9}")
 
 
 class Environment(StrictModel):
-    """The (Gymnasium) environment an agent acts in when it drives no robot: an id, never code."""
+    """The (Gymnasium) environment an agent acts in when it drives no robot, recorded whole so that
+    `agentpkg eval` makes the same one: a registered `id`; or an `id` that importing `module` registers
+    (gymnasium's `module:EnvId`); or an env registered nowhere, made from `entry_point` (`module:Class`)
+    under the name `id`. The module is named, never shipped: a package holds no code, and eval imports
+    only a module installed where it runs (client/environments.py)."""
 
-    id: str = Field(min_length=1, max_length=200)
+    id: str = Field(min_length=1, max_length=ENV_TEXT_MAX)
     version: str | None = None
+    module: str | None = Field(default=None, max_length=ENV_TEXT_MAX,
+                               description="imported before `id` is made, to register it (gymnasium's module:EnvId)")
+    entry_point: str | None = Field(default=None, max_length=ENV_TEXT_MAX,
+                                    description="module:Class, for an env registered nowhere: made by calling it")
 
     @model_validator(mode="after")
     def _plain_id(self) -> "Environment":
@@ -101,11 +115,20 @@ class Environment(StrictModel):
         if match is None:
             raise ValueError(
                 f"'{show(self.id)}' is not a Gymnasium environment id (e.g. Pendulum-v1 or ALE/Pong-v5); "
-                "entry points ('module:Class') are code and are never stored in a manifest"
+                "a module to import goes in `module`, a class to make it from in `entry_point`"
             )
+        if self.version is not None and ENV_VERSION_RE.fullmatch(self.version) is None:
+            raise ValueError(f"version = '{show(self.version)}' is not a version number (the N of the id's -vN)")
         suffix = match.group("version")
         if self.version is not None and suffix is not None and self.version != suffix:
             raise ValueError(f"version = '{self.version}' but the id '{self.id}' says v{suffix}")
+        if self.module is not None and MODULE_RE.fullmatch(self.module) is None:
+            raise ValueError(f"module = '{show(self.module)}' is not a Python module name (dotted identifiers, "
+                             "e.g. my_envs or my_pkg.envs): never a path or a file")
+        if self.entry_point is not None and ENTRY_POINT_RE.fullmatch(self.entry_point) is None:
+            raise ValueError(f"entry_point = '{show(self.entry_point)}' is not module:Class (e.g. my_envs:Corridor)")
+        if self.module is not None and self.entry_point is not None:
+            raise ValueError("give module (it registers id) or entry_point (the class id is made from), not both")
         return self
 
 
@@ -204,7 +227,8 @@ class Training(StrictModel):
                                                           "computed-values (omitted in older manifests)")
     method_detail: ShortText = ""
     config: ShortText = "default"
-    steps: int = Field(ge=0, le=MAX_STEPS)
+    steps: int | None = Field(default=None, ge=0, le=MAX_STEPS, description="environment steps trained; omitted "
+                                                                        "where unknown (a TorchScript file's)")
     wall_time_s: float | None = Field(default=None, ge=0, le=MAX_WALL_TIME_S, description="omitted where unknown")
     cpu_time_s: float | None = Field(default=None, ge=0, le=MAX_WALL_TIME_S,
                                      description="the training process's CPU time, every thread (omitted where unknown)")
@@ -355,6 +379,7 @@ class AgentManifest(StrictModel):
                 if len(policy_input.mean) != size or len(policy_input.std or []) != size:
                     at(field, label, f"mean/std need {size} values")
         problems += _state_problems(self.policy, by_name)
+        problems += _history_problems(by_name)
         action = by_name.get(self.policy.action)
         if action is None:
             at(("policy", "action"), "policy.action",
@@ -367,6 +392,11 @@ class AgentManifest(StrictModel):
                 at(("policy", "transform"), "policy.transform",
                    f"'{self.policy.transform}' does not fit a {action.type} action "
                    "(use argmax for discrete_action, identity/clip/tanh for continuous actions)")
+            elif action.type != "discrete_action" and action.dtype.startswith("int") \
+                    and (self.policy.transform != "identity" or self.policy.scale):
+                at(("policy", "transform"), "policy.transform",
+                   f"a {action.type} action of {action.dtype} is chosen by the graph itself: transform = "
+                   "\"identity\" without scale")
             if self.policy.scale is not None and len(self.policy.scale) != action.size:
                 at(("policy", "scale"), "policy.scale",
                    f"{len(self.policy.scale)} values for an action of size {action.size}")
@@ -467,7 +497,7 @@ def _state_problems(policy: Policy, by_name: dict[str, Port]) -> list[Problem]:
             problems.append(Problem(where, f"no port named '{binding.port}'{did_you_mean(binding.port, by_name)}"))
         elif port.role != "state":
             problems.append(Problem(where, f"port '{binding.port}' has role '{port.role}'; a recurrent state is a "
-                            "recurrent_state port with role 'state'"))
+                            "recurrent_state or observation_history port with role 'state'"))
         if binding.port in bound:
             problems.append(Problem(where, f"port '{binding.port}' is bound twice"))
         if binding.input in inputs:
@@ -482,6 +512,30 @@ def _state_problems(policy: Policy, by_name: dict[str, Port]) -> list[Problem]:
             problems.append(Problem(Where(field=("ports",), port=port.name, label=f"ports ({port.name})"),
                                     "a recurrent state that policy.state does not bind (give [[policy.state]] port, "
                                     "input and output)"))
+    return problems
+
+
+def _history_problems(by_name: dict[str, Port]) -> list[Problem]:
+    """Each observation_history keeps an input port's values: its shape is that port's with `frames` copies
+    along `axis`, in that port's dtype."""
+    problems = []
+    for port in by_name.values():
+        if port.type != "observation_history" or port.stacks is None or port.frames is None or port.axis is None:
+            continue
+        where = Where(field=("ports",), port=port.name, label=f"ports ({port.name})")
+        kept = by_name.get(port.stacks)
+        if kept is None or kept.role not in ("observation", "goal"):
+            problems.append(Problem(where, f"stacks = '{port.stacks}' names no observation or goal port"
+                                    f"{did_you_mean(port.stacks, by_name)}"))
+            continue
+        expected = list(kept.shape)
+        if port.axis >= len(expected):
+            problems.append(Problem(where, f"axis {port.axis} is not an axis of '{kept.name}' (shape {kept.shape})"))
+            continue
+        expected[port.axis] *= port.frames
+        if list(port.shape) != expected or port.dtype != kept.dtype:
+            problems.append(Problem(where, f"{port.frames} values of '{kept.name}' ({kept.dtype} {kept.shape}) stacked "
+                                    f"along axis {port.axis} are {kept.dtype} {expected}, not {port.dtype} {port.shape}"))
     return problems
 
 

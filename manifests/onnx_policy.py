@@ -20,7 +20,14 @@ import numpy as np
 from agentpkg.manifests.errors import did_you_mean
 from agentpkg.manifests.manifest import AgentManifest
 from agentpkg.manifests.package_io.sandbox import RunResult, run_untrusted
-from agentpkg.manifests.policy_runner import action_bounds, apply_transform, feeds_for, input_layout, output_layout
+from agentpkg.manifests.policy_runner import (
+    action_bounds,
+    apply_transform,
+    feeds_for,
+    input_layout,
+    output_dtype,
+    output_layout,
+)
 from agentpkg.manifests.port_types import PORT_TYPES
 from agentpkg.manifests.problems import Problem, Where
 
@@ -129,7 +136,7 @@ def _layout_problems(manifest: AgentManifest, model: onnx.ModelProto, where: Whe
                         f"{did_you_mean(manifest.policy.output, graph_outputs)} (graph outputs: {', '.join(graph_outputs)})"))
     else:
         problems += _compare_tensor(where, f"output '{manifest.policy.output}'", info, output_layout(manifest),
-                                    "float32", f"action port {manifest.policy.action} ({manifest.policy.transform})")
+                                    output_dtype(manifest), f"action port {manifest.policy.action} ({manifest.policy.transform})")
     return problems
 
 

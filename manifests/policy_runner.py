@@ -88,6 +88,14 @@ def output_layout(spec: Spec) -> list[int]:
     return [action.n or 0] if plan.transform == "argmax" else list(action.shape)
 
 
+def output_dtype(spec: Spec) -> str:
+    """The ONNX output's dtype: float32 (scores for argmax, continuous actions), or a whole-number action
+    port's own dtype (the graph chose the action itself: MultiDiscrete, MultiBinary)."""
+    plan = as_plan(spec)
+    dtype = plan.action_port.dtype
+    return dtype if plan.transform != "argmax" and dtype.startswith("int") else "float32"
+
+
 def action_bounds(spec: Spec) -> tuple[np.ndarray, np.ndarray] | None:
     """The action port's declared (low, high) as float32 arrays of its shape; None without a range."""
     plan = as_plan(spec)

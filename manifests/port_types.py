@@ -14,6 +14,9 @@ Two kinds of types beyond plain numbers are declared here:
   its `encoding` (rgb8, bgr8, rgba8, bgra8, mono8, mono16, depth16, depth32f: channels, dtype and
   value range of each in `IMAGE_ENCODINGS`) and `layout` (HWC or CHW). It reaches the policy in its
   own dtype, never cast to float.
+- `observation_history`: a frame stack, role `state`: the last `frames` values of an input port
+  stacked along `axis`, carried like a recurrent state (the graph shifts the newest value in and
+  returns the stack), zeros at the start of each episode, so callers pass single observations.
 - `recurrent_state`: a recurrent policy's memory, role `state`: the policy runner feeds it to the
   graph and keeps the graph's next state for the next call (`[policy] state` names the ONNX input
   and output), starting from `initial` (0 unless declared) and set back to it by `reset()` at the
@@ -55,7 +58,7 @@ ROLES = ("observation", "goal", "action", "state")
 PLAIN_ROLES = ("observation", "goal", "action")  # what a type takes unless it says otherwise
 
 # Optional port fields that belong to some types only: a port of another type may not set them.
-TYPE_FIELDS = ("encoding", "layout", "initial", "reset")
+TYPE_FIELDS = ("encoding", "layout", "initial", "reset", "stacks", "frames", "axis")
 
 Sampler = Callable[["Port", int, "np.random.Generator"], "np.ndarray"]
 
@@ -215,6 +218,39 @@ def _check_state(port: Port) -> None:
                          f"or {port.size}")
 
 
+# observation_history ---------------------------------------------------------------------------------
+MAX_FRAMES = 64  # frames one history keeps
+
+
+def _check_history(port: Port) -> None:
+    """What a history keeps: `frames` (2..MAX_FRAMES) values of input port `stacks` along its `axis`;
+    the manifest checks that the shapes agree (`manifests/manifest.py`)."""
+    if port.stacks is None or port.frames is None or port.axis is None:
+        raise ValueError("an observation_history port names the input port it keeps (stacks), how many of its values "
+                         f"(frames, 2 to {MAX_FRAMES}) and the axis they are stacked along (axis)")
+    if not 2 <= port.frames <= MAX_FRAMES:
+        raise ValueError(f"frames is 2 to {MAX_FRAMES}, not {port.frames}")
+    if not 0 <= port.axis < len(port.shape):
+        raise ValueError(f"axis {port.axis} is not an axis of shape {port.shape} (0 to {len(port.shape) - 1})")
+    if port.shape[port.axis] % port.frames:
+        raise ValueError(f"shape {port.shape} does not hold {port.frames} equal frames along axis {port.axis}")
+
+
+# multi_discrete_action, multi_binary_action ----------------------------------------------------------
+def _check_choices(port: Port) -> None:
+    """One choice per element: element i is a whole number in [0, high_i], its `range` (required)."""
+    if len(port.shape) != 1:
+        raise ValueError(f"a {port.type} port is one axis of choices, not shape {port.shape}")
+    bounds = port.bounds()
+    if bounds is None:
+        raise ValueError(f"a {port.type} port declares range = [0, [n_1 - 1, n_2 - 1, ...]]: the choices of each element")
+    low, high = bounds
+    if (low != 0).any() or (high < 0).any() or (high != high.round()).any():
+        raise ValueError(f"a {port.type} port's range starts at 0 and ends at whole numbers, not {list(port.range or ())}")
+    if port.type == "multi_binary_action" and (high != 1).any():
+        raise ValueError(f"a multi_binary_action port's range is [0, 1], not {list(port.range or ())}")
+
+
 for _kind in [
     PortType("occupancy_grid", "dimensionless", None,
              "boolean grids, one per channel, indexed [channel, r, c, h]; the shape declares the grid's dims",
@@ -222,6 +258,12 @@ for _kind in [
              sample=sample_binary),
     PortType("discrete_action", "dimensionless", (1,),
              "one integer in [0, n) with named actions", needs_n=True, dtypes=("int64", "int32")),
+    PortType("multi_discrete_action", "dimensionless", None,
+             "one whole number per element, element i in [0, n_i) (a Gymnasium MultiDiscrete action); `range` = "
+             "[0, [n_1 - 1, ...]]", dtypes=("int64", "int32"), roles=("action",), check=_check_choices),
+    PortType("multi_binary_action", "dimensionless", None,
+             "0 or 1 per element (a Gymnasium MultiBinary action); `range` = [0, 1]", dtypes=("int64", "int32"),
+             roles=("action",), check=_check_choices),
     PortType("index", "dimensionless", (1,),
              "one integer in [0, n): a discrete observation (e.g. a Gymnasium Discrete space)",
              needs_n=True, dtypes=("int64", "int32")),
@@ -242,6 +284,11 @@ for _kind in [
              "passed to the policy in its own dtype", dtypes=("uint8", "uint16", "float32"),
              roles=("observation", "goal"), max_elements=MAX_IMAGE_ELEMENTS, fields=("encoding", "layout"),
              check=_check_image, sample=_sample_image),
+    PortType("observation_history", "dimensionless", None,
+             "the last `frames` values of the input port `stacks`, stacked along `axis` (a frame stack), newest "
+             "last; kept by the policy runner, all zeros at the start of each episode",
+             dtypes=("float32", "float64", "uint8", "uint16", "int32", "int64"), roles=("state",), ranged=False,
+             fields=("stacks", "frames", "axis", "reset"), check=_check_history),
     PortType("recurrent_state", "dimensionless", None,
              "a recurrent policy's memory, carried from one call to the next: `initial` value, `reset` on "
              "episode start", dtypes=("float32",), roles=("state",), ranged=False, fields=("initial", "reset"),

@@ -28,6 +28,7 @@ from agentpkg.manifests.port_types import (
     DTYPES,
     MAX_ACTIONS,
     MAX_DIM,
+    MAX_FRAMES,
     MAX_NDIM,
     MAX_PORT_ELEMENTS,
     PORT_TYPES,
@@ -72,6 +73,9 @@ class Port(StrictModel):
     initial: Bound | None = Field(default=None, description="recurrent_state: the value it starts from (0)")
     reset: Literal["episode", "never"] | None = Field(default=None, description="recurrent_state: when it goes "
                                                                                  "back to initial (episode)")
+    stacks: Identifier | None = Field(default=None, description="observation_history: the input port it keeps")
+    frames: int | None = Field(default=None, ge=1, le=MAX_FRAMES, description="observation_history: how many values")
+    axis: int | None = Field(default=None, ge=0, lt=MAX_NDIM, description="observation_history: the stacking axis")
     description: Text = ""
 
     @field_validator("type")
@@ -108,7 +112,7 @@ class Port(StrictModel):
         a_type = article(self.type)
         if self.role not in kind.roles:
             if self.role == "state":
-                raise ValueError(f"role 'state' is for recurrent_state ports, not {self.type}")
+                raise ValueError(f"role 'state' is for recurrent_state and observation_history ports, not {self.type}")
             raise ValueError(f"{a_type} port has role {' or '.join(kind.roles)}, not {self.role}")
         for field in TYPE_FIELDS:
             if getattr(self, field) is not None and field not in kind.fields:

@@ -89,8 +89,8 @@ def test_a_recurrent_state_port_has_role_state_and_no_range():
     (state(initial=[1, 2]), "initial holds 2 values for a state of 16: give one number or 16"),
     (state(dtype="float64"), "a recurrent_state port has dtype float32, not float64"),
     (state(reset="sometimes"), "reset"),
-    ({"name": "v", "role": "state", "type": "vector", "shape": [4]}, "role 'state' is for recurrent_state ports, "
-                                                                     "not vector"),
+    ({"name": "v", "role": "state", "type": "vector", "shape": [4]}, "role 'state' is for recurrent_state and "
+                                                                     "observation_history ports, not vector"),
     ({"name": "v", "type": "vector", "shape": [4], "initial": 0.0}, "'initial' applies to recurrent_state ports only, "
                                                                     "not vector"),
     ({"name": "v", "type": "vector", "shape": [4], "encoding": "rgb8"}, "'encoding' applies to image ports only, "

@@ -29,6 +29,8 @@ class ExportResult:
     parity_samples: int
     max_abs_diff: float
     near_ties: int = 0
+    mismatches: int = 0  # discrete actions: how many differ from the model's (near-ties aside)
+    discrete: bool = False  # whole-number actions: parity counts differing actions, not |difference|
     onnx_ops: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
@@ -37,6 +39,7 @@ class ExportResult:
                 "card": str(self.card_path), "name": self.name, "version": self.version,
                 "algorithm": self.algorithm, "parity_samples": self.parity_samples,
                 "max_abs_diff": self.max_abs_diff, "near_ties": self.near_ties,
+                "differing_actions": self.mismatches, "discrete": self.discrete,
                 "onnx_ops": self.onnx_ops, "warnings": self.warnings}
 
 

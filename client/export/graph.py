@@ -41,10 +41,15 @@ class Preprocess(nn.Module):
 
     classes: torch.Tensor  # a buffer, for Discrete and MultiDiscrete spaces
 
-    def __init__(self, space: object, normalise: Normalise | None = None):
+    def __init__(self, space: object, normalise: Normalise | None = None, normalize_images: bool = True):
         super().__init__()
+        from stable_baselines3.common.preprocessing import is_image_space
+
         self.kind = type(space).__name__
         self.normalise = normalise
+        # SB3's preprocess_obs: an image space (uint8, bounds 0..255) is scaled to [0, 1] under normalize_images
+        self.image_scale = bool(normalize_images and isinstance(space, spaces.Box)
+                                and is_image_space(space, check_channels=False))
         if isinstance(space, spaces.Discrete):
             self.register_buffer("classes", torch.arange(int(space.n), dtype=torch.int64))
         elif isinstance(space, spaces.MultiDiscrete):
@@ -60,7 +65,23 @@ class Preprocess(nn.Module):
             parts = [(x[:, i:i + 1] == self.classes[:n]).float() for i, n in enumerate(self.sizes)]
             return torch.cat(parts, dim=1)
         x = x.float()
+        if self.image_scale:
+            x = x / 255.0
         return x if self.normalise is None else self.normalise(x)
+
+
+class Choices(nn.Module):
+    """What `predict` does to the logits of a MultiDiscrete action (the best of each element's choices) or a
+    MultiBinary one (1 where the Bernoulli's probability is over 0.5, i.e. its logit over 0): int64 actions."""
+
+    def __init__(self, space: spaces.MultiDiscrete | spaces.MultiBinary):
+        super().__init__()
+        self.sizes = [int(n) for n in space.nvec] if isinstance(space, spaces.MultiDiscrete) else None
+
+    def forward(self, logits: torch.Tensor) -> torch.Tensor:
+        if self.sizes is None:
+            return (logits > 0).long()
+        return torch.stack([part.argmax(dim=1) for part in torch.split(logits, self.sizes, dim=1)], dim=1)
 
 
 class ActionBounds(nn.Module):
@@ -90,19 +111,25 @@ class ActionBounds(nn.Module):
         return torch.minimum(torch.maximum(a, self.low), self.high)
 
 
+TORCH_DTYPES = {"float32": torch.float32, "float64": torch.float64, "int64": torch.int64, "int32": torch.int32,
+                "uint8": torch.uint8, "uint16": torch.uint16}
+
+
 def example_input(port: dict, batch: int = 2) -> torch.Tensor:
-    dtype = {"float32": torch.float32, "float64": torch.float64, "int64": torch.int64, "int32": torch.int32}[port["dtype"]]
-    return torch.zeros((batch, *port["shape"]), dtype=dtype)
+    return torch.zeros((batch, *port["shape"]), dtype=TORCH_DTYPES[port["dtype"]])
 
 
-def to_onnx(module: nn.Module, inputs: list[tuple[str, torch.Tensor]], output: str,
-            output_shape: list[int] | None = None) -> bytes:
-    """The traced module as ONNX bytes: opset 17, dynamic batch on every input and the output.
+def to_onnx(module: nn.Module, inputs: list[tuple[str, torch.Tensor]], output: str | list[str],
+            output_shape: list[int] | list[list[int]] | None = None) -> bytes:
+    """The traced module as ONNX bytes: opset 17, dynamic batch on every input and every output.
 
-    `output_shape` (without batch) is written into the graph's output where the exporter left
-    symbolic names for fixed sizes (it does after a Reshape to a multi-dimensional action).
+    `output` names the module's output, or its outputs in order (the action, then recurrent states);
+    `output_shape` (without batch; one per output) is written into the graph's outputs where the
+    exporter left symbolic names for fixed sizes (it does after a Reshape to a multi-dimensional action).
     """
     module.eval()
+    outputs = [output] if isinstance(output, str) else list(output)
+    shapes = None if output_shape is None else [output_shape] if isinstance(output, str) else output_shape
     names = [name for name, _ in inputs]
     buffer = io.BytesIO()
     with torch.no_grad(), warnings.catch_warnings():
@@ -110,20 +137,21 @@ def to_onnx(module: nn.Module, inputs: list[tuple[str, torch.Tensor]], output: s
         torch.onnx.export(
             # torch annotates `f` as a path; the TorchScript exporter (dynamo=False) writes a file object too
             module, tuple(t for _, t in inputs), buffer,  # type: ignore[arg-type]
-            input_names=names, output_names=[output],
-            dynamic_axes={n: {0: "batch"} for n in [*names, output]}, opset_version=OPSET,
+            input_names=names, output_names=outputs,
+            dynamic_axes={n: {0: "batch"} for n in [*names, *outputs]}, opset_version=OPSET,
             do_constant_folding=True, dynamo=False,
         )
-    if output_shape is None:
+    if shapes is None:
         return buffer.getvalue()
     import onnx
 
     model = onnx.load_model_from_string(buffer.getvalue())
+    fixed = dict(zip(outputs, shapes))
     for info in model.graph.output:
-        if info.name == output:
+        if info.name in fixed:
             dims = info.type.tensor_type.shape.dim
-            if len(dims) == len(output_shape) + 1:
-                for dim, size in zip(list(dims)[1:], output_shape):
+            if len(dims) == len(fixed[info.name]) + 1:
+                for dim, size in zip(list(dims)[1:], fixed[info.name]):
                     dim.Clear()
                     dim.dim_value = int(size)
     return model.SerializeToString()

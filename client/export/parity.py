@@ -62,16 +62,25 @@ def onnx_feeds(observations, observation_space: object, inputs: list[dict], port
             .feed(values, rows) for i in inputs}
 
 
+MAX_CHOICE_MISMATCH = 0.01  # whole-number actions chosen in the graph: a float rounding may flip a near-tie
+
+
 @dataclass
 class Parity:
     samples: int
     max_abs_diff: float
     mismatches: int = 0
     near_ties: int = 0
+    discrete: bool = False  # whole-number actions: compared by count, not by difference
+    source: str = "observations sampled from the observation space (seeded)"
 
     def note(self) -> str:
-        text = (f"Parity with the original model on {self.samples} observations sampled from the observation "
-                f"space (seeded): max |action difference| = {self.max_abs_diff:.3g}")
+        if self.discrete:
+            text = (f"Parity with the original model on {self.samples} {self.source}: {self.mismatches} of "
+                    f"{self.samples} actions differ")
+        else:
+            text = (f"Parity with the original model on {self.samples} {self.source}: max |action difference| = "
+                    f"{self.max_abs_diff:.3g}")
         if self.near_ties:
             text += f"; {self.near_ties} near-ties between the two best scores (< {TIE:g}) chose differently"
         return text
@@ -94,7 +103,7 @@ def compare(onnx_out: np.ndarray, reference: np.ndarray, discrete: bool, what: s
                               f"observations (e.g. #{i}: {int(chosen[i])} vs the model's {int(expected[i])}); not written",
                               hint="This is a bug in the exporter for this model: report it with the model's policy "
                                    "class and spaces.")
-        return Parity(samples=n, max_abs_diff=0.0, mismatches=bad, near_ties=int(np.sum(near)))
+        return Parity(samples=n, max_abs_diff=0.0, mismatches=bad, near_ties=int(np.sum(near)), discrete=True)
     out = onnx_out.reshape(n, -1).astype(np.float64)
     ref = np.asarray(reference, dtype=np.float64).reshape(n, -1)
     if out.shape != ref.shape:
@@ -108,3 +117,22 @@ def compare(onnx_out: np.ndarray, reference: np.ndarray, discrete: bool, what: s
                           hint="This is a bug in the exporter for this model: report it with the model's policy "
                                "class and spaces.")
     return Parity(samples=n, max_abs_diff=worst)
+
+
+def compare_choices(onnx_out: np.ndarray, reference: np.ndarray, what: str) -> Parity:
+    """Whole-number actions the graph chose itself (MultiDiscrete, MultiBinary): the count of samples whose
+    action differs; refused over MAX_CHOICE_MISMATCH of them (a rounding flips a near-tie now and then)."""
+    n = len(reference)
+    got = np.asarray(onnx_out).reshape(n, -1).astype(np.int64)
+    ref = np.asarray(reference).reshape(n, -1).astype(np.int64)
+    if got.shape != ref.shape:
+        raise ExportError(f"{what}: the exported graph returns {got.shape[1]} values per action, the model "
+                          f"{ref.shape[1]}; not written")
+    differ = int(np.sum(np.any(got != ref, axis=1)))
+    if differ > MAX_CHOICE_MISMATCH * n:
+        i = int(np.argmax(np.any(got != ref, axis=1)))
+        raise ExportError(f"{what}: the exported graph chose a different action on {differ} of {n} observations "
+                          f"(e.g. #{i}: {got[i].tolist()} vs the model's {ref[i].tolist()}); not written",
+                          hint="This is a bug in the exporter for this model: report it with the model's policy "
+                               "class and spaces.")
+    return Parity(samples=n, max_abs_diff=0.0, mismatches=differ, discrete=True)

@@ -44,9 +44,14 @@ class ReadSpace:
 
 def _numbers(text: str, shape: tuple[int, ...], what: str) -> tuple[np.ndarray, bool]:
     """numpy's `str` of an array (or of a scalar) -> (float64 array of `shape`, maybe rounded)."""
-    if "..." in text:
-        raise UnreadableSpace(f"its {what} is abbreviated in the zip ({len(text)} characters with '...')")
     tokens = text.replace("[", " ").replace("]", " ").split()
+    if "..." in text:
+        # numpy elides a big array's middle: an image's bounds (0 and 255 everywhere) print as [[[0 0 0 ... 0 0 0] ...
+        # Whole numbers that all agree are read as that one value; anything else cannot be read
+        shown = [t for t in tokens if t != "..."]
+        if not shown or len(set(shown)) != 1 or not re.fullmatch(r"-?\d+", shown[0]):
+            raise UnreadableSpace(f"its {what} is abbreviated in the zip ({len(text)} characters with '...')")
+        return np.full(shape, float(shown[0])), False
     if not tokens or not all(_NUMBER.fullmatch(t) for t in tokens):
         raise UnreadableSpace(f"its {what} is not a list of numbers: {text[:80]!r}")
     size = int(np.prod(shape))
