@@ -6,6 +6,7 @@ This is the layer under the public `agentpkg` module:
     agent = agentpkg.load("low_reach_ur5e@^1")     # installs if needed, then loads from the store
     agent = agentpkg.load("./my_agent")            # a folder or an .agent archive, verified first
     action = agent.act({"goal": ..., ...})         # one sample -> the action; a leading batch axis -> a batch
+    action, state = agent.predict(obs)            # Stable-Baselines3's predict (client/sb3_compat.py)
 
 Every package is verified before use, the same checks `agentpkg verify` runs (manifest, declared
 files, digests for archives, the ONNX graph against the ports); an installed one is verified in
@@ -35,13 +36,14 @@ from agentpkg.manifests.semver import Requirement
 
 if TYPE_CHECKING:
     from agentpkg.client.package import LoadedPackage
+    from agentpkg.client.sb3_compat import Predictor
     from agentpkg.manifests.manifest import AgentManifest
     from agentpkg.manifests.verify import VerifiedPackage
 
 
 
 class Agent:
-    """A loaded, verified agent: its manifest, its ports, and `act`.
+    """A loaded, verified agent: its manifest, its ports, `act`, and `predict` (Stable-Baselines3's).
 
     Non-finite inputs are always refused (InterfaceMismatch); `strict=True` also refuses values outside
     a port's declared range (by default they reach the policy as they are, as in the runtime).
@@ -133,6 +135,25 @@ class Agent:
         A recurrent policy's state is carried from one call to the next (see `reset`).
         """
         return self._runner.act(observation, strict=self.strict)
+
+    def predict(self, observation: Mapping[str, object] | np.ndarray | object, state: object = None,
+                episode_start: object = None, deterministic: bool = True) -> tuple[np.ndarray, tuple | None]:
+        """Stable-Baselines3's `predict`: `(action, state)` for one observation or a batch (one row per env),
+        so SB3's `evaluate_policy`, enjoy loops and huggingface_sb3 code run this agent unchanged.
+
+        Actions are shaped as SB3 returns them (a Discrete action: a 0-d int64 array, `[n_envs]` for a
+        batch). A recurrent agent's state is passed in and returned as SB3 does (None to start, then what
+        the last call returned; `episode_start` resets the rows whose flag is set), never carried here:
+        `act`'s own state is untouched. A feed-forward agent returns None as the state. See
+        `client/sb3_compat.py`.
+        """
+        return self._predictor.predict(observation, state, episode_start, deterministic)
+
+    @functools.cached_property
+    def _predictor(self) -> Predictor:
+        from agentpkg.client.sb3_compat import Predictor
+
+        return Predictor(self._runner, self.strict)
 
 
 def _looks_like_path(text: str) -> bool:
