@@ -373,10 +373,20 @@ def workdir(tmp_path: Path, *parts: str) -> Path:
     return work
 
 
-def publish(shell: Shell, *folders: str) -> None:
-    """What the page takes as done before (make demo publishes the shipped agents)."""
-    for folder in folders:
+@pytest.fixture(scope="module")
+def published(tmp_path_factory) -> Path:
+    """A home whose registry holds high_stacking and low_reach_panda, as a page takes for done (make
+    demo publishes the shipped agents); published once, copied into each test's home."""
+    base = tmp_path_factory.mktemp("published")
+    shell = Shell(workdir(base, "agents/high_stacking", "agents/low_reach_panda"), base / "home")
+    for folder in ("agents/high_stacking", "agents/low_reach_panda"):
         shell.run(Step(f"agentpkg publish {folder}"))
+    return base / "home"
+
+
+def shell_with_agents(published: Path, tmp_path: Path, work: Path) -> Shell:
+    shutil.copytree(published, tmp_path / "home")
+    return Shell(work, tmp_path / "home")
 
 
 def test_the_readme_tour_runs_as_printed(tmp_path):
@@ -384,15 +394,13 @@ def test_the_readme_tour_runs_as_printed(tmp_path):
     Shell(work, tmp_path / "home").run_block(block("README.md", "agentpkg verify agents/low_reach_ur5e"))
 
 
-def test_the_readme_stack_that_does_not_fit_is_refused_as_shown(tmp_path):
+def test_the_readme_stack_that_does_not_fit_is_refused_as_shown(published, tmp_path):
     found = block("README.md", "runtime check wrong_robot.toml")
     assert "# ur5e_stack.toml with low_reach_panda@^1" in found.lines[0]
-    work = workdir(tmp_path, "agents/high_stacking", "agents/low_reach_panda")
+    work = workdir(tmp_path)
     text = (ROOT / "examples" / "ur5e_stack.toml").read_text()
     (work / "wrong_robot.toml").write_text(text.replace('"low_reach_ur5e@^1"', '"low_reach_panda@^1"'))
-    shell = Shell(work, tmp_path / "home")
-    publish(shell, "agents/high_stacking", "agents/low_reach_panda")
-    shell.run_block(found)
+    shell_with_agents(published, tmp_path, work).run_block(found)
 
 
 def test_the_readme_composite_commands_are_the_walkthroughs():
@@ -432,10 +440,8 @@ def test_bad_registry_settings_are_listed_as_shown(tmp_path):
     shell.run_block(block("docs/registry.md", "agentpkg search"))
 
 
-def test_a_goal_kind_the_high_level_does_not_solve_is_refused_as_shown(tmp_path):
-    work = workdir(tmp_path, "agents/high_stacking", "agents/low_reach_panda", "examples/panda_stack.toml")
-    shell = Shell(work, tmp_path / "home")
-    publish(shell, "agents/high_stacking", "agents/low_reach_panda")
+def test_a_goal_kind_the_high_level_does_not_solve_is_refused_as_shown(published, tmp_path):
+    shell = shell_with_agents(published, tmp_path, workdir(tmp_path, "examples/panda_stack.toml"))
     shell.run_block(block("docs/runtime.md", "runtime run examples/panda_stack.toml --episodes 20 --shapes tower,column"))
 
 
