@@ -133,10 +133,11 @@ def is_console(language: str, lines: list[str]) -> bool:
 
 
 def first_command(lines: tuple[str, ...]) -> str:
+    """The block's identifier: its first prompted line (else its first command), without the prompt
+    and a trailing comment, its spaces collapsed."""
     body = [line.strip() for line in lines if line.strip()]
-    prompted = [line for line in body if line.startswith(PROMPTS)]
-    line = prompted[0][len(next(p for p in PROMPTS if prompted[0].startswith(p))):] if prompted else \
-        next(line for line in body if not line.startswith("#"))
+    prompted = next((line.partition(" ")[2] for line in body if line.startswith(PROMPTS)), None)
+    line = prompted if prompted is not None else next(line for line in body if not line.startswith("#"))
     return " ".join(re.sub(r"\s#\s.*$", "", line).split())
 
 
@@ -173,8 +174,9 @@ def all_blocks() -> tuple[Block, ...]:
 
 
 def block(page: str, key: str) -> Block:
-    [found] = [b for b in all_blocks() if (b.page, b.key) == (page, key)]
-    return found
+    found = [b for b in all_blocks() if (b.page, b.key) == (page, key)]
+    assert len(found) == 1, f"{page} has no console block whose first command is {key!r}"
+    return found[0]
 
 
 def steps(lines: tuple[str, ...] | list[str]) -> list[Step]:
@@ -249,32 +251,42 @@ def test_an_unmarked_block_is_named_with_its_page_line_and_what_to_do():
         "is not run (<!-- illustrative: needs a GPU -->)"]
 
 
-def _test_strings(test: str) -> set[str] | None:
-    """The string constants of a test function (None if there is none of that name)."""
+def _strings(test: str) -> tuple[set[str], set[str]] | None:
+    """The string constants of a test's module and of the test function itself (None if either is missing)."""
     path, _, name = test.partition("::")
     if not (ROOT / path).is_file():
         return None
     tree = ast.parse((ROOT / path).read_text(encoding="utf-8"))
     function = next((node for node in tree.body if isinstance(node, ast.FunctionDef) and node.name == name), None)
-    return None if function is None else {node.value for node in ast.walk(function)
-                                          if isinstance(node, ast.Constant) and isinstance(node.value, str)}
+
+    def constants(node: ast.AST) -> set[str]:
+        return {c.value for c in ast.walk(node) if isinstance(c, ast.Constant) and isinstance(c.value, str)}
+
+    return None if function is None else (constants(tree), constants(function))
 
 
 def test_every_entry_of_run_by_names_a_block_and_a_test_that_runs_it():
-    """A renamed block or test is caught here, not taken for coverage. A test of another module must
-    read the page (name it); a test of this module must name the block's first command."""
+    """A renamed block or test is caught here, not taken for coverage. A test of this module names the
+    block's first command; a test of another module reads the page (names it) or runs the block's
+    commands (holds each of them)."""
     problems = []
     for (page, key), test in RUN_BY.items():
+        where = f"RUN_BY[{page!r}, {key!r}]"
         blocks = [b for b in all_blocks() if b.page == page and key in (b.key, *b.sections)]
-        strings = _test_strings(test)
+        strings = _strings(test)
         if not blocks:
-            problems.append(f"RUN_BY[{page!r}, {key!r}]: {page} has no console block or section of that name")
+            problems.append(f"{where}: {page} has no console block or section of that name")
         if strings is None:
-            problems.append(f"RUN_BY[{page!r}, {key!r}]: {test} does not exist")
-        elif test.startswith(f"{THIS}::") and key not in strings:
-            problems.append(f"RUN_BY[{page!r}, {key!r}]: {test} does not name the block it runs")
-        elif not test.startswith(f"{THIS}::") and Path(page).name not in (ROOT / test.partition("::")[0]).read_text():
-            problems.append(f"RUN_BY[{page!r}, {key!r}]: {test.partition('::')[0]} never names {page}")
+            problems.append(f"{where}: {test} does not exist")
+            continue
+        module, function = strings
+        commands = [step.command for b in blocks for step in steps(b.lines)]
+        if test.startswith(f"{THIS}::"):
+            if key not in function:
+                problems.append(f"{where}: {test} does not name the block it runs")
+        elif not any(text.endswith(Path(page).name) for text in module) and \
+                not all(any(command in text for text in module) for command in commands):
+            problems.append(f"{where}: {test.partition('::')[0]} neither reads {page} nor holds its commands")
     assert not problems, "\n" + "\n".join(problems)
 
 
