@@ -20,9 +20,12 @@ on a VecEnv, RL-Zoo-style enjoy loops, code written for huggingface_sb3 models. 
 - **deterministic**: a package holds the deterministic action path only (the mean, the argmax);
   `deterministic=False` warns once and gives the same actions.
 
-The policy runner (`manifests/policy_runner.py`) does the work: `act` for a feed-forward agent (its
-fast path included), its `check` / `inputs` / `transform` around one onnxruntime call for a recurrent
-one, so inputs are converted, checked and refused exactly as for `act`.
+The policy runner (`manifests/policy_runner.py`) does the work: `act` for a feed-forward agent, its
+`check` / `inputs` / `transform` around one onnxruntime call for a recurrent one, so inputs are
+converted, checked and refused exactly as for `act`. Before that, each port's value is prepared as
+SB3 envs give it (a Discrete index to int64 `[1]` / `[n, 1]`; MultiBinary and MultiDiscrete whole
+numbers cast to the float port, as the checked path would cast them), which puts the observations of
+a DummyVecEnv on the runner's fast path (`bench/bench_api.py` measures `predict` against `act`).
 """
 from __future__ import annotations
 
@@ -45,8 +48,11 @@ class Predictor:
     def __init__(self, runner: PolicyRunner, strict: bool):
         self.runner, self.strict, self.who = runner, strict, runner.who
         plan = runner.plan
-        # Discrete observations (index ports) take SB3's batch convention; only they need a look per call
-        self.index_ports = [p.name for p in plan.input_ports if p.n is not None]
+        # per input port, how an SB3 observation becomes what the runner's fast path takes (None: as it is):
+        # a Discrete one (an index port) in SB3's batch convention, whole numbers for a float port cast to it
+        self.prepare: dict[str, Any] = {p.name: _index_value if p.n is not None else
+                                        _float_value(np.dtype(p.dtype)) if np.dtype(p.dtype).kind == "f" else None
+                                        for p in plan.input_ports}
         self.only_port = plan.input_ports[0].name if len(plan.input_ports) == 1 else None
         self.discrete_action = plan.action_port.n is not None
         self.action_ndim = len(plan.action_port.shape)
@@ -59,8 +65,7 @@ class Predictor:
             self.warned = True
             warnings.warn(f"{self.who}: predict(deterministic=False) gives the deterministic action: a package holds "
                           "the policy's deterministic action path only (the mean, or the argmax)", stacklevel=3)
-        if self.index_ports:
-            observation = self._sb3_indices(observation)
+        observation = self._prepared(observation)
         if not self.states:
             try:
                 action = self.runner.act(observation, strict=self.strict)
@@ -70,17 +75,14 @@ class Predictor:
         return self._recurrent(observation, state, episode_start)
 
     # SB3's conventions ------------------------------------------------------------------------------
-    def _sb3_indices(self, observation: Any) -> Any:
-        """A Discrete observation as SB3 batches it ([n] is n envs) -> the index port's [n, 1]."""
-        if isinstance(observation, Mapping):
-            return {key: self._index(value) if key in self.index_ports else value
+    def _prepared(self, observation: Any) -> Any:
+        """The observation with each port's value prepared (`self.prepare`); anything else left for the runner."""
+        if type(observation) is dict or isinstance(observation, Mapping):
+            prepare = self.prepare
+            return {key: prepare[key](value) if prepare.get(key) is not None else value
                     for key, value in observation.items()}
-        return self._index(observation) if self.only_port is not None else observation
-
-    @staticmethod
-    def _index(value: Any) -> Any:
-        array = np.asarray(value) if not isinstance(value, np.ndarray) else value
-        return array.reshape(-1, 1) if array.ndim == 1 and array.dtype.kind in "biuf" else value
+        convert = self.prepare[self.only_port] if self.only_port is not None else None
+        return observation if convert is None else convert(observation)
 
     def _sb3_action(self, action: np.ndarray, *, batched: bool) -> np.ndarray:
         if not self.discrete_action:
@@ -162,3 +164,33 @@ def _told_as_predict(error: InterfaceMismatch, who: str) -> InterfaceMismatch:
         error.message = f"{who}: predict() got" + error.message[len(lead):]
         error.args = (error.message,)
     return error
+
+
+def _index_value(value: Any) -> Any:
+    """A Discrete observation as SB3 takes it -> the index port's int64 `[1]` (one) or `[n, 1]` (n envs): an int
+    or a 0-d array is one, `[n]` is n envs. Anything else (not numbers, more axes, an int past int64) is left as
+    it is for the runner to judge; fractions are only reshaped, for the runner to refuse them."""
+    if type(value) is int:
+        return np.array([value], dtype=np.int64) if -2**63 <= value < 2**63 else value
+    try:
+        array = value if type(value) is np.ndarray else np.asarray(value)
+    except (TypeError, ValueError):  # a ragged list: the runner says what is wrong
+        return value
+    if array.ndim > 1:
+        return value
+    if array.dtype.kind == "f":  # SB3's batch axis only: the runner refuses fractions, naming the value given
+        return array.reshape(-1, 1) if array.ndim == 1 else value
+    if array.dtype.kind not in "biu" or not np.can_cast(array.dtype, np.int64, "safe"):
+        return value
+    array = array.astype(np.int64, copy=False)
+    return array.reshape(1) if array.ndim == 0 else array.reshape(-1, 1)
+
+
+def _float_value(dtype: np.dtype) -> Any:
+    """Whole numbers (MultiBinary int8, MultiDiscrete int64) for a float port, cast as the checked path casts
+    them; floats and anything else left as they are (a float64 past float32's range is the runner's to refuse)."""
+    def cast(value: Any) -> Any:
+        if type(value) is np.ndarray and value.dtype.kind in "biu":
+            return value.astype(dtype)
+        return value
+    return cast

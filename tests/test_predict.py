@@ -52,10 +52,10 @@ def ppo_pendulum(tmp_path_factory):
 
 
 class CellEnv(gym.Env):
-    """A Dict observation with a Discrete key (SB3 one-hot encodes it) and a Box action."""
+    """A Dict observation with a Discrete key (SB3 one-hot encodes it), MultiBinary int8s and a Box action."""
 
     def __init__(self):
-        self.observation_space = gym.spaces.Dict({"cell": gym.spaces.Discrete(5),
+        self.observation_space = gym.spaces.Dict({"cell": gym.spaces.Discrete(5), "bits": gym.spaces.MultiBinary(3),
                                                   "pos": gym.spaces.Box(-1.0, 1.0, (2,), np.float32)})
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
 
@@ -109,11 +109,14 @@ def test_a_dict_observation_with_a_discrete_key_batches_as_in_sb3(ppo_cells):
     model, agent = ppo_cells
     space = CellEnv().observation_space
     space.seed(0)
-    batch = {"cell": np.array([0, 3, 4, 1]), "pos": np.stack([space["pos"].sample() for _ in range(4)])}
+    batch = {"cell": np.array([0, 3, 4, 1]), "bits": np.stack([space["bits"].sample() for _ in range(4)]),
+             "pos": np.stack([space["pos"].sample() for _ in range(4)])}
     _same_prediction(model, agent, batch, exact=False)  # cell [4]: four envs, as SB3 reads it
-    one = {"cell": 2, "pos": batch["pos"][0]}
+    one = {"cell": 2, "bits": batch["bits"][0], "pos": batch["pos"][0]}
     _same_prediction(model, agent, one, exact=False)  # an int: one observation
-    _same_prediction(model, agent, {"cell": np.array(2), "pos": batch["pos"][0]}, exact=False)
+    _same_prediction(model, agent, {**one, "cell": np.array(2)}, exact=False)
+    _same_prediction(model, agent, {**one, "cell": np.int64(2)}, exact=False)
+    refused(lambda: agent.predict({**one, "cell": 2.5}), InterfaceMismatch, r"got float 2\.5; expected integers")
 
 
 @pytest.mark.parametrize("fixture, env_id", [("dqn_cartpole", "CartPole-v1"), ("ppo_pendulum", "Pendulum-v1")])
