@@ -2,7 +2,10 @@
 
 `evaluate(agent, "Pendulum-v1", episodes=20, seed=0)` runs the package's ONNX policy (an
 `agentpkg.load`ed `Agent`, never a training-library model) after checking the env's spaces against
-the manifest, episode i reset with seed `seed + i` so a run is reproducible. It reports the mean
+the manifest, episode i reset with seed `seed + i` so a run is reproducible. The environment is an
+id (`Pendulum-v1`, `my_envs:Corridor-v0`), a manifest's `[environment]` (`environment_of`, made by
+client/environments.py, module and entry point included), a `gymnasium.Env`, or a callable that
+makes one; anything else is refused saying what it takes. It reports the mean
 and std of the return, the mean length and, where the env reports one at the end of an episode
 (`info["is_success"]` or `info["success"]`), the success rate. `write_evaluation` appends the
 result to an agent folder's `agent.toml` as an `[[evaluation]]` entry, keeping the rest of the file
@@ -19,9 +22,10 @@ from typing import Any, Callable
 import tomli_w
 
 from agentpkg.client.agent import Agent
+from agentpkg.client.environments import environment_option, make_env
 from agentpkg.client.gym_policy import as_gymnasium_policy
-from agentpkg.manifests.errors import AgentpkgError, ConfigError, NotFound, RuntimeFailure
-from agentpkg.manifests.manifest import MANIFEST_FILE, Evaluation, load_manifest, parse_manifest
+from agentpkg.manifests.errors import AgentpkgError, ConfigError, RuntimeFailure
+from agentpkg.manifests.manifest import MANIFEST_FILE, Environment, Evaluation, load_manifest, parse_manifest
 from agentpkg.manifests.package_io.files import write_atomic
 
 MAX_EPISODES = 100_000
@@ -46,6 +50,8 @@ class EvalResult:
     lengths: list[int]
     successes: list[bool] = field(default_factory=list)  # only the episodes whose env reported one
     date: str = ""
+    env_module: str | None = None  # imported to register env_id (gymnasium's module:EnvId)
+    env_entry_point: str | None = None  # module:Class env_id was made from (an env registered nowhere)
 
     @property
     def episodes(self) -> int:
@@ -68,8 +74,15 @@ class EvalResult:
         return statistics.fmean(self.successes) if self.successes else None
 
     @property
+    def env(self) -> str:
+        """The environment as a command line names it (`Pendulum-v1`, `my_envs:Corridor-v0`, `my_envs:Corridor`)."""
+        if self.env_entry_point:
+            return self.env_entry_point
+        return f"{self.env_module}:{self.env_id}" if self.env_module else self.env_id
+
+    @property
     def where(self) -> str:
-        return f"{self.env_id} (gymnasium {self.gymnasium_version})"
+        return f"{self.env} (gymnasium {self.gymnasium_version})"
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -78,7 +91,8 @@ class EvalResult:
         return data
 
     def to_evaluation(self) -> Evaluation:
-        details = {"env_id": self.env_id, "env_version": self.env_version, "gymnasium": self.gymnasium_version,
+        details = {"env_id": self.env_id, "env_module": self.env_module, "env_entry_point": self.env_entry_point,
+                   "env_version": self.env_version, "gymnasium": self.gymnasium_version,
                    "seed": self.seed, "seeds": f"{self.seed}..{self.seed + self.episodes - 1} (episode i: seed + i)",
                    "date": self.date, "package_sha256": self.sha256, "policy_sha256": self.policy_sha256,
                    "std_return": round(self.std_return, 6),
@@ -97,45 +111,37 @@ def check_bounds(episodes: int, max_steps: int | None, seed: int = 0) -> None:
         raise ConfigError(f"--max-steps {max_steps}: give between 1 and {MAX_STEPS:,} steps per episode")
 
 
-def make_env(env_id: str, max_steps: int | None = None):
-    """`gymnasium.make(env_id)` with its errors as project errors."""
-    import gymnasium
-
-    try:
-        return gymnasium.make(env_id, max_episode_steps=max_steps) if max_steps else gymnasium.make(env_id)
-    except gymnasium.error.DependencyNotInstalled as error:
-        raise ConfigError(f"environment {env_id} needs a package that is not installed: {error}") from None
-    except gymnasium.error.Error as error:
-        raise NotFound(f"environment {env_id}: {error}",
-                       hint="Give a registered Gymnasium id such as Pendulum-v1 or CartPole-v1 "
-                            "(`python -c \"import gymnasium; gymnasium.pprint_registry()\"` lists them).") from None
-    except ImportError as error:
-        raise NotFound(f"environment {env_id}: {error}") from None
+def environment_of(agent: Agent) -> Environment | None:
+    """The environment the manifest declares (`[environment]`: id, and the module or entry point that makes it)."""
+    return agent.manifest.environment
 
 
-def environment_of(agent: Agent) -> str | None:
-    """The env id the manifest declares (`[environment] id`), if any. The manifest only holds registered
-    ids (no `module:Class`, which would import a module named by package data): see `Environment`."""
-    declared = agent.manifest.environment
-    return declared.id if declared is not None else None
+EnvLike = str | Environment | Any  # an id, a manifest's [environment], a gymnasium.Env, or a callable making one
 
 
-def evaluate(agent: Agent, env_id: str, *, episodes: int = 10, seed: int = 0, max_steps: int | None = None,
+def evaluate(agent: Agent, env: EnvLike, *, episodes: int = 10, seed: int = 0, max_steps: int | None = None,
              progress: Progress | None = None) -> EvalResult:
-    """Runs `episodes` episodes of the agent's packaged policy in `env_id`; episode i is reset with `seed + i`."""
+    """Runs `episodes` episodes of the agent's packaged policy in `env`; episode i is reset with `seed + i`.
+
+    `env` is an id (`Pendulum-v1`, `my_envs:Corridor-v0`), an `Environment` (a manifest's), a
+    `gymnasium.Env` (used as it is and left open: it is the caller's), or a callable returning one
+    (closed at the end)."""
     import gymnasium
 
     check_bounds(episodes, max_steps, seed)
-    env = make_env(env_id, max_steps)
+    made, environment = _opened(env, max_steps)
     try:
-        policy = as_gymnasium_policy(agent, env)
-        limit = max_steps or (env.spec.max_episode_steps if env.spec else None) or DEFAULT_MAX_STEPS
-        result = EvalResult(agent.name, agent.version, agent.sha256, agent.policy_sha256,
-                            env.spec.id if env.spec else env_id,
-                            env.spec.version if env.spec else None, gymnasium.__version__, seed, limit, [], [],
-                            date=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+        policy = as_gymnasium_policy(agent, made)
+        limit = max_steps or (made.spec.max_episode_steps if made.spec else None) or DEFAULT_MAX_STEPS
+        env_id = made.spec.id if made.spec else environment.id if environment else type(made).__name__
+        result = EvalResult(agent.name, agent.version, agent.sha256, agent.policy_sha256, env_id,
+                            made.spec.version if made.spec else None, gymnasium.__version__, seed, limit, [], [],
+                            date=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                            env_module=environment.module if environment else None,
+                            env_entry_point=environment.entry_point if environment else None)
+        text = result.env
         for i in range(episodes):
-            total, length, info = _episode(agent, env, policy, seed + i, limit, env_id, i)
+            total, length, info = _episode(agent, made, policy, seed + i, limit, text, i)
             result.returns.append(total)
             result.lengths.append(length)
             success = info.get("is_success", info.get("success"))
@@ -145,7 +151,48 @@ def evaluate(agent: Agent, env_id: str, *, episodes: int = 10, seed: int = 0, ma
                 progress(i + 1, episodes)
         return result
     finally:
-        env.close()
+        if not _is_env(env):  # one made here is closed here; the caller's own stays open
+            made.close()
+
+
+def _is_env(value: object) -> bool:
+    import gymnasium
+
+    return isinstance(value, gymnasium.Env)
+
+
+def _opened(env: EnvLike, max_steps: int | None) -> tuple[Any, Environment | None]:
+    """(the gymnasium env to run, the `[environment]` it was made from, None for an env object given)."""
+    if isinstance(env, str):
+        env = environment_option(env)  # a string always names one (or is refused)
+    if isinstance(env, Environment):
+        return make_env(env, max_steps), env
+    if _is_env(env):
+        return env, None
+    if hasattr(env, "num_envs") and hasattr(env, "step_async"):
+        raise ConfigError(f"evaluate() got a vectorized environment ({type(env).__name__}): it runs one env, "
+                          "episode by episode, with seeds seed + i",
+                          hint="Give one gymnasium.Env (or its id); for a VecEnv, Stable-Baselines3's "
+                               "evaluate_policy(agent, vec_env) runs agent.predict (docs/python-api.md).")
+    if callable(env):
+        try:
+            made = env()
+        except Exception as error:  # the caller's factory is their code: whatever it raises, say where
+            raise RuntimeFailure(f"evaluate(): the callable given as env ({_named(env)}) raised "
+                                 f"{type(error).__name__}: {error}") from None
+        if _is_env(made):
+            return made, None
+        raise ConfigError(f"evaluate(): the callable given as env ({_named(env)}) returned a "
+                          f"{type(made).__name__}, not a gymnasium.Env", hint=_ENV_TAKES)
+    raise ConfigError(f"evaluate() got a {type(env).__name__} as its env", hint=_ENV_TAKES)
+
+
+_ENV_TAKES = ("Give an environment id ('Pendulum-v1', or 'my_envs:Corridor-v0' to import my_envs first), a "
+              "gymnasium.Env, or a callable returning one (e.g. lambda: gymnasium.make('Pendulum-v1')).")
+
+
+def _named(fn: object) -> str:
+    return getattr(fn, "__qualname__", None) or type(fn).__name__
 
 
 def _episode(agent: Agent, env, policy, seed: int, limit: int, env_id: str, index: int) -> tuple[float, int, dict]:

@@ -11,15 +11,16 @@ from a manifest's ports. The mapping, one rule per space kind:
 - MultiBinary(n) observation -> a float32 `vector` port with range [0, 1];
 - MultiDiscrete(nvec) observation -> a float32 `vector` port with range [0, nvec - 1] per element
   (the policy one-hot encodes it, as Stable-Baselines3 does);
-- Dict (flat) -> one port and one ONNX input per key, keys sorted as Gymnasium / SB3 order them.
+- a uint8 Box of 3 axes with 1, 3 or 4 channels first or last -> an `image` port (mono8, rgb8 or
+  rgba8; layout HWC or CHW, channels last where both fit), fed to the policy as uint8;
+- Dict (flat) -> one port and one ONNX input per key, keys sorted as Gymnasium / SB3 order them;
+- MultiDiscrete(nvec) action -> a `multi_discrete_action` port (int64, range [0, nvec - 1]), and
+  MultiBinary(n) -> a `multi_binary_action` port (int64, range [0, 1]): the graph chooses the
+  whole numbers itself (transform `identity`).
 
-Everything else (Tuple, Text, Graph, Sequence, nested Dict, integer or image Box, multi-valued
-actions) is refused with an `UnsupportedSpace` saying what is not supported. No torch here.
+Everything else (Tuple, Text, Graph, Sequence, nested Dict, integer Box) is refused with an `UnsupportedSpace` saying what is not supported. No torch here.
 """
 from __future__ import annotations
-
-import re
-from dataclasses import dataclass
 
 import numpy as np
 from gymnasium import spaces
@@ -46,8 +47,8 @@ class UnsupportedSpace(ManifestError):
 def _refuse(where: str, space: object, why: str) -> UnsupportedSpace:
     return UnsupportedSpace(
         f"{where}: {space} is not supported: {why}",
-        hint="Supported: Box (float), Discrete, MultiBinary and MultiDiscrete observations, a flat Dict of "
-             "those; Box or Discrete actions. Wrap the environment (e.g. gymnasium.wrappers.FlattenObservation) "
+        hint="Supported: Box (float, or uint8 images), Discrete, MultiBinary and MultiDiscrete observations, a flat "
+             "Dict of those; Box, Discrete, MultiDiscrete or MultiBinary actions. Wrap the environment (e.g. gymnasium.wrappers.FlattenObservation) "
              "to bring it to one of these.",
     )
 
@@ -70,14 +71,41 @@ def _short(value: float, dtype) -> float:
 
 
 def is_image_box(space: spaces.Box) -> bool:
-    """As SB3 sees images: 3-D uint8 boxes in [0, 255]."""
+    """As SB3 sees images: 3-D uint8 boxes."""
     return len(space.shape) == 3 and space.dtype == np.uint8
+
+
+IMAGE_CHANNELS = {1: "mono8", 3: "rgb8", 4: "rgba8"}  # an 8-bit image's encoding by its channels
+
+
+def image_layout(shape: tuple[int, ...]) -> str | None:
+    """"HWC" or "CHW" for a 3-D image shape, by where its 1, 3 or 4 channels are (channels last when both fit,
+    as Gymnasium's image environments give them); None when neither axis holds an image's channels."""
+    if shape[-1] in IMAGE_CHANNELS:
+        return "HWC"
+    return "CHW" if shape[0] in IMAGE_CHANNELS else None
+
+
+def image_port(name: str, space: spaces.Box, where: str, layout: str | None = None) -> dict:
+    """An `image` port for a uint8 image Box: its encoding from its channels (1 mono8, 3 rgb8, 4 rgba8)."""
+    shape = [int(d) for d in space.shape]
+    layout = layout or image_layout(space.shape)
+    if layout is None:
+        raise _refuse(where, space, f"an 8-bit image has 1, 3 or 4 channels in its first or last axis, not {shape}; "
+                                    "stacked frames are declared with --frame-stack N on the single frame")
+    channels = shape[-1] if layout == "HWC" else shape[0]
+    port = {"name": name, "role": "observation", "type": "image", "shape": shape, "dtype": "uint8", "unit": "1",
+            "encoding": IMAGE_CHANNELS[channels], "layout": layout}
+    bounds = finite_range(space.low, space.high, np.float64)
+    if bounds is not None and bounds != [0.0, 255.0]:
+        port["range"] = bounds
+    return port
 
 
 def _observation_port(name: str, space: object, where: str) -> dict:
     if isinstance(space, spaces.Box):
         if is_image_box(space):
-            raise _refuse(where, space, "image observations (CnnPolicy) are not exported yet")
+            return image_port(name, space, where)
         if space.dtype not in (np.float32, np.float64):
             raise _refuse(where, space, f"a Box of {space.dtype}: only float32 / float64 boxes map to ports")
         port = {"name": name, "role": "observation", "type": "vector", "shape": [int(d) for d in space.shape],
@@ -137,8 +165,18 @@ def action_port(action_space: object, name: str = ACTION_PORT) -> tuple[dict, st
             raise _refuse("action space", action_space, f"a Discrete space starting at {action_space.start}")
         return {"name": name, "role": "action", "type": "discrete_action", "shape": [1], "dtype": "int64",
                 "unit": "1", "n": int(action_space.n)}, "argmax"
-    if isinstance(action_space, (spaces.MultiDiscrete, spaces.MultiBinary)):
-        raise _refuse("action space", action_space, "an agent has one action port: a Box or a Discrete action")
+    if isinstance(action_space, spaces.MultiDiscrete):
+        nvec = np.asarray(action_space.nvec)
+        if nvec.ndim != 1 or np.any(np.asarray(action_space.start) != 0):
+            raise _refuse("action space", action_space, "a multi-dimensional MultiDiscrete or one with start != 0")
+        return {"name": name, "role": "action", "type": "multi_discrete_action", "shape": [len(nvec)],
+                "dtype": "int64", "unit": "1", "range": [0.0, [float(n - 1) for n in nvec]]}, "identity"
+    if isinstance(action_space, spaces.MultiBinary):
+        shape = [int(d) for d in np.atleast_1d(action_space.shape)]
+        if len(shape) != 1:
+            raise _refuse("action space", action_space, "a multi-dimensional MultiBinary (only MultiBinary(n))")
+        return {"name": name, "role": "action", "type": "multi_binary_action", "shape": shape, "dtype": "int64",
+                "unit": "1", "range": [0.0, 1.0]}, "identity"
     raise _refuse("action space", action_space, "no action port type for this space")
 
 
@@ -176,6 +214,7 @@ def _show_range(value: list | None) -> str:
 
 _FLOATS = ("float32", "float64")
 _DISCRETE = ("index", "discrete_action")
+_CHOICES = ("multi_discrete_action", "multi_binary_action")  # whole-number actions with a range
 
 
 def _port_differences(port, expected: dict, what: str, *, action: bool) -> list[Problem]:
@@ -188,6 +227,8 @@ def _port_differences(port, expected: dict, what: str, *, action: bool) -> list[
             diffs.append(f"n differs: {port.n} vs {expected['n']}")
     elif port.type in _DISCRETE:
         diffs.append(f"type differs: {port.type} (integers in [0, {port.n})) vs a continuous {expected['type']}")
+    elif (port.type in _CHOICES or expected["type"] in _CHOICES) and port.type != expected["type"]:
+        diffs.append(f"type differs: {port.type} vs {expected['type']}")
     if list(port.shape) != expected["shape"]:
         diffs.append(f"shape differs: {list(port.shape)} vs {expected['shape']}")
     same_kind = (port.dtype in _FLOATS) == (expected["dtype"] in _FLOATS)
@@ -260,48 +301,6 @@ def action_to_env(action_space: spaces.Space, action: np.ndarray):
     if isinstance(action_space, spaces.Discrete):
         return int(np.asarray(action).reshape(-1)[0])
     return np.asarray(action, dtype=action_space.dtype).reshape(action_space.shape)
-
-
-# --- environment ids ------------------------------------------------------------------------------
-
-_VERSION_RE = re.compile(r"-v(\d+)$")
-
-
-@dataclass(frozen=True)
-class EnvFacts:
-    id: str
-    version: str | None
-    observation_space: spaces.Space
-    action_space: spaces.Space
-    render_fps: float | None
-
-
-def env_version(env_id: str) -> str | None:
-    """`Pendulum-v1` -> "1"; None for an unversioned id."""
-    match = _VERSION_RE.search(env_id)
-    return match.group(1) if match else None
-
-
-def env_facts(env_id: str) -> EnvFacts:
-    """Makes the Gymnasium environment once to read its spaces and metadata, then closes it."""
-    import gymnasium
-
-    if ":" in env_id:
-        raise ManifestError(f"--env {env_id}: a 'module:Env' id imports code; give a registered id "
-                            "(import the module that registers it first)")
-    try:
-        env = gymnasium.make(env_id)
-    except Exception as error:  # gymnasium's own errors, or whatever the env's constructor raises
-        kind = "" if isinstance(error, gymnasium.error.Error) else f"{type(error).__name__}: "
-        raise ManifestError(f"--env {env_id}: gymnasium cannot make it: {kind}{error}",
-                            hint="Check the id (e.g. Pendulum-v1) and install the package that registers it.") from None
-    try:
-        fps = env.metadata.get("render_fps")
-        return EnvFacts(id=env.spec.id if env.spec else env_id, version=env_version(env_id),
-                        observation_space=env.observation_space, action_space=env.action_space,
-                        render_fps=float(fps) if isinstance(fps, (int, float)) and fps > 0 else None)
-    finally:
-        env.close()
 
 
 # --- spaces written on a command line -------------------------------------------------------------

@@ -47,6 +47,7 @@ SAMPLES = 1000
 class Reach2D(gymnasium.Env):
     """A point moves toward a goal in the plane: a Dict observation (position, goal), a Box action (the step)."""
 
+    metadata = {"render_fps": 10, "render_modes": []}  # the control rate the export reads
     observation_space = spaces.Dict({"position": spaces.Box(-1.0, 1.0, (2,), np.float32),
                                      "goal": spaces.Box(-1.0, 1.0, (2,), np.float32)})
     action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -204,29 +205,29 @@ def sb3_returns(model: Trained, episodes: int, seed: int) -> list[float]:
     return returns
 
 
-class TwoActions(gymnasium.Env):
-    """A MultiDiscrete action: an agent has one action port, so the exporter must refuse it."""
+class Counts(gymnasium.Env):
+    """An integer Box observation: no port type represents it, so the exporter must refuse it."""
 
-    observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-    action_space = spaces.MultiDiscrete([3, 2])
+    observation_space = spaces.Box(0, 10, (3,), np.int32)
+    action_space = spaces.Discrete(2)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        return np.zeros(2, np.float32), {}
+        return self.observation_space.sample(), {}
 
     def step(self, action):
-        return np.zeros(2, np.float32), 0.0, True, False, {}
+        return self.observation_space.sample(), 0.0, True, False, {}
 
 
 def test_export_refuses_what_it_cannot_handle_and_says_what(tmp_path):
     torch.set_num_threads(1)
-    model = sb3.PPO("MlpPolicy", TwoActions(), n_steps=16, batch_size=16, seed=0, device="cpu")  # untrained is enough
-    model.save(tmp_path / "multi.zip")
-    result = RUNNER.invoke(cli_app.app, ["export", str(tmp_path / "multi.zip"), str(tmp_path / "out"), "--env",
-                                         "CartPole-v1"])
+    model = sb3.PPO("MlpPolicy", Counts(), n_steps=16, batch_size=16, seed=0, device="cpu")  # untrained is enough
+    model.save(tmp_path / "counts.zip")
+    result = RUNNER.invoke(cli_app.app, ["export", str(tmp_path / "counts.zip"), str(tmp_path / "out"), "--env",
+                                         "CartPole-v1", "--rate", "20"])
     assert result.exit_code == 1 and isinstance(result.exception, agentpkg.AgentpkgError)
     message = str(result.exception)
-    assert "MultiDiscrete" in message and "is not supported" in message
+    assert "int32" in message and "is not supported" in message
     assert not (tmp_path / "out" / "agent.toml").exists()
 
     (tmp_path / "not_a_model.zip").write_bytes(b"PK\x05\x06" + b"\0" * 18)  # an empty zip

@@ -271,8 +271,12 @@ def test_eval_runs_an_installed_agent_by_name(tmp_path, registry_env):
     (["--episodes", 100_001], "--episodes 100001: give between 1 and 100,000 episodes"),
     (["--max-steps", 0], "--max-steps 0: give between 1 and 1,000,000 steps per episode"),
     (["--seed", -1], "--seed -1: seeds are non-negative integers (episode i uses seed + i)"),
-    (["--env", "CartPol-v1"], "environment CartPol-v1: Environment `CartPol` doesn't exist. Did you mean: `CartPole`?"),
+    (["--env", "CartPol-v1"], "environment CartPol-v1: gymnasium cannot make it: Environment `CartPol` doesn't exist. "
+                              "Did you mean: `CartPole`?"),
     (["--env", "no_such_module:Env-v0"], "environment no_such_module:Env-v0: No module named 'no_such_module'"),
+    (["--env", "a/b:Env-v0"], "--env 'a/b:Env-v0': 'a/b' is not a Python module name"),
+    (["--env-entry-point", "my_envs.Corridor"], "--env-entry-point 'my_envs.Corridor' is not MODULE:Class"),
+    (["--env", "CartPole-v1", "--env-entry-point", "m:C"], "both name the environment: give one"),
 ])
 def test_eval_refuses_bad_arguments(tmp_path, args, message):
     folder = gym_agent(tmp_path / "cart", "CartPole-v1")
@@ -304,9 +308,10 @@ def test_evaluate_refuses_out_of_bounds_counts_without_making_the_env(tmp_path):
     refused(lambda: agentpkg.evaluate(agent, "Nope-v0", episodes=1), NotFound, r"environment Nope-v0")
 
 
-def test_a_manifest_cannot_make_eval_import_a_module(tmp_path):
+def test_a_module_goes_in_its_own_field_never_in_the_id(tmp_path):
     folder = gym_agent(tmp_path / "cart", "CartPole-v1")
     text = (folder / "agent.toml").read_text().replace('id = "CartPole-v1"', 'id = "os:CartPole-v1"')
     (folder / "agent.toml").write_text(text)
     message = cli_error("eval", folder, "-n", 1)
     assert "'os:CartPole-v1' is not a Gymnasium environment id" in message
+    assert "a module to import goes in `module`" in message

@@ -26,7 +26,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: 
 from agentpkg.client.cli.app import _register, app  # noqa: E402
 from agentpkg.client.export import ExportError, export_sb3, export_torch  # noqa: E402
 from agentpkg.client.export.parity import compare, sample_space  # noqa: E402
-from agentpkg.manifests.errors import AgentpkgError  # noqa: E402
 from agentpkg.manifests.manifest import load_manifest  # noqa: E402
 from agentpkg.manifests.policy_runner import PolicyRunner  # noqa: E402
 
@@ -208,7 +207,7 @@ def test_a2c_on_frozenlake_one_hot_encodes_the_discrete_observation(a2c_frozenla
 def test_multi_input_policy_gets_one_onnx_input_per_key(ppo_dict, tmp_path):
     model, folder, vecnorm = ppo_dict
     result = export_sb3(folder / "model.zip", tmp_path / "dict_agent", vecnormalize=folder / "vecnormalize.pkl",
-                        env_id="DictEnv-v0")
+                        env_id="DictEnv-v0", rate_hz=20.0)
     _verify(tmp_path / "dict_agent")
     manifest = load_manifest(tmp_path / "dict_agent")
     assert [i.name for i in manifest.policy.inputs] == ["bits", "cell", "md", "pos"]
@@ -238,7 +237,7 @@ def test_multi_dimensional_actions_and_float64_observations(tmp_path, algo):
     model = getattr(sb3, algo)("MlpPolicy", DummyVecEnv([_ShapedEnv]), seed=0, device="cpu", **kwargs)
     model.learn(40)
     model.save(tmp_path / "m.zip")
-    result = export_sb3(tmp_path / "m.zip", tmp_path / "shaped", env_id="Shaped-v0")
+    result = export_sb3(tmp_path / "m.zip", tmp_path / "shaped", env_id="Shaped-v0", rate_hz=10.0)
     _verify(tmp_path / "shaped")
     manifest = load_manifest(tmp_path / "shaped")
     assert manifest.input_ports[0].dtype == "float64" and manifest.action_port.shape == [2, 3]
@@ -347,21 +346,6 @@ def _fake_zip(path: Path, module: str, **data) -> Path:
     return path
 
 
-def test_sb3_contrib_models_are_refused_before_loading(tmp_path):
-    path = _fake_zip(tmp_path / "recurrent.zip", "sb3_contrib.common.recurrent.policies")
-    result = runner.invoke(app, ["export", str(path), str(tmp_path / "out"), "--env", "CartPole-v1"])
-    assert result.exit_code == 1
-    assert "the policy comes from sb3_contrib" in str(result.exception) and "RecurrentPPO" in str(result.exception)
-    assert not (tmp_path / "out").exists()
-
-
-def test_her_models_are_refused_before_loading(tmp_path):
-    path = _fake_zip(tmp_path / "her.zip", "stable_baselines3.sac.policies",
-                     replay_buffer_class={"__module__": "stable_baselines3.her.her_replay_buffer"})
-    with pytest.raises(ExportError, match=r"trained with HerReplayBuffer \(HER\) is not supported"):
-        export_sb3(path, tmp_path / "out", env_id="Goal-v0")
-
-
 def test_a_file_that_is_no_model_zip_is_refused(tmp_path):
     (tmp_path / "model.zip").write_bytes(b"not a zip")
     with pytest.raises(ExportError, match="not a Stable-Baselines3 model zip"):
@@ -370,20 +354,6 @@ def test_a_file_that_is_no_model_zip_is_refused(tmp_path):
         archive.writestr("data", "[1, 2]")
     with pytest.raises(ExportError, match="the policy comes from an unknown library"):
         export_sb3(tmp_path / "list.zip", tmp_path / "out", env_id="CartPole-v1")
-
-
-def test_image_observations_are_refused(tmp_path):
-    env = DummyVecEnv([lambda: _ImageEnv()])
-    sb3.PPO("CnnPolicy", env, n_steps=16, batch_size=16, device="cpu").save(tmp_path / "cnn.zip")
-    with pytest.raises(ExportError, match="features extractor NatureCNN"):
-        export_sb3(tmp_path / "cnn.zip", tmp_path / "out", env_id="Img-v0")
-
-
-def test_multidiscrete_actions_are_refused(tmp_path):
-    env = DummyVecEnv([lambda: _MultiActionEnv()])
-    sb3.PPO("MlpPolicy", env, n_steps=16, batch_size=16, device="cpu").save(tmp_path / "md.zip")
-    with pytest.raises(AgentpkgError, match="an agent has one action port"):
-        export_sb3(tmp_path / "md.zip", tmp_path / "out", env_id="Md-v0")
 
 
 def test_missing_training_extras_say_how_to_install(monkeypatch, dqn_cartpole, tmp_path):
@@ -434,8 +404,12 @@ def test_torchscript_file_exports_through_the_cli(tmp_path):
     _verify(out)
     manifest = load_manifest(out)
     assert manifest.policy.inputs[0].name == "state" and manifest.input_ports[0].range == (-1.0, 1.0)
-    # nothing is known about its training: no [training] invented
-    assert "training" not in tomllib.loads((out / "agent.toml").read_text())
+    # nothing is known about its training but the library and the parity: nothing else is invented
+    training = tomllib.loads((out / "agent.toml").read_text())["training"]
+    assert (training["library"], training["library_version"]) == ("torch", torch.__version__)
+    assert training["algorithm"] == training["hardware"] == "unknown" and "steps" not in training
+    assert "records nothing of its training" in training["notes"] and "max |action difference|" in training["notes"]
+    assert training["hyperparameters"]["export.parity_samples"] == N
 
 
 def test_torchscript_needs_its_inputs(tmp_path):
@@ -444,25 +418,3 @@ def test_torchscript_needs_its_inputs(tmp_path):
     result = runner.invoke(app, ["export", str(path), str(tmp_path / "o"), "--torchscript", "--input", "bad",
                                  "--env", "Pendulum-v1"])
     assert result.exit_code == 1 and "write NAME:SHAPE[:LOW,HIGH]" in str(result.exception)
-
-
-class _ImageEnv(gym.Env):
-    observation_space = gym.spaces.Box(0, 255, (36, 36, 3), np.uint8)
-    action_space = gym.spaces.Discrete(2)
-
-    def reset(self, *, seed=None, options=None):
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        return self.observation_space.sample(), 0.0, True, False, {}
-
-
-class _MultiActionEnv(gym.Env):
-    observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
-    action_space = gym.spaces.MultiDiscrete([2, 3])
-
-    def reset(self, *, seed=None, options=None):
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        return self.observation_space.sample(), 0.0, True, False, {}

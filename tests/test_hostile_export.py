@@ -150,7 +150,7 @@ def test_spaces_that_only_the_pickle_holds_need_env_or_the_flag(trained, tmp_pat
 
     hostile = _rewrite(folder / "model.zip", tmp_path / "hostile.zip",
                        data=_hostile_data(folder / "model.zip", marker, strip_readable))
-    error = refused(lambda: export_sb3(hostile, tmp_path / "out", env_id="Nowhere-v0"), ExportError,
+    error = refused(lambda: export_sb3(hostile, tmp_path / "out", env_id="Nowhere-v0", rate_hz=20), ExportError,
                     r"hostile\.zip: its observation_space cannot be read from the zip's text \(its readable fields "
                     r"lack 'low'\); export reads SB3 zips without unpickling them, and this needs it")
     assert "Give --env ENV_ID" in str(error) and "--trust-pickles" in str(error)

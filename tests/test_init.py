@@ -130,7 +130,6 @@ def test_init_keeps_an_existing_card(tmp_path):
     (["--observation", "box:3:2,1", "--action", "box:1", "--env", "E-v0"], "not LOW,HIGH with LOW <= HIGH"),
     (["--observation", "box:3", "--action", "box:1", "--range", "1", "--env", "E-v0"], "bounds are LOW,HIGH"),
     (["--observation", "discrete:", "--action", "box:1", "--env", "E-v0"], "give the discrete space its size"),
-    (["--observation", "box:3", "--action", "multidiscrete:2,3", "--env", "E-v0"], "an agent has one action port"),
     (["--observation", "box:3", "--action", "discrete:3", "--range", "0,1", "--env", "E-v0"],
      "a range applies to box spaces only"),
     (["--observation", "box:3"], "give both --observation and --action"),
@@ -144,7 +143,8 @@ def test_init_keeps_an_existing_card(tmp_path):
     (["--observation", "box:3", "--action", "box:1", "--robot", "ur5e"], "--robot and --joints go together"),
     (["--env", "NoSuchEnv-v3"], "gymnasium cannot make it"),
     (["--env", "Blackjack-v1"], "Tuple(Discrete(32), Discrete(11), Discrete(2)) is not supported"),
-    (["--env", "some.module:Env-v0"], "a 'module:Env' id imports code"),
+    (["--env", "some.module:Env-v0"], "environment some.module:Env-v0: No module named 'some'"),
+    (["--env-entry-point", "some/path.py:Env"], "--env-entry-point 'some/path.py:Env' is not MODULE:Class"),
     (["--env", "Pendulum-v1", "--level", "middle"], "--level middle: choose low or high"),
     (["--observation", "box:1000x1000x2", "--action", "box:1", "--env", "E-v0"], "over the limit of 1,000,000"),
 ])
@@ -204,10 +204,19 @@ def test_float_max_bounds_count_as_unbounded():
     assert "range" not in ports[0]
 
 
+def test_multidiscrete_and_multibinary_actions_are_whole_number_ports():
+    ports, _, transform = ports_for_spaces(gym.spaces.Box(-1, 1, (3,), np.float32), gym.spaces.MultiDiscrete([2, 3]))
+    assert (ports[-1]["type"], ports[-1]["dtype"], ports[-1]["range"], transform) == \
+        ("multi_discrete_action", "int64", [0.0, [1.0, 2.0]], "identity")
+    ports, _, _ = ports_for_spaces(gym.spaces.Box(-1, 1, (3,), np.float32), gym.spaces.MultiBinary(4))
+    assert (ports[-1]["type"], ports[-1]["shape"], ports[-1]["range"]) == ("multi_binary_action", [4], [0.0, 1.0])
+    assert _manifest_for(gym.spaces.Box(-1, 1, (3,), np.float32), gym.spaces.MultiBinary(4)).action_port.n is None
+
+
 @pytest.mark.parametrize("space, message", [
     (gym.spaces.Tuple((gym.spaces.Discrete(2),)), "no port type for this space"),
     (gym.spaces.Dict({"a": gym.spaces.Dict({"b": gym.spaces.Discrete(2)})}), "a Dict inside a Dict"),
-    (gym.spaces.Box(0, 255, (8, 8, 3), np.uint8), "image observations (CnnPolicy) are not exported yet"),
+    (gym.spaces.Box(0, 255, (8, 8, 5), np.uint8), "an 8-bit image has 1, 3 or 4 channels"),
     (gym.spaces.Box(0, 9, (2,), np.int64), "only float32 / float64 boxes map to ports"),
     (gym.spaces.Discrete(3, start=1), "starting at 1"),
     (gym.spaces.Text(5), "no port type for this space"),
@@ -216,7 +225,7 @@ def test_float_max_bounds_count_as_unbounded():
 def test_unsupported_spaces_are_refused_clearly(space, message):
     with pytest.raises(UnsupportedSpace) as caught:
         ports_for_spaces(space, gym.spaces.Discrete(2))
-    assert message in str(caught.value) and "Supported: Box (float), Discrete" in str(caught.value)
+    assert message in str(caught.value) and "Supported: Box (float, or uint8 images), Discrete" in str(caught.value)
 
 
 # --- the [environment] section --------------------------------------------------------------------
@@ -237,9 +246,17 @@ def test_a_low_level_agent_needs_an_embodiment_or_an_environment():
 
 
 @pytest.mark.parametrize("environment, message", [
-    ({"id": "gym.envs.classic:PendulumEnv"}, "entry points ('module:Class') are code"),
+    ({"id": "gym.envs.classic:PendulumEnv"}, "a module to import goes in `module`, a class to make it from in "
+                                             "`entry_point`"),
     ({"id": "Pendulum-v1", "version": "2"}, "version = '2' but the id 'Pendulum-v1' says v1"),
-    ({"id": "Pendulum-v1", "entry_point": "x:y"}, "unknown field 'entry_point'"),
+    ({"id": "Corridor", "version": "one"}, "version = 'one' is not a version number"),
+    ({"id": "Corridor-v0", "module": "../my_envs"}, "module = '../my_envs' is not a Python module name"),
+    ({"id": "Corridor-v0", "module": "my envs"}, "module = 'my envs' is not a Python module name"),
+    ({"id": "Corridor", "entry_point": "my_envs"}, "entry_point = 'my_envs' is not module:Class"),
+    ({"id": "Corridor", "entry_point": "my_envs:Corridor.make"}, "is not module:Class"),
+    ({"id": "Corridor", "module": "my_envs", "entry_point": "my_envs:Corridor"}, "not both"),
+    ({"id": "Corridor-v0", "module": "m" * 201}, "at most 200 characters"),
+    ({"id": "Pendulum-v1", "kwargs": {"g": 9.81}}, "unknown field 'kwargs'"),
 ])
 def test_environment_is_an_id_never_code(environment, message):
     with pytest.raises(ManifestError) as caught:

@@ -2,6 +2,8 @@
 
     agentpkg init my_pendulum --env Pendulum-v1
     agentpkg init my_agent --observation box:3 --action box:1 --range -2,2 --env MyEnv-v0
+    agentpkg init my_corridor --env my_envs:Corridor-v0          # import my_envs (it registers Corridor-v0)
+    agentpkg init my_corridor --env-entry-point my_envs:Corridor  # an env registered nowhere
     agentpkg init my_dict --observation pos=box:3 --observation cell=discrete:9 --action discrete:4 --env Grid-v0
 
 The ports are inferred from the spaces (client/spaces.py); what only the author knows (units,
@@ -70,10 +72,12 @@ def _check_robot_name(robot: str) -> None:
 
 def build_manifest(folder: Path, *, env: str | None, observation: list[str], action: str | None,
                    action_range: str | None, name: str | None, level: str, rate: float | None,
-                   robot: str | None, joints: str | None) -> tuple[str, AgentManifest]:
+                   robot: str | None, joints: str | None, env_entry_point: str | None = None
+                   ) -> tuple[str, AgentManifest]:
     """(agent.toml text, manifest) for `init`; nothing is written here."""
+    from agentpkg.client.environments import as_table, describe, env_facts, environment_option
     from agentpkg.client.export.scaffold import Comments, chosen_name, default_author, manifest_text
-    from agentpkg.client.spaces import env_facts, env_version, parse_space, ports_for_spaces
+    from agentpkg.client.spaces import parse_space, ports_for_spaces
     from agentpkg.manifests.kinds import DEFAULT_KIND
     from agentpkg.manifests.manifest import MANIFEST_FILE
 
@@ -81,7 +85,8 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
     if explicit and not (observation and action):
         raise ManifestError("give both --observation and --action (or --env alone to read them from the environment)",
                             hint=f"Spaces are written {SPACE_GRAMMAR}.")
-    if not explicit and env is None:
+    environment = environment_option(env, env_entry_point)
+    if not explicit and environment is None:
         raise ManifestError("give --env ENV_ID (e.g. Pendulum-v1) or the spaces (--observation box:3 --action box:1)",
                             hint=f"Spaces are written {SPACE_GRAMMAR}.")
     if action_range is not None and not explicit:
@@ -91,19 +96,19 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
                             "(--robot ur5e --joints shoulder_pan_joint,shoulder_lift_joint,...)")
     if robot is not None:
         _check_robot_name(robot)
-    if level == "low" and env is None and robot is None:
+    if level == "low" and environment is None and robot is None:
         raise ManifestError("a low-level agent acts in an environment or drives a robot: give --env ENV_ID "
                             "or --robot NAME --joints ...")
     fps: float | None = None
     if action is not None:  # explicit: --observation too (checked above)
         obs_space, act_space = _observation_space(observation), parse_space(action, action_range)
-        env_id, version = env, (env_version(env) if env else None)
         env_note = "recorded as given (the environment was not made: the spaces come from the command line)"
-    elif env is not None:  # read from the environment (the one case left)
-        facts = env_facts(env)
-        obs_space, act_space, env_id, version, fps = (facts.observation_space, facts.action_space, facts.id,
-                                                      facts.version, facts.render_fps)
+    elif environment is not None:  # read from the environment (the one case left)
+        facts = env_facts(environment)
+        obs_space, act_space, environment, fps = (facts.observation_space, facts.action_space, facts.environment,
+                                                  facts.render_fps)
         env_note = "made with gymnasium.make to read its spaces"
+    env_id = describe(environment) if environment is not None else None
     ports, inputs, transform = ports_for_spaces(obs_space, act_space)
     action_port = ports[-1]
     name = chosen_name(folder, name)
@@ -114,8 +119,8 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
         "tags": [], "files": [CARD_FILE],
         "rate": {"hz": rate or fps or DEFAULT_RATE_HZ, "tolerance": 0.05, "mode": "periodic"},
     }
-    if env_id:
-        data["environment"] = {"id": env_id, **({"version": version} if version else {})}
+    if environment is not None:
+        data["environment"] = as_table(environment)
     if robot and joints is not None:  # they go together (checked above)
         joint_list = [j.strip() for j in joints.split(",") if j.strip()]
         data["embodiment"] = {"robot": robot, "joints": joint_list, "dof": len(joint_list)}
@@ -156,6 +161,7 @@ def build_manifest(folder: Path, *, env: str | None, observation: list[str], act
 
 
 def card_skeleton(manifest) -> str:
+    from agentpkg.client.environments import env_options
     from agentpkg.client.export.scaffold import card_text
 
     env = manifest.environment
@@ -163,7 +169,7 @@ def card_skeleton(manifest) -> str:
         "What it does": "TODO: the task, what the agent was trained for, how well it does it.",
         "Training": "TODO: algorithm, steps, hardware. `agentpkg export` writes these facts into agent.toml "
                     "(`[training]`).",
-        "Evaluation": (f"TODO: `agentpkg eval DIR --env {env.id} --episodes 20 --write` records the mean return "
+        "Evaluation": (f"TODO: `agentpkg eval DIR {env_options(env)} --episodes 20 --write` records the mean return "
                        "as an `[[evaluation]]` entry." if env else "TODO: how it was evaluated, and the results."),
         "Limitations": "TODO: where it fails, what it was not trained for.",
     })
@@ -172,7 +178,10 @@ def card_skeleton(manifest) -> str:
 @app.command()
 def init(
     folder: Path = typer.Argument(..., help="the new agent folder (created if missing)"),
-    env: str | None = typer.Option(None, "--env", help="a Gymnasium id (e.g. Pendulum-v1): its spaces and rate"),
+    env: str | None = typer.Option(None, "--env", help="a Gymnasium id (e.g. Pendulum-v1, or MODULE:EnvId to "
+                                   "import MODULE first): its spaces and rate"),
+    env_entry_point: str | None = typer.Option(None, "--env-entry-point", help="MODULE:Class, an environment "
+                                               "registered nowhere: its spaces and rate"),
     observation: list[str] = typer.Option(
         [], "--observation", help=f"the observation space ({SPACE_GRAMMAR}); repeat as NAME=SPACE for a Dict"),
     action: str | None = typer.Option(None, "--action", help="the action space: box:N[:LOW,HIGH] or discrete:N"),
@@ -201,7 +210,7 @@ def init(
         raise ConfigError(f"{folder} exists and is not a folder")
     text, manifest = build_manifest(folder, env=env, observation=observation, action=action,
                                     action_range=action_range, name=name, level=level, rate=rate,
-                                    robot=robot, joints=joints)
+                                    robot=robot, joints=joints, env_entry_point=env_entry_point)
     write_atomic(target, text.encode())
     card = folder / CARD_FILE
     wrote_card = force or not card.exists()

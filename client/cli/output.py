@@ -102,11 +102,11 @@ def print_manifest_summary(manifest: AgentManifest, digest: str | None = None, e
     if manifest.training:
         t = manifest.training
         line(f"training: {t.algorithm} ({t.library} {t.library_version}), config {t.config}, "
-             f"{t.steps:,} steps in "
+             + ("unknown steps" if t.steps is None else f"{t.steps:,} steps") + " in "
              + (f"{t.wall_time_s:.0f} s" if t.wall_time_s is not None else "unknown time")
              + (f" ({t.cpu_time_s:.0f} s CPU)" if t.cpu_time_s is not None else "")
              + f" on {t.hardware}, seed {t.seed}")
-        line("learned from: " + (t.method or "not recorded (a manifest from before training.method)")
+        line("learned from: " + (t.method or "not recorded")
              + (f": {t.method_detail}" if t.method_detail else ""))
     if manifest.evaluation:
         table = Table(title="evaluation")

@@ -40,8 +40,15 @@ def search(
     for column in ("name", "version", "level", "robot", "learned from", "description"):
         table.add_column(column)
     for hit in hits:
-        # a registry's answer is someone else's text: shown as text, never as markup or escape codes;
-        # an older registry's hits have no training_method
-        table.add_row(*(safe_text(hit.get(key)) for key in ("name", "version", "level", "robot", "training_method",
-                                                            "description")))
+        # a registry's answer is someone else's text: shown as text, never as markup or escape codes
+        table.add_row(*(safe_text(hit.get(key)) for key in ("name", "version", "level", "robot")),
+                      safe_text(learned_from(hit)), safe_text(hit.get("description")))
     console.print(table)
+
+
+def learned_from(hit: dict) -> str:
+    """What an agent learned from (`training.method`), "not recorded" where its manifest does not say (an
+    older manifest, an export that cannot tell, an older registry's answer); "-" for a composite."""
+    if hit.get("kind") == "stack":
+        return "-"
+    return hit.get("training_method") or "not recorded"

@@ -4,27 +4,30 @@ An export into a folder with an agent.toml (one `agentpkg init` made, or an earl
 replaced with --force) keeps the author's choices from it
 (name, version, description, license, authors, tags, rate, environment, embodiment, files, and per
 port the type, unit, frame, description, labels and joints) and fills in the rest; the card's
-"Training" skeleton section gets the export facts. The whole package is checked with `verify` in
-memory first, so a refused export writes nothing.
+"Training" skeleton section gets the export facts, and a `# TODO` stays only on a field still
+holding the placeholder export writes. The environment is the one `--env` / `--env-entry-point`
+names or, without them, the folder's `[environment]` (client/environments.py); the rate is
+`--rate`, the folder's, or the environment's render_fps (said so), never a placeholder
+(`export_rate`). The whole package is checked with `verify` in memory first, so a refused export
+writes nothing.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
+from agentpkg.client.environments import EnvFacts, as_table, describe, env_facts, environment_option
 from agentpkg.client.export.base import ExportError
 from agentpkg.client.export.scaffold import Comments, card_text, chosen_name, default_author, manifest_text
-from agentpkg.client.spaces import env_version
 from agentpkg.manifests.errors import AgentpkgError
 from agentpkg.manifests.kinds import DEFAULT_KIND
-from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest
+from agentpkg.manifests.manifest import MANIFEST_FILE, AgentManifest, Environment
 from agentpkg.manifests.package_io.files import write_atomic
 from agentpkg.manifests.ports import PORT_TYPES
 from agentpkg.manifests.toml_safe import load_toml_file
 from agentpkg.manifests.verify import verify_files
 
 CARD_FILE = "README.md"
-DEFAULT_RATE_HZ = 10.0  # a placeholder where neither --rate nor the env's render_fps gives one
 KEPT_TOP = ("name", "version", "level", "description", "license", "authors", "tags", "rate", "environment",
             "embodiment")
 KEPT_PORT = ("type", "unit", "frame", "description", "labels", "joints", "channels")
@@ -84,19 +87,18 @@ UNIT_TODO = 'TODO: choose the unit ("1" = dimensionless)'
 LICENSE_TODO = "TODO: choose a license (an SPDX id, e.g. Apache-2.0 or MIT)"
 
 
-def exported_manifest(folder: Path, *, name: str | None, level: str, description: str, env_id: str | None,
-                      rate_hz: float, ports: list[dict], inputs: list[dict], output: str,
-                      transform: str) -> tuple[dict, dict]:
+def exported_manifest(folder: Path, *, name: str | None, level: str, description: str,
+                      environment: Environment | None, rate_hz: float, ports: list[dict], inputs: list[dict],
+                      output: str, transform: str) -> tuple[dict, dict]:
     """(manifest data, TODO comments) every export starts from; the exporter adds [training]."""
-    check_target(folder, True, env_id=env_id, level=level)
+    check_target(folder, True, env_id=environment and describe(environment), level=level)
     data: dict = {
         "kind": DEFAULT_KIND, "name": chosen_name(folder, name), "version": "0.1.0", "level": level,
         "description": description, "license": "UNLICENSED", "authors": [default_author()], "files": [CARD_FILE],
         "rate": {"hz": rate_hz, "tolerance": 0.05, "mode": "periodic"},
     }
-    if env_id:
-        version = env_version(env_id)
-        data["environment"] = {"id": env_id, **({"version": version} if version else {})}
+    if environment is not None:
+        data["environment"] = as_table(environment)
     data["policy"] = {"file": "policy.onnx", "output": output, "action": ports[-1]["name"], "transform": transform,
                       "inputs": inputs}
     data["ports"] = ports
@@ -105,6 +107,69 @@ def exported_manifest(folder: Path, *, name: str | None, level: str, description
         if port["type"] == "vector":
             comments[("ports", i, "unit")] = UNIT_TODO
     return data, comments
+
+
+def export_environment(folder: Path, env: str | None, entry_point: str | None) -> tuple[Environment | None, bool]:
+    """(the environment the export acts in, whether the command named it): `--env` / `--env-entry-point`
+    (client/environments.py), else the `[environment]` of the folder's agent.toml (an `agentpkg init` folder)."""
+    given = environment_option(env, entry_point)
+    if given is not None:
+        return given, True
+    table = (existing_manifest(folder) or {}).get("environment")
+    try:
+        return (Environment.model_validate(table) if isinstance(table, dict) else None), False
+    except ValueError:  # a broken table: the merged manifest's verify names it
+        return None, False
+
+
+def environment_facts(environment: Environment | None, *, quiet: bool) -> tuple[EnvFacts | None, list[str]]:
+    """(the env's facts, warnings) where it can be made here: its spaces give exact bounds, its render_fps the
+    rate. The env need not be installed where the export runs; `quiet` for one the command did not name."""
+    if environment is None:
+        return None, []
+    try:
+        return env_facts(environment), []
+    except AgentpkgError as error:
+        return None, [] if quiet else [f"could not make {describe(environment)} here, so its spaces were not "
+                                       f"checked: {error.message}"]
+
+
+def export_rate(folder: Path, rate_hz: float | None, facts: EnvFacts | None,
+                environment: Environment | None) -> tuple[float, list[str]]:
+    """(the control rate in Hz, what to tell the author about it): `--rate`; else the rate of the folder's
+    agent.toml (the author's, kept); else the env's metadata["render_fps"], said so; else refused. Never a
+    placeholder: a wrong rate passes every check and makes the runtime call the policy at the wrong times."""
+    if rate_hz is not None:
+        return rate_hz, []
+    rate = (existing_manifest(folder) or {}).get("rate")
+    if isinstance(rate, dict) and isinstance(rate.get("hz"), (int, float)) and not isinstance(rate["hz"], bool):
+        return float(rate["hz"]), []
+    if facts is not None and facts.render_fps is not None:
+        return facts.render_fps, [f"the rate is {facts.render_fps:g} Hz, {describe(facts.environment)}'s "
+                                  "metadata['render_fps']: check that the policy acts at that rate (--rate sets it)"]
+    why = ("no environment was named" if environment is None else
+           f"{describe(environment)} could not be made here" if facts is None else
+           f"{describe(environment)} gives no metadata['render_fps']")
+    raise ExportError(f"the control rate is unknown: {why}, and no --rate was given",
+                      hint="Give the rate the policy acts at (steps per second of the environment) with --rate HZ, "
+                           "e.g. --rate 50; the runtime calls the agent at this rate.")
+
+
+def open_todos(comments: Comments, exported: dict, merged: dict) -> Comments:
+    """`comments` less each TODO whose field the author has filled: where the kept agent.toml's value differs
+    from the placeholder the export writes (license "UNLICENSED", unit "1"), the choice is made."""
+    missing = object()
+
+    def at(data: object, path: tuple) -> object:
+        for key in path:
+            try:
+                data = data[key]  # type: ignore[index]
+            except (KeyError, IndexError, TypeError):
+                return missing
+        return data
+
+    return {path: text for path, text in comments.items()
+            if not text.startswith("TODO") or at(merged, path) == at(exported, path)}
 
 
 def explicit_keys(name: str | None, env_id: str | None, rate_hz: float | None) -> tuple[str, ...]:
@@ -133,8 +198,8 @@ def write_folder(folder: Path, data: dict, *, onnx_bytes: bytes, header: list[st
     check_target(folder, force, data["policy"]["file"])
     policy_path = folder / data["policy"]["file"]
     # also with --force: a re-export after more training keeps the author's units and description
-    data = merge_author_choices(data, existing_manifest(folder), explicit)
-    text, manifest = manifest_text(data, comments, header, f"{folder}/{MANIFEST_FILE}")
+    merged = merge_author_choices(data, existing_manifest(folder), explicit)
+    text, manifest = manifest_text(merged, open_todos(comments, data, merged), header, f"{folder}/{MANIFEST_FILE}")
     card_path = folder / CARD_FILE
     card_written = force or not card_path.exists()
     facts = card_sections.get("Training", "")

@@ -72,15 +72,15 @@ class Parity:
     mismatches: int = 0
     near_ties: int = 0
     discrete: bool = False  # whole-number actions: compared by count, not by difference
-    source: str = "observations sampled from the observation space (seeded)"
+    source: str = "sampled from the observation space, seeded"
 
     def note(self) -> str:
         if self.discrete:
-            text = (f"Parity with the original model on {self.samples} {self.source}: {self.mismatches} of "
-                    f"{self.samples} actions differ")
+            text = (f"Parity with the original model on {self.samples} observations ({self.source}): "
+                    f"{self.mismatches} of {self.samples} actions differ")
         else:
-            text = (f"Parity with the original model on {self.samples} {self.source}: max |action difference| = "
-                    f"{self.max_abs_diff:.3g}")
+            text = (f"Parity with the original model on {self.samples} observations ({self.source}): max |action "
+                    f"difference| = {self.max_abs_diff:.3g}")
         if self.near_ties:
             text += f"; {self.near_ties} near-ties between the two best scores (< {TIE:g}) chose differently"
         return text

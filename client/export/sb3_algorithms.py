@@ -50,6 +50,11 @@ class Algorithm:
     recurrent: bool = False
 
     @property
+    def display(self) -> str:
+        """The library's name as its authors write it, for messages."""
+        return "Stable-Baselines3" if self.library == SB3 else "sb3-contrib"
+
+    @property
     def package(self) -> str:
         """The Python package to import for this algorithm's classes."""
         return "stable_baselines3" if self.library == SB3 else "sb3_contrib"

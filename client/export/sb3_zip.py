@@ -6,12 +6,12 @@ with torch.save), `pytorch_variables.pth`, `_stable_baselines3_version` and `sys
 SB3's own `load` unpickles every `:serialized:` entry of `data`, which runs whatever code a
 crafted entry names. `load_rebuilt` decodes none of them:
 
-- the algorithm comes from `policy_class`'s readable `__module__`; the policy class is SB3's own
-  for that algorithm and observation kind (MlpPolicy / MultiInputPolicy), the features extractor
-  is read from the weights' names (a CNN's are refused);
+- the algorithm comes from `policy_class`'s readable `__module__` and a few hyperparameters
+  (client/export/sb3_algorithms.py); the policy class is that algorithm's own, its features
+  extractor SB3's flatten, NatureCNN or combined one, as the zip's text or the weights' names say
+  (a class of the user's own needs `--trust-pickles`);
 - `policy_kwargs` from its readable values: plain JSON, and class names from an allowlist (torch's
-  activations, SB3's flatten / combined extractors); net_arch from the weights' shapes where its
-  text cannot be read;
+  activations, SB3's extractors); net_arch from the weights' shapes where its text cannot be read;
 - the spaces from their readable fields (client/export/space_text.py), exact bounds from the
   environment where the zip prints them rounded;
 - the weights from `policy.pth` with `torch.load(weights_only=True)`, which refuses anything but
@@ -21,6 +21,7 @@ crafted entry names. `load_rebuilt` decodes none of them:
 """
 from __future__ import annotations
 
+import inspect
 import io
 import json
 import re
@@ -33,9 +34,9 @@ from typing import Any
 import numpy as np
 
 from agentpkg.client.export.base import ExportError, require
+from agentpkg.client.export.sb3_algorithms import NAMES, Algorithm, identify, policy_class_name
 from agentpkg.client.export.space_text import UnreadableSpace, space_from_fields
 
-ALGORITHMS = ("PPO", "A2C", "SAC", "TD3", "DQN", "DDPG")
 TRUST_FLAG = "--trust-pickles"
 MAX_DATA_BYTES = 64 * 1024 * 1024  # the zip's JSON `data` member: hyperparameters, spaces, no weights
 MAX_WEIGHTS_BYTES = 4 * 1024 ** 3
@@ -44,10 +45,7 @@ HYPERPARAMETERS = ("learning_rate", "gamma", "n_steps", "batch_size", "n_epochs"
                    "ent_coef", "vf_coef", "max_grad_norm", "buffer_size", "learning_starts", "tau",
                    "train_freq", "gradient_steps", "policy_delay", "target_policy_noise", "target_noise_clip",
                    "target_update_interval", "exploration_fraction", "exploration_final_eps", "use_sde", "n_envs")
-_POLICY_MODULES = {"PPO": "stable_baselines3.common.policies", "A2C": "stable_baselines3.common.policies",
-                   "SAC": "stable_baselines3.sac.policies", "TD3": "stable_baselines3.td3.policies",
-                   "DDPG": "stable_baselines3.td3.policies", "DQN": "stable_baselines3.dqn.policies"}
-_EXTRACTORS = ("FlattenExtractor", "CombinedExtractor")
+_EXTRACTORS = ("FlattenExtractor", "CombinedExtractor", "NatureCNN")
 _TRAINING_ONLY = ("optimizer_class", "optimizer_kwargs")  # the optimizer never acts
 _CLASS = re.compile(r"<class '((?:\w+\.)*\w+)\.(\w+)'>")
 
@@ -98,33 +96,19 @@ def read_zip_facts(path: Path) -> tuple[str, dict, dict[str, str]]:
     return _algorithm(path, data), data, system
 
 
-def _algorithm(path: Path, data: object) -> str:
-    policy_class = data.get("policy_class") if isinstance(data, dict) else None
-    module = str(policy_class.get("__module__", "")) if isinstance(policy_class, dict) else ""
-    if not isinstance(data, dict) or not module.startswith("stable_baselines3."):  # (module is "" for a non-dict)
+def _algorithm(path: Path, data: object) -> Algorithm:
+    algorithm = identify(data) if isinstance(data, dict) else None
+    if algorithm is None:
+        policy_class = data.get("policy_class") if isinstance(data, dict) else None
+        module = str(policy_class.get("__module__", "")) if isinstance(policy_class, dict) else ""
         origin = module.split(".")[0] or "an unknown library"
-        raise ExportError(f"{path}: the policy comes from {origin} ({module or 'no policy class'}); only "
-                          f"Stable-Baselines3's {', '.join(ALGORITHMS)} are exported",
-                          hint="sb3-contrib models (RecurrentPPO, QR-DQN, TQC, TRPO, MaskablePPO, ...) are not "
-                               "supported: recurrent state and masks have no place in a feed-forward agent yet.")
-    buffer = data.get("replay_buffer_class")
-    if isinstance(buffer, dict) and ".her." in str(buffer.get("__module__", "")):
-        raise ExportError(f"{path}: a model trained with HerReplayBuffer (HER) is not supported: SB3 loads it only "
-                          "together with its goal environment",
-                          hint="Export the policy as a torch module instead (client.export.export_torch), or re-save "
-                               "the model without the HER replay buffer.")
-    if ".sac." in module:
-        return "SAC"
-    if ".td3." in module:
-        # DDPG is TD3 with one critic update per actor update and no target smoothing (SB3 2.x
-        # writes the smoothing off as target_noise_clip = 0, older versions as target_policy_noise = 0)
-        ddpg = data.get("policy_delay") == 1 and 0.0 in (data.get("target_noise_clip"), data.get("target_policy_noise"))
-        return "DDPG" if ddpg else "TD3"
-    if ".dqn." in module:
-        return "DQN"
-    if module == "stable_baselines3.common.policies":
-        return "PPO" if "clip_range" in data else "A2C"
-    raise ExportError(f"{path}: policy module {module} is not one of {', '.join(ALGORITHMS)}")
+        raise ExportError(f"{path}: the policy comes from {origin} ({module or 'no policy class'}); the "
+                          f"Stable-Baselines3 and sb3-contrib algorithms exported from a zip are {', '.join(NAMES)}",
+                          hint="Any other policy exports as a torch module or TorchScript file whose forward takes "
+                               "the observations and returns the action: `agentpkg export policy.pt DIR --torchscript "
+                               "--input obs:SHAPE --action SPACE` (docs/tutorial-publish-your-agent.md, "
+                               "\"Any other policy\").")
+    return algorithm
 
 
 # --- weights ------------------------------------------------------------------------------------
@@ -160,23 +144,6 @@ def load_weights(path: Path) -> dict:
     return state
 
 
-def _widths(state: dict, prefix: str) -> list[int]:
-    """The output sizes of the Linear layers of an nn.Sequential saved under `prefix`, in order."""
-    pattern = re.compile(re.escape(prefix) + r"(\d+)\.weight")
-    found = sorted((int(m.group(1)), int(t.shape[0])) for k, t in state.items() if (m := pattern.fullmatch(k)))
-    return [width for _, width in found]
-
-
-def net_arch_from_weights(algorithm: str, state: dict) -> list | dict:
-    if algorithm in ("PPO", "A2C"):
-        return {"pi": _widths(state, "mlp_extractor.policy_net."), "vf": _widths(state, "mlp_extractor.value_net.")}
-    if algorithm == "SAC":
-        return {"pi": _widths(state, "actor.latent_pi."), "qf": _widths(state, "critic.qf0.")[:-1]}
-    if algorithm in ("TD3", "DDPG"):
-        return {"pi": _widths(state, "actor.mu.")[:-1], "qf": _widths(state, "critic.qf0.")[:-1]}
-    return _widths(state, "q_net.q_net.")[:-1]
-
-
 # --- the policy's class and arguments -----------------------------------------------------------
 
 def _named_class(path: Path, key: str, text: object, allowed_module: str, base: type) -> type:
@@ -194,13 +161,35 @@ def _named_class(path: Path, key: str, text: object, allowed_module: str, base: 
 
 
 def _refuse_extractor(path: Path, name: str) -> ExportError:
-    return ExportError(f"{path}: the policy uses the features extractor {name}; only MlpPolicy (flatten) and "
-                       "MultiInputPolicy (combined) extractors are exported",
-                       hint="CnnPolicy and custom extractors are not supported yet.")
+    return ExportError(f"{path}: the policy uses the features extractor {name}, a class of your own: rebuilding it "
+                       "needs its code, and export reads SB3 zips without running code stored in them",
+                       hint=f"For a zip you made yourself, {TRUST_FLAG} loads it with Stable-Baselines3 (your "
+                            "extractor's module must be importable) and traces your extractor into the graph.")
 
 
-def policy_kwargs(path: Path, algorithm: str, data: dict, state: dict) -> dict:
+_CNN = re.compile(r"(?:^|\.)features_extractor\.cnn\.")
+_COMBINED = re.compile(r"(?:^|\.)features_extractor\.extractors\.")
+
+
+def _extractor(path: Path, raw: object, state: dict) -> type:
+    """SB3's features extractor class: the zip's where it names one of SB3's, else what the weights hold."""
+    from stable_baselines3.common import torch_layers
+
+    if raw is not None:
+        match = _CLASS.fullmatch(str(raw))
+        name = match.group(2) if match else str(raw)[:80]
+        if not (match and match.group(1) == "stable_baselines3.common.torch_layers" and name in _EXTRACTORS):
+            raise _refuse_extractor(path, name)
+        return getattr(torch_layers, name)
+    if any(_COMBINED.search(k) for k in state):
+        return torch_layers.CombinedExtractor
+    return torch_layers.NatureCNN if any(_CNN.search(k) for k in state) else torch_layers.FlattenExtractor
+
+
+def policy_kwargs(path: Path, algorithm: Algorithm, data: dict, state: dict, observation_space) -> dict:
     """The policy's keyword arguments from their readable text (no unpickling), checked against the weights."""
+    from gymnasium import spaces
+    from stable_baselines3.common.torch_layers import CombinedExtractor
     from torch import nn
 
     raw = data.get("policy_kwargs") or {}
@@ -209,39 +198,29 @@ def policy_kwargs(path: Path, algorithm: str, data: dict, state: dict) -> dict:
         raise _refuse_pickle(path, f"its policy_kwargs are {str(raw)[:80]!r}, not a dict")
     kwargs: dict[str, Any] = {}
     for key, value in raw.items():
-        if key.startswith(":") or key in _TRAINING_ONLY:
+        if key.startswith(":") or key in _TRAINING_ONLY or key == "features_extractor_class":
             continue
         if key == "activation_fn":
             kwargs[key] = _named_class(path, key, value, "torch.nn.modules.activation", nn.Module)
-        elif key == "features_extractor_class":
-            match = _CLASS.fullmatch(str(value))
-            name = match.group(2) if match else str(value)
-            if not (match and match.group(1) == "stable_baselines3.common.torch_layers" and name in _EXTRACTORS):
-                raise _refuse_extractor(path, name)
         elif key == "net_arch" and isinstance(value, str):
-            kwargs[key] = net_arch_from_weights(algorithm, state)  # its text (e.g. numpy ints) is not JSON
+            kwargs[key] = algorithm.net_arch(state)  # its text (e.g. numpy ints) is not JSON
         elif serialized and isinstance(value, str) and value.startswith("<"):
             raise _refuse_pickle(path, f"its policy_kwargs['{key}'] is {value[:80]}")
         else:
             kwargs[key] = value
-    if any(".cnn." in k or k.startswith("cnn.") for k in state):
-        raise _refuse_extractor(path, "NatureCNN")
-    if algorithm in ("PPO", "A2C"):
+    extractor = _extractor(path, raw.get("features_extractor_class"), state)
+    if isinstance(observation_space, spaces.Dict):
+        extractor = CombinedExtractor
+    kwargs["features_extractor_class"] = extractor
+    if "use_sde" in inspect.signature(policy_class(algorithm, data).__init__).parameters and "use_sde" in data:
         kwargs["use_sde"] = bool(data.get("use_sde", False))
     return kwargs
 
 
-def _policy_class(algorithm: str, observation_space) -> type:
+def policy_class(algorithm: Algorithm, data: dict) -> type:
     import importlib
 
-    from gymnasium import spaces
-
-    multi = isinstance(observation_space, spaces.Dict)
-    if algorithm in ("PPO", "A2C"):
-        name = "MultiInputActorCriticPolicy" if multi else "ActorCriticPolicy"
-    else:
-        name = "MultiInputPolicy" if multi else "MlpPolicy"
-    return getattr(importlib.import_module(_POLICY_MODULES[algorithm]), name)
+    return getattr(importlib.import_module(algorithm.module), policy_class_name(algorithm, data))
 
 
 # --- spaces -------------------------------------------------------------------------------------
@@ -262,22 +241,26 @@ def model_space(path: Path, data: dict, key: str, env_space, env_id: str | None)
                         "rounded there; give --env with the model's environment for its exact bounds"]
 
 
-def load_rebuilt(path: Path, algorithm: str, data: dict, env_spaces: tuple | None = None,
+def load_rebuilt(path: Path, algorithm: Algorithm, data: dict, env_spaces: tuple | None = None,
                  env_id: str | None = None) -> LoadedModel:
     """The model's policy rebuilt from the zip's text and weights; nothing stored in the zip is run."""
-    require("stable_baselines3")
+    require(algorithm.package)
     torch = require("torch")
     torch.set_num_threads(1)
     state = load_weights(path)
-    kwargs = policy_kwargs(path, algorithm, data, state)
     env_obs, env_act = env_spaces or (None, None)
     obs, obs_notes = model_space(path, data, "observation_space", env_obs, env_id)
     act, act_notes = model_space(path, data, "action_space", env_act, env_id)
-    cls = _policy_class(algorithm, obs)
+    kwargs = policy_kwargs(path, algorithm, data, state, obs)
+    cls = policy_class(algorithm, data)
+    accepted = inspect.signature(cls.__init__).parameters
+    if "features_extractor_class" not in accepted:  # ARS: always the flatten extractor
+        if kwargs.pop("features_extractor_class").__name__ != "FlattenExtractor":
+            raise ExportError(f"{path}: {cls.__name__} takes flat observations only")
     try:
-        policy = cls(obs, act, lambda _: 0.0, **kwargs)
+        policy = cls(obs, act, *([lambda _: 0.0] if "lr_schedule" in accepted else []), **kwargs)
     except Exception as error:  # SB3 validates its arguments with assorted exceptions
-        raise ExportError(f"{path}: Stable-Baselines3's {cls.__name__} does not build from the zip's policy_kwargs "
+        raise ExportError(f"{path}: {algorithm.display}'s {cls.__name__} does not build from the zip's policy_kwargs "
                           f"{sorted(kwargs)}: {type(error).__name__}: {error}") from None
     try:
         policy.load_state_dict(state, strict=True)
@@ -296,15 +279,15 @@ def load_rebuilt(path: Path, algorithm: str, data: dict, env_spaces: tuple | Non
                        warnings=obs_notes + act_notes)
 
 
-def load_trusting(path: Path, algorithm: str) -> LoadedModel:
+def load_trusting(path: Path, algorithm: Algorithm) -> LoadedModel:
     """Stable-Baselines3's own `load`: it unpickles the zip's objects (runs their code). `--trust-pickles` only."""
-    sb3 = require("stable_baselines3")
+    library = require(algorithm.package)
     torch = require("torch")
     torch.set_num_threads(1)
     try:
-        model = getattr(sb3, algorithm).load(str(path), device="cpu")
+        model = getattr(library, algorithm.name).load(str(path), device="cpu")
     except Exception as error:  # unpickling a stranger's objects can raise anything; the message is the diagnosis
-        raise ExportError(f"{path}: Stable-Baselines3 could not load it as {algorithm}: "
+        raise ExportError(f"{path}: {algorithm.display} could not load it as {algorithm.name}: "
                           f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}") from None
     hyper = {k: v for k in HYPERPARAMETERS if (v := _plain(getattr(model, k, None))) is not None}
     seed = getattr(model, "seed", None)

@@ -5,7 +5,13 @@ port's dtype (float32 for a Box, int64 `[batch, 1]` for a Discrete observation);
 action in environment units `[batch, *action shape]` for a Box action space, or `[batch, n]` scores
 for a Discrete one (the manifest then says `transform = "argmax"`). Spaces come from
 `observation_space` / `action_space`, from `--input NAME:SHAPE[:LOW,HIGH]` / `--action SPACE`, or
-from the Gymnasium env `env_id`. Parity is checked against the module itself.
+from the Gymnasium env `env_id` (or `env_entry_point`, client/environments.py). Parity is checked
+against the module itself.
+
+A module or a TorchScript file says nothing about how it was trained, so `[training]` holds what
+export knows: the library (torch, and the version that exported it), the parity measured, and a
+note saying the rest is unknown; the algorithm and hardware read "unknown" and the steps are left
+out. Facts the author passes as `training` (the Python API) take their place.
 """
 from __future__ import annotations
 
@@ -14,10 +20,19 @@ from typing import Any
 
 import numpy as np
 
+from agentpkg.client.environments import describe, env_facts
 from agentpkg.client.export.base import ExportError, ExportResult, require
-from agentpkg.client.export.folder import DEFAULT_RATE_HZ, check_target, explicit_keys, exported_manifest, write_folder
-from agentpkg.client.export.parity import MAX_SAMPLES, compare, onnx_feeds, sample_space
-from agentpkg.client.spaces import OBSERVATION_INPUT, env_facts, parse_space, ports_for_spaces
+from agentpkg.client.export.folder import (
+    check_target,
+    environment_facts,
+    explicit_keys,
+    export_environment,
+    export_rate,
+    exported_manifest,
+    write_folder,
+)
+from agentpkg.client.export.parity import MAX_SAMPLES, Parity, compare, onnx_feeds, sample_space
+from agentpkg.client.spaces import OBSERVATION_INPUT, parse_space, ports_for_spaces
 
 NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_")
 
@@ -60,7 +75,7 @@ def export_torch(module_or_torchscript_path, out_dir, *, input_names: list[str] 
                  observation_space=None, action_space=None, input_specs: list[str] | None = None,
                  action: str | None = None, env_id: str | None = None, name: str | None = None,
                  parity_samples: int = 1000, seed: int = 0, force: bool = False, rate_hz: float | None = None,
-                 level: str = "low", training: dict | None = None) -> ExportResult:
+                 level: str = "low", training: dict | None = None, env_entry_point: str | None = None) -> ExportResult:
     """Exports a torch module into the agent folder `out_dir` (see the module docstring)."""
     from gymnasium import spaces
 
@@ -70,20 +85,25 @@ def export_torch(module_or_torchscript_path, out_dir, *, input_names: list[str] 
 
     if not 1 <= parity_samples <= MAX_SAMPLES:
         raise ExportError(f"parity samples must be 1..{MAX_SAMPLES:,}, not {parity_samples}")
-    check_target(Path(out_dir), force, env_id=env_id, level=level)
-    fps = None
+    environment, named = export_environment(Path(out_dir), env_id, env_entry_point)
+    env_text = describe(environment) if environment is not None and named else None
+    check_target(Path(out_dir), force, env_id=env_text, level=level)
     if input_specs:
         input_names, observation_space = _input_spaces(input_specs)
     if action is not None:
         action_space = parse_space(action)
-    if (observation_space is None or action_space is None) and env_id:
-        facts = env_facts(env_id)
+    if environment is not None and named and (observation_space is None or action_space is None):
+        facts, warnings = env_facts(environment), []  # the spaces come from it: its own error if it cannot be made
+    else:
+        facts, warnings = environment_facts(environment if named else None, quiet=False)
+    if facts is not None:
         observation_space = observation_space or facts.observation_space
         action_space = action_space or facts.action_space
-        fps = facts.render_fps
     if observation_space is None or action_space is None:
         raise ExportError("the module's spaces are unknown: give --input NAME:SHAPE ... and --action SPACE, "
                           "or --env ENV_ID to read them from the environment")
+    rate, notes = export_rate(Path(out_dir), rate_hz, facts, environment)
+    warnings += notes
     ports, inputs, transform = ports_for_spaces(observation_space, action_space)
     is_dict = isinstance(observation_space, spaces.Dict)
     if input_names is None:
@@ -116,22 +136,30 @@ def export_torch(module_or_torchscript_path, out_dir, *, input_names: list[str] 
     if transform == "argmax":
         ref = ref.reshape(len(ref), -1).argmax(axis=1)
     parity = compare(got, ref, transform == "argmax", what)
-    description = "A torch policy" + (f" for {env_id}" if env_id else "") + ", exported with agentpkg export."
+    description = "A torch policy" + (f" for {env_text}" if env_text else "") + ", exported with agentpkg export."
     data, comments = exported_manifest(Path(out_dir), name=name, level=level, description=description,
-                                       env_id=env_id, rate_hz=rate_hz or fps or DEFAULT_RATE_HZ, ports=ports,
+                                       environment=environment if named else None, rate_hz=rate, ports=ports,
                                        inputs=inputs, output=output, transform=transform)
-    if training:
-        # facts only the author knows; the parity measured here goes with them
-        hyper = {**training.get("hyperparameters", {}), "export.parity_samples": parity.samples,
-                 "export.parity_max_abs_diff": parity.max_abs_diff}
-        data["training"] = {**training, "hyperparameters": hyper,
-                            "notes": (training.get("notes", "") + " " + parity.note() + ".").strip()}
+    data["training"] = training_facts(training or {}, parity, what, torch.__version__)
+    comments[("training", "notes")] = "measured by agentpkg export" if not training else "yours, and the parity measured"
     header = [f"agent.toml for {data['name']}, written by `agentpkg export` from {what}.",
               "Units and frames are yours to choose; docs/manifest.md explains every field."]
     card = {"Training": f"Exported from {what} with `agentpkg export`. {parity.note()}."}
     written = write_folder(Path(out_dir), data, onnx_bytes=onnx_bytes, header=header, comments=comments,
-                           card_sections=card, force=force, explicit=explicit_keys(name, env_id, rate_hz))
+                           card_sections=card, force=force, explicit=explicit_keys(name, env_text, rate_hz))
     return ExportResult(folder=Path(out_dir), manifest_path=written.manifest_path, policy_path=written.policy_path,
                         card_path=written.card_path, name=written.manifest.name, version=written.manifest.version,
                         algorithm="torch", parity_samples=parity.samples, max_abs_diff=parity.max_abs_diff,
-                        near_ties=parity.near_ties, onnx_ops=onnx_ops(onnx_bytes))
+                        near_ties=parity.near_ties, onnx_ops=onnx_ops(onnx_bytes), warnings=warnings)
+
+
+def training_facts(given: dict, parity: Parity, what: str, torch_version: str) -> dict:
+    """`[training]`: the author's facts where given (the Python API's `training=`), else what export knows;
+    the parity measured here either way. Nothing is guessed: unknown facts say "unknown" or are left out."""
+    known = {"algorithm": "unknown", "library": "torch", "library_version": torch_version, "hardware": "unknown"}
+    hyper = {**given.get("hyperparameters", {}), "export.parity_samples": parity.samples,
+             "export.parity_max_abs_diff": parity.max_abs_diff}
+    notes = given.get("notes") or (f"Exported with agentpkg export from {what}, which records nothing of its "
+                                   f"training: the algorithm, steps, wall time and hardware are unknown, and "
+                                   f"library_version is the torch that exported it.")
+    return {**known, **given, "hyperparameters": hyper, "notes": f"{notes.strip()} {parity.note()}."}

@@ -23,7 +23,7 @@ from agentpkg.manifests.errors import NotFound
 from agentpkg.manifests.package_io.archive import read_archive
 from agentpkg.manifests.semver import check_name
 from agentpkg.registry_server.db import CertificateRow, CertifyJobRow, PublisherKeyRow, SignatureRow, VersionRow
-from agentpkg.registry_server.search import SUMMARY_COLUMNS, SearchQuery, best_versions, filtered
+from agentpkg.registry_server.search import SUMMARY_COLUMNS, SearchQuery, best_versions, filtered, training_method
 from agentpkg.registry_server.versions import latest_release, newest_first
 
 PAGE_SIZE = 20
@@ -42,6 +42,13 @@ class HitsPage:
     pages: int
 
 
+def _hit(row) -> dict:
+    """A hit's columns, and what the agent learned from (as `agentpkg search` shows it) instead of its manifest."""
+    hit = {key: value for key, value in row.items() if key != "manifest_toml"}
+    hit["training_method"] = training_method(row["manifest_toml"])
+    return hit
+
+
 def hits_page(session, query: SearchQuery, page: int) -> HitsPage:
     """One page of agents matching `query`, the most recently published first."""
     query.check()
@@ -53,9 +60,10 @@ def hits_page(session, query: SearchQuery, page: int) -> HitsPage:
     page = min(page, pages)
     names = [row.name for row in session.execute(agents.order_by(newest.desc(), VersionRow.name)
                                                  .limit(PAGE_SIZE).offset((page - 1) * PAGE_SIZE))]
-    rows = session.execute(select(*(VersionRow.__table__.c[c] for c in SUMMARY_COLUMNS), VersionRow.published_at)
+    rows = session.execute(select(*(VersionRow.__table__.c[c] for c in SUMMARY_COLUMNS), VersionRow.published_at,
+                                  VersionRow.manifest_toml)
                            .where(VersionRow.id.in_(best_versions(session, query, names))))
-    best = {row.name: dict(row._mapping) for row in rows}
+    best = {row.name: _hit(row._mapping) for row in rows}
     return HitsPage(hits=[best[n] for n in names if n in best], total=total, page=page, pages=pages)
 
 
