@@ -11,16 +11,17 @@ Two tables of subjects, one entry per agent:
   ones) and exported with `export_sb3` into a temporary folder: `act` against the model's own
   `predict(obs, deterministic=True)`, the call it replaces (torch and onnxruntime on one thread
   each); then `Agent.predict` (SB3's conventions, client/sb3_compat.py) and `as_gymnasium_policy`
-  against `act`. `act` gets the observation as declared (the ports' dtypes and shapes: its fast
-  path); SB3's `predict`, ours and the gymnasium policy get it as the env gives it (a Discrete
-  observation an int, MultiBinary int8), which is what they exist to take. A recurrent entry's
-  calls carry their state from call to call as an enjoy loop does. `act` against SB3 is timed in
-  rounds of its own (torch's call leaves the caches cold for whatever follows it, and would tax the
-  small calls unevenly), then `act`, `predict` and the gymnasium policy in rounds together.
+  against `act`, for a Box observation (Pendulum, CartPole), a Discrete one (FrozenLake) and a
+  Dict of a Box, a Discrete and a MultiBinary (`Cells`, below). `act` gets the observation as
+  declared (the ports' dtypes and shapes: its fast path); SB3's `predict`, ours and the gymnasium
+  policy get it as the env gives it (a Discrete observation an int, MultiBinary int8), which is
+  what they exist to take. A recurrent entry's calls carry their state from call to call as an
+  enjoy loop does. `act` against SB3 is timed in rounds of its own (torch's call leaves the caches
+  cold for whatever follows it, and would tax the small calls unevenly), then `act`, `predict` and
+  the gymnasium policy in rounds together.
 
 Adding an agent is one entry: a `Case` in `SB3` (an algorithm, its policy, an env id, constructor
-keyword arguments, export options) or a name in `SHIPPED`. The calls alternate
-one by one (`bench.common.in_rounds`: A B C D, then D C B A) and each is timed alone, so all see
+keyword arguments, export options) or a name in `SHIPPED`. The calls alternate one by one (`bench.common.in_rounds`: A B C D, then D C B A) and each is timed alone, so all see
 the same moment of the machine's load; medians of the per-call times give the ratios, printed
 with each side's p25-p75.
 """
@@ -74,7 +75,7 @@ class Case:
     `module:Class` for another library's (sb3_contrib:RecurrentPPO); `env` a registered id (an env of
     the bench's own is registered above)."""
 
-    label: str
+    label: str  # at most 28 characters: the result lines stay aligned
     algorithm: str
     policy: str
     env: str
@@ -83,10 +84,10 @@ class Case:
 
 
 SB3 = [
-    Case("PPO MlpPolicy Pendulum-v1", "PPO", "MlpPolicy", "Pendulum-v1"),
-    Case("DQN MlpPolicy CartPole-v1", "DQN", "MlpPolicy", "CartPole-v1"),
-    Case("A2C MlpPolicy FrozenLake-v1 (a Discrete observation)", "A2C", "MlpPolicy", "FrozenLake-v1"),
-    Case("PPO MultiInputPolicy Dict(Box, Discrete, MultiBinary)", "PPO", "MultiInputPolicy", "agentpkg_bench/Cells-v0",
+    Case("PPO Pendulum-v1", "PPO", "MlpPolicy", "Pendulum-v1"),
+    Case("DQN CartPole-v1", "DQN", "MlpPolicy", "CartPole-v1"),
+    Case("A2C FrozenLake-v1", "A2C", "MlpPolicy", "FrozenLake-v1"),
+    Case("PPO MultiInputPolicy Cells", "PPO", "MultiInputPolicy", "agentpkg_bench/Cells-v0",
          {"n_steps": 64, "batch_size": 64}),
 ]
 
