@@ -17,13 +17,16 @@ from pathlib import Path
 
 import gymnasium
 import pytest
+from typer.testing import CliRunner
 
 import agentpkg
+from agentpkg.client.cli.app import _register, app
 from agentpkg.client.environments import env_facts, environment_option, make_env
 from agentpkg.manifests.errors import ConfigError, NotFound, RuntimeFailure
 from tests.hostile import refused
 
 BIN = Path(sys.executable).parent
+_register()
 ENV_MODULE = '''
 """Two envs of a user's own: Corridor-v0 registered on import, Drift registered nowhere."""
 import gymnasium as gym
@@ -177,7 +180,14 @@ def test_init_records_either_kind_of_own_environment(env_module, tmp_path):
         done = agentpkg_cli("init", folder, *args, pythonpath=env_module, cwd=tmp_path)
         assert done.returncode == 0, done.stderr
         assert tomllib.loads((folder / "agent.toml").read_text())["environment"] == table
-        assert f"agentpkg eval DIR {' '.join(args)} --episodes 20 --write" in (folder / "README.md").read_text()
+        card = (folder / "README.md").read_text()
+        assert f"agentpkg eval DIR {' '.join(args)} --episodes 20 --write" in card
+        made = ("registered by the module `corridor_envs`" if "module" in table else
+                "made by the class `corridor_envs:Drift`")
+        assert f"Acts in the Gymnasium environment `{table['id']}`" in card and made in card
+        info = CliRunner().invoke(app, ["info", str(folder)])
+        shown = ("made by importing corridor_envs" if "module" in table else "made by calling corridor_envs:Drift")
+        assert f"environment: {table['id']}" in info.output and shown in info.output
 
 
 # --- client/environments.py in this process ---------------------------------------------------------

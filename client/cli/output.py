@@ -93,7 +93,9 @@ def print_manifest_summary(manifest: AgentManifest, digest: str | None = None, e
         line(f"embodiment: {e.robot}, {e.dof} DOF: {', '.join(e.joints)}")
     if manifest.environment:
         env = manifest.environment
-        line(f"environment: {env.id}" + (f" (version {env.version})" if env.version else ""))
+        made = (f", made by importing {env.module}" if env.module else
+                f", made by calling {env.entry_point}" if env.entry_point else "")
+        line(f"environment: {env.id}" + (f" (version {env.version})" if env.version else "") + made)
     line(f"policy: {manifest.policy.file} ({manifest.policy.format}), output '{manifest.policy.output}' "
          f"-> {manifest.policy.action} via {manifest.policy.transform}")
     line("ports:")

@@ -161,6 +161,8 @@ def card_text(manifest: AgentManifest, *, sections: dict[str, str]) -> str:
     if manifest.environment is not None:
         env = manifest.environment
         where = f"Acts in the Gymnasium environment `{env.id}`" + (f" (version {env.version})" if env.version else "")
+        where += (f", registered by the module `{env.module}`" if env.module else
+                  f", made by the class `{env.entry_point}`" if env.entry_point else "")
         where += f" at {manifest.rate.hz:g} Hz.\n\n"
     if manifest.embodiment is not None:
         e = manifest.embodiment
