@@ -117,7 +117,7 @@ def make_env(environment: Environment, max_steps: int | None = None) -> gymnasiu
     from gymnasium.envs.registration import EnvSpec
 
     text = describe(environment)
-    options = {"max_episode_steps": max_steps} if max_steps else {}
+    options: dict[str, Any] = {"max_episode_steps": max_steps} if max_steps else {}
     if environment.module is not None:
         _import(environment.module, text)
     if environment.entry_point is not None:

@@ -21,10 +21,10 @@ MOVES = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]])
 
 
 class Pixels(gymnasium.Env):
-    metadata = {"render_fps": 10, "render_modes": []}
+    metadata = {"render_fps": 10, "render_modes": ["rgb_array"]}
 
-    def __init__(self, channels: int = 3):
-        self.channels = channels
+    def __init__(self, channels: int = 3, render_mode: str | None = None):
+        self.channels, self.render_mode = channels, render_mode
         self.observation_space = spaces.Box(0, 255, (SIDE, SIDE, channels), np.uint8)
         self.action_space = spaces.Discrete(5)
 
@@ -39,6 +39,9 @@ class Pixels(gymnasium.Env):
         image[tr - 1:tr + 2, tc - 1:tc + 2, 1] = 255
         image[ar - 1:ar + 2, ac - 1:ac + 2, 0] = 255
         return image if self.channels == 3 else image.max(axis=2, keepdims=True)
+
+    def render(self) -> np.ndarray:
+        return self._image()
 
     def step(self, action):
         self.agent = np.clip(self.agent + 2 * MOVES[int(action)], 1, SIDE - 2)

@@ -52,6 +52,12 @@ RUN_BY: dict[tuple[str, str], str] = {
     ("docs/certificates.md", "python -m agentpkg.runtime.certify_eval agents/low_reach_ur5e --evaluator reach_pybullet "
                              "--episodes 50 --seed 7 --json"): f"{THIS}::test_the_certify_worker_runs_by_hand",
     ("docs/certificates.md", "curl -s $REGISTRY/api/v1/registry-key"): f"{THIS}::test_a_served_registry_session_runs_as_printed",
+    **{("docs/tutorial-publish-your-agent.md", section): "tests/test_tutorial.py::test_the_tutorial_runs_as_printed"
+       for section in ("## 2. Train (here: PPO on Pendulum-v1 for a few seconds)", "## 3. Export to an agent folder",
+                       "## 4. Evaluate it, and record the result", "## 5. Publish and install",
+                       "## 6. Load it from Python", "## 7. Evaluate the installed agent",
+                       "## 8. An image agent: a CNN on frames of your own environment",
+                       "## 9. A recurrent agent: RecurrentPPO", "## What else the exporter takes")},
     ("docs/composites.md", "## Walk-through"): "tests/test_composites_walkthrough.py::test_the_composites_walkthrough_runs_as_printed",
     ("docs/deploy.md", 'mkdir -p "$BACKUP" && pg_dump --format=custom --file="$BACKUP/registry.dump" "$DATABASE"'):
         "tests/test_registry_workers.py::"
@@ -85,19 +91,6 @@ RUN_BY: dict[tuple[str, str], str] = {
 # names an uncovered block of these pages.
 LEAD_PAGES = ("docs/tutorial-publish-your-agent.md", "docs/python-api.md")
 PENDING_LEAD: set[tuple[str, str]] = {
-    ("docs/tutorial-publish-your-agent.md", "pip install -e '.[train]'"),
-    ("docs/tutorial-publish-your-agent.md", "python train.py"),
-    ("docs/tutorial-publish-your-agent.md",
-     "agentpkg export ppo_pendulum.zip pendulum_ppo --env Pendulum-v1 --vecnormalize vecnormalize.pkl"),
-    ("docs/tutorial-publish-your-agent.md", "grep -n TODO pendulum_ppo/agent.toml"),
-    ("docs/tutorial-publish-your-agent.md", "agentpkg verify pendulum_ppo"),
-    ("docs/tutorial-publish-your-agent.md", "agentpkg eval pendulum_ppo --episodes 10 --seed 0 --write"),
-    ("docs/tutorial-publish-your-agent.md", "agentpkg publish pendulum_ppo"),
-    ("docs/tutorial-publish-your-agent.md", "python use.py"),
-    ("docs/tutorial-publish-your-agent.md",
-     "python -c \"import agentpkg; agentpkg.load('pendulum_ppo').act([1.0, 0.0])\""),
-    ("docs/tutorial-publish-your-agent.md", "agentpkg eval pendulum_ppo@^0.1 --episodes 10 --seed 0"),
-    ("docs/tutorial-publish-your-agent.md", "agentpkg eval pendulum_ppo --env CartPole-v1"),
     ("docs/python-api.md", 'agent = agentpkg.load("agents/low_reach_ur5e")'),
     ("docs/python-api.md",
      "agentpkg eval NAME_OR_DIR [--env ENV_ID] [--episodes N] [--seed S] [--max-steps N] [--write] [--json]"),

@@ -273,3 +273,19 @@ def test_sb3_evaluate_policy_runs_the_exported_agent_as_it_runs_the_model(case, 
         return episode_returns
 
     assert returns(agent, stacked=False) == returns(model.model, stacked=bool(model.frames))
+
+
+def test_an_init_placeholder_rate_is_not_taken_for_the_authors(tmp_path, trained):
+    """init writes 10 Hz with a TODO where the environment gives no render_fps; export does not keep it."""
+    model = trained("multidiscrete_switches")
+    folder = tmp_path / "switches"
+    cli("init", folder, "--observation", "box:4:-1,1", "--action", "multidiscrete:3,2,4", "--env", "CartPole-v1")
+    text = (folder / "agent.toml").read_text()
+    text = text.replace('id = "CartPole-v1"', 'id = "Switches-v0"\nmodule = "tests.byo_envs"').replace(
+        'version = "1"', 'version = "0"')
+    text = re.sub(r"(?m)^hz = .*$", "hz = 10.0  # TODO: the rate the agent acts at (10 is a placeholder)", text)
+    (folder / "agent.toml").write_text(text)  # as init writes it for an environment without render_fps
+    out = RUNNER.invoke(cli_app.app, ["export", str(model.zip), str(folder), "--force"])
+    assert out.exit_code == 0, out.output
+    manifest = parse_manifest((folder / "agent.toml").read_text(), "agent.toml")
+    assert manifest.rate.hz == 20.0  # Switches-v0's render_fps, not a placeholder

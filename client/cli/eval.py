@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -89,7 +90,7 @@ class _progress:
     def __init__(self, label: str, episodes: int, *, quiet: bool):
         self.label, self.episodes, self.quiet = label, episodes, quiet
         self.every = max(1, -(-episodes // PROGRESS_LINES))
-        self.bar = None
+        self.bar: Any = None  # a rich Progress on a terminal
         self.start = time.perf_counter()
 
     def __enter__(self):

@@ -91,7 +91,7 @@ def exported_manifest(folder: Path, *, name: str | None, level: str, description
                       environment: Environment | None, rate_hz: float, ports: list[dict], inputs: list[dict],
                       output: str, transform: str) -> tuple[dict, dict]:
     """(manifest data, TODO comments) every export starts from; the exporter adds [training]."""
-    check_target(folder, True, env_id=environment and describe(environment), level=level)
+    check_target(folder, True, env_id=describe(environment) if environment is not None else None, level=level)
     data: dict = {
         "kind": DEFAULT_KIND, "name": chosen_name(folder, name), "version": "0.1.0", "level": level,
         "description": description, "license": "UNLICENSED", "authors": [default_author()], "files": [CARD_FILE],
@@ -137,12 +137,14 @@ def environment_facts(environment: Environment | None, *, quiet: bool) -> tuple[
 def export_rate(folder: Path, rate_hz: float | None, facts: EnvFacts | None,
                 environment: Environment | None) -> tuple[float, list[str]]:
     """(the control rate in Hz, what to tell the author about it): `--rate`; else the rate of the folder's
-    agent.toml (the author's, kept); else the env's metadata["render_fps"], said so; else refused. Never a
-    placeholder: a wrong rate passes every check and makes the runtime call the policy at the wrong times."""
+    agent.toml (the author's, kept; not the placeholder `agentpkg init` marks with a TODO); else the env's
+    metadata["render_fps"], said so; else refused. Never a placeholder: a wrong rate passes every check and
+    makes the runtime call the policy at the wrong times. The exporter writes what this returns."""
     if rate_hz is not None:
         return rate_hz, []
     rate = (existing_manifest(folder) or {}).get("rate")
-    if isinstance(rate, dict) and isinstance(rate.get("hz"), (int, float)) and not isinstance(rate["hz"], bool):
+    if isinstance(rate, dict) and isinstance(rate.get("hz"), (int, float)) and not isinstance(rate["hz"], bool) \
+            and not _placeholder_rate(folder):
         return float(rate["hz"]), []
     if facts is not None and facts.render_fps is not None:
         return facts.render_fps, [f"the rate is {facts.render_fps:g} Hz, {describe(facts.environment)}'s "
@@ -153,6 +155,14 @@ def export_rate(folder: Path, rate_hz: float | None, facts: EnvFacts | None,
     raise ExportError(f"the control rate is unknown: {why}, and no --rate was given",
                       hint="Give the rate the policy acts at (steps per second of the environment) with --rate HZ, "
                            "e.g. --rate 50; the runtime calls the agent at this rate.")
+
+
+def _placeholder_rate(folder: Path) -> bool:
+    """Whether the folder's agent.toml still has the rate `agentpkg init` wrote as a placeholder: its `hz`
+    line carries init's TODO (the author has not chosen it)."""
+    path = folder / MANIFEST_FILE
+    text = path.read_text(encoding="utf-8", errors="replace") if path.is_file() else ""
+    return any(line.lstrip().startswith("hz") and "# TODO" in line for line in text.splitlines())
 
 
 def open_todos(comments: Comments, exported: dict, merged: dict) -> Comments:

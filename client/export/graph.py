@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import warnings
+from typing import cast
 
 import numpy as np
 import torch
@@ -129,7 +130,9 @@ def to_onnx(module: nn.Module, inputs: list[tuple[str, torch.Tensor]], output: s
     """
     module.eval()
     outputs = [output] if isinstance(output, str) else list(output)
-    shapes = None if output_shape is None else [output_shape] if isinstance(output, str) else output_shape
+    shapes: list[list[int]] | None = None
+    if output_shape is not None:
+        shapes = [cast(list[int], output_shape)] if isinstance(output, str) else cast(list[list[int]], output_shape)
     names = [name for name, _ in inputs]
     buffer = io.BytesIO()
     with torch.no_grad(), warnings.catch_warnings():

@@ -38,8 +38,12 @@ class Observed:
     transpose: bool = False  # port HWC -> policy CHW
 
     @property
+    def port_shape(self) -> tuple[int, ...]:
+        return tuple(int(d) for d in self.port_space.shape or ())
+
+    @property
     def stacked_shape(self) -> list[int]:
-        shape = [int(d) for d in self.port_space.shape]
+        shape = list(self.port_shape)
         shape[self.axis] *= self.frames
         return shape
 
@@ -121,8 +125,8 @@ def observed_ports(model_space: spaces.Space, env_space: spaces.Space | None, *,
         keys = sorted(model_space.spaces)
         if env_space is not None and (not isinstance(env_space, spaces.Dict) or sorted(env_space.spaces) != keys):
             raise ExportError(f"the model observes a Dict of {', '.join(keys)}, the environment {env_space}")
-        parts = [(str(k), k, model_space.spaces[k], env_space.spaces[k] if env_space is not None else None)
-                 for k in keys]
+        parts: list[tuple[str, str | None, spaces.Space, spaces.Space | None]] = [
+            (str(k), k, model_space.spaces[k], env_space.spaces[k] if env_space is not None else None) for k in keys]
     else:
         parts = [(OBSERVATION_PORT, None, model_space, env_space)]
     observed = [_from_env(n, k, m, e, frames) if e is not None else _from_model(n, k, m, frames or 1, layout)
@@ -130,8 +134,8 @@ def observed_ports(model_space: spaces.Space, env_space: spaces.Space | None, *,
     notes = []
     for o in observed:
         if o.transpose and env_space is None:
-            notes.append(f"'{o.name}': the model sees channels-first images {list(o.model_space.shape)}; the port takes "
-                         f"them channels last, {list(o.port_space.shape)} (HWC), as SB3's VecTransposeImage was given "
+            notes.append(f"'{o.name}': the model sees channels-first images {list(o.model_space.shape or ())}; the "
+                         f"port takes them channels last, {list(o.port_shape)} (HWC), as SB3's VecTransposeImage was given "
                          "them; --image-layout CHW if the environment gives them channels first")
         if o.frames > 1 and env_space is not None and frames is None:
             notes.append(f"'{o.name}': the model observes {o.frames} stacked copies of the environment's observation "

@@ -61,7 +61,7 @@ def _port_space(observed: list[Observed]):
 
     if observed[0].key is None:
         return observed[0].port_space
-    return spaces.Dict({o.key: o.port_space for o in observed})
+    return spaces.Dict({str(o.key): o.port_space for o in observed})
 
 
 def _stateless_parity(model, graph_bytes: bytes, io, observed, vecnorm, inputs, ports, transform, samples: int,
@@ -216,12 +216,13 @@ def export_sb3(model_path, out_dir, *, vecnormalize=None, env_id: str | None = N
     check_target(out_dir, force, env_id=env_text, level=level)
     algorithm, zip_data, system = read_zip_facts(path)
     env, warnings = environment_facts(environment, quiet=not named)
-    rate, notes = export_rate(out_dir, rate_hz, env if named else None, environment)
+    rate, notes = export_rate(out_dir, rate_hz, env, environment)
     warnings += notes
     if trust_pickles:
         model = load_trusting(path, algorithm)
     else:
-        model = load_rebuilt(path, algorithm, zip_data, env and _model_shaped(env, zip_data), env and env.id)
+        model = load_rebuilt(path, algorithm, zip_data, _model_shaped(env, zip_data) if env is not None else None,
+                             env.id if env is not None else None)
     warnings += model.warnings
     vecnorm = load_vecnormalize(Path(vecnormalize), model.observation_space,
                                 trust_pickles=trust_pickles) if vecnormalize else None
@@ -264,7 +265,7 @@ def export_sb3(model_path, out_dir, *, vecnormalize=None, env_id: str | None = N
                                              "agent.toml." if environment else "."),
     }
     written = write_folder(out_dir, data, onnx_bytes=graph, header=header, comments=comments,
-                           card_sections=card, force=force, explicit=explicit_keys(name, env_text, rate_hz))
+                           card_sections=card, force=force, explicit=explicit_keys(name, env_text, rate))
     return ExportResult(folder=out_dir, manifest_path=written.manifest_path, policy_path=written.policy_path,
                         card_path=written.card_path, name=written.manifest.name, version=written.manifest.version,
                         algorithm=label, parity_samples=parity.samples, max_abs_diff=parity.max_abs_diff,

@@ -63,7 +63,7 @@ def early_normalised(vecnorm, observed: list[Observed]) -> set[str]:
     found = set()
     for o in observed:
         rms = vecnorm.obs_rms if o.key is None else vecnorm.obs_rms.get(o.key)
-        if o.frames > 1 and rms is not None and tuple(np.shape(rms.mean)) == tuple(o.port_space.shape):
+        if o.frames > 1 and rms is not None and tuple(np.shape(rms.mean)) == o.port_shape:
             found.add(o.name)
     return found
 
@@ -88,7 +88,8 @@ class PolicyGraph(nn.Module):
         normalize_images = bool(getattr(policy, "normalize_images", True))
         # `early`: ports whose VecNormalize statistics are of one frame (VecFrameStack wrapped VecNormalize,
         # as RL Zoo does): normalised before they are stacked, the rest after
-        self.early = nn.ModuleDict({o.name: _normaliser(vecnorm, o.key) for o in observed if o.name in early})
+        self.early = nn.ModuleDict({o.name: norm for o in observed
+                                    if o.name in early and (norm := _normaliser(vecnorm, o.key)) is not None})
         self.pre = nn.ModuleDict({o.name: Preprocess(o.model_space, None if o.name in early
                                                      else _normaliser(vecnorm, o.key), normalize_images)
                                   for o in observed})
@@ -106,7 +107,7 @@ class PolicyGraph(nn.Module):
             if o.name in self.early:
                 x = self.early[o.name](x.float())
             if o.frames > 1:
-                history, dim, size = rest.pop(0), o.axis + 1, int(o.port_space.shape[o.axis])
+                history, dim, size = rest.pop(0), o.axis + 1, o.port_shape[o.axis]
                 x = torch.cat([history.narrow(dim, size, size * (o.frames - 1)), x], dim=dim)
                 histories.append(x)
             if o.transpose:

@@ -76,7 +76,7 @@ def _refuse_pickle(path: Path, what: str) -> ExportError:
                             "which runs the pickled code stored in it.")
 
 
-def read_zip_facts(path: Path) -> tuple[str, dict, dict[str, str]]:
+def read_zip_facts(path: Path) -> tuple[Algorithm, dict, dict[str, str]]:
     """(algorithm, the JSON `data`, system_info) from a model zip, without unpickling anything."""
     try:
         with zipfile.ZipFile(path) as archive:
@@ -212,7 +212,7 @@ def policy_kwargs(path: Path, algorithm: Algorithm, data: dict, state: dict, obs
     if isinstance(observation_space, spaces.Dict):
         extractor = CombinedExtractor
     kwargs["features_extractor_class"] = extractor
-    if "use_sde" in inspect.signature(policy_class(algorithm, data).__init__).parameters and "use_sde" in data:
+    if "use_sde" in inspect.signature(policy_class(algorithm, data)).parameters and "use_sde" in data:
         kwargs["use_sde"] = bool(data.get("use_sde", False))
     return kwargs
 
@@ -253,7 +253,7 @@ def load_rebuilt(path: Path, algorithm: Algorithm, data: dict, env_spaces: tuple
     act, act_notes = model_space(path, data, "action_space", env_act, env_id)
     kwargs = policy_kwargs(path, algorithm, data, state, obs)
     cls = policy_class(algorithm, data)
-    accepted = inspect.signature(cls.__init__).parameters
+    accepted = inspect.signature(cls).parameters
     if "features_extractor_class" not in accepted:  # ARS: always the flatten extractor
         if kwargs.pop("features_extractor_class").__name__ != "FlattenExtractor":
             raise ExportError(f"{path}: {cls.__name__} takes flat observations only")

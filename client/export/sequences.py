@@ -12,6 +12,7 @@ what the policy runner's `reset()` does for a single agent.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from gymnasium import spaces
@@ -75,8 +76,9 @@ def reference(model, recurrent: bool, observed: list[Observed], vecnorm, early: 
     from stable_baselines3.common.vec_env.stacked_observations import StackedObservations
 
     envs = seqs.starts.shape[1]
-    stackers = {o.name: StackedObservations(envs, o.frames, _float(o) if o.name in early else o.port_space,
-                                            "first" if o.axis == 0 else "last") for o in observed if o.frames > 1}
+    stackers = {o.name: StackedObservations(envs, o.frames, _float(o) if o.name in early
+                                            else cast(spaces.Box, o.port_space), "first" if o.axis == 0 else "last")
+                for o in observed if o.frames > 1}
     state, actions = None, []
     for t, step in enumerate(seqs.observations):
         seen = {}
@@ -85,7 +87,7 @@ def reference(model, recurrent: bool, observed: list[Observed], vecnorm, early: 
             if o.name in early:
                 value = _normalise_one(vecnorm, o, value)
             if o.frames > 1:
-                infos = [{"terminal_observation": np.zeros(o.port_space.shape, value.dtype)} if s else {}
+                infos = [{"terminal_observation": np.zeros(o.port_shape, value.dtype)} if s else {}
                          for s in seqs.starts[t]]
                 value = stackers[o.name].reset(value) if t == 0 else stackers[o.name].update(value, seqs.starts[t],
                                                                                              infos)[0]
@@ -102,7 +104,7 @@ def reference(model, recurrent: bool, observed: list[Observed], vecnorm, early: 
 
 
 def _float(o: Observed) -> spaces.Box:
-    return spaces.Box(low=-np.inf, high=np.inf, shape=o.port_space.shape, dtype=np.float32)
+    return spaces.Box(low=-np.inf, high=np.inf, shape=o.port_shape, dtype=np.float32)
 
 
 def _normalise_one(vecnorm, o: Observed, value: np.ndarray) -> np.ndarray:

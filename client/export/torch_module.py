@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from agentpkg.client.environments import describe, env_facts
+from agentpkg.client.environments import EnvFacts, describe, env_facts
 from agentpkg.client.export.base import ExportError, ExportResult, require
 from agentpkg.client.export.folder import (
     check_target,
@@ -93,7 +93,8 @@ def export_torch(module_or_torchscript_path, out_dir, *, input_names: list[str] 
     if action is not None:
         action_space = parse_space(action)
     if environment is not None and named and (observation_space is None or action_space is None):
-        facts, warnings = env_facts(environment), []  # the spaces come from it: its own error if it cannot be made
+        facts: EnvFacts | None = env_facts(environment)  # the spaces come from it: its own error if it cannot be made
+        warnings: list[str] = []
     else:
         facts, warnings = environment_facts(environment if named else None, quiet=False)
     if facts is not None:
@@ -146,7 +147,7 @@ def export_torch(module_or_torchscript_path, out_dir, *, input_names: list[str] 
               "Units and frames are yours to choose; docs/manifest.md explains every field."]
     card = {"Training": f"Exported from {what} with `agentpkg export`. {parity.note()}."}
     written = write_folder(Path(out_dir), data, onnx_bytes=onnx_bytes, header=header, comments=comments,
-                           card_sections=card, force=force, explicit=explicit_keys(name, env_text, rate_hz))
+                           card_sections=card, force=force, explicit=explicit_keys(name, env_text, rate))
     return ExportResult(folder=Path(out_dir), manifest_path=written.manifest_path, policy_path=written.policy_path,
                         card_path=written.card_path, name=written.manifest.name, version=written.manifest.version,
                         algorithm="torch", parity_samples=parity.samples, max_abs_diff=parity.max_abs_diff,
