@@ -6,6 +6,7 @@ user's own package is named to `agentpkg export --env` and `agentpkg eval --env`
 - `Pixels-v0`: a 36 x 36 RGB image (uint8, channels last, as a camera gives it) with a red dot to
   steer onto a green one; Discrete(5) moves (stay, up, down, left, right).
 - `PixelsMono-v0`: the same as one grey channel (mono8), for frame stacks of images.
+- `PixelsDict-v0`: a Dict of the RGB image (`camera`) and the dot's position (`position`).
 - `Switches-v0`: a vector observation and a MultiDiscrete action (one choice per switch).
 - `Lamps-v0`: a vector observation and a MultiBinary action (each lamp on or off).
 - `PointGoal-v0`: a goal-conditioned point (observation, achieved_goal, desired_goal), for HER.
@@ -48,6 +49,22 @@ class Pixels(gymnasium.Env):
         distance = float(np.abs(self.agent - self.target).sum())
         reached = distance <= 2
         return self._image(), -distance / SIDE, reached, False, {"is_success": reached}
+
+
+class PixelsAndPosition(Pixels):
+    """A Dict observation with an image key: the camera's RGB image and the agent's position (SB3's
+    MultiInputPolicy runs NatureCNN on the image and flattens the rest)."""
+
+    def __init__(self, render_mode: str | None = None):
+        super().__init__(3, render_mode)
+        self.observation_space = spaces.Dict({"camera": spaces.Box(0, 255, (SIDE, SIDE, 3), np.uint8),
+                                              "position": spaces.Box(0.0, 1.0, (2,), np.float32)})
+
+    def _image(self):  # the observation: Pixels returns it from reset and step
+        return {"camera": Pixels._image(self), "position": (self.agent / SIDE).astype(np.float32)}
+
+    def render(self) -> np.ndarray:
+        return Pixels._image(self)
 
 
 class Switches(gymnasium.Env):
@@ -96,6 +113,7 @@ class PointGoal(gymnasium.Env):
 
 gymnasium.register("Pixels-v0", entry_point=Pixels, max_episode_steps=40)
 gymnasium.register("PixelsMono-v0", entry_point=Pixels, kwargs={"channels": 1}, max_episode_steps=40)
+gymnasium.register("PixelsDict-v0", entry_point=PixelsAndPosition, max_episode_steps=40)
 gymnasium.register("Switches-v0", entry_point=Switches)
 gymnasium.register("Lamps-v0", entry_point=Switches, kwargs={"binary": True})
 gymnasium.register("PointGoal-v0", entry_point=PointGoal, max_episode_steps=30)

@@ -58,6 +58,8 @@ RUN_BY: dict[tuple[str, str], str] = {
                        "## 6. Load it from Python", "## 7. Evaluate the installed agent",
                        "## 8. An image agent: a CNN on frames of your own environment",
                        "## 9. A recurrent agent: RecurrentPPO", "## What else the exporter takes")},
+    ("docs/python-api.md", 'agent = agentpkg.load("agents/low_reach_ur5e")'):
+        "tests/test_python_api_page.py::test_the_python_api_session_runs_as_printed",
     ("docs/composites.md", "## Walk-through"): "tests/test_composites_walkthrough.py::test_the_composites_walkthrough_runs_as_printed",
     ("docs/deploy.md", 'mkdir -p "$BACKUP" && pg_dump --format=custom --file="$BACKUP/registry.dump" "$DATABASE"'):
         "tests/test_registry_workers.py::"
@@ -91,9 +93,6 @@ RUN_BY: dict[tuple[str, str], str] = {
 # names an uncovered block of these pages.
 LEAD_PAGES = ("docs/tutorial-publish-your-agent.md", "docs/python-api.md")
 PENDING_LEAD: set[tuple[str, str]] = {
-    ("docs/python-api.md", 'agent = agentpkg.load("agents/low_reach_ur5e")'),
-    ("docs/python-api.md",
-     "agentpkg eval NAME_OR_DIR [--env ENV_ID] [--episodes N] [--seed S] [--max-steps N] [--write] [--json]"),
 }
 
 

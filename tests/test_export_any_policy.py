@@ -39,6 +39,8 @@ JOURNEYS = {
     "cnn_pixels": (sb3.PPO, "CnnPolicy", "Pixels-v0", None, 64, dict(n_steps=32, batch_size=32, n_epochs=1)),
     "cnn_pixels_stacked": (sb3.DQN, "CnnPolicy", "PixelsMono-v0", 3, 64,
                            dict(learning_starts=16, buffer_size=200, train_freq=4)),
+    "multiinput_pixels_dict": (sb3.PPO, "MultiInputPolicy", "PixelsDict-v0", None, 64,
+                               dict(n_steps=32, batch_size=32, n_epochs=1)),
     "mlp_cartpole_stacked": (sb3.PPO, "MlpPolicy", "CartPole-v1", 4, 256, dict(n_steps=128, batch_size=64, n_epochs=2)),
     "lstm_cartpole": (contrib.RecurrentPPO, "MlpLstmPolicy", "CartPole-v1", None, 256,
                       dict(n_steps=128, batch_size=64, n_epochs=2, policy_kwargs={"lstm_hidden_size": 32})),
@@ -89,6 +91,13 @@ def cli(*args) -> str:
     return result.stdout
 
 
+def _raw(inner, i: int):
+    """Env i's last observation as the environment gave it (before any SB3 wrapper)."""
+    if None in inner.buf_obs:
+        return inner.buf_obs[None][i].copy()
+    return {key: value[i].copy() for key, value in inner.buf_obs.items()}
+
+
 def rollout_parity(model: Trained, agent) -> tuple[int, int, float]:
     """(observations compared, differing actions, max |Δ|): SB3 on its own VecEnv (VecFrameStack, VecTransposeImage,
     its recurrent state) against the packaged agent fed the raw single observations of the same envs, reset()
@@ -97,7 +106,7 @@ def rollout_parity(model: Trained, agent) -> tuple[int, int, float]:
     inner = venv.venv if model.frames else venv
     agents = [agentpkg.load(agent.source) for _ in range(ENVS)]
     obs = venv.reset()
-    raw = [inner.buf_obs[None][i].copy() for i in range(ENVS)]
+    raw = [_raw(inner, i) for i in range(ENVS)]
     state, starts = None, np.ones(ENVS, dtype=bool)
     differ, worst, count = 0, 0.0, 0
     for _ in range(STEPS):
@@ -116,7 +125,7 @@ def rollout_parity(model: Trained, agent) -> tuple[int, int, float]:
                 worst = max(worst, float(np.max(np.abs(got.reshape(-1) - want.reshape(-1)))))
             count += 1
         obs, _, dones, _ = venv.step(expected)
-        raw = [inner.buf_obs[None][i].copy() for i in range(ENVS)]
+        raw = [_raw(inner, i) for i in range(ENVS)]
         starts = np.asarray(dones, dtype=bool)
     return count, differ, worst
 
@@ -134,14 +143,19 @@ def test_journey_export_verify_publish_install_load_parity_eval(case, trained, t
     env = gymnasium.make(model.env_id)
     ports = {p.name: p for p in manifest.ports}
     single = env.observation_space
-    assert list(manifest.input_ports[0].shape) == list(single.shape)  # the port takes one raw observation
+    if isinstance(single, gymnasium.spaces.Dict):  # one port per key, an image port for the image
+        assert {p.name: list(p.shape) for p in manifest.input_ports} == {k: list(v.shape) for k, v in single.items()}
+        assert ports["camera"].type == "image" and ports["position"].type == "vector"
+        single = single["camera"]
+    else:
+        assert list(manifest.input_ports[0].shape) == list(single.shape)  # the port takes one raw observation
     if model.frames:
         history = ports["observation_history"]
         assert (history.type, history.frames, history.stacks) == ("observation_history", model.frames, "observation")
         if manifest.input_ports[0].range is not None:  # the bounds of one observation, in its own layout
             assert np.allclose(manifest.input_ports[0].bounds()[0], np.ravel(single.low))
     if "pixels" in case:
-        port = manifest.input_ports[0]
+        port = manifest.input_ports[0]  # the image (a Dict's keys sorted: camera first)
         assert (port.type, port.dtype, port.layout) == ("image", "uint8", "HWC")
         assert port.encoding == ("rgb8" if single.shape[-1] == 3 else "mono8")
     if model.recurrent:
@@ -159,6 +173,17 @@ def test_journey_export_verify_publish_install_load_parity_eval(case, trained, t
 
     result = json.loads(cli("eval", f"{case}@^0.1", "--episodes", 2, "--seed", 5, "--json"))
     assert result["episodes"] == 2 and all(np.isfinite(result["returns"]))
+
+    # as_gymnasium_policy takes the environment's raw observations too, and acts as the model does
+    if not model.recurrent and not model.frames:
+        policy, env = agentpkg.as_gymnasium_policy(agent, env), gymnasium.make(model.env_id)
+        obs, _ = env.reset(seed=2)
+        for _ in range(20):
+            action = policy(obs)
+            assert np.array_equal(np.asarray(action), np.asarray(model.model.predict(obs, deterministic=True)[0]))
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                obs, _ = env.reset()
 
 
 # name: (algorithm class, env id, training steps, kwargs)
