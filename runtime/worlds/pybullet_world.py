@@ -45,6 +45,9 @@ DEFAULTS = {
     # Load the robot's visual meshes into the physics client (slow: ~85% of the Panda's load time) and
     # take frames from them; by default frames come from a low-polygon Mirror and physics loads none.
     "visual_meshes": False,
+    # An RGB-D camera (a shipped camera's name or a camera file, runtime/vision/camera_file.py): the world then
+    # renders and publishes camera_rgb and camera_depth at the camera's rate_hz; "" for none
+    "camera": "",
 }
 ROBOT_STATE = ("joint_positions", "joint_velocities", "tcp_position", "tcp_z_axis", "dt")
 
@@ -106,6 +109,14 @@ class PyBulletWorld(WorldNode):
         self._layout = Layout({name: tuple(port.shape) for name, port in self.outputs.items()})
         # published once, at reset (the trial's first goal): outside the packed buffer every publish sends
         self.outputs["goal_cells"] = GOAL_CELLS
+        self.camera = self._camera_model()
+        self.camera_every = 0  # physics ticks per camera frame; 0: no camera
+        if self.camera is not None:
+            self.outputs["camera_rgb"] = Port(**self.camera.colour_port("camera_rgb"))
+            self.outputs["camera_depth"] = Port(**self.camera.depth_port("camera_depth"))
+            self.camera_every = max(self.every, round(context.physics_hz / self.camera.rate_hz / self.every) * self.every)
+        self.rig = None  # runtime.vision.render.CameraRig, made at the first reset
+        self.look = None  # runtime.vision.render.Look: what a lighting or image-noise perturbation sets
         self.inputs = {"joint_velocity_targets": Port(**action_port(self.model)), "gripper": Port(**gripper_port())}
         self.client: int | None = None
         self.sim: RobotSim | None = None
@@ -114,6 +125,17 @@ class PyBulletWorld(WorldNode):
         self.assist: GraspAssist | None = None
         self._mirror: scene.Mirror | None = None
         self.push = None  # runtime.perturb.Push, called at the sensor rate when a run pushes a cube
+
+    def _camera_model(self):
+        spec = self.params["camera"]
+        if not spec:
+            return None
+        if not isinstance(spec, str):
+            raise ConfigError(f"{self.context.name}.params.camera is a camera's name or a camera file's path, not "
+                              f"{spec!r}", where=Where(node=self.context.name))
+        from agentpkg.runtime.vision.camera_file import load_camera
+
+        return load_camera(spec)
 
     # ---- lifecycle -------------------------------------------------------------------------
     def _build(self) -> None:
@@ -164,12 +186,27 @@ class PyBulletWorld(WorldNode):
         self.assist = GraspAssist(self.client, self.sim, self.cubes, self.model.finger_force, self.params["grasp_assist"])
         self.ticks = 0
         self.closed = False
-        return {**self._publish(), "goal_cells": grid.goal_grid(episode.trial.goal_cells)}
+        first = {**self._publish(), "goal_cells": grid.goal_grid(episode.trial.goal_cells)}
+        if self.camera is not None:
+            if self.rig is None:
+                from agentpkg.runtime.vision.render import CameraRig
+
+                self.rig = CameraRig(self.model, self.workspace.cube_size, self.camera, self.look)
+            self.rig.seed(episode.seed)
+            first.update(self._camera_frame())
+        return first
+
+    def _camera_frame(self) -> dict[str, np.ndarray]:
+        rgb, depth = self.rig.render(self.pose())
+        return {"camera_rgb": rgb, "camera_depth": depth}
 
     def close(self) -> None:
         if self._mirror is not None:
             self._mirror.close()
             self._mirror = None
+        if self.rig is not None:
+            self.rig.close()
+            self.rig = None
         if self.client is not None and p.isConnected(self.client):
             p.disconnect(self.client)
         self.client = None
@@ -198,6 +235,8 @@ class PyBulletWorld(WorldNode):
             if self.ticks % every == 0:
                 if self.push is not None:
                     self.push(self)
+                if self.camera_every and self.ticks % self.camera_every == 0:
+                    return done, {**self._publish(), **self._camera_frame()}
                 return done, self._publish()
         return ticks, {}
 

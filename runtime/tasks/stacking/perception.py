@@ -7,6 +7,11 @@ held-cube convention follows the grid world: a cube the gripper holds (gripper c
 `closed_threshold` and the cube centre within `held_radius_m` of the TCP) is left out of the
 cubes grid and shows only as the end-effector, whose cell comes from the TCP.
 
+Fed by a camera (`camera_aruco`, with `max_age_s` > 0) it also takes `cube_ages`, the seconds
+since each cube was last seen, and publishes no occupancy while any cube's is over `max_age_s`: the
+high level then takes no decision (a trigger waits for an observation made after it) until every
+cube has been seen again, rather than deciding on a cube's remembered place.
+
 The goal channel is the trial's goal, or with `goal_input = true` the goal on its `goal_cells`
 input (a task sequencer's, docs/tasks.md "Goal sequences"): then it also outputs `done`, 1 when the
 cubes grid equals that goal, nothing is held and the gripper is open.
@@ -31,6 +36,7 @@ DEFAULTS = {
     "closed_threshold": 0.1,  # measured closure: ~0 open; a 5 cm cube stops the fingers at 0.24 (Panda)
     "held_radius_m": 0.03,
     "goal_input": False,  # the goal from the `goal_cells` input, not the trial; adds the `done` output
+    "max_age_s": 0.0,  # > 0: a `cube_ages` input (a camera's), and no occupancy while a cube is unseen longer
 }
 _DONE, _NOT_DONE = np.ones(1, dtype=np.float32), np.zeros(1, dtype=np.float32)
 
@@ -64,6 +70,10 @@ class Perception(Node):
         if self.params["goal_input"]:
             self.inputs["goal_cells"] = GOAL_CELLS
             self.outputs["done"] = DONE
+        if self.params["max_age_s"]:
+            from agentpkg.runtime.tasks.stacking.camera_aruco import cube_ages_port
+
+            self.inputs["cube_ages"] = Port(**cube_ages_port())
         self.goal_cells: grid.Goal | None = None
         self._goal_seen: bytes | None = None  # the goal_cells message `goal_cells` was read from
         self.rng = np.random.default_rng(0)
@@ -116,6 +126,9 @@ class Perception(Node):
     def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
         if "cube_positions" not in inputs or "tcp_position" not in inputs:
             return {}  # nothing seen yet
+        if self.params["max_age_s"] and ("cube_ages" not in inputs
+                                         or float(np.max(inputs["cube_ages"])) > self.params["max_age_s"]):
+            return {}  # a cube not seen lately: no grid to decide on
         if self.params["goal_input"]:
             if "goal_cells" not in inputs:
                 return {}  # no goal yet
