@@ -24,7 +24,6 @@ import gymnasium
 import numpy as np
 import pytest
 from gymnasium import spaces
-from typer.testing import CliRunner
 
 import agentpkg
 from agentpkg.client.cli import app as cli_app
@@ -33,14 +32,13 @@ from agentpkg.manifests.manifest import load_manifest
 from agentpkg.manifests.package_io.archive import check_file_kind, read_archive
 from agentpkg.manifests.package_io.archive_stream import pack_files
 from agentpkg.manifests.verify import verify_files
+from tests.byo import RUNNER, cli, trained_once
 from tests.test_docs_console import Shell, Step, block, steps
 
 torch = pytest.importorskip("torch")
 sb3 = pytest.importorskip("stable_baselines3")
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: E402
 
-cli_app._register()
-RUNNER = CliRunner()
 SAMPLES = 1000
 
 
@@ -109,23 +107,7 @@ class Trained:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """Trains each case on first use, once per module (torch on one thread: the machine is shared)."""
-    torch.set_num_threads(1)
-    folder = tmp_path_factory.mktemp("models")
-    cache: dict[str, Trained] = {}
-
-    def get(case: str) -> Trained:
-        if case not in cache:
-            cache[case] = Trained(case, folder)
-        return cache[case]
-
-    return get
-
-
-def cli(*args) -> str:
-    result = RUNNER.invoke(cli_app.app, [str(a) for a in args])
-    assert result.exit_code == 0, f"agentpkg {' '.join(map(str, args))}: {result.output} {result.exception!r}"
-    return result.stdout
+    return trained_once(tmp_path_factory, Trained)
 
 
 def sample(space, n: int, seed: int):

@@ -16,21 +16,19 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 import agentpkg
 import tests.byo_envs  # noqa: F401  (registers the environments)
 from agentpkg.client.cli import app as cli_app
 from agentpkg.client.export import ExportError, export_sb3
 from agentpkg.manifests.manifest import parse_manifest
+from tests.byo import RUNNER, cli, trained_once
 
 torch = pytest.importorskip("torch")
 sb3 = pytest.importorskip("stable_baselines3")
 contrib = pytest.importorskip("sb3_contrib")
 from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack  # noqa: E402
 
-cli_app._register()
-RUNNER = CliRunner()
 ENVS, STEPS = 4, 260  # parity rollouts: 4 environments x 260 steps = 1,040 observations
 MODULE = "tests.byo_envs"
 
@@ -74,21 +72,7 @@ class Trained:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    torch.set_num_threads(1)
-    folder = tmp_path_factory.mktemp("models")
-    cache: dict[str, Trained] = {}
-
-    def get(case: str) -> Trained:
-        if case not in cache:
-            cache[case] = Trained(case, folder)
-        return cache[case]
-    return get
-
-
-def cli(*args) -> str:
-    result = RUNNER.invoke(cli_app.app, [str(a) for a in args])
-    assert result.exit_code == 0, f"agentpkg {' '.join(map(str, args))}: {result.output} {result.exception!r}"
-    return result.stdout
+    return trained_once(tmp_path_factory, Trained)
 
 
 def _raw(inner, i: int):
