@@ -35,6 +35,17 @@ def test_header_round_trip_keeps_values_sequence_and_time():
     assert data[:4] == b"AGPK" and (len(data) - 3 * 4) % 8 == 0  # the payload starts 8-byte aligned
 
 
+@pytest.mark.parametrize("port", [
+    Port(name="rgb", type="image", shape=[48, 64, 3], dtype="uint8", unit="1", encoding="rgb8", layout="HWC"),
+    Port(name="depth", type="image", shape=[48, 64, 1], dtype="uint16", unit="mm", encoding="depth16", layout="HWC"),
+])
+def test_camera_images_travel_in_their_own_dtype(port):
+    image = np.random.default_rng(0).integers(0, 255, port.shape).astype(port.dtype)
+    data = wire.PortEncoder(port).encode(image, episode=0, seq=1, t=0.2)
+    message = wire.PortReader(port, "camera.rgb", port, "world.camera_rgb").decode(data)
+    assert message.value.dtype == np.dtype(port.dtype) and np.array_equal(message.value, image)
+
+
 def test_header_that_does_not_match_the_input_port_is_refused_like_runtime_check():
     data = wire.PortEncoder(target(unit="mm")).encode(np.zeros(3), episode=0, seq=1, t=0.0)
     reader = wire.PortReader(target(), "low.goal", target(), "middle.target")

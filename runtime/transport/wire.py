@@ -21,7 +21,7 @@ from agentpkg.manifests.ports import Port, port_differences
 MAGIC = b"AGPK"
 VERSION = 1
 HEADER = struct.Struct("<4sBBBBIHHQdq")  # magic version dtype ndim flags episode spec_len reserved seq t wall_ns
-DTYPE_CODES = {"float32": 0, "float64": 1, "int32": 2, "int64": 3, "bool": 4}
+DTYPE_CODES = {"float32": 0, "float64": 1, "int32": 2, "int64": 3, "bool": 4, "uint8": 5, "uint16": 6}
 DTYPE_NAMES = {code: name for name, code in DTYPE_CODES.items()}
 ROOT = "agentpkg"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
