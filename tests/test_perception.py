@@ -117,3 +117,17 @@ def test_ports_match_the_high_levels_and_bad_params_are_named():
     with pytest.raises(ConfigError) as error:
         perception(noise=0.1)
     assert "perception.params.noise: unknown parameter (did you mean 'noise_m'?)" in str(error.value)
+
+
+def test_with_a_camera_no_grid_is_published_while_a_cube_is_unconfirmed():
+    """Fed by camera_aruco (max_age_s > 0), perception takes cube_ages and shows the high level nothing
+    while any cube's position has not been confirmed lately: it decides on no remembered place."""
+    node = perception(max_age_s=0.5, noise_m=0.0)
+    assert "cube_ages" in node.inputs and "cube_ages" not in perception().inputs
+    node.reset(Episode(index=0, trial=TRIAL, seed=1))
+    state = grid.GridState(cubes=((0, 0, 0), (1, 2, 0), (2, 1, 0)), ee=(1, 1, 2), held=-1, goal_cells=TRIAL.goal_cells)
+    seen = physical(state, np.random.default_rng(0))
+    fresh, stale = np.zeros(3, np.float32), np.array([0.0, 0.8, 0.0], np.float32)
+    assert "occupancy" in node.step(0.1, {**seen, "cube_ages": fresh}, frozenset({"cube_positions"}))
+    assert node.step(0.2, {**seen, "cube_ages": stale}, frozenset({"cube_positions"})) == {}
+    assert node.step(0.3, seen, frozenset({"cube_positions"})) == {}  # no ages yet: nothing is confirmed
