@@ -14,7 +14,10 @@ pays nothing. The hooks:
   arrives, so the world never steps on an input it should already have;
 - `PerturbedBus` adds the observation noise to the world's messages, drops each message on each
   wire with probability `drop`, and delays the messages from and to the world by the latency;
-- `Push` moves one resting cube mid-episode (called by the world at its sensor rate).
+- `Push` moves one resting cube mid-episode (called by the world at its sensor rate);
+- `CameraDraw` sets, before each episode, the light and image noise the world's camera renders
+  with and where the camera really is (moved and turned off its file's pose, while the camera
+  node keeps believing the file): the camera keys apply only to a world that has a camera.
 
 Each episode draws its streams from its own seed (`Episode.seed`), one stream per purpose, so a
 perturbed run is as reproducible as a plain one, and adding one perturbation does not change the
@@ -54,10 +57,21 @@ KEYS: dict[str, KeySpec] = {
     "cube_mass": KeySpec(1.0, 0.1, 10.0, "x", "cube mass multiplier"),
     "cube_friction": KeySpec(1.0, 0.1, 3.0, "x", "cube lateral friction multiplier"),
     "push": KeySpec(0.0, 0.0, 0.2, "m", "one resting cube moved this far mid-episode"),
+    "light": KeySpec(1.0, 0.0, 3.0, "x", "the room's light (the lamp and the ambient light) times this"),
+    "light_elevation_deg": KeySpec(0.0, 0.0, 90.0, "deg", "the lamp this high above the table, from a side "
+                                                          "drawn per episode (0: the lab's lamp)"),
+    "image_noise": KeySpec(0.0, 0.0, 100.0, "levels", "Gaussian noise on each colour pixel (std, 0..255 levels)"),
+    "camera_offset_mm": KeySpec(0.0, 0.0, 200.0, "mm", "the camera this far off its file's position (a direction "
+                                                       "drawn per episode); the camera node keeps the file's"),
+    "camera_tilt_deg": KeySpec(0.0, 0.0, 20.0, "deg", "the camera's view turned this far off its file's (a direction "
+                                                      "drawn per episode); the camera node keeps the file's"),
 }
-# The suite's standard levels (`runtime perturb`), each alone, then noise and latency together.
+CAMERA_KEYS = ("light", "light_elevation_deg", "image_noise", "camera_offset_mm", "camera_tilt_deg")
+# The suite's standard levels (`runtime perturb`), each alone, then noise and latency together; the
+# camera keys only for a stack whose world has a camera (`has_camera`).
 STANDARD = {"obs_noise": 2.0, "latency_ms": 25.0, "drop": 0.05, "cube_mass": 1.5, "cube_friction": 0.7,
-            "push": 0.04}
+            "push": 0.04, "light": 0.3, "light_elevation_deg": 10.0, "image_noise": 10.0, "camera_offset_mm": 10.0,
+            "camera_tilt_deg": 1.0}
 # The reach agent's training noise per observed port: `randomization.<key>` in its manifest's
 # hyperparameters (runtime.robots.reach_sim.Randomization), with that class's defaults for an
 # agent that does not record it (an IK low level, an agent trained elsewhere).
@@ -119,6 +133,11 @@ def describe(perturbations: dict[str, float]) -> str:
     return ",".join(changed) or "none"
 
 
+def has_camera(stack_spec) -> bool:
+    """Whether a stack's world renders a camera (the PyBullet world's `params.camera`)."""
+    return bool(stack_spec.world.params.get("camera"))
+
+
 def latency_ticks(latency_ms: float, physics_hz: float) -> int:
     # rounded up: a 25 ms latency at 240 Hz is 6 ticks (25 ms), 10 ms is 3 ticks (12.5 ms)
     return math.ceil(latency_ms / 1000.0 * physics_hz - 1e-9)
@@ -152,6 +171,8 @@ class Hooks:
     world: object
     bus: "PerturbedBus | None" = None
     push: "Push | None" = None
+    camera: "CameraDraw | None" = None
+    camera_record: dict | None = None
 
     def plan(self, stack) -> "PerturbedPlan":
         return PerturbedPlan(stack, self)
@@ -163,6 +184,8 @@ class Hooks:
         if self.perturbations["push"] > 0:
             self.push = Push(self.perturbations["push"], np.random.default_rng([episode.seed, 0x9054]))
             self.world.push = self.push
+        if self.camera is not None:
+            self.camera_record = self.camera.mount(self.world, episode.seed)
         return self.bus
 
     def episode_record(self) -> dict:
@@ -172,6 +195,8 @@ class Hooks:
             out.update(messages=self.bus.sent, dropped=self.bus.dropped)
         if self.push is not None:
             out["push"] = self.push.record
+        if self.camera_record:
+            out["camera"] = self.camera_record
         return out
 
 
@@ -208,9 +233,27 @@ def prepare(built, perturbations: dict[str, float]) -> tuple[Hooks | None, dict]
     latency = latency_ticks(P["latency_ms"], built.stack.world.physics_hz)
     if P["latency_ms"] > 0:
         derived["latency_ticks"] = latency
-    if not (noise or latency or P["drop"] > 0 or P["push"] > 0):
+    camera = _camera_draw(built, P)
+    if camera is not None and P["light"] != 1.0:
+        derived["camera_light"] = {"brightness": camera.look.brightness, "ambient": camera.look.ambient}
+    if not (noise or latency or P["drop"] > 0 or P["push"] > 0 or camera is not None):
         return None, derived
-    return Hooks(P, latency, noise, world), derived
+    return Hooks(P, latency, noise, world, camera=camera), derived
+
+
+def _camera_draw(built, P: dict[str, float]) -> "CameraDraw | None":
+    """The camera perturbation of the run, None without one; refused for a world without a camera."""
+    asked = [f"{key}={P[key]:g}" for key in CAMERA_KEYS if P[key] != KEYS[key].default]
+    if not asked:
+        return None
+    camera = getattr(built.world, "camera", None)
+    if camera is None or not hasattr(built.world, "mounted"):
+        raise ConfigError(f"--perturb {','.join(asked)}: the world of stack '{built.stack.name}' ("
+                          f"'{built.stack.world.kind}') renders no camera, so no node would see the light, the "
+                          "image noise or the camera's pose",
+                          hint="The camera keys apply to a stack whose world has a camera (the PyBullet world's "
+                               "params.camera, as in examples/panda_camera_stack.toml); leave them out here.")
+    return CameraDraw(P, camera)
 
 
 class PerturbedPlan(TickPlan):
@@ -356,3 +399,61 @@ class Push:
                                "to": [round(float(v), 4) for v in to]}
                 self.done = True
                 return
+
+
+class CameraDraw:
+    """The camera's light, image noise and mounting for each episode, drawn from its seed.
+
+    `light` scales the lamp's brightness and the ambient light of the default `Look`;
+    `light_elevation_deg` puts the lamp that high above the table at an azimuth drawn per episode;
+    `image_noise` is the std of the colour pixels' noise. `camera_offset_mm` moves the camera (and
+    the point it looks at) that far along a drawn direction; `camera_tilt_deg` turns its optical
+    axis that far towards a drawn direction in the image, the horizon kept level (the camera file's
+    `up`). The world renders through the moved camera; the camera node keeps its file's pose.
+    """
+
+    def __init__(self, P: dict[str, float], camera):
+        from agentpkg.runtime.vision.render import Look
+
+        nominal = Look()
+        self.look = Look(light_direction=nominal.light_direction, brightness=nominal.brightness * P["light"],
+                         ambient=nominal.ambient * P["light"], image_noise=P["image_noise"])
+        self.elevation = math.radians(P["light_elevation_deg"])
+        self.offset = P["camera_offset_mm"] / 1000.0
+        self.tilt = math.radians(P["camera_tilt_deg"])
+        self.camera = camera
+
+    def mount(self, world, seed: int) -> dict:
+        """Sets the world's `look` and `mounted` camera for the episode of `seed`; what was drawn."""
+        from dataclasses import replace
+
+        record: dict = {}
+        look = self.look
+        if self.elevation:
+            azimuth = float(np.random.default_rng([seed, 0x11A7]).uniform(0.0, 2 * math.pi))
+            e = self.elevation
+            look = replace(look, light_direction=(math.cos(e) * math.cos(azimuth), math.cos(e) * math.sin(azimuth),
+                                                  math.sin(e)))
+            record["light_azimuth_deg"] = round(math.degrees(azimuth), 3)
+        world.look = look
+        world.mounted = self.mounted(seed)
+        if world.mounted is not None:
+            record.update(position=[round(float(v), 6) for v in world.mounted.position],
+                          look_at=[round(float(v), 6) for v in world.mounted.spec.pose.look_at])
+        return record
+
+    def mounted(self, seed: int):
+        """The camera where it really is in the episode of `seed` (None: where its file says)."""
+        if not (self.offset or self.tilt):
+            return None
+        cam = self.camera
+        position = cam.position.copy()
+        ahead = np.subtract(cam.spec.pose.look_at, cam.position)
+        if self.offset:
+            direction = np.random.default_rng([seed, 0x0FF5]).normal(size=3)
+            position = position + self.offset * direction / np.linalg.norm(direction)
+        if self.tilt:
+            towards = float(np.random.default_rng([seed, 0x7117]).uniform(0.0, 2 * math.pi))
+            side = math.cos(towards) * cam.R[:, 0] + math.sin(towards) * cam.R[:, 1]
+            ahead = np.linalg.norm(ahead) * (math.cos(self.tilt) * cam.R[:, 2] + math.sin(self.tilt) * side)
+        return cam.moved(position, position + ahead)

@@ -1,10 +1,13 @@
 """`runtime perturb STACK...`: the standard robustness suite, one row per perturbation, same trials.
 
 Rows (`runtime.perturb.STANDARD`): none; each perturbation alone at its standard level; a push
-into the neighbouring cell (one workspace pitch); observation noise and latency together. Every
-row runs the same random trials (the first N of the same draw). Three rows have targets
-(docs/robustness.md) and may run more episodes (`--target-episodes`). `--write-doc` writes the
-results as markdown with the command that made them, the date and the machine.
+into the neighbouring cell (one workspace pitch); observation noise and latency together; for a
+stack whose world has a camera, the camera's perturbations too (each alone, a dim room with image
+noise, a camera both moved and turned). Every row runs the same random trials (the first N of the
+same draw). Three rows have targets (docs/robustness.md) and may run more episodes
+(`--target-episodes`). `--write-doc` writes the results as markdown, each stack's table with the
+command that made it, the date and the machine; the tables of other stacks already in the file
+are kept, so a run over some stacks updates theirs.
 """
 from __future__ import annotations
 
@@ -38,18 +41,27 @@ TARGETS = {"none": 0.99, "obs_noise+latency": 0.95, "push": 0.90, "push_cell": 0
 PHYSICAL = ("drop", "cube_mass", "cube_friction", "push")  # applied by the world to its bodies, if it can
 
 
-def conditions(pitch: float, supports: frozenset[str] = frozenset(PHYSICAL)) -> list[tuple[str, dict[str, float]]]:
+def conditions(pitch: float, supports: frozenset[str] = frozenset(PHYSICAL),
+               camera: bool = False) -> list[tuple[str, dict[str, float]]]:
     """The suite's rows for a stack whose world applies the perturbations `supports` (its
     `WorldInfo.perturbations`): a row needing a physical one it lacks is left out (a grid world has no
-    cubes to weigh or push, and no time limit)."""
+    cubes to weigh or push, and no time limit); the camera's rows only where the world has a camera."""
     from agentpkg.runtime import perturb
 
+    S = perturb.STANDARD
     rows = [("none", {})]
-    rows += [(key, {key: value}) for key, value in perturb.STANDARD.items()]
-    rows.insert(rows.index(("push", {"push": perturb.STANDARD["push"]})) + 1, ("push_cell", {"push": pitch}))
-    rows.append(("obs_noise+latency", {"obs_noise": perturb.STANDARD["obs_noise"],
-                                       "latency_ms": perturb.STANDARD["latency_ms"]}))
-    return [(name, v) for name, v in rows if set(v) & set(PHYSICAL) <= set(supports)]
+    rows += [(key, {key: value}) for key, value in S.items()]
+    rows.insert(rows.index(("push", {"push": S["push"]})) + 1, ("push_cell", {"push": pitch}))
+    rows.append(("obs_noise+latency", {"obs_noise": S["obs_noise"], "latency_ms": S["latency_ms"]}))
+    rows += [(name, {key: S[key] for key in keys}) for name, keys in CAMERA_ROWS.items()]
+    cameras = set(perturb.CAMERA_KEYS)
+    needs_world = set(PHYSICAL) | cameras
+    return [(name, v) for name, v in rows
+            if set(v) & needs_world <= set(supports) and (camera or not set(v) & cameras)]
+
+
+# the camera's perturbations together: a dim room with image noise, a camera both moved and turned
+CAMERA_ROWS = {"light+image_noise": ("light", "image_noise"), "camera_offset+tilt": ("camera_offset_mm", "camera_tilt_deg")}
 
 
 def failure_kind(reason: str) -> str:
@@ -109,6 +121,7 @@ def perturb_suite(
     drawn = tuple(s.strip() for s in shapes.split(",") if s.strip())
     from agentpkg.manifests.package_io.files import write_atomic
     from agentpkg.manifests.stack import load_stack
+    from agentpkg.runtime import perturb
     from agentpkg.runtime.registry_nodes import world_info
     from agentpkg.runtime.tasks import task_of
     from agentpkg.runtime.tasks.stacking import grid
@@ -121,7 +134,7 @@ def perturb_suite(
     for stack in stacks:
         spec = load_stack(stack)[0]
         pitch = task_of(spec).workspace_of(spec, str(stack)).pitch
-        rows = conditions(pitch, world_info(spec.world.kind).perturbations)
+        rows = conditions(pitch, world_info(spec.world.kind).perturbations, camera=perturb.has_camera(spec))
         if only:
             wanted = [w.strip() for w in only.split(",") if w.strip()]
             names = [name for name, _ in rows]
@@ -154,7 +167,8 @@ def perturb_suite(
               "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
               "stacks": results}
     if write_doc:
-        write_atomic(write_doc, robustness_doc(result).encode())
+        earlier = write_doc.read_text(encoding="utf-8") if write_doc.is_file() else None
+        write_atomic(write_doc, robustness_doc(result, earlier).encode())
     if json_out:
         print_json(result)
         return
@@ -204,18 +218,17 @@ def suite_table(stack: dict) -> Table:
     return table
 
 
-def robustness_doc(result: dict) -> str:
-    """docs/robustness.md's results section: one table per stack, then how they were made."""
-    lines = ["# Robustness: the standard perturbation suite", "",
-             "Written by `runtime perturb --write-doc` (do not edit by hand; the text after the tables is in",
-             "`runtime/cli/perturb.py`). What each perturbation does, and why the standard levels, is below.", "",
-             f"Made with: `{result['command']}`  ",
-             f"on {result['date']}, {result['machine']}; seed {result['seed']}, goal shapes: "
-             f"{', '.join(result['shapes'])}.", ""]
+def robustness_doc(result: dict, earlier: str | None = None) -> str:
+    """docs/robustness.md: one table per stack, each with how it was made, then what the perturbations
+    are. The tables of stacks this run did not cover are kept from `earlier` (the file as it was)."""
+    made = [f"Made with: `{result['command']}`  ",
+            f"on {result['date']}, {result['machine']}; seed {result['seed']}, goal shapes: "
+            f"{', '.join(result['shapes'])}.", ""]
+    sections = stack_sections(earlier) if earlier else {}
     for stack in result["stacks"]:
-        lines += [f"## {stack['stack']}", "",
-                  "| condition | perturbations | success | target | decisions / episode | sim s / episode | failures |",
-                  "|---|---|---|---|---|---|---|"]
+        lines = [f"## {stack['stack']}", "", *made,
+                 "| condition | perturbations | success | target | decisions / episode | sim s / episode | failures |",
+                 "|---|---|---|---|---|---|---|"]
         for row in stack["rows"]:
             target = "" if row["target"] is None else \
                 f"≥ {100 * row['target']:.0f}% {'met' if row['met'] else '**missed**'}"
@@ -224,9 +237,22 @@ def robustness_doc(result: dict) -> str:
             lines.append(f"| {row['condition']} | `{row['perturbations']}`{pushed} | {100 * row['success_rate']:.0f}% "
                          f"({row['successes']}/{row['episodes']}) | {target} | {row['mean_decisions']} | "
                          f"{row['mean_sim_time_s']} | {failures.replace('|', '/')} |")
-        lines.append("")
-    lines += [line for line in DOC_TAIL.splitlines()]
-    return "\n".join(lines) + "\n"
+        sections[stack["stack"]] = "\n".join(lines) + "\n"
+    head = ["# Robustness: the standard perturbation suite", "",
+            "Written by `runtime perturb --write-doc` (do not edit by hand; the text after the tables is in",
+            "`runtime/cli/perturb.py`; a run over some stacks replaces their tables and keeps the others').",
+            "What each perturbation does, and why the standard levels, is below.", ""]
+    return "\n".join(head) + "\n" + "\n".join(sections.values()) + "\n" + DOC_TAIL.rstrip("\n") + "\n"
+
+
+def stack_sections(text: str) -> dict[str, str]:
+    """A robustness doc's stack sections (`## STACK` up to the next heading), by stack, in order."""
+    tail = DOC_TAIL.splitlines()[0]
+    sections: dict[str, str] = {}
+    for block in re.split(r"(?m)^(?=## )", text.split(tail)[0]):
+        if block.startswith("## "):
+            sections[block.splitlines()[0][3:].strip()] = block.rstrip("\n") + "\n"
+    return sections
 
 
 DOC_TAIL = """## What each perturbation does
@@ -244,11 +270,24 @@ one stream per purpose.
 | `cube_mass=M` | 0.1-10 | the cubes' mass times M |
 | `cube_friction=F` | 0.1-3 | the cubes' lateral friction coefficient times F (PyBullet multiplies the two bodies' coefficients: cube on table or finger ×F, cube on cube ×F²) |
 | `push=D` | 0-0.2 m | once per episode, at a drawn time 1-6 s in (or the first moment after it) while the gripper is open and holds nothing, one cube resting on the table, with nothing on it, not in a goal cell and at least 12 cm from the TCP (or with the TCP 10 cm above the cube tops) is set D metres along a drawn grid axis (to a spot within a pitch + 3 cm of the workspace centre, clear of the other cubes and the TCP), at rest |
+| `light=B` | 0-3 | camera stacks: the room's light times B, the lamp's brightness and the ambient light both (0.3: a dim room; 0: dark) |
+| `light_elevation_deg=E` | 0-90° | camera stacks: the lamp E° above the table, from an azimuth drawn per episode (0, the default: the lab's lamp, 54° up from the front right) |
+| `image_noise=N` | 0-100 | camera stacks: Gaussian noise of std N (in 0..255 levels) on every colour pixel of every frame, clipped to 0..255 |
+| `camera_offset_mm=D` | 0-200 mm | camera stacks: the camera renders from D mm off its file's position (a direction drawn per episode, its view moved with it), while the camera node keeps believing the file |
+| `camera_tilt_deg=A` | 0-20° | camera stacks: the camera's optical axis turned A° off its file's (towards a direction in the image drawn per episode, the horizon kept level), while the camera node keeps believing the file |
 
 Standard levels (`runtime.perturb.STANDARD`): twice the noise the reach agents trained on; 25 ms
 each way, about a networked controller's hop plus a camera pipeline; 5% of messages lost; a cube
 half again as heavy and 30% slicker than the nominal beech cube (87.5 g, μ 0.65); a push of 4 cm,
 within its cell, and one of a workspace pitch, into the neighbouring cell.
+
+The camera keys are refused for a stack whose world has no camera (nothing would see them), and
+the suite runs their rows only for a stack whose world has one (`params.camera`): a third of the
+lab's light, a dim room; the lamp 10° above the table, from the side; image noise of 10 levels, a
+cheap webcam's; the camera 1 cm off and 1° turned from where its file says, a mount knocked or a
+calibration a little off; and two rows together, a dim room with the noise a camera's gain adds
+there, and a camera both moved and turned. `runtime calibrate` measures where the camera really
+is (docs/perception.md, "Calibration").
 
 A push of a few cm leaves the cube off-centre in its cell (perception's grid is unchanged; the
 middle level aims its descent at the cube where it is). A push of a pitch moves it into the

@@ -9,7 +9,10 @@ hides in the physics world. The depth buffer becomes metres along the optical ax
 camera file's noise (per pixel, growing with the square of the distance, as a stereo camera's).
 
 `Look` is what the perturbations change (runtime/perturb.py): the light's direction and
-brightness and the image noise; the default is a plain lit lab.
+brightness and the image noise; the default is a plain lit lab. `aim(camera)` mounts the rig's
+camera elsewhere (a miscalibration perturbation moves it while the detector keeps the file's
+pose). Depth noise and image noise draw from their own streams of the episode's seed, so adding
+image noise leaves the depth noise as it was.
 """
 from __future__ import annotations
 
@@ -54,13 +57,20 @@ class CameraRig:
             p.changeVisualShape(body, -1, textureUniqueId=p.loadTexture(atlas, physicsClientId=c),
                                 rgbaColor=[1, 1, 1, 1], physicsClientId=c)
             self.cubes.append(body)
+        self.aim(camera)
+        self.rng = np.random.default_rng(seed)
+        self.image_rng = np.random.default_rng([seed, 0x1A6E])
+
+    def aim(self, camera: CameraModel) -> None:
+        """Renders through `camera` from now on: its mounting pose and its K."""
+        self.camera = camera
         self.view = camera.view_matrix(self.frames.to_world)
         self.projection = camera.projection_matrix()
-        self.rng = np.random.default_rng(seed)
 
     def seed(self, seed: int) -> None:
-        """The noise stream of an episode (depth and image noise are reproducible per episode seed)."""
+        """The noise streams of an episode (depth and image noise are reproducible per episode seed)."""
         self.rng = np.random.default_rng([seed, 0xCA3E])
+        self.image_rng = np.random.default_rng([seed, 0x1A6E])
 
     def render(self, pose: scene.Pose) -> tuple[np.ndarray, np.ndarray]:
         """(colour uint8 [H, W, 3], depth float32 [H, W, 1] in metres) of the scene in `pose`."""
@@ -76,7 +86,7 @@ class CameraRig:
             lightAmbientCoeff=look.ambient, shadow=0, physicsClientId=c)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[..., :3]
         if look.image_noise:
-            noisy = rgb + self.rng.normal(0.0, look.image_noise, rgb.shape)
+            noisy = rgb + self.image_rng.normal(0.0, look.image_noise, rgb.shape)
             rgb = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
         else:
             rgb = rgb.copy()

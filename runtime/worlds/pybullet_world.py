@@ -116,7 +116,11 @@ class PyBulletWorld(WorldNode):
             self.outputs["camera_depth"] = Port(**self.camera.depth_port("camera_depth"))
             self.camera_every = max(self.every, round(context.physics_hz / self.camera.rate_hz / self.every) * self.every)
         self.rig = None  # runtime.vision.render.CameraRig, made at the first reset
-        self.look = None  # runtime.vision.render.Look: what a lighting or image-noise perturbation sets
+        # What a camera perturbation (runtime.perturb) sets before each reset: the light and image noise
+        # (runtime.vision.render.Look), and the camera as mounted (a CameraModel off its file's pose, while
+        # the camera node keeps the file's); None: the plain lab and the camera where its file says
+        self.look = None
+        self.mounted = None
         self.inputs = {"joint_velocity_targets": Port(**action_port(self.model)), "gripper": Port(**gripper_port())}
         self.client: int | None = None
         self.sim: RobotSim | None = None
@@ -188,10 +192,12 @@ class PyBulletWorld(WorldNode):
         self.closed = False
         first = {**self._publish(), "goal_cells": grid.goal_grid(episode.trial.goal_cells)}
         if self.camera is not None:
-            if self.rig is None:
-                from agentpkg.runtime.vision.render import CameraRig
+            from agentpkg.runtime.vision.render import CameraRig, Look
 
-                self.rig = CameraRig(self.model, self.workspace.cube_size, self.camera, self.look)
+            if self.rig is None:
+                self.rig = CameraRig(self.model, self.workspace.cube_size, self.camera)
+            self.rig.look = self.look or Look()
+            self.rig.aim(self.mounted or self.camera)
             self.rig.seed(episode.seed)
             first.update(self._camera_frame())
         return first
@@ -322,5 +328,8 @@ def make(context: NodeContext) -> PyBulletWorld:
     return PyBulletWorld(context)
 
 
-# a drop, a cube's mass and friction, a push: runtime.perturb applies them to this world's bodies
-WORLD = WorldInfo(make, perturbations=frozenset({"drop", "cube_mass", "cube_friction", "push"}))
+# a drop, a cube's mass and friction, a push: runtime.perturb applies them to this world's bodies; the
+# camera's light, image noise and mounting to its camera (a world with one)
+WORLD = WorldInfo(make, perturbations=frozenset({"drop", "cube_mass", "cube_friction", "push", "light",
+                                                 "light_elevation_deg", "image_noise", "camera_offset_mm",
+                                                 "camera_tilt_deg"}))
