@@ -27,6 +27,7 @@ from agentpkg.runtime.tasks.stacking.trial import Trial
 from agentpkg.runtime.vision.camera_file import load_camera
 from agentpkg.runtime.vision.detect import CubeDetector
 from agentpkg.runtime.vision.render import CameraRig, Look
+from tests.test_perturb import ARM_STACK
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 TRIAL = Trial(cubes=((0, 0), (1, 0), (2, 1)), goal=(1, 1))
@@ -34,40 +35,25 @@ SIZE = 0.05
 runner = CliRunner()
 _register()
 
-# The world with its camera, the camera node watching it, and the arm held at home (middle + IK)
-CAMERA_NODE = """
+# test_perturb's arm (the middle level holding it at home with the IK node), and for the camera stack the
+# world's camera with the camera node watching it, the middle level taking the cubes from that node
+CAMERA = """
 [nodes.camera]
 logic = "camera_aruco"
 rate_hz = 10.0
 [nodes.camera.params]
 camera = "realsense_d435"
-"""
-ARM = """
-[nodes.middle]
-logic = "stacking_middle"
-rate_hz = 40.0
-[nodes.low]
-logic = "ik"
-rate_hz = 40.0
-"""
-ARM_WIRES = [("world.tcp_position", "middle.tcp_position"), ("middle.target", "low.goal"),
-             ("world.joint_positions", "low.joint_positions"), ("world.joint_velocities", "low.joint_velocities"),
-             ("world.tcp_position", "low.tcp_position"), ("world.tcp_z_axis", "low.tcp_z_axis"),
-             ("world.dt", "low.dt"), ("low.joint_velocity_targets", "world.joint_velocity_targets"),
-             ("middle.gripper", "world.gripper")]
-CAMERA_WIRES = [("world.camera_rgb", "camera.rgb"), ("world.camera_depth", "camera.depth"),
-                ("world.gripper_state", "camera.gripper_state"), ("world.tcp_position", "camera.tcp_position"),
-                ("camera.cube_positions", "middle.cube_positions")]
+""" + "".join(f'[[wires]]\nfrom = "{a}"\nto = "{b}"\n' for a, b in [
+    ("world.camera_rgb", "camera.rgb"), ("world.camera_depth", "camera.depth"),
+    ("world.gripper_state", "camera.gripper_state"), ("world.tcp_position", "camera.tcp_position")])
 
 
 def camera_arm(tmp_path, camera: bool = True) -> Path:
     """The stack file: with the camera and its node, or without (the middle level sees the truth)."""
-    wires = ARM_WIRES + (CAMERA_WIRES if camera else [("world.cube_positions", "middle.cube_positions")])
-    text = "\n".join([
-        'name = "camera_arm"', "[world]", 'kind = "pybullet"', 'robot = "panda"', "physics_hz = 240.0",
-        "[world.params]", "time_limit_s = 0.5", 'camera = "realsense_d435"' if camera else "",
-        CAMERA_NODE if camera else "", ARM,
-        *(f'[[wires]]\nfrom = "{a}"\nto = "{b}"' for a, b in wires)]) + "\n"
+    text = ARM_STACK.replace('name = "arm_only"', 'name = "camera_arm"').replace("{limit}", "0.5")
+    if camera:
+        text = text.replace("time_limit_s = 0.5", 'time_limit_s = 0.5\ncamera = "realsense_d435"').replace(
+            'from = "world.cube_positions"', 'from = "camera.cube_positions"') + CAMERA
     path = tmp_path / ("camera_arm.toml" if camera else "arm.toml")
     path.write_text(text)
     return path
