@@ -56,6 +56,7 @@ FAR_M = 0.025  # a sighting this far off could round to another level: listed ap
 @dataclass
 class Detection:
     sightings: int = 0
+    in_sight: int = 0  # a tag of the cube wholly in the camera's line of sight
     detected: int = 0
     hidden: int = 0  # missed, no tag in line of sight
     failed: int = 0  # missed with a tag in line of sight
@@ -229,6 +230,7 @@ def _detection(robot: str, stack: str, camera) -> Detection:
                 found.by_phase[phase][1] += 1
                 rotation = np.array(p.getMatrixFromQuaternion(p.getQuaternionFromEuler([0, 0, yaw]))).reshape(3, 3)
                 sight = _in_sight(camera, depth, centre, rotation, ws.cube_size / 2)
+                found.in_sight += sight is not None
                 if cube in sightings:
                     error = float(np.linalg.norm(sightings[cube].position - centre))
                     found.detected += 1
@@ -256,11 +258,10 @@ def _ground_truth_errors(count: int) -> list[float]:
 
 
 def _detection_results(robot: str, found: Detection) -> list[Result]:
-    n = found.sightings
-    visible = n - found.hidden
+    n, visible = found.sightings, found.in_sight
     phases = ", ".join(f"{phase} {d}/{s}" for phase, (d, s) in found.by_phase.items())
     rate = Result(f"{robot}: cubes detected per sighting", 100 * found.detected / n, "%", 100 * visible / n,
-                  "not hidden", found.detected / visible if visible else 0.0,
+                  "a tag in line of sight", found.detected / visible if visible else 0.0,
                   note=f"{SCENES} scenes, {n} sightings: {found.detected} detected, missed {found.hidden} hidden "
                        f"(no tag in line of sight) and {found.failed} failed (a tag in sight; "
                        f"{found.failed_oblique} of them at over 70°); {found.through} detected partly covered; "

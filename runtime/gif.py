@@ -10,9 +10,10 @@ that draws itself (the GUI, `visual_meshes = true`) or has no mirror is pictured
 
 A world with an RGB-D camera (`world.camera`, the PyBullet world's `camera` param) gets the
 camera's view beside each frame (`CameraView`): a `CameraRig` put in the same recorded pose
-renders what the camera saw, at the camera's own resolution and with the world's light
-(`world.look`), the tags the detector finds there are outlined in `OUTLINE`, and the picture is
-scaled to the frame's height. The camera's view costs a full-size render and a tag search per frame
+renders what the camera saw, at the camera's own resolution, with the light and the mounting the
+episode's perturbations gave the world (`world.look`, `world.mounted`, recorded with each pose),
+the tags the detector finds there are outlined in `OUTLINE`, and the picture is scaled to the
+frame's height. The camera's view costs a full-size render and a tag search per frame
 (~70 ms at 640x480), after the run like the rest.
 
 All frames share one palette, taken from the first frame: the scene's colours never change, and
@@ -45,6 +46,7 @@ class GifRecorder:
         self.spec = world.mirror_spec() if hasattr(world, "mirror_spec") else None
         self.camera = CameraView.of(world)
         self.poses: list = []  # with a mirror or a camera: what each frame shows, drawn at `save`
+        self.looks: list = []  # with a camera: its light and mounting at each frame
         self.frames: list[Image.Image] = []  # without a mirror: the world's own pictures
 
     @property
@@ -54,14 +56,15 @@ class GifRecorder:
     def on_tick(self, tick: int) -> None:
         if tick % self.every or self.count >= self.max_frames:
             return
-        if self.spec is not None:
-            self.poses.append(self.world.pose())
-            return
-        frame = self.world.frame()
-        if frame is not None:
+        if self.spec is None:
+            frame = self.world.frame()
+            if frame is None:
+                return
             self.frames.append(Image.fromarray(np.asarray(frame, dtype=np.uint8)[..., :3]))
-            if self.camera is not None:
-                self.poses.append(self.world.pose())
+        if self.spec is not None or self.camera is not None:
+            self.poses.append(self.world.pose())
+        if self.camera is not None:
+            self.looks.append(self.camera.look_of(self.world))
 
     def save(self, path: Path) -> int:
         """Writes the GIF (atomically) and returns its number of frames; 0 and no file without frames."""
@@ -74,7 +77,7 @@ class GifRecorder:
         scenes = self.frames or self._mirrored()
         if self.camera is None:
             return scenes
-        views = self.camera.draw(self.poses, scenes[0].height)
+        views = self.camera.draw(self.poses, self.looks, scenes[0].height)
         return [beside(frame, Image.fromarray(view)) for frame, view in zip(scenes, views)]
 
     def _mirrored(self) -> list[Image.Image]:
@@ -90,30 +93,38 @@ class GifRecorder:
 class CameraView:
     """A world camera's view of recorded poses, rendered as the world renders it, found tags outlined."""
 
-    def __init__(self, model, cube_size: float, camera, look=None):
-        self.model, self.cube_size, self.camera, self.look = model, cube_size, camera, look
+    def __init__(self, model, cube_size: float, camera):
+        self.model, self.cube_size, self.camera = model, cube_size, camera
 
     @classmethod
     def of(cls, world) -> CameraView | None:
         camera = getattr(world, "camera", None)
         if camera is None:
             return None
-        return cls(world.model, world.workspace.cube_size, camera, getattr(world, "look", None))
+        return cls(world.model, world.workspace.cube_size, camera)
 
-    def draw(self, poses: list, height: int) -> list[np.ndarray]:
-        """One RGB picture [height, width scaled alike, 3] per pose."""
+    @staticmethod
+    def look_of(world) -> tuple:
+        """(light and image noise, the camera as mounted) the world renders with now; None for the defaults."""
+        return getattr(world, "look", None), getattr(world, "mounted", None)
+
+    def draw(self, poses: list, looks: list, height: int) -> list[np.ndarray]:
+        """One RGB picture [height, width scaled alike, 3] per pose, each with its light and mounting."""
         import cv2
 
         from agentpkg.runtime.vision.detect import CubeDetector
-        from agentpkg.runtime.vision.render import CameraRig
+        from agentpkg.runtime.vision.render import CameraRig, Look
 
-        rig = CameraRig(self.model, self.cube_size, self.camera, self.look)
+        rig = CameraRig(self.model, self.cube_size, self.camera)
         detector = CubeDetector(self.camera, self.cube_size)
         scale = height / self.camera.height
         size = (max(1, round(self.camera.width * scale)), height)
         views = []
         try:
-            for pose in poses:
+            for pose, (look, mounted) in zip(poses, looks):
+                rig.look = look or Look()
+                if (mounted or self.camera) is not rig.camera:
+                    rig.aim(mounted or self.camera)
                 rgb, _ = rig.render(pose)
                 small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
                 outlines = [np.rint(corners * scale).astype(np.int32) for _, corners in detector.tags(rgb)]
@@ -137,7 +148,7 @@ def encode(frames: list[Image.Image], fps: float, reserved: tuple[tuple[int, int
     """One looping GIF of RGB frames, mapped to the first frame's palette (plus the `reserved` colours)."""
     palette = frames[0].quantize(colors=PALETTE_COLOURS - len(reserved), method=Image.Quantize.MEDIANCUT)
     if reserved:
-        colours = palette.getpalette()[:3 * (PALETTE_COLOURS - len(reserved))]
+        colours = (palette.getpalette() or [])[:3 * (PALETTE_COLOURS - len(reserved))]
         palette = Image.new("P", (1, 1))
         palette.putpalette(colours + [v for colour in reserved for v in colour])
     frames = [frame.quantize(palette=palette, dither=Image.Dither.NONE) for frame in frames]

@@ -58,6 +58,8 @@ RUN_BY: dict[tuple[str, str], str] = {
                        "## 6. Load it from Python", "## 7. Evaluate the installed agent",
                        "## 8. An image agent: a CNN on frames of your own environment",
                        "## 9. A recurrent agent: RecurrentPPO", "## What else the exporter takes")},
+    ("docs/perception.md", "agentpkg publish agents/high_stacking"):
+        "tests/test_camera_gif.py::test_the_camera_stack_run_docs_perception_md_shows_runs_as_printed",
     ("docs/python-api.md", 'agent = agentpkg.load("agents/low_reach_ur5e")'):
         "tests/test_python_api_page.py::test_the_python_api_session_runs_as_printed",
     ("docs/composites.md", "## Walk-through"): "tests/test_composites_walkthrough.py::test_the_composites_walkthrough_runs_as_printed",
