@@ -258,3 +258,24 @@ def test_the_camera_stack_builds_the_tower_in_physics(camera_agents, stack):
     finally:
         loaded.built.close()
     assert result.success, result.failure
+
+
+def test_a_carried_cube_in_view_is_where_the_fingers_are_even_between_frames(rig):
+    node = _node()
+    poses = [((0.5, 0.0, SIZE / 2), (0, 0, 0, 1)), ((0.36, -0.14, SIZE / 2), (0, 0, 0, 1)),
+             ((0.64, 0.14, SIZE / 2), (0, 0, 0, 1))]
+    closed, opened = np.array([0.5], np.float32), np.zeros(1, np.float32)
+    frame = dict(zip(("rgb", "depth"), rig.render((rig.home, poses))))
+    node.step(0.0, {**frame, "gripper_state": opened, "tcp_position": np.array([0.3, 0.3, 0.3], np.float32)},
+              frozenset({"rgb"}))
+    tcp = np.array(poses[0][0], np.float32)
+    node.step(0.2, {**frame, "gripper_state": closed, "tcp_position": tcp}, frozenset({"rgb"}))  # closes on cube 0
+    lifted = tcp + np.array([0.0, 0.0, 0.12], np.float32)  # carried up 12 cm: a jump the filter would doubt
+    poses[0] = (tuple(lifted.tolist()), (0, 0, 0, 1))
+    frame = dict(zip(("rgb", "depth"), rig.render((rig.home, poses))))
+    out = node.step(0.4, {**frame, "gripper_state": closed, "tcp_position": lifted}, frozenset({"rgb"}))
+    assert np.allclose(out["cube_positions"][0], lifted) and out["cube_ages"][0] == 0.0
+    moving = lifted + np.array([0.05, 0.0, 0.0], np.float32)
+    between = node.step(0.5, {**frame, "gripper_state": closed, "tcp_position": moving}, frozenset({"tcp_position"}))
+    assert np.allclose(between["cube_positions"][0], moving)  # no new frame: the carried cube moved with the TCP
+    assert node.step(0.6, {**frame, "gripper_state": opened, "tcp_position": moving}, frozenset({"tcp_position"})) == {}

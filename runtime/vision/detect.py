@@ -8,8 +8,10 @@ For each tag found (runtime/vision/markers.py names its cube and face):
 2. With depth, the tag's face is measured: the depth pixels inside the tag (its corners pulled
    halfway to its centre) back-projected through K, their mean a point on the face and their
    plane's normal the face's. Of IPPE's two solutions the one whose normal agrees with it is
-   kept; a tag whose depth and pose disagree by more than 3 cm (a glint, a finger in front) is
-   dropped. Without depth, the solution with the smaller reprojection error and its own position.
+   kept; a tag whose depth point and pose lie more than 1 cm apart across the line of sight (a
+   finger in front, depth pixels off the face) is dropped. Along the line of sight they may differ
+   by centimetres (IPPE's distance to a small tag is that uncertain; the depth's is the one used).
+   Without depth, the solution with the smaller reprojection error and its own position.
 3. The cube's centre is the point on the face less half a cube along the face's outward normal,
    moved to base_link with the camera's extrinsics; a cube seen by several tags takes their median.
 
@@ -24,7 +26,9 @@ import numpy as np
 from agentpkg.runtime.vision import markers
 from agentpkg.runtime.vision.camera_file import CameraModel
 
-DEPTH_AGREEMENT_M = 0.03  # a tag whose depth and pose disagree by more is dropped
+# a tag whose depth point and pose lie further apart across the line of sight is dropped. Along it they
+# may disagree by centimetres: a 16-27 px tag's IPPE distance is that uncertain, and depth's is not
+DEPTH_AGREEMENT_M = 0.01
 _GRID = np.linspace(-1.0, 1.0, 5)
 
 
@@ -80,7 +84,9 @@ class CubeDetector:
             return positions[best] - normals[best] * self.half
         point, normal = face
         best = int(np.argmax([float(n @ normal) for n in normals]))
-        if np.linalg.norm(positions[best] - point) > DEPTH_AGREEMENT_M:
+        ray = point / np.linalg.norm(point)
+        apart = positions[best] - point
+        if np.linalg.norm(apart - (apart @ ray) * ray) > DEPTH_AGREEMENT_M:
             return None
         return point - normal * self.half
 

@@ -8,12 +8,14 @@ writes them). What it does when it cannot see:
 
 - a cube it has never seen: nothing is published (no `cube_positions` before every cube was seen
   once), so nobody downstream acts on a guess;
+- the cube in the hand: when the gripper closes, the cube nearest the TCP within `held_radius_m`
+  (seen now, or remembered there) is carried, and is reported at the TCP, seen or hidden, between
+  frames too, until the gripper opens (where it was set down) or a sighting shows it away from the
+  fingers (a grasp that missed);
 - a cube hidden now (the arm in front, its tags edge-on): its last seen centre is kept, and
   `cube_ages` says for how long that centre has not been confirmed. It is confirmed by a sighting,
   and also while the gripper stays open (`gripper_state` under `closed_threshold`): an open
-  gripper carries nothing, so a cube the hovering arm hides is where it was last seen. A hidden cube
-  within `held_radius_m` of the TCP while the gripper is closed is the one in the hand: it is where
-  the TCP is (as perception's held-cube rule has it), and stays there when the gripper opens. While
+  gripper carries nothing, so a cube the hovering arm hides is where it was last seen. While
   the gripper is closed, a hidden cube within `disturb_radius_m` of the TCP (the fingers or the
   carried cube may touch it: the tower a cube is set down on) ages until it is seen again. Perception wired to `cube_ages`
   withholds the occupancy while any age is over its `max_age_s`, so the high level never decides
@@ -96,52 +98,57 @@ class CameraAruco(Node):
         return {}
 
     def step(self, t: float, inputs: dict[str, np.ndarray], new: frozenset[str]) -> dict[str, np.ndarray]:
-        if "rgb" not in new:
-            return {}
-        sightings = self.detector.detect(inputs["rgb"], inputs.get("depth"))
         closed = float(np.asarray(inputs.get("gripper_state", [1.0])).reshape(-1)[0]) >= self.params["closed_threshold"]
         tcp = np.asarray(inputs["tcp_position"], dtype=float).reshape(3) if "tcp_position" in inputs else None
+        if not closed:
+            self.held = None
+        if "rgb" not in new:  # between frames only the carried cube moves: with the fingers
+            if self.held is None or tcp is None:
+                return {}
+            self.seen[self.held], self.when[self.held] = tcp, t
+            return self._published(t)
+        sightings = self.detector.detect(inputs["rgb"], inputs.get("depth"))
+        if closed and tcp is not None and self.held is None:
+            self.held = self._closed_on(sightings, tcp)
         if closed:  # what the fingers or the carried cube may have touched (all of them, without a TCP)
             near = np.ones(CUBES, dtype=bool) if tcp is None else \
                 np.linalg.norm(self.seen - tcp, axis=1) <= self.params["disturb_radius_m"]
             self.disturbed |= near
         for cube, sighting in sightings.items():
             position = sighting.position
-            if np.isfinite(self.when[cube]) and np.linalg.norm(position - self.seen[cube]) > self.params["max_jump_m"]:
+            if cube == self.held and tcp is not None:
+                if np.linalg.norm(position - tcp) <= self.params["held_radius_m"]:
+                    continue  # carried: at the TCP (below)
+                self.held = None  # seen away from the fingers: not carried (a grasp that missed)
+            elif np.isfinite(self.when[cube]) and np.linalg.norm(position - self.seen[cube]) > self.params["max_jump_m"]:
                 earlier = self.doubt.pop(cube, None)
                 if earlier is None or np.linalg.norm(position - earlier) > self.params["max_jump_m"]:
                     self.doubt[cube] = position  # one frame is not enough for a jump
                     continue
             self.doubt.pop(cube, None)
             self.seen[cube], self.when[cube], self.disturbed[cube] = position, t, False
+        if self.held is not None and tcp is not None:
+            self.seen[self.held], self.when[self.held], self.disturbed[self.held] = tcp, t, False
         self._covered(t, set(sightings))
-        if not closed:
-            self.held = None
-        if closed and tcp is not None:
-            self._in_hand(t, set(sightings), tcp)
         undisturbed = ~self.disturbed & np.isfinite(self.when)
         self.when[undisturbed] = t  # hidden with the gripper open since: where it was seen
+        return self._published(t)
+
+    def _published(self, t: float) -> dict[str, np.ndarray]:
         if not np.all(np.isfinite(self.when)):
             return {}  # a cube never seen: no guess
         return {"cube_positions": self.seen.astype(np.float32),
                 "cube_ages": np.maximum(t - self.when, 0.0).astype(np.float32)}
 
-
-    def _in_hand(self, t: float, seen_now: set[int], tcp: np.ndarray) -> None:
-        """The carried cube is at the TCP: the hidden cube nearest the closed gripper's TCP, within
-        held_radius_m when the gripper closed on it, and the same cube for as long as it stays closed."""
-        if self.held is None:
-            hidden = [c for c in range(CUBES) if c not in seen_now and np.isfinite(self.when[c])]
-            if not hidden:
-                return
-            nearest = min(hidden, key=lambda c: float(np.linalg.norm(self.seen[c] - tcp)))
-            if np.linalg.norm(self.seen[nearest] - tcp) > self.params["held_radius_m"]:
-                return
-            self.held = nearest
-        if self.held in seen_now and np.linalg.norm(self.seen[self.held] - tcp) > self.params["held_radius_m"]:
-            self.held = None  # seen away from the fingers: not carried (a grasp that missed)
-            return
-        self.seen[self.held], self.when[self.held], self.disturbed[self.held] = tcp, t, False
+    def _closed_on(self, sightings: dict, tcp: np.ndarray) -> int | None:
+        """The cube the gripper has just closed on: the nearest to the TCP, seen now or remembered, within
+        held_radius_m; None if none is that near (the fingers closed on nothing)."""
+        places = {c: sightings[c].position if c in sightings else self.seen[c]
+                  for c in range(CUBES) if c in sightings or np.isfinite(self.when[c])}
+        if not places:
+            return None
+        nearest = min(places, key=lambda c: float(np.linalg.norm(places[c] - tcp)))
+        return nearest if np.linalg.norm(places[nearest] - tcp) <= self.params["held_radius_m"] else None
 
     def _covered(self, t: float, seen_now: set[int]) -> None:
         """A cube unseen now but under one seen now (resting on its remembered place) counts as seen."""
