@@ -117,7 +117,7 @@ def calibrate(
              f"({facts['method']}, reprojection {found.reprojection_px:.2f} px RMS)",
              f"estimated pose in base_link: position {_xyz(result.spec.pose.position)} m, looking at "
              f"{_xyz(result.spec.pose.look_at)}",
-             f"{versus} {believed.source}: {mm:.1f} mm, {deg:.2f}°"]
+             f"{versus} {camera}: {mm:.1f} mm, {deg:.2f}°"]
     if out is not None:
         lines.append(f"written: {out} (a camera_aruco node takes it with params.calibration = \"{out}\")")
     for line in lines:

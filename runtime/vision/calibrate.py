@@ -107,10 +107,10 @@ def estimate(camera: CameraModel, rgb: np.ndarray, depth: np.ndarray | None = No
 
     With depth, the sheet's plane is measured (the depth pixels inside the markers' hull, fitted
     with the outliers, an arm in front, trimmed away), each marker corner's pixel ray is cut with
-    it, and the corners' 3D points are aligned with the board's (Kabsch): within 1.7 mm and 0.11°
-    of the pose the shipped camera was rendered from (12 poses up to 4 cm and 3° off its file),
-    where the planar PnP on the corners alone is within 2.8 mm and 0.22° (the view is oblique: a
-    plane seen from afar pins its tilt worst). Without depth (a photo), that PnP: IPPE, refined by
+    it, and the corners' 3D points are aligned with the board's (Kabsch): 1.2 to 1.7 mm and 0.05
+    to 0.11° from the pose the shipped camera was rendered from (12 poses up to 4 cm and 3° off its
+    file), where the planar PnP on the corners alone is up to 2.8 mm and 0.22° off (the view is
+    oblique: a plane seen from afar pins its tilt worst). Without depth (a photo), that PnP: IPPE, refined by
     Levenberg-Marquardt.
     """
     import cv2
