@@ -325,6 +325,26 @@ the other rows run `--episodes` trials, the first of the same draw.
   with `drop=0.05` ran out of time before). A release lifts to 4.5 cm, not to the cell boundary
   at 5 cm, where perception could read the TCP one cell up.
 
+## The camera's perturbations (2026-12-24)
+
+- **Light and image noise, at the standard levels, change nothing**: the same decisions and
+  simulated time as unperturbed, on both robots. ArUco's adaptive threshold takes a dim room or
+  noise alone, not both: in single rendered scenes (tests/test_camera_perturb.py) every cube is
+  found with `light=0.1` or `image_noise=40`, half with `light=0.3,image_noise=30`, none with
+  `light=0.1,image_noise=30` or `light=0.05`.
+- **A camera off its file is what costs**: 1 cm or 1° alone, every episode stacked, though some
+  spent hundreds of decisions (Panda with 1°: 113.7 an episode on average, 13.1 unperturbed); both
+  together, 7 and 6 of 10. A grasp aims where the camera says the cube is, so the fingers close on
+  it off its centre and the cube is set down as far off its cell: in a lost Panda episode the
+  tower stood 8-16 mm off its cells, perception showed the goal filled, and the high level
+  answered with no-ops until the time limit (the known limit below).
+- **Calibrating fixes it**: a camera knocked 14 mm and 2° off its file (the world renders a moved
+  copy of realsense_d435.toml, the camera node keeps the shipped one; `runtime run STACK
+  --episodes 10 --seed 0`): 6/10 Panda (982 decisions an episode), 10/10 UR5e (165). After
+  `runtime calibrate` (1.8 mm and 0.04° from where the camera is) and `params.calibration`:
+  10/10 each, 13.1 decisions, the unperturbed rows' simulated time (docs/perception.md,
+  "Calibration").
+
 Known limits: a cube in a goal cell is never pushed (see above); `drop` is refused for the grid
 world (it ends episodes only on decisions, so a lost message would stall it); a tower standing
 just outside the success check's 15 mm is a state the high level never saw, and it may spend many
