@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import Result, median, percentile
+from bench.common import Result, home_with_agents, median, percentile
 
 ROOT = Path(__file__).resolve().parent.parent
 ROBOTS = os.environ.get("BENCH_CAMERA_ROBOTS", "panda,ur5e").split(",")
@@ -387,14 +387,7 @@ def run() -> list[Result]:
 
     camera = load_camera("realsense_d435")
     results: list[Result] = []
-    with tempfile.TemporaryDirectory() as home:
-        os.environ["AGENTPKG_HOME"] = home
-        os.environ.pop("AGENTPKG_REGISTRY", None)
-        from agentpkg.client.registry import open_registry
-
-        with open_registry() as registry:
-            for name in AGENTS:
-                registry.publish(ROOT / "agents" / name)
+    with home_with_agents(AGENTS):
         for robot in ROBOTS:
             ground, camera_stack = f"{robot}_stack", f"{robot}_camera_stack"
             found = _detection(robot, ground, camera)

@@ -26,7 +26,7 @@ from agentpkg.runtime import session
 from agentpkg.runtime.gif import GifRecorder
 from agentpkg.runtime.scheduler import Scheduler
 from agentpkg.runtime.trials import episodes, trials_from_file
-from bench.common import Result, median, percentile
+from bench.common import Result, home_with_agents, median, percentile
 
 ROOT = Path(__file__).resolve().parent.parent
 STACKS = ["panda_stack", "ur5e_stack", "panda_ik_stack", "ur5e_ik_stack"]
@@ -154,14 +154,7 @@ def run() -> list[Result]:
     results = []
     trial = trials_from_file(ROOT / "examples" / "demo_trials.toml")[:1]
     episode = episodes(trial, seed=0)[0]
-    with tempfile.TemporaryDirectory() as home:
-        os.environ["AGENTPKG_HOME"] = home
-        os.environ.pop("AGENTPKG_REGISTRY", None)
-        from agentpkg.client.registry import open_registry
-
-        with open_registry() as registry:
-            for name in AGENTS:
-                registry.publish(ROOT / "agents" / name)
+    with home_with_agents(AGENTS):
         for name in STACKS:
             results += _stack_vs_replay(name, episode)
         results.append(_gif_vs_plain(GIF_STACK, episode))

@@ -9,9 +9,14 @@ trusted. A figure is never compared with a number copied from a card, a budget o
 """
 from __future__ import annotations
 
+import os
 import statistics
+import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 
@@ -103,3 +108,18 @@ def percentile(samples: list[float], q: float) -> float:
     ordered = sorted(samples)
     index = min(len(ordered) - 1, max(0, round(q / 100 * (len(ordered) - 1))))
     return ordered[index]
+
+
+@contextmanager
+def home_with_agents(agents: list[str]) -> Iterator[Path]:
+    """A temporary AGENTPKG_HOME (no AGENTPKG_REGISTRY) whose embedded registry holds the shipped `agents`."""
+    root = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory() as home:
+        os.environ["AGENTPKG_HOME"] = home
+        os.environ.pop("AGENTPKG_REGISTRY", None)
+        from agentpkg.client.registry import open_registry
+
+        with open_registry() as registry:
+            for name in agents:
+                registry.publish(root / "agents" / name)
+        yield Path(home)

@@ -127,7 +127,7 @@ def _sequence_parity(model, algorithm, graph_bytes, io, observed, vecnorm, early
 
 def export_graph(model, algorithm: Algorithm, vecnorm, observed: list[Observed], ports, inputs, transform):
     """(ONNX bytes, GraphIO, the state ports, the ports whose statistics normalise single frames)."""
-    from agentpkg.client.export.graph import TORCH_DTYPES, example_input, to_onnx
+    from agentpkg.client.export.graph import example_input, to_onnx
     from agentpkg.client.export.sb3_graph import PolicyGraph, early_normalised, graph_io
 
     early = early_normalised(vecnorm, observed)
@@ -136,16 +136,10 @@ def export_graph(model, algorithm: Algorithm, vecnorm, observed: list[Observed],
     module = PolicyGraph(model, algorithm, algorithm.actor(model.policy), observed, vecnorm, early)
     by_name = {p["name"]: p for p in ports}
     examples = [(i["name"], example_input(by_name[i["ports"][0]])) for i in inputs]
-    examples += [(s.input, torch_zeros(s.port, TORCH_DTYPES)) for s in io.states]
+    examples += [(s.input, example_input(s.port)) for s in io.states]
     out_shape = [ports[-1]["n"]] if transform == "argmax" else ports[-1]["shape"]
     graph = to_onnx(module, examples, io.outputs, [out_shape, *(s.port["shape"] for s in io.states)])
     return graph, io, early
-
-
-def torch_zeros(port: dict, dtypes: dict):
-    import torch
-
-    return torch.zeros((2, *port["shape"]), dtype=dtypes[port["dtype"]])
 
 
 def training_facts(model: LoadedModel, algorithm: Algorithm, system: dict[str, str], parity: Parity,
