@@ -16,7 +16,7 @@ $(BIN)/python:
 
 # Re-installs only when pyproject.toml changes; the editable install picks up code changes.
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/pip install -q -e '.[train,test]'
+	$(BIN)/pip install -q -e '.[train,test,ros2]'
 	touch $(STAMP)
 
 install: $(STAMP)
