@@ -21,6 +21,7 @@ from agentpkg.client.registry import open_registry
 from agentpkg.manifests.errors import RuntimeFailure
 from agentpkg.runtime import session
 from agentpkg.runtime.cli.run import run_loaded
+from agentpkg.runtime.transport.bus import ZenohBus
 from agentpkg.runtime.transport.coordinator import zenoh_coordinator
 from agentpkg.runtime.transport.node_process import NodeProcess
 from agentpkg.runtime.transport.zenoh_session import free_loopback_endpoint, open_session
@@ -138,7 +139,7 @@ def test_a_header_mismatch_between_two_nodes_stops_the_run_with_the_check_messag
             except OSError:
                 time.sleep(0.05)
         opened["session"] = open_session(connect=[endpoint])
-        opened["process"] = NodeProcess(rogue, "high", opened["session"], loaded.lock)
+        opened["process"] = NodeProcess(rogue, "high", ZenohBus(opened["session"]), loaded.lock)
         opened["process"].serve()
 
     thread = threading.Thread(target=play_high, daemon=True)

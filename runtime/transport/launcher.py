@@ -5,8 +5,8 @@ built stack; paying for them once per process cost most of the 20-24 s the five-
 start on a 2-core machine. So `runtime run` starts one launcher (`python -m
 agentpkg.runtime.transport.launcher`) as it begins; it imports everything the stack's nodes need while the
 command loads and checks the stack, then (told by `go`) builds the stack once with the agents the
-command resolved and checked, and forks a child per node. Each child opens its own Zenoh session
-(the launcher never opens one, so no Zenoh runtime threads are lost in a fork) and serves its
+command resolved and checked, and forks a child per node. Each child opens its own bus (a Zenoh session or a ROS 2 node, `runtime.transport.bus`)
+(the launcher never opens one, so no Zenoh or DDS threads are lost in a fork) and serves its
 node. The launcher reports on stdout, one line each:
 
     started NAME PID        a node's process exists
@@ -182,8 +182,8 @@ def _report(line: str) -> None:
 def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
     """A forked node process: its log, its own Zenoh session, its node served until `quit`."""
     from agentpkg.manifests.errors import AgentpkgError
+    from agentpkg.runtime.transport.bus import open_bus
     from agentpkg.runtime.transport.node_process import NodeProcess, die_with_parent
-    from agentpkg.runtime.transport.zenoh_session import open_session
 
     die_with_parent()
     log = os.open(os.path.join(logdir, f"{name}.log"), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -191,13 +191,13 @@ def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
         os.dup2(log, fd)
     os.close(log)
     try:
-        session = open_session(connect=[endpoint])
-        process = NodeProcess(loaded.built, name, session, loaded.lock, parent_pid=parent)
+        bus = open_bus(endpoint, listen=False, name=name)
+        process = NodeProcess(loaded.built, name, bus, loaded.lock, parent_pid=parent)
         try:
             process.serve()
         finally:
             process.close()
-            session.close()
+            bus.close()
         return 0
     except AgentpkgError as error:
         print(f"error: {error}", flush=True)

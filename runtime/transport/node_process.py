@@ -21,7 +21,6 @@ import time
 import traceback
 
 import numpy as np
-import zenoh
 
 from agentpkg.manifests.errors import AgentpkgError, InterfaceMismatch
 from agentpkg.manifests.stack import WORLD
@@ -31,6 +30,7 @@ from agentpkg.runtime.nodes.base import Episode, EpisodeFailure, WorldNode
 from agentpkg.runtime.scheduler import PortCheck, check_value
 from agentpkg.runtime.tasks import task_of
 from agentpkg.runtime.transport import control, wire
+from agentpkg.runtime.transport.bus import Bus, open_bus
 
 HEARTBEAT_S = 0.1
 _DATA, _CONTROL, _ANNOUNCE = 0, 1, 2
@@ -56,7 +56,7 @@ class _Quit(Exception):
 
 
 class NodeProcess:
-    def __init__(self, built: BuiltStack, name: str, session: zenoh.Session, lock: dict,
+    def __init__(self, built: BuiltStack, name: str, bus: Bus, lock: dict,
                  parent_pid: int | None = None):
         stack = built.stack
         self.task = task_of(stack)  # reads the trials its resets carry
@@ -64,7 +64,7 @@ class NodeProcess:
         self.name = wire.check_key_name(name, "node name")
         self.node = built.node(name)
         self.codec = control.Codec(control.Tables(built))
-        self.session = session
+        self.bus = bus
         self.lock = lock
         self.parent_pid = parent_pid
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -73,16 +73,13 @@ class NodeProcess:
         self.seq: dict[str, int] = {}
         self.checks = {port: PortCheck(spec) for port, spec in self.node.outputs.items()}
         self.encoders = {port: wire.PortEncoder(spec) for port, spec in self.node.outputs.items()}
-        block = zenoh.CongestionControl.BLOCK  # lockstep: a dropped message would stall the run
-        self.publishers = {port: session.declare_publisher(wire.data_key(self.stack_name, name, port),
-                                                           congestion_control=block)
-                           for port in self.node.outputs}
+        self.publishers = {port: bus.publisher(wire.data_key(self.stack_name, name, port)) for port in self.node.outputs}
         self.consumed = {w.src[1] for w in stack.wires if w.src[0] == name}
         # The world is never read within its own round (it steps last): its reply goes first and its
         # data after, so the coordinator plans the next round while the data is on its way (the
         # nodes wait for the sequence numbers anyway). Other nodes feed their round: data first.
         self.deferred_puts: list | None = [] if isinstance(self.node, WorldNode) else None
-        self.ack = session.declare_publisher(wire.control_key(self.stack_name, "_ack", name), congestion_control=block)
+        self.ack = bus.publisher(wire.control_key(self.stack_name, "_ack", name))
         # inputs: one subscription per source, read by one or more input ports
         self.sources: list[tuple[str, str]] = []
         self.readers: dict[tuple[str, str], list[tuple[str, wire.PortReader]]] = {}
@@ -101,18 +98,14 @@ class NodeProcess:
         # within a round, a source node that steps first tells (in its DONE) what it published
         self.announced: dict[str, dict] = {}
         upstream = sorted({src for src, _ in self.sources if src != name})
-        self._subscribers = [
-            session.declare_subscriber(wire.control_key(self.stack_name, "_ctl", name),
-                                       lambda s: self.inbox.put((_CONTROL, s.payload.to_bytes()))),
-            *[session.declare_subscriber(wire.data_key(self.stack_name, *src),
-                                         lambda s, i=i: self.inbox.put((_DATA, i, s.payload.to_bytes(), time.time_ns())))
-              for i, src in enumerate(self.sources)],
-            *[session.declare_subscriber(wire.control_key(self.stack_name, "_ack", src),
-                                         lambda s: self.inbox.put((_ANNOUNCE, s.payload.to_bytes())))
-              for src in upstream],
-        ]
-        self.token = session.liveliness().declare_token(wire.control_key(self.stack_name, "_alive", name))
-        self._heartbeat = session.declare_publisher(wire.control_key(self.stack_name, "_hb", name))
+        put = self.inbox.put
+        bus.subscribe(wire.control_key(self.stack_name, "_ctl", name), lambda data: put((_CONTROL, data)))
+        for i, src in enumerate(self.sources):
+            bus.subscribe(wire.data_key(self.stack_name, *src), lambda data, i=i: put((_DATA, i, data, time.time_ns())))
+        for src in upstream:
+            bus.subscribe(wire.control_key(self.stack_name, "_ack", src), lambda data: put((_ANNOUNCE, data)))
+        bus.token(wire.control_key(self.stack_name, "_alive", name))
+        self._heartbeat = bus.publisher(wire.control_key(self.stack_name, "_hb", name), lossy=True)
         self._alive = True
 
     # ---- receiving --------------------------------------------------------------------------
@@ -279,7 +272,10 @@ class NodeProcess:
         inputs = self._inputs(present)
         try:
             if msg["count"] == 1:
-                return self._done(msg, self._publish(self.node.step(msg["t"], inputs, new), msg["t"]), judged=True)
+                published = self._publish(self.node.step(msg["t"], inputs, new), msg["t"])
+                if self.deferred_puts is not None:  # the world: its step is the run's clock
+                    self.bus.advance_clock(msg["t"])
+                return self._done(msg, published, judged=True)
             return self._step_world_ticks(msg, inputs, new)
         except EpisodeFailure as error:
             return self.codec.done(self.name, self.episode, msg["tick"], {}, control.FAILED, reason=error.reason)
@@ -295,6 +291,7 @@ class NodeProcess:
             new = frozenset()
             if self.node.status() is not None or self.node.completing() != holding:
                 break  # over, or a decision held back while the world settles may be due now
+        self.bus.advance_clock(t)
         return self._done(msg, published, judged=True, ticks=offset + 1)
 
     def _stop_robot(self, msg: dict) -> bool:
@@ -314,7 +311,7 @@ class NodeProcess:
         deadline = time.monotonic() + timeout_s
         pending = [p for p in self.consumed]
         while pending and time.monotonic() < deadline:
-            pending = [p for p in pending if not self.publishers[p].matching_status.matching]
+            pending = [p for p in pending if not self.publishers[p].matched()]
             if pending:
                 time.sleep(0.002)
         return pending
@@ -326,7 +323,7 @@ class NodeProcess:
         """Hello until welcomed (the first puts may be lost while routes form), then `ready`."""
         hello = self.codec.hello(self.name, self.lock, os.getpid(), socket.gethostname())
         deadline = time.monotonic() + 2.0
-        while not self.ack.matching_status.matching and time.monotonic() < deadline:
+        while not self.ack.matched() and time.monotonic() < deadline:
             time.sleep(0.002)  # the coordinator's subscription has not reached this process yet
         while True:
             self._send(hello)
@@ -413,6 +410,7 @@ def run_node(stack_path: str, name: str, listen: list[str], connect: list[str], 
              gui: bool = False) -> None:
     """What `runtime node` and the coordinator's children run."""
     from agentpkg.runtime import session as stack_session
+    from agentpkg.runtime.transport.bus import ZenohBus, is_ros2
     from agentpkg.runtime.transport.zenoh_session import open_session
 
     if parent_pid is not None:
@@ -425,13 +423,14 @@ def run_node(stack_path: str, name: str, listen: list[str], connect: list[str], 
         known = [WORLD, *loaded.built.nodes]
         raise StackError(f"{stack_path}: no node named '{name}'{did_you_mean(name, known)}",
                          hint=f"Nodes: {', '.join(known)}.")
-    zsession = open_session(listen, connect)
-    process = NodeProcess(loaded.built, name, zsession, loaded.lock, parent_pid)
+    bus = open_bus(connect[0], listen=False, name=name) if connect and is_ros2(connect[0]) else \
+        ZenohBus(open_session(listen, connect))
+    process = NodeProcess(loaded.built, name, bus, loaded.lock, parent_pid)
     try:
         process.serve()
     finally:
         process.close()
-        zsession.close()
+        bus.close()
 
 
 if __name__ == "__main__":  # the coordinator's children: `python -m runtime.transport.node_process node ...`
