@@ -172,3 +172,29 @@ def test_driver_refuses_a_joint_its_urdf_lacks_naming_the_ones_it_has(tmp_path, 
     out = subprocess.run(args, capture_output=True, text=True, env=child_env(ros_domain), timeout=DEADLINE_S)
     assert out.returncode == 2
     assert "--joints: elbow not a movable joint of ur5e_2f85.urdf; its joints: shoulder_pan_joint," in out.stderr
+
+
+def test_reach_without_a_driver_says_what_it_waited_for(ros_domain):
+    from agentpkg.manifests.errors import RuntimeFailure
+    from agentpkg.runtime.ros2.reach import measure_reach
+
+    model = get_robot("ur5e")
+    with pytest.raises(RuntimeFailure) as error:
+        measure_reach(model, np.zeros((1, 3)), namespace="nobody", first_state_s=0.5)
+    assert str(error.value) == ("no sensor_msgs/JointState on /nobody/joint_states within 0.5 s: "
+                                "is the driver running, in this ROS_DOMAIN_ID?")
+
+
+def test_reach_refuses_joint_states_without_the_robots_joints(ros_domain, tmp_path):
+    from agentpkg.manifests.errors import RuntimeFailure
+    from agentpkg.runtime.ros2.reach import measure_reach
+
+    driver = Process(driver_args("ur5e"), ros_domain, tmp_path / "driver.log")
+    try:
+        with pytest.raises(RuntimeFailure) as error:
+            measure_reach(get_robot("panda"), np.zeros((1, 3)), first_state_s=DEADLINE_S)
+    finally:
+        assert driver.stop() == 0, driver.text()
+    assert str(error.value).startswith("panda: the JointState on joint_states has no panda_joint1, panda_joint2")
+    assert "(it names shoulder_pan_joint, shoulder_lift_joint," in str(error.value)
+    assert "Joints are matched by name." in str(error.value)
