@@ -17,6 +17,7 @@ by building the stack, its messages are the bus's latched values, its time is a 
 
 Hook points (for perturbations: latency, dropped messages):
 - publishing: `Bus.publish` stores a node's outputs (checked) as the latest value per (node, port);
+  `on_bus` sees each episode's bus first (a recording wraps its `publish`);
 - per-wire delivery: `Scheduler._inputs` is the ONE place a node's inputs are read off the bus
   (`TickPlan.take_new` decides which are new, for every transport); a delayed or dropped wire is a
   different value / `new` set returned there;
@@ -273,8 +274,12 @@ class Scheduler:
 
     bus_type = Bus  # the bus an unperturbed episode runs on (a test's subclass may log what it carries)
 
-    def __init__(self, built: BuiltStack, realtime: bool = False, perturbation=None, clock: Clock | None = None):
+    def __init__(self, built: BuiltStack, realtime: bool = False, perturbation=None, clock: Clock | None = None,
+                 on_bus: Callable[[Bus], None] | None = None):
         self.built = built
+        # called with each episode's bus before anything is published on it (a recording taps it:
+        # runtime.recording.feeds.BusTap); None, the default, costs nothing
+        self.on_bus = on_bus
         self.clock = clock if clock is not None else clock_for(realtime)
         # runtime.perturb.Hooks, or None: an unperturbed run keeps the plain plan and bus (no cost)
         self.perturbation = perturbation
@@ -296,6 +301,8 @@ class Scheduler:
 
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
         bus = self.perturbation.begin(episode, self) if self.perturbation else self.bus_type(self.checks)
+        if self.on_bus is not None:
+            self.on_bus(bus)
         self.bus = bus
         world = self.built.world
         hz = world.tick_hz

@@ -22,6 +22,11 @@ def _umask() -> int:
     return current
 
 
+def new_file_mode() -> int:
+    """The mode `open` gives a new file: 0o666 less the process umask (a temp file has 0o600)."""
+    return 0o666 & ~_umask()
+
+
 def write_atomic(path: Path, data: bytes, mode: int | None = None) -> None:
     """Writes `data` to `path` whole or not at all: temp file beside it, fsync, rename.
 
@@ -36,7 +41,7 @@ def write_atomic_stream(path: Path, write: Callable[[BinaryIO], object], mode: i
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        os.fchmod(fd, mode if mode is not None else 0o666 & ~_umask())
+        os.fchmod(fd, mode if mode is not None else new_file_mode())
         with os.fdopen(fd, "wb") as handle:
             write(handle)
             handle.flush()

@@ -27,39 +27,53 @@ if TYPE_CHECKING:
 def run_loaded(loaded: session.LoadedStack, trials, seed: int, realtime: bool = False,
                gif: Path | None = None, show_progress: bool = True, transport: str = "inprocess",
                listen: str | None = None, external: tuple[str, ...] = (), perturbations: dict | None = None,
-               on_episode=None) -> dict:
+               on_episode=None, record: Path | None = None) -> dict:
     """The report of the episodes; `perturbations` (resolved, `runtime.perturb`) are recorded in it
-    with the seed, perturbed or not, so that `--from-report` can run it again."""
+    with the seed, perturbed or not, so that `--from-report` can run it again. `record`: write every
+    wire's messages there (MCAP, docs/recording.md), whole or, if the run fails, not at all."""
     from agentpkg.runtime import perturb
     from agentpkg.runtime.transport.clock import clock_for
 
     chosen = transports.get(transport)
     perturbations = perturbations or perturb.resolve({})
     transports.check_supported(chosen, gif=gif is not None, listen=listen is not None, external=bool(external),
-                               perturbations=perturb.describe(perturbations) != "none")
+                               perturbations=perturb.describe(perturbations) != "none", record=record is not None)
     hooks, derived = perturb.prepare(loaded.built, perturbations)
+    recorder = None
+    if record is not None:
+        from agentpkg.runtime.recording.recorder import Recorder
+
+        recorder = Recorder(record, loaded, transport)
     options = transports.RunOptions(clock=clock_for(realtime), gui=loaded.built.world.context.gui, listen=listen,
                                     external=tuple(external), perturbation=hooks, show_progress=show_progress,
-                                    console=err_console, say=lambda text: err_console.print(safe_text(text)))
-    with chosen.open(loaded, options) as running:
-        report = _run_episodes(loaded, running, trials, seed, gif, show_progress, hooks, on_episode)
-        facts = running.report()
-        if facts is not None:
-            report["transport"] = facts
+                                    console=err_console, say=lambda text: err_console.print(safe_text(text)),
+                                    recorder=recorder)
+    try:
+        with chosen.open(loaded, options) as running:
+            report = _run_episodes(loaded, running, trials, seed, gif, show_progress, hooks, on_episode, recorder)
+            facts = running.report()
+            if facts is not None:
+                report["transport"] = facts
+    except BaseException:
+        if recorder is not None:
+            recorder.abort()
+        raise
+    if recorder is not None:
+        report["recording"] = recorder.close()
     report["seed"] = seed
     report["perturbations"] = {**perturbations, "seed": seed, **({"derived": derived} if derived else {})}
     return report
 
 
 def _run_episodes(loaded: session.LoadedStack, running: transports.Transport, trials, seed: int, gif: Path | None,
-                  show_progress: bool, hooks=None, on_episode=None) -> dict:
+                  show_progress: bool, hooks=None, on_episode=None, recorder=None) -> dict:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from agentpkg.runtime.gif import GifRecorder
     from agentpkg.runtime.report import build_report
     from agentpkg.runtime.trials import episodes
 
-    recorder = GifRecorder(loaded.built.world) if gif else None
+    gif_frames = GifRecorder(loaded.built.world) if gif else None
     results, records = [], []
     try:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -67,7 +81,11 @@ def _run_episodes(loaded: session.LoadedStack, running: transports.Transport, tr
                       disable=not show_progress, transient=False) as progress:
             task = progress.add_task(safe_text(loaded.stack.name), total=len(trials), last="")
             for episode in episodes(trials, seed):
-                result = running.run_episode(episode, recorder.on_tick if recorder else None)
+                if recorder is not None:
+                    recorder.start_episode(episode.index, episode.trial.to_dict())
+                result = running.run_episode(episode, gif_frames.on_tick if gif_frames else None)
+                if recorder is not None:
+                    recorder.end_episode(result)
                 results.append(result)
                 if hooks is not None:
                     records.append(hooks.episode_record())
@@ -80,8 +98,8 @@ def _run_episodes(loaded: session.LoadedStack, running: transports.Transport, tr
     report = build_report(loaded.stack.name, loaded.lock, results)
     for entry, record in zip(report["episodes"], records):
         entry["perturbation"] = record
-    if recorder and gif:
-        report["gif"] = {"path": str(gif), "frames": recorder.save(gif)}
+    if gif_frames and gif:
+        report["gif"] = {"path": str(gif), "frames": gif_frames.save(gif)}
     return report
 
 
@@ -110,6 +128,8 @@ def run(
                                                                         "seed and perturbations"),
     report_file: Path | None = typer.Option(None, "--report", help="write the JSON report here"),
     gif: Path | None = typer.Option(None, "--gif", help="write an animated GIF of the episodes"),
+    record: Path | None = typer.Option(None, "--record", help="write every wire's messages to this MCAP file "
+                                                              "(ROS 2 CDR: Foxglove, ros2 bag; docs/recording.md)"),
     gui: bool = typer.Option(False, "--gui", help="show the PyBullet GUI"),
     realtime: bool = typer.Option(False, "--realtime", help="pace the simulation to the wall clock"),
     transport: str = typer.Option("inprocess", "--transport", help="how the nodes run: a registered transport"),
@@ -122,12 +142,14 @@ def run(
 ) -> None:
     """Run the stack's episodes (checks first; nothing moves if a check fails)."""
     chosen = transports.get(transport)  # an unknown name, or an option it cannot honour: refused at once
-    transports.check_supported(chosen, gif=gif is not None, listen=listen is not None, external=bool(external))
+    transports.check_supported(chosen, gif=gif is not None, listen=listen is not None, external=bool(external),
+                               record=record is not None)
     from agentpkg.runtime.composite import stack_path
 
     stack = stack_path(stack, registry, require_signed)
     # before anything starts (node processes, agent installs): a run must not end unwritable
-    outputs = check_outputs({"--report": report_file, "--gif": gif}, inputs=(stack, trials_file, from_report))
+    outputs = check_outputs({"--report": report_file, "--gif": gif, "--record": record},
+                            inputs=(stack, trials_file, from_report))
     if chosen.prestart is not None:  # e.g. zenoh's node launcher imports and loads while this process does
         chosen.prestart(stack, gui)
     from agentpkg.runtime import perturb, session
@@ -161,7 +183,8 @@ def run(
         err_console.print(safe_text(note))
     outputs.create_folders(lambda text: err_console.print(safe_text(text)))
     report = run_loaded(loaded, trials, seed, realtime=realtime, gif=gif, show_progress=not json_out,
-                        transport=transport, listen=listen, external=tuple(external), perturbations=perturbations)
+                        transport=transport, listen=listen, external=tuple(external), perturbations=perturbations,
+                        record=record)
     if report_file:
         write_report(report, report_file)
     if json_out:
@@ -172,6 +195,8 @@ def run(
             console.print(safe_text(f"report: {report_file}"))
         if gif:
             console.print(safe_text(f"gif: {gif} ({report['gif']['frames']} frames)"))
+        if record:
+            console.print(safe_text(recording_line(report["recording"])))
     raise_if_failed(report, report_file)
 
 
@@ -194,6 +219,15 @@ def stack_trials(loaded: session.LoadedStack, trials, source: str, n_episodes: i
         return random_trials(n_episodes or 3, seed, drawn)
     goal_kinds.check_trials(trials, loaded.agents, source)
     return trials
+
+
+def recording_line(recording: dict) -> str:
+    """`recording: run.mcap (5,171 messages on 12 topics, 3 episodes, 212 kB)`."""
+    size = recording["bytes"]
+    shown = f"{size / 1e6:.1f} MB" if size >= 1e6 else f"{size / 1e3:.0f} kB"
+    episodes = recording["episodes"]
+    return (f"recording: {recording['path']} ({recording['messages']:,} messages on {recording['topics']} topics, "
+            f"{episodes} episode{'s' if episodes != 1 else ''}, {shown})")
 
 
 def raise_if_failed(report: dict, report_file: Path | None) -> None:

@@ -48,6 +48,7 @@ FEATURES = {
     "perturbations": Feature("--perturb", "every message to pass through this process"),
     "external": Feature("--external", "nodes in processes of their own (one is started by hand)"),
     "listen": Feature("--listen", "nodes in processes of their own (it is where they connect)"),
+    "record": Feature("--record", "the run's messages to reach this process (runtime.recording.feeds)"),
 }
 
 
@@ -88,6 +89,7 @@ class RunOptions:
     perturbation: object | None = None  # runtime.perturb.Hooks (in-process delivery only)
     show_progress: bool = True
     console: object | None = None  # a rich Console for a start-up display (stderr), or None
+    recorder: object | None = None  # runtime.recording.Recorder: handed every wired output's messages
     say: Callable[[str], None] = lambda text: None
 
 

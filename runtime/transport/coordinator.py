@@ -57,9 +57,10 @@ class Coordinator:
                  external: tuple[str, ...] = (), gui: bool = False, step_timeout_s: float = 60.0,
                  say: Callable[[str], None] = lambda text: None,
                  status: Callable[[str, str, str], None] = lambda name, state, detail: None,
-                 clock: Clock | None = None):
+                 clock: Clock | None = None, recorder=None):
         stack = loaded.stack
         self.loaded, self.say, self.status = loaded, say, status
+        self.recorder = recorder  # runtime.recording.Recorder, fed by a WireTap once the bus is open
         self.stack_name = wire.check_key_name(stack.name, "stack name")
         self.names = [WORLD, *stack.nodes]
         for name in self.names:
@@ -125,6 +126,8 @@ class Coordinator:
         self.supervisor.start(self.endpoint, logdir, self.loaded.agents, local,
                               on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}), spec=expanded)
         self.link.open(self.endpoint)
+        if self.recorder is not None:
+            self._record()
         for name in sorted(self.remote):
             self.status(name, "waiting", "started by hand")
             self.say(f"waiting for node '{name}': start it with `runtime node {name} {self.loaded.path} "
@@ -161,6 +164,15 @@ class Coordinator:
                                          "after 10 s")
                 waiting.discard(name)
                 self.status(name, "ready", "")
+
+    # ---- recording (runtime run --record) ------------------------------------------------------
+    def _record(self) -> None:
+        """The recording's tap on every wired output's data key, subscribed before the first reset
+        (where the first data go out); it settles each episode with a round every node answers."""
+        from agentpkg.runtime.recording.feeds import WireTap
+
+        WireTap(self.recorder, self.stack_name, self.link.bus, self.codec,
+                lambda: self._gather([(name, self.codec.simple("stats", name)) for name in self.names]))
 
     # ---- talking to nodes -----------------------------------------------------------------------
     def _fail(self, name: str, reason: str) -> None:

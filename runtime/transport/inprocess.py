@@ -2,7 +2,8 @@
 
 The default. Starting it builds nothing more (the stack is built when it is loaded); messages are
 latched values on `runtime.scheduler.Bus`; stopping it leaves nothing behind, since nothing else
-was started. It alone runs with the world here, so it supports `--gif` and `--perturb`.
+was started. It alone runs with the world here, so it supports `--gif` and `--perturb`; `--record` taps its bus
+(`runtime.recording.feeds.BusTap`).
 """
 from __future__ import annotations
 
@@ -20,12 +21,17 @@ if TYPE_CHECKING:
 def open_inprocess(loaded: LoadedStack, options: RunOptions) -> Iterator[Scheduler]:
     from agentpkg.runtime.scheduler import Scheduler
 
-    yield Scheduler(loaded.built, clock=options.clock, perturbation=options.perturbation)
+    on_bus = None
+    if options.recorder is not None:
+        from agentpkg.runtime.recording.feeds import BusTap
+
+        on_bus = BusTap(options.recorder).attach
+    yield Scheduler(loaded.built, clock=options.clock, perturbation=options.perturbation, on_bus=on_bus)
 
 
 TRANSPORT = TransportInfo(
     name="inprocess",
     summary="every node in this process (the default)",
-    supports=frozenset({"gif", "perturbations"}),
+    supports=frozenset({"gif", "perturbations", "record"}),
     open=open_inprocess,
 )

@@ -28,7 +28,7 @@ def open_zenoh(loaded: LoadedStack, options: RunOptions) -> Iterator[Coordinator
         with startup_view(options.console, enabled=shown) as view:  # a row per node until all are up
             coordinator = scope.enter_context(zenoh_coordinator(
                 loaded, clock=options.clock, listen=options.listen, external=options.external,
-                status=view.update, gui=options.gui, say=options.say))
+                status=view.update, gui=options.gui, say=options.say, recorder=options.recorder))
         yield coordinator
 
 
@@ -42,7 +42,7 @@ def prestart(stack_path: Path, gui: bool) -> None:
 TRANSPORT = TransportInfo(
     name="zenoh",
     summary="every node its own process over Zenoh, on this host or others (docs/multiprocess.md)",
-    supports=frozenset({"external", "listen"}),
+    supports=frozenset({"external", "listen", "record"}),
     open=open_zenoh,
     prestart=prestart,
 )

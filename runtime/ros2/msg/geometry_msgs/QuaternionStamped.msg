@@ -1,0 +1,4 @@
+# This represents an orientation with reference coordinate frame and timestamp.
+
+std_msgs/Header header
+Quaternion quaternion
