@@ -8,7 +8,7 @@ from agentpkg.client.cli.errors import import_commands, new_app, run_app
 app = new_app("runtime", "Check, lock and run stacks of agents and logic nodes; evaluate reach agents.")
 
 # Command modules register themselves on `app` when imported (one verb per file).
-COMMANDS = ["reach", "check", "lock", "run", "perturb", "calibrate", "node", "robot"]
+COMMANDS = ["reach", "check", "lock", "run", "perturb", "calibrate", "node", "robot", "ros2"]
 
 
 def _register(argv: list[str] | None = None) -> None:

@@ -28,21 +28,35 @@ from agentpkg.manifests.errors import AgentpkgError, ConfigError, InterfaceMisma
 from agentpkg.runtime.cli.app import app
 
 
-def _registry_folder(spec: str, registry: str | None, require_signed: bool) -> Path:
+def _registry_folder(spec: str, registry: str | None, require_signed: bool, option: str = "--low") -> Path:
     """The installed folder of the agent `spec` requires: resolved and installed as `runtime run` does
     (`runtime.lock.resolve_agents`), with the registry's own messages, prefixed by where it was asked."""
     from agentpkg.client.registry import open_registry
 
     if "/" in spec or "\\" in spec or spec.endswith((".agent", ".toml")):
-        raise ConfigError(f"--low '{safe_text(spec, markup=False)}': no such agent folder or .agent archive",
+        raise ConfigError(f"{option} '{safe_text(spec, markup=False)}': no such agent folder or .agent archive",
                           hint="Give an agent folder, an .agent archive, an agent name from the registry "
                                "(`agentpkg search`), or 'ik'.")
     try:
         with open_registry(registry=registry) as opened:
             return Path(opened.install(spec, require_signed=require_signed or None).path)
     except AgentpkgError as error:
-        error.message = f"--low '{safe_text(spec, markup=False)}': {error.message}"
+        error.message = f"{option} '{safe_text(spec, markup=False)}': {error.message}"
         raise
+
+
+def agent_folder(spec: str, workdir: Path, registry: str | None = None, require_signed: bool = False,
+                 option: str = "--low") -> Path:
+    """The folder of the agent `spec` names: an agent folder, an .agent archive (extracted into `workdir`)
+    or a requirement installed from the registry (`_registry_folder`); `option` is how messages name it."""
+    from agentpkg.client.package import extract_files, load_package
+
+    path = Path(spec)
+    if path.is_dir():
+        return path
+    if path.is_file():
+        return extract_files(load_package(path).files, workdir / "agent")
+    return _registry_folder(spec, registry, require_signed, option)
 
 
 def load_reach_node(low: str, robot: str, workdir: Path, registry: str | None = None, require_signed: bool = False):
@@ -54,17 +68,10 @@ def load_reach_node(low: str, robot: str, workdir: Path, registry: str | None = 
         from agentpkg.runtime.logic.ik import IKController
 
         return IKController(model), "ik"
-    from agentpkg.client.package import extract_files, load_package
     from agentpkg.manifests.manifest import load_manifest
     from agentpkg.runtime.robots.reach_policy import ReachPolicy
 
-    path = Path(low)
-    if path.is_dir():
-        folder = path
-    elif path.is_file():
-        folder = extract_files(load_package(path).files, workdir / "agent")
-    else:
-        folder = _registry_folder(low, registry, require_signed)
+    folder = agent_folder(low, workdir, registry, require_signed)
     manifest = load_manifest(folder / "agent.toml")
     if manifest.level != "low" or manifest.embodiment is None:
         raise InterfaceMismatch(f"--low {low}: '{manifest.name}' is a {manifest.level}-level agent without an embodiment, not a reach agent.")

@@ -54,6 +54,9 @@ class Mapping:
     decode: Callable[[Port, Any], np.ndarray]
     roles: tuple[str, ...] | None = None  # None: every role
     why: str = ""
+    # the robot side's conventional topic (relative) for an observation or action port: the driver's or the
+    # controller's; None, and for goals (the user's own), the port's name
+    topic: str | None = None
 
 
 # ---- small pieces every converter shares ------------------------------------------------------
@@ -260,15 +263,15 @@ def table() -> list[tuple[str, str, str, str]]:
 for _entry in [
     Mapping("joint_positions", "sensor_msgs/msg/JointState", "position, matched by joint name",
             *_joint_state_field("position"), roles=("observation",),
-            why="what every ROS 2 driver publishes (joint_state_broadcaster)"),
+            why="what every ROS 2 driver publishes (joint_state_broadcaster)", topic="joint_states"),
     Mapping("joint_velocities", "sensor_msgs/msg/JointState", "velocity, matched by joint name",
-            *_joint_state_field("velocity"), roles=("observation",)),
+            *_joint_state_field("velocity"), roles=("observation",), topic="joint_states"),
     Mapping("joint_velocities", "std_msgs/msg/Float64MultiArray", "data, in the embodiment's joint order",
             *_multi_array("std_msgs/msg/Float64MultiArray"), roles=("action", "goal"),
-            why="ros2_control's forward_velocity_controller/commands"),
+            why="ros2_control's forward_velocity_controller/commands", topic="forward_velocity_controller/commands"),
     Mapping("joint_positions", "std_msgs/msg/Float64MultiArray", "data, in the embodiment's joint order",
             *_multi_array("std_msgs/msg/Float64MultiArray"), roles=("action", "goal"),
-            why="ros2_control's forward_position_controller/commands"),
+            why="ros2_control's forward_position_controller/commands", topic="forward_position_controller/commands"),
     Mapping("position3d", "geometry_msgs/msg/PointStamped", "point.x/y/z; header.frame_id is the port's frame",
             *_stamped("point", "xyz")),
     Mapping("direction3d", "geometry_msgs/msg/Vector3Stamped", "vector.x/y/z; header.frame_id is the port's frame",
