@@ -6,6 +6,7 @@ each step waits for a condition with a generous deadline, so a loaded machine is
 """
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -198,3 +199,31 @@ def test_reach_refuses_joint_states_without_the_robots_joints(ros_domain, tmp_pa
     assert str(error.value).startswith("panda: the JointState on joint_states has no panda_joint1, panda_joint2")
     assert "(it names shoulder_pan_joint, shoulder_lift_joint," in str(error.value)
     assert "Joints are matched by name." in str(error.value)
+
+
+@pytest.mark.parametrize("low, robot, namespace", [("agents/low_reach_ur5e", "ur5e", ""), ("ik", "panda", "/arm1")])
+def test_ros2_reach_measures_a_reach_node_in_front_of_the_driver(low, robot, namespace, ros_domain, tmp_path):
+    from agentpkg.runtime.robots.reach_eval import stacking_goals
+
+    ns = ["--namespace", namespace] if namespace else []
+    driver = Process(driver_args(robot) + ns, ros_domain, tmp_path / "driver.log")
+    node = Process([RUNTIME, "ros2", "node", low, "--robot", robot, *ns], ros_domain, tmp_path / "node.log")
+    report = tmp_path / "reach.json"
+    try:
+        out = subprocess.run([RUNTIME, "ros2", "reach", "--robot", robot, "--goals", "3", "--seed", "4", *ns,
+                              "--wait", str(DEADLINE_S), "--report", str(report)],
+                             capture_output=True, text=True, env=child_env(ros_domain), timeout=5 * DEADLINE_S)
+        assert out.returncode == 0, out.stderr + node.text()
+    finally:
+        stopped = node.stop(), driver.stop()
+    assert stopped == (0, 0), node.text() + driver.text()
+    name = f"{namespace}/{'ik' if low == 'ik' else 'low_reach_ur5e'}"
+    assert out.stdout.startswith(f"{name} on {robot} through ROS 2: 3 goals, within 5 mm ")
+    result = json.loads(report.read_text())
+    assert (result["robot"], result["episodes"], result["node"]) == (robot, 3, name)
+    assert result["where"] == f"ROS 2 topics {namespace}/goal, {namespace}/joint_states; 3 s an episode"
+    goals = stacking_goals(get_robot(robot), 3, 4).round(4).tolist()
+    assert [f["goal"] for f in result["failures"]] == [goals[f["episode"]] for f in result["failures"]]
+    # the arm went to each goal (from 0.2-0.5 m away); how close it got, over 100 goals, is docs/ros2-reach.md's
+    assert result["median_final_distance_m"] < 0.02
+    assert "goal 3/3;" in out.stderr

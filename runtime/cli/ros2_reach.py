@@ -6,8 +6,8 @@ Publishes `runtime reach`'s goals (the same for a seed) on `goal` and reads `joi
 namespace given; the reach node (`runtime ros2 node AGENT --robot NAME`, or `ik`) and the arm's
 driver must be running in this ROS_DOMAIN_ID (runtime/ros2/reach.py says how it counts). The
 report is `runtime reach`'s JSON (robot, episodes, within_5mm, within_10mm, median_time_s,
-failures...), with `node`, the goal's subscriber; progress goes to stderr. Registered on
-`runtime ros2` by runtime/cli/ros2.py.
+failures...), with `node`, the goal's subscriber; progress goes to stderr. Registers itself on
+`runtime ros2` (runtime/cli/ros2.py imports it).
 """
 from __future__ import annotations
 
@@ -20,9 +20,11 @@ import typer
 from agentpkg.client.cli.options import decimal_number, whole_number
 from agentpkg.client.cli.output import safe_text
 from agentpkg.client.cli.output_paths import check_outputs
+from agentpkg.runtime.cli.ros2 import ros2_app
 from agentpkg.runtime.ros2.reach import EPISODE_S, FIRST_STATE_S
 
 
+@ros2_app.command()
 def reach(
     robot: str = typer.Option(..., "--robot", help="a robot name (`runtime robot list`) or a robot.toml: the arm "
                                                    "the driver simulates or drives"),

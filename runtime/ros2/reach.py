@@ -13,6 +13,11 @@ close (so the node must hold it); the time to reach is from publishing the goal 
 state within 5 mm, on this process's clock. Unlike the physics evaluation, the arm is not reset to
 its ready pose after a miss: the next episode starts wherever it is. The goal is re-published at
 `GOAL_HZ` with a fresh stamp, so a node that drops old inputs keeps seeing a current one.
+
+Before the first goal the probe waits for the reach node to be live, not only discovered: it
+publishes the TCP's current position as a goal to hold and waits for a command on
+`forward_velocity_controller/commands`. A node that is matched but still starting (or has not yet
+matched the probe in return: discovery is per side) would otherwise spend the first episode idle.
 """
 from __future__ import annotations
 
@@ -26,7 +31,7 @@ from agentpkg.manifests.errors import ConfigError, RuntimeFailure
 from agentpkg.runtime.robots.models import RobotModel
 
 EPISODE_S = 3.0  # reach_eval.evaluate_reach's default: the same episode as the physics evaluation
-GOAL_HZ = 40.0  # the reach nodes' rate
+GOAL_HZ = 10.0  # a setpoint re-sent, as a latched topic would be
 FIRST_STATE_S = 10.0
 STALE_S = 1.0  # joint_states silent this long during an episode: the driver is gone
 GOAL_TOPIC, STATES_TOPIC, COMMANDS_TOPIC = "goal", "joint_states", "forward_velocity_controller/commands"
@@ -75,18 +80,19 @@ def _import_rclpy():
         import rclpy
         from geometry_msgs.msg import PointStamped
         from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
     except ImportError as error:
         raise ConfigError(f"ROS 2's Python client is not importable ({error}).",
                           hint="Install the extra (pip install 'agentpkg[ros2]') or source your own ROS 2 "
                                "(docs/ros2.md).") from None
-    return rclpy, PointStamped, JointState
+    return rclpy, PointStamped, JointState, Float64MultiArray
 
 
 class ReachProbe:
     """The probe node: goals out, joint states in. Use as a context manager."""
 
     def __init__(self, model: RobotModel, namespace: str = ""):
-        rclpy, self._PointStamped, JointState = _import_rclpy()
+        rclpy, self._PointStamped, JointState, Float64MultiArray = _import_rclpy()
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -94,15 +100,22 @@ class ReachProbe:
         self.model, self.latest = model, _Latest(model)
         self.context = Context()
         rclpy.init(context=self.context)
+        namespace = "/" + namespace if namespace and not namespace.startswith("/") else namespace
         self.node = rclpy.create_node("reach_probe", namespace=namespace, context=self.context)
         # best effort in: it matches any publisher; reliable and latched out: any subscriber matches it
         self.node.create_subscription(JointState, STATES_TOPIC, self.latest.on_state,
+                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.commands = 0
+        self.node.create_subscription(Float64MultiArray, COMMANDS_TOPIC, self._on_command,
                                       QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.goals = self.node.create_publisher(
             self._PointStamped, GOAL_TOPIC,
             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+
+    def _on_command(self, _msg) -> None:
+        self.commands += 1
 
     def __enter__(self) -> ReachProbe:
         return self
@@ -125,7 +138,8 @@ class ReachProbe:
         return True
 
     def wait_ready(self, timeout_s: float = FIRST_STATE_S) -> None:
-        """Waits for a usable joint state, a subscriber to the goal and a publisher of commands."""
+        """Waits for a usable joint state, a subscriber to the goal and a publisher of commands, then
+        for a command answering a goal at the TCP (the arm holds still)."""
         if not self.spin_until(lambda: self.latest.received > -np.inf or bool(self.latest.problem), timeout_s):
             raise RuntimeFailure(f"no sensor_msgs/JointState on {self.topic(STATES_TOPIC)} within {timeout_s:g} s: "
                                  "is the driver running, in this ROS_DOMAIN_ID?")
@@ -138,6 +152,15 @@ class ReachProbe:
             if not self.spin_until(lambda: count() > 0, timeout_s):
                 raise RuntimeFailure(f"no {what} {self.topic(topic)} within {timeout_s:g} s: is the reach node "
                                      "(`runtime ros2 node`) running, in this ROS_DOMAIN_ID and namespace?")
+        hold, seen = self.latest.tcp.copy(), self.commands
+        end = time.monotonic() + timeout_s
+        while self.commands == seen:
+            if time.monotonic() > end:
+                raise RuntimeFailure(f"no command on {self.topic(COMMANDS_TOPIC)} within {timeout_s:g} s of a goal on "
+                                     f"{self.topic(GOAL_TOPIC)}: the reach node is there but does not answer; its log "
+                                     "says why (a refused goal frame, stale joint states?)")
+            self.publish_goal(hold)
+            self.executor.spin_once(timeout_sec=1.0 / GOAL_HZ)
 
     def goal_subscribers(self) -> str:
         """The nodes subscribed to the goal (names travel after the endpoints: ask late)."""
