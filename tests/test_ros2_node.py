@@ -32,6 +32,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float32MultiArray, Float64MultiArray  # noqa: E402
 
 from agentpkg.client.registry import open_registry  # noqa: E402
+from agentpkg.manifests.errors import InterfaceMismatch  # noqa: E402
 from agentpkg.manifests.manifest import load_manifest  # noqa: E402
 from agentpkg.manifests.policy_runner import PolicyRunner  # noqa: E402
 from agentpkg.runtime.robots import get_robot  # noqa: E402
@@ -260,13 +261,14 @@ def test_a_mapping_that_cannot_work_is_refused_with_every_problem_before_the_nod
                                                               'range = [\n    [\n        0.325'))
     result = subprocess.run([RUNTIME, "ros2", "node", str(folder), "--robot", "panda", "--remap", "gaol:=target",
                              "--remap", "goal=/x", "--remap", "joint_states:=/arm/joint states",
-                             "--remap", "tcp_position:=goal", "--stale-after", "0.01"],
+                             "--remap", "tcp_position:=goal", "--remap", "dt:=forward_velocity_controller/commands",
+                             "--stale-after", "0.01"],
                             env=child_env(ros_domain), capture_output=True, text=True, timeout=DEADLINE_S)
     assert result.returncode == 2, result.stderr
     assert "Traceback" not in result.stderr and result.stdout == ""
     assert "Traceback" not in result.stderr and result.stdout == ""
     assert result.stderr.splitlines() == [
-        "error: low_reach_ur5e@1.1.1 cannot run as a ROS 2 node (7 problems):",
+        "error: low_reach_ur5e@1.1.1 cannot run as a ROS 2 node (8 problems):",
         "  - --remap gaol:=target: 'gaol' is not a port of this node (did you mean 'goal'?). Remappable: "
         "joint_positions, joint_velocities, tcp_position, tcp_z_axis, dt, goal, joint_velocity_targets, joint_states.",
         "  - --remap goal=/x: is not PORT:=TOPIC. Write it as --remap goal:=/x.",
@@ -275,13 +277,36 @@ def test_a_mapping_that_cannot_work_is_refused_with_every_problem_before_the_nod
         "(relative, or absolute from /).",
         "  - --robot: low_reach_ur5e@1.1.1 drives a ur5e (6 joints), but the robot file is the panda's (7 joints). "
         "Use --robot ur5e (or its robot.toml), or an agent built for the panda.",
-        "  - --stale-after: 0.01 s is shorter than one period of the agent's 40 Hz (0.025 s). Give at least 0.025 s "
-        "(the default is 3 periods).",
+        "  - --stale-after: 0.01 s is shorter than one period of the node's 40 Hz (0.025 s). Give at least 0.025 s "
+        "(the default is 3 periods: 0.075 s).",
         "  - goal: its messages (geometry_msgs/msg/PointStamped) carry a frame_id, but the port declares no frame to "
         "check it against. Declare the frame on the port in the agent's manifest (e.g. frame = \"base_link\") and "
         "pack it again.",
+        "  - dt: is subscribed on 'forward_velocity_controller/commands', where the node publishes "
+        "joint_velocity_targets. --remap one of them to another topic.",
         "  - topic 'goal': would give tcp_position and goal the same values (one geometry_msgs/msg/PointStamped "
         "each). --remap all but one of them to a topic of its own."]
+
+
+def test_a_port_whose_message_is_not_installed_is_refused_naming_the_package():
+    from agentpkg.runtime.ros2.plan import NodeSpec, plan_node
+
+    manifest = load_manifest(AGENT / "agent.toml")
+    spec = NodeSpec("low_reach_ur5e@1.1.1", "low_reach_ur5e", tuple(manifest.input_ports), manifest.action_port,
+                    40.0, "ur5e", tuple(JOINTS), UR5E)
+    table = list(messages.MAPPINGS)
+    original = next(m for m in table if m.port_type == "position3d")
+    messages.register_mapping(messages.Mapping("position3d", "no_such_msgs/msg/PointStamped", "point",
+                                               original.encode, original.decode))
+    try:
+        with pytest.raises(InterfaceMismatch) as refused:
+            plan_node(spec, [])
+    finally:
+        messages.MAPPINGS[:] = table
+    assert [str(p) for p in refused.value.problems] == [
+        "goal: its message no_such_msgs/msg/PointStamped is not installed (no Python package 'no_such_msgs'). "
+        "Install ROS 2's no_such_msgs (ros-jazzy-no-such-msgs, or your ROS 2's)."]
+    assert plan_node(spec, []).subscribed[1].message == "geometry_msgs/msg/PointStamped"
 
 
 # ---- joint states matched by name --------------------------------------------------------------
@@ -469,3 +494,15 @@ def test_every_computed_input_is_one_the_physics_world_publishes_for_a_robot():
     assert COMPUTED and set(COMPUTED) <= set(published)
     for name, entry in COMPUTED.items():
         assert entry.port_type == published[name]["type"] and entry.frame == published[name].get("frame")
+
+
+@pytest.mark.parametrize("robot", ["ur5e", "panda", "xarm6"])
+def test_the_node_s_one_pose_fk_is_the_robot_file_s_fk(robot):
+    from agentpkg.runtime.ros2.computed import tcp_pose
+
+    model = get_robot(robot)
+    for q in np.random.default_rng(0).uniform(model.lower, model.upper, (50, model.dof)):
+        position, rotation = model.fk(q)
+        fast_position, fast_rotation = tcp_pose(model, q)
+        np.testing.assert_allclose(fast_position, position, atol=1e-12)
+        np.testing.assert_allclose(fast_rotation, rotation, atol=1e-12)

@@ -2,8 +2,9 @@
 
 The node subscribes the plan's inputs (`plan.py`), computes the ones the robot file determines,
 and publishes the action from a timer at the agent's declared rate (or, `event_driven`, on every
-valid message of the JointState topic, for the lowest round trip), through `step.Stepper`, which
-knows nothing of ROS 2. Only rclpy's public API is used, so any ROS 2 Jazzy works the same.
+valid message of the JointState topic, for the lowest round trip; the timer then only watches for
+stale inputs), through `step.Stepper`, which knows nothing of ROS 2. Only rclpy's public API is
+used, so any ROS 2 Jazzy works the same.
 
 QoS, by kind:
 - joint states and other observations: BEST_EFFORT, keep last 1, volatile. Drivers publish sensor
@@ -16,9 +17,9 @@ QoS, by kind:
   subscribers too, and the safe stop's zero command is waited for until acknowledged.
 - /diagnostics: the default (RELIABLE, keep last 10), as diagnostic_updater publishes.
 
-Stopping: SIGINT or SIGTERM ends the loop; the node then publishes a zero command (for a joint
-velocity action: `SAFE_STOPS`), waits until its subscribers acknowledge it (at most a second),
-and exits 0. The same zero command is sent once whenever the node stops commanding (a stale or
+Stopping: SIGINT or SIGTERM ends the loop (as does an error escaping a step); the node then
+publishes a zero command (for a joint velocity action: `SAFE_STOPS`), waits until its subscribers
+acknowledge it (at most a second), and exits 0. The same zero command is sent once whenever the node stops commanding (a stale or
 missing input, a non-finite command): a ros2_control velocity controller holds its last command
 forever, so silence alone would leave the arm moving.
 """
@@ -71,13 +72,12 @@ class AgentRosNode:
         overrides = [Parameter("use_sim_time", value=True)] if options.use_sim_time else []
         self.node = node = Node(options.name, namespace=options.namespace, parameter_overrides=overrides)
         self.plan = plan
-        topics = [sub.topic for sub in plan.subscribed] + ([plan.published.topic] if plan.published else [])
+        topics = [sub.topic for sub in plan.subscribed] + [plan.published.topic]
         resolved = {topic: node.resolve_topic_name(topic) for topic in topics}
         self.stepper = Stepper(plan, controller, resolved)
         self.clock = node.get_clock()
         self.commanding = False
         self.published = plan.published
-        assert self.published is not None  # plan_node refuses a plan without it
         self.trigger = next((sub.topic for sub in self.stepper.sensors if sub.message == "sensor_msgs/msg/JointState"),
                             None) if options.event_driven else None
         for sub in plan.subscribed:
@@ -170,9 +170,9 @@ def run(plan: TopicPlan, controller: Controller, options: NodeOptions, ready: Ca
         ready(agent.line)
         while not stopped:
             executor.spin_once(timeout_sec=0.1)  # signal handlers run between waits
-        agent.safe_stop()
     finally:
         if agent is not None:
+            agent.safe_stop()  # on a signal, and on an error escaping a step alike
             agent.node.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous.items():

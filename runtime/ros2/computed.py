@@ -14,6 +14,7 @@ Values are in the ports' own units (the manifest's), converted through SI for th
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -47,7 +48,82 @@ class Sources:
     def tcp(self) -> tuple[np.ndarray, np.ndarray]:
         """The TCP position (m) and rotation in base_link for the joint positions, by the robot file's FK."""
         assert self.model is not None  # an entry that needs the robot is planned only with one (plan.py)
-        return self.model.fk(self.si("joint_positions"))
+        return tcp_pose(self.model, self.si("joint_positions"))
+
+
+Matrix = tuple[float, ...]  # 3x3, row-major
+Vector = tuple[float, ...]  # 3
+
+
+def _mul(a: Matrix, b: Matrix) -> Matrix:
+    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8], a[3] * b[0] + a[4] * b[3] + a[5] * b[6],
+            a[3] * b[1] + a[4] * b[4] + a[5] * b[7], a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+
+
+def _moved(p: Vector, r: Matrix, v: Vector, scale: float = 1.0) -> Vector:
+    """p + scale * r v."""
+    return (p[0] + scale * (r[0] * v[0] + r[1] * v[1] + r[2] * v[2]),
+            p[1] + scale * (r[3] * v[0] + r[4] * v[1] + r[5] * v[2]),
+            p[2] + scale * (r[6] * v[0] + r[7] * v[1] + r[8] * v[2]))
+
+
+def _rotation(axis: Vector, angle: float) -> Matrix:
+    """Rodrigues' rotation about a unit axis (kinematics._axis_angle's formula, written out)."""
+    x, y, z = axis
+    s, c = math.sin(angle), math.cos(angle)
+    t = 1.0 - c
+    return (c + x * x * t, x * y * t - z * s, x * z * t + y * s,
+            y * x * t + z * s, c + y * y * t, y * z * t - x * s,
+            z * x * t - y * s, z * y * t + x * s, c + z * z * t)
+
+
+class OnePoseFK:
+    """`RobotModel.fk` for one configuration in plain floats, a sixth of its cost: the batched FK spends
+    most of a step broadcasting one sample (as the IK module found, runtime/logic/ik.py). Fixed joints
+    are folded into the next joint's origin once; each moving joint is then its origin and its motion.
+    tests/test_ros2_node.py checks it against `RobotModel.fk` on every shipped robot."""
+
+    def __init__(self, model: RobotModel):
+        def parts(transform: np.ndarray) -> tuple[Matrix, Vector]:
+            return tuple(transform[:3, :3].reshape(-1).tolist()), tuple(transform[:3, 3].tolist())
+
+        self.joints: list[tuple[Matrix, Vector, Vector, bool]] = []
+        fixed = np.eye(4)
+        for joint in model.chain.joints:
+            fixed = fixed @ joint.origin
+            if joint.moves:
+                rotation, offset = parts(fixed)
+                self.joints.append((rotation, offset, tuple(np.asarray(joint.axis, float).tolist()),
+                                    joint.kind == "prismatic"))
+                fixed = np.eye(4)
+        tip = np.eye(4)
+        tip[:3, 3] = model.tcp_offset
+        self.tip = parts(fixed @ tip)
+
+    def __call__(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r: Matrix = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        p: Vector = (0.0, 0.0, 0.0)
+        for (rotation, offset, axis, prismatic), value in zip(self.joints, q.tolist()):
+            p, r = _moved(p, r, offset), _mul(r, rotation)
+            if prismatic:
+                p = _moved(p, r, axis, value)
+            else:
+                r = _mul(r, _rotation(axis, value))
+        p, r = _moved(p, r, self.tip[1]), _mul(r, self.tip[0])
+        return np.array(p), np.array(r).reshape(3, 3)
+
+
+@functools.lru_cache(maxsize=16)
+def _one_pose_fk(model: RobotModel) -> OnePoseFK:
+    return OnePoseFK(model)
+
+
+def tcp_pose(model: RobotModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The TCP position (m) and rotation in base_link for one configuration `q` (rad)."""
+    return _one_pose_fk(model)(q)
 
 
 @dataclass(frozen=True)

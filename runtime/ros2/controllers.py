@@ -13,6 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from agentpkg.manifests.manifest import AgentManifest
+from agentpkg.manifests.policy_binding import BoundRunner
 from agentpkg.manifests.policy_runner import PolicyRunner
 from agentpkg.manifests.ports import Port
 from agentpkg.runtime.robots.models import RobotModel
@@ -29,7 +30,7 @@ class PolicyController:
     def __init__(self, manifest: AgentManifest, folder: Path):
         self.runner = PolicyRunner(manifest, (folder / manifest.policy.file).read_bytes())
         self.names = [port.name for port in manifest.input_ports]
-        self.bound = None
+        self.bound: BoundRunner | None = None
 
     def act(self, values: dict[str, np.ndarray]) -> np.ndarray:
         if self.bound is None:

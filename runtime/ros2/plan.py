@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from agentpkg.manifests.errors import InterfaceMismatch, did_you_mean
@@ -74,13 +74,13 @@ class Published:
     mapping: Mapping
 
 
-@dataclass
+@dataclass(frozen=True)
 class TopicPlan:
     spec: NodeSpec
-    subscribed: list[Subscribed] = field(default_factory=list)
-    computed: list[tuple[Port, ComputedInput]] = field(default_factory=list)
-    published: Published | None = None
-    stale_after_s: float = 0.0
+    subscribed: list[Subscribed]
+    computed: list[tuple[Port, ComputedInput]]
+    published: Published
+    stale_after_s: float
 
 
 # ---- the checks -------------------------------------------------------------------------------
@@ -134,21 +134,21 @@ def check_embodiment(spec: NodeSpec) -> list[Problem]:
     return []
 
 
-def _mapping(port: Port) -> tuple[Mapping | None, Problem | None]:
+def _mapping(port: Port) -> Mapping | Problem:
     try:
         mapping = mapping_for(port)
     except KeyError:
-        return None, Problem(Where(port=port.name, label=port.name),
+        return Problem(Where(port=port.name, label=port.name),
                              f"no ROS 2 message carries a {port.type} port of dtype {port.dtype}.",
                              "Register one (runtime.ros2.messages.register_mapping), or run the agent in a stack.")
     try:
         message_class(mapping.message)
     except (ImportError, AttributeError):
         package = mapping.message.split("/")[0]
-        return None, Problem(Where(port=port.name, label=port.name),
+        return Problem(Where(port=port.name, label=port.name),
                              f"its message {mapping.message} is not installed (no Python package '{package}').",
                              f"Install ROS 2's {package} (ros-jazzy-{package.replace('_', '-')}, or your ROS 2's).")
-    return mapping, None
+    return mapping
 
 
 def check_frames(subscribed: list[Subscribed]) -> list[Problem]:
@@ -160,15 +160,15 @@ def check_frames(subscribed: list[Subscribed]) -> list[Problem]:
             for sub in subscribed for port in sub.ports if sub.message in STAMPED and port.frame is None]
 
 
-def check_topics(plan: TopicPlan) -> list[Problem]:
-    """One message type per topic, and the node does not listen to what it publishes."""
+def check_topics(subscribed: list[Subscribed], published: Published | None) -> list[Problem]:
+    """One message type per topic, one port per message field, and the node does not listen to what it publishes."""
     problems = []
-    for sub in plan.subscribed:
-        if plan.published is not None and sub.topic == plan.published.topic:
+    for sub in subscribed:
+        if published is not None and sub.topic == published.topic:
             problems.append(Problem(Where(port=sub.ports[0].name, label=sub.ports[0].name),
                                     f"is subscribed on '{sub.topic}', where the node publishes "
-                                    f"{plan.published.port.name}.", "--remap one of them to another topic."))
-    for sub in plan.subscribed:
+                                    f"{published.port.name}.", "--remap one of them to another topic."))
+    for sub in subscribed:
         for i, mapping in enumerate(sub.mappings):
             twins = [port.name for port, other in zip(sub.ports, sub.mappings) if other is mapping]
             if len(twins) > 1 and sub.mappings.index(mapping) == i:
@@ -176,7 +176,7 @@ def check_topics(plan: TopicPlan) -> list[Problem]:
                                         f"would give {' and '.join(twins)} the same values (one {sub.message} "
                                         "each).", "--remap all but one of them to a topic of its own."))
     by_topic = defaultdict(list)
-    for sub in plan.subscribed:
+    for sub in subscribed:
         by_topic[sub.topic].append(sub)
     for topic, subs in by_topic.items():
         if len(subs) > 1:
@@ -235,32 +235,31 @@ def plan_node(spec: NodeSpec, remaps: list[str], stale_after_s: float | None = N
     problems += check_names(node_name or spec.name, namespace) + check_embodiment(spec)
     stale = STALE_PERIODS / spec.rate_hz if stale_after_s is None else stale_after_s
     problems += check_stale_after(stale, spec.rate_hz)
-    plan = TopicPlan(spec, stale_after_s=stale)
+    computed: list[tuple[Port, ComputedInput]] = []
     grouped: dict[tuple[str, str], list[tuple[Port, Mapping]]] = defaultdict(list)
     for port in spec.inputs:
         entry = None if port.name in topics else computed_for(port, inputs, spec.model)
         if entry is not None:
-            plan.computed.append((port, entry))
+            computed.append((port, entry))
             continue
-        mapping, problem = _mapping(port)
-        if problem is not None:
-            problems.append(problem)
+        found = _mapping(port)
+        if isinstance(found, Problem):
+            problems.append(found)
             continue
-        assert mapping is not None
-        grouped[(_topic_of(port, mapping, topics), mapping.message)].append((port, mapping))
-    plan.subscribed = [Subscribed(topic, message, tuple(p for p, _ in entries), tuple(m for _, m in entries))
-                       for (topic, message), entries in grouped.items()]
-    mapping, problem = _mapping(spec.action)
-    if problem is not None:
-        problems.append(problem)
+        grouped[(_topic_of(port, found, topics), found.message)].append((port, found))
+    subscribed = [Subscribed(topic, message, tuple(p for p, _ in entries), tuple(m for _, m in entries))
+                  for (topic, message), entries in grouped.items()]
+    found = _mapping(spec.action)
+    published = None
+    if isinstance(found, Problem):
+        problems.append(found)
     else:
-        assert mapping is not None
-        plan.published = Published(_topic_of(spec.action, mapping, topics), mapping.message, spec.action, mapping)
-    problems += check_frames(plan.subscribed) + check_topics(plan)
-    if problems:
+        published = Published(_topic_of(spec.action, found, topics), found.message, spec.action, found)
+    problems += check_frames(subscribed) + check_topics(subscribed, published)
+    if problems or published is None:
         raise InterfaceMismatch(f"{spec.label} cannot run as a ROS 2 node ({len(problems)} "
                                 f"problem{'s' if len(problems) != 1 else ''}):", problems=problems)
-    return plan
+    return TopicPlan(spec, subscribed, computed, published, stale)
 
 
 def _message_of(port: Port) -> str | None:
@@ -284,9 +283,7 @@ def startup_line(plan: TopicPlan, node: str, resolved: dict[str, str], trigger: 
     for source, names in by_source.items():
         of = f" of the {model.name}" if source == "forward kinematics" and model is not None else ""
         parts.append(f"{' + '.join(names)} = {source}{of}")
-    line = f"{plan.spec.label} as ROS 2 node {node}: {', '.join(parts)}"
-    if plan.published is not None:
-        out = plan.published
-        when = f"on each message on {resolved.get(trigger, trigger)}" if trigger else f"at {plan.spec.rate_hz:g} Hz"
-        line += f"; {out.port.name} -> {resolved.get(out.topic, out.topic)} ({out.message}) {when}"
-    return line
+    out = plan.published
+    when = f"on each message on {resolved.get(trigger, trigger)}" if trigger else f"at {plan.spec.rate_hz:g} Hz"
+    return (f"{plan.spec.label} as ROS 2 node {node}: {', '.join(parts)}; "
+            f"{out.port.name} -> {resolved.get(out.topic, out.topic)} ({out.message}) {when}")
