@@ -130,4 +130,4 @@ def _same_file(one: Path, other: Path) -> bool:
 
 
 def _suffix(option: str) -> str:
-    return {"--gif": ".gif", "--write-doc": ".md"}.get(option, ".json")
+    return {"--gif": ".gif", "--write-doc": ".md", "--record": ".mcap"}.get(option, ".json")

@@ -1,19 +1,24 @@
 """How each transport hands a recording its messages: a tap on the in-process bus, one on the wires.
 
 - `BusTap` (in process): each episode's bus (`runtime.scheduler.Bus`, or a perturbed one) publishes
-  as before, then every wired output's value is written at the bus's tick. The scheduler attaches
-  it only when recording (`Scheduler(on_bus=...)`), so an unrecorded run pays nothing.
+  as before, then every wired output's value is kept, and written once its tick is over. The
+  scheduler attaches it only when recording (`Scheduler(on_bus=...)`): an unrecorded run pays nothing.
 - `WireTap` (a node per process): the coordinator's process subscribes, on the run's bus
   (`runtime.transport.bus`: Zenoh or ROS 2), to every wired output's data key itself and decodes
   the wire format (`runtime.transport.wire`), the very data the nodes exchange; the receiving
   thread only keeps the bytes. When an episode ends, `settle` waits until every message its nodes
-  said they published has arrived, then writes them in time order.
+  said they published has arrived, then writes them.
+
+Both hand the recorder (output, time, sequence number, value) and it writes them in one order
+(`Recorder.write`), so a run records the same file in process and over node processes.
 """
 from __future__ import annotations
 
 import struct
 import threading
 from typing import TYPE_CHECKING, Callable
+
+import numpy as np
 
 from agentpkg.manifests.errors import RuntimeFailure
 from agentpkg.runtime.transport import control, wire
@@ -26,22 +31,37 @@ SETTLE_S = 10.0  # how long an ended episode's messages may take to reach the re
 
 
 class BusTap:
+    """Keeps what a bus publishes on wired outputs during a tick and writes it when the next tick's
+    messages begin (or the episode ends), so a tick's messages are ordered as for every transport."""
+
     def __init__(self, recorder: Recorder):
         self.recorder = recorder
+        self.tick: list = []  # (key, t, seq, value) of the tick being published
+        self.seq: dict = {}
+        recorder.settles.append(self.flush)
 
     def attach(self, bus: Bus) -> None:
         """Records what `bus` publishes on wired outputs, after its own checks (a refused value ends
         the episode unrecorded)."""
-        publish, topics, write, hz = bus.publish, self.recorder.topics, self.recorder.write, self.recorder.tick_hz
+        publish, topics, hz, tick, seq = bus.publish, self.recorder.topics, self.recorder.tick_hz, self.tick, self.seq
+        seq.clear()
 
         def publish_and_record(node: str, outputs: dict) -> None:
             publish(node, outputs)
             t = bus.now / hz
+            if tick and tick[-1][1] != t:
+                self.flush()
             for port, value in outputs.items():
-                if (node, port) in topics:
-                    write((node, port), t, value)
+                key = (node, port)
+                if key in topics:
+                    seq[key] = seq.get(key, 0) + 1
+                    tick.append((key, t, seq[key], np.array(value)))  # a copy: a node may reuse its buffer
 
         bus.publish = publish_and_record  # type: ignore[method-assign]
+
+    def flush(self) -> None:
+        self.recorder.write(self.tick)
+        self.tick.clear()
 
 
 class WireTap:
@@ -121,7 +141,5 @@ class WireTap:
         for key, data in taken:
             message = self.readers[key].decode(data)  # InterfaceMismatch naming the topic for a bad header
             if message.episode == episode:
-                decoded.append((message.t, key, message.value))
-        decoded.sort(key=lambda item: item[0])  # stable: the messages of one tick stay in arrival order
-        for t, key, value in decoded:
-            self.recorder.write(key, t, value)
+                decoded.append((key, message.t, message.seq, message.value))
+        self.recorder.write(decoded)  # in the recording's order: arrival order across keys is none

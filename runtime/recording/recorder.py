@@ -33,6 +33,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros2._dynamic import EncoderFunction, serialize_dynamic
 
 from agentpkg.manifests.package_io.files import new_file_mode
+from agentpkg.manifests.stack import WORLD
 from agentpkg.runtime.lock import lock_path
 from agentpkg.runtime.ros2 import msgdefs
 from agentpkg.runtime.ros2.messages import Mapping, mapping_for
@@ -61,6 +62,7 @@ class Topic:
     mapping: Mapping
     channel: int
     encode: EncoderFunction
+    index: int  # its wire's place in the stack file: a tick's messages are written in this order
     count: int = 0
 
 
@@ -85,10 +87,10 @@ class Recorder:
                        for name, text in definitions.items()}
             encoders = {name: serialize_dynamic(name, text)[name] for name, text in definitions.items()}
             self.topics: dict[Key, Topic] = {}
-            for key, port in ports.items():
+            for index, (key, port) in enumerate(ports.items()):
                 message = mappings[key].message
                 channel = self.writer.register_channel(names[key], MessageEncoding.CDR, schemas[message])
-                self.topics[key] = Topic(names[key], port, mappings[key], channel, encoders[message])
+                self.topics[key] = Topic(names[key], port, mappings[key], channel, encoders[message], index)
             self._episode_channel = self.writer.register_channel(EPISODE_TOPIC, MessageEncoding.CDR,
                                                                  schemas[EPISODE_TYPE])
             self._encode_text = encoders[EPISODE_TYPE]
@@ -96,6 +98,7 @@ class Recorder:
         except BaseException:
             self.abort()
             raise
+        self._ranks = {name: index for index, name in enumerate(loaded.stack.nodes)}
         self.episodes: list[dict] = []
         self.settles: list[Callable[[], None]] = []  # feeds that write an episode's messages once it ended
         self.start_ns = 0  # the current episode's start on the time line
@@ -138,13 +141,25 @@ class Recorder:
                                 stamp_ns, self._markers)
 
     # ---- messages -------------------------------------------------------------------------------
-    def write(self, key: Key, t: float, value: np.ndarray) -> None:
-        """One message of the current episode, published at episode time `t` (s)."""
-        topic = self.topics[key]
-        stamp_ns = self.start_ns + round(t * SECOND_NS)
-        fields = topic.mapping.encode(topic.port, value, stamp_ns)
-        topic.count += 1
-        self.writer.add_message(topic.channel, stamp_ns, topic.encode(_cdr_ready(fields)), stamp_ns, topic.count)
+    def write(self, messages: list[tuple[Key, float, int, np.ndarray]]) -> None:
+        """Messages of the current episode, each (output, episode time in s, its sequence number in the
+        episode, value), in the one order every transport writes: by time, then, within a tick, the
+        world's reset, the nodes in stack order, the world's step; one output's by sequence number;
+        one node's outputs in wire order. What order they arrived in across processes says nothing."""
+        for key, t, _, value in sorted(messages, key=self._place):
+            topic = self.topics[key]
+            stamp_ns = self.start_ns + round(t * SECOND_NS)
+            fields = topic.mapping.encode(topic.port, value, stamp_ns)
+            topic.count += 1
+            self.writer.add_message(topic.channel, stamp_ns, topic.encode(_cdr_ready(fields)), stamp_ns, topic.count)
+
+    def _place(self, message: tuple) -> tuple:
+        (node, port), t, seq, _ = message
+        if node == WORLD:  # its reset publishes at 0 (sequence 1) before the nodes' steps; its steps after them
+            rank = -1 if t == 0.0 and seq == 1 else len(self._ranks)
+        else:
+            rank = self._ranks[node]
+        return t, rank, seq, self.topics[node, port].index
 
     # ---- the end --------------------------------------------------------------------------------
     def close(self) -> dict:

@@ -40,5 +40,5 @@ def wire_topics(stack: StackFile) -> dict[tuple[str, str], str]:
             raise ConfigError(f"outputs {first} and {'.'.join(wire.src)} would both be the ROS 2 topic {name}",
                               hint="ROS 2 names hold only letters, digits and single '_': rename one of the "
                                    "nodes or ports so that they differ in those.")
-        found[wire.src] = owner[name] = name
+        found[wire.src], owner[name] = name, wire.src
     return found
