@@ -383,6 +383,7 @@ def test_stale_joint_states_stop_the_commands_after_one_zero_command(start_node,
     robot.spin_until(lambda: len(robot.commands) >= 3 and np.abs(robot.commands[-1]).max() > 0,
                      "commands from fresh joint states", node)
     robot.silence("joint_states")
+    robot.spin_for(0.5)  # past the last joint state's 75 ms, and past a report from before the silence
     robot.spin_until(lambda: robot.state.startswith("stale: /joint_states") and robot.dropped("older than 75 ms") >= 1,
                      "the node to find the joint states stale", node)
     sent = len(robot.commands)
@@ -407,14 +408,16 @@ def test_a_signal_stops_the_node_after_a_zero_command_and_it_exits_0(start_node,
 
 
 # ---- the IK module, a namespace, remaps, the event-driven step ----------------------------------
-def test_the_ik_module_runs_as_a_node_behind_a_best_effort_driver(start_node, driver):
+def test_the_ik_module_runs_as_a_node_behind_a_best_effort_driver_on_a_remapped_topic(start_node, driver):
     from agentpkg.runtime.logic.ik import IKController
 
-    node = start_node("ik", "--robot", "ur5e", "--stale-after", "10")
+    robot_file = ROOT / "runtime" / "robots" / "descriptions" / "ur5e" / "robot.toml"
+    node = start_node("ik", "--robot", str(robot_file), "--remap", "joint_states:=/ur/joint_states",
+                      "--stale-after", "10")
     assert node.wait_ready().startswith("ik (ur5e) as ROS 2 node /ik: joint_positions + joint_velocities <- "
-                                        "/joint_states (sensor_msgs/msg/JointState), goal <- /goal")
+                                        "/ur/joint_states (sensor_msgs/msg/JointState), goal <- /goal")
     robot = driver(joint_qos=ReliabilityPolicy.BEST_EFFORT)
-    robot.send("joint_states", shuffled_with_extras())
+    robot.send("/ur/joint_states", shuffled_with_extras())
     robot.send("goal", goal())
     robot.spin_until(lambda: len(robot.commands) >= 3, "the IK node's commands", node)
     expected = IKController(UR5E).act({"joint_positions": Q.astype(np.float32), "goal": GOAL.astype(np.float32)})
