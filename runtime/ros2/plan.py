@@ -1,12 +1,13 @@
 """Which of an agent's ports a ROS 2 node subscribes, computes or publishes, and on which topics.
 
 `plan_node(spec, remaps)` makes the plan and checks it before any ROS 2 node exists: every port
-has a usable message (`messages.mapping_for`, the message package importable), the embodiment is the robot file's arm
-(that joint ports name the embodiment's joints, in order, the manifest's own checks say), a stamped input declares
-the frame its messages must carry, every `--remap PORT:=TOPIC` names a port (or `joint_states`) and
-a valid topic, no topic carries two message types. Each check is a small function returning
-`Problem`s; `plan_node` raises one `InterfaceMismatch` listing all of them (`runtime ros2 node`
-prints it and exits 2).
+has a usable message (`messages.mapping_for`, the message package importable), the embodiment is
+the robot file's arm (that joint ports name the embodiment's joints, in order, the manifest's own
+checks say), a stamped input declares the frame its messages must carry, every
+`--remap PORT:=TOPIC` names a port (or `joint_states`) and a valid topic, no topic carries two
+message types or gives two ports the same values, the node's name, namespace and `--stale-after`
+are valid. Each check is a small function returning `Problem`s; `plan_node` raises one
+`InterfaceMismatch` listing all of them (`runtime ros2 node` prints it and exits 2).
 
 Topics: a port whose message has a conventional robot-side topic (`Mapping.topic`: the driver's
 `joint_states`, ros2_control's `forward_velocity_controller/commands`) uses it, any other port the
@@ -211,7 +212,8 @@ def check_stale_after(seconds: float, rate_hz: float) -> list[Problem]:
     if not math.isfinite(seconds) or seconds < period:
         return [Problem(Where(field=("--stale-after",), label="--stale-after"),
                         f"{seconds:g} s is shorter than one period of the node's {rate_hz:g} Hz ({period:g} s).",
-                        f"Give at least {period:g} s (the default is {STALE_PERIODS} periods: {STALE_PERIODS * period:g} s).")]
+                        f"Give at least {period:g} s (the default is {STALE_PERIODS} periods: "
+                        f"{STALE_PERIODS * period:g} s).")]
     return []
 
 
