@@ -74,6 +74,8 @@ RUN_BY: dict[tuple[str, str], str] = {
                        "runtime ros2 node ik --robot ur5e --remap jointstates:=/x --stale-after 0.01")},
     ("docs/multiprocess.md", "runtime run examples/grid_planner_stack.toml --episodes 3 --transport zenoh"):
         f"{THIS}::test_a_stack_runs_over_zenoh_as_printed",
+    ("docs/recording.md", "runtime run examples/grid_planner_stack.toml --episodes 2 --record run.mcap"):
+        "tests/test_record.py::test_the_command_docs_recording_md_shows_runs_as_printed",
     ("docs/registry.md", "agentpkg search"): f"{THIS}::test_bad_registry_settings_are_listed_as_shown",
     ("docs/registry.md", "curl -s http://127.0.0.1:8765/api/v1/agents/low_reach_ur5e/versions/9.9.9"):
         f"{THIS}::test_a_served_registry_session_runs_as_printed",

@@ -327,3 +327,13 @@ def test_every_message_of_the_table_has_its_full_definition_in_rosbag2s_layout()
     with pytest.raises(ConfigError) as caught:
         msgdefs.full_definition("my_msgs/msg/Thing")
     assert caught.value.message == "no message definition for 'my_msgs/Thing': a recording stores each message's definition"
+
+
+def test_the_command_docs_recording_md_shows_runs_as_printed(tmp_path):
+    from tests.test_docs_console import Shell, block, workdir
+
+    work = workdir(tmp_path, "examples/grid_planner_stack.toml")
+    Shell(work, tmp_path / "home").run_block(block(
+        "docs/recording.md", "runtime run examples/grid_planner_stack.toml --episodes 2 --record run.mcap"))
+    assert read(work / "run.mcap").counts == {"/grid_planner_stack/world/occupancy": 26,
+                                              "/grid_planner_stack/high/action": 24, EPISODE_TOPIC: 4}
