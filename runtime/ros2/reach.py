@@ -44,6 +44,7 @@ class Episode:
     goal: np.ndarray
     reached_at: float | None = None  # s from publishing the goal to the first state within 5 mm
     final: float = float("inf")  # m, at the episode's last joint state
+    closest: float = float("inf")  # m, over the episode
     tilt_deg: float = 0.0  # of the tool axis from straight down, at the last joint state
 
 
@@ -191,7 +192,9 @@ class ReachProbe:
                 raise RuntimeFailure(f"{self.model.name}: {self.latest.problem}.")
             if self.latest.received != seen:
                 seen = self.latest.received
-                if result.reached_at is None and seen > start and np.linalg.norm(self.latest.tcp - goal) < 0.005:
+                distance = float(np.linalg.norm(self.latest.tcp - goal))
+                result.closest = min(result.closest, distance)
+                if result.reached_at is None and seen > start and distance < 0.005:
                     result.reached_at = seen - start
         result.final = float(np.linalg.norm(self.latest.tcp - goal))
         result.tilt_deg = float(np.degrees(np.arccos(np.clip(-self.latest.tool_z[2], -1, 1))))
@@ -199,7 +202,8 @@ class ReachProbe:
 
 
 def summary(model: RobotModel, episodes: list[Episode]) -> dict:
-    """The report, with `runtime reach`'s fields (reach_eval.evaluate_reach)."""
+    """The report, with `runtime reach`'s fields (reach_eval.evaluate_reach); a failure also says how
+    close the TCP came, and when it first was within 5 mm if it was (then it did not hold the goal)."""
     final = np.array([e.final for e in episodes])
     times = [e.reached_at for e in episodes if e.reached_at is not None and e.final < 0.005]
     return {
@@ -210,7 +214,9 @@ def summary(model: RobotModel, episodes: list[Episode]) -> dict:
         "median_time_s": float(np.median(times)) if times else None,
         "median_final_distance_m": float(np.median(final)),
         "max_tilt_deg": float(max(e.tilt_deg for e in episodes)),
-        "failures": [{"episode": k, "goal": [round(float(v), 4) for v in e.goal], "final_distance_m": round(e.final, 5)}
+        "failures": [{"episode": k, "goal": [round(float(v), 4) for v in e.goal], "final_distance_m": round(e.final, 5),
+                      "closest_distance_m": round(e.closest, 5),
+                      "within_5mm_at_s": None if e.reached_at is None else round(e.reached_at, 3)}
                      for k, e in enumerate(episodes) if e.final >= 0.005],
     }
 
