@@ -192,7 +192,7 @@ def test_a_node_refuses_a_hostile_control_frame_and_the_run_stops_naming_it():
         with zenoh_coordinator(loaded) as coordinator:
             rogue = open_session(connect=[coordinator.endpoint])
             try:
-                bad = b"AGPC\x01\x03\x01\x00" + (500).to_bytes(4, "little")  # a step promising 500 bytes, with none
+                bad = b"AGPC\x02\x03\x01\x00" + (500).to_bytes(4, "little")  # a step promising 500 bytes, with none
                 publisher = rogue.declare_publisher(f"agentpkg/{loaded.stack.name}/_ctl/high")
                 while not publisher.matching_status.matching:
                     time.sleep(0.01)  # until the route to the node exists, or the frame is lost

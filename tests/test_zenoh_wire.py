@@ -153,12 +153,12 @@ def _patched(data: bytes, at: int, value: bytes) -> bytes:
 
 @pytest.mark.parametrize("make, reason", [
     (lambda c: b"AGP", "control message of 3 bytes, shorter than the 12-byte header"),
-    (lambda c: b"XXXX" + c.simple("quit", "high")[4:], "not an agentpkg v1 control message (magic b'XXXX', version 1)"),
-    (lambda c: _patched(c.simple("quit", "high"), 4, b"\x02"), "not an agentpkg v1 control message"),
+    (lambda c: b"XXXX" + c.simple("quit", "high")[4:], "not an agentpkg v2 control message (magic b'XXXX', version 2)"),
+    (lambda c: _patched(c.simple("quit", "high"), 4, b"\x01"), "not an agentpkg v2 control message"),
     (lambda c: _patched(c.simple("quit", "high"), 5, b"\x63"), "unknown control op 99"),
     (lambda c: _patched(c.simple("quit", "high"), 6, b"\x09\x00"), "node index 9, the stack has 2 nodes"),
     (lambda c: c.simple("quit", "high") + b"x", "body of 1 bytes, the header says 0"),
-    (lambda c: control.FRAME.pack(b"AGPC", 1, control.ERROR, 0, control.MAX_FRAME) + b"\0" * control.MAX_FRAME,
+    (lambda c: control.FRAME.pack(b"AGPC", control.VERSION, control.ERROR, 0, control.MAX_FRAME) + b"\0" * control.MAX_FRAME,
      "over the 1048576-byte limit"),
     (lambda c: c.step("world", 0, 0, 0.0, [(1, 0, 1, 1)])[:-3], "is not"),  # length no longer matches
     (lambda c: _fix_length(c.step("world", 0, 0, 0.0, [(1, 0, 1, 1)])[:-3]), "body truncated at byte"),
@@ -170,8 +170,8 @@ def _patched(data: bytes, at: int, value: bytes) -> bytes:
     (lambda c: _fix_length(control.frame(control.ERROR, 1, b"\xff\xff\xff\x00ab")), "runs past the body"),
     (lambda c: control.frame(control.HELLO, 1, b"\x01\x00\x00\x00\x00\x00\x02\x00\x00\x00[]"),
      "hello's lock is not a JSON dict"),
-    (lambda c: control.frame(control.DONE, 1, control.DONE_HEAD.pack(0, 0, 0, 0, 1, 5)), "with 5 published ports"),
-    (lambda c: control.frame(control.DONE, 1, control.DONE_HEAD.pack(0, 0, 0, 0, 1, 1) +
+    (lambda c: control.frame(control.DONE, 1, control.DONE_HEAD.pack(0, 0, 0, 0, 0, 1, 5)), "with 5 published ports"),
+    (lambda c: control.frame(control.DONE, 1, control.DONE_HEAD.pack(0, 0, 0, 0, 0, 1, 1) +
                              control.PUBLISHED.pack(3, 1, 1, 0)), "output port index 3, 'high' has 1"),
 ])
 def test_hostile_control_frames_are_refused_with_what_is_wrong(make, reason):

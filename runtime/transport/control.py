@@ -17,7 +17,7 @@ import math
 import struct
 
 MAGIC = b"AGPC"
-VERSION = 1
+VERSION = 2
 MAX_FRAME = 1 << 20  # 1 MiB: a stats reply of a large stack fits; a hostile length does not allocate
 FRAME = struct.Struct("<4sBBHI")  # magic version op node body_length
 
@@ -30,10 +30,13 @@ OPS = {WELCOME: "welcome", RESET: "reset", STEP: "step", STOP: "stop", STATS: "s
 CODES = {"welcome": WELCOME, "reset": RESET, "step": STEP, "stop": STOP, "stats": STATS, "quit": QUIT, "hello": HELLO,
          "ready": READY, "done": DONE, "stopped": STOPPED, "error": ERROR}
 
-STEP_HEAD = struct.Struct("<IIdIddH")  # episode tick t count hz budget_us(NaN: none) n_inputs
-INPUT = struct.Struct("<HBII")  # wire index, flags (CHAINED), seq (0: none yet), seen (0: none)
+# episode tick round t count hz budget_us(NaN: none) after(a round) after_ticks after_flags n_inputs
+STEP_HEAD = struct.Struct("<IIIdIddIIBH")
+INPUT = struct.Struct("<HBII")  # wire index, flags (CHAINED, PENDING), seq (0: none yet), seen (0: none)
 CHAINED = 1  # the source steps earlier in the same round: its DONE says what it published
-DONE_HEAD = struct.Struct("<IIBBIH")  # episode tick kind flags ticks n_published
+PENDING = 2  # the source is the world, whose step in round `after` had not answered: its DONE says what it published
+NO_AFTER = 0xFFFFFFFF  # `after` of a step that stands on its own (every input's seq is known)
+DONE_HEAD = struct.Struct("<IIIBBIH")  # episode tick round kind flags ticks n_published
 PUBLISHED = struct.Struct("<HIBI")  # output port index, seq, truthy, tick offset
 RUNNING, SUCCEEDED, JUDGED_FAILED, FAILED, SKIPPED = 0, 1, 2, 3, 4  # DONE kinds
 COMPLETING, NO_REASON = 1, 2  # DONE flags: the world is waiting out its settle time; a verdict without a reason
@@ -152,17 +155,24 @@ class Codec:
         return frame(RESET, self.t.index[node], body)
 
     def step(self, node: str, episode: int, tick: int, t: float, inputs: list[tuple[int, int, int, int]],
-             count: int = 1, hz: float = 0.0, budget_us: float | None = None, op: int = STEP) -> bytes:
-        """`inputs`: (wire index, flags, seq, seen) for each wire into the node."""
-        head = STEP_HEAD.pack(episode, tick, t, count, hz, math.nan if budget_us is None else budget_us, len(inputs))
+             count: int = 1, hz: float = 0.0, budget_us: float | None = None, op: int = STEP,
+             round_: int = 0, after: tuple[int, int, bool] | None = None) -> bytes:
+        """`inputs`: (wire index, flags, seq, seen) for each wire into the node; `round_` numbers the
+        frames sent together (a node's DONE repeats it: a tick planned again is another round).
+        `after`: (round, ticks, completing) of the world's step this one was sent ahead of: it stands
+        only if that step ran its `ticks` ticks and left the episode running with `completing` as
+        given (else the node answers SKIPPED)."""
+        round_after, ticks_after, completing = after if after is not None else (NO_AFTER, 0, False)
+        head = STEP_HEAD.pack(episode, tick, round_, t, count, hz, math.nan if budget_us is None else budget_us,
+                              round_after, ticks_after, COMPLETING if completing else 0, len(inputs))
         return frame(op, self.t.index[node], head + b"".join(INPUT.pack(*entry) for entry in inputs))
 
     def done(self, node: str, episode: int, tick: int, published: dict, kind: int = RUNNING,
-             completing: bool = False, ticks: int = 1, reason: str | None = None) -> bytes:
-        """`published`: port -> (seq, truthy, offset)."""
+             completing: bool = False, ticks: int = 1, reason: str | None = None, round_: int = 0) -> bytes:
+        """`published`: port -> (seq, truthy, offset); `round_`: the step's (0 for a reset)."""
         ports = self.t.output_index[node]
         flags = (COMPLETING if completing else 0) | (NO_REASON if reason is None else 0)
-        body = [DONE_HEAD.pack(episode, tick, kind, flags, ticks, len(published))]
+        body = [DONE_HEAD.pack(episode, tick, round_, kind, flags, ticks, len(published))]
         body += [PUBLISHED.pack(ports[port], seq, 1 if truthy else 0, offset)
                  for port, (seq, truthy, offset) in published.items()]
         if kind in (SUCCEEDED, JUDGED_FAILED, FAILED):
@@ -209,7 +219,9 @@ class Codec:
         return message
 
     def _decode_step(self, read: _Reader, node: str, message: dict) -> None:
-        episode, tick, t, count, hz, budget, n = read.take(STEP_HEAD)
+        episode, tick, round_, t, count, hz, budget, round_after, ticks_after, flags_after, n = read.take(STEP_HEAD)
+        if round_after != NO_AFTER and not round_after < round_:
+            raise ValueError(f"a step of round {round_} sent ahead of the world's step of round {round_after}")
         if n > len(self.t.wires):
             raise ValueError(f"{n} inputs, the stack has {len(self.t.wires)} wires")
         if count < 1 or (count > 1 and not hz > 0):
@@ -219,12 +231,15 @@ class Codec:
             wire, flags, seq, seen = read.take(INPUT)
             if wire >= len(self.t.wires) or self.t.wires[wire][0] != node:
                 raise ValueError(f"wire {wire} does not feed node '{node}'")
+            if flags & PENDING and (round_after == NO_AFTER or self.t.wires[wire][2] != self.t.names[0]):
+                raise ValueError(f"wire {wire} waits on a world's step the step names none of")
             inputs.append((wire, flags, seq, seen))
-        message.update(episode=episode, tick=tick, t=t, count=count, hz=hz,
-                       budget_us=None if math.isnan(budget) else budget, inputs=inputs)
+        after = None if round_after == NO_AFTER else (round_after, ticks_after, bool(flags_after & COMPLETING))
+        message.update(episode=episode, tick=tick, round=round_, t=t, count=count, hz=hz,
+                       budget_us=None if math.isnan(budget) else budget, inputs=inputs, after=after)
 
     def _decode_done(self, read: _Reader, node: str, message: dict) -> None:
-        episode, tick, kind, flags, ticks, n = read.take(DONE_HEAD)
+        episode, tick, round_, kind, flags, ticks, n = read.take(DONE_HEAD)
         ports = self.t.outputs[node]
         if n > len(ports) or kind > SKIPPED:
             raise ValueError(f"a reply of kind {kind} with {n} published ports ('{node}' has {len(ports)})")
@@ -236,6 +251,6 @@ class Codec:
             published[ports[port]] = [seq, bool(truthy), offset]
         reason = read.text(wide=True) if kind in (SUCCEEDED, JUDGED_FAILED, FAILED) else None
         reason = None if flags & NO_REASON else reason
-        message.update(episode=episode, tick=tick, kind=kind, completing=bool(flags & COMPLETING), ticks=ticks,
+        message.update(episode=episode, tick=tick, round=round_, kind=kind, completing=bool(flags & COMPLETING), ticks=ticks,
                        published=published, failure=reason if kind == FAILED else None,
                        status=None if kind in (RUNNING, FAILED, SKIPPED) else [kind == SUCCEEDED, reason])

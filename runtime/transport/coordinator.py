@@ -84,7 +84,7 @@ class Coordinator:
         self.watchdog = Watchdog(self._fail, self.supervisor.ended, self.link.gone, self.link.beats, self.logs.tail,
                                  step_timeout_s)
         self.rounds = Rounds(TickPlan(stack), self.codec, self.names, stack.wires, loaded.built.world.tick_hz,
-                             clock if clock is not None else clock_for(realtime), self._gather)
+                             clock if clock is not None else clock_for(realtime), self._post, self._receive)
         self.failed: str | None = None
         self.starting = True  # a failure now is a failure to start
         self.ready_s: dict = {}
@@ -215,6 +215,22 @@ class Coordinator:
                 self.watchdog.waiting = next(((n, began) for n in wanted if n not in replies), None)
         self.watchdog.waiting = None
         return replies
+
+    def _post(self, sends: list[tuple[str, bytes]]) -> None:
+        for name, frame in sends:
+            self.link.send(name, frame)
+
+    def _receive(self, waiting: tuple[str, float] | None) -> dict:
+        """The next reply (a repeated hello or ready left out); `waiting`, the node awaited longest and
+        since when (monotonic), is what the watchdog's step timeout measures."""
+        self.watchdog.waiting = waiting
+        try:
+            while True:
+                reply = self._next(None, "")
+                if reply["op"] not in ("hello", "ready"):
+                    return reply
+        finally:
+            self.watchdog.waiting = None
 
     def _stop_robot(self, failed: str) -> str:
         """The world's safe stop (zero joint velocity, nothing opened), unless the world is what failed."""

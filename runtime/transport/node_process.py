@@ -33,6 +33,7 @@ from agentpkg.runtime.transport import control, wire
 from agentpkg.runtime.transport.bus import Bus, open_bus
 
 HEARTBEAT_S = 0.1
+KEEP = 4  # messages and DONEs kept per source: a source runs at most a round ahead of a step that reads it
 _DATA, _CONTROL, _ANNOUNCE = 0, 1, 2
 _FRESH = object()  # a chained source's outputs have all arrived from this step
 
@@ -94,10 +95,17 @@ class NodeProcess:
             self.readers[w.src].append((w.dst[1], reader))
             self.stats[f"{w.from_} -> {w.to}"] = WireStats()
         self.latest: dict[tuple[str, str], wire.Message] = {}
+        # the last few messages of each source by seq: a step reads the one it was sent for, even
+        # when the source has already published the next (the world stepping a round ahead)
+        self.kept: dict[tuple[str, str], dict[int, wire.Message]] = {}
         self.arrived_for: dict[tuple[str, str], int] = {}  # source -> seq it was last waited for
-        # within a round, a source node that steps first tells (in its DONE) what it published
-        self.announced: dict[str, dict] = {}
+        # a source node tells in its DONE what it published (node -> round -> DONE, the last few):
+        # within a round, and the world for the round sent ahead of its answer
+        self.announced: dict[str, dict[int, dict]] = {}
+        self.upstream_error: dict[str, dict] = {}
+        self.last_done: dict | None = None  # a world's own last DONE: a step sent ahead of it checks it
         upstream = sorted({src for src, _ in self.sources if src != name})
+        self.hears_world = WORLD in upstream
         put = self.inbox.put
         bus.subscribe(wire.control_key(self.stack_name, "_ctl", name), lambda data: put((_CONTROL, data)))
         for i, src in enumerate(self.sources):
@@ -119,14 +127,22 @@ class NodeProcess:
             if message.episode == self.episode and message.seq <= self.arrived_for.get(source, 0):
                 stats.late += 1  # the step that needed it went ahead without it
         self.latest[source] = message
+        kept = self.kept.setdefault(source, {})
+        kept[message.seq] = message
+        kept.pop(message.seq - KEEP, None)
 
     def _on_announce(self, data: bytes) -> None:
         try:
             message = self.codec.decode(data)
         except ValueError:
             return  # the coordinator reads the same frame and stops the run naming its sender
-        if message["op"] in ("done", "error"):
-            self.announced[message["node"]] = message
+        if message["op"] == "done":
+            said = self.announced.setdefault(message["node"], {})
+            said[message["round"]] = message
+            if len(said) > KEEP:
+                del said[next(iter(said))]
+        elif message["op"] == "error":
+            self.upstream_error[message["node"]] = message
 
     def _take(self, deadline: float | None):
         """The next item of the inbox, handling data and announcements; a control frame is returned."""
@@ -151,13 +167,28 @@ class NodeProcess:
         except ValueError:
             return False
 
+    def _message(self, source, seq: int) -> wire.Message | None:
+        """This episode's message `seq` of `source`, else its latest one (a realtime step goes on
+        with what has arrived)."""
+        message = self.kept.get(source, {}).get(seq)
+        if message is None or message.episode != self.episode:
+            message = self.latest.get(source)
+        return message if message is not None and message.episode == self.episode else None
+
     def _has(self, source, seq: int) -> bool:
-        message = self.latest.get(source)
-        return message is not None and message.episode == self.episode and message.seq >= seq
+        message = self._message(source, seq)
+        return message is not None and message.seq >= seq
 
     def _resolve(self, msg: dict, deadline: float | None) -> tuple[list, frozenset[str]] | None:
         """(present inputs as (port, source, seq), new ports), once every chained source has said
-        what it published in this round; None when one of them failed (this node then skips)."""
+        what it published in this round, and the world what it did in the step this one was sent
+        ahead of (`after`); None when one of them failed, or the world did otherwise (this node
+        then skips)."""
+        world = None
+        if msg["after"] is not None:
+            world = self._world_said(msg, deadline)
+            if world is None:
+                return None
         chained: dict[str, list[str]] = {}
         for index, flags, _, _ in msg["inputs"]:
             if flags & control.CHAINED:
@@ -166,7 +197,9 @@ class NodeProcess:
         present, new = [], set()
         for index, flags, seq, seen in msg["inputs"]:
             dst_port, src_node, src_port = self.codec.t.wires[index][1:]
-            if flags & control.CHAINED:
+            if flags & control.PENDING:
+                seq = world["published"].get(src_port, [seq])[0]
+            elif flags & control.CHAINED:
                 said = settled[src_node]
                 if said is _FRESH:
                     seq = self.latest[(src_node, src_port)].seq
@@ -181,17 +214,37 @@ class NodeProcess:
                     new.add(dst_port)
         return present, frozenset(new)
 
-    def _settled(self, src: str, ports: list[str], msg: dict, deadline: float | None):
-        """What a source stepping earlier in this round published: its DONE, or _FRESH as soon as
-        every port this node reads from it has a message from this very step (episode and t), which
-        saves waiting for the DONE (a wake-up of this process per hop); None past a realtime budget."""
+    def _world_said(self, msg: dict, deadline: float | None) -> dict | None:
+        """The world's DONE for the step this one was sent ahead of, if that step went as the
+        coordinator assumed (its ticks all run, the episode still running, `completing` as it was);
+        None otherwise: the coordinator plans that tick again."""
+        round_, ticks, completing = msg["after"]
+        if isinstance(self.node, WorldNode):
+            said = self.last_done
+        elif self.hears_world:
+            said = self._settled(WORLD, [], msg, deadline, round_)
+        else:
+            raise InterfaceMismatch(f"{self.name} was sent a step ahead of the world's answer, but hears nothing of the world")
+        if said is None or said is _FRESH or said["op"] != "done" or said["episode"] != msg["episode"]:
+            return None
+        if said["round"] != round_ or said["kind"] != control.RUNNING or said["ticks"] != ticks:
+            return None
+        return said if said["completing"] == completing else None
+
+    def _settled(self, src: str, ports: list[str], msg: dict, deadline: float | None, round_: int | None = None):
+        """What a source published in its step of round `round_` (this one, unless given): its DONE,
+        or, in this round, _FRESH as soon as every port this node reads from it has a message from
+        this very step (episode and t), which saves waiting for the DONE (a wake-up of this process
+        per hop); None past a realtime budget."""
+        round_ = msg["round"] if round_ is None else round_
         while True:
-            said = self.announced.get(src)
-            if said is not None and (said["op"] == "error" or (said["episode"] == msg["episode"]
-                                                               and said["tick"] == msg["tick"])):
+            if src in self.upstream_error:
+                return self.upstream_error[src]
+            said = self.announced.get(src, {}).get(round_)
+            if said is not None and said["episode"] == msg["episode"]:
                 return said
-            if all((m := self.latest.get((src, port))) is not None and m.episode == msg["episode"]
-                   and m.t == msg["t"] for port in ports):
+            if ports and all((m := self.latest.get((src, port))) is not None and m.episode == msg["episode"]
+                             and m.t == msg["t"] for port in ports):
                 return _FRESH
             try:
                 self._take(deadline)
@@ -211,9 +264,9 @@ class NodeProcess:
 
     def _inputs(self, present: list) -> dict[str, np.ndarray]:
         inputs = {}
-        for dst_port, source, _ in present:
-            message = self.latest.get(source)
-            if message is not None and message.episode == self.episode:
+        for dst_port, source, seq in present:
+            message = self._message(source, seq)
+            if message is not None:
                 inputs[dst_port] = message.value
         return inputs
 
@@ -240,13 +293,15 @@ class NodeProcess:
             if verdict is not None:
                 kind = control.SUCCEEDED if verdict[0] else control.JUDGED_FAILED
                 reason = verdict[1]
-        return self.codec.done(self.name, self.episode, msg.get("tick", 0), published, kind, completing, ticks, reason)
+        return self.codec.done(self.name, self.episode, msg.get("tick", 0), published, kind, completing, ticks, reason,
+                               msg.get("round", 0))
 
     # ---- commands ---------------------------------------------------------------------------
     def _handle(self, msg: dict) -> bytes:
         op = msg["op"]
         if op == "reset":
             self.episode, self.seq, self.arrived_for, self.announced = msg["index"], {}, {}, {}
+            self.last_done = None
             try:
                 trial = self.task.trial_from_dict(msg["trial"])
             except (KeyError, TypeError, ValueError) as error:
@@ -263,10 +318,16 @@ class NodeProcess:
         return self.codec.error(self.name, f"unexpected command '{op}'")
 
     def _step(self, msg: dict) -> bytes:
+        reply = self._step_once(msg)
+        if self.deferred_puts is not None:  # a world: what a step sent ahead of its answer checks
+            self.last_done = self.codec.decode(reply)
+        return reply
+
+    def _step_once(self, msg: dict) -> bytes:
         deadline = None if msg["budget_us"] is None else time.perf_counter() + msg["budget_us"] / 1e6
         resolved = self._resolve(msg, deadline)
         if resolved is None:  # an upstream node of this round ended the episode: do not step
-            return self.codec.done(self.name, self.episode, msg["tick"], {}, control.SKIPPED)
+            return self.codec.done(self.name, self.episode, msg["tick"], {}, control.SKIPPED, round_=msg["round"])
         present, new = resolved
         self._wait_inputs(present, deadline)
         inputs = self._inputs(present)
@@ -278,7 +339,8 @@ class NodeProcess:
                 return self._done(msg, published, judged=True)
             return self._step_world_ticks(msg, inputs, new)
         except EpisodeFailure as error:
-            return self.codec.done(self.name, self.episode, msg["tick"], {}, control.FAILED, reason=error.reason)
+            return self.codec.done(self.name, self.episode, msg["tick"], {}, control.FAILED, reason=error.reason,
+                                   round_=msg["round"])
 
     def _step_world_ticks(self, msg: dict, inputs: dict, new: frozenset) -> bytes:
         """Quiet ticks in a row (the coordinator knows no other node is due): step until the count
@@ -299,9 +361,9 @@ class NodeProcess:
         or before any episode began (no robot yet)."""
         if not isinstance(self.node, WorldNode) or self.episode < 0:
             return False
-        present = [(self.codec.t.wires[i][1], tuple(self.codec.t.wires[i][2:]), seq)
-                   for i, _, seq, _ in msg["inputs"] if seq]
-        return self.node.safe_stop(msg.get("t", 0.0), self._inputs(present))
+        latest = {self.codec.t.wires[i][1]: self.latest.get(tuple(self.codec.t.wires[i][2:])) for i, *_ in msg["inputs"]}
+        return self.node.safe_stop(msg.get("t", 0.0), {port: message.value for port, message in latest.items()
+                                                       if message is not None and message.episode == self.episode})
 
     def _prepare(self, timeout_s: float = 10.0) -> list[str]:
         """Loads what the first step would (an agent's ONNX session), then waits until the consumers

@@ -1,15 +1,18 @@
-"""Episodes over Zenoh in rounds: a tick's steps sent together, chained where one feeds another.
+"""Episodes over a bus of node processes in rounds: a tick's steps sent together, chained where one
+feeds another, the next tick's sent before the world has answered for this one.
 
-`Rounds` is a Zenoh run's episode loop. It runs `runtime.scheduler.TickPlan`, the in-process
-scheduler's due/trigger logic, on a bus of sequence numbers (`SeqBus`), sends each round through
-`gather` (the coordinator's: every frame put at once, every reply awaited) and replays the
-replies in stack-file order, so an episode is the same as in-process. Its `Clock` says whether
-ticks follow the wall clock (`--realtime`: nothing chained, each wait bounded by the tick's
-budget). docs/wire-format.md ("Rounds") says what travels.
+`Rounds` is a multi-process run's episode loop (Zenoh or ROS 2: it only posts control frames and
+takes replies). It runs `runtime.scheduler.TickPlan`, the in-process scheduler's due/trigger
+logic, on a bus of sequence numbers (`SeqBus`) and replays the replies in stack-file order, so an
+episode is the same as in-process. Its `Clock` says whether ticks follow the wall clock
+(`--realtime`: nothing chained or sent ahead, each wait bounded by the tick's budget).
+docs/wire-format.md ("Rounds") says what travels.
 """
 from __future__ import annotations
 
 import time
+from collections import deque
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable
 
 from agentpkg.manifests.errors import RuntimeFailure
@@ -21,6 +24,9 @@ from agentpkg.runtime.transport import control
 if TYPE_CHECKING:
     from agentpkg.manifests.stack import Wire
     from agentpkg.runtime.transport.base import Clock
+
+Post = Callable[[list[tuple[str, bytes]]], None]  # puts every frame, in order
+Receive = Callable[[tuple[str, float] | None], dict]  # the next reply; the awaited node and since when
 
 
 class SeqBus:
@@ -42,39 +48,99 @@ class SeqBus:
         return self.flags[key]
 
 
+@dataclass
+class _Ahead:
+    """The world's step that the next round goes out before: what the plan took it to do."""
+
+    tick: int
+    round: int  # the frames' number (a node's DONE repeats it)
+    count: int
+    completing: bool
+    plan_state: list  # the event-driven slots' (seen, armed_at) before the next tick was planned
+
+
+class _Replan(Exception):
+    """The world's step did not do what the round sent ahead of it assumed: plan again from where it stopped."""
+
+
 class Rounds:
     def __init__(self, plan: TickPlan, codec: control.Codec, names: list[str], wires: list[Wire], hz: float,
-                 clock: Clock, gather: Callable[[list[tuple[str, bytes]]], dict[str, dict]]):
-        self.plan, self.codec, self.names, self.hz, self.clock, self.gather = plan, codec, names, hz, clock, gather
+                 clock: Clock, post: Post, receive: Receive):
+        self.plan, self.codec, self.names, self.hz, self.clock = plan, codec, names, hz, clock
+        self.post, self.receive = post, receive
         self.wire_index = {(w.dst[0], w.dst[1], w.src): i for i, w in enumerate(wires)}
         self.episode, self.tick, self.completing = 0, 0, False
+        self.round = 0  # numbers each batch of step frames (a tick planned again is another round)
         self.world_inputs: list = []  # the world's inputs at its last step: a safe stop sends them again
+        # A round may go out before the world has answered for the last one only if no decision reads
+        # what the world publishes (whether it is due would depend on that answer) ...
+        self.send_ahead = not any(slot.trigger is not None and (slot.trigger[0] == WORLD or
+                                                               any(src[0] == WORLD for _, src in slot.wires))
+                                  for slot in plan.slots)
+        # ... and only to nodes that hear the world's answer (its DONE) and skip their step when it
+        # differs, or that are chained to one in the round (which then skips too)
+        self.hears_world = {WORLD} | {slot.name for slot in plan.slots if any(src[0] == WORLD for _, src in slot.wires)}
+        self.sent: dict[str, deque] = {name: deque() for name in names}  # (tick, when) of each unanswered frame
+        self.replies: dict[tuple[str, int], dict] = {}
+        self.ahead: _Ahead | None = None
+        self.verdict: tuple | None = None
+        self.on_tick: Callable[[int], None] | None = None
 
+    # ---- frames out, replies in --------------------------------------------------------------------
+    def _send(self, sends: list[tuple[str, int, bytes]]) -> None:
+        now = time.monotonic()
+        for name, tick, _ in sends:
+            self.sent[name].append((tick, now))
+        self.post([(name, frame) for name, _, frame in sends])
+
+    def _collect(self, wanted: list[tuple[str, int]]) -> dict[tuple[str, int], dict]:
+        """The replies to the frames `wanted` names ((node, tick)), taking every reply that comes first
+        (a node answers its frames in order)."""
+        while any(key not in self.replies for key in wanted):
+            oldest = min(((name, queue[0][1]) for name, queue in self.sent.items() if queue),
+                         key=lambda item: item[1], default=None)
+            reply = self.receive(oldest)
+            queue = self.sent.get(reply.get("node"))
+            if queue:
+                self.replies[(reply["node"], queue.popleft()[0])] = reply
+        return {key: self.replies.pop(key) for key in wanted}
+
+    def _drain(self) -> None:
+        """Every frame still out answered and dropped: the next episode starts with none."""
+        self._collect([(name, tick) for name, queue in self.sent.items() for tick, _ in list(queue)])
+        self.replies.clear()
+        self.ahead = None
+
+    # ---- an episode ------------------------------------------------------------------------------
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
         bus, plan, hz = SeqBus(), self.plan, self.hz
         start = time.perf_counter()
         self.clock.begin(hz)
-        self.episode = episode.index
-        self.tick, self.completing = 0, False
-        success, failure = False, None
+        self.episode, self.on_tick = episode.index, on_tick
+        self.tick, self.completing, self.verdict, self.ahead = 0, False, None, None
+        failure = None
         plan.reset()
         trial = episode.trial.to_dict()
         try:
             # every node resets at once: a reset reads no inputs
-            replies = self.gather([(n, self.codec.reset(n, episode.index, episode.seed, trial)) for n in self.names])
+            self._send([(n, control.RESET_TICK, self.codec.reset(n, episode.index, episode.seed, trial))
+                        for n in self.names])
+            replies = self._collect([(n, control.RESET_TICK) for n in self.names])
             for name in self.names:
-                bus.update(name, replies[name]["published"])
-            self.completing = replies[WORLD]["completing"]
-            while True:
-                verdict = self._round(bus, hz, on_tick)
-                if verdict is not None:
-                    success, failure = verdict
-                    break
+                bus.update(name, replies[(name, control.RESET_TICK)]["published"])
+            self.completing = replies[(WORLD, control.RESET_TICK)]["completing"]
+            while self.verdict is None:
+                try:
+                    self._round(bus, hz)
+                except _Replan:
+                    pass
         except EpisodeFailure as error:
             failure = error.reason
-        return EpisodeResult.finished(episode, plan.slots, success, failure, self.tick / hz, start)
+        self._drain()
+        success, reason = self.verdict or (False, None)
+        return EpisodeResult.finished(episode, plan.slots, success, failure or reason, self.tick / hz, start)
 
-    def _round(self, bus: SeqBus, hz: float, on_tick) -> tuple | None:
+    def _round(self, bus: SeqBus, hz: float) -> None:
         """One tick's steps in as few round trips as the wiring allows, the world's step folded in.
 
         The nodes due at this tick are sent their steps together. A node reading an output of one
@@ -83,11 +149,16 @@ class Rounds:
         Only an event-driven node whose trigger or inputs come from a node in the round waits for
         the round to end (whether it is due depends on what they publish), and a paced clock
         (`--realtime`), where each wait is bounded by the tick's budget, chains nothing.
+
+        The world's reply is not awaited before the next tick is planned: once the round's other
+        nodes have answered, the plan takes the world to step its ticks and leave the episode
+        running (`_Ahead`), and the next round goes out while it steps; `_settle` checks it.
         """
         plan, tick, paced = self.plan, self.tick, self.clock.paced
-        bus.now = tick
         t = tick / hz
         budget = self.clock.budget_us(tick)
+        if self.ahead is not None:
+            self.ahead.plan_state = [(dict(s.seen), s.armed_at) for s in plan.slots if s.trigger is not None]
         members: list = []
         for slot in plan.slots:
             sources = {src[0] for _, src in slot.wires}
@@ -104,15 +175,12 @@ class Rounds:
         # Quiet ticks (no other node due) go to the world as one command: a round trip per
         # physics tick would dominate the run; results are identical either way.
         count = 1 if paced else self._quiet(bus, tick, {m.name for m in members})
-        reply = self._flush(bus, members + [plan.world_slot], tick, t, budget, count)
-        self.completing = reply["completing"]
-        for _ in range(reply["ticks"]):
-            self.tick += 1
-            if on_tick is not None:
-                on_tick(self.tick)
+        self._flush(bus, members + [plan.world_slot], tick, t, budget, count)
+        self.tick = tick + count  # what the world is taken to step; `_settle` corrects it
+        if paced or not self.send_ahead:
+            self._settle_now(bus)
         if paced:
             self.clock.wait(self.tick)
-        return reply["status"]
 
     def _ends_round(self, bus, slot, sources: set[str], stepping: set[str]) -> bool:
         """Whether `slot` must wait for the round so far: on a paced clock whenever it reads from it;
@@ -156,30 +224,89 @@ class Rounds:
                     return 1
         return max(1, n)
 
-    def _flush(self, bus: SeqBus, members: list, tick: int, t: float, budget: float | None, count: int = 1) -> dict:
-        """Sends one round, gathers it, and replays it on the bus in stack order, as the in-process
-        scheduler would have stepped it (the first failure in that order ends the episode)."""
+    def _flush(self, bus: SeqBus, members: list, tick: int, t: float, budget: float | None, count: int = 1) -> None:
+        """Sends one round and replays its replies on the bus in stack order, as the in-process
+        scheduler would have stepped it (the first failure in that order ends the episode). The
+        world's reply, when it is a member, is left for the next round to collect (`_settle`)."""
+        if self.ahead is not None and not self._guarded(members):
+            self._settle_now(bus)
+        ahead = self.ahead
+        after = None if ahead is None else (ahead.round, ahead.count, ahead.completing)
+        self.round = round_ = self.round % 0xFFFFFFFE + 1  # never control.NO_AFTER
         stepping, sends = set(), []
         for slot in members:
-            inputs = [(self.wire_index[(slot.name, port, src)], control.CHAINED if src[0] in stepping else 0,
+            inputs = [(self.wire_index[(slot.name, port, src)],
+                       control.CHAINED if src[0] in stepping else control.PENDING if ahead and src[0] == WORLD else 0,
                        bus.seq.get(src, 0), slot.seen.get(src, 0)) for port, src in slot.wires]
             if slot.name == WORLD:
                 self.world_inputs = inputs
             many = slot.name == WORLD and count > 1
-            sends.append((slot.name, self.codec.step(slot.name, self.episode, tick, t, inputs, count if many else 1,
-                                                     self.hz, budget)))
+            sends.append((slot.name, tick, self.codec.step(slot.name, self.episode, tick, t, inputs, count if many else 1,
+                                                           self.hz, budget, round_=round_,
+                                                           after=after if slot.name in self.hears_world else None)))
             stepping.add(slot.name)
-        replies = self.gather(sends)
-        reply = None
+        self._send(sends)
+        others = [slot for slot in members if slot.name != WORLD]
+        replies = self._collect([(slot.name, tick) for slot in others] + ([(WORLD, ahead.tick)] if ahead else []))
+        if ahead is not None:
+            self._settle(bus, replies[(WORLD, ahead.tick)])
         for slot in members:
-            reply = replies[slot.name]
-            if reply["op"] != "done" or reply["tick"] != tick or reply["episode"] != self.episode:
-                raise RuntimeFailure(f"node '{slot.name}' answered a step with '{reply['op']}' for tick "
-                                     f"{reply.get('tick')} (expected 'done' for tick {tick})")
+            if slot.name == WORLD:
+                self.plan.take_new(bus, slot)  # what it reads is all in: the round's others have answered
+                self.ahead = _Ahead(tick, round_, count, self.completing, [])
+                continue
+            reply = replies[(slot.name, tick)]
+            self._check(slot.name, reply, tick)
             self.plan.take_new(bus, slot)  # marks what the node saw, as it computed it
             if reply["failure"] is not None:
                 raise EpisodeFailure(reply["failure"])
-            if slot.name != WORLD:
-                slot.steps += 1
+            slot.steps += 1
+            bus.now = tick
             bus.update(slot.name, reply["published"])
-        return reply
+
+    def _guarded(self, members: list) -> bool:
+        """Whether every member would skip its step if the world's unanswered one went otherwise: it
+        hears the world's DONE, or reads a member before it that does."""
+        guarded: set[str] = set()
+        for slot in members:
+            if slot.name in self.hears_world or any(src[0] in guarded for _, src in slot.wires):
+                guarded.add(slot.name)
+            else:
+                return False
+        return True
+
+    def _settle_now(self, bus: SeqBus) -> None:
+        ahead = self.ahead
+        if ahead is not None:
+            self._settle(bus, self._collect([(WORLD, ahead.tick)])[(WORLD, ahead.tick)])
+
+    def _settle(self, bus: SeqBus, reply: dict) -> None:
+        """The world's answer for the step the current round went out before: on the bus, and
+        checked against what the round assumed. Otherwise (the episode ended, or the world stopped
+        early because `completing` changed) the round's nodes skip their steps (they hear the same
+        answer), the plan is put back as it was before that tick, and the episode goes on, or ends,
+        from where the world stopped."""
+        ahead, self.ahead = self.ahead, None
+        self._check(WORLD, reply, ahead.tick)
+        self.tick = ahead.tick  # a failed step takes no tick
+        if reply["failure"] is not None:
+            raise EpisodeFailure(reply["failure"])
+        self.completing = reply["completing"]
+        self.tick = ahead.tick + reply["ticks"]
+        bus.now = ahead.tick
+        bus.update(WORLD, reply["published"])
+        if self.on_tick is not None:
+            for tick in range(ahead.tick + 1, self.tick + 1):
+                self.on_tick(tick)
+        if reply["status"] is not None or reply["ticks"] != ahead.count or reply["completing"] != ahead.completing:
+            self.verdict = None if reply["status"] is None else tuple(reply["status"])
+            event_driven = [s for s in self.plan.slots if s.trigger is not None]
+            for slot, (seen, armed_at) in zip(event_driven, ahead.plan_state):
+                slot.seen, slot.armed_at = seen, armed_at
+            self._drain()
+            raise _Replan
+
+    def _check(self, name: str, reply: dict, tick: int) -> None:
+        if reply["op"] != "done" or reply["tick"] != tick or reply["episode"] != self.episode:
+            raise RuntimeFailure(f"node '{name}' answered a step with '{reply['op']}' for tick "
+                                 f"{reply.get('tick')} (expected 'done' for tick {tick})")
