@@ -149,12 +149,14 @@ def test_driver_publishes_every_joint_in_its_urdf_order_and_follows_commands_in_
 def test_driver_refuses_a_command_of_the_wrong_length_and_its_watchdog_stops_a_silent_controller(arm, ros_domain, tmp_path):
     driver = Process(driver_args("ur5e"), ros_domain, tmp_path / "driver.log")
     try:
-        arm.spin_until(lambda: arm.states and arm.commands.get_subscription_count() > 0, "the driver on both topics")
+        arm.spin_until(lambda: arm.states, "a JointState on /joint_states")
         start = arm.position("wrist_3_joint")
-        arm.commands.publish(Float64MultiArray(data=[1.0, 1.0]))
-        driver.wait_for_line("command refused: 2 values for 6 joints (shoulder_pan_joint, shoulder_lift_joint")
+        # moving proves the driver matched this publisher too (discovery is per side): a single
+        # message sent after this arrives
         arm.spin_until(lambda: arm.velocity("wrist_3_joint") > 0.4, "wrist_3_joint moving",
                        command=[0.0, 0.0, 0.0, 0.0, 0.0, 0.5])
+        arm.commands.publish(Float64MultiArray(data=[1.0, 1.0]))
+        driver.wait_for_line("command refused: 2 values for 6 joints (shoulder_pan_joint, shoulder_lift_joint")
         assert arm.position("wrist_3_joint") > start
         # no more commands: only the watchdog can bring the arm to rest
         arm.spin_until(lambda: abs(arm.velocity("wrist_3_joint")) < 1e-3, "wrist_3_joint at rest")
