@@ -27,7 +27,7 @@ class ControlLink:
         self.bus: Bus | None = None
 
     def open(self, endpoint: str) -> None:
-        self.bus = bus = open_bus(endpoint, listen=True, name=COORDINATOR_NODE)
+        self.bus = bus = open_bus(endpoint, listen=True, name=f"{self.stack_name}/{COORDINATOR_NODE}")
         key = lambda channel, name: wire.control_key(self.stack_name, channel, name)  # noqa: E731
         for name in self.names:
             bus.subscribe(key("_ack", name), lambda data, sender=name: self._on_ack(sender, data))

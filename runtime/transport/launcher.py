@@ -191,7 +191,7 @@ def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
         os.dup2(log, fd)
     os.close(log)
     try:
-        bus = open_bus(endpoint, listen=False, name=name)
+        bus = open_bus(endpoint, listen=False, name=f"{loaded.built.stack.name}/{name}")
         process = NodeProcess(loaded.built, name, bus, loaded.lock, parent_pid=parent)
         try:
             process.serve()
