@@ -6,7 +6,7 @@ import pytest
 from tests.factory import write_agent, write_high_agent
 
 # registry_env (embedded and http), http_env, small_limit_env: real registries for any test module
-pytest_plugins = ["tests.registry_fixtures"]
+pytest_plugins = ["tests.registry_fixtures", "tests.ros2_env"]
 
 
 @pytest.fixture(autouse=True)

@@ -26,7 +26,7 @@ def next_domain() -> int:
 
 def ros_env(domain: int) -> dict[str, str]:
     return {"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-            "ROS_LOCALHOST_ONLY": "0", "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp"}
+            "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp"}
 
 
 @pytest.fixture

@@ -2,6 +2,7 @@
 
     runtime ros2 node low_reach_ur5e@1.1.1
     runtime ros2 node ik --robot ur5e --namespace /arm1 --remap goal:=target
+    runtime ros2 node low --stack examples/panda_stack.toml    # a node of `runtime run --transport ros2 --external low`
 
 AGENT_SPEC is an agent folder, an `.agent` archive, a requirement (`name`, `name@version`)
 resolved and installed from the registry as `runtime reach --low` does, or `ik` (the IK module,
@@ -80,11 +81,20 @@ def node(
     event_driven: bool = typer.Option(False, "--event-driven",
                                       help="compute a command on every valid JointState instead of on the timer"),
     use_sim_time: bool = typer.Option(False, "--use-sim-time", help="run on /clock (ROS 2's use_sim_time)"),
+    stack: Optional[Path] = typer.Option(None, "--stack", metavar="STACK",
+                                         help="run the node AGENT_SPEC of this stack file in the lockstep of "
+                                              "`runtime run STACK --transport ros2 --external AGENT_SPEC`"),
     registry: RegistryOption = None,
     require_signed: RequireSignedOption = False,
 ) -> None:
     """Run an installed agent (or the IK module) as a ROS 2 node until SIGINT or SIGTERM."""
     _import_ros2()
+    if stack is not None:  # a node of a stack, driven by its run's coordinator over ROS 2
+        from agentpkg.runtime.transport.bus import ROS2_ENDPOINT
+        from agentpkg.runtime.transport.node_process import run_node
+
+        run_node(str(stack), agent_spec, [], [ROS2_ENDPOINT])
+        return
     from agentpkg.runtime.ros2.plan import plan_node
 
     if namespace and not namespace.startswith("/"):

@@ -34,10 +34,12 @@ from agentpkg.runtime.lock import lock_summary
 from agentpkg.runtime.scheduler import EpisodeResult, TickPlan
 from agentpkg.runtime.session import LoadedStack
 from agentpkg.runtime.transport import control, wire
+from agentpkg.runtime.transport.bus import ROS2_ENDPOINT
 from agentpkg.runtime.transport.clock import clock_for
 from agentpkg.runtime.transport.control_link import ControlLink
 from agentpkg.runtime.transport.launcher import Launcher, NodeHandle
 from agentpkg.runtime.transport.node_logs import NodeLogs
+from agentpkg.runtime.transport.ros2_bus import topic_of
 from agentpkg.runtime.transport.rounds import Rounds
 from agentpkg.runtime.transport.supervisor import Supervisor, since_process_start
 from agentpkg.runtime.transport.watchdog import Watchdog
@@ -57,7 +59,7 @@ class Coordinator:
                  external: tuple[str, ...] = (), gui: bool = False, step_timeout_s: float = 60.0,
                  say: Callable[[str], None] = lambda text: None,
                  status: Callable[[str, str, str], None] = lambda name, state, detail: None,
-                 clock: Clock | None = None, recorder=None):
+                 clock: Clock | None = None, recorder=None, bus: str = "zenoh"):
         stack = loaded.stack
         self.loaded, self.say, self.status = loaded, say, status
         self.recorder = recorder  # runtime.recording.Recorder, fed by a WireTap once the bus is open
@@ -70,12 +72,16 @@ class Coordinator:
                 raise ConfigError(f"--external {name}: the stack has no such node", hint=f"Nodes: {', '.join(self.names)}.")
         self.remote = {n for n in self.names if n in external or
                        (n != WORLD and stack.nodes[n].host and stack.nodes[n].host not in LOCAL_HOSTS)}
-        if self.remote and not listen:
+        self.kind = bus  # "zenoh" or "ros2" (runtime.transport.bus): how the processes talk
+        if bus == ROS2_ENDPOINT:  # DDS discovery: every process of the domain finds the others, none listens
+            for name in [stack.name, *self.names]:
+                topic_of(name)
+        elif self.remote and not listen:
             raise ConfigError(f"node{'s' if len(self.remote) > 1 else ''} {', '.join(sorted(self.remote))} run elsewhere, "
                               "but this run listens on loopback only",
                               hint="Give --listen tcp/0.0.0.0:7447 (or this host's address) and start them with "
                                    "`runtime node NAME stack.toml --connect tcp/THIS_HOST:7447`.")
-        self.endpoint = listen or free_loopback_endpoint()
+        self.endpoint = ROS2_ENDPOINT if bus == ROS2_ENDPOINT else listen or free_loopback_endpoint()
         self.codec = control.Codec(control.Tables(loaded.built))
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()  # replies, launcher and watchdog findings, in order
         self.logs = NodeLogs(self.stack_name)
@@ -111,7 +117,7 @@ class Coordinator:
         wires = {}
         for reply in self._gather([(name, self.codec.simple("stats", name)) for name in self.names]).values():
             wires.update(reply["wires"])
-        return {"kind": "zenoh", "endpoint": self.endpoint, "processes": len(self.children),
+        return {"kind": self.kind, "endpoint": self.endpoint, "processes": len(self.children),
                 "remote_nodes": sorted(self.remote), "ready_s": self.ready_s, "wires": wires}
 
     # ---- starting -------------------------------------------------------------------------------
@@ -130,8 +136,9 @@ class Coordinator:
             self._record()
         for name in sorted(self.remote):
             self.status(name, "waiting", "started by hand")
-            self.say(f"waiting for node '{name}': start it with `runtime node {name} {self.loaded.path} "
-                     f"--connect {self.endpoint}`")
+            how = (f"runtime ros2 node {name} --stack {self.loaded.path}" if self.kind == ROS2_ENDPOINT else
+                   f"runtime node {name} {self.loaded.path} --connect {self.endpoint}")
+            self.say(f"waiting for node '{name}': start it with `{how}`")
         self.watchdog.start()
         self._greet()
         self.starting = False

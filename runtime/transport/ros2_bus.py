@@ -42,6 +42,17 @@ def topic_of(key: str) -> str:
     return "/" + key
 
 
+def check_rclpy() -> None:
+    """RuntimeFailure saying how to get rclpy when it cannot be imported."""
+    try:
+        import rclpy  # noqa: F401
+        import std_msgs.msg  # noqa: F401
+    except ImportError as error:
+        raise RuntimeFailure(f"--transport ros2 needs rclpy and std_msgs, which cannot be imported ({error})",
+                             hint="Install the extra (pip install 'agentpkg[ros2]') or source a ROS 2 Jazzy "
+                                  "installation (docs/ros2.md).") from None
+
+
 class _Publisher:
     __slots__ = ("_pub", "_cls")
 
@@ -60,16 +71,13 @@ class _Publisher:
 class Ros2Bus:
     def __init__(self, name: str, sim_time: bool = True):
         """`name`: "STACK/NODE", this process's ROS 2 node (node NODE in namespace /STACK)."""
-        try:
-            import rclpy
-            from rclpy.parameter import Parameter
-            from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-            from rclpy.signals import SignalHandlerOptions
-            from std_msgs.msg import UInt8MultiArray
-        except ImportError as error:
-            raise RuntimeFailure(f"--transport ros2 needs rclpy and std_msgs, which cannot be imported ({error})",
-                                 hint="Install the extra (pip install 'agentpkg[ros2]') or source a ROS 2 Jazzy "
-                                      "installation (docs/ros2.md).") from None
+        check_rclpy()
+        import rclpy
+        from rclpy.parameter import Parameter
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import UInt8MultiArray
+
         namespace, _, node = name.rpartition("/")
         topic_of(f"{namespace}/{node}")
         self._rclpy, self._bytes = rclpy, UInt8MultiArray
