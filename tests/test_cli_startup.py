@@ -116,3 +116,7 @@ def test_the_runtime_constants_copied_into_its_cli_match_their_sources():
     from agentpkg.runtime.transport.zenoh_session import DEFAULT_PORT
 
     assert (node_cli.WORLD, node_cli.DEFAULT_PORT) == (WORLD, DEFAULT_PORT)
+    from agentpkg.runtime.cli import ros2_reach as reach_cli
+    from agentpkg.runtime.ros2 import reach
+
+    assert (reach_cli.EPISODE_S, reach_cli.FIRST_STATE_S) == (reach.EPISODE_S, reach.FIRST_STATE_S)

@@ -21,7 +21,11 @@ from agentpkg.client.cli.options import decimal_number, whole_number
 from agentpkg.client.cli.output import safe_text
 from agentpkg.client.cli.output_paths import check_outputs
 from agentpkg.runtime.cli.ros2 import ros2_app
-from agentpkg.runtime.ros2.reach import EPISODE_S, FIRST_STATE_S
+
+# runtime.ros2.reach's EPISODE_S and FIRST_STATE_S, for the defaults; not imported from there, which
+# loads numpy: `runtime --help` must not (tests/test_cli_startup.py checks that they agree)
+EPISODE_S = 3.0
+FIRST_STATE_S = 10.0
 
 
 @ros2_app.command()
