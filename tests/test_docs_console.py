@@ -69,7 +69,7 @@ RUN_BY: dict[tuple[str, str], str] = {
     ("docs/manifest.md", "agentpkg verify my_agent"): f"{THIS}::test_a_mistyped_kind_is_refused_as_shown",
     ("docs/manifest.md", "agentpkg export ppo_pendulum.zip my_pendulum --env Pendulum-v1 --vecnormalize vecnormalize.pkl"):
         "tests/test_byo_journey.py::test_the_export_commands_docs_manifest_shows_run",
-    **{("docs/ros2-node.md", command): "tests/test_ros2_node.py::test_the_commands_docs_ros2_node_md_shows_print_what_it_shows"
+    **{("docs/ros2.md", command): "tests/test_ros2_node.py::test_the_commands_docs_ros2_node_md_shows_print_what_it_shows"
        for command in ("runtime ros2 node low_reach_ur5e@1.1.1",
                        "runtime ros2 node ik --robot ur5e --remap jointstates:=/x --stale-after 0.01")},
     ("docs/multiprocess.md", "runtime run examples/grid_planner_stack.toml --episodes 3 --transport zenoh"):

@@ -42,7 +42,7 @@ from tests.ros2_env import child_env, ros_domain  # noqa: E402,F401
 ROOT = Path(__file__).resolve().parent.parent
 AGENT = ROOT / "agents" / "low_reach_ur5e"
 RUNTIME = str(Path(sys.executable).parent / "runtime")
-DOC = ROOT / "docs" / "ros2-node.md"
+DOC = ROOT / "docs" / "ros2.md"
 DEADLINE_S = 90.0  # generous: two cores shared with other work, DDS discovery in 1-3 s
 UR5E = get_robot("ur5e")
 JOINTS = list(UR5E.arm_joints)

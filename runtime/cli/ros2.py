@@ -7,7 +7,7 @@
 AGENT_SPEC is an agent folder, an `.agent` archive, a requirement (`name`, `name@version`)
 resolved and installed from the registry as `runtime reach --low` does, or `ik` (the IK module,
 which needs `--robot`). The node's topics, QoS and what it does with bad messages:
-runtime/ros2/agent_node.py and docs/ros2-node.md. A mapping that cannot work is refused before
+runtime/ros2/agent_node.py and docs/ros2.md. A mapping that cannot work is refused before
 the node starts: every problem at once, exit status 2.
 
 Other `runtime ros2` commands live in their own modules (`SUBCOMMANDS`) and register themselves
@@ -41,7 +41,7 @@ def _import_ros2() -> None:
     except ImportError as error:
         raise ConfigError(f"ROS 2's Python client (rclpy) is not importable: {error}.",
                           hint="Install the extra (pip install 'agentpkg[ros2]'), or source your own ROS 2 Jazzy "
-                               "before running (docs/ros2-node.md).") from None
+                               "before running (docs/ros2.md).") from None
 
 
 def _load(spec: str, robot: str | None, workdir: Path, registry: str | None, require_signed: bool):

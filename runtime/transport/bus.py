@@ -2,8 +2,10 @@
 
 The lockstep machinery (`coordinator`, `control_link`, `node_process`, `rounds`) needs four things
 from a network, and nothing else: a reliable, ordered, blocking-on-congestion `publisher(key)`
-whose `matched()` says a subscriber is there; a `subscribe(key, callback)` that hands over each
-message's bytes; a best-effort `publisher(key, lossy=True)` for heartbeats; and, where the
+whose `matched()` says its subscribers are there; a `subscribe(key, callback)` that hands over
+each message's bytes and whose `matched()` says a publisher is known to it (a node is ready only
+when both ends of each of its wires know each other: a DDS message sent before the reader knows
+the writer waits for a retransmission, seconds); best-effort `lossy` channels for heartbeats; and, where the
 network has them, liveliness tokens (`token(key)`, `watch(keys, on_gone)`) that say at once when a
 process went away (without them, the watchdog's heartbeat timeout says so within a second).
 `advance_clock(t)` tells the bus the world's simulated time (ROS 2 publishes `/clock`; Zenoh has
@@ -28,10 +30,16 @@ class Publisher(Protocol):
         """Whether at least one subscriber is known (a put before that may be lost)."""
 
 
-class Bus(Protocol):
-    def publisher(self, key: str, lossy: bool = False) -> Publisher: ...
+class Subscription(Protocol):
+    def matched(self) -> bool:
+        """Whether a publisher is known to this subscriber (DDS discovers each side on its own)."""
 
-    def subscribe(self, key: str, callback: Callable[[bytes], None]) -> None: ...
+
+class Bus(Protocol):
+    def publisher(self, key: str, lossy: bool = False, subscribers: int = 1) -> Publisher:
+        """`subscribers`: how many subscriptions `matched()` waits for, where the bus can count them."""
+
+    def subscribe(self, key: str, callback: Callable[[bytes], None], lossy: bool = False) -> Subscription: ...
 
     def token(self, key: str) -> None:
         """Declares this process alive under `key` until the bus closes (a no-op without tokens)."""
@@ -74,6 +82,14 @@ class _ZenohPublisher:
         return bool(self._pub.matching_status.matching)
 
 
+class _Known:
+    """A Zenoh subscription: routed through the router, it has nothing to wait for."""
+
+    @staticmethod
+    def matched() -> bool:
+        return True
+
+
 class ZenohBus:
     """A Zenoh session as a `Bus`: keys are key expressions, tokens are liveliness tokens."""
 
@@ -83,13 +99,14 @@ class ZenohBus:
         self._zenoh, self.session = zenoh, session
         self._keep: list = []  # declared subscribers and tokens live as long as the session
 
-    def publisher(self, key: str, lossy: bool = False) -> _ZenohPublisher:
+    def publisher(self, key: str, lossy: bool = False, subscribers: int = 1) -> _ZenohPublisher:
         # lockstep: a dropped message would stall the run, so puts block rather than drop
         control = self._zenoh.CongestionControl.DROP if lossy else self._zenoh.CongestionControl.BLOCK
         return _ZenohPublisher(self.session.declare_publisher(key, congestion_control=control))
 
-    def subscribe(self, key: str, callback: Callable[[bytes], None]) -> None:
+    def subscribe(self, key: str, callback: Callable[[bytes], None], lossy: bool = False) -> _Known:
         self._keep.append(self.session.declare_subscriber(key, lambda sample: callback(sample.payload.to_bytes())))
+        return _Known()
 
     def token(self, key: str) -> None:
         self._keep.append(self.session.liveliness().declare_token(key))

@@ -32,9 +32,9 @@ CODES = {"welcome": WELCOME, "reset": RESET, "step": STEP, "stop": STOP, "stats"
 
 # episode tick round t count hz budget_us(NaN: none) after(a round) after_ticks after_flags n_inputs
 STEP_HEAD = struct.Struct("<IIIdIddIIBH")
-INPUT = struct.Struct("<HBII")  # wire index, flags (CHAINED, PENDING), seq (0: none yet), seen (0: none)
+INPUT = struct.Struct("<HBII")  # wire index, flags (CHAINED, PENDING), seq (0: none yet), round (PENDING's)
 CHAINED = 1  # the source steps earlier in the same round: its DONE says what it published
-PENDING = 2  # the source is the world, whose step in round `after` had not answered: its DONE says what it published
+PENDING = 2  # the source's step in `round` had not answered: its DONE says what it published (else `seq` stands)
 NO_AFTER = 0xFFFFFFFF  # `after` of a step that stands on its own (every input's seq is known)
 DONE_HEAD = struct.Struct("<IIIBBIH")  # episode tick round kind flags ticks n_published
 PUBLISHED = struct.Struct("<HIBI")  # output port index, seq, truthy, tick offset
@@ -157,7 +157,7 @@ class Codec:
     def step(self, node: str, episode: int, tick: int, t: float, inputs: list[tuple[int, int, int, int]],
              count: int = 1, hz: float = 0.0, budget_us: float | None = None, op: int = STEP,
              round_: int = 0, after: tuple[int, int, bool] | None = None) -> bytes:
-        """`inputs`: (wire index, flags, seq, seen) for each wire into the node; `round_` numbers the
+        """`inputs`: (wire index, flags, seq, round) for each wire into the node; `round_` numbers the
         frames sent together (a node's DONE repeats it: a tick planned again is another round).
         `after`: (round, ticks, completing) of the world's step this one was sent ahead of: it stands
         only if that step ran its `ticks` ticks and left the episode running with `completing` as
@@ -228,12 +228,14 @@ class Codec:
             raise ValueError(f"a step of {count} ticks at {hz} Hz")
         inputs = []
         for _ in range(n):
-            wire, flags, seq, seen = read.take(INPUT)
+            wire, flags, seq, pending = read.take(INPUT)
             if wire >= len(self.t.wires) or self.t.wires[wire][0] != node:
                 raise ValueError(f"wire {wire} does not feed node '{node}'")
-            if flags & PENDING and (round_after == NO_AFTER or self.t.wires[wire][2] != self.t.names[0]):
-                raise ValueError(f"wire {wire} waits on a world's step the step names none of")
-            inputs.append((wire, flags, seq, seen))
+            if flags & PENDING and not 0 < pending < round_:
+                raise ValueError(f"wire {wire} waits on round {pending}, in a step of round {round_}")
+            if flags & PENDING and self.t.wires[wire][2] == self.t.names[0] and round_after != pending:
+                raise ValueError(f"wire {wire} waits on the world's round {pending}, the step goes after {round_after}")
+            inputs.append((wire, flags, seq, pending))
         after = None if round_after == NO_AFTER else (round_after, ticks_after, bool(flags_after & COMPLETING))
         message.update(episode=episode, tick=tick, round=round_, t=t, count=count, hz=hz,
                        budget_us=None if math.isnan(budget) else budget, inputs=inputs, after=after)

@@ -31,7 +31,7 @@ class ControlLink:
         key = lambda channel, name: wire.control_key(self.stack_name, channel, name)  # noqa: E731
         for name in self.names:
             bus.subscribe(key("_ack", name), lambda data, sender=name: self._on_ack(sender, data))
-            bus.subscribe(key("_hb", name), lambda data, sender=name: self._on_beat(sender))
+            bus.subscribe(key("_hb", name), lambda data, sender=name: self._on_beat(sender), lossy=True)
         bus.watch({name: key("_alive", name) for name in self.names}, self._on_gone)
         bus.token(key("_alive", wire.COORDINATOR))
         self.ctl = {name: bus.publisher(key("_ctl", name)) for name in self.names}

@@ -167,8 +167,8 @@ class Coordinator:
                 self.link.send(name, self.codec.simple("welcome", name))  # again for a repeated hello: one was lost
             elif reply["op"] == "ready":
                 if reply["unmatched"]:
-                    raise RuntimeFailure(f"node '{name}': no route to the consumers of {', '.join(reply['unmatched'])} "
-                                         "after 10 s")
+                    raise RuntimeFailure(f"node '{name}': not connected after 10 s: {', '.join(reply['unmatched'])} "
+                                         "(an output: no route to its consumers; an input: its publisher unknown)")
                 waiting.discard(name)
                 self.status(name, "ready", "")
 

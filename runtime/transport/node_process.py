@@ -19,6 +19,7 @@ import sys
 import threading
 import time
 import traceback
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -27,13 +28,13 @@ from agentpkg.manifests.stack import WORLD
 from agentpkg.runtime.graph import BuiltStack
 from agentpkg.runtime.nodes.agent_node import AgentNode
 from agentpkg.runtime.nodes.base import Episode, EpisodeFailure, WorldNode
-from agentpkg.runtime.scheduler import PortCheck, check_value
+from agentpkg.runtime.scheduler import PortCheck, TickPlan, check_value
 from agentpkg.runtime.tasks import task_of
 from agentpkg.runtime.transport import control, wire
 from agentpkg.runtime.transport.bus import Bus, open_bus
 
 HEARTBEAT_S = 0.1
-KEEP = 4  # messages and DONEs kept per source: a source runs at most a round ahead of a step that reads it
+KEEP = 8  # messages and DONEs kept per source: a source runs at most a round or two ahead of a step that reads it
 _DATA, _CONTROL, _ANNOUNCE = 0, 1, 2
 _FRESH = object()  # a chained source's outputs have all arrived from this step
 
@@ -64,6 +65,8 @@ class NodeProcess:
         self.stack_name = wire.check_key_name(stack.name, "stack name")
         self.name = wire.check_key_name(name, "node name")
         self.node = built.node(name)
+        plan = TickPlan(stack)  # this node's slot in it: which of its inputs are new at a step
+        self.slot = plan.world_slot if name == WORLD else next(slot for slot in plan.slots if slot.name == name)
         self.codec = control.Codec(control.Tables(built))
         self.bus = bus
         self.lock = lock
@@ -74,13 +77,18 @@ class NodeProcess:
         self.seq: dict[str, int] = {}
         self.checks = {port: PortCheck(spec) for port, spec in self.node.outputs.items()}
         self.encoders = {port: wire.PortEncoder(spec) for port, spec in self.node.outputs.items()}
-        self.publishers = {port: bus.publisher(wire.data_key(self.stack_name, name, port)) for port in self.node.outputs}
+        # every consumer's subscription must be matched before the first put (one each, where the bus counts)
+        readers = {port: len({w.dst[0] for w in stack.wires if w.src == (name, port)}) for port in self.node.outputs}
+        self.publishers = {port: bus.publisher(wire.data_key(self.stack_name, name, port), subscribers=max(1, n))
+                           for port, n in readers.items()}
         self.consumed = {w.src[1] for w in stack.wires if w.src[0] == name}
         # The world is never read within its own round (it steps last): its reply goes first and its
         # data after, so the coordinator plans the next round while the data is on its way (the
         # nodes wait for the sequence numbers anyway). Other nodes feed their round: data first.
         self.deferred_puts: list | None = [] if isinstance(self.node, WorldNode) else None
-        self.ack = bus.publisher(wire.control_key(self.stack_name, "_ack", name))
+        # its replies go to the coordinator and, as announcements, to the nodes it feeds
+        downstream = {w.dst[0] for w in stack.wires if w.src[0] == name and w.dst[0] != name}
+        self.ack = bus.publisher(wire.control_key(self.stack_name, "_ack", name), subscribers=1 + len(downstream))
         # inputs: one subscription per source, read by one or more input ports
         self.sources: list[tuple[str, str]] = []
         self.readers: dict[tuple[str, str], list[tuple[str, wire.PortReader]]] = {}
@@ -107,11 +115,15 @@ class NodeProcess:
         upstream = sorted({src for src, _ in self.sources if src != name})
         self.hears_world = WORLD in upstream
         put = self.inbox.put
-        bus.subscribe(wire.control_key(self.stack_name, "_ctl", name), lambda data: put((_CONTROL, data)))
-        for i, src in enumerate(self.sources):
-            bus.subscribe(wire.data_key(self.stack_name, *src), lambda data, i=i: put((_DATA, i, data, time.time_ns())))
-        for src in upstream:
-            bus.subscribe(wire.control_key(self.stack_name, "_ack", src), lambda data: put((_ANNOUNCE, data)))
+        self.subscriptions = {
+            "the coordinator's control": bus.subscribe(wire.control_key(self.stack_name, "_ctl", name),
+                                                       lambda data: put((_CONTROL, data))),
+            **{f"the input from {'.'.join(src)}": bus.subscribe(
+                wire.data_key(self.stack_name, *src), lambda data, i=i: put((_DATA, i, data, time.time_ns())))
+               for i, src in enumerate(self.sources)},
+            **{f"the replies of {src}": bus.subscribe(wire.control_key(self.stack_name, "_ack", src),
+                                                      lambda data: put((_ANNOUNCE, data)))
+               for src in upstream}}
         bus.token(wire.control_key(self.stack_name, "_alive", name))
         self._heartbeat = bus.publisher(wire.control_key(self.stack_name, "_hb", name), lossy=True)
         self._alive = True
@@ -181,38 +193,41 @@ class NodeProcess:
 
     def _resolve(self, msg: dict, deadline: float | None) -> tuple[list, frozenset[str]] | None:
         """(present inputs as (port, source, seq), new ports), once every chained source has said
-        what it published in this round, and the world what it did in the step this one was sent
-        ahead of (`after`); None when one of them failed, or the world did otherwise (this node
-        then skips)."""
-        world = None
-        if msg["after"] is not None:
-            world = self._world_said(msg, deadline)
-            if world is None:
-                return None
+        what it published in this round, every PENDING one what it published in its unanswered
+        round, and the world that it did what this step was sent ahead of it for (`after`); None
+        when a chained source failed, or the world did otherwise (this node then skips). Which
+        inputs are new is `TickPlan.take_new` on this node's slot, as in process."""
+        if msg["after"] is not None and self._world_said(msg, deadline) is None:
+            return None
         chained: dict[str, list[str]] = {}
         for index, flags, _, _ in msg["inputs"]:
             if flags & control.CHAINED:
                 chained.setdefault(self.codec.t.wires[index][2], []).append(self.codec.t.wires[index][3])
         settled = {src: self._settled(src, ports, msg, deadline) for src, ports in chained.items()}
-        present, new = [], set()
-        for index, flags, seq, seen in msg["inputs"]:
-            dst_port, src_node, src_port = self.codec.t.wires[index][1:]
-            if flags & control.PENDING:
-                seq = world["published"].get(src_port, [seq])[0]
-            elif flags & control.CHAINED:
+        seqs: dict[tuple[str, str], int] = {}
+        for index, flags, seq, pending in msg["inputs"]:
+            src_node, src_port = source = self.codec.t.wires[index][2:]
+            if source in seqs:
+                continue
+            if flags & control.CHAINED:
                 said = settled[src_node]
                 if said is _FRESH:
-                    seq = self.latest[(src_node, src_port)].seq
-                elif said is None or said["op"] == "error" or said["kind"] in (control.FAILED, control.SKIPPED):
+                    seqs[source] = self.latest[source].seq
+                    continue
+                if said is None or said["op"] == "error" or said["kind"] in (control.FAILED, control.SKIPPED):
                     if deadline is None:
                         return None
-                else:
-                    seq = said["published"].get(src_port, [seq])[0]
-            if seq:
-                present.append((dst_port, (src_node, src_port), seq))
-                if seq != seen:
-                    new.add(dst_port)
-        return present, frozenset(new)
+                elif src_port in said["published"]:
+                    seqs[source] = said["published"][src_port][0]
+                    continue
+            if flags & control.PENDING:
+                earlier = self._settled(src_node, [], msg, deadline, pending)
+                if earlier is not None and earlier["op"] == "done" and src_port in earlier["published"]:
+                    seq = earlier["published"][src_port][0]
+            seqs[source] = seq
+        view = SimpleNamespace(seq={source: seq for source, seq in seqs.items() if seq})
+        present, new = TickPlan.take_new(view, self.slot)
+        return [(port, source, view.seq[source]) for port, source in present], new
 
     def _world_said(self, msg: dict, deadline: float | None) -> dict | None:
         """The world's DONE for the step this one was sent ahead of, if that step went as the
@@ -301,7 +316,7 @@ class NodeProcess:
         op = msg["op"]
         if op == "reset":
             self.episode, self.seq, self.arrived_for, self.announced = msg["index"], {}, {}, {}
-            self.last_done = None
+            self.last_done, self.slot.seen = None, {}
             try:
                 trial = self.task.trial_from_dict(msg["trial"])
             except (KeyError, TypeError, ValueError) as error:
@@ -367,16 +382,22 @@ class NodeProcess:
 
     def _prepare(self, timeout_s: float = 10.0) -> list[str]:
         """Loads what the first step would (an agent's ONNX session), then waits until the consumers
-        of every output are known: Zenoh drops what is put before a subscription has propagated."""
+        of every output are known (Zenoh drops what is put before a subscription has propagated) and
+        every input's publisher is known to its subscription (DDS discovers each end on its own, and
+        a message the reader gets before it knows the writer waits seconds for a retransmission)."""
         if isinstance(self.node, AgentNode):
             self.node.policy  # noqa: B018 - built here, so a broken model fails the start, not a step
         deadline = time.monotonic() + timeout_s
         pending = [p for p in self.consumed]
-        while pending and time.monotonic() < deadline:
-            pending = [p for p in pending if not self.publishers[p].matched()]
-            if pending:
+        listening = [what for what, sub in self.subscriptions.items() if what != "the coordinator's control"]
+        pending.append("its replies")  # to the coordinator and to the nodes it feeds
+        publishers = {**self.publishers, "its replies": self.ack}
+        while (pending or listening) and time.monotonic() < deadline:
+            pending = [p for p in pending if not publishers[p].matched()]
+            listening = [what for what in listening if not self.subscriptions[what].matched()]
+            if pending or listening:
                 time.sleep(0.002)
-        return pending
+        return pending + listening
 
     def _send(self, frame: bytes) -> None:
         self.ack.put(frame)
@@ -485,7 +506,7 @@ def run_node(stack_path: str, name: str, listen: list[str], connect: list[str], 
         known = [WORLD, *loaded.built.nodes]
         raise StackError(f"{stack_path}: no node named '{name}'{did_you_mean(name, known)}",
                          hint=f"Nodes: {', '.join(known)}.")
-    bus = open_bus(connect[0], listen=False, name=name) if connect and is_ros2(connect[0]) else \
+    bus = open_bus(connect[0], listen=False, name=f"{loaded.built.stack.name}/{name}") if connect and is_ros2(connect[0]) else \
         ZenohBus(open_session(listen, connect))
     process = NodeProcess(loaded.built, name, bus, loaded.lock, parent_pid)
     try:

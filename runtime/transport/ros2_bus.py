@@ -54,10 +54,10 @@ def check_rclpy() -> None:
 
 
 class _Publisher:
-    __slots__ = ("_pub", "_cls")
+    __slots__ = ("_pub", "_cls", "_wanted")
 
-    def __init__(self, pub, cls):
-        self._pub, self._cls = pub, cls
+    def __init__(self, pub, cls, wanted: int):
+        self._pub, self._cls, self._wanted = pub, cls, wanted
 
     def put(self, data: bytes) -> None:
         message = self._cls()
@@ -65,7 +65,17 @@ class _Publisher:
         self._pub.publish(message)
 
     def matched(self) -> bool:
-        return self._pub.get_subscription_count() > 0
+        return self._pub.get_subscription_count() >= self._wanted
+
+
+class _Subscription:
+    __slots__ = ("_sub",)
+
+    def __init__(self, sub):
+        self._sub = sub
+
+    def matched(self) -> bool:
+        return self._sub.get_publisher_count() > 0
 
 
 class Ros2Bus:
@@ -101,14 +111,15 @@ class Ros2Bus:
         except Exception:  # noqa: BLE001 - the context was shut down under it: the bus is closing
             pass
 
-    def publisher(self, key: str, lossy: bool = False) -> _Publisher:
+    def publisher(self, key: str, lossy: bool = False, subscribers: int = 1) -> _Publisher:
         qos = self.lossy if lossy else self.reliable
-        return _Publisher(self.node.create_publisher(self._bytes, topic_of(key), qos), self._bytes)
+        return _Publisher(self.node.create_publisher(self._bytes, topic_of(key), qos), self._bytes, subscribers)
 
-    def subscribe(self, key: str, callback: Callable[[bytes], None]) -> None:
+    def subscribe(self, key: str, callback: Callable[[bytes], None], lossy: bool = False) -> _Subscription:
         # the data arrives as an array of unsigned bytes: handed on as one bytes object
-        self.node.create_subscription(self._bytes, topic_of(key), lambda message: callback(message.data.tobytes()),
-                                      self.reliable)
+        return _Subscription(self.node.create_subscription(
+            self._bytes, topic_of(key), lambda message: callback(message.data.tobytes()),
+            self.lossy if lossy else self.reliable))
 
     def token(self, key: str) -> None:
         pass  # no liveliness tokens: heartbeats and process exits say when a node is gone

@@ -49,18 +49,19 @@ class SeqBus:
 
 
 @dataclass
-class _Ahead:
-    """The world's step that the next round goes out before: what the plan took it to do."""
+class _Step:
+    """A step sent and not yet taken into the plan (its reply is awaited or not yet replayed)."""
 
+    name: str
     tick: int
     round: int  # the frames' number (a node's DONE repeats it)
-    count: int
-    completing: bool
-    plan_state: list  # the event-driven slots' (seen, armed_at) before the next tick was planned
+    count: int = 1  # the world's: the ticks it is taken to step ...
+    completing: bool = False  # ... leaving `completing` as it was
+    plan_state: list | None = None  # the event-driven slots' (seen, armed_at) before the next tick was planned
 
 
 class _Replan(Exception):
-    """The world's step did not do what the round sent ahead of it assumed: plan again from where it stopped."""
+    """The world's step did not do what the rounds sent after it assumed: plan again from where it stopped."""
 
 
 class Rounds:
@@ -72,30 +73,33 @@ class Rounds:
         self.episode, self.tick, self.completing = 0, 0, False
         self.round = 0  # numbers each batch of step frames (a tick planned again is another round)
         self.world_inputs: list = []  # the world's inputs at its last step: a safe stop sends them again
-        # A round may go out before the world has answered for the last one only if no decision reads
-        # what the world publishes (whether it is due would depend on that answer) ...
-        self.send_ahead = not any(slot.trigger is not None and (slot.trigger[0] == WORLD or
-                                                               any(src[0] == WORLD for _, src in slot.wires))
-                                  for slot in plan.slots)
-        # ... and only to nodes that hear the world's answer (its DONE) and skip their step when it
-        # differs, or that are chained to one in the round (which then skips too)
+        # What the plan reads (`due`, `_ends_round`, `_quiet`): the triggers and inputs of the
+        # event-driven nodes. Only these nodes' replies are awaited before the next tick is planned;
+        # the others' (the world's included) may come while it is already stepping.
+        self.watched = {src[0] for slot in plan.slots if slot.trigger is not None
+                        for src in [slot.trigger, *(src for _, src in slot.wires)]}
+        # A step sent before the world has answered stands only if the world did what the plan took
+        # it to do: it goes to nodes that hear the world's DONE (and then skip their step when it
+        # differs), or that read a node of its round that does (which then skips too).
         self.hears_world = {WORLD} | {slot.name for slot in plan.slots if any(src[0] == WORLD for _, src in slot.wires)}
-        self.sent: dict[str, deque] = {name: deque() for name in names}  # (tick, when) of each unanswered frame
-        self.replies: dict[tuple[str, int], dict] = {}
-        self.ahead: _Ahead | None = None
+        self.slot_of = {slot.name: slot for slot in plan.slots}
+        self.sent: dict[str, deque] = {name: deque() for name in names}  # each node's unanswered frames' rounds
+        self.replies: dict[tuple[str, int], dict] = {}  # (node, round) -> reply, not yet taken in
+        self.order: deque[_Step] = deque()  # the steps not yet taken in, in the order the plan steps them
+        self.unanswered: dict[str, _Step] = {}  # each node's latest step not taken in yet
         self.verdict: tuple | None = None
         self.on_tick: Callable[[int], None] | None = None
 
     # ---- frames out, replies in --------------------------------------------------------------------
     def _send(self, sends: list[tuple[str, int, bytes]]) -> None:
         now = time.monotonic()
-        for name, tick, _ in sends:
-            self.sent[name].append((tick, now))
+        for name, round_, _ in sends:
+            self.sent[name].append((round_, now))
         self.post([(name, frame) for name, _, frame in sends])
 
     def _collect(self, wanted: list[tuple[str, int]]) -> dict[tuple[str, int], dict]:
-        """The replies to the frames `wanted` names ((node, tick)), taking every reply that comes first
-        (a node answers its frames in order)."""
+        """The replies to the frames `wanted` names ((node, round)), taking every reply that comes
+        first (a node answers its frames in order)."""
         while any(key not in self.replies for key in wanted):
             oldest = min(((name, queue[0][1]) for name, queue in self.sent.items() if queue),
                          key=lambda item: item[1], default=None)
@@ -106,10 +110,11 @@ class Rounds:
         return {key: self.replies.pop(key) for key in wanted}
 
     def _drain(self) -> None:
-        """Every frame still out answered and dropped: the next episode starts with none."""
-        self._collect([(name, tick) for name, queue in self.sent.items() for tick, _ in list(queue)])
+        """Every frame still out answered and dropped: what comes next starts with none."""
+        self._collect([(name, round_) for name, queue in self.sent.items() for round_, _ in list(queue)])
         self.replies.clear()
-        self.ahead = None
+        self.order.clear()
+        self.unanswered.clear()
 
     # ---- an episode ------------------------------------------------------------------------------
     def run_episode(self, episode: Episode, on_tick: Callable[[int], None] | None = None) -> EpisodeResult:
@@ -117,18 +122,17 @@ class Rounds:
         start = time.perf_counter()
         self.clock.begin(hz)
         self.episode, self.on_tick = episode.index, on_tick
-        self.tick, self.completing, self.verdict, self.ahead = 0, False, None, None
+        self.tick, self.completing, self.verdict = 0, False, None
         failure = None
         plan.reset()
         trial = episode.trial.to_dict()
         try:
             # every node resets at once: a reset reads no inputs
-            self._send([(n, control.RESET_TICK, self.codec.reset(n, episode.index, episode.seed, trial))
-                        for n in self.names])
-            replies = self._collect([(n, control.RESET_TICK) for n in self.names])
+            self._send([(n, 0, self.codec.reset(n, episode.index, episode.seed, trial)) for n in self.names])
+            replies = self._collect([(n, 0) for n in self.names])
             for name in self.names:
-                bus.update(name, replies[(name, control.RESET_TICK)]["published"])
-            self.completing = replies[(WORLD, control.RESET_TICK)]["completing"]
+                bus.update(name, replies[(name, 0)]["published"])
+            self.completing = replies[(WORLD, 0)]["completing"]
             while self.verdict is None:
                 try:
                     self._round(bus, hz)
@@ -150,15 +154,19 @@ class Rounds:
         the round to end (whether it is due depends on what they publish), and a paced clock
         (`--realtime`), where each wait is bounded by the tick's budget, chains nothing.
 
-        The world's reply is not awaited before the next tick is planned: once the round's other
-        nodes have answered, the plan takes the world to step its ticks and leave the episode
-        running (`_Ahead`), and the next round goes out while it steps; `_settle` checks it.
+        Only the replies the plan reads are awaited before a tick is planned (`watched`): the
+        world is taken to step its ticks and leave the episode running with `completing` as it was,
+        and the other nodes to publish what their DONE will say; a node reads those from the DONEs
+        themselves (PENDING), so the next round goes out while the last one is still stepping.
         """
-        plan, tick, paced = self.plan, self.tick, self.clock.paced
+        plan, paced = self.plan, self.clock.paced
+        self._take_in(bus, lambda step: step.name in self.watched)
+        world = self.unanswered.get(WORLD)
+        if world is not None and world.plan_state is None:
+            world.plan_state = [(dict(s.seen), s.armed_at) for s in plan.slots if s.trigger is not None]
+        tick = self.tick
         t = tick / hz
         budget = self.clock.budget_us(tick)
-        if self.ahead is not None:
-            self.ahead.plan_state = [(dict(s.seen), s.armed_at) for s in plan.slots if s.trigger is not None]
         members: list = []
         for slot in plan.slots:
             sources = {src[0] for _, src in slot.wires}
@@ -166,20 +174,21 @@ class Rounds:
                 sources.add(slot.trigger[0])
             if members and self._ends_round(bus, slot, sources, {m.name for m in members}):
                 self._flush(bus, members, tick, t, budget)
+                self._take_in(bus, lambda step: step.name in self.watched)  # what the rest of the tick's plan reads
                 members = []
             if plan.due(bus, slot, tick, lambda: self.completing):
                 members.append(slot)
         if members and paced:
             self._flush(bus, members, tick, t, budget)
+            self._take_in(bus, lambda step: True)
             members = []
         # Quiet ticks (no other node due) go to the world as one command: a round trip per
         # physics tick would dominate the run; results are identical either way.
         count = 1 if paced else self._quiet(bus, tick, {m.name for m in members})
         self._flush(bus, members + [plan.world_slot], tick, t, budget, count)
-        self.tick = tick + count  # what the world is taken to step; `_settle` corrects it
-        if paced or not self.send_ahead:
-            self._settle_now(bus)
+        self.tick = tick + count  # what the world is taken to step; taking its reply in corrects it
         if paced:
+            self._take_in(bus, lambda step: True)
             self.clock.wait(self.tick)
 
     def _ends_round(self, bus, slot, sources: set[str], stepping: set[str]) -> bool:
@@ -225,44 +234,35 @@ class Rounds:
         return max(1, n)
 
     def _flush(self, bus: SeqBus, members: list, tick: int, t: float, budget: float | None, count: int = 1) -> None:
-        """Sends one round and replays its replies on the bus in stack order, as the in-process
-        scheduler would have stepped it (the first failure in that order ends the episode). The
-        world's reply, when it is a member, is left for the next round to collect (`_settle`)."""
-        if self.ahead is not None and not self._guarded(members):
-            self._settle_now(bus)
-        ahead = self.ahead
-        after = None if ahead is None else (ahead.round, ahead.count, ahead.completing)
-        self.round = round_ = self.round % 0xFFFFFFFE + 1  # never control.NO_AFTER
+        """Sends one round. Its replies are taken in later, in the order the in-process scheduler
+        steps (`_take_in`): the first failure in that order ends the episode."""
+        if WORLD in self.unanswered and not self._guarded(members):
+            self._take_in(bus, lambda step: step.name == WORLD)
+        world = self.unanswered.get(WORLD)
+        after = None if world is None else (world.round, world.count, world.completing)
+        self.round = round_ = self.round % 0xFFFFFFFE + 1  # never 0 (a reset) or control.NO_AFTER
         stepping, sends = set(), []
         for slot in members:
-            inputs = [(self.wire_index[(slot.name, port, src)],
-                       control.CHAINED if src[0] in stepping else control.PENDING if ahead and src[0] == WORLD else 0,
-                       bus.seq.get(src, 0), slot.seen.get(src, 0)) for port, src in slot.wires]
+            inputs = []
+            for port, src in slot.wires:
+                flags = control.CHAINED if src[0] in stepping else 0
+                pending = self.unanswered.get(src[0])
+                if pending is not None:
+                    flags |= control.PENDING
+                inputs.append((self.wire_index[(slot.name, port, src)], flags, bus.seq.get(src, 0),
+                               pending.round if pending is not None else 0))
             if slot.name == WORLD:
                 self.world_inputs = inputs
             many = slot.name == WORLD and count > 1
-            sends.append((slot.name, tick, self.codec.step(slot.name, self.episode, tick, t, inputs, count if many else 1,
-                                                           self.hz, budget, round_=round_,
-                                                           after=after if slot.name in self.hears_world else None)))
+            sends.append((slot.name, round_, self.codec.step(
+                slot.name, self.episode, tick, t, inputs, count if many else 1, self.hz, budget, round_=round_,
+                after=after if slot.name in self.hears_world else None)))
             stepping.add(slot.name)
         self._send(sends)
-        others = [slot for slot in members if slot.name != WORLD]
-        replies = self._collect([(slot.name, tick) for slot in others] + ([(WORLD, ahead.tick)] if ahead else []))
-        if ahead is not None:
-            self._settle(bus, replies[(WORLD, ahead.tick)])
         for slot in members:
-            if slot.name == WORLD:
-                self.plan.take_new(bus, slot)  # what it reads is all in: the round's others have answered
-                self.ahead = _Ahead(tick, round_, count, self.completing, [])
-                continue
-            reply = replies[(slot.name, tick)]
-            self._check(slot.name, reply, tick)
-            self.plan.take_new(bus, slot)  # marks what the node saw, as it computed it
-            if reply["failure"] is not None:
-                raise EpisodeFailure(reply["failure"])
-            slot.steps += 1
-            bus.now = tick
-            bus.update(slot.name, reply["published"])
+            step = _Step(slot.name, tick, round_, count, self.completing)
+            self.order.append(step)
+            self.unanswered[slot.name] = step
 
     def _guarded(self, members: list) -> bool:
         """Whether every member would skip its step if the world's unanswered one went otherwise: it
@@ -275,38 +275,50 @@ class Rounds:
                 return False
         return True
 
-    def _settle_now(self, bus: SeqBus) -> None:
-        ahead = self.ahead
-        if ahead is not None:
-            self._settle(bus, self._collect([(WORLD, ahead.tick)])[(WORLD, ahead.tick)])
+    def _take_in(self, bus: SeqBus, wanted: Callable[[_Step], bool]) -> None:
+        """Replays the replies on the bus in the order the steps were planned, as the in-process
+        scheduler would have stepped them, until no step `wanted` is left out."""
+        while any(wanted(step) for step in self.order):
+            step = self.order[0]
+            reply = self._collect([(step.name, step.round)])[(step.name, step.round)]
+            self.order.popleft()
+            if self.unanswered.get(step.name) is step:
+                del self.unanswered[step.name]
+            self._check(step, reply)
+            if step.name == WORLD:
+                self._settle(bus, step, reply)
+                continue
+            if reply["failure"] is not None:
+                raise EpisodeFailure(reply["failure"])
+            self.slot_of[step.name].steps += 1
+            bus.now = step.tick
+            bus.update(step.name, reply["published"])
 
-    def _settle(self, bus: SeqBus, reply: dict) -> None:
-        """The world's answer for the step the current round went out before: on the bus, and
-        checked against what the round assumed. Otherwise (the episode ended, or the world stopped
-        early because `completing` changed) the round's nodes skip their steps (they hear the same
-        answer), the plan is put back as it was before that tick, and the episode goes on, or ends,
-        from where the world stopped."""
-        ahead, self.ahead = self.ahead, None
-        self._check(WORLD, reply, ahead.tick)
-        self.tick = ahead.tick  # a failed step takes no tick
+    def _settle(self, bus: SeqBus, step: _Step, reply: dict) -> None:
+        """The world's reply: on the bus, and checked against what the plan took it to do. If it did
+        otherwise (the episode ended, or it stopped early because `completing` changed), the steps
+        sent after it skip (their nodes hear the same reply) and are dropped, the plan is put back
+        as it was before the next tick, and the episode goes on, or ends, from where it stopped."""
         if reply["failure"] is not None:
+            self.tick = step.tick  # a failed step takes no tick
             raise EpisodeFailure(reply["failure"])
         self.completing = reply["completing"]
-        self.tick = ahead.tick + reply["ticks"]
-        bus.now = ahead.tick
+        bus.now = step.tick
         bus.update(WORLD, reply["published"])
         if self.on_tick is not None:
-            for tick in range(ahead.tick + 1, self.tick + 1):
+            for tick in range(step.tick + 1, step.tick + reply["ticks"] + 1):
                 self.on_tick(tick)
-        if reply["status"] is not None or reply["ticks"] != ahead.count or reply["completing"] != ahead.completing:
+        if reply["status"] is not None or reply["ticks"] != step.count or reply["completing"] != step.completing:
+            self.tick = step.tick + reply["ticks"]
             self.verdict = None if reply["status"] is None else tuple(reply["status"])
-            event_driven = [s for s in self.plan.slots if s.trigger is not None]
-            for slot, (seen, armed_at) in zip(event_driven, ahead.plan_state):
-                slot.seen, slot.armed_at = seen, armed_at
+            if step.plan_state is not None:
+                event_driven = [s for s in self.plan.slots if s.trigger is not None]
+                for slot, (seen, armed_at) in zip(event_driven, step.plan_state):
+                    slot.seen, slot.armed_at = seen, armed_at
             self._drain()
             raise _Replan
 
-    def _check(self, name: str, reply: dict, tick: int) -> None:
-        if reply["op"] != "done" or reply["tick"] != tick or reply["episode"] != self.episode:
-            raise RuntimeFailure(f"node '{name}' answered a step with '{reply['op']}' for tick "
-                                 f"{reply.get('tick')} (expected 'done' for tick {tick})")
+    def _check(self, step: _Step, reply: dict) -> None:
+        if reply["op"] != "done" or reply["tick"] != step.tick or reply["episode"] != self.episode:
+            raise RuntimeFailure(f"node '{step.name}' answered a step with '{reply['op']}' for tick "
+                                 f"{reply.get('tick')} (expected 'done' for tick {step.tick})")
