@@ -9,6 +9,8 @@ carry refused before anything starts.
 """
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -155,4 +157,23 @@ def test_a_name_ros2_cannot_carry_is_refused_before_anything_starts(ros_domain, 
         run_loaded(session.load(stack), random_trials(1, seed=0), seed=0, show_progress=False, transport="ros2")
     assert "'grid-planner'" in str(caught.value) and "ROS 2" in str(caught.value)
     assert "letters, digits and '_'" in caught.value.hint
+    assert node_children() == []
+
+
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGSTOP])
+def test_a_node_that_dies_or_hangs_over_ros2_ends_the_run_with_its_name(ros_domain, how):
+    """The ROS 2 bus has no liveliness tokens: a killed node is found by its process's end, a hung
+    one by its heartbeats (best effort, subscribed as such) going quiet."""
+    from agentpkg.manifests.errors import RuntimeFailure
+    from agentpkg.runtime.transport.coordinator import zenoh_coordinator
+    from agentpkg.runtime.trials import episodes
+
+    episode = episodes(random_trials(1, seed=1), seed=0)[0]
+    with pytest.raises(RuntimeFailure) as caught:
+        with zenoh_coordinator(session.load(GRID), bus="ros2") as coordinator:
+            high = coordinator.children["high"].pid
+            coordinator.run_episode(episode, on_tick=lambda tick: os.kill(high, how) if tick == 3 else None)
+    text = str(caught.value)
+    assert text.startswith("node 'high' failed: ")
+    assert ("killed by signal 9" in text) if how == signal.SIGKILL else ("no heartbeat for" in text)
     assert node_children() == []

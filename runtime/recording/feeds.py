@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import struct
 import threading
+import time
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
@@ -87,11 +88,23 @@ class WireTap:
         self.settled = 0
         self.names = codec.t.names
         self._changed = threading.Condition()
-        for key in recorder.topics:
-            bus.subscribe(wire.data_key(stack_name, *key), lambda data, key=key: self._on_data(key, data))
-        for name in self.names:
-            bus.subscribe(wire.control_key(stack_name, "_ack", name), self._on_reply)
+        self.subscriptions = {
+            **{".".join(key): bus.subscribe(wire.data_key(stack_name, *key), lambda data, key=key: self._on_data(key, data))
+               for key in recorder.topics},
+            **{f"{name}'s replies": bus.subscribe(wire.control_key(stack_name, "_ack", name), self._on_reply)
+               for name in self.names}}
         recorder.settles.append(self.settle)
+
+    def wait_connected(self, timeout_s: float = 10.0) -> None:
+        """Returns once every subscription knows its publisher (at once on Zenoh; DDS discovers each
+        end on its own, and what a node puts before it knows the tap is not recorded)."""
+        deadline = time.monotonic() + timeout_s
+        waiting = list(self.subscriptions)
+        while waiting:
+            waiting = [what for what in waiting if not self.subscriptions[what].matched()]
+            if waiting and time.monotonic() > deadline:
+                raise RuntimeFailure(f"--record: no publisher found within {timeout_s:g} s for {', '.join(waiting)}")
+            time.sleep(0.002)
 
     def _on_data(self, key: Key, data: bytes) -> None:
         try:

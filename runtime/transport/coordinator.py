@@ -91,6 +91,7 @@ class Coordinator:
                                  step_timeout_s)
         self.rounds = Rounds(TickPlan(stack), self.codec, self.names, stack.wires, loaded.built.world.tick_hz,
                              clock if clock is not None else clock_for(realtime), self._post, self._receive)
+        self.tap = None  # runtime.recording.feeds.WireTap, when recording
         self.failed: str | None = None
         self.starting = True  # a failure now is a failure to start
         self.ready_s: dict = {}
@@ -141,6 +142,8 @@ class Coordinator:
             self.say(f"waiting for node '{name}': start it with `{how}`")
         self.watchdog.start()
         self._greet()
+        if self.tap is not None:
+            self.tap.wait_connected()
         self.starting = False
         self.ready_s = {"start": round(time.perf_counter() - began, 3), "since_process_start": since_process_start(),
                         "cpu_s": round(time.process_time(), 2),  # this process's CPU: wall time under load is noisy
@@ -178,8 +181,8 @@ class Coordinator:
         (where the first data go out); it settles each episode with a round every node answers."""
         from agentpkg.runtime.recording.feeds import WireTap
 
-        WireTap(self.recorder, self.stack_name, self.link.bus, self.codec,
-                lambda: self._gather([(name, self.codec.simple("stats", name)) for name in self.names]))
+        self.tap = WireTap(self.recorder, self.stack_name, self.link.bus, self.codec,
+                           lambda: self._gather([(name, self.codec.simple("stats", name)) for name in self.names]))
 
     # ---- talking to nodes -----------------------------------------------------------------------
     def _fail(self, name: str, reason: str) -> None:
