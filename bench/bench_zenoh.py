@@ -90,9 +90,10 @@ def round_trips(size: int) -> tuple[list[float], list[float]]:
         router.close()
 
 
-def episodes_interleaved(stack: Path, trials, rounds: int) -> tuple[list[float], list[float], float]:
-    """Wall seconds per episode, zenoh and in-process, the same trials and seed, one of each per
-    round (ABBA), on one started coordinator and one scheduler; and whether the results agreed."""
+def episodes_interleaved(stack: Path, trials, rounds: int, bus: str = "zenoh") -> tuple[list[float], list[float], float]:
+    """Wall seconds per episode, over `bus` (zenoh or ros2) and in-process, the same trials and seed,
+    one of each per round (ABBA), on one started coordinator and one scheduler; and whether the
+    results agreed."""
     from agentpkg.runtime import session
     from agentpkg.runtime.scheduler import Scheduler
     from agentpkg.runtime.transport.coordinator import zenoh_coordinator
@@ -102,7 +103,7 @@ def episodes_interleaved(stack: Path, trials, rounds: int) -> tuple[list[float],
     inprocess = session.load(stack)
     scheduler = Scheduler(inprocess.built)
     same = []
-    with zenoh_coordinator(session.load(stack)) as coordinator:
+    with zenoh_coordinator(session.load(stack), bus=bus) as coordinator:
         def pair(index: int):
             return (lambda: same.append(("z", index, coordinator.run_episode(runs[index % len(runs)]))),
                     lambda: same.append(("i", index, scheduler.run_episode(runs[index % len(runs)]))))
@@ -119,7 +120,7 @@ def episodes_interleaved(stack: Path, trials, rounds: int) -> tuple[list[float],
     return zenoh[1:], local[1:], agree
 
 
-def startup_interleaved(stack: Path, rounds: int) -> tuple[list[float], list[float]]:
+def startup_interleaved(stack: Path, rounds: int, bus: str = "zenoh") -> tuple[list[float], list[float]]:
     """Seconds to be ready to run the first episode: zenoh (prestart, load, checks, every node
     process up) vs in-process (load, checks, the scheduler), one of each per round (ABBA)."""
     from agentpkg.runtime import session
@@ -131,7 +132,7 @@ def startup_interleaved(stack: Path, rounds: int) -> tuple[list[float], list[flo
         launcher.prestart(stack, False)
         loaded = session.load(stack)
         session.check(loaded)
-        with zenoh_coordinator(loaded) as coordinator:
+        with zenoh_coordinator(loaded, bus=bus) as coordinator:
             marks.append(time.perf_counter())  # ready: the rest of this call is shutting down
             assert coordinator.ready_s
 
