@@ -74,6 +74,8 @@ RUN_BY: dict[tuple[str, str], str] = {
                        "runtime ros2 node ik --robot ur5e --remap jointstates:=/x --stale-after 0.01")},
     ("docs/multiprocess.md", "runtime run examples/grid_planner_stack.toml --episodes 3 --transport zenoh"):
         f"{THIS}::test_a_stack_runs_over_zenoh_as_printed",
+    ("docs/ros2.md", "runtime run examples/grid_planner_stack.toml --episodes 3 --transport ros2"):
+        f"{THIS}::test_a_stack_runs_over_ros2_as_printed",
     ("docs/recording.md", "runtime run examples/grid_planner_stack.toml --episodes 2 --record run.mcap"):
         "tests/test_record.py::test_the_command_docs_recording_md_shows_runs_as_printed",
     ("docs/registry.md", "agentpkg search"): f"{THIS}::test_bad_registry_settings_are_listed_as_shown",
@@ -470,6 +472,12 @@ def test_a_stack_runs_over_zenoh_as_printed(tmp_path):
     work = workdir(tmp_path, "examples/grid_planner_stack.toml")
     Shell(work, tmp_path / "home").run_block(block(
         "docs/multiprocess.md", "runtime run examples/grid_planner_stack.toml --episodes 3 --transport zenoh"))
+
+
+def test_a_stack_runs_over_ros2_as_printed(tmp_path, ros_domain):
+    work = workdir(tmp_path, "examples/grid_planner_stack.toml")
+    Shell(work, tmp_path / "home").run_block(block(
+        "docs/ros2.md", "runtime run examples/grid_planner_stack.toml --episodes 3 --transport ros2"))
 
 
 def _free_port() -> int:
