@@ -1,12 +1,16 @@
-"""One node of a stack in its own process: the same node class, behind Zenoh subscriptions.
+"""One node of a stack in its own process: the same node class, behind a bus's subscriptions.
 
-The process subscribes to the sources of its wired inputs, to its control key and to the replies
-of the nodes that feed it, and answers the coordinator's binary commands (`control`): `reset`
-(publish the reset outputs), `step` (wait until every input has reached the sequence number the
-coordinator names, or, for a source stepping earlier in the same round, what that source's reply
-says it published; step, publish, reply), `stop` (a world sends zero velocity to the robot),
-`stats`, `quit`. Everything that arrives goes through one queue, so the main thread blocks in one
-place. A heartbeat thread shows the process is alive; a child also exits when its parent is gone.
+The process subscribes (`runtime.transport.bus`: Zenoh or ROS 2) to the sources of its wired
+inputs, to its control key and to the replies of the nodes that feed it, and answers the
+coordinator's binary commands (`control`): `reset` (publish the reset outputs), `step` (wait until
+every input has reached the sequence number the coordinator names, or what its source's reply
+says it published: a source stepping earlier in the same round, or one whose last step had not
+answered when the step was sent; a step sent ahead of the world's answer first checks that the
+world did what the coordinator took it to do, and else skips; step, then put the data and the
+reply in the order that lets the next hop start soonest), `stop` (a world sends zero velocity to
+the robot), `stats`, `quit`. Everything that arrives goes through one queue, so the main thread
+blocks in one place. A heartbeat thread shows the process is alive; a child also exits when its
+parent is gone.
 """
 from __future__ import annotations
 
@@ -82,10 +86,11 @@ class NodeProcess:
         self.publishers = {port: bus.publisher(wire.data_key(self.stack_name, name, port), subscribers=max(1, n))
                            for port, n in readers.items()}
         self.consumed = {w.src[1] for w in stack.wires if w.src[0] == name}
-        # The world is never read within its own round (it steps last): its reply goes first and its
-        # data after, so the coordinator plans the next round while the data is on its way (the
-        # nodes wait for the sequence numbers anyway). Other nodes feed their round: data first.
-        self.deferred_puts: list | None = [] if isinstance(self.node, WorldNode) else None
+        self.is_world = isinstance(self.node, WorldNode)
+        # A step's data and reply leave once it is done, in the order that lets the next hop start
+        # soonest (`put_order`): the ports read by the next node towards the world's next step first
+        self.put_order, self.done_after = put_order(stack, name, self.consumed)
+        self.deferred_puts: dict[str, list[bytes]] = {}
         # its replies go to the coordinator and, as announcements, to the nodes it feeds
         downstream = {w.dst[0] for w in stack.wires if w.src[0] == name and w.dst[0] != name}
         self.ack = bus.publisher(wire.control_key(self.stack_name, "_ack", name), subscribers=1 + len(downstream))
@@ -292,11 +297,7 @@ class NodeProcess:
         for port, array in arrays.items():
             seq = self.seq[port] = self.seq.get(port, 0) + 1
             if port in self.consumed:
-                data = self.encoders[port].encode(array, self.episode, seq, t)
-                if self.deferred_puts is None:
-                    self.publishers[port].put(data)
-                else:
-                    self.deferred_puts.append((port, data))
+                self.deferred_puts.setdefault(port, []).append(self.encoders[port].encode(array, self.episode, seq, t))
             published[port] = (seq, bool(array.reshape(-1)[0]), offset)
         return published
 
@@ -334,7 +335,7 @@ class NodeProcess:
 
     def _step(self, msg: dict) -> bytes:
         reply = self._step_once(msg)
-        if self.deferred_puts is not None:  # a world: what a step sent ahead of its answer checks
+        if self.is_world:  # what a step sent ahead of its answer checks
             self.last_done = self.codec.decode(reply)
         return reply
 
@@ -349,7 +350,7 @@ class NodeProcess:
         try:
             if msg["count"] == 1:
                 published = self._publish(self.node.step(msg["t"], inputs, new), msg["t"])
-                if self.deferred_puts is not None:  # the world: its step is the run's clock
+                if self.is_world:  # its step is the run's clock
                     self.bus.advance_clock(msg["t"])
                 return self._done(msg, published, judged=True)
             return self._step_world_ticks(msg, inputs, new)
@@ -462,11 +463,15 @@ class NodeProcess:
         except Exception as error:  # a bug in a node: the coordinator names the node and stops the run
             traceback.print_exc()
             reply = self.codec.error(self.name, f"{type(error).__name__}: {error}")
-        self._send(reply)
-        if self.deferred_puts:
-            for port, data in self.deferred_puts:
+        puts = self.deferred_puts
+        for port in self.put_order[:self.done_after]:
+            for data in puts.get(port, ()):
                 self.publishers[port].put(data)
-            self.deferred_puts.clear()
+        self._send(reply)
+        for port in self.put_order[self.done_after:]:
+            for data in puts.get(port, ()):
+                self.publishers[port].put(data)
+        puts.clear()
 
     def _beat(self) -> None:
         while self._alive:
@@ -478,6 +483,32 @@ class NodeProcess:
     def close(self) -> None:
         self._alive = False
         self.node.close()
+
+
+def put_order(stack, name: str, consumed: set[str]) -> tuple[list[str], int]:
+    """`name`'s wired output ports in the order to put them after a step, and how many go before its
+    DONE. First the ports read by a node that gates the world's next step (a source of the world's
+    inputs, or of theirs, ...), the most frequent stepper first (the world, which steps last in
+    every round, after them), then in stack order; then the rest. The DONE goes right after the
+    ports of the first such node, which needs it too (what was published, or the world's outcome):
+    the world's DONE follows what the middle level reads, ahead of the low level's inputs."""
+    gates, grew = {WORLD}, True
+    while grew:
+        before = len(gates)
+        gates |= {w.src[0] for w in stack.wires if w.dst[0] in gates}
+        grew = len(gates) > before
+    position = {node: i for i, node in enumerate([*stack.nodes, WORLD])}
+    rate = {node: spec.rate_hz or 0.0 for node, spec in stack.nodes.items() if not spec.trigger}
+
+    def urgency(node: str) -> tuple:
+        return 0 if node in gates else 1, -rate.get(node, 0.0), position[node]
+
+    def first(port: str) -> tuple:
+        return min(urgency(w.dst[0]) for w in stack.wires if w.src == (name, port))
+
+    ports = sorted(consumed, key=lambda port: (first(port), port))
+    lead = first(ports[0]) if ports else (1,)
+    return ports, 0 if lead[0] else sum(1 for port in ports if first(port)[2] == lead[2])
 
 
 def die_with_parent() -> None:
