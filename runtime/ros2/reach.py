@@ -154,14 +154,14 @@ class ReachProbe:
                 raise RuntimeFailure(f"no {what} {self.topic(topic)} within {timeout_s:g} s: is the reach node "
                                      "(`runtime ros2 node`) running, in this ROS_DOMAIN_ID and namespace?")
         hold, seen = self.latest.tcp.copy(), self.commands
-        end = time.monotonic() + timeout_s
+        deadline = time.monotonic() + timeout_s
         while self.commands == seen:
-            if time.monotonic() > end:
-                raise RuntimeFailure(f"no command on {self.topic(COMMANDS_TOPIC)} within {timeout_s:g} s of a goal on "
-                                     f"{self.topic(GOAL_TOPIC)}: the reach node is there but does not answer; its log "
-                                     "says why (a refused goal frame, stale joint states?)")
             self.publish_goal(hold)
-            self.executor.spin_once(timeout_sec=1.0 / GOAL_HZ)
+            if not self.spin_until(lambda: self.commands > seen, min(1.0 / GOAL_HZ, deadline - time.monotonic())):
+                if time.monotonic() >= deadline:
+                    raise RuntimeFailure(f"no command on {self.topic(COMMANDS_TOPIC)} within {timeout_s:g} s of a goal "
+                                         f"on {self.topic(GOAL_TOPIC)}: the reach node is there but does not answer; "
+                                         "its log says why (a refused goal frame, stale joint states?)")
 
     def goal_subscribers(self) -> str:
         """The nodes subscribed to the goal (names travel after the endpoints: ask late)."""
