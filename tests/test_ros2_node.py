@@ -465,7 +465,9 @@ def console_blocks(page: str) -> list[tuple[str, list[str]]]:
 
 def test_the_commands_docs_ros2_node_md_shows_print_what_it_shows(start_node, ros_domain):  # noqa: F811
     publish_agent()
-    blocks = console_blocks(DOC.read_text(encoding="utf-8"))
+    # the page's `runtime ros2 node AGENT` commands (the others are run by the tests of their own parts)
+    blocks = [(command, shown) for command, shown in console_blocks(DOC.read_text(encoding="utf-8"))
+              if command.startswith("runtime ros2 node ") and "--stack" not in command]
     assert [command for command, _ in blocks] == [
         "runtime ros2 node low_reach_ur5e@1.1.1", "runtime ros2 node ik --robot ur5e --remap jointstates:=/x "
                                                   "--stale-after 0.01"]

@@ -26,6 +26,7 @@ from agentpkg.client.cli.errors import HELP_OPTIONS, import_commands, report_err
 from agentpkg.client.cli.options import RegistryOption, RequireSignedOption, decimal_number
 from agentpkg.manifests.errors import ConfigError, InterfaceMismatch
 from agentpkg.runtime.cli.app import app
+from agentpkg.runtime.transport.ros2_bus import check_rclpy
 
 ros2_app = typer.Typer(name="ros2", help="Run agents as ROS 2 nodes (needs the ros2 extra of agentpkg, or a ROS 2 of your own).",
                        no_args_is_help=True, context_settings={"help_option_names": HELP_OPTIONS})
@@ -33,15 +34,6 @@ app.add_typer(ros2_app, name="ros2")
 
 SUBCOMMANDS = ["ros2_reach"]
 MAPPING_REFUSED = 2  # the exit status of a mapping refused before the node starts
-
-
-def _import_ros2() -> None:
-    try:
-        import rclpy  # noqa: F401
-    except ImportError as error:
-        raise ConfigError(f"ROS 2's Python client (rclpy) is not importable: {error}.",
-                          hint="Install the extra (pip install 'agentpkg[ros2]'), or source your own ROS 2 Jazzy "
-                               "before running (docs/ros2.md).") from None
 
 
 def _load(spec: str, robot: str | None, workdir: Path, registry: str | None, require_signed: bool):
@@ -88,7 +80,7 @@ def node(
     require_signed: RequireSignedOption = False,
 ) -> None:
     """Run an installed agent (or the IK module) as a ROS 2 node until SIGINT or SIGTERM."""
-    _import_ros2()
+    check_rclpy("runtime ros2 node")
     if stack is not None:  # a node of a stack, driven by its run's coordinator over ROS 2
         from agentpkg.runtime.transport.bus import ROS2_ENDPOINT
         from agentpkg.runtime.transport.node_process import run_node

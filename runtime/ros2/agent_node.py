@@ -162,7 +162,7 @@ def run(plan: TopicPlan, controller: Controller, options: NodeOptions, ready: Ca
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     # rclpy's own handlers would shut the context down before the node could send its safe stop
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    agent = None
+    agent, executor = None, None
     try:
         agent = AgentRosNode(plan, controller, options)
         executor = SingleThreadedExecutor()
@@ -174,6 +174,8 @@ def run(plan: TopicPlan, controller: Controller, options: NodeOptions, ready: Ca
         if agent is not None:
             agent.safe_stop()  # on a signal, and on an error escaping a step alike
             agent.node.destroy_node()
+        if executor is not None:
+            executor.shutdown()  # before the context: its __del__ after rclpy's shutdown prints a traceback
         rclpy.try_shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -26,7 +26,7 @@ import re
 import threading
 from typing import Callable
 
-from agentpkg.manifests.errors import ConfigError, RuntimeFailure
+from agentpkg.manifests.errors import ConfigError
 
 _TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 CLOCK_TOPIC = "/clock"
@@ -42,15 +42,15 @@ def topic_of(key: str) -> str:
     return "/" + key
 
 
-def check_rclpy() -> None:
-    """RuntimeFailure saying how to get rclpy when it cannot be imported."""
+def check_rclpy(what: str = "--transport ros2") -> None:
+    """ConfigError saying how to get ROS 2 when rclpy or the standard messages cannot be imported."""
     try:
         import rclpy  # noqa: F401
         import std_msgs.msg  # noqa: F401
     except ImportError as error:
-        raise RuntimeFailure(f"--transport ros2 needs rclpy and std_msgs, which cannot be imported ({error})",
-                             hint="Install the extra (pip install 'agentpkg[ros2]') or source a ROS 2 Jazzy "
-                                  "installation (docs/ros2.md).") from None
+        raise ConfigError(f"{what} needs ROS 2's Python client (rclpy) and std_msgs, which cannot be imported "
+                          f"({error})", hint="Install the extra (pip install 'agentpkg[ros2]'), or source your own "
+                                             "ROS 2 Jazzy before running (docs/ros2.md).") from None
 
 
 class _Publisher:
