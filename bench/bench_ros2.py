@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 RUNTIME = str(Path(sys.executable).parent / "runtime")
 AGENT, ROBOT = ROOT / "agents" / "low_reach_ur5e", "ur5e"
 ROUNDS = 1000
-STARTS = 3
+STARTS = 5
 WAIT_S = 60.0
 
 
