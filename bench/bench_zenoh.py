@@ -3,8 +3,9 @@
 The round trip runs between two processes over a loopback router, as a `runtime run --transport
 zenoh` does: one echoes what it gets. The bare loop puts and gets raw bytes; the wire loop encodes
 with the port's header, and the echo decodes, checks the header against its input port, and
-re-encodes. Full-stack wall time is the grid stack's episodes (and one physics episode when the
-shipped high-level agent can be published to a scratch registry) under both transports.
+re-encodes. Full-stack wall time is the grid stack's episodes and the physics stacks' (IK and RL
+low level, the shipped agents published to a scratch registry) under both transports, the same
+trials, interleaved.
 """
 from __future__ import annotations
 
@@ -191,14 +192,17 @@ def run() -> list[Result]:
     from agentpkg.runtime.trials import random_trials, trials_from_file
 
     with tempfile.TemporaryDirectory() as home:
-        os.environ["AGENTPKG_HOME"] = home  # a scratch registry for the shipped high-level agent
+        os.environ["AGENTPKG_HOME"] = home  # a scratch registry for the shipped agents the stacks use
         with open_registry() as registry:
-            registry.publish(ROOT / "agents" / "high_stacking")
+            for agent in ("high_stacking", "low_reach_panda"):
+                registry.publish(ROOT / "agents" / agent)
         panda = ROOT / "examples" / "panda_ik_stack.toml"
         demo = ROOT / "examples" / "demo_trials.toml"
         for label, stack, trials, rounds in (
                 ("grid stack episode", ROOT / "examples" / "grid_planner_stack.toml", random_trials(5, seed=0), 10),
-                ("panda_ik_stack episode (5 processes)", panda, trials_from_file(demo), 3)):
+                ("panda_ik_stack episode (5 processes)", panda, trials_from_file(demo), 3),
+                ("panda_stack episode (RL low level, 5 processes)", ROOT / "examples" / "panda_stack.toml",
+                 trials_from_file(demo), 3)):
             zenoh, local, agree = episodes_interleaved(stack, trials, rounds)
             results.append(compare(f"{label}, zenoh", zenoh, local, "in-process", scale=1.0, unit="s",
                                    goal="<= 1.5x" if "panda" in label else "",

@@ -92,6 +92,26 @@ def write_agent(folder: Path, manifest: dict | None = None, onnx_bytes: bytes | 
     return folder
 
 
+def nan_reach_agent(folder: Path, robot: str = "panda") -> Path:
+    """A low-level reach agent for `robot` (the shipped reach agents' ports) whose policy outputs NaN:
+    a stack running it fails at the low level's first step, naming the port."""
+    from agentpkg.runtime.robots.lookup import get_robot
+    from agentpkg.runtime.robots.reach_policy import reach_ports
+
+    model = get_robot(robot)
+    ports = reach_ports(model)
+    manifest = {
+        "name": "nan_reach", "version": "1.0.0", "level": "low", "description": "outputs NaN", "license": "MIT",
+        "authors": ["tests"], "files": ["README.md"], "rate": {"hz": 40.0},
+        "embodiment": {"robot": robot, "joints": list(model.arm_joints), "dof": model.dof},
+        "policy": {"file": "policy.onnx", "output": "action", "action": "joint_velocity_targets",
+                   "inputs": [{"name": "obs", "ports": [p["name"] for p in ports[:-1]]}]},
+        "ports": ports,
+    }
+    inputs = int(sum(np.prod(p["shape"]) for p in ports[:-1]))
+    return write_agent(folder, manifest, mlp_onnx(inputs, model.dof, nan=True))
+
+
 def onnx_with_external_data(in_dim: int = 5, out_dim: int = 2) -> bytes:
     model = onnx.load_model_from_string(mlp_onnx(in_dim, out_dim))
     tensor = model.graph.initializer[0]

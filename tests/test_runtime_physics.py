@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from agentpkg.client.registry import open_registry
@@ -16,11 +15,9 @@ from agentpkg.manifests.stack import load_stack
 from agentpkg.runtime import session
 from agentpkg.runtime.graph import build_stack
 from agentpkg.runtime.nodes.agent_node import ResolvedAgent
-from agentpkg.runtime.robots.lookup import get_robot
-from agentpkg.runtime.robots.reach_policy import reach_ports
 from agentpkg.runtime.scheduler import Scheduler
 from agentpkg.runtime.trials import episodes, trials_from_file
-from tests.factory import mlp_onnx, write_agent
+from tests.factory import nan_reach_agent
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -81,18 +78,7 @@ def test_workspace_beyond_the_reach_agents_goals_is_refused(shipped_agents, tmp_
 
 def test_low_level_nan_ends_the_episode_cleanly(shipped_agents, tmp_path):
     """A policy that outputs NaN in the loop (built around `runtime check`) ends its episode with a reason."""
-    model = get_robot("panda")
-    ports = reach_ports(model)
-    manifest = {
-        "name": "nan_reach", "version": "1.0.0", "level": "low", "description": "outputs NaN", "license": "MIT",
-        "authors": ["tests"], "files": ["README.md"], "rate": {"hz": 40.0},
-        "embodiment": {"robot": "panda", "joints": list(model.arm_joints), "dof": 7},
-        "policy": {"file": "policy.onnx", "output": "action", "action": "joint_velocity_targets",
-                   "inputs": [{"name": "obs", "ports": [p["name"] for p in ports[:-1]]}]},
-        "ports": ports,
-    }
-    folder = write_agent(tmp_path / "nan_reach", manifest, mlp_onnx(int(sum(np.prod(p["shape"]) for p in ports[:-1])), 7,
-                                                                      nan=True))
+    folder = nan_reach_agent(tmp_path / "nan_reach")
     stack, _ = load_stack(EXAMPLES / "panda_stack.toml")
     loaded = session.load(EXAMPLES / "panda_stack.toml")
     agents = {**loaded.agents, "low": ResolvedAgent("nan_reach@^1", "nan_reach", "1.0.0", "0" * 64, folder)}

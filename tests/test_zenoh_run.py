@@ -5,6 +5,7 @@ process start-up on these machines), so the suite runs the fewest episodes that 
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -21,12 +22,15 @@ from agentpkg.client.registry import open_registry
 from agentpkg.manifests.errors import RuntimeFailure
 from agentpkg.runtime import session
 from agentpkg.runtime.cli.run import run_loaded
+from agentpkg.runtime.graph import build_stack
+from agentpkg.runtime.nodes.agent_node import ResolvedAgent
+from agentpkg.runtime.scheduler import Scheduler
 from agentpkg.runtime.transport.bus import ZenohBus
 from agentpkg.runtime.transport.coordinator import zenoh_coordinator
 from agentpkg.runtime.transport.node_process import NodeProcess
 from agentpkg.runtime.transport.zenoh_session import free_loopback_endpoint, open_session
 from agentpkg.runtime.trials import episodes, random_trials, trials_from_file
-from tests.factory import GRID_STACK
+from tests.factory import GRID_STACK, nan_reach_agent
 
 ROOT = Path(__file__).resolve().parent.parent
 GRID = ROOT / "examples" / "grid_planner_stack.toml"
@@ -98,6 +102,31 @@ def test_physics_episodes_over_zenoh_match_the_in_process_run():
            [{k: e[k] for k in FIXED} for e in inprocess["episodes"]]
     assert zenoh["transport"]["processes"] == 5
     assert zenoh["transport"]["wires"]["middle.target -> low.goal"]["messages"] > 0
+
+
+def test_an_episode_a_node_fails_over_zenoh_drops_the_round_sent_after_it_and_the_next_starts_clean(tmp_path):
+    """The coordinator takes a reply its plan does not read (the low level's) in only after the next
+    round has gone out: when that reply is a failure, the round's nodes have skipped (the world is
+    chained to the low level), nothing of it is taken in, and each episode is the in-process one."""
+    with open_registry() as registry:
+        for agent in ("high_stacking", "low_reach_panda"):
+            registry.publish(ROOT / "agents" / agent)
+    loaded = session.load(ROOT / "examples" / "panda_stack.toml")
+    folder = nan_reach_agent(tmp_path / "nan_reach")
+    agents = {**loaded.agents, "low": ResolvedAgent("nan_reach@^1", "nan_reach", "1.0.0", "0" * 64, folder)}
+    failing = dataclasses.replace(loaded, agents=agents, built=build_stack(loaded.stack, agents))
+    runs = episodes(trials_from_file(ROOT / "examples" / "demo_trials.toml")[:2], seed=0)
+    try:
+        inprocess = [Scheduler(failing.built).run_episode(e) for e in runs]
+        with zenoh_coordinator(failing) as coordinator:
+            zenoh = [coordinator.run_episode(e) for e in runs]
+    finally:
+        failing.built.close()
+        loaded.built.close()
+    fields = [(r.success, r.failure, r.sim_time_s, r.high_steps) for r in zenoh]
+    assert fields == [(r.success, r.failure, r.sim_time_s, r.high_steps) for r in inprocess]
+    assert all(r.failure.startswith("low.joint_velocity_targets published NaN or infinite values") for r in zenoh)
+    assert node_children() == []
 
 
 @pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGSTOP])

@@ -289,6 +289,7 @@ class Rounds:
                 self._settle(bus, step, reply)
                 continue
             if reply["failure"] is not None:
+                self.tick = step.tick  # the episode ended at this step, whatever was sent after it
                 raise EpisodeFailure(reply["failure"])
             self.slot_of[step.name].steps += 1
             bus.now = step.tick
