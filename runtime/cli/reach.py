@@ -111,15 +111,20 @@ def reach(
         node, label = load_reach_node(low, robot, Path(tmp), registry, require_signed)
         result = evaluate_reach(node, model, episodes=episodes, seed=seed)
     result = {"robot": model.name, "low": label, **{k: v for k, v in result.items() if k != "robot"}}
-    text = json.dumps(result, indent=1)
-    if report is not None:
-        from agentpkg.manifests.package_io.files import write_atomic
+    give_report(result, report, outputs, f"{label} on {model.name}: {episodes} goals")
 
-        outputs.create_folders(lambda line: typer.echo(safe_text(line, markup=False), err=True))
-        write_atomic(report, (text + "\n").encode())
-        median = "n/a" if result["median_time_s"] is None else f"{result['median_time_s']:.3f} s"
-        typer.echo(f"{safe_text(label, markup=False)} on {model.name}: {episodes} goals, "
-                   f"within 5 mm {result['within_5mm']:.3f}, "
-                   f"within 10 mm {result['within_10mm']:.3f}, median time {median}; report: {report}")
-    else:
+
+def give_report(result: dict, report: Path | None, outputs, what: str) -> None:
+    """A reach report: printed as JSON, or written to `report` (atomically) with a one-line summary
+    starting with `what` (`runtime reach` and `runtime ros2 reach` alike)."""
+    text = json.dumps(result, indent=1)
+    if report is None:
         typer.echo(text)
+        return
+    from agentpkg.manifests.package_io.files import write_atomic
+
+    outputs.create_folders(lambda line: typer.echo(safe_text(line, markup=False), err=True))
+    write_atomic(report, (text + "\n").encode())
+    median = "n/a" if result["median_time_s"] is None else f"{result['median_time_s']:.3f} s"
+    typer.echo(f"{safe_text(what, markup=False)}, within 5 mm {result['within_5mm']:.3f}, "
+               f"within 10 mm {result['within_10mm']:.3f}, median time {median}; report: {report}")

@@ -11,7 +11,6 @@ failures...), with `node`, the goal's subscriber; progress goes to stderr. Regis
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
@@ -50,15 +49,6 @@ def reach(
     model = get_robot(robot)
     result = measure_reach(model, stacking_goals(model, goals, seed), namespace=namespace, episode_s=episode_s,
                            first_state_s=wait_s, log=lambda line: typer.echo(safe_text(line, markup=False), err=True))
-    text = json.dumps(result, indent=1)
-    if report is None:
-        typer.echo(text)
-        return
-    from agentpkg.manifests.package_io.files import write_atomic
+    from agentpkg.runtime.cli.reach import give_report
 
-    outputs.create_folders(lambda line: typer.echo(safe_text(line, markup=False), err=True))
-    write_atomic(report, (text + "\n").encode())
-    median = "n/a" if result["median_time_s"] is None else f"{result['median_time_s']:.3f} s"
-    typer.echo(f"{safe_text(result['node'] or 'no node', markup=False)} on {model.name} through ROS 2: {goals} goals, "
-               f"within 5 mm {result['within_5mm']:.3f}, within 10 mm {result['within_10mm']:.3f}, "
-               f"median time {median}; report: {report}")
+    give_report(result, report, outputs, f"{result['node'] or 'no node'} on {model.name} through ROS 2: {goals} goals")

@@ -64,10 +64,16 @@ def evaluate_reach(node: ReachNode, model: RobotModel, episodes: int = 200, seed
                 sim.reset(model.ready)
     finally:
         sim.close()
+    return reach_summary(model.name, final, times, tilts, failures)
+
+
+def reach_summary(robot: str, final: list[float], times: list[float], tilts: list[float], failures: list[dict]) -> dict:
+    """The report's figures from each episode's final distance (m) and tilt (deg), the times to reach
+    of the goals reached, and the failures: the same fields however the episodes were run."""
     final_a = np.array(final)
     return {
-        "robot": model.name,
-        "episodes": len(goals),
+        "robot": robot,
+        "episodes": len(final),
         "within_5mm": float(np.mean(final_a < 0.005)),
         "within_10mm": float(np.mean(final_a < 0.010)),
         "median_time_s": float(np.median(times)) if times else None,

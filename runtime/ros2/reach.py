@@ -29,6 +29,7 @@ import numpy as np
 
 from agentpkg.manifests.errors import ConfigError, RuntimeFailure
 from agentpkg.runtime.robots.models import RobotModel
+from agentpkg.runtime.robots.reach_eval import reach_summary
 
 EPISODE_S = 3.0  # reach_eval.evaluate_reach's default: the same episode as the physics evaluation
 GOAL_HZ = 10.0  # a setpoint re-sent, as a latched topic would be
@@ -202,23 +203,14 @@ class ReachProbe:
 
 
 def summary(model: RobotModel, episodes: list[Episode]) -> dict:
-    """The report, with `runtime reach`'s fields (reach_eval.evaluate_reach); a failure also says how
+    """The report, with `runtime reach`'s fields (reach_eval.reach_summary); a failure also says how
     close the TCP came, and when it first was within 5 mm if it was (then it did not hold the goal)."""
-    final = np.array([e.final for e in episodes])
+    failures = [{"episode": k, "goal": [round(float(v), 4) for v in e.goal], "final_distance_m": round(e.final, 5),
+                 "closest_distance_m": round(e.closest, 5),
+                 "within_5mm_at_s": None if e.reached_at is None else round(e.reached_at, 3)}
+                for k, e in enumerate(episodes) if e.final >= 0.005]
     times = [e.reached_at for e in episodes if e.reached_at is not None and e.final < 0.005]
-    return {
-        "robot": model.name,
-        "episodes": len(episodes),
-        "within_5mm": float(np.mean(final < 0.005)),
-        "within_10mm": float(np.mean(final < 0.010)),
-        "median_time_s": float(np.median(times)) if times else None,
-        "median_final_distance_m": float(np.median(final)),
-        "max_tilt_deg": float(max(e.tilt_deg for e in episodes)),
-        "failures": [{"episode": k, "goal": [round(float(v), 4) for v in e.goal], "final_distance_m": round(e.final, 5),
-                      "closest_distance_m": round(e.closest, 5),
-                      "within_5mm_at_s": None if e.reached_at is None else round(e.reached_at, 3)}
-                     for k, e in enumerate(episodes) if e.final >= 0.005],
-    }
+    return reach_summary(model.name, [e.final for e in episodes], times, [e.tilt_deg for e in episodes], failures)
 
 
 def measure_reach(model: RobotModel, goals: np.ndarray, namespace: str = "", episode_s: float = EPISODE_S,
