@@ -226,6 +226,6 @@ def test_ros2_reach_measures_a_reach_node_in_front_of_the_driver(low, robot, nam
     assert result["where"] == f"ROS 2 topics {namespace}/goal, {namespace}/joint_states; 3 s an episode"
     goals = stacking_goals(get_robot(robot), 3, 4).round(4).tolist()
     assert [f["goal"] for f in result["failures"]] == [goals[f["episode"]] for f in result["failures"]]
-    # the arm went to each goal (from 0.2-0.5 m away); how close it got, over 100 goals, is docs/ros2-reach.md's
+    # the arm went to each goal (from 0.2-0.5 m away); how close it got, over 100 goals, is docs/ros2.md's
     assert result["median_final_distance_m"] < 0.02
     assert "goal 3/3;" in out.stderr
