@@ -48,17 +48,19 @@ def plugin(tmp_path, monkeypatch):
 
 
 def test_the_shipped_transports_are_registered_with_what_they_support():
-    assert {"inprocess", "zenoh"} <= set(transports.names())
-    assert transports.get("inprocess").supports == {"gif", "perturbations"}
-    assert transports.get("zenoh").supports == {"external", "listen"}
+    assert {"inprocess", "ros2", "zenoh"} <= set(transports.names())
+    assert transports.get("inprocess").supports == {"gif", "perturbations", "record"}
+    assert transports.get("zenoh").supports == {"external", "listen", "record"}
+    assert transports.get("ros2").supports == {"external", "record"}
     assert transports.supporting("gif") == ["inprocess"]
+    assert transports.supporting("listen") == ["zenoh"]
 
 
 def test_an_unknown_transport_is_refused_naming_the_registered_ones():
     result = runner.invoke(app, ["run", GRID, "--transport", "inprocss"])
     text = str(result.exception)
     assert result.exit_code == 1 and "unknown transport 'inprocss' (did you mean 'inprocess'?)" in text
-    assert "known: inprocess, zenoh" in text
+    assert "known: inprocess, ros2, zenoh" in text
     assert "entry-point group 'agentpkg.transports'" in result.exception.hint
 
 

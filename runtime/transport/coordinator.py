@@ -131,7 +131,8 @@ class Coordinator:
         expanded = self.loaded.stack.model_dump(mode="json", by_alias=True, exclude={"package", "expose"}) \
             if self.loaded.expanded is not None else None  # composites: as expanded here
         self.supervisor.start(self.endpoint, logdir, self.loaded.agents, local,
-                              on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}), spec=expanded)
+                              on_failed=lambda text: self.inbox.put({"op": "launcher", "error": text}), spec=expanded,
+                              every_message=self.recorder is not None)  # else a world batch puts its last messages
         self.link.open(self.endpoint)
         if self.recorder is not None:
             self._record()

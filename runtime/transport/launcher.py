@@ -74,7 +74,7 @@ class Launcher:
 
     def go(self, endpoint: str, logdir: Path, agents: dict, names: list[str],
            on_started: Callable[[NodeHandle], None], on_failed: Callable[[str], None],
-           spec: dict | None = None) -> None:
+           spec: dict | None = None, every_message: bool = True) -> None:
         """Fork `names`, built with `agents` (node -> ResolvedAgent, as this process resolved them);
         `spec`: the stack as this process expanded it (runtime/composite), when it nests composites."""
         self.callbacks = on_started, on_failed
@@ -83,7 +83,8 @@ class Launcher:
                                for name, agent in agents.items()})  # JSON escapes tabs and newlines
         try:
             expanded = json.dumps(spec) if spec is not None else "{}"
-            self.process.stdin.write(("\t".join([endpoint, str(logdir), resolved, expanded, *names]) + "\n").encode())
+            fields = [endpoint, str(logdir), "every" if every_message else "latest", resolved, expanded, *names]
+            self.process.stdin.write(("\t".join(fields) + "\n").encode())
             self.process.stdin.flush()
         except (BrokenPipeError, ValueError):
             pass  # it has ended: its report (or its exit) says why
@@ -179,7 +180,7 @@ def _report(line: str) -> None:
     os.write(1, (line + "\n").encode())
 
 
-def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
+def _child(loaded, name: str, endpoint: str, logdir: str, parent: int, every_message: bool) -> int:
     """A forked node process: its log, its own Zenoh session, its node served until `quit`."""
     from agentpkg.manifests.errors import AgentpkgError
     from agentpkg.runtime.transport.bus import open_bus
@@ -192,7 +193,7 @@ def _child(loaded, name: str, endpoint: str, logdir: str, parent: int) -> int:
     os.close(log)
     try:
         bus = open_bus(endpoint, listen=False, name=f"{loaded.built.stack.name}/{name}")
-        process = NodeProcess(loaded.built, name, bus, loaded.lock, parent_pid=parent)
+        process = NodeProcess(loaded.built, name, bus, loaded.lock, parent_pid=parent, every_message=every_message)
         try:
             process.serve()
         finally:
@@ -230,7 +231,7 @@ def main(argv: list[str]) -> int:
     line = sys.stdin.readline().rstrip("\n")
     if not line:
         return 0
-    endpoint, logdir, agents_json, expanded, *names = line.split("\t")
+    endpoint, logdir, messages, agents_json, expanded, *names = line.split("\t")
     try:
         if expanded != "{}":  # the coordinator's expansion of the stack's composites, not the file as written
             from agentpkg.manifests.stack import StackFile
@@ -250,7 +251,7 @@ def main(argv: list[str]) -> int:
             code = 1
             atexit._clear()  # the launcher's exit handlers are not the child's
             try:
-                code = _child(loaded, name, endpoint, logdir, me)
+                code = _child(loaded, name, endpoint, logdir, me, messages == "every")
             finally:
                 atexit._run_exitfuncs()  # the child's own (a world's temporary robot files)
                 os._exit(code)  # never unwind into the launcher's loop

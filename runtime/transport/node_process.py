@@ -63,8 +63,12 @@ class _Quit(Exception):
 
 class NodeProcess:
     def __init__(self, built: BuiltStack, name: str, bus: Bus, lock: dict,
-                 parent_pid: int | None = None):
+                 parent_pid: int | None = None, every_message: bool = True):
         stack = built.stack
+        # A batch of quiet world ticks publishes each output once a tick; lockstep reads only the
+        # last (a consumer waits for a sequence number, and no node steps inside the batch), so
+        # only that one is put unless the run records every message (`runtime run --record`).
+        self.every_message = every_message
         self.task = task_of(stack)  # reads the trials its resets carry
         self.stack_name = wire.check_key_name(stack.name, "stack name")
         self.name = wire.check_key_name(name, "node name")
@@ -463,13 +467,13 @@ class NodeProcess:
         except Exception as error:  # a bug in a node: the coordinator names the node and stops the run
             traceback.print_exc()
             reply = self.codec.error(self.name, f"{type(error).__name__}: {error}")
-        puts = self.deferred_puts
+        puts, first = self.deferred_puts, 0 if self.every_message else -1
         for port in self.put_order[:self.done_after]:
-            for data in puts.get(port, ()):
+            for data in puts.get(port, ())[first:]:
                 self.publishers[port].put(data)
         self._send(reply)
         for port in self.put_order[self.done_after:]:
-            for data in puts.get(port, ()):
+            for data in puts.get(port, ())[first:]:
                 self.publishers[port].put(data)
         puts.clear()
 

@@ -30,13 +30,14 @@ class Supervisor:
         self.launcher: Launcher | None = None
 
     def start(self, endpoint: str, logdir: Path, agents: dict, names: list[str],
-              on_failed: Callable[[str], None], spec: dict | None = None) -> None:
+              on_failed: Callable[[str], None], spec: dict | None = None, every_message: bool = True) -> None:
         """Forks `names` (built with `agents`, as this process resolved them), all at once; each
         connects to `endpoint` and logs in `logdir`. `on_failed(text)` if the launcher cannot."""
         if not names:
             return
         self.launcher = launcher.take(self.stack_path, self.gui)
-        self.launcher.go(endpoint, logdir, agents, names, on_started=self._on_started, on_failed=on_failed, spec=spec)
+        self.launcher.go(endpoint, logdir, agents, names, on_started=self._on_started, on_failed=on_failed, spec=spec,
+                         every_message=every_message)
 
     def _on_started(self, handle: NodeHandle) -> None:
         self.children[handle.name] = handle
