@@ -3,9 +3,9 @@
 A key `agentpkg/STACK/NODE/PORT` is the topic `/agentpkg/STACK/NODE/PORT`: one topic per wired
 output, so one per wire source. Control keys (`agentpkg/STACK/_ctl/NODE`, `_ack`, `_hb`) start a
 token with `_`, which ROS 2 tools treat as hidden topics. Every message is a
-`std_msgs/msg/UInt8MultiArray` holding the bytes the Zenoh transport sends (docs/wire-format.md):
-the data header carries the episode, sequence number and simulated time that lockstep needs and
-that no standard message has; `runtime run --record` writes the same wires as their standard
+`std_msgs/msg/UInt8MultiArray` (published and taken serialized) holding the bytes the Zenoh
+transport sends (docs/wire-format.md): the data header carries the episode, sequence number and
+simulated time that lockstep needs and that no standard message has; `runtime run --record` writes the same wires as their standard
 messages (docs/recording.md), which is what Foxglove and `ros2 bag` show.
 
 QoS: data and control are RELIABLE, KEEP_ALL, VOLATILE: lockstep waits for every message, so
@@ -23,6 +23,7 @@ its heartbeat (within a second) or, when local, by its exit.
 from __future__ import annotations
 
 import re
+import struct
 import threading
 from typing import Callable
 
@@ -53,16 +54,38 @@ def check_rclpy(what: str = "--transport ros2") -> None:
                                              "ROS 2 Jazzy before running (docs/ros2.md).") from None
 
 
-class _Publisher:
-    __slots__ = ("_pub", "_cls", "_wanted")
+# A UInt8MultiArray with an empty layout, serialized (CDR, little-endian): the encapsulation
+# header, no dims, data_offset 0, then the data's length and bytes. Publishing and taking these
+# bytes as they are (rclpy's serialized publish and raw subscriptions) skips building a Python
+# message of every byte: a lockstep round is a few dozen messages.
+_CDR_HEAD = b"\x00\x01\x00\x00" + bytes(8)
+_LENGTH = struct.Struct("<I")
 
-    def __init__(self, pub, cls, wanted: int):
-        self._pub, self._cls, self._wanted = pub, cls, wanted
+
+def _serialized(data: bytes) -> bytes:
+    return b"".join((_CDR_HEAD, _LENGTH.pack(len(data)), data))
+
+
+def _payload(raw: bytes, cls) -> bytes:
+    """The data of a serialized UInt8MultiArray: read in place when its layout is empty (ours),
+    else deserialized (another publisher's)."""
+    if len(raw) >= 16 and raw.startswith(_CDR_HEAD):
+        (size,) = _LENGTH.unpack_from(raw, 12)
+        if len(raw) >= 16 + size:
+            return raw[16:16 + size]
+    from rclpy.serialization import deserialize_message
+
+    return deserialize_message(raw, cls).data.tobytes()
+
+
+class _Publisher:
+    __slots__ = ("_pub", "_wanted")
+
+    def __init__(self, pub, wanted: int):
+        self._pub, self._wanted = pub, wanted
 
     def put(self, data: bytes) -> None:
-        message = self._cls()
-        message.data = data
-        self._pub.publish(message)
+        self._pub.publish(_serialized(data))
 
     def matched(self) -> bool:
         return self._pub.get_subscription_count() >= self._wanted
@@ -113,13 +136,13 @@ class Ros2Bus:
 
     def publisher(self, key: str, lossy: bool = False, subscribers: int = 1) -> _Publisher:
         qos = self.lossy if lossy else self.reliable
-        return _Publisher(self.node.create_publisher(self._bytes, topic_of(key), qos), self._bytes, subscribers)
+        return _Publisher(self.node.create_publisher(self._bytes, topic_of(key), qos), subscribers)
 
     def subscribe(self, key: str, callback: Callable[[bytes], None], lossy: bool = False) -> _Subscription:
-        # the data arrives as an array of unsigned bytes: handed on as one bytes object
+        cls = self._bytes
         return _Subscription(self.node.create_subscription(
-            self._bytes, topic_of(key), lambda message: callback(message.data.tobytes()),
-            self.lossy if lossy else self.reliable))
+            cls, topic_of(key), lambda raw: callback(_payload(raw, cls)), self.lossy if lossy else self.reliable,
+            raw=True))
 
     def token(self, key: str) -> None:
         pass  # no liveliness tokens: heartbeats and process exits say when a node is gone
