@@ -13,31 +13,22 @@ or any other the domain reaches. docs/ros2.md describes it.
 from __future__ import annotations
 
 import contextlib
-from typing import TYPE_CHECKING, Iterator
+from typing import TYPE_CHECKING
 
 from agentpkg.runtime.transport.base import RunOptions, TransportInfo
-from agentpkg.runtime.transport.zenoh_transport import prestart
+from agentpkg.runtime.transport.zenoh_transport import open_coordinated, prestart
 
 if TYPE_CHECKING:
     from agentpkg.runtime.session import LoadedStack
     from agentpkg.runtime.transport.coordinator import Coordinator
 
 
-@contextlib.contextmanager
-def open_ros2(loaded: LoadedStack, options: RunOptions) -> Iterator[Coordinator]:
+def open_ros2(loaded: LoadedStack, options: RunOptions) -> contextlib.AbstractContextManager[Coordinator]:
     from agentpkg.runtime.transport.bus import ROS2_ENDPOINT
-    from agentpkg.runtime.transport.coordinator import zenoh_coordinator
     from agentpkg.runtime.transport.ros2_bus import check_rclpy
-    from agentpkg.runtime.transport.startup_view import startup_view
 
     check_rclpy()
-    with contextlib.ExitStack() as scope:
-        shown = options.show_progress and options.console is not None
-        with startup_view(options.console, enabled=shown) as view:
-            coordinator = scope.enter_context(zenoh_coordinator(
-                loaded, clock=options.clock, external=options.external, status=view.update, gui=options.gui,
-                say=options.say, recorder=options.recorder, bus=ROS2_ENDPOINT))
-        yield coordinator
+    return open_coordinated(loaded, options, bus=ROS2_ENDPOINT)
 
 
 TRANSPORT = TransportInfo(

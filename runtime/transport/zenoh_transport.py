@@ -19,7 +19,8 @@ if TYPE_CHECKING:
 
 
 @contextlib.contextmanager
-def open_zenoh(loaded: LoadedStack, options: RunOptions) -> Iterator[Coordinator]:
+def open_coordinated(loaded: LoadedStack, options: RunOptions, bus: str = "zenoh") -> Iterator[Coordinator]:
+    """A started coordinator on `bus` (runtime.transport.bus), with a live start-up row per node."""
     from agentpkg.runtime.transport.coordinator import zenoh_coordinator
     from agentpkg.runtime.transport.startup_view import startup_view
 
@@ -28,8 +29,12 @@ def open_zenoh(loaded: LoadedStack, options: RunOptions) -> Iterator[Coordinator
         with startup_view(options.console, enabled=shown) as view:  # a row per node until all are up
             coordinator = scope.enter_context(zenoh_coordinator(
                 loaded, clock=options.clock, listen=options.listen, external=options.external,
-                status=view.update, gui=options.gui, say=options.say, recorder=options.recorder))
+                status=view.update, gui=options.gui, say=options.say, recorder=options.recorder, bus=bus))
         yield coordinator
+
+
+def open_zenoh(loaded: LoadedStack, options: RunOptions) -> contextlib.AbstractContextManager[Coordinator]:
+    return open_coordinated(loaded, options)
 
 
 def prestart(stack_path: Path, gui: bool) -> None:
