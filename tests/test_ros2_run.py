@@ -31,6 +31,7 @@ from tests.test_zenoh_run import node_children
 ROOT = Path(__file__).resolve().parent.parent
 GRID = ROOT / "examples" / "grid_planner_stack.toml"
 LEARNED_GRID = ROOT / "examples" / "grid_stack.toml"
+TOPICS = ("/agentpkg/grid_planner_stack/world/occupancy", "/agentpkg/grid_planner_stack/high/action")
 FIXED = ("success", "high_steps", "sim_time_s", "failure", "trial")
 
 
@@ -91,8 +92,16 @@ class GraphWatcher:
 
 def test_grid_stack_over_ros2_matches_the_in_process_run_and_shows_its_graph(ros_domain):
     watcher = GraphWatcher()
+    wanted = {"/grid_planner_stack/world", "/grid_planner_stack/high", "/grid_planner_stack/agentpkg_coordinator"}
+
+    def seen_while_running(result) -> None:
+        # the run's processes exist until it ends: the watcher's discovery of them must not race it
+        deadline = time.monotonic() + 30
+        while not (wanted <= watcher.nodes and set(TOPICS) <= set(watcher.topics)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+
     try:
-        _, ros2 = same_episodes(GRID, random_trials(3, seed=4))
+        _, ros2 = same_episodes(GRID, random_trials(3, seed=4), on_episode=seen_while_running)
         deadline = time.monotonic() + 10
         while len(watcher.clock) < sum(e["high_steps"] for e in ros2["episodes"]) and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -104,10 +113,9 @@ def test_grid_stack_over_ros2_matches_the_in_process_run_and_shows_its_graph(ros
     action = transport["wires"]["high.action -> world.action"]
     assert action["messages"] == sum(e["high_steps"] for e in ros2["episodes"]) and action["late"] == 0
     # a ROS 2 node per stack node (and the coordinator), in the stack's namespace
-    assert {"/grid_planner_stack/world", "/grid_planner_stack/high",
-            "/grid_planner_stack/agentpkg_coordinator"} <= watcher.nodes
+    assert wanted <= watcher.nodes
     # a topic per wired output, carrying the wire format
-    for topic in ("/agentpkg/grid_planner_stack/world/occupancy", "/agentpkg/grid_planner_stack/high/action"):
+    for topic in TOPICS:
         assert watcher.topics[topic] == ["std_msgs/msg/UInt8MultiArray"]
     # the world's clock: one message a world step, never going back, across the episodes
     assert watcher.clock and watcher.clock == sorted(watcher.clock)
